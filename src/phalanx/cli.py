@@ -1,0 +1,67 @@
+"""The ``phalanx`` command: a thin layer over the library.
+
+Each sub-command lives in its own module listed in ``_COMMAND_MODULES``; a module provides
+``register(subparsers)`` which adds its parser(s) and sets ``func`` to a callable taking the
+parsed arguments and returning an exit code. Heavy imports stay inside those callables so
+``phalanx --help`` is instant. :class:`~phalanx.errors.PhalanxError` becomes a one-paragraph
+message on stderr and exit code 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from collections.abc import Sequence
+from importlib import import_module
+
+from phalanx.errors import PhalanxError
+
+_COMMAND_MODULES = [
+    "phalanx.commands.simulate",
+]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="phalanx",
+        description=(
+            "Range-only wireless-sensor-network SLAM for planetary rovers: simulate drives "
+            "with launched UWB nodes, run estimators, run Monte Carlo studies."
+        ),
+    )
+    parser.add_argument("--version", action="store_true", help="print the version and exit")
+    parser.add_argument("-v", "--verbose", action="store_true", help="log progress details")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in _COMMAND_MODULES:
+        import_module(name).register(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(
+        level=logging.INFO if args.verbose else logging.WARNING,
+        format="%(levelname)s %(name)s: %(message)s",
+    )
+    if args.version:
+        from phalanx.simulation.run import package_version
+
+        print(package_version())
+        return 0
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 0
+    try:
+        return int(args.func(args) or 0)
+    except PhalanxError as exc:
+        print(f"phalanx: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("phalanx: interrupted; finished work is kept", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,64 @@
+"""``phalanx simulate`` and ``phalanx scenarios``."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "simulate",
+        help="simulate one drive and estimate it; print a summary, write figures",
+        description=(
+            "Simulate one run of a scenario (a TOML file or a built-in name; default: the "
+            "built-in 'default'), run an estimator on it, print the summary and write the map "
+            "and error figures plus summary.json to the output folder."
+        ),
+    )
+    p.add_argument("scenario", nargs="?", default="default",
+                   help="scenario TOML file or built-in name (see 'phalanx scenarios')")
+    p.add_argument("--seed", type=int, default=0, help="run seed (default 0)")
+    p.add_argument("--estimator", default=None,
+                   help="estimator name overriding the scenario's (see 'phalanx estimators')")
+    p.add_argument("--out", type=Path, default=Path("out"),
+                   help="output folder for figures and summary.json (default ./out)")
+    p.add_argument("--no-plots", action="store_true", help="skip the figures")
+    p.set_defaults(func=run_simulate)
+
+    s = sub.add_parser("scenarios", help="list the built-in scenarios",
+                       description="List the built-in scenarios with their descriptions.")
+    s.set_defaults(func=run_scenarios)
+
+
+def run_simulate(args: argparse.Namespace) -> int:
+    from phalanx.io.results import write_simulation
+    from phalanx.scenario import load_scenario
+    from phalanx.simulation.run import simulate
+
+    scenario = load_scenario(args.scenario)
+    result = simulate(scenario, seed=args.seed, estimator=args.estimator)
+    written = write_simulation(result, args.out, plots=not args.no_plots)
+    m = result.metrics
+    print(f"scenario        {scenario.name}  ({scenario.description})")
+    print(f"estimator       {result.estimator}   seed {args.seed}")
+    print(f"nodes/anchors   {m.n_nodes} / {m.n_anchors}")
+    print(f"rover RMSE      {m.rover_rmse_m:.3f} m   (dead reckoning {m.dead_reckoning_rmse_m:.3f} m,"
+          f" max {m.rover_max_error_m:.3f} m)")
+    print(f"node RMSE       {m.node_rmse_m:.3f} m   (non-anchor nodes, final)")
+    print(f"ranges used     {m.n_ranges_used}  (rejected {m.n_ranges_rejected})")
+    print(f"NEES rover      {m.rover_nees_mean:.2f} (3 dof)   map {m.map_nees:.1f} "
+          f"({m.map_nees_dof} dof)   NIS/dof {m.nis_per_dof:.2f}")
+    print(f"collinearity    {m.collinearity:.2f}   momentary {m.mean_momentary_collinearity:.2f}"
+          f"   articulation points {m.n_articulation_points}")
+    print(f"wall time       {result.wall_time_s:.3f} s")
+    print(f"written         {', '.join(str(p) for p in written)}")
+    return 0
+
+
+def run_scenarios(args: argparse.Namespace) -> int:
+    from phalanx.scenario import builtin_scenario_names, load_scenario
+
+    for name in builtin_scenario_names():
+        print(f"{name:16s} {load_scenario(name).description}")
+    return 0

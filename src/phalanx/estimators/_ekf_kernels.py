@@ -1,0 +1,247 @@
+"""Compiled EKF operations on a preallocated state ``x`` (cap,) and covariance ``P`` (cap, cap).
+
+The live state is ``x[:n]``, ``P[:n, :n]``. Columns: rover ``x, y, heading`` at 0..2, the
+odometry scale at 3 when estimated (rover block size ``r`` = 3 or 4), node slot ``c`` at
+``r + 2c``. Everything outside the live block stays zero.
+
+Why compiled, and why scalar by scalar: one range row touches only four state entries, so
+``P h`` costs O(n) and the covariance update O(n^2); a Python loop over members and ranges
+costs more than that arithmetic. The thesis' per-member stacked update is reproduced exactly
+(up to rounding) by processing the member's ranges one at a time *at the linearization point
+of the member's first range* (sequential processing of a linear measurement with diagonal
+``R`` equals the batch update), and the NIS of the stack is the sum of the sequential
+scalar ones. Each scalar covariance update is the Joseph form
+``(I - k h) P (I - k h)^T + k r k^T``, expanded as ``P - k p^T - p k^T + s k k^T`` with
+``p = P h^T``, written symmetrically.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+_MIN_RANGE_M = 1e-9
+
+
+@njit(cache=True)
+def ekf_predict(x, P, n, r, speed, turn_rate, dt, var_speed, var_turn):  # noqa: N803
+    """Unicycle step with ``P = F P F^T + G diag(var) G^T`` in O(n)."""
+    c = math.cos(x[2])
+    s = math.sin(x[2])
+    scale = x[3] if r == 4 else 1.0
+    a0 = -dt * speed * scale * s
+    a1 = dt * speed * scale * c
+    b0 = dt * speed * c if r == 4 else 0.0
+    b1 = dt * speed * s if r == 4 else 0.0
+    for j in range(n):
+        P[0, j] += a0 * P[2, j] + (b0 * P[3, j] if r == 4 else 0.0)
+        P[1, j] += a1 * P[2, j] + (b1 * P[3, j] if r == 4 else 0.0)
+    for i in range(n):
+        P[i, 0] += a0 * P[i, 2] + (b0 * P[i, 3] if r == 4 else 0.0)
+        P[i, 1] += a1 * P[i, 2] + (b1 * P[i, 3] if r == 4 else 0.0)
+    for j in range(2, n):
+        P[0, j] = P[j, 0]
+        P[1, j] = P[j, 1]
+    q = dt * dt * var_speed
+    P[0, 0] += q * c * c
+    P[0, 1] += q * c * s
+    P[1, 0] = P[0, 1]
+    P[1, 1] += q * s * s
+    P[2, 2] += dt * dt * var_turn
+    x[0] += dt * speed * scale * c
+    x[1] += dt * speed * scale * s
+    x[2] = (x[2] + dt * turn_rate + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@njit(cache=True)
+def ekf_add_launched(x, P, n, range_m, azimuth, var_range, var_azimuth, full):  # noqa: N803
+    """Append a node launched from the rover; returns the new state size ``n + 2``.
+
+    ``full``: ``P_new = G_x P G_x^T + J_l P_l J_l^T`` with cross-covariance ``G_x P``;
+    otherwise thesis eq. (37): rover position block plus ``J_l P_l J_l^T``, no cross terms.
+    """
+    bc = math.cos(x[2] + azimuth)
+    bs = math.sin(x[2] + azimuth)
+    g0 = -range_m * bs
+    g1 = range_m * bc
+    x[n] = x[0] + range_m * bc
+    x[n + 1] = x[1] + range_m * bs
+    rr = range_m * range_m * var_azimuth
+    l00 = bc * bc * var_range + bs * bs * rr
+    l01 = bc * bs * var_range - bs * bc * rr
+    l11 = bs * bs * var_range + bc * bc * rr
+    if full:
+        for j in range(n):
+            P[n, j] = P[0, j] + g0 * P[2, j]
+            P[n + 1, j] = P[1, j] + g1 * P[2, j]
+            P[j, n] = P[n, j]
+            P[j, n + 1] = P[n + 1, j]
+        a00 = P[n, 0] + g0 * P[n, 2]
+        a01 = P[n, 1] + g1 * P[n, 2]
+        a11 = P[n + 1, 1] + g1 * P[n + 1, 2]
+    else:
+        for j in range(n):
+            P[n, j] = 0.0
+            P[n + 1, j] = 0.0
+            P[j, n] = 0.0
+            P[j, n + 1] = 0.0
+        a00 = P[0, 0]
+        a01 = P[0, 1]
+        a11 = P[1, 1]
+    P[n, n] = a00 + l00
+    P[n, n + 1] = a01 + l01
+    P[n + 1, n] = a01 + l01
+    P[n + 1, n + 1] = a11 + l11
+    return n + 2
+
+
+@njit(cache=True)
+def ekf_add_prior(x, P, n, px, py, cxx, cxy, cyy):  # noqa: N803
+    """Append a node with an absolute prior, uncorrelated with the state; returns ``n + 2``."""
+    x[n] = px
+    x[n + 1] = py
+    for j in range(n):
+        P[n, j] = 0.0
+        P[n + 1, j] = 0.0
+        P[j, n] = 0.0
+        P[j, n + 1] = 0.0
+    P[n, n] = cxx
+    P[n, n + 1] = cxy
+    P[n + 1, n] = cxy
+    P[n + 1, n + 1] = cyy
+    return n + 2
+
+
+@njit(cache=True)
+def ekf_anchorize(x, P, n, col, px, py, var):  # noqa: N803
+    """Replace a node's estimate by a fix; its correlations with the rest are removed."""
+    x[col] = px
+    x[col + 1] = py
+    for j in range(n):
+        P[col, j] = 0.0
+        P[col + 1, j] = 0.0
+        P[j, col] = 0.0
+        P[j, col + 1] = 0.0
+    P[col, col] = var
+    P[col + 1, col + 1] = var
+
+
+@njit(cache=True)
+def ekf_update_group(x, P, n, col_a, col_b, z, var_range, gate, huber_k, x_lin, p):  # noqa: N803
+    """One member's stacked ranges, linearized at the state on entry.
+
+    ``col_a``, ``col_b``: (m,) state columns of the two members of each range (-1 unknown);
+    ``gate``: reject a range whose squared normalized innovation exceeds it (``inf``: never);
+    ``huber_k``: Huber threshold on the normalized innovation (0: plain Gaussian). Returns
+    ``(nis, dof, used, rejected)``.
+    """
+    for i in range(n):
+        x_lin[i] = x[i]
+    nis = 0.0
+    dof = 0
+    rejected = 0
+    for k in range(z.shape[0]):
+        ca = col_a[k]
+        cb = col_b[k]
+        if ca < 0 or cb < 0 or ca >= n or cb >= n:
+            rejected += 1
+            continue
+        dx = x_lin[ca] - x_lin[cb]
+        dy = x_lin[ca + 1] - x_lin[cb + 1]
+        d0 = math.sqrt(dx * dx + dy * dy)
+        if d0 < _MIN_RANGE_M:
+            rejected += 1
+            continue
+        ux = dx / d0
+        uy = dy / d0
+        predicted = (
+            d0
+            + ux * ((x[ca] - x_lin[ca]) - (x[cb] - x_lin[cb]))
+            + uy * ((x[ca + 1] - x_lin[ca + 1]) - (x[cb + 1] - x_lin[cb + 1]))
+        )
+        innovation = z[k] - predicted
+        for i in range(n):
+            p[i] = ux * (P[i, ca] - P[i, cb]) + uy * (P[i, ca + 1] - P[i, cb + 1])
+        hph = ux * (p[ca] - p[cb]) + uy * (p[ca + 1] - p[cb + 1])
+        s = hph + var_range
+        nu2 = innovation * innovation / s
+        if nu2 > gate:
+            rejected += 1
+            continue
+        nis += nu2
+        dof += 1
+        if huber_k > 0.0 and nu2 > huber_k * huber_k:
+            s = hph + var_range * math.sqrt(nu2) / huber_k
+        for i in range(n):
+            x[i] += p[i] / s * innovation
+        for i in range(n):
+            ki = p[i] / s
+            for j in range(i, n):
+                kj = p[j] / s
+                v = P[i, j] - ki * p[j] - p[i] * kj + s * ki * kj
+                P[i, j] = v
+                P[j, i] = v
+    x[2] = (x[2] + math.pi) % (2.0 * math.pi) - math.pi
+    return nis, dof, dof, rejected
+
+
+@njit(cache=True)
+def ekf_run(  # noqa: PLR0913
+    x, P, n, r, odometry, var_speed, var_turn,  # noqa: N803
+    dep_step, dep_kind, dep_par, full,
+    grp_step, grp_start, grp_stop, col_a, col_b, z, var_range, gate, huber_k,
+    anc_step, anc_col, anc_xy, anc_var,
+):
+    """A whole stream; see :mod:`phalanx.events` for the order within a step.
+
+    ``dep_kind`` 0: launched, ``dep_par`` = (range, azimuth, var_range, var_azimuth, 0);
+    1: prior, ``dep_par`` = (x, y, cxx, cxy, cyy). Returns the rover trajectory (K+1, 3),
+    its covariance (K+1, 3, 3), per-group NIS and dof (G,), the final size ``n`` and the
+    counts of ranges used and rejected.
+    """
+    k_steps = odometry.shape[0]
+    traj = np.zeros((k_steps + 1, 3))
+    traj_cov = np.zeros((k_steps + 1, 3, 3))
+    n_groups = grp_step.shape[0]
+    nis = np.zeros(n_groups)
+    dof = np.zeros(n_groups)
+    x_lin = np.empty(x.shape[0])
+    p = np.empty(x.shape[0])
+    di = 0
+    gi = 0
+    ai = 0
+    used = 0
+    rejected = 0
+    for step in range(k_steps + 1):
+        if step > 0:
+            o = odometry[step - 1]
+            ekf_predict(x, P, n, r, o[2], o[3], o[1], var_speed, var_turn)
+        while di < dep_step.shape[0] and dep_step[di] == step:
+            q = dep_par[di]
+            if dep_kind[di] == 0:
+                n = ekf_add_launched(x, P, n, q[0], q[1], q[2], q[3], full)
+            else:
+                n = ekf_add_prior(x, P, n, q[0], q[1], q[2], q[3], q[4])
+            di += 1
+        while gi < n_groups and grp_step[gi] == step:
+            lo = grp_start[gi]
+            hi = grp_stop[gi]
+            g_nis, g_dof, g_used, g_rej = ekf_update_group(
+                x, P, n, col_a[lo:hi], col_b[lo:hi], z[lo:hi], var_range, gate, huber_k,
+                x_lin, p,
+            )
+            nis[gi] = g_nis
+            dof[gi] = g_dof
+            used += g_used
+            rejected += g_rej
+            gi += 1
+        while ai < anc_step.shape[0] and anc_step[ai] == step:
+            ekf_anchorize(x, P, n, anc_col[ai], anc_xy[ai, 0], anc_xy[ai, 1], anc_var[ai])
+            ai += 1
+        for i in range(3):
+            traj[step, i] = x[i]
+            for j in range(3):
+                traj_cov[step, i, j] = P[i, j]
+    return traj, traj_cov, nis, dof, n, used, rejected

@@ -1,0 +1,187 @@
+"""The one small interface every estimator implements, and what it returns.
+
+An estimator is built from an :class:`EstimatorSetup` (initial pose, its covariance, the
+process and ranging noise it assumes), consumes events one by one through
+:meth:`Estimator.process`, and reports :meth:`Estimator.estimate`. :meth:`Estimator.run`
+feeds a whole :class:`~phalanx.events.EventStream` and records the rover estimate after every
+step; an estimator may override it with a faster equivalent.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import numpy as np
+
+from phalanx.events import (
+    Event,
+    EventStream,
+    NodeAnchorized,
+    NodeLaunched,
+    NodePrior,
+    Odometry,
+    Ranges,
+)
+from phalanx.types import FloatArray
+
+
+@dataclass(frozen=True)
+class EstimatorSetup:
+    """What an estimator is told before the first event.
+
+    Attributes
+    ----------
+    initial_pose : (3,) ``x_m, y_m, heading_rad`` in the world frame.
+    initial_cov : (3, 3) its covariance (zeros: the start pose defines the frame).
+    sigma_speed_mps, sigma_turn_rate_radps : white process noise on the odometry inputs.
+    sigma_odometry_scale : prior std of the odometry scale (used when it is a state).
+    odometry_scale : ``"state"`` (estimate it) or ``"inflate"`` (sigmas already cover it).
+    augmentation : ``"full"`` (first-order exact) or ``"thesis"`` (thesis eq. 37).
+    options : estimator-specific settings (validated by the estimator).
+    """
+
+    initial_pose: FloatArray
+    initial_cov: FloatArray
+    sigma_speed_mps: float
+    sigma_turn_rate_radps: float
+    sigma_odometry_scale: float = 0.05
+    odometry_scale: str = "state"
+    augmentation: str = "full"
+    options: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """A snapshot: rover pose (3,) and covariance (3, 3); nodes in deployment order with
+    positions (n, 2) and their joint covariance (2n, 2n)."""
+
+    rover_pose: FloatArray
+    rover_cov: FloatArray
+    node_ids: tuple[int, ...]
+    node_xy: FloatArray
+    map_cov: FloatArray
+
+
+@dataclass(frozen=True)
+class EstimatorOutput:
+    """What a whole run of an estimator leaves.
+
+    Attributes
+    ----------
+    times_s : (K+1,) step times.
+    rover_pose : (K+1, 3) rover estimate after each step (filtered, not smoothed).
+    rover_cov : (K+1, 3, 3) its covariance.
+    final : the estimate after the last event (a smoother's is smoothed).
+    nis : (G,) normalized innovation squared of each range group actually used.
+    nis_dof : (G,) its degrees of freedom (ranges used in the group).
+    n_ranges_used, n_ranges_rejected : ranges applied and refused (gated, degenerate).
+    extras : estimator-specific values (e.g. estimated odometry scale).
+    """
+
+    times_s: FloatArray
+    rover_pose: FloatArray
+    rover_cov: FloatArray
+    final: Estimate
+    nis: FloatArray
+    nis_dof: FloatArray
+    n_ranges_used: int
+    n_ranges_rejected: int
+    extras: dict[str, Any] = field(default_factory=dict)
+
+
+class Estimator(ABC):
+    """Base class: dispatch events, record the rover estimate after each step."""
+
+    name: ClassVar[str] = "estimator"
+    summary: ClassVar[str] = ""
+
+    def __init__(self, setup: EstimatorSetup) -> None:
+        self.setup = setup
+        self._nis: list[float] = []
+        self._nis_dof: list[int] = []
+        self._used = 0
+        self._rejected = 0
+
+    # --- event handlers -------------------------------------------------------------
+    @abstractmethod
+    def predict(self, event: Odometry) -> None:
+        """Propagate through one odometry step."""
+
+    @abstractmethod
+    def add_launched_node(self, event: NodeLaunched) -> None:
+        """Add a node launched from the current rover pose."""
+
+    @abstractmethod
+    def add_node_prior(self, event: NodePrior) -> None:
+        """Add a node with an absolute prior (or none)."""
+
+    @abstractmethod
+    def update_ranges(self, event: Ranges) -> None:
+        """Use one member's stacked ranges; call :meth:`_record_group` for statistics."""
+
+    @abstractmethod
+    def anchorize(self, event: NodeAnchorized) -> None:
+        """Replace a node's estimate by an external fix."""
+
+    @abstractmethod
+    def estimate(self) -> Estimate:
+        """Current estimate."""
+
+    def extras(self) -> dict[str, Any]:
+        """Estimator-specific values reported with the output."""
+        return {}
+
+    # --- driving ------------------------------------------------------------------
+    def process(self, event: Event) -> None:
+        """Dispatch one event to its handler."""
+        if isinstance(event, Odometry):
+            self.predict(event)
+        elif isinstance(event, Ranges):
+            self.update_ranges(event)
+        elif isinstance(event, NodeLaunched):
+            self.add_launched_node(event)
+        elif isinstance(event, NodePrior):
+            self.add_node_prior(event)
+        elif isinstance(event, NodeAnchorized):
+            self.anchorize(event)
+        else:  # pragma: no cover - Event is a closed union
+            raise TypeError(f"unknown event {event!r}")
+
+    def _record_group(self, nis: float, dof: int, used: int, rejected: int) -> None:
+        if dof > 0:
+            self._nis.append(nis)
+            self._nis_dof.append(dof)
+        self._used += used
+        self._rejected += rejected
+
+    def finalize(self) -> Estimate:
+        """Called after the last event; a smoother optimises here. Default: :meth:`estimate`."""
+        return self.estimate()
+
+    def run(self, stream: EventStream) -> EstimatorOutput:
+        """Feed every event of ``stream`` in order; record the rover after each step."""
+        k = stream.n_steps
+        poses = np.zeros((k + 1, 3))
+        covs = np.zeros((k + 1, 3, 3))
+        step = 0
+        for event in stream:
+            if isinstance(event, Odometry):
+                snap = self.estimate()
+                poses[step], covs[step] = snap.rover_pose, snap.rover_cov
+                step += 1
+            self.process(event)
+        snap = self.estimate()
+        poses[step], covs[step] = snap.rover_pose, snap.rover_cov
+        return EstimatorOutput(
+            times_s=stream.times_s,
+            rover_pose=poses,
+            rover_cov=covs,
+            final=self.finalize(),
+            nis=np.asarray(self._nis, dtype=float),
+            nis_dof=np.asarray(self._nis_dof, dtype=float),
+            n_ranges_used=self._used,
+            n_ranges_rejected=self._rejected,
+            extras=self.extras(),
+        )

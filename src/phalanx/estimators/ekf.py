@@ -1,0 +1,270 @@
+"""The thesis EKF (§3.1): unicycle prediction, per-member stacked range updates in Joseph
+form, state augmentation at launch, anchor replacement.
+
+Odometry scale (SPEC.md): with ``odometry_scale = "state"`` (default) the per-run scale is a
+fourth rover state with prior ``N(1, sigma_s^2)`` that the ranges make observable; with
+``"inflate"`` the speed sigma handed in already covers it (see
+:func:`phalanx.models.noise.filter_sigmas`).
+
+Options (``EstimatorSetup.options``):
+
+``gate_sigma`` (float, default none)
+    reject a range whose normalized innovation exceeds this many sigmas.
+``huber_k`` (float, default none)
+    Huber down-weighting beyond this many sigmas.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, ClassVar
+
+import numpy as np
+from pydantic import Field
+
+from phalanx.errors import ConfigError
+from phalanx.estimators import _ekf_kernels as kern
+from phalanx.estimators.base import Estimate, Estimator, EstimatorOutput, EstimatorSetup
+from phalanx.events import ROVER, EventStream, NodeAnchorized, NodeLaunched, NodePrior, Odometry
+from phalanx.events import Ranges as RangesEvent
+from phalanx.scenario.model import StrictModel
+from phalanx.types import FloatArray, IntArray
+
+
+class EkfOptions(StrictModel):
+    """Validated EKF options."""
+
+    gate_sigma: float | None = Field(None, gt=0.0)
+    huber_k: float | None = Field(None, gt=0.0)
+
+    @property
+    def gate(self) -> float:
+        return math.inf if self.gate_sigma is None else self.gate_sigma**2
+
+    @property
+    def huber(self) -> float:
+        return 0.0 if self.huber_k is None else self.huber_k
+
+
+def parse_options(model: type[StrictModel], options: dict[str, Any], estimator: str) -> Any:
+    """Validate ``options`` for ``estimator`` or raise :class:`ConfigError`."""
+    from phalanx.scenario.loader import validate_mapping
+
+    return validate_mapping(model, options, f"estimator '{estimator}' options")
+
+
+class ExtendedKalmanFilter(Estimator):
+    """The thesis EKF; ``run`` executes the whole stream in one compiled loop."""
+
+    name: ClassVar[str] = "ekf"
+    summary: ClassVar[str] = (
+        "thesis EKF: stacked per-member range updates, Joseph form, launch augmentation"
+    )
+    options_model: ClassVar[type[StrictModel]] = EkfOptions
+
+    def __init__(self, setup: EstimatorSetup, capacity_nodes: int = 16) -> None:
+        super().__init__(setup)
+        self.options = parse_options(self.options_model, setup.options, self.name)
+        self.rover_size = 4 if setup.odometry_scale == "state" else 3
+        self._allocate(self.rover_size + 2 * capacity_nodes)
+        self.n = self.rover_size
+        self.slots: dict[int, int] = {}
+
+    # --- state storage ------------------------------------------------------------
+    def _allocate(self, capacity: int) -> None:
+        self.x = np.zeros(capacity)
+        self.P = np.zeros((capacity, capacity))
+        self.x[:3] = self.setup.initial_pose
+        self.P[:3, :3] = self.setup.initial_cov
+        if self.rover_size == 4:
+            self.x[3] = 1.0
+            self.P[3, 3] = self.setup.sigma_odometry_scale**2
+        self._x_lin = np.empty(capacity)
+        self._p = np.empty(capacity)
+
+    def _ensure_room(self) -> None:
+        cap = self.x.shape[0]
+        if self.n + 2 <= cap:
+            return
+        x, P = self.x, self.P
+        self.x = np.zeros(2 * cap)
+        self.P = np.zeros((2 * cap, 2 * cap))
+        self.x[:cap] = x
+        self.P[:cap, :cap] = P
+        self._x_lin = np.empty(2 * cap)
+        self._p = np.empty(2 * cap)
+
+    def column(self, member: int) -> int:
+        """State column of a member's x coordinate; -1 when the node is not in the state."""
+        if member == ROVER:
+            return 0
+        slot = self.slots.get(member)
+        return -1 if slot is None else self.rover_size + 2 * slot
+
+    @property
+    def _variances(self) -> tuple[float, float]:
+        return self.setup.sigma_speed_mps**2, self.setup.sigma_turn_rate_radps**2
+
+    # --- handlers -----------------------------------------------------------------
+    def predict(self, event: Odometry) -> None:
+        var_v, var_w = self._variances
+        kern.ekf_predict(
+            self.x, self.P, self.n, self.rover_size,
+            event.speed_mps, event.turn_rate_radps, event.dt_s, var_v, var_w,
+        )
+
+    def _new_slot(self, node: int) -> None:
+        if node in self.slots:
+            raise ValueError(f"node {node} deployed twice")
+        self._ensure_room()
+        self.slots[node] = len(self.slots)
+
+    def add_launched_node(self, event: NodeLaunched) -> None:
+        self._new_slot(event.node)
+        self.n = kern.ekf_add_launched(
+            self.x, self.P, self.n, event.range_m, event.azimuth_rad,
+            event.sigma_range_m**2, event.sigma_azimuth_rad**2,
+            self.setup.augmentation == "full",
+        )
+
+    def add_node_prior(self, event: NodePrior) -> None:
+        if event.position_m is None or event.covariance_m2 is None:
+            raise ConfigError(
+                f"the EKF needs a prior for node {event.node}; use an estimator that "
+                "initialises nodes from ranges"
+            )
+        self._new_slot(event.node)
+        c = event.covariance_m2
+        self.n = kern.ekf_add_prior(
+            self.x, self.P, self.n, event.position_m[0], event.position_m[1],
+            c[0, 0], c[0, 1], c[1, 1],
+        )
+
+    def update_ranges(self, event: RangesEvent) -> None:
+        col_a = np.full(event.others.shape[0], self.column(event.member), dtype=np.int64)
+        col_b = np.array([self.column(int(o)) for o in event.others], dtype=np.int64)
+        nis, dof, used, rejected = kern.ekf_update_group(
+            self.x, self.P, self.n, col_a, col_b, np.asarray(event.range_m, dtype=float),
+            event.sigma_m**2, self.options.gate, self.options.huber, self._x_lin, self._p,
+        )
+        self._record_group(nis, dof, used, rejected)
+
+    def anchorize(self, event: NodeAnchorized) -> None:
+        col = self.column(event.node)
+        if col < 0:
+            raise ValueError(f"node {event.node} anchorized before it was deployed")
+        kern.ekf_anchorize(
+            self.x, self.P, self.n, col, event.position_m[0], event.position_m[1],
+            event.sigma_m**2,
+        )
+
+    def estimate(self) -> Estimate:
+        r, n = self.rover_size, self.n
+        ids = tuple(sorted(self.slots, key=self.slots.__getitem__))
+        return Estimate(
+            rover_pose=self.x[:3].copy(),
+            rover_cov=self.P[:3, :3].copy(),
+            node_ids=ids,
+            node_xy=self.x[r:n].reshape(-1, 2).copy(),
+            map_cov=self.P[r:n, r:n].copy(),
+        )
+
+    def extras(self) -> dict[str, Any]:
+        if self.rover_size == 4:
+            return {"odometry_scale": float(self.x[3]), "odometry_scale_std": float(
+                math.sqrt(max(self.P[3, 3], 0.0)))}
+        return {}
+
+    # --- the compiled whole-stream path ---------------------------------------------
+    def run(self, stream: EventStream) -> EstimatorOutput:
+        """Same result as the event-by-event loop, in one compiled call."""
+        if self.slots or self.n != self.rover_size:
+            return super().run(stream)
+        packed = _pack(stream, self.rover_size, self.setup.augmentation == "full")
+        self._allocate(self.rover_size + 2 * len(stream.deployments))
+        var_v, var_w = self._variances
+        traj, traj_cov, nis, dof, n, used, rejected = kern.ekf_run(
+            self.x, self.P, self.n, self.rover_size, stream.odometry, var_v, var_w,
+            packed["dep_step"], packed["dep_kind"], packed["dep_par"], packed["full"],
+            packed["grp_step"], packed["grp_start"], packed["grp_stop"],
+            packed["col_a"], packed["col_b"], stream.range_m, stream.sigma_range_m**2,
+            self.options.gate, self.options.huber,
+            packed["anc_step"], packed["anc_col"], packed["anc_xy"], packed["anc_var"],
+        )
+        self.n = int(n)
+        self.slots = {node: i for i, node in enumerate(stream.node_ids)}
+        keep = dof > 0
+        return EstimatorOutput(
+            times_s=stream.times_s,
+            rover_pose=traj,
+            rover_cov=traj_cov,
+            final=self.estimate(),
+            nis=nis[keep],
+            nis_dof=dof[keep],
+            n_ranges_used=int(used),
+            n_ranges_rejected=int(rejected),
+            extras=self.extras(),
+        )
+
+
+def _member_columns(members: IntArray, slot_of: dict[int, int], rover_size: int) -> IntArray:
+    lookup = {ROVER: 0} | {node: rover_size + 2 * s for node, s in slot_of.items()}
+    return np.array([lookup.get(int(m), -1) for m in members], dtype=np.int64)
+
+
+def _column_lookup(
+    stream: EventStream, slot_of: dict[int, int], rover_size: int
+) -> Any:
+    """Vectorized member id -> state column (-1 for members never deployed)."""
+    ids = np.concatenate([stream.range_member, stream.range_other, [ROVER]])
+    lut = np.full(int(ids.max()) + 2, -1, dtype=np.int64)
+    lut[0] = 0
+    for node, s in slot_of.items():
+        if node + 1 < lut.shape[0]:
+            lut[node + 1] = rover_size + 2 * s
+    return lambda members: lut[np.asarray(members, dtype=np.int64) + 1]
+
+
+def _pack(stream: EventStream, rover_size: int, full: bool) -> dict[str, Any]:
+    """Arrays the compiled loop needs; members become state columns."""
+    slot_of = {node: i for i, node in enumerate(stream.node_ids)}
+    dep_par = np.zeros((len(stream.deployments), 5))
+    dep_kind = np.zeros(len(stream.deployments), dtype=np.int64)
+    for i, dep in enumerate(stream.deployments):
+        if isinstance(dep, NodeLaunched):
+            dep_par[i, :4] = (
+                dep.range_m, dep.azimuth_rad, dep.sigma_range_m**2, dep.sigma_azimuth_rad**2
+            )
+        else:
+            if dep.position_m is None or dep.covariance_m2 is None:
+                raise ConfigError(
+                    f"the EKF needs a prior for node {dep.node}; use an estimator that "
+                    "initialises nodes from ranges"
+                )
+            c = dep.covariance_m2
+            dep_par[i] = (dep.position_m[0], dep.position_m[1], c[0, 0], c[0, 1], c[1, 1])
+            dep_kind[i] = 1
+    starts, stops = stream.range_groups()
+    to_col = _column_lookup(stream, slot_of, rover_size)
+    n_anc = len(stream.anchorizations)
+    anc_xy: FloatArray = np.zeros((n_anc, 2))
+    for i, a in enumerate(stream.anchorizations):
+        anc_xy[i] = a.position_m
+    return {
+        "dep_step": np.asarray(stream.deployment_steps, dtype=np.int64),
+        "dep_kind": dep_kind,
+        "dep_par": dep_par,
+        "full": full,
+        "grp_step": stream.range_step[starts] if starts.size else np.zeros(0, np.int64),
+        "grp_start": starts,
+        "grp_stop": stops,
+        "col_a": to_col(stream.range_member),
+        "col_b": to_col(stream.range_other),
+        "anc_step": np.asarray(stream.anchorization_steps, dtype=np.int64),
+        "anc_col": _member_columns(
+            np.array([a.node for a in stream.anchorizations], dtype=np.int64),
+            slot_of, rover_size,
+        ),
+        "anc_var": np.array([a.sigma_m**2 for a in stream.anchorizations], dtype=float),
+        "anc_xy": anc_xy,
+    }

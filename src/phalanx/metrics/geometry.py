@@ -1,0 +1,58 @@
+"""Geometry of a placement: collinearity (thesis §3.2.2) and articulation points."""
+
+from __future__ import annotations
+
+import networkx as nx
+import numpy as np
+
+from phalanx.metrics.errors import sample_steps
+from phalanx.types import FloatArray, IntArray
+
+
+def collinearity(points: FloatArray) -> float:
+    """``C = 2 l+ / (l+ + l-) - 1`` from the eigenvalues of the sample covariance of
+    ``points`` (n, 2): 0 for points evenly on a circle, 1 on a line. Needs n >= 2 distinct."""
+    pts = np.asarray(points, dtype=float)
+    if pts.shape[0] < 2:
+        raise ValueError("collinearity needs at least two points")
+    cov = np.cov(pts.T)
+    lo, hi = np.linalg.eigvalsh(cov)
+    total = hi + max(lo, 0.0)
+    if total <= 0.0:
+        raise ValueError("collinearity of coincident points is undefined")
+    return float(2.0 * hi / total - 1.0)
+
+
+def mean_momentary_collinearity(
+    rover_xy: FloatArray,
+    node_xy: FloatArray,
+    launch_steps: IntArray,
+    n_samples: int = 100,
+) -> float:
+    """Mean over the drive of ``C`` of all placed nodes plus the rover (thesis §5.4).
+
+    Sampled at ``n_samples`` evenly spaced steps; steps with fewer than two placed nodes
+    (three points with the rover) are skipped, since two points are always collinear.
+    NaN when no step qualifies.
+    """
+    values = []
+    for k in sample_steps(rover_xy.shape[0] - 1, n_samples):
+        placed = node_xy[launch_steps <= k]
+        if placed.shape[0] >= 2:
+            values.append(collinearity(np.vstack([placed, rover_xy[k][None, :]])))
+    return float(np.mean(values)) if values else float("nan")
+
+
+def communication_graph(node_xy: FloatArray, comm_range_m: float) -> nx.Graph:
+    """Nodes 0..N-1, an edge where two nodes are within communication range."""
+    graph = nx.Graph()
+    graph.add_nodes_from(range(node_xy.shape[0]))
+    dist = np.linalg.norm(node_xy[:, None, :] - node_xy[None, :, :], axis=-1)
+    i, j = np.nonzero(np.triu(dist <= comm_range_m, k=1))
+    graph.add_edges_from(zip(i.tolist(), j.tolist(), strict=True))
+    return graph
+
+
+def articulation_points(node_xy: FloatArray, comm_range_m: float) -> list[int]:
+    """Cut vertices of the node communication graph, sorted."""
+    return sorted(nx.articulation_points(communication_graph(node_xy, comm_range_m)))

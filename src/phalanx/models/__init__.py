@@ -1,0 +1,1 @@
+"""Plain functions of the model (motion, ranging, deployment) with their Jacobians."""

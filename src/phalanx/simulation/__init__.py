@@ -1,0 +1,1 @@
+"""Ground truth, the measurements it produces, and the loop that runs an estimator on it."""

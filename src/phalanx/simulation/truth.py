@@ -1,0 +1,247 @@
+"""Ground truth of one run and the measurements it produces (SPEC.md, thesis §3.1).
+
+Every random draw comes from the one ``numpy.random.Generator`` passed in, in a fixed order:
+odometry scale, speed noise, gyro bias and white noise, launch landings, anchor fixes, radio
+bias/scale, range noise, dropouts, outliers. Vectorized over the whole drive.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from phalanx.events import ROVER, EventStream, NodeAnchorized, NodeLaunched
+from phalanx.models.deployment import landing_point, launch_sigmas
+from phalanx.models.motion import integrate_poses
+from phalanx.models.noise import SECONDS_PER_HOUR, gyro_arw_rad_per_sqrt_s, gyro_drift_radps
+from phalanx.scenario.model import Scenario
+from phalanx.scenario.plan import DrivePlan, launch_steps, launch_targets, plan_drive
+from phalanx.types import BoolArray, FloatArray, IntArray
+
+
+@dataclass(frozen=True)
+class GroundTruth:
+    """What really happened in one run (world frame, metres, radians, seconds).
+
+    Attributes
+    ----------
+    times_s : (K+1,) step times.
+    planned_poses : (K+1, 3) the commanded drive, which is also the dead-reckoned path.
+    rover_poses : (K+1, 3) true rover poses.
+    node_xy : (N, 2) true landing points, in scenario node order.
+    launch_steps : (N,) step of each launch.
+    anchor_steps : (N,) step of anchorization, -1 for nodes never anchorized.
+    odometry_scale : the per-run odometry scale ``s``.
+    gyro_bias_radps : (K,) gyro bias per step.
+    comm_range_m : communication range used.
+    """
+
+    times_s: FloatArray
+    planned_poses: FloatArray
+    rover_poses: FloatArray
+    node_xy: FloatArray
+    launch_steps: IntArray
+    anchor_steps: IntArray
+    odometry_scale: float
+    gyro_bias_radps: FloatArray
+    comm_range_m: float
+
+    @property
+    def anchorized(self) -> BoolArray:
+        """(N,) True for nodes that became anchors."""
+        return self.anchor_steps >= 0
+
+    def node_present(self) -> BoolArray:
+        """(K+1, N) True once each node has landed."""
+        steps = np.arange(self.times_s.shape[0])[:, None]
+        return steps >= self.launch_steps[None, :]
+
+
+def _true_poses(
+    scenario: Scenario, plan: DrivePlan, rng: np.random.Generator
+) -> tuple[FloatArray, float, FloatArray]:
+    noise = scenario.noise
+    k = plan.n_steps
+    dt = plan.dt_s
+    scale = float(rng.normal(1.0, noise.sigma_odometry_scale))
+    speed = scale * plan.speed_mps + rng.normal(0.0, noise.sigma_speed_mps, k)
+    drift = gyro_drift_radps(noise)
+    initial_bias = rng.normal(0.0, drift)
+    walk = rng.normal(0.0, drift * math.sqrt(dt / SECONDS_PER_HOUR), k)
+    bias = initial_bias + np.cumsum(walk) - walk
+    white = rng.normal(0.0, gyro_arw_rad_per_sqrt_s(noise) / math.sqrt(dt), k)
+    turn = plan.turn_rate_radps + bias + white
+    poses = integrate_poses(plan.poses[0], speed, turn, np.full(k, dt))
+    return poses, scale, bias
+
+
+def _landings(
+    scenario: Scenario,
+    plan: DrivePlan,
+    rover_poses: FloatArray,
+    steps: IntArray,
+    targets: FloatArray,
+    rng: np.random.Generator,
+) -> tuple[FloatArray, list[NodeLaunched]]:
+    noise = scenario.noise
+    n = scenario.n_nodes
+    std_normal = rng.standard_normal((n, 2))
+    node_xy = np.zeros((n, 2))
+    events = []
+    for i in range(n):
+        rho_t, beta_t = targets[i]
+        sigma_rho, sigma_beta = launch_sigmas(
+            rho_t, noise.sigma_launch_range_fraction, math.radians(noise.sigma_launch_azimuth_deg)
+        )
+        rho = max(0.0, rho_t + sigma_rho * std_normal[i, 0])
+        beta = beta_t + sigma_beta * std_normal[i, 1]
+        node_xy[i] = landing_point(rover_poses[steps[i]], rho, beta)
+        t = float(steps[i] * plan.dt_s)
+        events.append(NodeLaunched(t, i, float(rho_t), float(beta_t), sigma_rho, sigma_beta))
+    return node_xy, events
+
+
+def _anchor_steps(
+    scenario: Scenario, rover_poses: FloatArray, node_xy: FloatArray, steps: IntArray, dt: float
+) -> IntArray:
+    k_max = rover_poses.shape[0] - 1
+    out = np.full(scenario.n_nodes, -1, dtype=np.int64)
+    for i, node in enumerate(scenario.nodes):
+        if not node.anchor:
+            continue
+        if node.anchor_at_s is not None:
+            out[i] = max(int(steps[i]), min(k_max, round(node.anchor_at_s / dt)))
+            continue
+        dist = np.linalg.norm(rover_poses[steps[i] :, :2] - node_xy[i], axis=1)
+        near = np.flatnonzero(dist <= scenario.anchoring.within_m)
+        if near.size:
+            out[i] = int(steps[i] + near[0])
+    return out
+
+
+def _member_order(steps: IntArray) -> IntArray:
+    """Member ids in ranging order: rover, then nodes by launch step (stable)."""
+    return np.concatenate([[ROVER], np.argsort(steps, kind="stable")]).astype(np.int64)
+
+
+def _ranges(
+    scenario: Scenario,
+    rover_poses: FloatArray,
+    node_xy: FloatArray,
+    steps: IntArray,
+    rng: np.random.Generator,
+) -> tuple[IntArray, IntArray, IntArray, FloatArray]:
+    """All ranges of the run as columns (step, member, other, value), in stream order."""
+    noise, ranging = scenario.noise, scenario.ranging
+    members = _member_order(steps)
+    m = members.shape[0]
+    k_max = rover_poses.shape[0] - 1
+    range_steps = np.arange(ranging.every_n_steps, k_max + 1, ranging.every_n_steps)
+    node_of = members[1:]
+    pos = np.empty((range_steps.shape[0], m, 2))
+    pos[:, 0] = rover_poses[range_steps, :2]
+    pos[:, 1:] = node_xy[node_of][None, :, :]
+    present = np.ones((range_steps.shape[0], m), dtype=bool)
+    present[:, 1:] = range_steps[:, None] >= steps[node_of][None, :]
+    dist = np.linalg.norm(pos[:, :, None, :] - pos[:, None, :, :], axis=-1)
+    mask = present[:, :, None] & present[:, None, :] & (dist <= ranging.comm_range_m)
+    idx = np.arange(m)
+    if ranging.pairs == "all":
+        mask &= idx[:, None] != idx[None, :]
+    elif ranging.pairs == "once":
+        mask &= idx[:, None] < idx[None, :]
+    else:
+        mask &= (idx[:, None] == 0) & (idx[None, :] > 0)
+    radio_bias = rng.normal(0.0, noise.sigma_radio_bias_m, m)
+    radio_scale = rng.normal(0.0, noise.sigma_radio_scale, m)
+    s_idx, a_idx, b_idx = np.nonzero(mask)
+    true_d = dist[s_idx, a_idx, b_idx]
+    value = (
+        true_d * (1.0 + radio_scale[a_idx] + radio_scale[b_idx])
+        + radio_bias[a_idx]
+        + radio_bias[b_idx]
+        + rng.normal(0.0, noise.sigma_range_m, true_d.shape[0])
+    )
+    keep = np.ones(true_d.shape[0], dtype=bool)
+    if ranging.dropout_probability > 0.0:
+        keep = rng.random(true_d.shape[0]) >= ranging.dropout_probability
+    if noise.range_outlier_probability > 0.0:
+        hit = rng.random(true_d.shape[0]) < noise.range_outlier_probability
+        value = value + hit * rng.exponential(noise.range_outlier_mean_m, true_d.shape[0])
+    return (
+        range_steps[s_idx][keep].astype(np.int64),
+        members[a_idx][keep],
+        members[b_idx][keep],
+        value[keep],
+    )
+
+
+def simulate_truth(
+    scenario: Scenario, rng: np.random.Generator
+) -> tuple[GroundTruth, EventStream]:
+    """Draw one run's ground truth and the event stream its sensors produce.
+
+    Parameters
+    ----------
+    scenario : the validated scenario.
+    rng : the run's generator; every draw of the run comes from it.
+
+    Returns
+    -------
+    truth : what happened.
+    stream : what the estimator sees: commanded odometry, launches with their targets,
+        ranges, anchor fixes.
+    """
+    plan = plan_drive(scenario.rover)
+    dt = plan.dt_s
+    steps = launch_steps(scenario, plan)
+    targets = launch_targets(scenario, plan, steps)
+    rover_poses, scale, bias = _true_poses(scenario, plan, rng)
+    node_xy, launches = _landings(scenario, plan, rover_poses, steps, targets, rng)
+    anchor_steps = _anchor_steps(scenario, rover_poses, node_xy, steps, dt)
+    anchor_noise = rng.normal(0.0, scenario.noise.sigma_anchor_m, (scenario.n_nodes, 2))
+    r_step, r_member, r_other, r_value = _ranges(scenario, rover_poses, node_xy, steps, rng)
+
+    times = np.arange(plan.n_steps + 1) * dt
+    launch_order = np.argsort(steps, kind="stable")
+    anchor_order = [i for i in np.argsort(anchor_steps, kind="stable") if anchor_steps[i] >= 0]
+    anchor_events = tuple(
+        NodeAnchorized(
+            float(times[anchor_steps[i]]),
+            int(i),
+            node_xy[i] + anchor_noise[i],
+            scenario.noise.sigma_anchor_m,
+        )
+        for i in anchor_order
+    )
+    odometry = np.column_stack(
+        [times[1:], np.full(plan.n_steps, dt), plan.speed_mps, plan.turn_rate_radps]
+    )
+    stream = EventStream(
+        odometry=odometry,
+        t0_s=0.0,
+        range_step=r_step,
+        range_member=r_member,
+        range_other=r_other,
+        range_t_s=times[r_step],
+        range_m=r_value,
+        sigma_range_m=scenario.noise.sigma_range_m,
+        deployments=tuple(launches[i] for i in launch_order),
+        deployment_steps=tuple(int(steps[i]) for i in launch_order),
+        anchorizations=anchor_events,
+        anchorization_steps=tuple(int(anchor_steps[i]) for i in anchor_order),
+    )
+    truth = GroundTruth(
+        times_s=times,
+        planned_poses=plan.poses,
+        rover_poses=rover_poses,
+        node_xy=node_xy,
+        launch_steps=steps,
+        anchor_steps=anchor_steps,
+        odometry_scale=scale,
+        gyro_bias_radps=bias,
+        comm_range_m=scenario.ranging.comm_range_m,
+    )
+    return truth, stream
