@@ -23,6 +23,7 @@ import numpy as np
 from numba import njit
 
 _MIN_RANGE_M = 1e-9
+_MIN_VARIANCE = 1e-300
 
 
 @njit(cache=True)
@@ -166,6 +167,9 @@ def ekf_update_group(x, P, n, col_a, col_b, z, var_range, gate, huber_k, x_lin, 
             p[i] = ux * (P[i, ca] - P[i, cb]) + uy * (P[i, ca + 1] - P[i, cb + 1])
         hph = ux * (p[ca] - p[cb]) + uy * (p[ca + 1] - p[cb + 1])
         s = hph + var_range
+        if s <= _MIN_VARIANCE:
+            # Nothing uncertain along this row (noise-free data): the update is a no-op.
+            continue
         nu2 = innovation * innovation / s
         if nu2 > gate:
             rejected += 1
