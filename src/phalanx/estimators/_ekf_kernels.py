@@ -23,7 +23,7 @@ import numpy as np
 from numba import njit
 
 _MIN_RANGE_M = 1e-9
-_MIN_VARIANCE = 1e-300
+_MIN_VARIANCE = 1e-12  # m^2: an innovation std below 1 micrometre carries no information
 
 
 @njit(cache=True)
@@ -140,8 +140,24 @@ def ekf_update_group(x, P, n, col_a, col_b, z, var_range, gate, huber_k, x_lin, 
     """
     for i in range(n):
         x_lin[i] = x[i]
+    return ekf_update_group_at(
+        x, P, n, col_a, col_b, z, var_range, gate, huber_k, 0.0, x_lin, p
+    )
+
+
+@njit(cache=True)
+def ekf_update_group_at(  # noqa: PLR0913
+    x, P, n, col_a, col_b, z, var_range, gate, huber_k, tukey_c, x_lin, p  # noqa: N803
+):
+    """:func:`ekf_update_group` linearized at a given ``x_lin`` (n,) instead of the entry state.
+
+    The measurement is ``h(x_lin) + H(x_lin) (x - x_lin)``, so ``x_lin`` = entry state is the
+    plain EKF and ``x_lin`` = the previous iterate is one Gauss-Newton step of the iterated
+    EKF. ``tukey_c`` > 0: Tukey biweight on the normalized innovation (refused beyond ``c``).
+    """
     nis = 0.0
     dof = 0
+    used = 0
     rejected = 0
     for k in range(z.shape[0]):
         ca = col_a[k]
@@ -169,15 +185,23 @@ def ekf_update_group(x, P, n, col_a, col_b, z, var_range, gate, huber_k, x_lin, 
         s = hph + var_range
         if s <= _MIN_VARIANCE:
             # Nothing uncertain along this row (noise-free data): the update is a no-op.
+            used += 1
             continue
         nu2 = innovation * innovation / s
         if nu2 > gate:
             rejected += 1
             continue
+        if tukey_c > 0.0 and nu2 >= tukey_c * tukey_c:
+            rejected += 1
+            continue
         nis += nu2
         dof += 1
+        used += 1
         if huber_k > 0.0 and nu2 > huber_k * huber_k:
             s = hph + var_range * math.sqrt(nu2) / huber_k
+        elif tukey_c > 0.0:
+            w = 1.0 - nu2 / (tukey_c * tukey_c)
+            s = hph + var_range / (w * w)
         for i in range(n):
             x[i] += p[i] / s * innovation
         for i in range(n):
@@ -188,7 +212,39 @@ def ekf_update_group(x, P, n, col_a, col_b, z, var_range, gate, huber_k, x_lin, 
                 P[i, j] = v
                 P[j, i] = v
     x[2] = (x[2] + math.pi) % (2.0 * math.pi) - math.pi
-    return nis, dof, dof, rejected
+    return nis, dof, used, rejected
+
+
+@njit(cache=True)
+def ekf_iterated_update_group(  # noqa: PLR0913
+    x, P, n, col_a, col_b, z, var_range, gate, huber_k, tukey_c, iterations,  # noqa: N803
+    x_lin, p, x0, P0,  # noqa: N803
+):
+    """Iterated EKF (Gauss-Newton) update of one member's stacked ranges.
+
+    Iteration 1 is :func:`ekf_update_group`; each further one restarts from the prior
+    ``(x, P)`` on entry, linearized at the previous iterate. ``x0`` (cap,) and ``P0``
+    (cap, cap) are scratch. Returns the NIS and dof of the first pass (the innovation at the
+    prior) and the used/rejected counts of the last.
+    """
+    for i in range(n):
+        x0[i] = x[i]
+        x_lin[i] = x[i]
+        for j in range(n):
+            P0[i, j] = P[i, j]
+    nis, dof, used, rejected = ekf_update_group_at(
+        x, P, n, col_a, col_b, z, var_range, gate, huber_k, tukey_c, x_lin, p
+    )
+    for _ in range(1, iterations):
+        for i in range(n):
+            x_lin[i] = x[i]
+            x[i] = x0[i]
+            for j in range(n):
+                P[i, j] = P0[i, j]
+        _, _, used, rejected = ekf_update_group_at(
+            x, P, n, col_a, col_b, z, var_range, gate, huber_k, tukey_c, x_lin, p
+        )
+    return nis, dof, used, rejected
 
 
 @njit(cache=True)

@@ -1,0 +1,127 @@
+"""Model Jacobians against central differences, and the compiled EKF kernels against a dense
+NumPy implementation of the thesis equations."""
+
+import numpy as np
+import pytest
+
+from phalanx.estimators import _ekf_kernels as kern
+from phalanx.models.deployment import landing_jacobians, landing_point
+from phalanx.models.motion import motion_jacobians, motion_step
+from phalanx.models.numerical import numerical_jacobian
+from phalanx.models.ranging import range_between, range_jacobian
+
+import reference_ekf as ref
+
+
+@pytest.mark.parametrize("rover", [np.array([1.0, -2.0, 0.7]), np.array([1.0, -2.0, 2.9, 1.04])])
+def test_motion_jacobians_match_finite_differences(rover):
+    """F and G of the unicycle step (with and without scale state) match central differences."""
+    speed, turn, dt = 0.3, 0.05, 1.5
+    jf, jg = motion_jacobians(rover, speed, dt)
+    num_f = numerical_jacobian(lambda r: motion_step(r, speed, turn, dt), rover)
+    np.testing.assert_allclose(jf, num_f, atol=1e-8)
+
+    def with_noise(u):
+        out = motion_step(rover, speed + u[0], turn + u[1], dt)
+        if rover.shape[0] == 4:  # additive speed noise is not scaled by the scale state
+            out[:2] -= dt * u[0] * (rover[3] - 1.0) * np.array([np.cos(rover[2]), np.sin(rover[2])])
+        return out
+
+    np.testing.assert_allclose(jg, numerical_jacobian(with_noise, np.zeros(2)), atol=1e-8)
+
+
+def test_range_jacobian_matches_finite_differences():
+    """d||a-b|| / d(a, b) is (u, -u)."""
+    a, b = np.array([3.0, 4.0]), np.array([-1.0, 0.5])
+    ja, jb = range_jacobian(a, b)
+    np.testing.assert_allclose(ja, numerical_jacobian(lambda p: range_between(p, b), a)[0], atol=1e-8)
+    np.testing.assert_allclose(jb, numerical_jacobian(lambda p: range_between(a, p), b)[0], atol=1e-8)
+
+
+def test_landing_jacobians_match_finite_differences():
+    """Augmentation Jacobians G_x (w.r.t. pose) and J_l (w.r.t. range, azimuth)."""
+    pose = np.array([2.0, 1.0, 0.4])
+    rho, beta = 20.0, -0.9
+    gx, jl = landing_jacobians(pose, rho, beta)
+    np.testing.assert_allclose(gx, numerical_jacobian(lambda p: landing_point(p, rho, beta), pose), atol=1e-6)
+    num_l = numerical_jacobian(lambda q: landing_point(pose, q[0], q[1]), np.array([rho, beta]))
+    np.testing.assert_allclose(jl, num_l, atol=1e-6)
+
+
+def _random_state(rng, r, n_nodes):
+    n = r + 2 * n_nodes
+    x = rng.normal(0.0, 20.0, n)
+    x[2] = 0.3
+    if r == 4:
+        x[3] = 1.03
+    a = rng.normal(size=(n, n))
+    P = a @ a.T * 0.05 + 0.01 * np.eye(n)
+    return x, P
+
+
+@pytest.mark.parametrize("r", [3, 4])
+def test_compiled_predict_equals_dense_thesis_equations(r):
+    """P <- F P F^T + G Q G^T in O(n) equals the dense product."""
+    rng = np.random.default_rng(1)
+    x, P = _random_state(rng, r, 3)
+    x_ref, P_ref = ref.predict(x, P, r, 0.2, -0.03, 1.0, 0.01**2, 0.002**2)
+    xk, Pk = x.copy(), P.copy()
+    kern.ekf_predict(xk, Pk, x.shape[0], r, 0.2, -0.03, 1.0, 0.01**2, 0.002**2)
+    np.testing.assert_allclose(xk, x_ref, atol=1e-12)
+    np.testing.assert_allclose(Pk, P_ref, atol=1e-12)
+    np.testing.assert_array_equal(Pk, Pk.T)
+
+
+@pytest.mark.parametrize("full", [True, False])
+def test_compiled_augmentation_equals_dense(full):
+    """Launch augmentation: standard (full cross-covariance) and thesis eq. (37) forms."""
+    rng = np.random.default_rng(2)
+    x, P = _random_state(rng, 4, 2)
+    n = x.shape[0]
+    x_ref, P_ref = ref.augment(x, P, 25.0, 0.6, 2.5**2, np.radians(5) ** 2, full=full)
+    xk = np.zeros(n + 2)
+    Pk = np.zeros((n + 2, n + 2))
+    xk[:n], Pk[:n, :n] = x, P
+    assert kern.ekf_add_launched(xk, Pk, n, 25.0, 0.6, 2.5**2, np.radians(5) ** 2, full) == n + 2
+    np.testing.assert_allclose(xk, x_ref, atol=1e-12)
+    np.testing.assert_allclose(Pk, P_ref, atol=1e-10)
+
+
+def test_compiled_member_update_equals_stacked_joseph_update():
+    """Sequential scalar updates at one linearization point reproduce the thesis' stacked
+    per-member update (gain, Joseph covariance and NIS) to rounding."""
+    rng = np.random.default_rng(3)
+    r = 4
+    x, P = _random_state(rng, r, 4)
+    col_a = r + 2  # node slot 1 measures to the rover and the other nodes
+    cols_b = np.array([0, r, r + 4, r + 6])
+    true_d = np.array([np.linalg.norm(x[col_a:col_a + 2] - x[c:c + 2]) for c in cols_b])
+    z = true_d + rng.normal(0.0, 0.3, 4)
+    x_ref, P_ref, nis_ref = ref.update_member(x, P, col_a, cols_b, z, 0.2**2)
+    xk, Pk = x.copy(), P.copy()
+    n = x.shape[0]
+    nis, dof, used, rej = kern.ekf_update_group(
+        xk, Pk, n, np.full(4, col_a), cols_b, z, 0.2**2, np.inf, 0.0, np.empty(n), np.empty(n)
+    )
+    assert (dof, used, rej) == (4, 4, 0)
+    np.testing.assert_allclose(xk, x_ref, atol=1e-9)
+    np.testing.assert_allclose(Pk, P_ref, atol=1e-9)
+    np.testing.assert_allclose(nis, nis_ref, rtol=1e-9)
+    assert np.all(np.linalg.eigvalsh(Pk) > 0)
+
+
+def test_gate_rejects_outlier_and_keeps_state():
+    """A range 50 sigma off is refused by a 5-sigma gate and leaves the state untouched."""
+    rng = np.random.default_rng(4)
+    x, P = _random_state(rng, 3, 1)
+    n = x.shape[0]
+    d = np.linalg.norm(x[:2] - x[3:5])
+    s = 0.2**2 + 0.0
+    z = np.array([d + 50.0 * np.sqrt(P[0, 0] + P[3, 3] + s + 10)])
+    xk, Pk = x.copy(), P.copy()
+    nis, dof, used, rej = kern.ekf_update_group(
+        xk, Pk, n, np.array([0]), np.array([3]), z, 0.2**2, 25.0, 0.0, np.empty(n), np.empty(n)
+    )
+    assert (dof, used, rej) == (0, 0, 1)
+    np.testing.assert_array_equal(Pk, P)
+    np.testing.assert_array_equal(xk[:2], x[:2])
