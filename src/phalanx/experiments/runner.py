@@ -1,0 +1,330 @@
+"""Run a study: pure per-simulation function, chunks, local process pool or Dask, resume.
+
+* :func:`simulate_row` is a pure function of (study, configuration, run index): it builds
+  the run's scenario from its placement seed, simulates it with its run seed (see
+  :mod:`phalanx.experiments.study`) and returns one result row.
+* Work is cut into :class:`Chunk` s: a contiguous block of run indices of one configuration.
+  Chunking never changes a number: each run depends only on its own seeds.
+* :func:`run_study` plans the chunks still missing from the study folder, runs them in
+  this process (``workers=1``), in a local :class:`~concurrent.futures.ProcessPoolExecutor`
+  (``workers=N``, default: all cores), or on a Dask ``distributed`` cluster (``scheduler``
+  an address such as ``tcp://host:8786`` or a ``distributed.Client``), and stores each
+  chunk as soon as it is finished (:mod:`phalanx.experiments.storage`). Interrupted, it
+  keeps every stored chunk; called again it runs only the rest.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import signal
+from collections.abc import Callable, Iterable, Iterator, Mapping
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from phalanx.errors import ConfigError
+from phalanx.experiments.storage import open_study_folder, param_column
+from phalanx.experiments.study import Configuration, Study, parse_config_filter
+from phalanx.metrics.errors import sample_steps
+from phalanx.scenario.model import Scenario
+from phalanx.simulation.run import SimulationResult, package_version, simulate
+
+log = logging.getLogger(__name__)
+
+DEFAULT_CHUNK_RUNS = 50
+"""Most runs per chunk (fewer when needed to keep every worker busy)."""
+
+
+@dataclass(frozen=True)
+class Chunk:
+    """Runs ``start .. stop-1`` of one configuration."""
+
+    config: Configuration
+    start: int
+    stop: int
+
+    @property
+    def n_runs(self) -> int:
+        return self.stop - self.start
+
+
+@dataclass(frozen=True)
+class ChunkResult:
+    """The rows (and optional time series) of one finished chunk."""
+
+    chunk: Chunk
+    rows: list[dict[str, Any]]
+    series: list[dict[str, Any]] | None
+
+
+@dataclass
+class RunSummary:
+    """What :func:`run_study` did."""
+
+    folder: Path
+    n_configurations: int
+    n_runs_total: int
+    n_runs_skipped: int
+    n_runs_done: int = 0
+    n_chunks_done: int = 0
+    chunk_files: list[Path] = field(default_factory=list)
+
+
+def _series(result: SimulationResult) -> dict[str, Any]:
+    truth, out = result.truth, result.output
+    idx = sample_steps(truth.times_s.shape[0] - 1, result.scenario.metrics.rover_samples)
+    err = np.linalg.norm(truth.rover_poses[idx, :2] - out.rover_pose[idx, :2], axis=1)
+    sigma = np.sqrt(np.trace(out.rover_cov[idx, :2, :2], axis1=1, axis2=2))
+    return {
+        "t_s": truth.times_s[idx].tolist(),
+        "rover_error_m": err.tolist(),
+        "rover_sigma_m": sigma.tolist(),
+    }
+
+
+def simulate_row(
+    study: Study,
+    config: Configuration,
+    run_index: int,
+    scenario: Scenario | None = None,
+    timeseries: bool = False,
+) -> tuple[dict[str, Any], dict[str, Any] | None]:
+    """Simulate run ``run_index`` of ``config``: one result row (and its time series).
+
+    ``scenario`` may be passed when the caller already generated this run's placement
+    (it must be ``config.scenario(study, run_index)``). The row holds the identification
+    columns, ``param_<name>`` per swept parameter, every :class:`~phalanx.simulation.run.
+    RunMetrics` field and ``runtime_s`` (wall time of the simulation, s).
+    """
+    if scenario is None:
+        scenario = config.scenario(study, run_index)
+    result = simulate(scenario, seed=config.run_seed(study, run_index), estimator=config.estimator)
+    row: dict[str, Any] = {
+        "config_key": config.key_hex,
+        "config_label": config.label,
+        "estimator": config.estimator,
+        "run_index": run_index,
+        "placement_index": config.placement_index(study, run_index),
+        "seed_entropy": study.seed,
+        "seed_scenario_key": config.scenario_key,
+    }
+    row.update({param_column(k): v for k, v in config.swept.items()})
+    row.update(result.metrics.as_dict())
+    row["runtime_s"] = result.wall_time_s
+    series = None
+    if timeseries:
+        series = {"config_key": config.key_hex, "run_index": run_index, **_series(result)}
+    return row, series
+
+
+def run_chunk(study: Study, chunk: Chunk) -> ChunkResult:
+    """Simulate every run of ``chunk`` (placements generated once each)."""
+    cache: dict[int, Scenario] = {}
+    rows, series = [], []
+    for run_index in range(chunk.start, chunk.stop):
+        placement = chunk.config.placement_index(study, run_index)
+        if placement not in cache:
+            cache[placement] = chunk.config.scenario(study, run_index)
+        row, ts = simulate_row(study, chunk.config, run_index, cache[placement], study.timeseries)
+        rows.append(row)
+        if ts is not None:
+            series.append(ts)
+    return ChunkResult(chunk=chunk, rows=rows, series=series if study.timeseries else None)
+
+
+def _ranges(missing: Iterable[int]) -> Iterator[tuple[int, int]]:
+    """Contiguous ``[start, stop)`` ranges of sorted run indices."""
+    start = prev = None
+    for i in sorted(missing):
+        if start is None:
+            start = prev = i
+        elif i == prev + 1:
+            prev = i
+        else:
+            yield start, prev + 1
+            start = prev = i
+    if start is not None:
+        yield start, prev + 1
+
+
+def plan_chunks(
+    study: Study,
+    configs: list[Configuration],
+    finished: Mapping[str, set[int]],
+    chunk_runs: int | None = None,
+    workers: int = 1,
+) -> list[Chunk]:
+    """Chunks covering every run of ``configs`` not in ``finished``, run-index order.
+
+    Without ``chunk_runs`` the chunk size is at most :data:`DEFAULT_CHUNK_RUNS` and small
+    enough that there are at least four chunks per worker.
+    """
+    missing = {
+        c.key_hex: sorted(set(range(study.runs)) - finished.get(c.key_hex, set())) for c in configs
+    }
+    total = sum(len(m) for m in missing.values())
+    if chunk_runs is None:
+        chunk_runs = max(1, min(DEFAULT_CHUNK_RUNS, math.ceil(total / max(1, 4 * workers))))
+    chunks = []
+    for config in configs:
+        for start, stop in _ranges(missing[config.key_hex]):
+            for lo in range(start, stop, chunk_runs):
+                chunks.append(Chunk(config, lo, min(stop, lo + chunk_runs)))
+    return chunks
+
+
+def select_configurations(
+    study: Study, configs: list[str] | Mapping[str, list[str]] | None
+) -> list[Configuration]:
+    """The study's configurations passing a ``--configs`` filter (None: all)."""
+    selection = configs if isinstance(configs, Mapping) else parse_config_filter(configs, study)
+    chosen = [c for c in study.configurations() if c.matches(selection)]
+    if not chosen:
+        raise ConfigError(f"--configs: no configuration of study {study.name} matches {configs}")
+    return chosen
+
+
+ChunkCallback = Callable[[ChunkResult, Path], None]
+PlanCallback = Callable[[RunSummary, list[Chunk]], None]
+
+
+def run_study(
+    study: Study,
+    out: str | Path,
+    *,
+    runs: int | None = None,
+    workers: int | None = None,
+    scheduler: Any = None,
+    configs: list[str] | Mapping[str, list[str]] | None = None,
+    chunk_runs: int | None = None,
+    on_plan: PlanCallback | None = None,
+    on_chunk: ChunkCallback | None = None,
+) -> RunSummary:
+    """Run (or resume) ``study`` into the folder ``out``; see the module docstring.
+
+    Parameters
+    ----------
+    study : the study definition; ``runs`` overrides its runs per configuration.
+    out : the study folder (created; if it exists it must hold the same definition).
+    workers : local processes (default: all cores; 1 runs in this process). Ignored with
+        ``scheduler``.
+    scheduler : a Dask scheduler address or a ``distributed.Client``.
+    configs : ``KEY=V1,V2`` filters (or a parsed selection): run only those configurations.
+    chunk_runs : runs per chunk (default: see :func:`plan_chunks`).
+    on_plan : called once before work starts with the summary and the chunks to run.
+    on_chunk : called after each chunk is stored, with its result and file; an exception
+        from it stops the run (stored chunks are kept).
+    """
+    study = study.with_runs(runs)
+    folder = open_study_folder(out, study, package_version())
+    chosen = select_configurations(study, configs)
+    finished = folder.finished_runs()
+    n_workers = workers or os.cpu_count() or 1
+    if n_workers < 1:
+        raise ConfigError(f"--workers {workers}: needs at least 1")
+    chunks = plan_chunks(study, chosen, finished, chunk_runs, 1 if scheduler else n_workers)
+    total = study.runs * len(chosen)
+    summary = RunSummary(
+        folder=folder.path,
+        n_configurations=len(chosen),
+        n_runs_total=total,
+        n_runs_skipped=total - sum(c.n_runs for c in chunks),
+    )
+    if on_plan is not None:
+        on_plan(summary, chunks)
+    if not chunks:
+        return summary
+
+    def store(result: ChunkResult) -> None:
+        c = result.chunk
+        path = folder.write_chunk(c.config, c.start, c.stop, result.rows, result.series)
+        summary.n_runs_done += c.n_runs
+        summary.n_chunks_done += 1
+        summary.chunk_files.append(path)
+        if on_chunk is not None:
+            on_chunk(result, path)
+
+    if scheduler is not None:
+        _run_dask(study, chunks, scheduler, store)
+    elif n_workers == 1:
+        for chunk in chunks:
+            store(run_chunk(study, chunk))
+    else:
+        _run_pool(study, chunks, n_workers, store)
+    return summary
+
+
+def _ignore_sigint() -> None:
+    """Pool workers leave Ctrl-C to the parent, which stops them."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _run_pool(
+    study: Study, chunks: list[Chunk], workers: int, store: Callable[[ChunkResult], None]
+) -> None:
+    """Run chunks on a local process pool, at most ``2 * workers`` in flight."""
+    executor = ProcessPoolExecutor(max_workers=workers, initializer=_ignore_sigint)
+    pending: set[Future[ChunkResult]] = set()
+    queue = iter(chunks)
+    ok = False
+    try:
+        for chunk in queue:
+            pending.add(executor.submit(run_chunk, study, chunk))
+            if len(pending) >= 2 * workers:
+                break
+        while pending:
+            done, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in done:
+                store(fut.result())
+                nxt = next(queue, None)
+                if nxt is not None:
+                    pending.add(executor.submit(run_chunk, study, nxt))
+        ok = True
+    finally:
+        if ok:
+            executor.shutdown(wait=True)
+        else:
+            _stop_pool(executor, pending)
+
+
+def _stop_pool(executor: ProcessPoolExecutor, pending: set[Future[ChunkResult]]) -> None:
+    """Stop a pool at once: cancel queued work, end the worker processes."""
+    for fut in pending:
+        fut.cancel()
+    processes = dict(getattr(executor, "_processes", None) or {})
+    for proc in processes.values():
+        proc.terminate()
+    executor.shutdown(wait=True, cancel_futures=True)
+
+
+def _run_dask(
+    study: Study, chunks: list[Chunk], scheduler: Any, store: Callable[[ChunkResult], None]
+) -> None:
+    """Run chunks on a Dask cluster; results come back here and are stored as they finish."""
+    try:
+        from distributed import Client, as_completed
+    except ImportError:
+        raise ConfigError(
+            "--scheduler needs Dask distributed: pip install 'phalanx[dask]'"
+        ) from None
+    own = not isinstance(scheduler, Client)
+    try:
+        client = Client(scheduler, timeout=30) if own else scheduler
+    except OSError as exc:
+        raise ConfigError(f"--scheduler {scheduler}: cannot connect: {exc}") from None
+    futures = []
+    try:
+        study_future = client.scatter(study, broadcast=True)
+        futures = [client.submit(run_chunk, study_future, c, pure=False) for c in chunks]
+        for fut in as_completed(futures):
+            store(fut.result())
+    finally:
+        if futures:
+            client.cancel(futures)
+        if own:
+            client.close()
