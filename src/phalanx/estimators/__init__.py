@@ -13,6 +13,7 @@ from phalanx.estimators.base import Estimate, Estimator, EstimatorOutput, Estima
 
 _REGISTRY: dict[str, str] = {
     "ekf": "phalanx.estimators.ekf:ExtendedKalmanFilter",
+    "ukf": "phalanx.estimators.ukf:UnscentedKalmanFilter",
 }
 
 

@@ -12,6 +12,17 @@ Options (``EstimatorSetup.options``):
     reject a range whose normalized innovation exceeds this many sigmas.
 ``huber_k`` (float, default none)
     Huber down-weighting beyond this many sigmas.
+``tukey_c`` (float, default none)
+    Tukey biweight: down-weighting that reaches zero (refusal) at this many sigmas.
+``iterations`` (int, default 1)
+    Gauss-Newton iterations of each member's stacked update (iterated EKF); 1 = plain EKF.
+``calibrate_range`` (bool, default false)
+    estimate a common range bias and scale error as two extra states
+    (:mod:`phalanx.estimators.calibration`), priors ``sigma_range_bias_m`` (default 0.5 m)
+    and ``sigma_range_scale`` (default 0.01).
+
+With ``iterations > 1``, ``tukey_c`` or ``calibrate_range``, ``run`` drives the compiled
+kernels event by event instead of in one compiled loop.
 """
 
 from __future__ import annotations
@@ -36,6 +47,20 @@ class EkfOptions(StrictModel):
 
     gate_sigma: float | None = Field(None, gt=0.0)
     huber_k: float | None = Field(None, gt=0.0)
+    tukey_c: float | None = Field(None, gt=0.0)
+    iterations: int = Field(1, ge=1, le=50)
+    calibrate_range: bool = False
+    sigma_range_bias_m: float = Field(0.5, gt=0.0)
+    sigma_range_scale: float = Field(0.01, gt=0.0)
+
+    @property
+    def tukey(self) -> float:
+        return 0.0 if self.tukey_c is None else self.tukey_c
+
+    @property
+    def compiled_run(self) -> bool:
+        """True when the whole-stream compiled loop implements these options."""
+        return self.iterations == 1 and self.tukey_c is None and not self.calibrate_range
 
     @property
     def gate(self) -> float:
@@ -65,7 +90,8 @@ class ExtendedKalmanFilter(Estimator):
     def __init__(self, setup: EstimatorSetup, capacity_nodes: int = 16) -> None:
         super().__init__(setup)
         self.options = parse_options(self.options_model, setup.options, self.name)
-        self.rover_size = 4 if setup.odometry_scale == "state" else 3
+        self.motion_size = 4 if setup.odometry_scale == "state" else 3
+        self.rover_size = self.motion_size + (2 if self.options.calibrate_range else 0)
         self._allocate(self.rover_size + 2 * capacity_nodes)
         self.n = self.rover_size
         self.slots: dict[int, int] = {}
@@ -76,9 +102,13 @@ class ExtendedKalmanFilter(Estimator):
         self.P = np.zeros((capacity, capacity))
         self.x[:3] = self.setup.initial_pose
         self.P[:3, :3] = self.setup.initial_cov
-        if self.rover_size == 4:
+        if self.motion_size == 4:
             self.x[3] = 1.0
             self.P[3, 3] = self.setup.sigma_odometry_scale**2
+        if self.options.calibrate_range:
+            m = self.motion_size
+            self.P[m, m] = self.options.sigma_range_bias_m**2
+            self.P[m + 1, m + 1] = self.options.sigma_range_scale**2
         self._x_lin = np.empty(capacity)
         self._p = np.empty(capacity)
 
@@ -109,7 +139,7 @@ class ExtendedKalmanFilter(Estimator):
     def predict(self, event: Odometry) -> None:
         var_v, var_w = self._variances
         kern.ekf_predict(
-            self.x, self.P, self.n, self.rover_size,
+            self.x, self.P, self.n, self.motion_size,
             event.speed_mps, event.turn_rate_radps, event.dt_s, var_v, var_w,
         )
 
@@ -143,10 +173,33 @@ class ExtendedKalmanFilter(Estimator):
     def update_ranges(self, event: RangesEvent) -> None:
         col_a = np.full(event.others.shape[0], self.column(event.member), dtype=np.int64)
         col_b = np.array([self.column(int(o)) for o in event.others], dtype=np.int64)
-        nis, dof, used, rejected = kern.ekf_update_group(
-            self.x, self.P, self.n, col_a, col_b, np.asarray(event.range_m, dtype=float),
-            event.sigma_m**2, self.options.gate, self.options.huber, self._x_lin, self._p,
-        )
+        z = np.asarray(event.range_m, dtype=float)
+        o = self.options
+        if o.calibrate_range:
+            from phalanx.estimators.calibration import calibrated_update_group
+
+            nis, dof, used, rejected = calibrated_update_group(
+                self.x, self.P, self.n, col_a, col_b, z, event.sigma_m**2, o.gate, o.huber,
+                o.tukey, self.motion_size, self._x_lin, self._p,
+            )
+        elif o.iterations > 1:
+            cap = self.x.shape[0]
+            nis, dof, used, rejected = kern.ekf_iterated_update_group(
+                self.x, self.P, self.n, col_a, col_b, z, event.sigma_m**2, o.gate, o.huber,
+                o.tukey, o.iterations, self._x_lin, self._p, np.empty(cap),
+                np.empty((cap, cap)),
+            )
+        elif o.tukey_c is not None:
+            self._x_lin[: self.n] = self.x[: self.n]
+            nis, dof, used, rejected = kern.ekf_update_group_at(
+                self.x, self.P, self.n, col_a, col_b, z, event.sigma_m**2, o.gate, o.huber,
+                o.tukey, self._x_lin, self._p,
+            )
+        else:
+            nis, dof, used, rejected = kern.ekf_update_group(
+                self.x, self.P, self.n, col_a, col_b, z, event.sigma_m**2, o.gate, o.huber,
+                self._x_lin, self._p,
+            )
         self._record_group(nis, dof, used, rejected)
 
     def anchorize(self, event: NodeAnchorized) -> None:
@@ -170,15 +223,24 @@ class ExtendedKalmanFilter(Estimator):
         )
 
     def extras(self) -> dict[str, Any]:
-        if self.rover_size == 4:
-            return {"odometry_scale": float(self.x[3]), "odometry_scale_std": float(
+        out: dict[str, Any] = {}
+        if self.motion_size == 4:
+            out = {"odometry_scale": float(self.x[3]), "odometry_scale_std": float(
                 math.sqrt(max(self.P[3, 3], 0.0)))}
-        return {}
+        if self.options.calibrate_range:
+            m = self.motion_size
+            out |= {
+                "range_bias_m": float(self.x[m]),
+                "range_bias_std_m": float(math.sqrt(max(self.P[m, m], 0.0))),
+                "range_scale_error": float(self.x[m + 1]),
+                "range_scale_error_std": float(math.sqrt(max(self.P[m + 1, m + 1], 0.0))),
+            }
+        return out
 
     # --- the compiled whole-stream path ---------------------------------------------
     def run(self, stream: EventStream) -> EstimatorOutput:
         """Same result as the event-by-event loop, in one compiled call."""
-        if self.slots or self.n != self.rover_size:
+        if self.slots or self.n != self.rover_size or not self.options.compiled_run:
             return super().run(stream)
         packed = _pack(stream, self.rover_size, self.setup.augmentation == "full")
         self._allocate(self.rover_size + 2 * len(stream.deployments))
