@@ -226,7 +226,7 @@ class GeneratorSpec(StrictModel):
     args: dict[str, Any] = Field(default_factory=dict)
 
 
-FigureKind = Literal["box", "lines", "binned"]
+FigureKind = Literal["box", "lines", "binned", "timeseries"]
 
 
 class FigureSpec(StrictModel):
@@ -239,6 +239,9 @@ class FigureSpec(StrictModel):
       of ``group``, with a 25th-75th band.
     * ``binned``: boxes of each metric per bin of a result column ``x`` (e.g.
       ``mean_momentary_collinearity``) with bin edges ``bins``.
+    * ``timeseries``: rover position error against time (``x = "t_s"``; needs
+      ``timeseries = true``): median and 25th-75th band over runs, one line per ``group``
+      value; ``metrics`` is ignored.
 
     ``where`` keeps only rows whose parameters (or ``estimator``) equal the given values.
     """
@@ -262,7 +265,10 @@ class FigureSpec(StrictModel):
             )
         if not self.metrics:
             raise ValueError("'metrics' needs at least one metric")
-        if self.kind == "binned":
+        if self.kind == "timeseries":
+            if self.x != "t_s":
+                raise ValueError("timeseries figures have x = 't_s'")
+        elif self.kind == "binned":
             if self.x not in METRIC_COLUMNS:
                 raise ValueError(f"binned figures bin a result column; '{self.x}' is not one")
             if not self.bins or len(self.bins) < 2 or sorted(self.bins) != list(self.bins):
@@ -285,7 +291,7 @@ class Study(StrictModel):
     name: str = Field(pattern=r"^[A-Za-z0-9_.-]+$")
     description: str = ""
     runs: int = Field(ge=1, le=PLACEMENT_KEY_OFFSET)
-    seed: int = Field(ge=0)
+    seed: int = Field(ge=0, lt=2**63)
     estimators: list[str] = Field(default_factory=lambda: ["ekf"], min_length=1)
     generator: GeneratorSpec
     sweep: dict[str, list[Scalar]] = Field(default_factory=dict)
@@ -326,13 +332,15 @@ class Study(StrictModel):
         names = set(self.sweep) | {"estimator"}
         for i, fig in enumerate(self.figures):
             for field, value in (("x", fig.x), ("group", fig.group)):
-                if value is None or (fig.kind == "binned" and field == "x"):
+                if value is None or (fig.kind in ("binned", "timeseries") and field == "x"):
                     continue
                 if value not in names:
                     raise ValueError(
                         f"figures.{i}.{field}: '{value}' is not a swept parameter or 'estimator'"
                         f" (swept: {', '.join(self.sweep) or 'none'})"
                     )
+            if fig.kind == "timeseries" and not self.timeseries:
+                raise ValueError(f"figures.{i}: kind 'timeseries' needs timeseries = true")
             for key in fig.where:
                 if key not in names:
                     raise ValueError(f"figures.{i}.where: '{key}' is not a swept parameter")
