@@ -140,12 +140,16 @@ def _ranges(
     k_max = rover_poses.shape[0] - 1
     range_steps = np.arange(ranging.every_n_steps, k_max + 1, ranging.every_n_steps)
     node_of = members[1:]
-    pos = np.empty((range_steps.shape[0], m, 2))
-    pos[:, 0] = rover_poses[range_steps, :2]
-    pos[:, 1:] = node_xy[node_of][None, :, :]
+    nodes = node_xy[node_of]
+    rover = rover_poses[range_steps, :2]
     present = np.ones((range_steps.shape[0], m), dtype=bool)
     present[:, 1:] = range_steps[:, None] >= steps[node_of][None, :]
-    dist = np.linalg.norm(pos[:, :, None, :] - pos[:, None, :, :], axis=-1)
+    # Nodes are static: node-node distances once, rover-node distances per step.
+    dist = np.zeros((range_steps.shape[0], m, m))
+    dist[:, 1:, 1:] = np.hypot(*(nodes[:, None, :] - nodes[None, :, :]).transpose(2, 0, 1))
+    rover_node = np.hypot(rover[:, None, 0] - nodes[None, :, 0], rover[:, None, 1] - nodes[None, :, 1])
+    dist[:, 0, 1:] = rover_node
+    dist[:, 1:, 0] = rover_node
     mask = present[:, :, None] & present[:, None, :] & (dist <= ranging.comm_range_m)
     idx = np.arange(m)
     if ranging.pairs == "all":

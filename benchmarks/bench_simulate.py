@@ -1,0 +1,80 @@
+"""Time one run of the default scenario (15 nodes, 180 m, ~2100 steps) on one core.
+
+Prints runs per second, the mean time per scalar range update, and the split between ground
+truth simulation and the EKF, against the SPEC.md reference figure (a straightforward NumPy
+EKF: 0.44 s for a 1000-step 15-node drive with ~17,600 ranges, i.e. ~25 us per range). Also
+times the same EKF driven event by event (Python dispatch per event, compiled kernels per
+event) to show what the whole-stream compiled loop saves.
+
+    python benchmarks/bench_simulate.py [--repeat 20]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+import time
+
+import numpy as np
+
+SPEC_REFERENCE_US_PER_RANGE = 25.0
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeat", type=int, default=20)
+    parser.add_argument("--scenario", default="default")
+    args = parser.parse_args()
+
+    from phalanx.estimators.base import Estimator
+    from phalanx.estimators.ekf import ExtendedKalmanFilter
+    from phalanx.scenario import load_scenario
+    from phalanx.simulation.run import estimator_setup, simulate
+    from phalanx.simulation.truth import simulate_truth
+
+    scenario = load_scenario(args.scenario)
+    simulate(scenario, seed=0)  # compile (numba cache) and warm up
+
+    truth_s, ekf_s, event_s, ranges = [], [], [], []
+    total_s = []
+    for seed in range(args.repeat):
+        t0 = time.perf_counter()
+        truth, stream = simulate_truth(scenario, np.random.default_rng(seed))
+        t1 = time.perf_counter()
+        setup = estimator_setup(scenario, truth)
+        ExtendedKalmanFilter(setup).run(stream)
+        t2 = time.perf_counter()
+        truth_s.append(t1 - t0)
+        ekf_s.append(t2 - t1)
+        ranges.append(stream.range_m.size)
+        t3 = time.perf_counter()
+        simulate(scenario, seed=seed)
+        total_s.append(time.perf_counter() - t3)
+        if seed < 3:
+            t4 = time.perf_counter()
+            Estimator.run(ExtendedKalmanFilter(setup), stream)
+            event_s.append(time.perf_counter() - t4)
+
+    n_ranges = statistics.mean(ranges)
+    n_steps = stream.n_steps
+    us_per_range = statistics.median(ekf_s) / n_ranges * 1e6
+    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+          f"Python {platform.python_version()}, NumPy {np.__version__}")
+    print(f"scenario {args.scenario}: {scenario.n_nodes} nodes, {n_steps} steps, "
+          f"{n_ranges:.0f} scalar ranges per run, {args.repeat} runs, one core")
+    print("| measure | value |")
+    print("|---|---|")
+    print(f"| whole simulate() incl. metrics, median | {statistics.median(total_s) * 1e3:.1f} ms |")
+    print(f"| runs per second (one core) | {1.0 / statistics.median(total_s):.1f} |")
+    print(f"| ground truth + measurements | {statistics.median(truth_s) * 1e3:.1f} ms |")
+    print(f"| EKF, compiled whole-stream loop | {statistics.median(ekf_s) * 1e3:.1f} ms |")
+    print(f"| EKF time per scalar range update | {us_per_range:.2f} us |")
+    print(f"| EKF, event-by-event dispatch | {statistics.median(event_s) * 1e3:.1f} ms |")
+    print(f"| SPEC reference (NumPy EKF) per range | {SPEC_REFERENCE_US_PER_RANGE:.0f} us "
+          f"-> speed-up {SPEC_REFERENCE_US_PER_RANGE / us_per_range:.0f}x |")
+
+
+if __name__ == "__main__":
+    main()
