@@ -19,6 +19,7 @@ from phalanx.errors import PhalanxError
 
 _COMMAND_MODULES = [
     "phalanx.commands.simulate",
+    "phalanx.commands.experiment",
 ]
 
 
