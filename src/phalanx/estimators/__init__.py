@@ -14,6 +14,8 @@ from phalanx.estimators.base import Estimate, Estimator, EstimatorOutput, Estima
 _REGISTRY: dict[str, str] = {
     "ekf": "phalanx.estimators.ekf:ExtendedKalmanFilter",
     "ukf": "phalanx.estimators.ukf:UnscentedKalmanFilter",
+    "isam2": "phalanx.estimators.factor_graph:Isam2Smoother",
+    "batch": "phalanx.estimators.factor_graph:BatchSmoother",
 }
 
 

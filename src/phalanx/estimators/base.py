@@ -133,6 +133,12 @@ class Estimator(ABC):
         """Estimator-specific values reported with the output."""
         return {}
 
+    def rover_estimate(self) -> tuple[FloatArray, FloatArray]:
+        """Current rover pose (3,) and covariance (3, 3); override when :meth:`estimate` is
+        costly (a smoother's joint map marginal)."""
+        snap = self.estimate()
+        return snap.rover_pose, snap.rover_cov
+
     # --- driving ------------------------------------------------------------------
     def process(self, event: Event) -> None:
         """Dispatch one event to its handler."""
@@ -168,12 +174,10 @@ class Estimator(ABC):
         step = 0
         for event in stream:
             if isinstance(event, Odometry):
-                snap = self.estimate()
-                poses[step], covs[step] = snap.rover_pose, snap.rover_cov
+                poses[step], covs[step] = self.rover_estimate()
                 step += 1
             self.process(event)
-        snap = self.estimate()
-        poses[step], covs[step] = snap.rover_pose, snap.rover_cov
+        poses[step], covs[step] = self.rover_estimate()
         return EstimatorOutput(
             times_s=stream.times_s,
             rover_pose=poses,

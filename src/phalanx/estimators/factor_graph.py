@@ -1,0 +1,681 @@
+"""Factor-graph smoothing with GTSAM: iSAM2 online (``isam2``) and batch Levenberg-Marquardt
+(``batch``). Needs the optional extra ``phalanx[gtsam]``.
+
+Variables: a ``Pose2`` ``x<k>`` per keyframe (every ``pose_every`` steps, plus every step at
+which a node is launched), a ``Point2`` ``l<j>`` per node, and with
+``odometry_scale = "state"`` one scale variable ``s0`` (a 1-vector, prior ``N(1, sigma_s^2)``).
+
+Factors (all noise from the :class:`~phalanx.estimators.base.EstimatorSetup`):
+
+* start prior ``PriorFactorPose2`` from ``initial_pose`` / ``initial_cov`` (the world-frame
+  covariance is rotated into GTSAM's body-frame tangent; a zero covariance becomes 1e-6);
+* odometry: :func:`odometry_error`, a custom factor on ``(x_a, x_b[, s0])`` with the exact
+  unicycle model of the EKF: over a segment of steps, the dead-reckoned translation ``T``
+  (keyframe frame, nominal scale) and turn ``Phi`` give
+  ``e = [R_a^T (t_b - t_a) - s T; wrap(theta_b - theta_a - Phi)]``. Its covariance is the
+  EKF's process noise propagated over the segment, plus ``lateral_sigma_m^2`` per step
+  across the track (the unicycle has none; a smoother needs a full-rank factor);
+* launch: ``BearingRangeFactor2D`` from the launch pose with the launch target (bearing
+  ``beta``, range ``rho``) and noise ``(sigma_beta, sigma_rho)``: the launch model itself,
+  nonlinear, exact, with no first-order covariance; a drop at the rover uses
+  :func:`offset_error` (the node at the rover, ``drop_sigma_m``);
+* node prior: ``PriorFactorPoint2`` with the given covariance; anchor fix:
+  ``PriorFactorPoint2`` with ``sigma_a`` (a proper fusion; the EKF replaces instead);
+* rover-node ranges: ``RangeFactor2D`` at the keyframe, or ``RangeFactorWithTransform2D``
+  from the keyframe through the dead-reckoned offset when ``pose_every > 1``;
+* node-node ranges: ``RangeFactor2`` (Point2-Point2). Nodes are static, so the ranges of
+  one pair within ``node_range_window`` steps are fused into one factor with their mean and
+  variance ``sigma_r^2 / m``: for the Gaussian model this is exact (the sum of squares
+  differs by a constant); with a robust kernel the window's mean is weighted as a whole.
+
+Robust ranging: ``robust = "huber" | "tukey"`` wraps every range factor's noise in
+``gtsam.noiseModel.Robust`` (threshold ``robust_k`` sigmas, defaults 1.345 and 4.685).
+Gating (``gate_sigma``): iSAM2 refuses a range whose residual at the current estimate exceeds
+``gate_sigma`` sigmas of ``sigma_r^2 + u^T (P_a + P_b) u`` (marginals, no cross terms);
+the batch smoother optimizes, drops the range factors whose whitened residual exceeds the
+gate, and optimizes again.
+
+Output: ``rover_pose`` of ``isam2`` is the online (filtered) estimate after each step with
+its marginal covariance; the smoothed trajectory is in ``extras["smoothed_rover_pose"]``.
+``batch`` has no online estimate: its ``rover_pose`` is the smoothed trajectory. ``final``
+is the smoothed map with the joint marginal covariance of all nodes. Frames: poses and
+covariances are reported in the world frame (``x, y, heading``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, ClassVar, Literal
+
+import gtsam
+import numpy as np
+from pydantic import Field
+
+from phalanx.errors import ConfigError
+from phalanx.estimators.base import Estimate, Estimator, EstimatorOutput, EstimatorSetup
+from phalanx.estimators.ekf import parse_options
+from phalanx.events import ROVER, EventStream, NodeAnchorized, NodeLaunched, NodePrior, Odometry
+from phalanx.events import Ranges as RangesEvent
+from phalanx.scenario.model import StrictModel
+from phalanx.types import FloatArray
+
+_MIN_SIGMA = 1e-6
+_DEFAULT_K = {"huber": 1.345, "tukey": 4.685}
+
+
+class FactorGraphOptions(StrictModel):
+    """Validated smoother options (see the module docstring)."""
+
+    pose_every: int = Field(1, ge=1)
+    robust: Literal["none", "huber", "tukey"] = "none"
+    robust_k: float | None = Field(None, gt=0.0)
+    gate_sigma: float | None = Field(None, gt=0.0)
+    node_range_window: int = Field(10, ge=1)
+    lateral_sigma_m: float = Field(1e-3, gt=0.0)
+    drop_sigma_m: float = Field(1e-3, gt=0.0)
+    relinearize_threshold: float = Field(0.1, gt=0.0)
+    relinearize_skip: int = Field(10, ge=1)
+    max_iterations: int = Field(100, ge=1)
+
+
+def pose_key(k: int) -> int:
+    return gtsam.symbol("x", k)
+
+
+def node_key(node: int) -> int:
+    return gtsam.symbol("l", node)
+
+
+SCALE_KEY = gtsam.symbol("s", 0)
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def _rot_t(theta: float) -> FloatArray:
+    c, s = math.cos(theta), math.sin(theta)
+    return np.array([[c, s], [-s, c]])
+
+
+def odometry_error(
+    pose_a: FloatArray, pose_b: FloatArray, scale: float, seg_t: FloatArray, seg_phi: float
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """Odometry residual between two keyframes and its Jacobians.
+
+    Parameters
+    ----------
+    pose_a, pose_b : (3,) ``x, y, theta`` (world frame).
+    scale : odometry scale ``s``.
+    seg_t : (2,) dead-reckoned translation in the frame of ``pose_a`` at scale 1 (m).
+    seg_phi : dead-reckoned turn (rad).
+
+    Returns
+    -------
+    e : (3,) residual.
+    h_a, h_b : (3, 3) Jacobians w.r.t. GTSAM's ``Pose2`` tangent (body-frame ``dx, dy``,
+        ``dtheta``; retract ``p * Expmap(delta)``) of ``pose_a`` and ``pose_b``.
+    h_s : (3, 1) Jacobian w.r.t. ``s``.
+    """
+    rt = _rot_t(pose_a[2])
+    b = rt @ (pose_b[:2] - pose_a[:2])
+    e = np.array([b[0] - scale * seg_t[0], b[1] - scale * seg_t[1],
+                  _wrap(pose_b[2] - pose_a[2] - seg_phi)])
+    h_a = np.array([[-1.0, 0.0, b[1]], [0.0, -1.0, -b[0]], [0.0, 0.0, -1.0]])
+    h_b = np.zeros((3, 3))
+    h_b[:2, :2] = rt @ _rot_t(pose_b[2]).T
+    h_b[2, 2] = 1.0
+    h_s = np.array([[-seg_t[0]], [-seg_t[1]], [0.0]])
+    return e, h_a, h_b, h_s
+
+
+def offset_error(
+    pose: FloatArray, point: FloatArray, offset: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """``R^T (p - t) - offset`` (2,) and its Jacobians (2, 3) w.r.t. the Pose2 tangent and
+    (2, 2) w.r.t. the point."""
+    rt = _rot_t(pose[2])
+    b = rt @ (point - pose[:2])
+    h_pose = np.array([[-1.0, 0.0, b[1]], [0.0, -1.0, -b[0]]])
+    return b - offset, h_pose, rt
+
+
+def _vec(p: gtsam.Pose2) -> FloatArray:
+    return np.array([p.x(), p.y(), p.theta()])
+
+
+def _body_to_world(theta: float) -> FloatArray:
+    """(3, 3) map from GTSAM's Pose2 tangent to world ``dx, dy, dtheta``."""
+    t = np.eye(3)
+    t[:2, :2] = _rot_t(theta).T
+    return t
+
+
+def _odometry_factor(
+    noise: Any, keys: list[int], seg_t: FloatArray, seg_phi: float, with_scale: bool
+) -> gtsam.CustomFactor:
+    def error(this: gtsam.CustomFactor, values: gtsam.Values, jac: list | None) -> FloatArray:
+        pa = _vec(values.atPose2(this.keys()[0]))
+        pb = _vec(values.atPose2(this.keys()[1]))
+        s = float(values.atVector(this.keys()[2])[0]) if with_scale else 1.0
+        e, h_a, h_b, h_s = odometry_error(pa, pb, s, seg_t, seg_phi)
+        if jac is not None:
+            jac[0] = h_a
+            jac[1] = h_b
+            if with_scale:
+                jac[2] = h_s
+        return e
+
+    return gtsam.CustomFactor(noise, keys, error)
+
+
+def _offset_factor(noise: Any, pose: int, point: int, offset: FloatArray) -> gtsam.CustomFactor:
+    def error(this: gtsam.CustomFactor, values: gtsam.Values, jac: list | None) -> FloatArray:
+        e, h_pose, h_point = offset_error(
+            _vec(values.atPose2(this.keys()[0])), values.atPoint2(this.keys()[1]), offset
+        )
+        if jac is not None:
+            jac[0] = h_pose
+            jac[1] = h_point
+        return e
+
+    return gtsam.CustomFactor(noise, [pose, point], error)
+
+
+@dataclass
+class _Segment:
+    """Dead reckoning since the last keyframe, in its frame (nominal scale)."""
+
+    t: FloatArray = field(default_factory=lambda: np.zeros(2))
+    phi: float = 0.0
+    cov: FloatArray = field(default_factory=lambda: np.zeros((3, 3)))
+    steps: int = 0
+
+    def advance(self, o: Odometry, var_v: float, var_w: float, var_lat: float) -> None:
+        dist = o.dt_s * o.speed_mps
+        c, s = math.cos(self.phi), math.sin(self.phi)
+        f = np.eye(3)
+        f[0, 2], f[1, 2] = -dist * s, dist * c
+        g = np.array([[o.dt_s * c, 0.0], [o.dt_s * s, 0.0], [0.0, o.dt_s]])
+        lat = np.array([-s, c, 0.0])
+        self.cov = f @ self.cov @ f.T + g @ np.diag([var_v, var_w]) @ g.T + var_lat * np.outer(
+            lat, lat)
+        self.t = self.t + dist * np.array([c, s])
+        self.phi += o.dt_s * o.turn_rate_radps
+        self.steps += 1
+
+    def pose(self) -> gtsam.Pose2:
+        return gtsam.Pose2(self.t[0], self.t[1], self.phi)
+
+
+class FactorGraphEstimator(Estimator):
+    """Builds the factor graph from events; subclasses decide when and how to solve."""
+
+    name: ClassVar[str] = "factor_graph"
+    options_model: ClassVar[type[StrictModel]] = FactorGraphOptions
+
+    def __init__(self, setup: EstimatorSetup) -> None:
+        super().__init__(setup)
+        self.options = parse_options(self.options_model, setup.options, self.name)
+        o = self.options
+        self.with_scale = setup.odometry_scale == "state"
+        self.step = 0
+        self.kf_step = 0
+        self.keyframes: list[int] = [0]
+        self.segment = _Segment()
+        self.nodes: list[int] = []
+        self.pair_buffer: dict[tuple[int, int], list[float]] = {}
+        self.new_factors = gtsam.NonlinearFactorGraph()
+        self.new_values = gtsam.Values()
+        self._sigma_range = 0.2
+        self._range_k = o.robust_k if o.robust_k is not None else _DEFAULT_K.get(o.robust, 0.0)
+        pose0 = np.asarray(setup.initial_pose, dtype=float)
+        cov_w = np.asarray(setup.initial_cov, dtype=float)
+        t = _body_to_world(pose0[2]).T
+        cov_b = t @ cov_w @ t.T + _MIN_SIGMA**2 * np.eye(3)
+        self._add(gtsam.PriorFactorPose2(
+            pose_key(0), gtsam.Pose2(*pose0), gtsam.noiseModel.Gaussian.Covariance(cov_b)))
+        self.new_values.insert(pose_key(0), gtsam.Pose2(*pose0))
+        if self.with_scale:
+            self._add(gtsam.PriorFactorVector(
+                SCALE_KEY, np.array([1.0]),
+                gtsam.noiseModel.Isotropic.Sigma(1, max(setup.sigma_odometry_scale, _MIN_SIGMA))))
+            self.new_values.insert(SCALE_KEY, np.array([1.0]))
+
+    # --- what subclasses provide ----------------------------------------------------
+    def pose_value(self, key: int) -> gtsam.Pose2:
+        """Current estimate of a keyframe pose."""
+        raise NotImplementedError
+
+    def point_value(self, key: int) -> FloatArray:
+        """Current estimate of a node position (2,)."""
+        raise NotImplementedError
+
+    def scale_value(self) -> float:
+        """Current odometry-scale estimate (1 without the scale variable)."""
+        raise NotImplementedError
+
+    def marginal_xy(self, key: int) -> FloatArray | None:
+        """(2, 2) world-frame position marginal of a variable; ``None``: no gating."""
+        return None
+
+    # --- graph building -------------------------------------------------------------
+    def _add(self, factor: Any) -> None:
+        self.new_factors.add(factor)
+
+    def _range_noise(self, sigma_m: float) -> Any:
+        base = gtsam.noiseModel.Isotropic.Sigma(1, max(sigma_m, _MIN_SIGMA))
+        if self.options.robust == "huber":
+            return gtsam.noiseModel.Robust.Create(
+                gtsam.noiseModel.mEstimator.Huber.Create(self._range_k), base)
+        if self.options.robust == "tukey":
+            return gtsam.noiseModel.Robust.Create(
+                gtsam.noiseModel.mEstimator.Tukey.Create(self._range_k), base)
+        return base
+
+    @property
+    def kf_key(self) -> int:
+        return pose_key(self.kf_step)
+
+    def _current_pose(self) -> gtsam.Pose2:
+        """Estimate of the rover now: last keyframe composed with the scaled segment."""
+        seg = self.segment
+        s = self.scale_value()
+        offset = gtsam.Pose2(s * seg.t[0], s * seg.t[1], seg.phi)
+        return self.pose_value(self.kf_key).compose(offset)
+
+    def _new_keyframe(self) -> None:
+        seg = self.segment
+        if seg.steps == 0:
+            return
+        guess = self._current_pose()
+        key = pose_key(self.step)
+        self.new_values.insert(key, guess)
+        keys = [self.kf_key, key] + ([SCALE_KEY] if self.with_scale else [])
+        noise = gtsam.noiseModel.Gaussian.Covariance(seg.cov)
+        self._add(_odometry_factor(noise, keys, seg.t.copy(), seg.phi, self.with_scale))
+        self.kf_step = self.step
+        self.keyframes.append(self.step)
+        self.segment = _Segment()
+
+    def predict(self, event: Odometry) -> None:
+        self._end_of_step()
+        self.step += 1
+        var_v = self.setup.sigma_speed_mps**2
+        var_w = self.setup.sigma_turn_rate_radps**2
+        self.segment.advance(event, var_v, var_w, self.options.lateral_sigma_m**2)
+        if self.step % self.options.pose_every == 0:
+            self._new_keyframe()
+        if self.step % self.options.node_range_window == 0:
+            self._flush_pairs()
+
+    def _end_of_step(self) -> None:
+        """Hook: called before each odometry step and at the end (flush to the solver)."""
+
+    def _check_new_node(self, node: int) -> None:
+        if node in self.nodes:
+            raise ValueError(f"node {node} deployed twice")
+        self.nodes.append(node)
+
+    def add_launched_node(self, event: NodeLaunched) -> None:
+        self._check_new_node(event.node)
+        self._new_keyframe()
+        pose = self._current_pose()
+        key = node_key(event.node)
+        guess = pose.transformFrom(gtsam.Point2(
+            event.range_m * math.cos(event.azimuth_rad), event.range_m * math.sin(event.azimuth_rad)))
+        self.new_values.insert(key, guess)
+        if event.range_m > 0.0:
+            noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([
+                max(event.sigma_azimuth_rad, _MIN_SIGMA), max(event.sigma_range_m, _MIN_SIGMA)]))
+            self._add(gtsam.BearingRangeFactor2D(
+                self.kf_key, key, gtsam.Rot2(event.azimuth_rad), event.range_m, noise))
+        else:
+            noise = gtsam.noiseModel.Isotropic.Sigma(2, self.options.drop_sigma_m)
+            self._add(_offset_factor(noise, self.kf_key, key, np.zeros(2)))
+
+    def add_node_prior(self, event: NodePrior) -> None:
+        if event.position_m is None or event.covariance_m2 is None:
+            raise ConfigError(
+                f"the smoother needs a prior for node {event.node}; initialise nodes from "
+                "ranges first"
+            )
+        self._check_new_node(event.node)
+        key = node_key(event.node)
+        self.new_values.insert(key, gtsam.Point2(*event.position_m))
+        self._add(gtsam.PriorFactorPoint2(
+            key, gtsam.Point2(*event.position_m),
+            gtsam.noiseModel.Gaussian.Covariance(np.asarray(event.covariance_m2, dtype=float))))
+
+    def anchorize(self, event: NodeAnchorized) -> None:
+        if event.node not in self.nodes:
+            raise ValueError(f"node {event.node} anchorized before it was deployed")
+        self._add(gtsam.PriorFactorPoint2(
+            node_key(event.node), gtsam.Point2(*event.position_m),
+            gtsam.noiseModel.Isotropic.Sigma(2, max(event.sigma_m, _MIN_SIGMA))))
+
+    def _gate(self, z: float, predicted: float, u: FloatArray, keys: list[int],
+              var: float) -> tuple[bool, float]:
+        """(accept, squared normalized residual) under ``gate_sigma`` (always accept if off)."""
+        gate = self.options.gate_sigma
+        if gate is None:
+            return True, math.nan
+        s = var
+        for key in keys:
+            cov = self.marginal_xy(key)
+            if cov is not None:
+                s += float(u @ cov @ u)
+        nu2 = (z - predicted) ** 2 / s
+        return nu2 <= gate**2, nu2
+
+    def update_ranges(self, event: RangesEvent) -> None:
+        members = [event.member, *(int(o) for o in event.others)]
+        rover_idx = [i for i, m in enumerate(members) if m == ROVER]
+        used = rejected = dof = 0
+        nis = 0.0
+        var = event.sigma_m**2
+        self._sigma_range = event.sigma_m
+        rover_pose = self._current_pose() if rover_idx else None
+        for other, z in zip(event.others, event.range_m, strict=True):
+            a, b = event.member, int(other)
+            if (a != ROVER and a not in self.nodes) or (b != ROVER and b not in self.nodes):
+                rejected += 1
+                continue
+            if a == ROVER or b == ROVER:
+                node = b if a == ROVER else a
+                assert rover_pose is not None
+                p = self.point_value(node_key(node))
+                diff = np.array([rover_pose.x(), rover_pose.y()]) - p
+                d = float(np.hypot(*diff))
+                ok, nu2 = self._gate(float(z), d, diff / max(d, 1e-9),
+                                     [self.kf_key, node_key(node)], var)
+                if not ok:
+                    rejected += 1
+                    continue
+                self._add_rover_range(node, float(z), event.sigma_m)
+            else:
+                self.pair_buffer.setdefault((min(a, b), max(a, b)), []).append(float(z))
+                nu2 = math.nan
+            used += 1
+            if not math.isnan(nu2):
+                nis += nu2
+                dof += 1
+        self._record_group(nis, dof, used, rejected)
+
+    def _add_rover_range(self, node: int, z: float, sigma_m: float) -> None:
+        noise = self._range_noise(sigma_m)
+        if self.segment.steps == 0:
+            factor = gtsam.RangeFactor2D(self.kf_key, node_key(node), z, noise)
+        else:
+            factor = gtsam.RangeFactorWithTransform2D(
+                self.kf_key, node_key(node), z, noise, self.segment.pose())
+        self._add(factor)
+
+    def _flush_pairs(self) -> None:
+        sigma = self._sigma_range
+        for (a, b), zs in self.pair_buffer.items():
+            m = len(zs)
+            mean = float(np.mean(zs))
+            ka, kb = node_key(a), node_key(b)
+            if self.options.gate_sigma is not None:
+                diff = self.point_value(ka) - self.point_value(kb)
+                d = float(np.hypot(*diff))
+                ok, _ = self._gate(mean, d, diff / max(d, 1e-9), [ka, kb], sigma**2 / m)
+                if not ok:
+                    self._used -= m
+                    self._rejected += m
+                    continue
+            self._add(gtsam.RangeFactor2(ka, kb, mean, self._range_noise(sigma / math.sqrt(m))))
+        self.pair_buffer = {}
+
+    def _finish_building(self) -> None:
+        self._flush_pairs()
+        self._end_of_step()
+
+    # --- reporting ------------------------------------------------------------------
+    def _estimate_from(self, values: gtsam.Values, marginals: Any) -> Estimate:
+        pose = self._pose_from(values)
+        key = self.kf_key
+        cov = _pose_cov_world(marginals.marginalCovariance(key), pose_value=values.atPose2(key))
+        ids = tuple(self.nodes)
+        xy = np.array([values.atPoint2(node_key(n)) for n in ids]).reshape(-1, 2)
+        if ids:
+            joint = marginals.jointMarginalCovariance([node_key(n) for n in ids]).fullMatrix()
+        else:
+            joint = np.zeros((0, 0))
+        return Estimate(rover_pose=pose, rover_cov=cov, node_ids=ids, node_xy=xy, map_cov=joint)
+
+    def _pose_from(self, values: gtsam.Values) -> FloatArray:
+        pose = values.atPose2(self.kf_key)
+        if self.segment.steps:
+            s = float(values.atVector(SCALE_KEY)[0]) if self.with_scale else 1.0
+            seg = self.segment
+            pose = pose.compose(gtsam.Pose2(s * seg.t[0], s * seg.t[1], seg.phi))
+        return _vec(pose)
+
+    def _extras_from(self, values: gtsam.Values) -> dict[str, Any]:
+        out: dict[str, Any] = {"keyframe_steps": np.array(self.keyframes, dtype=np.int64)}
+        out["smoothed_rover_pose"] = np.array(
+            [_vec(values.atPose2(pose_key(k))) for k in self.keyframes])
+        if self.with_scale:
+            out["odometry_scale"] = float(values.atVector(SCALE_KEY)[0])
+        return out
+
+
+def _pose_cov_world(cov_body: FloatArray, pose_value: gtsam.Pose2) -> FloatArray:
+    t = _body_to_world(pose_value.theta())
+    return t @ np.asarray(cov_body) @ t.T
+
+
+def _segment_cov_world(seg: _Segment, kf_theta: float) -> FloatArray:
+    t = _body_to_world(kf_theta)
+    return t @ seg.cov @ t.T
+
+
+class Isam2Smoother(FactorGraphEstimator):
+    """Online incremental smoothing (iSAM2): one update per step."""
+
+    name: ClassVar[str] = "isam2"
+    summary: ClassVar[str] = (
+        "GTSAM iSAM2 online smoother: Pose2 chain, range/launch/anchor factors, robust options"
+    )
+
+    def __init__(self, setup: EstimatorSetup) -> None:
+        super().__init__(setup)
+        params = gtsam.ISAM2Params()
+        params.setRelinearizeThreshold(self.options.relinearize_threshold)
+        params.relinearizeSkip = self.options.relinearize_skip
+        self.isam = gtsam.ISAM2(params)
+        self._marginal_cache: dict[int, FloatArray] = {}
+        self._scale_cache: float | None = None
+        self._end_of_step()
+
+    def _end_of_step(self) -> None:
+        if self.new_factors.size() == 0 and self.new_values.size() == 0:
+            return
+        self.isam.update(self.new_factors, self.new_values)
+        self.new_factors = gtsam.NonlinearFactorGraph()
+        self.new_values = gtsam.Values()
+        self._marginal_cache = {}
+        self._scale_cache = None
+
+    def _in_solver(self, key: int) -> bool:
+        return self.isam.valueExists(key)
+
+    def pose_value(self, key: int) -> gtsam.Pose2:
+        if self.new_values.exists(key):
+            return self.new_values.atPose2(key)
+        return self.isam.calculateEstimatePose2(key)
+
+    def point_value(self, key: int) -> FloatArray:
+        if self.new_values.exists(key):
+            return np.asarray(self.new_values.atPoint2(key))
+        return np.asarray(self.isam.calculateEstimatePoint2(key))
+
+    def scale_value(self) -> float:
+        if not self.with_scale:
+            return 1.0
+        if self.new_values.exists(SCALE_KEY):
+            return float(self.new_values.atVector(SCALE_KEY)[0])
+        if self._scale_cache is None:
+            self._scale_cache = float(self.isam.calculateEstimateVector(SCALE_KEY)[0])
+        return self._scale_cache
+
+    def marginal_xy(self, key: int) -> FloatArray | None:
+        if not self._in_solver(key):
+            return None
+        if key not in self._marginal_cache:
+            cov = self.isam.marginalCovariance(key)
+            if cov.shape[0] == 3:
+                cov = _pose_cov_world(cov, self.isam.calculateEstimatePose2(key))
+            self._marginal_cache[key] = cov[:2, :2]
+        return self._marginal_cache[key]
+
+    def rover_estimate(self) -> tuple[FloatArray, FloatArray]:
+        self._end_of_step()
+        pose = _vec(self._current_pose())
+        kf = self.isam.calculateEstimatePose2(self.kf_key)
+        cov_b = self.isam.marginalCovariance(self.kf_key)
+        cov = _pose_cov_world(cov_b, kf)
+        if self.segment.steps:
+            # first order: the segment offset rotates with the keyframe heading
+            seg = self.segment
+            s = self.scale_value()
+            off = _rot_t(kf.theta()).T @ (s * seg.t)
+            j = np.eye(3)
+            j[0, 2], j[1, 2] = -off[1], off[0]
+            cov = j @ cov @ j.T + _segment_cov_world(seg, kf.theta())
+        return pose, cov
+
+    def estimate(self) -> Estimate:
+        self._end_of_step()
+        values = self.isam.calculateEstimate()
+        return self._estimate_from(values, self.isam)
+
+    def finalize(self) -> Estimate:
+        self._finish_building()
+        return self.estimate()
+
+    def extras(self) -> dict[str, Any]:
+        return self._extras_from(self.isam.calculateEstimate())
+
+
+class BatchSmoother(FactorGraphEstimator):
+    """Levenberg-Marquardt over the whole history at :meth:`finalize`."""
+
+    name: ClassVar[str] = "batch"
+    summary: ClassVar[str] = (
+        "GTSAM batch Levenberg-Marquardt smoother over the whole history (offline)"
+    )
+
+    def __init__(self, setup: EstimatorSetup) -> None:
+        super().__init__(setup)
+        self.graph = gtsam.NonlinearFactorGraph()
+        self.values = gtsam.Values()
+        self.result: gtsam.Values | None = None
+        self._end_of_step()
+
+    def _end_of_step(self) -> None:
+        self.graph.push_back(self.new_factors)
+        self.values.insert(self.new_values)
+        self.new_factors = gtsam.NonlinearFactorGraph()
+        self.new_values = gtsam.Values()
+
+    def pose_value(self, key: int) -> gtsam.Pose2:
+        if self.new_values.exists(key):
+            return self.new_values.atPose2(key)
+        return self.values.atPose2(key)
+
+    def point_value(self, key: int) -> FloatArray:
+        if self.new_values.exists(key):
+            return np.asarray(self.new_values.atPoint2(key))
+        return np.asarray(self.values.atPoint2(key))
+
+    def scale_value(self) -> float:
+        if not self.with_scale:
+            return 1.0
+        return float(self.values.atVector(SCALE_KEY)[0])
+
+    def rover_estimate(self) -> tuple[FloatArray, FloatArray]:
+        return _vec(self._current_pose()), np.full((3, 3), np.nan)
+
+    def optimize(self) -> gtsam.Values:
+        """Run LM from the current values (with the batch gate, if set); returns the result."""
+        self._finish_building()
+        result = self._lm(self.graph, self.values)
+        gate = self.options.gate_sigma
+        if gate is not None:
+            kept = gtsam.NonlinearFactorGraph()
+            dropped = 0
+            for i in range(self.graph.size()):
+                f = self.graph.at(i)
+                if _is_range_factor(f):
+                    sigma = float(f.noiseModel().sigmas()[0])
+                    if abs(float(f.unwhitenedError(result)[0])) > gate * sigma:
+                        dropped += round((self._sigma_range / sigma) ** 2)
+                        continue
+                kept.push_back(f)
+            if dropped:
+                self.graph = kept
+                self._rejected += dropped
+                self._used -= dropped
+                result = self._lm(self.graph, result)
+        self.result = result
+        return result
+
+    def _lm(self, graph: gtsam.NonlinearFactorGraph, init: gtsam.Values) -> gtsam.Values:
+        params = gtsam.LevenbergMarquardtParams()
+        params.setMaxIterations(self.options.max_iterations)
+        return gtsam.LevenbergMarquardtOptimizer(graph, init, params).optimize()
+
+    def finalize(self) -> Estimate:
+        result = self.optimize()
+        marginals = gtsam.Marginals(self.graph, result)
+        self._marginals = marginals
+        return self._estimate_from(result, marginals)
+
+    def estimate(self) -> Estimate:
+        if self.result is None:
+            return self.finalize()
+        return self._estimate_from(self.result, gtsam.Marginals(self.graph, self.result))
+
+    def extras(self) -> dict[str, Any]:
+        assert self.result is not None
+        return self._extras_from(self.result)
+
+    def run(self, stream: EventStream) -> EstimatorOutput:
+        """The base driver, then the smoothed trajectory and marginals as ``rover_pose``."""
+        out = super().run(stream)
+        assert self.result is not None
+        steps = np.array(self.keyframes)
+        poses = np.array([_vec(self.result.atPose2(pose_key(k))) for k in steps])
+        covs = np.array([_pose_cov_world(self._marginals.marginalCovariance(pose_key(k)),
+                                         self.result.atPose2(pose_key(k))) for k in steps])
+        k_all = np.arange(stream.n_steps + 1)
+        idx = np.searchsorted(steps, k_all, side="right") - 1
+        rover_pose, rover_cov = out.rover_pose.copy(), out.rover_cov.copy()
+        exact = steps[idx] == k_all
+        rover_pose[exact], rover_cov[exact] = poses[idx[exact]], covs[idx[exact]]
+        # between keyframes (pose_every > 1): shift the online path by its keyframe's change
+        if not exact.all():
+            rover_pose[~exact, :2] += poses[idx[~exact], :2] - out.rover_pose[steps[idx[~exact]], :2]
+            rover_cov[~exact] = covs[idx[~exact]]
+        return EstimatorOutput(
+            times_s=out.times_s, rover_pose=rover_pose, rover_cov=rover_cov, final=out.final,
+            nis=out.nis, nis_dof=out.nis_dof, n_ranges_used=self._used,
+            n_ranges_rejected=self._rejected, extras=out.extras,
+        )
+
+
+def _is_range_factor(f: Any) -> bool:
+    return isinstance(f, gtsam.RangeFactor2D | gtsam.RangeFactor2 | gtsam.RangeFactorWithTransform2D)
+
+
+__all__ = [
+    "BatchSmoother",
+    "FactorGraphOptions",
+    "Isam2Smoother",
+    "odometry_error",
+    "offset_error",
+]
