@@ -1,0 +1,292 @@
+"""Run an estimator on a recording and score it against the recording's ground truth.
+
+Real-data defaults (documented, not fitted to any one file) live in
+:class:`RealDataNoise`: a wheeled ground robot with wheel odometry, whose distance and
+heading errors grow as random walks, plus an odometry scale error estimated as a state; UWB
+ranges with non-line-of-sight outliers, handled by Huber weights and innovation gating
+(``huber_k``, ``gate_sigma``) for every estimator that accepts them.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from phalanx.datasets.recording import (
+    MODES,
+    Mode,
+    Recording,
+    remove_turn_rate_bias,
+    standstill_turn_rate_bias,
+    to_stream,
+)
+from phalanx.errors import ConfigError, DataError
+from phalanx.estimators import EstimatorOutput, EstimatorSetup, estimator_class
+from phalanx.events import EventStream
+from phalanx.types import FloatArray
+
+REAL_DATA_OPTIONS: dict[str, Any] = {
+    "huber_k": 2.0,
+    "gate_sigma": 5.0,
+    "calibrate_range": True,
+    "sigma_range_scale": 0.1,
+    "sigma_range_bias_m": 1.0,
+}
+"""Estimator options used on real data when the estimator accepts them: Huber weights
+beyond 2 sigma and a 5-sigma innovation gate against non-line-of-sight outliers; a common
+range scale error and bias as states with priors of 10 % and 1 m (uncalibrated UWB radios:
+clock-rate and antenna-delay errors of that order are common; Plaza 2's ranges are about
+7 % long)."""
+
+
+@dataclass(frozen=True)
+class RealDataNoise:
+    """Process noise a filter assumes on real ground-robot data.
+
+    Given as random-walk densities so the per-step sigmas follow the recording's odometry
+    period ``dt`` (median): ``sigma_speed = q_distance / sqrt(dt)``,
+    ``sigma_turn_rate = q_heading / sqrt(dt)``; a filter's error variance then grows as
+    ``q^2 t`` whatever the rate of the odometry.
+
+    Attributes
+    ----------
+    q_distance_m_per_sqrt_s : distance random walk, 0.03 m/sqrt(s) (about 0.6 m after 400 s).
+    q_heading_rad_per_sqrt_s : heading random walk, 0.015 rad/sqrt(s) (0.86 deg/sqrt(s),
+        about 17 deg after 400 s): wheel-odometry heading on a skid/differential drive.
+    sigma_odometry_scale : prior std of the odometry scale state (SPEC.md: 5 %).
+    sigma_start_xy_m, sigma_start_heading_rad : start pose uncertainty (the ground truth's
+        first fix, RTK grade: 0.05 m; heading from it: 2 deg).
+    """
+
+    q_distance_m_per_sqrt_s: float = 0.03
+    q_heading_rad_per_sqrt_s: float = 0.015
+    sigma_odometry_scale: float = 0.05
+    sigma_start_xy_m: float = 0.05
+    sigma_start_heading_rad: float = math.radians(2.0)
+
+
+def real_data_setup(
+    recording: Recording,
+    noise: RealDataNoise | None = None,
+    options: dict[str, Any] | None = None,
+    odometry_scale: str = "state",
+) -> EstimatorSetup:
+    """The :class:`EstimatorSetup` for ``recording`` with the documented defaults (odometry
+    sigmas the recording states itself win)."""
+    noise = noise or RealDataNoise()
+    dt = float(np.median(recording.odometry[:, 1]))
+    cov = np.diag(
+        [noise.sigma_start_xy_m**2, noise.sigma_start_xy_m**2, noise.sigma_start_heading_rad**2]
+    )
+    return EstimatorSetup(
+        initial_pose=recording.start_pose.copy(),
+        initial_cov=cov,
+        sigma_speed_mps=noise.q_distance_m_per_sqrt_s / math.sqrt(dt)
+        if recording.sigma_speed_mps is None
+        else recording.sigma_speed_mps,
+        sigma_turn_rate_radps=noise.q_heading_rad_per_sqrt_s / math.sqrt(dt)
+        if recording.sigma_turn_rate_radps is None
+        else recording.sigma_turn_rate_radps,
+        sigma_odometry_scale=noise.sigma_odometry_scale,
+        odometry_scale=odometry_scale,
+        options=dict(options or {}),
+    )
+
+
+def _accepted_options(name: str, wanted: dict[str, Any]) -> dict[str, Any]:
+    """The subset of ``wanted`` that estimator ``name`` declares in its options model."""
+    cls = estimator_class(name)
+    model = getattr(cls, "options_model", None)
+    fields = getattr(model, "model_fields", {}) if model is not None else {}
+    return {k: v for k, v in wanted.items() if k in fields}
+
+
+@dataclass(frozen=True)
+class EvaluationResult:
+    """One estimator on one recording.
+
+    Attributes
+    ----------
+    recording, mode, estimator, seed : what was run.
+    stream : the event stream fed to the estimator.
+    output : the estimator's output.
+    beacon_ids : (N,) beacons in recording order; ``beacon_xy`` (N, 2) final estimates (NaN
+        for a beacon the estimator never initialised), ``beacon_cov`` (N, 2, 2).
+    beacon_error_m : (N,) final position error per beacon (NaN without a survey).
+    path_error_m : (K+1,) rover position error at each step (NaN without ground truth).
+    beacon_rmse_m, path_rmse_m, dead_reckoning_rmse_m : RMSE over beacons / steps.
+    n_ranges, n_ranges_used, n_ranges_rejected : ranges in the stream, applied, refused.
+    wall_time_s : estimator run time; ``time_per_range_us`` the same per range in the stream.
+    options : the estimator options used.
+    """
+
+    recording: Recording
+    mode: str
+    estimator: str
+    seed: int
+    stream: EventStream
+    output: EstimatorOutput
+    beacon_ids: tuple[int, ...]
+    beacon_xy: FloatArray
+    beacon_cov: FloatArray
+    beacon_error_m: FloatArray
+    path_error_m: FloatArray
+    dead_reckoning_error_m: FloatArray
+    beacon_rmse_m: float
+    path_rmse_m: float
+    dead_reckoning_rmse_m: float
+    n_ranges: int
+    n_ranges_used: int
+    n_ranges_rejected: int
+    wall_time_s: float
+    time_per_range_us: float
+    options: dict[str, Any] = field(default_factory=dict)
+
+    def summary(self) -> dict[str, Any]:
+        """Flat values for printing and JSON (NaN as None)."""
+
+        def clean(v: Any) -> Any:
+            return None if isinstance(v, float) and math.isnan(v) else v
+
+        return {
+            "recording": self.recording.name,
+            "mode": self.mode,
+            "estimator": self.estimator,
+            "seed": self.seed,
+            "beacon_rmse_m": clean(self.beacon_rmse_m),
+            "path_rmse_m": clean(self.path_rmse_m),
+            "dead_reckoning_rmse_m": clean(self.dead_reckoning_rmse_m),
+            "beacon_error_m": {str(b): clean(float(e)) for b, e in
+                               zip(self.beacon_ids, self.beacon_error_m)},
+            "n_ranges": self.n_ranges,
+            "n_ranges_used": self.n_ranges_used,
+            "n_ranges_rejected": self.n_ranges_rejected,
+            "wall_time_s": self.wall_time_s,
+            "time_per_range_us": self.time_per_range_us,
+            "options": self.options,
+            "extras": {k: clean(v) for k, v in self.output.extras.items()
+                       if isinstance(v, (int, float, str))},
+        }
+
+
+def _rmse(err: FloatArray) -> float:
+    ok = np.isfinite(err)
+    return float(np.sqrt(np.mean(err[ok] ** 2))) if ok.any() else math.nan
+
+
+def evaluate_recording(
+    recording: Recording,
+    estimator: str = "ekf",
+    mode: Mode = "deployed",
+    sigma_prior_m: float = 1.0,
+    seed: int = 0,
+    options: dict[str, Any] | None = None,
+    noise: RealDataNoise | None = None,
+    robust: bool = True,
+    init_options: dict[str, Any] | None = None,
+    standstill_bias: bool = True,
+) -> EvaluationResult:
+    """Run ``estimator`` on ``recording`` and score it.
+
+    Parameters
+    ----------
+    recording : the drive (from :func:`phalanx.datasets.load_recording`).
+    estimator : registered estimator name.
+    mode : ``"deployed"`` or ``"unknown"`` (see :func:`phalanx.datasets.to_stream`). In
+        ``unknown`` mode the estimator runs inside
+        :class:`~phalanx.estimators.initialization.DelayedInitialization`.
+    sigma_prior_m : prior noise std (m) of the beacons in ``deployed`` mode.
+    seed : seeds the prior noise.
+    options : estimator options; with ``robust`` the :data:`REAL_DATA_OPTIONS` the
+        estimator accepts are added unless given.
+    noise : process noise defaults (:class:`RealDataNoise`).
+    init_options : options of the initialisation wrapper (unknown mode).
+    standstill_bias : remove the turn-rate bias seen during the initial standstill
+        (:func:`~phalanx.datasets.recording.standstill_turn_rate_bias`) from the odometry
+        the estimator gets; the dead-reckoning reference stays the raw odometry.
+
+    Returns
+    -------
+    EvaluationResult
+    """
+    if mode not in MODES:
+        raise ConfigError(f"mode: expected one of {', '.join(MODES)}, got '{mode}'")
+    if mode == "deployed" and np.isnan(recording.beacon_xy).any():
+        raise DataError(
+            f"{recording.source}: deployed mode needs surveyed beacon positions, which this "
+            "recording lacks; use --mode unknown"
+        )
+    opts = dict(options or {})
+    if robust:
+        for k, v in _accepted_options(estimator, REAL_DATA_OPTIONS).items():
+            opts.setdefault(k, v)
+    rng = np.random.default_rng(seed)
+    used = recording
+    if standstill_bias:
+        bias = standstill_turn_rate_bias(recording.odometry)
+        if not math.isnan(bias):
+            used = remove_turn_rate_bias(recording, bias)
+    stream = to_stream(used, mode, sigma_prior_m, rng)
+    setup = real_data_setup(used, noise, opts)
+    cls = estimator_class(estimator)
+    start = time.perf_counter()
+    if mode == "unknown":
+        from phalanx.estimators.initialization import DelayedInitialization
+
+        est = DelayedInitialization(cls(setup), init_options)
+    else:
+        est = cls(setup)
+    output = est.run(stream)
+    wall = time.perf_counter() - start
+
+    ids = tuple(int(b) for b in recording.beacon_ids)
+    final = output.final
+    xy = np.full((len(ids), 2), np.nan)
+    cov = np.full((len(ids), 2, 2), np.nan)
+    slot = {node: i for i, node in enumerate(final.node_ids)}
+    for i, b in enumerate(ids):
+        if b in slot:
+            j = slot[b]
+            xy[i] = final.node_xy[j]
+            cov[i] = final.map_cov[2 * j : 2 * j + 2, 2 * j : 2 * j + 2]
+    beacon_err = np.linalg.norm(xy - recording.beacon_xy, axis=1)
+    # a beacon never initialised counts as missing: NaN error, and the RMSE says so
+    if np.isnan(xy).any() and not np.isnan(recording.beacon_xy).any():
+        beacon_rmse = math.inf
+    else:
+        beacon_rmse = _rmse(beacon_err)
+    if recording.true_poses is not None:
+        truth = recording.true_poses[:, :2]
+        path_err = np.linalg.norm(output.rover_pose[:, :2] - truth, axis=1)
+        dr_err = np.linalg.norm(recording.dead_reckoning()[:, :2] - truth, axis=1)
+    else:
+        path_err = np.full(stream.n_steps + 1, np.nan)
+        dr_err = path_err.copy()
+    n_ranges = int(stream.range_m.shape[0])
+    return EvaluationResult(
+        recording=recording,
+        mode=mode,
+        estimator=estimator,
+        seed=seed,
+        stream=stream,
+        output=output,
+        beacon_ids=ids,
+        beacon_xy=xy,
+        beacon_cov=cov,
+        beacon_error_m=beacon_err,
+        path_error_m=path_err,
+        dead_reckoning_error_m=dr_err,
+        beacon_rmse_m=beacon_rmse,
+        path_rmse_m=_rmse(path_err),
+        dead_reckoning_rmse_m=_rmse(dr_err),
+        n_ranges=n_ranges,
+        n_ranges_used=output.n_ranges_used,
+        n_ranges_rejected=output.n_ranges_rejected,
+        wall_time_s=wall,
+        time_per_range_us=1e6 * wall / max(n_ranges, 1),
+        options=opts,
+    )

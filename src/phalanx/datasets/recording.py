@@ -1,0 +1,214 @@
+"""A recorded drive (real data or a file from another tool) and its event stream.
+
+A :class:`Recording` holds what a data file says, already in phalanx terms: step times, the
+odometry input per step, ground truth at the step times (when the file has it), the static
+beacons (ids and surveyed positions) and the raw ranges with their times. :func:`to_stream`
+turns it into the same :class:`~phalanx.events.EventStream` the simulator produces, in one of
+two modes:
+
+``deployed``
+    every beacon joins at step 0 with a :class:`~phalanx.events.NodePrior`: its surveyed
+    position plus seeded Gaussian noise of ``sigma_prior_m`` (covariance ``sigma^2 I``), as a
+    PHALANX rover would know the target it launched a node toward.
+``unknown``
+    every beacon joins at step 0 with a prior of ``None``: the estimator must initialise it
+    from the ranges (see :mod:`phalanx.estimators.initialization`).
+
+Time base: steps sit at the odometry records. Step ``k`` (``1..K``) is the motion from
+``times_s[k-1]`` to ``times_s[k]``; a range taken at ``t`` attaches to the step whose
+interval ``(times_s[k-1], times_s[k]]`` contains it, so it is applied at the end of that
+interval (at most one odometry period late). Ranges at or before ``times_s[0]`` attach to
+step 0; ranges after the last step are dropped and counted.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import Final, Literal
+
+import numpy as np
+
+from phalanx.events import ROVER, EventStream, NodePrior
+from phalanx.models.motion import integrate_poses
+from phalanx.types import FloatArray, IntArray
+
+Mode = Literal["deployed", "unknown"]
+MODES: Final[tuple[str, ...]] = ("deployed", "unknown")
+
+
+@dataclass(frozen=True)
+class Recording:
+    """One recorded drive in the world frame (metres, radians, seconds since file start).
+
+    Attributes
+    ----------
+    name : short name (file stem).
+    source : where it was read from.
+    times_s : (K+1,) step times; ``times_s[0]`` is the start pose's time.
+    odometry : (K, 4) ``t_s, dt_s, speed_mps, turn_rate_radps`` per step, as in
+        :attr:`phalanx.events.EventStream.odometry`.
+    start_pose : (3,) ``x_m, y_m, heading_rad`` at ``times_s[0]`` (heading along travel).
+    true_poses : (K+1, 3) ground truth at the step times (heading NaN where the file has
+        none); ``None`` when the file has no ground truth.
+    beacon_ids : (N,) member ids of the static beacons (non-negative ints).
+    beacon_xy : (N, 2) their surveyed / true positions; NaN rows where unknown.
+    range_t_s, range_m : (R,) time and value of each range, sorted by time.
+    range_from, range_to : (R,) members of each range (``ROVER`` = -1 or a beacon id).
+    sigma_range_m : range standard deviation the estimators are told by default.
+    dead_reckoning_file : (K+1, 3) the dead-reckoned path stored in the file, if any.
+    sigma_speed_mps, sigma_turn_rate_radps : odometry noise the file states (pyfg edge
+        covariances); ``None`` lets the evaluation use its documented defaults.
+    notes : what the loader found and decided (heading convention, dropped records...).
+    """
+
+    name: str
+    source: str
+    times_s: FloatArray
+    odometry: FloatArray
+    start_pose: FloatArray
+    true_poses: FloatArray | None
+    beacon_ids: IntArray
+    beacon_xy: FloatArray
+    range_t_s: FloatArray
+    range_from: IntArray
+    range_to: IntArray
+    range_m: FloatArray
+    sigma_range_m: float = 0.3
+    dead_reckoning_file: FloatArray | None = None
+    sigma_speed_mps: float | None = None
+    sigma_turn_rate_radps: float | None = None
+    notes: tuple[str, ...] = field(default_factory=tuple)
+
+    @property
+    def n_steps(self) -> int:
+        """Number of odometry steps ``K``."""
+        return int(self.odometry.shape[0])
+
+    @property
+    def n_ranges(self) -> int:
+        """Number of ranges ``R`` in the file (before time-base filtering)."""
+        return int(self.range_m.shape[0])
+
+    def dead_reckoning(self) -> FloatArray:
+        """(K+1, 3) poses from replaying the odometry from :attr:`start_pose`."""
+        od = self.odometry
+        return integrate_poses(self.start_pose, od[:, 2], od[:, 3], od[:, 1])
+
+    def range_steps(self) -> IntArray:
+        """(R,) step each range attaches to (see the module doc); -1 for dropped ones."""
+        steps = np.searchsorted(self.times_s, self.range_t_s, side="left").astype(np.int64)
+        steps[steps > self.n_steps] = -1
+        return steps
+
+
+STANDSTILL_SPEED_MPS = 0.02
+"""Below this odometry speed the robot counts as standing still."""
+
+STANDSTILL_MIN_S = 5.0
+"""An initial standstill shorter than this gives no turn-rate bias estimate."""
+
+
+def standstill_turn_rate_bias(
+    odometry: FloatArray,
+    speed_threshold_mps: float = STANDSTILL_SPEED_MPS,
+    min_duration_s: float = STANDSTILL_MIN_S,
+) -> float:
+    """Turn-rate bias (rad/s) seen while the robot stands still at the start of a record.
+
+    A robot that has not moved yet should not turn; the mean turn rate reported over the
+    initial standstill (consecutive steps below ``speed_threshold_mps`` from step 1) is the
+    heading sensor's bias, as a rover calibrates its gyro before driving. Only the initial
+    standstill is used, so an online estimator could do the same. NaN when the record does
+    not start with at least ``min_duration_s`` of standstill.
+
+    Parameters
+    ----------
+    odometry : (K, 4) ``t_s, dt_s, speed_mps, turn_rate_radps``.
+    """
+    moving = np.abs(odometry[:, 2]) > speed_threshold_mps
+    k = int(np.argmax(moving)) if moving.any() else odometry.shape[0]
+    dt = odometry[:k, 1]
+    if dt.sum() < min_duration_s:
+        return math.nan
+    return float(np.sum(odometry[:k, 3] * dt) / dt.sum())
+
+
+def remove_turn_rate_bias(recording: Recording, bias_radps: float) -> Recording:
+    """A copy of ``recording`` whose odometry turn rates have ``bias_radps`` subtracted."""
+    od = recording.odometry.copy()
+    od[:, 3] -= bias_radps
+    note = f"turn-rate bias {bias_radps:.6f} rad/s (initial standstill) removed from odometry"
+    return replace(recording, odometry=od, notes=recording.notes + (note,))
+
+
+def _group_order(
+    steps: IntArray, members: IntArray, times: FloatArray, member_rank: dict[int, int]
+) -> IntArray:
+    """Row order: by step, then member (rover first, then nodes in deployment order), then
+    time (stable)."""
+    rank = np.array([member_rank[int(m)] for m in members], dtype=np.int64)
+    return np.lexsort((times, rank, steps)).astype(np.int64)
+
+
+def to_stream(
+    recording: Recording,
+    mode: Mode = "deployed",
+    sigma_prior_m: float = 1.0,
+    rng: np.random.Generator | None = None,
+    sigma_range_m: float | None = None,
+) -> EventStream:
+    """The recording as a time-ordered :class:`~phalanx.events.EventStream`.
+
+    Parameters
+    ----------
+    recording : the drive.
+    mode : ``"deployed"`` (seeded priors around the surveyed positions) or ``"unknown"``
+        (priors of ``None``).
+    sigma_prior_m : std (m) of the prior noise per axis in ``deployed`` mode.
+    rng : generator of the prior noise (``deployed`` mode needs one).
+    sigma_range_m : range std the stream claims; default the recording's.
+
+    Returns
+    -------
+    EventStream whose nodes are the beacons (ids as in the file) and whose ranges are those
+    inside the odometry time span, rover member ``ROVER``.
+    """
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+    deployments: list[NodePrior] = []
+    t0 = float(recording.times_s[0])
+    if mode == "deployed":
+        if rng is None:
+            raise ValueError("deployed mode needs a numpy.random.Generator for the prior noise")
+        if np.isnan(recording.beacon_xy).any():
+            raise ValueError("deployed mode needs the surveyed position of every beacon")
+        noise = rng.normal(0.0, sigma_prior_m, size=recording.beacon_xy.shape)
+        cov = sigma_prior_m**2 * np.eye(2)
+        for node, xy, dxy in zip(recording.beacon_ids, recording.beacon_xy, noise):
+            deployments.append(NodePrior(t0, int(node), xy + dxy, cov.copy()))
+    else:
+        for node in recording.beacon_ids:
+            deployments.append(NodePrior(t0, int(node), None, None))
+
+    steps = recording.range_steps()
+    keep = steps >= 0
+    members = recording.range_from[keep]
+    others = recording.range_to[keep]
+    times = recording.range_t_s[keep]
+    values = recording.range_m[keep]
+    steps = steps[keep]
+    member_rank = {ROVER: 0} | {int(b): i + 1 for i, b in enumerate(recording.beacon_ids)}
+    order = _group_order(steps, members, times, member_rank)
+    return EventStream(
+        odometry=recording.odometry.copy(),
+        t0_s=t0,
+        range_step=steps[order],
+        range_member=members[order],
+        range_other=others[order],
+        range_t_s=times[order],
+        range_m=values[order],
+        sigma_range_m=recording.sigma_range_m if sigma_range_m is None else sigma_range_m,
+        deployments=tuple(deployments),
+        deployment_steps=tuple(0 for _ in deployments),
+    )

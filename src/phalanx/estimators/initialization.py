@@ -1,0 +1,474 @@
+"""Initialising nodes whose position nobody knows, for any estimator.
+
+:class:`DelayedInitialization` wraps an estimator. A node that joins with a prior of
+``None`` (``NodePrior(position_m=None)``, e.g. a beacon in the ``unknown`` mode of a
+recording) is held back: every range to it is buffered together with the current estimate
+of the other end (the rover's pose, or an initialised node) and that end's covariance. When
+the buffered geometry is good enough, :func:`multilaterate` fits the node robustly, and the
+fit becomes a ``NodePrior`` (position and covariance) handed to the wrapped estimator, which
+from then on receives the node's ranges. The buffered ranges are not replayed (they made the
+prior; applying them again would count them twice). Nodes with a prior and launched nodes
+pass straight through.
+
+The fit (:func:`multilaterate`)
+-------------------------------
+Range model ``z = (1 + e) d + b`` with the common scale error ``e`` and bias ``b`` of
+:mod:`phalanx.estimators.calibration` as two extra unknowns with Gaussian priors (taken from
+the wrapped estimator's current calibration states when it has them, else
+``N(0, sigma_range_scale^2)``, ``N(0, sigma_range_bias_m^2)``): uncalibrated radios
+otherwise bend every circle. Steps:
+
+1. a coarse grid over the area the circles can reach, scored with a Cauchy loss, which
+   finds the global basin despite non-line-of-sight outliers without any random sampling;
+2. the best grid point and the best one far from it (the mirror image that near-collinear
+   rover positions leave) are both refined by iteratively reweighted Gauss-Newton with
+   Huber weights over ``(x, y, e, b)``; ranges beyond ``outlier_sigma`` are then dropped
+   and the fit repeated;
+3. flip ambiguity: if the two refined candidates stay apart and their robust costs differ by
+   less than ``flip_margin`` (a log-likelihood margin), the node waits for more geometry;
+4. acceptance: enough inliers, rover positions spread in both directions by at least
+   ``min_spread_m``, and the fitted position std below ``max_std_m``.
+
+The prior covariance is the Gauss-Newton covariance scaled by the residuals' reduced
+chi-square (when above 1), plus the mean covariance of the buffered anchor positions (their
+errors are correlated, so they do not average out), times ``covariance_inflation``.
+
+Defaults serve any recording of a ground robot ranging to static radios; none is tuned to
+one file.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import Any, ClassVar
+
+import numpy as np
+from pydantic import Field
+
+from phalanx.estimators.base import Estimate, Estimator, EstimatorOutput
+from phalanx.events import ROVER, EventStream, NodeAnchorized, NodeLaunched, NodePrior, Odometry
+from phalanx.events import Ranges as RangesEvent
+from phalanx.scenario.model import StrictModel
+from phalanx.types import BoolArray, FloatArray
+
+
+class InitOptions(StrictModel):
+    """Validated options of :class:`DelayedInitialization` (see the module doc)."""
+
+    min_ranges: int = Field(20, ge=3)
+    min_spread_m: float = Field(3.0, ge=0.0)
+    retry_every: int = Field(5, ge=1)
+    max_std_m: float = Field(2.0, gt=0.0)
+    flip_margin: float = Field(12.5, ge=0.0)
+    huber_k: float = Field(2.0, gt=0.0)
+    outlier_sigma: float = Field(4.0, gt=0.0)
+    sigma_range_scale: float = Field(0.1, gt=0.0)
+    sigma_range_bias_m: float = Field(1.0, gt=0.0)
+    covariance_inflation: float = Field(2.0, ge=1.0)
+    max_buffer: int = Field(600, ge=10)
+    grid_cells: int = Field(160, ge=20, le=1000)
+
+
+@dataclass(frozen=True)
+class MultilaterationFit:
+    """Result of :func:`multilaterate`.
+
+    Attributes
+    ----------
+    position_m : (2,) fitted node position.
+    covariance_m2 : (2, 2) its covariance (before anchor covariance and inflation).
+    calibration : (2,) fitted ``(e, b)``.
+    inliers : (M,) ranges kept.
+    cost : robust cost of the fit; ``mirror_cost`` of the best distinct other candidate
+        (``inf`` when none stays distinct).
+    mirror_m : (2,) that candidate's position (NaN when none).
+    reduced_chi2 : weighted inlier residual sum over degrees of freedom.
+    """
+
+    position_m: FloatArray
+    covariance_m2: FloatArray
+    calibration: FloatArray
+    inliers: BoolArray
+    cost: float
+    mirror_cost: float
+    mirror_m: FloatArray
+    reduced_chi2: float
+
+    @property
+    def ambiguous_margin(self) -> float:
+        """How much worse (robust cost) the mirror candidate is."""
+        return self.mirror_cost - self.cost
+
+
+def _huber_cost(u: FloatArray, k: float) -> FloatArray:
+    a = np.abs(u)
+    return np.where(a <= k, 0.5 * u**2, k * a - 0.5 * k**2)
+
+
+def _refine(
+    anchors: FloatArray,
+    z: FloatArray,
+    sigma: FloatArray,
+    theta0: FloatArray,
+    cal_mean: FloatArray,
+    cal_std: FloatArray,
+    prior_xy: FloatArray | None,
+    prior_info: FloatArray | None,
+    huber_k: float,
+    mask: BoolArray,
+    iterations: int = 25,
+) -> tuple[FloatArray, FloatArray, float]:
+    """IRLS Gauss-Newton over ``theta = (x, y, e, b)``; returns theta, its info matrix, cost."""
+    theta = theta0.copy()
+    info = np.eye(4)
+    cost = math.inf
+    a, zz, ss = anchors[mask], z[mask], sigma[mask]
+    for _ in range(iterations):
+        diff = theta[:2] - a
+        d = np.maximum(np.linalg.norm(diff, axis=1), 1e-6)
+        pred = (1.0 + theta[2]) * d + theta[3]
+        u = (zz - pred) / ss
+        w = np.where(np.abs(u) <= huber_k, 1.0, huber_k / np.maximum(np.abs(u), 1e-12))
+        jac = np.empty((d.shape[0], 4))
+        jac[:, :2] = (1.0 + theta[2]) * diff / d[:, None]
+        jac[:, 2] = d
+        jac[:, 3] = 1.0
+        jw = jac * (w / ss**2)[:, None]
+        info = jac.T @ jw
+        grad = jw.T @ (zz - pred)
+        cal_info = 1.0 / cal_std**2
+        info[2, 2] += cal_info[0]
+        info[3, 3] += cal_info[1]
+        grad[2:] += cal_info * (cal_mean - theta[2:])
+        if prior_xy is not None and prior_info is not None:
+            info[:2, :2] += prior_info
+            grad[:2] += prior_info @ (prior_xy - theta[:2])
+        step = np.linalg.solve(info + 1e-9 * np.eye(4), grad)
+        theta = theta + step
+        if np.linalg.norm(step[:2]) < 1e-4:
+            break
+    diff = theta[:2] - a
+    d = np.maximum(np.linalg.norm(diff, axis=1), 1e-6)
+    u = (zz - ((1.0 + theta[2]) * d + theta[3])) / ss
+    cost = float(np.sum(_huber_cost(u, huber_k)))
+    cost += float(0.5 * np.sum(((theta[2:] - cal_mean) / cal_std) ** 2))
+    if prior_xy is not None and prior_info is not None:
+        dp = theta[:2] - prior_xy
+        cost += float(0.5 * dp @ prior_info @ dp)
+    return theta, info, cost
+
+
+def multilaterate(
+    anchors: FloatArray,
+    ranges_m: FloatArray,
+    sigma_m: FloatArray,
+    calibration_mean: FloatArray | None = None,
+    calibration_std: FloatArray | None = None,
+    prior_xy: FloatArray | None = None,
+    prior_cov: FloatArray | None = None,
+    options: InitOptions | None = None,
+) -> MultilaterationFit | None:
+    """Robust position of one node from ranges to known points.
+
+    Parameters
+    ----------
+    anchors : (M, 2) positions (m) the ranges were measured from.
+    ranges_m : (M,) measured ranges.
+    sigma_m : (M,) their standard deviations (range noise and anchor uncertainty).
+    calibration_mean, calibration_std : (2,) prior of ``(e, b)`` (scale error, bias m).
+    prior_xy, prior_cov : optional Gaussian prior (2,), (2, 2) on the node position.
+    options : thresholds (:class:`InitOptions`).
+
+    Returns
+    -------
+    MultilaterationFit, or ``None`` when fewer than 3 ranges are given.
+    """
+    opt = options or InitOptions()
+    m = ranges_m.shape[0]
+    if m < 3:
+        return None
+    cal_mean = np.zeros(2) if calibration_mean is None else np.asarray(calibration_mean, float)
+    cal_std = (
+        np.array([opt.sigma_range_scale, opt.sigma_range_bias_m])
+        if calibration_std is None
+        else np.maximum(np.asarray(calibration_std, float), 1e-6)
+    )
+    prior_info = None if prior_cov is None else np.linalg.inv(prior_cov)
+    # 1. coarse grid, Cauchy loss
+    reach = float(np.max(ranges_m)) * 1.1 + 1.0
+    lo = anchors.min(axis=0) - reach
+    hi = anchors.max(axis=0) + reach
+    cell = float(max(hi - lo) / opt.grid_cells)
+    gx = np.arange(lo[0], hi[0] + cell, cell)
+    gy = np.arange(lo[1], hi[1] + cell, cell)
+    px, py = np.meshgrid(gx, gy)
+    pts = np.column_stack([px.ravel(), py.ravel()])
+    scale_g = np.maximum(sigma_m, cell)
+    cost = np.zeros(pts.shape[0])
+    pred_scale = 1.0 + cal_mean[0]
+    for lo_i in range(0, m, 64):  # chunks bound the memory to (cells, 64)
+        a = anchors[lo_i : lo_i + 64]
+        d = np.linalg.norm(pts[:, None, :] - a[None, :, :], axis=2)
+        u = (ranges_m[lo_i : lo_i + 64] - pred_scale * d - cal_mean[1]) / scale_g[lo_i : lo_i + 64]
+        cost += np.sum(np.log1p(u**2), axis=1)
+    if prior_xy is not None and prior_info is not None:
+        dp = pts - prior_xy
+        cost += 0.5 * np.einsum("ij,jk,ik->i", dp, prior_info, dp)
+    best = int(np.argmin(cost))
+    separation = max(4.0 * cell, 0.1 * float(np.median(ranges_m)), 3.0)
+    far = np.linalg.norm(pts - pts[best], axis=1) > separation
+    seeds = [pts[best]]
+    if far.any():
+        seeds.append(pts[np.flatnonzero(far)[np.argmin(cost[far])]])
+
+    # 2. refine each seed, drop outliers, refine again
+    results = []
+    for seed in seeds:
+        theta0 = np.concatenate([seed, cal_mean])
+        mask = np.ones(m, dtype=bool)
+        theta, info, c = _refine(anchors, ranges_m, sigma_m, theta0, cal_mean, cal_std,
+                                 prior_xy, prior_info, opt.huber_k, mask)
+        d = np.linalg.norm(theta[:2] - anchors, axis=1)
+        u = (ranges_m - ((1.0 + theta[2]) * d + theta[3])) / sigma_m
+        mask = np.abs(u) <= opt.outlier_sigma
+        if mask.sum() >= 3:
+            theta, info, c_in = _refine(anchors, ranges_m, sigma_m, theta, cal_mean, cal_std,
+                                        prior_xy, prior_info, opt.huber_k, mask)
+            # rank candidates on all ranges so that dropping outliers cannot favour one
+            d = np.linalg.norm(theta[:2] - anchors, axis=1)
+            u = (ranges_m - ((1.0 + theta[2]) * d + theta[3])) / sigma_m
+            c = float(np.sum(_huber_cost(u, opt.huber_k)))
+        results.append((c, theta, info, mask))
+    results.sort(key=lambda r: r[0])
+    c1, theta, info, mask = results[0]
+    mirror_cost, mirror = math.inf, np.full(2, np.nan)
+    for c2, theta2, _, _ in results[1:]:
+        if np.linalg.norm(theta2[:2] - theta[:2]) > 0.5 * separation:
+            mirror_cost, mirror = c2, theta2[:2].copy()
+    d = np.linalg.norm(theta[:2] - anchors[mask], axis=1)
+    r = (ranges_m[mask] - ((1.0 + theta[2]) * d + theta[3])) / sigma_m[mask]
+    dof = max(int(mask.sum()) - 4, 1)
+    chi2 = float(np.sum(r**2) / dof)
+    cov = np.linalg.inv(info) * max(chi2, 1.0)
+    return MultilaterationFit(
+        position_m=theta[:2].copy(),
+        covariance_m2=cov[:2, :2].copy(),
+        calibration=theta[2:].copy(),
+        inliers=mask,
+        cost=c1,
+        mirror_cost=mirror_cost,
+        mirror_m=mirror,
+        reduced_chi2=chi2,
+    )
+
+
+@dataclass
+class _Buffer:
+    """Ranges to one pending node: anchor positions, anchor covariances, ranges, times."""
+
+    anchors: list[FloatArray] = field(default_factory=list)
+    anchor_cov: list[FloatArray] = field(default_factory=list)
+    ranges: list[float] = field(default_factory=list)
+    times: list[float] = field(default_factory=list)
+    since_try: int = 0
+    prior_xy: FloatArray | None = None
+    prior_cov: FloatArray | None = None
+
+    def add(self, xy: FloatArray, cov: FloatArray, z: float, t: float, cap: int) -> None:
+        self.anchors.append(xy)
+        self.anchor_cov.append(cov)
+        self.ranges.append(z)
+        self.times.append(t)
+        self.since_try += 1
+        if len(self.ranges) > cap:
+            del self.anchors[0], self.anchor_cov[0], self.ranges[0], self.times[0]
+
+
+def anchor_spread_m(anchors: FloatArray) -> float:
+    """Smaller principal standard deviation (m) of anchor positions (M, 2)."""
+    if anchors.shape[0] < 2:
+        return 0.0
+    vals = np.linalg.eigvalsh(np.cov(anchors.T))
+    return float(math.sqrt(max(vals[0], 0.0)))
+
+
+class DelayedInitialization(Estimator):
+    """Wrap ``inner`` so that nodes with no prior are initialised from their ranges.
+
+    Parameters
+    ----------
+    inner : the estimator that does the work (any registered estimator).
+    options : :class:`InitOptions` fields as a mapping.
+    """
+
+    name: ClassVar[str] = "init"
+    summary: ClassVar[str] = "robust multilateration of unknown nodes, then any estimator"
+    options_model: ClassVar[type[StrictModel]] = InitOptions
+
+    def __init__(self, inner: Estimator, options: dict[str, Any] | None = None) -> None:
+        super().__init__(inner.setup)
+        from phalanx.estimators.ekf import parse_options
+
+        self.inner = inner
+        self.options: InitOptions = parse_options(InitOptions, options or {}, "initialization")
+        self.pending: dict[int, _Buffer] = {}
+        self.initialized_at: dict[int, float] = {}
+        self.init_fits: dict[int, MultilaterationFit] = {}
+        self._t = 0.0
+        self._init_used = 0
+        self._init_rejected = 0
+        self._dropped = 0
+
+    # --- helpers ----------------------------------------------------------------------
+    def _calibration_prior(self) -> tuple[FloatArray, FloatArray]:
+        ex = self.inner.extras()
+        opt = self.options
+        if "range_scale_error" in ex and "range_bias_m" in ex:
+            mean = np.array([ex["range_scale_error"], ex["range_bias_m"]])
+            std = np.array([
+                max(ex.get("range_scale_error_std", opt.sigma_range_scale), 1e-4),
+                max(ex.get("range_bias_std_m", opt.sigma_range_bias_m), 1e-3),
+            ])
+            return mean, std
+        return np.zeros(2), np.array([opt.sigma_range_scale, opt.sigma_range_bias_m])
+
+    def _known(self, member: int, snap: Estimate) -> tuple[FloatArray, FloatArray] | None:
+        """Estimate (2,) and covariance (2, 2) of an initialised member, else None."""
+        if member == ROVER:
+            return snap.rover_pose[:2].copy(), snap.rover_cov[:2, :2].copy()
+        if member in self.pending:
+            return None
+        try:
+            i = snap.node_ids.index(member)
+        except ValueError:
+            return None
+        return snap.node_xy[i].copy(), snap.map_cov[2 * i : 2 * i + 2, 2 * i : 2 * i + 2].copy()
+
+    def _try_initialize(self, node: int) -> None:
+        buf = self.pending[node]
+        opt = self.options
+        if len(buf.ranges) < opt.min_ranges or buf.since_try < opt.retry_every:
+            return
+        buf.since_try = 0
+        anchors = np.array(buf.anchors)
+        if buf.prior_xy is None and anchor_spread_m(anchors) < opt.min_spread_m:
+            return
+        covs = np.array(buf.anchor_cov)
+        z = np.array(buf.ranges)
+        sigma_r = self.inner_sigma_range
+        sigma = np.sqrt(sigma_r**2 + 0.5 * np.trace(covs, axis1=1, axis2=2))
+        cal_mean, cal_std = self._calibration_prior()
+        fit = multilaterate(anchors, z, sigma, cal_mean, cal_std, buf.prior_xy, buf.prior_cov,
+                            opt)
+        if fit is None or fit.inliers.sum() < 0.6 * opt.min_ranges:
+            return
+        if fit.ambiguous_margin < opt.flip_margin:
+            return
+        std = math.sqrt(max(np.linalg.eigvalsh(fit.covariance_m2)[-1], 0.0))
+        if std > opt.max_std_m:
+            return
+        cov = (fit.covariance_m2 + covs[fit.inliers].mean(axis=0)) * opt.covariance_inflation
+        cov = 0.5 * (cov + cov.T)
+        del self.pending[node]
+        self.inner.add_node_prior(NodePrior(self._t, node, fit.position_m.copy(), cov))
+        self.initialized_at[node] = self._t
+        self.init_fits[node] = fit
+        self._init_used += int(fit.inliers.sum())
+        self._init_rejected += int((~fit.inliers).sum())
+
+    @property
+    def inner_sigma_range(self) -> float:
+        return self._sigma_range
+
+    _sigma_range: float = 0.3
+
+    # --- handlers ---------------------------------------------------------------------
+    def predict(self, event: Odometry) -> None:
+        self._t = event.t_s
+        self.inner.predict(event)
+
+    def add_launched_node(self, event: NodeLaunched) -> None:
+        self.inner.add_launched_node(event)
+
+    def add_node_prior(self, event: NodePrior) -> None:
+        if event.position_m is None or event.covariance_m2 is None:
+            self.pending[event.node] = _Buffer()
+        else:
+            self.inner.add_node_prior(event)
+
+    def update_ranges(self, event: RangesEvent) -> None:
+        self._t = event.t_s
+        self._sigma_range = event.sigma_m
+        if not self.pending:
+            self.inner.update_ranges(event)
+            return
+        member = event.member
+        others = np.asarray(event.others)
+        snap = self.inner.estimate()
+        pass_through = np.ones(others.shape[0], dtype=bool)
+        touched: list[int] = []
+        member_pending = member in self.pending
+        for i, other in enumerate(others.tolist()):
+            other_pending = other in self.pending
+            if not (member_pending or other_pending):
+                continue
+            pass_through[i] = False
+            if member_pending and other_pending:
+                self._dropped += 1
+                continue
+            node, known = (member, other) if member_pending else (other, member)
+            ref = self._known(known, snap)
+            if ref is None:
+                self._dropped += 1
+                continue
+            self.pending[node].add(ref[0], ref[1], float(event.range_m[i]), event.t_s,
+                                   self.options.max_buffer)
+            touched.append(node)
+        if pass_through.any():
+            self.inner.update_ranges(RangesEvent(
+                event.t_s, member, others[pass_through],
+                np.asarray(event.range_m)[pass_through], event.sigma_m,
+            ))
+        for node in dict.fromkeys(touched):
+            if node in self.pending:
+                self._try_initialize(node)
+
+    def anchorize(self, event: NodeAnchorized) -> None:
+        if event.node in self.pending:
+            # an external fix initialises the node outright
+            del self.pending[event.node]
+            cov = event.sigma_m**2 * np.eye(2)
+            self.inner.add_node_prior(NodePrior(event.t_s, event.node, event.position_m, cov))
+            self.initialized_at[event.node] = event.t_s
+        self.inner.anchorize(event)
+
+    def estimate(self) -> Estimate:
+        return self.inner.estimate()
+
+    def finalize(self) -> Estimate:
+        return self.inner.finalize()
+
+    def extras(self) -> dict[str, Any]:
+        out = dict(self.inner.extras())
+        out["initialized_at_s"] = dict(self.initialized_at)
+        out["never_initialized"] = sorted(self.pending)
+        out["init_ranges_used"] = self._init_used
+        out["init_ranges_rejected"] = self._init_rejected
+        out["ranges_dropped_uninitialized"] = self._dropped
+        return out
+
+    def run(self, stream: EventStream) -> EstimatorOutput:
+        """Event by event through the wrapper; statistics merge the inner estimator's."""
+        out = super().run(stream)
+        inner = self.inner
+        still_buffered = sum(len(b.ranges) for b in self.pending.values())
+        return replace(
+            out,
+            nis=np.asarray(inner._nis, dtype=float),
+            nis_dof=np.asarray(inner._nis_dof, dtype=float),
+            n_ranges_used=inner._used + self._init_used,
+            n_ranges_rejected=inner._rejected + self._init_rejected + self._dropped
+            + still_buffered,
+            extras=self.extras(),
+        )

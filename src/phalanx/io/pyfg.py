@@ -1,0 +1,321 @@
+"""The plain-text "pyfg" factor-graph format of PyFactorGraph and the CORA solver.
+
+One record per line, whitespace separated (format of PyFactorGraph's
+``py_factor_graph/io/pyfg_text.py``)::
+
+    VERTEX_SE2 t name x y theta
+    VERTEX_XY name x y
+    EDGE_SE2 t from to dx dy dtheta c11 c12 c13 c22 c23 c33
+    EDGE_RANGE t a b range variance
+
+The six covariance entries are the upper triangle row by row (``dx, dy, dtheta`` order).
+Names are one letter and an index: ``A12`` is pose 12 of robot ``A``, ``L3`` landmark 3
+(``L`` is reserved for landmarks). In recorded files the vertex values are the ground
+truth.
+
+Supported here: one robot (any letter but ``L``) in 2-D, its odometry between consecutive
+poses, ranges pose-landmark, landmark-landmark, and pose-pose of the same robot is
+rejected (it says nothing about the map). ``VERTEX_SE2:PRIOR`` on the first pose is
+accepted and ignored (the first vertex is the start pose); ``VERTEX_XY:PRIOR`` is accepted
+and ignored (deployed mode draws its priors from the landmark truth). Everything else
+(``VERTEX_SE3:QUAT``, ``VERTEX_XYZ``, ``EDGE_SE3:QUAT``, ``EDGE_SE2_XY``, loop closures,
+several robots, unknown records) raises :class:`~phalanx.errors.DataError` naming the line.
+
+Odometry conversion. ``EDGE_SE2`` between poses ``k-1`` and ``k`` gives the motion in the
+frame of pose ``k-1``. phalanx's unicycle step moves ``v dt`` along the heading it starts
+with, then turns ``w dt`` (:mod:`phalanx.models.motion`), so the edge becomes
+``v = sign(dx) hypot(dx, dy) / dt``, ``w = dtheta / dt`` with ``dt`` from the pose times.
+This is exact when ``dy = 0`` (what :func:`write_pyfg` writes) and otherwise misplaces the
+pose by ``hypot(dx, dy) * |atan2(dy, |dx|)|`` per step at most (for a smooth arc,
+``dy ~ dx dtheta / 2``: second order in the step). The stated covariances give the
+odometry sigmas ``sqrt(c11) / dt`` and ``sqrt(c33) / dt`` (medians over the edges), and the
+median range variance gives the range sigma. Poses with times that do not increase get a
+nominal period of 1 s (noted).
+
+Writing (:func:`write_pyfg`) a phalanx simulation: the true rover poses as robot ``A``, the
+true node positions as landmarks ``L<id>``, one ``EDGE_SE2`` per odometry step (``dy = 0``),
+one ``EDGE_RANGE`` per range at the pose of its step. The node launch priors, launch times
+and anchorizations have no pyfg record and are not written.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from phalanx.datasets.recording import Recording
+from phalanx.errors import DataError
+from phalanx.events import ROVER
+
+if TYPE_CHECKING:
+    from phalanx.simulation.run import SimulationResult
+
+_NAME = re.compile(r"^([A-Z])(\d+)$")
+_UNSUPPORTED = {
+    "VERTEX_SE3:QUAT": "3-D poses are not supported",
+    "VERTEX_SE3:QUAT:PRIOR": "3-D poses are not supported",
+    "VERTEX_XYZ": "3-D landmarks are not supported",
+    "VERTEX_XYZ:PRIOR": "3-D landmarks are not supported",
+    "EDGE_SE3:QUAT": "3-D relative poses are not supported",
+    "EDGE_SE3_XYZ": "3-D pose-landmark measurements are not supported",
+    "EDGE_SE2_XY": "relative pose-to-landmark measurements are not supported",
+}
+_FIELDS = {"VERTEX_SE2": 6, "VERTEX_XY": 4, "EDGE_SE2": 13, "EDGE_RANGE": 6,
+           "VERTEX_SE2:PRIOR": 12, "VERTEX_XY:PRIOR": 8}
+
+
+def _name(path: Path, line_no: int, token: str) -> tuple[str, int]:
+    m = _NAME.match(token)
+    if m is None:
+        raise DataError(f"{path}:{line_no}: '{token}' is not a pyfg name (a letter and an "
+                        "index, e.g. A12 or L3)")
+    return m.group(1), int(m.group(2))
+
+
+def _floats(path: Path, line_no: int, tokens: list[str]) -> list[float]:
+    try:
+        return [float(x) for x in tokens]
+    except ValueError:
+        raise DataError(f"{path}:{line_no}: expected numbers, got {' '.join(tokens)}") from None
+
+
+def read_pyfg(path: str | Path, sigma_range_m: float | None = None) -> Recording:
+    """Read a 2-D single-robot pyfg file as a :class:`~phalanx.datasets.Recording`.
+
+    Parameters
+    ----------
+    path : the ``.pyfg`` file.
+    sigma_range_m : range std to claim; default the square root of the median
+        ``EDGE_RANGE`` variance.
+
+    Raises
+    ------
+    DataError naming the line of the first record this reader cannot represent.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise DataError(f"{path}: no such file") from None
+    except UnicodeDecodeError:
+        raise DataError(f"{path}: not a text file") from None
+    robot: str | None = None
+    poses: dict[int, tuple[float, float, float, float]] = {}
+    landmarks: dict[int, tuple[float, float]] = {}
+    edges: dict[int, tuple[float, float, float, float, float, float]] = {}
+    ranges: list[tuple[float, str, int, str, int, float, float, int]] = []
+    notes: list[str] = []
+
+    def robot_of(line_no: int, letter: str) -> None:
+        nonlocal robot
+        if robot is None:
+            robot = letter
+        elif letter != robot:
+            raise DataError(f"{path}:{line_no}: a second robot '{letter}' (first was "
+                            f"'{robot}'); several robots in one file are not supported")
+
+    for line_no, raw in enumerate(text.splitlines(), start=1):
+        line = raw.strip()
+        if not line or line.startswith("#"):
+            continue
+        tok = line.split()
+        kind = tok[0]
+        if kind in _UNSUPPORTED:
+            raise DataError(f"{path}:{line_no}: {kind}: {_UNSUPPORTED[kind]}")
+        if kind not in _FIELDS:
+            raise DataError(f"{path}:{line_no}: unknown record type '{kind}'")
+        if kind.endswith(":PRIOR"):
+            # accepted and ignored; checked for shape only
+            if kind == "VERTEX_SE2:PRIOR":
+                letter, idx = _name(path, line_no, tok[2])
+                robot_of(line_no, letter)
+                if idx != 0 and not (poses and idx == min(poses)):
+                    raise DataError(f"{path}:{line_no}: a pose prior on {tok[2]} (not the first "
+                                    "pose) is not supported")
+            notes.append(f"line {line_no}: {kind} ignored")
+            continue
+        if len(tok) != _FIELDS[kind]:
+            raise DataError(f"{path}:{line_no}: {kind} needs {_FIELDS[kind]} fields, got "
+                            f"{len(tok)}")
+        if kind == "VERTEX_SE2":
+            letter, idx = _name(path, line_no, tok[2])
+            if letter == "L":
+                raise DataError(f"{path}:{line_no}: pose named {tok[2]}: L is for landmarks")
+            robot_of(line_no, letter)
+            t, x, y, th = _floats(path, line_no, [tok[1], *tok[3:6]])
+            if idx in poses:
+                raise DataError(f"{path}:{line_no}: pose {tok[2]} given twice")
+            poses[idx] = (t, x, y, th)
+        elif kind == "VERTEX_XY":
+            letter, idx = _name(path, line_no, tok[1])
+            if letter != "L":
+                raise DataError(f"{path}:{line_no}: landmark named {tok[1]}: landmark names "
+                                "start with L")
+            x, y = _floats(path, line_no, tok[2:4])
+            landmarks[idx] = (x, y)
+        elif kind == "EDGE_SE2":
+            la, ia = _name(path, line_no, tok[2])
+            lb, ib = _name(path, line_no, tok[3])
+            robot_of(line_no, la)
+            robot_of(line_no, lb)
+            if ib != ia + 1:
+                raise DataError(f"{path}:{line_no}: EDGE_SE2 {tok[2]} -> {tok[3]} is not "
+                                "between consecutive poses (loop closures are not supported)")
+            vals = _floats(path, line_no, tok[4:13])
+            dx, dy, dth, c11, _, _, _, _, c33 = vals
+            if ib in edges:
+                raise DataError(f"{path}:{line_no}: a second odometry edge into {tok[3]}")
+            edges[ib] = (dx, dy, dth, c11, c33, float(tok[1]))
+        else:  # EDGE_RANGE
+            la, ia = _name(path, line_no, tok[2])
+            lb, ib = _name(path, line_no, tok[3])
+            for letter in (la, lb):
+                if letter != "L":
+                    robot_of(line_no, letter)
+            if la != "L" and lb != "L":
+                raise DataError(f"{path}:{line_no}: a range between two robot poses is not "
+                                "supported")
+            t, r, var = _floats(path, line_no, [tok[1], tok[4], tok[5]])
+            if not (r > 0 and var > 0):
+                raise DataError(f"{path}:{line_no}: range and variance must be positive")
+            ranges.append((t, la, ia, lb, ib, r, var, line_no))
+
+    if not poses:
+        raise DataError(f"{path}: no VERTEX_SE2 record (a pyfg recording needs the robot's "
+                        "poses)")
+    idx = np.array(sorted(poses))
+    if np.any(np.diff(idx) != 1):
+        raise DataError(f"{path}: robot poses must be numbered consecutively, found gaps")
+    first = int(idx[0])
+    missing = [int(k) for k in idx[1:] if int(k) not in edges]
+    if missing:
+        raise DataError(f"{path}: no odometry edge into pose {robot}{missing[0]}")
+    table = np.array([poses[int(k)] for k in idx])
+    times = table[:, 0].copy()
+    if np.any(np.diff(times) <= 0):
+        times = np.arange(idx.size, dtype=float)
+        notes.append("pose times do not increase; nominal period 1 s used")
+    dt = np.diff(times)
+    e = np.array([edges[int(k)] for k in idx[1:]]).reshape(-1, 6)
+    dist = np.sign(e[:, 0]) * np.hypot(e[:, 0], e[:, 1])
+    odometry = np.column_stack([times[1:], dt, dist / dt, e[:, 2] / dt])
+    lateral = float(np.max(np.abs(e[:, 1]))) if e.shape[0] else 0.0
+    if lateral > 0:
+        notes.append(f"odometry edges have lateral components up to {lateral:.3g} m "
+                     "(converted to the unicycle step, see phalanx.io.pyfg)")
+
+    beacon_ids = np.array(sorted(landmarks), dtype=np.int64)
+    beacon_xy = np.array([landmarks[int(b)] for b in beacon_ids]).reshape(-1, 2)
+    r_t, r_from, r_to, r_val, r_var = [], [], [], [], []
+    known_lm = set(landmarks)
+    for t, la, ia, lb, ib, r, var, line_no in ranges:
+        ends = []
+        t_use = t
+        for letter, i in ((la, ia), (lb, ib)):
+            if letter == "L":
+                if i not in known_lm:
+                    raise DataError(f"{path}:{line_no}: range to landmark L{i}, which has no "
+                                    "VERTEX_XY record")
+                ends.append(i)
+            else:
+                if i not in poses:
+                    raise DataError(f"{path}:{line_no}: range from pose {letter}{i}, which has "
+                                    "no VERTEX_SE2 record")
+                ends.append(ROVER)
+                t_use = float(times[i - first])
+        a, b = ends
+        if b == ROVER:
+            a, b = b, a
+        r_t.append(t_use)
+        r_from.append(a)
+        r_to.append(b)
+        r_val.append(r)
+        r_var.append(var)
+    order = np.argsort(np.array(r_t), kind="stable")
+    sig_r = sigma_range_m
+    if sig_r is None:
+        sig_r = float(math.sqrt(np.median(r_var))) if r_var else 0.3
+    sig_v = float(np.median(np.sqrt(e[:, 3]) / dt)) if e.shape[0] else None
+    sig_w = float(np.median(np.sqrt(e[:, 4]) / dt)) if e.shape[0] else None
+    true_poses = table[:, 1:4].copy()
+    return Recording(
+        name=path.stem,
+        source=str(path),
+        times_s=times,
+        odometry=odometry,
+        start_pose=true_poses[0].copy(),
+        true_poses=true_poses,
+        beacon_ids=beacon_ids,
+        beacon_xy=beacon_xy,
+        range_t_s=np.array(r_t, dtype=float)[order],
+        range_from=np.array(r_from, dtype=np.int64)[order],
+        range_to=np.array(r_to, dtype=np.int64)[order],
+        range_m=np.array(r_val, dtype=float)[order],
+        sigma_range_m=sig_r,
+        sigma_speed_mps=sig_v,
+        sigma_turn_rate_radps=sig_w,
+        notes=tuple(notes),
+    )
+
+
+def _fmt(x: float) -> str:
+    return repr(float(x))
+
+
+def write_pyfg(result: SimulationResult, path: str | Path, robot: str = "A") -> Path:
+    """Write a phalanx simulation (truth and measurements) as a pyfg file.
+
+    Parameters
+    ----------
+    result : from :func:`phalanx.simulate`.
+    path : output file (written atomically).
+    robot : the robot's letter (not ``L``).
+
+    Returns
+    -------
+    The path written.
+    """
+    if not (len(robot) == 1 and robot.isupper() and robot != "L"):
+        raise DataError(f"robot letter must be one capital letter other than L, got '{robot}'")
+    from phalanx.simulation.run import estimator_setup
+
+    truth, stream = result.truth, result.stream
+    setup = estimator_setup(result.scenario, truth)
+    times = stream.times_s
+    poses = truth.rover_poses
+    lines: list[str] = []
+    for k in range(poses.shape[0]):
+        x, y, th = poses[k]
+        lines.append(f"VERTEX_SE2 {_fmt(times[k])} {robot}{k} {_fmt(x)} {_fmt(y)} {_fmt(th)}")
+    node_ids = sorted(stream.node_ids)
+    for node in node_ids:
+        x, y = truth.node_xy[node]
+        lines.append(f"VERTEX_XY L{node} {_fmt(x)} {_fmt(y)}")
+    for k in range(1, poses.shape[0]):
+        t, dt, v, w = stream.odometry[k - 1]
+        var_xy = (setup.sigma_speed_mps * dt) ** 2
+        var_th = (setup.sigma_turn_rate_radps * dt) ** 2
+        cov = [var_xy, 0.0, 0.0, var_xy, 0.0, var_th]
+        lines.append(
+            f"EDGE_SE2 {_fmt(t)} {robot}{k - 1} {robot}{k} {_fmt(v * dt)} 0.0 {_fmt(w * dt)} "
+            + " ".join(_fmt(c) for c in cov)
+        )
+    var_r = stream.sigma_range_m**2
+    for step, member, other, t, r in zip(
+        stream.range_step, stream.range_member, stream.range_other, stream.range_t_s,
+        stream.range_m,
+    ):
+        a = f"{robot}{step}" if member == ROVER else f"L{member}"
+        b = f"{robot}{step}" if other == ROVER else f"L{other}"
+        lines.append(f"EDGE_RANGE {_fmt(t)} {a} {b} {_fmt(r)} {_fmt(var_r)}")
+    from phalanx.io.results import atomic_write
+
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    data = ("\n".join(lines) + "\n").encode()
+    atomic_write(out, lambda fh: fh.write(data))
+    return out
