@@ -16,6 +16,7 @@ _REGISTRY: dict[str, str] = {
     "ukf": "phalanx.estimators.ukf:UnscentedKalmanFilter",
     "isam2": "phalanx.estimators.factor_graph:Isam2Smoother",
     "batch": "phalanx.estimators.factor_graph:BatchSmoother",
+    "ekf_batch": "phalanx.estimators.hybrid:HybridEkfBatch",
 }
 
 

@@ -72,6 +72,7 @@ class FactorGraphOptions(StrictModel):
     robust_k: float | None = Field(None, gt=0.0)
     gate_sigma: float | None = Field(None, gt=0.0)
     node_range_window: int = Field(10, ge=1)
+    node_range_fusion: Literal["auto", "mean", "median", "none"] = "auto"
     lateral_sigma_m: float = Field(1e-3, gt=0.0)
     drop_sigma_m: float = Field(1e-3, gt=0.0)
     relinearize_threshold: float = Field(0.1, gt=0.0)
@@ -214,6 +215,8 @@ class FactorGraphEstimator(Estimator):
 
     name: ClassVar[str] = "factor_graph"
     options_model: ClassVar[type[StrictModel]] = FactorGraphOptions
+    online_gate: ClassVar[bool] = True
+    """Gate each range when it arrives (iSAM2); the batch gates after optimizing instead."""
 
     def __init__(self, setup: EstimatorSetup) -> None:
         super().__init__(setup)
@@ -359,7 +362,7 @@ class FactorGraphEstimator(Estimator):
               var: float) -> tuple[bool, float]:
         """(accept, squared normalized residual) under ``gate_sigma`` (always accept if off)."""
         gate = self.options.gate_sigma
-        if gate is None:
+        if gate is None or not self.online_gate:
             return True, math.nan
         s = var
         for key in keys:
@@ -414,19 +417,34 @@ class FactorGraphEstimator(Estimator):
 
     def _flush_pairs(self) -> None:
         sigma = self._sigma_range
+        fusion = self.options.node_range_fusion
+        if fusion == "auto":
+            robust = self.options.robust != "none" or self.options.gate_sigma is not None
+            fusion = "none" if robust else "mean"
+        groups: list[tuple[int, int, list[float]]] = []
         for (a, b), zs in self.pair_buffer.items():
+            if fusion == "none":
+                groups.extend((a, b, [z]) for z in zs)
+            else:
+                groups.append((a, b, zs))
+        for a, b, zs in groups:
             m = len(zs)
-            mean = float(np.mean(zs))
+            if fusion == "median" and m > 2:
+                mean = float(np.median(zs))
+                m_eff = 2.0 * m / math.pi
+            else:
+                mean = float(np.mean(zs))
+                m_eff = float(m)
             ka, kb = node_key(a), node_key(b)
-            if self.options.gate_sigma is not None:
+            if self.options.gate_sigma is not None and self.online_gate:
                 diff = self.point_value(ka) - self.point_value(kb)
                 d = float(np.hypot(*diff))
-                ok, _ = self._gate(mean, d, diff / max(d, 1e-9), [ka, kb], sigma**2 / m)
+                ok, _ = self._gate(mean, d, diff / max(d, 1e-9), [ka, kb], sigma**2 / m_eff)
                 if not ok:
                     self._used -= m
                     self._rejected += m
                     continue
-            self._add(gtsam.RangeFactor2(ka, kb, mean, self._range_noise(sigma / math.sqrt(m))))
+            self._add(gtsam.RangeFactor2(ka, kb, mean, self._range_noise(sigma / math.sqrt(m_eff))))
         self.pair_buffer = {}
 
     def _finish_building(self) -> None:
@@ -568,6 +586,7 @@ class BatchSmoother(FactorGraphEstimator):
     summary: ClassVar[str] = (
         "GTSAM batch Levenberg-Marquardt smoother over the whole history (offline)"
     )
+    online_gate: ClassVar[bool] = False
 
     def __init__(self, setup: EstimatorSetup) -> None:
         super().__init__(setup)
@@ -613,7 +632,7 @@ class BatchSmoother(FactorGraphEstimator):
                 if _is_range_factor(f):
                     sigma = float(f.noiseModel().sigmas()[0])
                     if abs(float(f.unwhitenedError(result)[0])) > gate * sigma:
-                        dropped += round((self._sigma_range / sigma) ** 2)
+                        dropped += max(1, round((self._sigma_range / sigma) ** 2))
                         continue
                 kept.push_back(f)
             if dropped:
