@@ -26,9 +26,8 @@ def nees(error: FloatArray, cov: FloatArray) -> FloatArray:
     cov = np.asarray(cov, dtype=float)
     flat_e = err.reshape(-1, err.shape[-1])
     flat_p = cov.reshape(-1, cov.shape[-1], cov.shape[-1])
-    out = np.empty(flat_e.shape[0])
-    for i in range(flat_e.shape[0]):
-        out[i] = flat_e[i] @ np.linalg.pinv(flat_p[i], hermitian=True) @ flat_e[i]
+    inv = np.linalg.pinv(flat_p, hermitian=True)  # batched over the stack
+    out = np.einsum("ni,nij,nj->n", flat_e, inv, flat_e)
     return out.reshape(err.shape[:-1])
 
 

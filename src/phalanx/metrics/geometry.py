@@ -35,12 +35,24 @@ def mean_momentary_collinearity(
     (three points with the rover) are skipped, since two points are always collinear.
     NaN when no step qualifies.
     """
-    values = []
-    for k in sample_steps(rover_xy.shape[0] - 1, n_samples):
-        placed = node_xy[launch_steps <= k]
-        if placed.shape[0] >= 2:
-            values.append(collinearity(np.vstack([placed, rover_xy[k][None, :]])))
-    return float(np.mean(values)) if values else float("nan")
+    steps = sample_steps(rover_xy.shape[0] - 1, n_samples)
+    placed = np.asarray(launch_steps)[None, :] <= steps[:, None]  # (S, N), vectorized
+    keep = placed.sum(axis=1) >= 2
+    if not keep.any():
+        return float("nan")
+    weight = placed[keep].astype(float)
+    rover = np.asarray(rover_xy, dtype=float)[steps[keep], :2]
+    nodes = np.asarray(node_xy, dtype=float)
+    count = weight.sum(axis=1) + 1.0
+    mean = (weight @ nodes + rover) / count[:, None]
+    dn = nodes[None, :, :] - mean[:, None, :]
+    dr = rover - mean
+    cov = np.einsum("sn,sni,snj->sij", weight, dn, dn) + dr[:, :, None] * dr[:, None, :]
+    eig = np.linalg.eigvalsh(cov / (count - 1.0)[:, None, None])
+    total = eig[:, 1] + np.maximum(eig[:, 0], 0.0)
+    if np.any(total <= 0.0):
+        raise ValueError("collinearity of coincident points is undefined")
+    return float(np.mean(2.0 * eig[:, 1] / total - 1.0))
 
 
 def communication_graph(node_xy: FloatArray, comm_range_m: float) -> nx.Graph:
