@@ -20,6 +20,8 @@ from phalanx.errors import PhalanxError
 _COMMAND_MODULES = [
     "phalanx.commands.simulate",
     "phalanx.commands.experiment",
+    "phalanx.commands.data",
+    "phalanx.commands.estimators",
 ]
 
 
