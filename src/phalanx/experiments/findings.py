@@ -1,0 +1,542 @@
+"""The thesis findings of §5 (SPEC.md), checked on a study's stored results.
+
+One check per built-in study, registered in
+:data:`~phalanx.experiments.study.FINDINGS` and run by the report on the results table. Each
+turns one sentence of the thesis into numbers from the table and a verdict with an explicit,
+stated criterion (the thesis gives none; its words "sharply", "slightly", "barely" are made
+concrete here and the criterion is printed with the evidence). Medians and percentiles are
+over the runs of a configuration (or of a bin); RMSE in metres.
+
+A verdict is ``None`` (undecided) when the configurations a finding needs are missing or
+have fewer than :data:`MIN_RUNS` runs.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from phalanx.experiments.report import column, percentiles
+from phalanx.experiments.study import PARAM_PREFIX, Finding, register_findings
+
+if TYPE_CHECKING:  # pragma: no cover
+    import pyarrow as pa
+
+MIN_RUNS = 20
+"""Fewest runs per configuration or bin a verdict is based on."""
+
+SIGMA_RANGE_M = 0.20
+"""Ranging noise of the studies (thesis; ``NoiseConfig.sigma_range_m`` default)."""
+
+
+# --------------------------------------------------------------------------------------
+# helpers
+# --------------------------------------------------------------------------------------
+
+
+class Rows:
+    """The results of one estimator as NumPy columns, with selections by parameter."""
+
+    def __init__(self, table: pa.Table) -> None:
+        self.table = table
+        est = column(table, "estimator") if "estimator" in table.column_names else None
+        self.estimator = "ekf"
+        if est is not None and est.size:
+            names = sorted({str(e) for e in est})
+            self.estimator = "ekf" if "ekf" in names else names[0]
+            self.keep = np.array([str(e) == self.estimator for e in est])
+        else:
+            self.keep = np.ones(table.num_rows, dtype=bool)
+
+    def col(self, name: str) -> np.ndarray:
+        """Column ``name`` (a metric, or ``param_<name>`` for a swept parameter)."""
+        return column(self.table, name)[self.keep]
+
+    def param(self, name: str) -> np.ndarray:
+        return column(self.table, PARAM_PREFIX + name)[self.keep]
+
+    def has(self, name: str) -> bool:
+        return PARAM_PREFIX + name in self.table.column_names
+
+    def select(self, metric: str, **where: Any) -> np.ndarray:
+        """Finite values of ``metric`` in the rows whose parameters equal ``where``."""
+        mask = np.ones(int(self.keep.sum()), dtype=bool)
+        for key, value in where.items():
+            values = self.param(key)
+            if values.dtype == object:
+                mask &= np.array([str(v) == str(value) for v in values])
+            else:
+                mask &= np.isclose(values.astype(float), float(value))
+        out = self.col(metric)[mask].astype(float)
+        return out[np.isfinite(out)]
+
+
+def _med(values: np.ndarray) -> float:
+    return float(np.median(values)) if values.size else float("nan")
+
+
+def _p(values: np.ndarray, q: float) -> float:
+    return float(percentiles(values, [q])[0])
+
+
+def _enough(*groups: np.ndarray) -> bool:
+    return all(g.size >= MIN_RUNS for g in groups)
+
+
+def _fmt(x: float) -> str:
+    return "n/a" if not np.isfinite(x) else f"{x:.3f}"
+
+
+def _undecided(statement: str, why: str) -> Finding:
+    return Finding(statement, None, why)
+
+
+def _values(rows: Rows, name: str) -> list[Any]:
+    """Distinct values of swept parameter ``name`` in the table, sorted."""
+    vals = rows.param(name)
+    if vals.dtype == object:
+        return sorted({str(v) for v in vals})
+    return sorted({float(v) for v in vals})
+
+
+def _num(v: float) -> str:
+    return str(int(v)) if float(v).is_integer() else f"{v:g}"
+
+
+# --------------------------------------------------------------------------------------
+# §5.1 baseline
+# --------------------------------------------------------------------------------------
+
+
+@register_findings("baseline")
+def baseline_findings(table: pa.Table) -> list[Finding]:
+    """Errors without anchors are large compared with the 0.20 m ranging noise."""
+    rows = Rows(table)
+    statement = (
+        "Without anchors the errors are large compared with the 0.20 m ranging noise "
+        "(thesis §5.1, figs. 24-25). Criterion: pooled over all node counts >= 1, the median "
+        "node RMSE and the median rover RMSE are both at least 2 x 0.20 m = 0.40 m."
+    )
+    if not rows.has("n_nodes"):
+        return [_undecided(statement, "the table has no swept n_nodes")]
+    counts = [n for n in _values(rows, "n_nodes") if n >= 1]
+    node = np.concatenate([rows.select("node_rmse_m", n_nodes=n) for n in counts] or [[]])
+    rover = np.concatenate([rows.select("rover_rmse_m", n_nodes=n) for n in counts] or [[]])
+    if not _enough(node, rover):
+        return [_undecided(statement, f"only {node.size} runs with nodes")]
+    per_n = ", ".join(
+        f"N={_num(n)}: rover {_fmt(_med(rows.select('rover_rmse_m', n_nodes=n)))} / node "
+        f"{_fmt(_med(rows.select('node_rmse_m', n_nodes=n)))}"
+        for n in counts
+    )
+    dr = rows.select("rover_rmse_m", n_nodes=0)
+    evidence = (
+        f"pooled medians: node RMSE {_fmt(_med(node))} m, rover RMSE {_fmt(_med(rover))} m "
+        f"(75th percentiles {_fmt(_p(node, 75))} / {_fmt(_p(rover, 75))} m); dead reckoning "
+        f"(0 nodes) rover median {_fmt(_med(dr))} m. Medians per node count (m): {per_n}."
+    )
+    ok = _med(node) >= 2 * SIGMA_RANGE_M and _med(rover) >= 2 * SIGMA_RANGE_M
+    return [Finding(statement, ok, evidence)]
+
+
+# --------------------------------------------------------------------------------------
+# §5.2 anchorization and anchor-to-node ratio
+# --------------------------------------------------------------------------------------
+
+
+def _medians_by(rows: Rows, metric: str, key: str, **where: Any) -> dict[float, float]:
+    out = {}
+    for v in _values(rows, key):
+        vals = rows.select(metric, **{key: v}, **where)
+        if vals.size >= MIN_RUNS:
+            out[float(v)] = _med(vals)
+    return out
+
+
+@register_findings("anchorization")
+def anchorization_findings(table: pa.Table) -> list[Finding]:
+    """Sharp cut with one or two anchors, diminishing returns, growth with node count."""
+    rows = Rows(table)
+    if not (rows.has("n_nodes") and rows.has("n_anchors")):
+        return [_undecided("anchorization findings", "needs swept n_nodes and n_anchors")]
+    nodes = _values(rows, "n_nodes")
+    sharp = (
+        "One or two anchors cut both errors sharply (thesis §5.2, figs. 26-27). Criterion: "
+        "at every node count the medians of rover and node RMSE with 2 anchors are at most "
+        "half of those with 0 anchors."
+    )
+    diminishing = (
+        "Returns diminish quickly after the first anchors. Criterion: at every node count the "
+        "median drop from 2 to 4 anchors is less than half the drop from 0 to 2 anchors "
+        "(rover and node RMSE)."
+    )
+    grows = (
+        "At a fixed anchor count the node error grows slightly with node count (thesis fig. "
+        "28). Criterion: for 1, 2 and 3 anchors the median node RMSE at the largest node count "
+        "exceeds that at the smallest, by less than a factor 2 ('slightly')."
+    )
+    out: list[Finding] = []
+    ev_sharp, ev_dim, ok_sharp, ok_dim, decided = [], [], True, True, True
+    for n in nodes:
+        for metric, label in (("rover_rmse_m", "rover"), ("node_rmse_m", "node")):
+            med = _medians_by(rows, metric, "n_anchors", n_nodes=n)
+            if not {0.0, 2.0} <= set(med):
+                decided = False
+                continue
+            ratio = med[2.0] / med[0.0]
+            ok_sharp &= ratio <= 0.5
+            ev_sharp.append(
+                f"N={_num(n)} {label}: 0 anchors {_fmt(med[0.0])} -> 1: "
+                f"{_fmt(med.get(1.0, np.nan))} -> 2: {_fmt(med[2.0])} m (x{ratio:.2f})"
+            )
+            if 4.0 in med:
+                first, later = med[0.0] - med[2.0], med[2.0] - med[4.0]
+                ok_dim &= later < 0.5 * first
+                ev_dim.append(
+                    f"N={_num(n)} {label}: drop 0->2 {_fmt(first)} m, 2->4 {_fmt(later)} m"
+                )
+    if decided and ev_sharp:
+        out.append(Finding(sharp, ok_sharp, "; ".join(ev_sharp) + "."))
+    else:
+        out.append(_undecided(sharp, "0- or 2-anchor configurations missing or too few runs"))
+    if ev_dim:
+        out.append(Finding(diminishing, ok_dim, "; ".join(ev_dim) + "."))
+    else:
+        out.append(_undecided(diminishing, "4-anchor configurations missing"))
+    ev_grow, ok_grow, have = [], True, 0
+    for a in (1.0, 2.0, 3.0):
+        med = _medians_by(rows, "node_rmse_m", "n_nodes", n_anchors=a)
+        if len(med) < 2:
+            continue
+        have += 1
+        lo, hi = min(med), max(med)
+        ratio = med[hi] / med[lo]
+        ok_grow &= 1.0 < ratio < 2.0
+        ev_grow.append(
+            f"{_num(a)} anchor(s): "
+            + ", ".join(f"N={_num(k)} {_fmt(v)}" for k, v in sorted(med.items()))
+            + f" m (x{ratio:.2f} from N={_num(lo)} to N={_num(hi)})"
+        )
+    if have:
+        out.append(Finding(grows, ok_grow, "median node RMSE: " + "; ".join(ev_grow) + "."))
+    else:
+        out.append(_undecided(grows, "needs at least two node counts at 1-3 anchors"))
+    return out
+
+
+@register_findings("anchor_ratio")
+def anchor_ratio_findings(table: pa.Table) -> list[Finding]:
+    """At a fixed anchor-to-node ratio the node error falls slightly with node count."""
+    rows = Rows(table)
+    statement = (
+        "At a fixed anchor-to-node ratio the node error falls slightly as nodes are added "
+        "(thesis fig. 29). Criterion: for every ratio the median node RMSE at the largest node "
+        "count is below that at the smallest, by less than a factor 2 ('slightly')."
+    )
+    if not (rows.has("n_nodes") and rows.has("anchor_ratio")):
+        return [_undecided(statement, "needs swept n_nodes and anchor_ratio")]
+    ev, ok, have = [], True, 0
+    for r in _values(rows, "anchor_ratio"):
+        node = _medians_by(rows, "node_rmse_m", "n_nodes", anchor_ratio=r)
+        rover = _medians_by(rows, "rover_rmse_m", "n_nodes", anchor_ratio=r)
+        if len(node) < 2:
+            continue
+        have += 1
+        lo, hi = min(node), max(node)
+        ratio = node[hi] / node[lo]
+        ok &= 0.5 < ratio < 1.0
+        ev.append(
+            f"A/N={r:g}: node "
+            + ", ".join(f"N={_num(k)} {_fmt(v)}" for k, v in sorted(node.items()))
+            + f" m (x{ratio:.2f}); rover "
+            + ", ".join(f"N={_num(k)} {_fmt(v)}" for k, v in sorted(rover.items()))
+            + " m"
+        )
+    if not have:
+        return [_undecided(statement, "needs at least two node counts per ratio")]
+    return [Finding(statement, ok, "medians: " + "; ".join(ev) + ".")]
+
+
+# --------------------------------------------------------------------------------------
+# §5.3 collinear placements, §5.4 mean momentary collinearity
+# --------------------------------------------------------------------------------------
+
+
+@register_findings("collinear")
+def collinear_findings(table: pa.Table) -> list[Finding]:
+    """Collinearity barely matters, except for fully collinear placements."""
+    rows = Rows(table)
+    barely = (
+        "Node collinearity barely matters for C < 1 (thesis §5.3, figs. 30-31). Criterion: "
+        "over the groups with C < 1 the largest median node RMSE is at most 1.5 x the "
+        "smallest, and likewise for the rover."
+    )
+    full = (
+        "Fully collinear placements are worse. Criterion: the exactly collinear group "
+        "('1.0') has a median node RMSE at least 1.25 x the median over the C < 1 groups."
+    )
+    if not rows.has("c_group"):
+        return [_undecided(barely, "needs swept c_group")]
+    groups = _values(rows, "c_group")
+    partial = [g for g in groups if not str(g).startswith("1.0")]
+    out: list[Finding] = []
+    meds: dict[str, dict[str, float]] = {"node_rmse_m": {}, "rover_rmse_m": {}}
+    for metric in meds:
+        for g in groups:
+            vals = rows.select(metric, c_group=g)
+            if vals.size >= MIN_RUNS:
+                meds[metric][str(g)] = _med(vals)
+    node_part = {g: meds["node_rmse_m"][g] for g in partial if g in meds["node_rmse_m"]}
+    rover_part = {g: meds["rover_rmse_m"][g] for g in partial if g in meds["rover_rmse_m"]}
+    if len(node_part) >= 2 and len(rover_part) >= 2:
+        r_node = max(node_part.values()) / min(node_part.values())
+        r_rover = max(rover_part.values()) / min(rover_part.values())
+        evidence = (
+            "median node / rover RMSE per group: "
+            + "; ".join(f"{g}: {_fmt(node_part[g])} / {_fmt(rover_part[g])} m" for g in node_part)
+            + f". Largest/smallest median: node x{r_node:.2f}, rover x{r_rover:.2f}."
+        )
+        out.append(Finding(barely, r_node <= 1.5 and r_rover <= 1.5, evidence))
+    else:
+        out.append(_undecided(barely, "needs at least two C < 1 groups"))
+    if "1.0" in meds["node_rmse_m"] and node_part:
+        pooled = np.concatenate([rows.select("node_rmse_m", c_group=g) for g in node_part])
+        base = _med(pooled)
+        exact = rows.select("node_rmse_m", c_group="1.0")
+        ratio = meds["node_rmse_m"]["1.0"] / base
+        noisy = rows.select("node_rmse_m", c_group="1.0/noisy")
+        control = (
+            f" Control '1.0/noisy' (collinear targets, launch noise on): median "
+            f"{_fmt(_med(noisy))}, 75th {_fmt(_p(noisy, 75))} m, true C median "
+            f"{_fmt(_med(rows.select('collinearity', c_group='1.0/noisy')))}."
+            if noisy.size
+            else ""
+        )
+        evidence = (
+            f"'1.0': median {_fmt(meds['node_rmse_m']['1.0'])} m, 75th {_fmt(_p(exact, 75))} m, "
+            f"95th {_fmt(_p(exact, 95))} m; C < 1 pooled: median {_fmt(base)} m, 75th "
+            f"{_fmt(_p(pooled, 75))} m, 95th {_fmt(_p(pooled, 95))} m (ratio of medians "
+            f"x{ratio:.2f}). Rover median '1.0' "
+            f"{_fmt(meds['rover_rmse_m'].get('1.0', np.nan))} m." + control
+        )
+        out.append(Finding(full, ratio >= 1.25, evidence))
+    else:
+        out.append(_undecided(full, "the exactly collinear group '1.0' is missing"))
+    return out
+
+
+MMC_THRESHOLD = 0.7
+"""Mean momentary collinearity above which the thesis sees errors start to grow."""
+
+
+@register_findings("rover_collinearity")
+def rover_collinearity_findings(table: pa.Table) -> list[Finding]:
+    """Mean momentary collinearity above ~0.7 starts to matter."""
+    rows = Rows(table)
+    statement = (
+        "Errors are insensitive to the mean momentary collinearity of nodes and rover below "
+        "about 0.7 and start to grow above it (thesis §5.4, figs. 32-33). Criterion: the "
+        "medians of the 0.1-wide bins below 0.7 stay within x1.25 of each other, and the "
+        "largest median of the bins above 0.7 is at least 1.25 x the mean of the medians "
+        "below (node RMSE; rover reported)."
+    )
+    mmc = rows.col("mean_momentary_collinearity")
+    edges = np.round(np.arange(0.2, 1.0001, 0.1), 2)
+    evidence_parts, below, above = [], [], []
+    for metric, label in (("node_rmse_m", "node"), ("rover_rmse_m", "rover")):
+        vals = rows.col(metric)
+        parts = []
+        for lo, hi in zip(edges[:-1], edges[1:], strict=True):
+            inside = (mmc >= lo) & (mmc < hi + (1e-9 if hi >= 1.0 else 0.0)) & np.isfinite(vals)
+            if inside.sum() < MIN_RUNS:
+                continue
+            m = _med(vals[inside])
+            parts.append(f"[{lo:.1f},{hi:.1f}): {_fmt(m)} (n={int(inside.sum())})")
+            if metric == "node_rmse_m":
+                (below if hi <= MMC_THRESHOLD + 1e-9 else above).append(m)
+        evidence_parts.append(f"{label} median RMSE (m) per bin: " + ", ".join(parts))
+    if len(below) < 2 or not above:
+        return [
+            _undecided(
+                statement,
+                "needs at least two bins below and one above 0.7; " + "; ".join(evidence_parts),
+            )
+        ]
+    flat = max(below) / min(below)
+    rise = max(above) / float(np.mean(below))
+    evidence = "; ".join(evidence_parts) + (
+        f". Below 0.7: largest/smallest median x{flat:.2f}; above: largest median / mean "
+        f"below x{rise:.2f}."
+    )
+    return [Finding(statement, flat <= 1.25 and rise >= 1.25, evidence)]
+
+
+# --------------------------------------------------------------------------------------
+# §5.5 trajectory strategies
+# --------------------------------------------------------------------------------------
+
+
+@register_findings("trajectory")
+def trajectory_findings(table: pa.Table) -> list[Finding]:
+    """No strategy wins consistently; trajectories change the tails more than the medians."""
+    rows = Rows(table)
+    none_wins = (
+        "No trajectory strategy wins consistently (thesis §5.5, figs. 35-36). Criterion: no "
+        "strategy has the lowest median node RMSE on more than 3/4 of the placements "
+        "(likewise rover RMSE)."
+    )
+    tails = (
+        "Trajectories change mostly the tails: the 75th percentile varies more across the "
+        "drives of a placement (strategies and offset copies) than the median. Criterion: "
+        "averaged over placements, the relative spread (max - min) / mean of the 75th "
+        "percentiles of node RMSE exceeds that of the medians."
+    )
+    if not (rows.has("placement") and rows.has("strategy")):
+        return [_undecided(none_wins, "needs swept placement and strategy")]
+    placements = _values(rows, "placement")
+    strategies = _values(rows, "strategy")
+    copies = _values(rows, "copy") if rows.has("copy") else [None]
+    out: list[Finding] = []
+    for metric, label in (("node_rmse_m", "node"), ("rover_rmse_m", "rover")):
+        wins: dict[str, int] = {s: 0 for s in strategies}
+        counted = 0
+        for p in placements:
+            sel = {s: rows.select(metric, placement=p, strategy=s) for s in strategies}
+            med = {s: _med(v) for s, v in sel.items() if v.size >= MIN_RUNS}
+            if len(med) < 2:
+                continue
+            counted += 1
+            wins[min(med, key=med.__getitem__)] += 1
+        if not counted:
+            out.append(_undecided(none_wins, "no placement with two strategies"))
+            continue
+        best = max(wins.values())
+        evidence = (
+            f"{label} RMSE: lowest median per placement won by "
+            + ", ".join(f"{s} {wins[s]}" for s in strategies)
+            + f" of {counted} placements."
+        )
+        statement = none_wins.replace("median node RMSE", f"median {label} RMSE").replace(
+            " (likewise rover RMSE)", ""
+        )
+        out.append(Finding(statement, best <= 0.75 * counted, evidence))
+    spreads_med, spreads_p75, copy_diffs = [], [], []
+    for p in placements:
+        meds, p75s = [], []
+        for s in strategies:
+            per_copy = []
+            for c in copies:
+                where: dict[str, Any] = {"placement": p, "strategy": s}
+                if c is not None:
+                    where["copy"] = c
+                vals = rows.select("node_rmse_m", **where)
+                if vals.size < MIN_RUNS:
+                    continue
+                meds.append(_med(vals))
+                p75s.append(_p(vals, 75))
+                per_copy.append(_med(vals))
+            if len(per_copy) >= 2:
+                copy_diffs.append(abs(per_copy[0] - per_copy[1]) / np.mean(per_copy))
+        if len(meds) >= 2:
+            spreads_med.append((max(meds) - min(meds)) / np.mean(meds))
+            spreads_p75.append((max(p75s) - min(p75s)) / np.mean(p75s))
+    if spreads_med:
+        sm, sp = float(np.mean(spreads_med)), float(np.mean(spreads_p75))
+        evidence = (
+            f"mean relative spread over {len(spreads_med)} placements: medians {sm:.2f}, 75th "
+            f"percentiles {sp:.2f}"
+            + (
+                f"; planned drive vs 2 m offset copy of the same strategy: median node RMSE "
+                f"differs by {100 * float(np.mean(copy_diffs)):.0f} % on average (max "
+                f"{100 * float(np.max(copy_diffs)):.0f} %)"
+                if copy_diffs
+                else ""
+            )
+            + "."
+        )
+        out.append(Finding(tails, sp > sm, evidence))
+    else:
+        out.append(_undecided(tails, "too few runs per drive"))
+    return out
+
+
+# --------------------------------------------------------------------------------------
+# §5.6 articulation points
+# --------------------------------------------------------------------------------------
+
+
+def _iqr(values: np.ndarray) -> float:
+    return _p(values, 75) - _p(values, 25)
+
+
+@register_findings("articulation")
+def articulation_findings(table: pa.Table) -> list[Finding]:
+    """Articulation points leave the median alone and widen the spread."""
+    rows = Rows(table)
+    median = (
+        "Articulation points leave the median node error about where it is (thesis §5.6, "
+        "fig. 37). Criterion: pooled over node counts, the median node RMSE of the 1- and "
+        "2-point groups is within x0.8-x1.25 of the 0-point group."
+    )
+    spread = (
+        "Articulation points widen the spread of the node error. Criterion: pooled over node "
+        "counts, the 5-95 percentile range of node RMSE of the 1- and 2-point groups exceeds "
+        "that of the 0-point group by at least 10 %."
+    )
+    if not (rows.has("n_articulation") and rows.has("n_nodes")):
+        return [_undecided(median, "needs swept n_nodes and n_articulation")]
+    groups = {
+        k: rows.select("node_rmse_m", n_articulation=k) for k in _values(rows, "n_articulation")
+    }
+    if 0.0 not in groups or not _enough(groups[0.0]) or len(groups) < 2:
+        return [_undecided(median, "the 0-point group or another group is missing")]
+    base = groups[0.0]
+    parts, ok_med, ok_spread = [], True, True
+    width0 = _p(base, 95) - _p(base, 5)
+    for k, vals in groups.items():
+        if not _enough(vals):
+            continue
+        width = _p(vals, 95) - _p(vals, 5)
+        parts.append(
+            f"{_num(k)} point(s): median {_fmt(_med(vals))}, IQR {_fmt(_iqr(vals))}, 5-95 "
+            f"range {_fmt(width)} m (n={vals.size})"
+        )
+        if k == 0.0:
+            continue
+        ok_med &= 0.8 <= _med(vals) / _med(base) <= 1.25
+        ok_spread &= width >= 1.1 * width0
+    per_n = []
+    for n in _values(rows, "n_nodes"):
+        cells = []
+        for k in sorted(groups):
+            vals = rows.select("node_rmse_m", n_nodes=n, n_articulation=k)
+            if vals.size >= MIN_RUNS:
+                cells.append(
+                    f"{_num(k)}: {_fmt(_med(vals))} [{_fmt(_p(vals, 5))}, {_fmt(_p(vals, 95))}]"
+                )
+        if cells:
+            per_n.append(f"N={_num(n)} " + ", ".join(cells))
+    true_k = rows.col("n_articulation_points")
+    designed = rows.param("n_articulation").astype(float)
+    agree = float(np.mean(true_k == designed)) if true_k.size else float("nan")
+    evidence = (
+        "; ".join(parts)
+        + ". Per node count, median [5th, 95th] (m): "
+        + "; ".join(per_n)
+        + f". The landed graph has the designed number of articulation points in "
+        f"{100 * agree:.0f} % of the runs."
+    )
+    return [Finding(median, ok_med, evidence), Finding(spread, ok_spread, evidence)]
+
+
+__all__: Sequence[str] = [
+    "anchor_ratio_findings",
+    "anchorization_findings",
+    "articulation_findings",
+    "baseline_findings",
+    "collinear_findings",
+    "rover_collinearity_findings",
+    "trajectory_findings",
+]
