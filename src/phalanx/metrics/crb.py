@@ -1,0 +1,254 @@
+"""Posterior Cramer-Rao bound on the final node positions of one run.
+
+The Fisher information of everything the run measured, evaluated at its true trajectory and
+map: the information matrix ``J^T W J`` of the whole-history least-squares problem with
+every prior (the Bayesian information of the random quantities: odometry scale, gyro bias,
+launch landings) and every measurement (odometry, each range that exists in the stream,
+launch targets, anchor fixes). Its inverse bounds the error covariance of any estimator that
+is unbiased in the Bayesian sense; the node block gives the bound on the final map.
+
+Variables: rover poses ``x_k, y_k, theta_k`` for ``k = 1..K`` (pose 0 is the known start
+unless ``initial_cov`` is non-zero), the odometry scale ``s``, the gyro bias ``b_k``
+(``gyro_model = "true"``), and the node positions.
+
+Residuals and their standard deviations (``gyro_model = "true"``: the simulator's own model,
+:mod:`phalanx.models.noise`):
+
+* motion ``k -> k+1`` along the heading ``u_k``: ``(p_{k+1} - p_k) . u_k - dt v s``,
+  ``dt sigma_v``; across it: ``(p_{k+1} - p_k) . u_k^perp`` = 0 exactly, represented with
+  ``lateral_sigma_m`` (1e-4 m, far below every other uncertainty);
+* heading: ``theta_{k+1} - theta_k - dt (w + b_k)``, ``arw sqrt(dt)``; gyro bias random walk
+  ``b_{k+1} - b_k``, ``drift sqrt(dt / 3600 s)``, prior ``b_0 ~ N(0, drift^2)``;
+* odometry scale prior ``N(1, sigma_s^2)``;
+* launch from pose ``k``: range ``||p_j - p_k||`` with ``sigma_rho`` and bearing
+  ``atan2(p_j - p_k) - theta_k`` with ``sigma_beta`` (a drop: ``p_j - p_k`` with
+  ``lateral_sigma_m``);
+* every range in the stream: ``||p_a - p_b||`` with ``sigma_r``; anchor fixes: ``p_j`` with
+  ``sigma_a`` (fused as a prior).
+
+``gyro_model = "filter"`` replaces the gyro terms by the white turn-rate noise the filters
+assume (``sigma_turn_rate_radps``; no bias states) and the speed noise by
+``sigma_speed_mps``: the bound of the model the estimators use rather than of the world.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Literal
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from phalanx.events import ROVER, EventStream, NodeLaunched
+from phalanx.types import FloatArray
+
+if TYPE_CHECKING:
+    from phalanx.scenario.model import NoiseConfig
+    from phalanx.simulation.truth import GroundTruth
+
+SECONDS_PER_HOUR = 3600.0
+
+
+@dataclass(frozen=True)
+class CrbResult:
+    """The bound of one run.
+
+    Attributes
+    ----------
+    node_cov : (N, 2, 2) bound on each node's position error covariance (scenario order).
+    scored : (N,) True for nodes in the node-RMSE metric (not anchorized).
+    """
+
+    node_cov: FloatArray
+    scored: np.ndarray
+
+    @property
+    def node_rmse_bound_m(self) -> float:
+        """``sqrt(mean over scored nodes of trace(node_cov))``: the bound on node RMSE^2."""
+        if not self.scored.any():
+            return float("nan")
+        return float(math.sqrt(np.mean(np.trace(self.node_cov[self.scored], axis1=1, axis2=2))))
+
+
+class _Rows:
+    """COO builder of the weighted Jacobian: each row is ``sum_c J[c] dx[c]`` / sigma."""
+
+    def __init__(self) -> None:
+        self.r: list[np.ndarray] = []
+        self.c: list[np.ndarray] = []
+        self.v: list[np.ndarray] = []
+        self.n = 0
+
+    def add(self, cols: list[np.ndarray], vals: list[np.ndarray], sigma: np.ndarray) -> None:
+        """Rows (m,) with entries ``vals[i]`` (m,) at columns ``cols[i]`` (m,), / sigma."""
+        m = np.broadcast_to(np.asarray(sigma, dtype=float), np.shape(vals[0])).shape[0]
+        rows = self.n + np.arange(m)
+        w = 1.0 / np.broadcast_to(np.asarray(sigma, dtype=float), (m,))
+        for col, val in zip(cols, vals, strict=True):
+            col = np.broadcast_to(col, (m,))
+            val = np.broadcast_to(val, (m,))
+            keep = col >= 0
+            self.r.append(rows[keep])
+            self.c.append(col[keep])
+            self.v.append((val * w)[keep])
+        self.n += m
+
+    def matrix(self, n_cols: int) -> sp.csr_matrix:
+        return sp.csr_matrix(
+            (np.concatenate(self.v), (np.concatenate(self.r), np.concatenate(self.c))),
+            shape=(self.n, n_cols),
+        )
+
+
+def posterior_crb(
+    noise: NoiseConfig,
+    truth: GroundTruth,
+    stream: EventStream,
+    initial_cov: FloatArray | None = None,
+    gyro_model: Literal["true", "filter"] = "true",
+    sigma_speed_mps: float | None = None,
+    sigma_turn_rate_radps: float | None = None,
+    lateral_sigma_m: float = 1e-4,
+) -> CrbResult:
+    """Posterior CRB of the final node positions for one simulated run.
+
+    Parameters
+    ----------
+    noise : the scenario's noise model (truth side).
+    truth : the run's ground truth (poses (K+1, 3), node positions (N, 2), launch steps).
+    stream : the run's event stream (which ranges exist, launch targets, anchor fixes).
+    initial_cov : (3, 3) start-pose covariance; ``None`` or zeros: the start is known.
+    gyro_model : ``"true"`` (bias states, the simulator's model) or ``"filter"``.
+    sigma_speed_mps, sigma_turn_rate_radps : the filter's white sigmas (``"filter"`` only).
+    lateral_sigma_m : std standing in for the exact zero lateral motion.
+    """
+    poses = truth.rover_poses
+    k_steps = poses.shape[0] - 1
+    n_nodes = truth.node_xy.shape[0]
+    known_start = initial_cov is None or not np.any(initial_cov)
+    first_pose = 1 if known_start else 0
+    drift = math.radians(noise.gyro_drift_dph) / SECONDS_PER_HOUR
+    with_bias = gyro_model == "true" and drift > 0.0
+    with_scale = noise.sigma_odometry_scale > 0.0
+
+    # column layout
+    n_pose_vars = k_steps + 1 - first_pose
+    col_s = 3 * n_pose_vars if with_scale else -1
+    col_b0 = 3 * n_pose_vars + (1 if with_scale else 0)
+    col_nodes = col_b0 + (k_steps if with_bias else 0)
+    n_cols = col_nodes + 2 * n_nodes
+
+    def pcol(k: np.ndarray, i: int) -> np.ndarray:
+        k = np.asarray(k)
+        return np.where(k >= first_pose, 3 * (k - first_pose) + i, -1)
+
+    def ncol(j: np.ndarray, i: int) -> np.ndarray:
+        return col_nodes + 2 * np.asarray(j) + i
+
+    rows = _Rows()
+    k = np.arange(k_steps)
+    dt = stream.odometry[:, 1]
+    v = stream.odometry[:, 2]
+    th = poses[:-1, 2]
+    c, s_ = np.cos(th), np.sin(th)
+    dp = poses[1:, :2] - poses[:-1, :2]
+    if gyro_model == "true":
+        sig_v = np.full(k_steps, noise.sigma_speed_mps) * dt
+        arw = math.radians(noise.gyro_arw_deg_per_sqrt_h) / math.sqrt(SECONDS_PER_HOUR)
+        sig_w = arw * np.sqrt(dt)
+    else:
+        if sigma_speed_mps is None or sigma_turn_rate_radps is None:
+            raise ValueError("gyro_model='filter' needs the filter's sigmas")
+        sig_v = sigma_speed_mps * dt
+        sig_w = sigma_turn_rate_radps * dt
+    sig_v = np.maximum(sig_v, 1e-9)
+    sig_w = np.maximum(sig_w, 1e-12)
+    # along-track
+    rows.add(
+        [pcol(k + 1, 0), pcol(k + 1, 1), pcol(k, 0), pcol(k, 1), pcol(k, 2),
+         np.full(k_steps, col_s)],
+        [c, s_, -c, -s_, dp[:, 0] * -s_ + dp[:, 1] * c,
+         -dt * v if with_scale else np.zeros(k_steps)],
+        sig_v,
+    )
+    # across-track (exactly zero motion)
+    rows.add(
+        [pcol(k + 1, 0), pcol(k + 1, 1), pcol(k, 0), pcol(k, 1), pcol(k, 2)],
+        [-s_, c, s_, -c, -(dp[:, 0] * c + dp[:, 1] * s_)],
+        np.full(k_steps, lateral_sigma_m),
+    )
+    # heading
+    heading_cols = [pcol(k + 1, 2), pcol(k, 2)]
+    heading_vals = [np.ones(k_steps), -np.ones(k_steps)]
+    if with_bias:
+        heading_cols.append(col_b0 + k)
+        heading_vals.append(-dt)
+    rows.add(heading_cols, heading_vals, sig_w)
+    if with_bias:
+        rows.add([np.array([col_b0])], [np.ones(1)], np.array([drift]))
+        if k_steps > 1:
+            kb = np.arange(k_steps - 1)
+            rows.add([col_b0 + kb + 1, col_b0 + kb], [np.ones(k_steps - 1), -np.ones(k_steps - 1)],
+                     drift * np.sqrt(dt[:-1] / SECONDS_PER_HOUR))
+    if with_scale:
+        rows.add([np.array([col_s])], [np.ones(1)], np.array([noise.sigma_odometry_scale]))
+    if not known_start:
+        assert initial_cov is not None
+        vals, vecs = np.linalg.eigh(initial_cov)
+        for lam, vec in zip(vals, vecs.T, strict=True):
+            rows.add([np.array([i]) for i in range(3)], [np.array([vec[i]]) for i in range(3)],
+                     np.array([math.sqrt(max(lam, 1e-18))]))
+
+    # launches
+    for dep, step in zip(stream.deployments, stream.deployment_steps, strict=True):
+        j = dep.node
+        if not isinstance(dep, NodeLaunched):
+            continue
+        diff = truth.node_xy[j] - poses[step, :2]
+        d = float(np.hypot(*diff))
+        pk = [pcol(np.array([step]), i) for i in range(3)]
+        nj = [ncol(np.array([j]), i) for i in range(2)]
+        if dep.range_m == 0.0 or d < 1e-9:
+            for i in range(2):
+                rows.add([nj[i], pk[i]], [np.ones(1), -np.ones(1)], np.array([lateral_sigma_m]))
+            continue
+        u = diff / d
+        rows.add([nj[0], nj[1], pk[0], pk[1]], [u[:1], u[1:], -u[:1], -u[1:]],
+                 np.array([max(dep.sigma_range_m, 1e-9)]))
+        g = np.array([-diff[1], diff[0]]) / d**2
+        rows.add([nj[0], nj[1], pk[0], pk[1], pk[2]],
+                 [g[:1], g[1:], -g[:1], -g[1:], -np.ones(1)],
+                 np.array([max(dep.sigma_azimuth_rad, 1e-9)]))
+
+    # ranges
+    step_r = stream.range_step
+    a, b = stream.range_member, stream.range_other
+    pos_a = np.where((a == ROVER)[:, None], poses[step_r, :2], truth.node_xy[np.maximum(a, 0)])
+    pos_b = np.where((b == ROVER)[:, None], poses[step_r, :2], truth.node_xy[np.maximum(b, 0)])
+    diff = pos_a - pos_b
+    dist = np.maximum(np.hypot(diff[:, 0], diff[:, 1]), 1e-9)
+    u = diff / dist[:, None]
+
+    def member_col(m: np.ndarray, i: int) -> np.ndarray:
+        return np.where(m == ROVER, pcol(step_r, i), ncol(np.maximum(m, 0), i))
+
+    if a.size:
+        rows.add([member_col(a, 0), member_col(a, 1), member_col(b, 0), member_col(b, 1)],
+                 [u[:, 0], u[:, 1], -u[:, 0], -u[:, 1]],
+                 np.full(a.shape[0], stream.sigma_range_m))
+    # anchor fixes
+    for anc in stream.anchorizations:
+        for i in range(2):
+            rows.add([ncol(np.array([anc.node]), i)], [np.ones(1)], np.array([anc.sigma_m]))
+
+    jw = rows.matrix(n_cols)
+    info = (jw.T @ jw).tocsc()
+    rhs = np.zeros((n_cols, 2 * n_nodes))
+    rhs[col_nodes:, :] = np.eye(2 * n_nodes)
+    sol = spla.splu(info).solve(rhs)
+    cov = sol[col_nodes:, :]
+    node_cov = np.stack([cov[2 * i:2 * i + 2, 2 * i:2 * i + 2] for i in range(n_nodes)]) \
+        if n_nodes else np.zeros((0, 2, 2))
+    return CrbResult(node_cov=node_cov, scored=~truth.anchorized)
