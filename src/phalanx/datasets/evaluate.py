@@ -105,6 +105,34 @@ def _accepted_options(name: str, wanted: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in wanted.items() if k in fields}
 
 
+def _construct(
+    cls: type, name: str, recording: Recording, noise: RealDataNoise | None,
+    user: dict[str, Any], robust: bool,
+) -> tuple[Any, dict[str, Any]]:
+    """Build the estimator with the user's options plus the real-data defaults it accepts.
+
+    Defaults are tried as a whole, then without the range calibration, then not at all,
+    so that an estimator that declares but refuses one of them still runs; the user's own
+    options are never dropped (their errors surface).
+    """
+    tries: list[dict[str, Any]] = []
+    if robust:
+        accepted = _accepted_options(name, REAL_DATA_OPTIONS)
+        tries.append(accepted)
+        tries.append({k: v for k, v in accepted.items() if k in ("huber_k", "gate_sigma")})
+    tries.append({})
+    last: ConfigError | None = None
+    for extra in tries:
+        opts = extra | user
+        try:
+            return cls(real_data_setup(recording, noise, opts)), opts
+        except ConfigError as exc:
+            last = exc
+            if not extra:
+                raise
+    raise last  # pragma: no cover - the loop always returns or raises
+
+
 @dataclass(frozen=True)
 class EvaluationResult:
     """One estimator on one recording.
@@ -220,10 +248,7 @@ def evaluate_recording(
             f"{recording.source}: deployed mode needs surveyed beacon positions, which this "
             "recording lacks; use --mode unknown"
         )
-    opts = dict(options or {})
-    if robust:
-        for k, v in _accepted_options(estimator, REAL_DATA_OPTIONS).items():
-            opts.setdefault(k, v)
+    user = dict(options or {})
     rng = np.random.default_rng(seed)
     used = recording
     if standstill_bias:
@@ -231,15 +256,15 @@ def evaluate_recording(
         if not math.isnan(bias):
             used = remove_turn_rate_bias(recording, bias)
     stream = to_stream(used, mode, sigma_prior_m, rng)
-    setup = real_data_setup(used, noise, opts)
     cls = estimator_class(estimator)
+    inner, opts = _construct(cls, estimator, used, noise, user, robust)
     start = time.perf_counter()
     if mode == "unknown":
         from phalanx.estimators.initialization import DelayedInitialization
 
-        est = DelayedInitialization(cls(setup), init_options)
+        est: Any = DelayedInitialization(inner, init_options)
     else:
-        est = cls(setup)
+        est = inner
     output = est.run(stream)
     wall = time.perf_counter() - start
 

@@ -1,0 +1,131 @@
+"""``phalanx evaluate`` (an estimator on a recording) and ``phalanx export`` (to pyfg)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "evaluate",
+        help="run an estimator on a recorded drive (CMU .mat/_DR.txt, .pyfg) and score it",
+        description=(
+            "Load a recording (CMU ranging-radio NAME.mat or NAME_DR.txt/NAME_TD.txt, or a "
+            "pyfg file), run an estimator on its odometry and ranges, and print beacon RMSE, "
+            "path RMSE against ground truth, dead-reckoning RMSE, ranges used and rejected, "
+            "and time. Writes map.png, error.png and summary.json to --out."
+        ),
+    )
+    p.add_argument("file", type=Path, help="recording: NAME.mat, NAME_DR.txt, NAME_TD.txt or "
+                   "NAME.pyfg")
+    p.add_argument("--estimator", default="ekf", help="estimator name (default ekf; see "
+                   "'phalanx estimators')")
+    p.add_argument("--mode", choices=["deployed", "unknown"], default="deployed",
+                   help="deployed: beacons start from their surveyed position plus noise of "
+                   "--sigma-prior; unknown: beacons are initialised from the ranges "
+                   "(default deployed)")
+    p.add_argument("--sigma-prior", type=float, default=1.0,
+                   help="std (m) of the beacon prior noise in deployed mode (default 1.0)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the prior noise (default 0)")
+    p.add_argument("--plain", action="store_true",
+                   help="no real-data options (robust weights, gating, range calibration, "
+                   "standstill turn-rate bias): the estimator as it is")
+    p.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
+                   help="estimator option (JSON value), repeatable, e.g. --option huber_k=1.5")
+    p.add_argument("--out", type=Path, default=Path("out"),
+                   help="output folder for figures and summary.json (default ./out)")
+    p.add_argument("--no-plots", action="store_true", help="skip the figures")
+    p.set_defaults(func=run_evaluate)
+
+    x = sub.add_parser(
+        "export",
+        help="simulate a scenario and write it in another tool's format (pyfg)",
+        description=(
+            "Simulate one run of a scenario (TOML file or built-in name) with --seed and "
+            "write its ground truth and measurements as a pyfg file for PyFactorGraph/CORA."
+        ),
+    )
+    x.add_argument("scenario", help="scenario TOML file or built-in name")
+    x.add_argument("--format", choices=["pyfg"], default="pyfg", help="output format (pyfg)")
+    x.add_argument("--seed", type=int, default=0, help="run seed (default 0)")
+    x.add_argument("--out", type=Path, required=True, help="output file, e.g. run.pyfg")
+    x.set_defaults(func=run_export)
+
+
+def _parse_options(items: list[str]) -> dict[str, object]:
+    from phalanx.errors import ConfigError
+
+    out: dict[str, object] = {}
+    for item in items:
+        if "=" not in item:
+            raise ConfigError(f"--option: expected KEY=VALUE, got '{item}'")
+        key, value = item.split("=", 1)
+        try:
+            out[key] = json.loads(value)
+        except json.JSONDecodeError:
+            out[key] = value
+    return out
+
+
+def run_evaluate(args: argparse.Namespace) -> int:
+    from phalanx.datasets import load_recording
+    from phalanx.datasets.evaluate import evaluate_recording
+    from phalanx.io.results import atomic_write
+
+    recording = load_recording(args.file)
+    result = evaluate_recording(
+        recording, args.estimator, args.mode, sigma_prior_m=args.sigma_prior, seed=args.seed,
+        options=_parse_options(args.option), robust=not args.plain,
+        standstill_bias=not args.plain,
+    )
+    out: Path = args.out
+    written = [out / "summary.json"]
+    summary = result.summary() | {"source": recording.source, "notes": list(recording.notes)}
+    text = json.dumps(summary, indent=2, default=str).encode()
+    atomic_write(written[0], lambda fh: fh.write(text))
+    if not args.no_plots:
+        from phalanx.plots.recording import recording_figures
+
+        for name, fig in recording_figures(result).items():
+            path = out / f"{name}.png"
+            atomic_write(path, lambda fh, fig=fig: fig.savefig(fh, format="png", dpi=130))
+            written.append(path)
+    per_beacon = "  ".join(f"{b}: {e:.2f}" for b, e in zip(result.beacon_ids,
+                                                           result.beacon_error_m))
+    print(f"recording       {recording.name}  ({recording.n_steps} odometry steps, "
+          f"{recording.n_ranges} ranges, {len(recording.beacon_ids)} beacons)")
+    for note in recording.notes:
+        print(f"  note          {note}")
+    print(f"estimator       {result.estimator}   mode {result.mode}"
+          + (f"   sigma prior {args.sigma_prior} m, seed {args.seed}"
+             if result.mode == "deployed" else ""))
+    print(f"beacon RMSE     {result.beacon_rmse_m:.3f} m   ({per_beacon})")
+    print(f"path RMSE       {result.path_rmse_m:.3f} m")
+    print(f"dead reckoning  {result.dead_reckoning_rmse_m:.3f} m   (path RMSE of the raw "
+          "odometry, for reference)")
+    print(f"ranges used     {result.n_ranges_used}  (rejected {result.n_ranges_rejected} of "
+          f"{result.n_ranges})")
+    ex = result.output.extras
+    if "range_scale_error" in ex:
+        print(f"calibration     range scale error {ex['range_scale_error']:+.4f}, bias "
+              f"{ex['range_bias_m']:+.3f} m, odometry scale {ex.get('odometry_scale', 1.0):.4f}")
+    print(f"wall time       {result.wall_time_s:.3f} s   ({result.time_per_range_us:.1f} us per "
+          "range)")
+    print(f"written         {', '.join(str(p) for p in written)}")
+    return 0
+
+
+def run_export(args: argparse.Namespace) -> int:
+    from phalanx.io.pyfg import write_pyfg
+    from phalanx.scenario import load_scenario
+    from phalanx.simulation.run import simulate
+
+    scenario = load_scenario(args.scenario)
+    result = simulate(scenario, seed=args.seed)
+    path = write_pyfg(result, args.out)
+    print(f"scenario        {scenario.name}   seed {args.seed}")
+    print(f"written         {path}  ({result.stream.n_steps + 1} poses, "
+          f"{len(result.stream.node_ids)} landmarks, {result.stream.range_m.shape[0]} ranges)")
+    return 0

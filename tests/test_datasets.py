@@ -1,0 +1,268 @@
+"""Real data: the CMU loader on Plaza 2, the text pair, pyfg interchange, node initialisation,
+and estimator accuracy bounds on Plaza 2 (bounds set from measured values with margin)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.io
+
+from phalanx.datasets import (
+    dead_reckoning_mismatch_m,
+    load_cmu,
+    load_recording,
+    to_stream,
+)
+from phalanx.datasets.evaluate import evaluate_recording
+from phalanx.errors import DataError
+from phalanx.estimators import available_estimators
+from phalanx.estimators.initialization import InitOptions, multilaterate
+from phalanx.events import ROVER
+
+DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+PLAZA = DATA / "plaza2" / "Plaza2_.mat"
+needs_plaza = pytest.mark.skipif(
+    not PLAZA.exists(), reason=f"Plaza 2 data not found at {PLAZA} (shared data folder absent)"
+)
+
+
+@pytest.fixture(scope="module")
+def plaza():
+    return load_cmu(PLAZA)
+
+
+# --- loader --------------------------------------------------------------------------------
+@needs_plaza
+def test_plaza_record_counts_and_ids(plaza):
+    """4091 GT rows (K+1 step times), 4090 DR records, 1816 ranges, beacons {0, 1, 5, 6}."""
+    raw = scipy.io.loadmat(PLAZA)
+    assert raw["GT"].shape[0] == 4091
+    assert plaza.true_poses is not None and plaza.true_poses.shape == (4091, 3)
+    assert plaza.n_steps == 4090
+    assert plaza.n_ranges == 1816
+    assert set(plaza.beacon_ids.tolist()) == {0, 1, 5, 6}
+    assert np.all(np.diff(plaza.times_s) > 0)
+    assert np.all(np.diff(plaza.range_t_s) >= 0)
+    assert np.all(plaza.range_from == ROVER)
+    assert set(plaza.range_to.tolist()) == {0, 1, 5, 6}
+
+
+@needs_plaza
+def test_plaza_heading_convention_and_replay(plaza):
+    """The GT heading column points backwards; replaying DR from pi + GT heading gives DRp."""
+    raw = scipy.io.loadmat(PLAZA)
+    gt0 = raw["GT"][0, 3]
+    assert math.isclose(plaza.start_pose[2], (math.pi + gt0 + math.pi) % (2 * math.pi) - math.pi,
+                        abs_tol=1e-9)
+    assert any("reversed" in n for n in plaza.notes)
+    assert dead_reckoning_mismatch_m(plaza) < 0.5
+
+
+@needs_plaza
+def test_text_pair_matches_mat(plaza):
+    """NAME_DR.txt + NAME_TD.txt carry the same odometry and ranges, but no ground truth."""
+    pair = load_cmu(DATA / "plaza2" / "Plaza2_DR.txt")
+    assert pair.true_poses is None
+    assert any("no ground truth" in n for n in pair.notes)
+    np.testing.assert_allclose(pair.odometry[1:], plaza.odometry[1:], rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(pair.range_m, plaza.range_m)
+    np.testing.assert_array_equal(pair.range_to, plaza.range_to)
+    same = load_recording(DATA / "plaza2" / "Plaza2_TD.txt")
+    np.testing.assert_array_equal(same.range_m, pair.range_m)
+
+
+@needs_plaza
+def test_stream_time_base_and_priors(plaza):
+    """A range attaches to the step whose interval (t[k-1], t[k]] holds it; deployed priors
+    are the survey plus seeded noise, unknown priors are None."""
+    s = to_stream(plaza, "deployed", 1.0, np.random.default_rng(5))
+    t = s.times_s
+    k = s.range_step
+    assert np.all(t[k] >= s.range_t_s)
+    assert np.all((k == 0) | (t[np.maximum(k - 1, 0)] < s.range_t_s))
+    again = to_stream(plaza, "deployed", 1.0, np.random.default_rng(5))
+    other = to_stream(plaza, "deployed", 1.0, np.random.default_rng(6))
+    p = np.array([d.position_m for d in s.deployments])
+    np.testing.assert_array_equal(p, np.array([d.position_m for d in again.deployments]))
+    assert not np.allclose(p, np.array([d.position_m for d in other.deployments]))
+    assert 0.2 < np.abs(p - plaza.beacon_xy).max() < 5.0
+    unknown = to_stream(plaza, "unknown")
+    assert all(d.position_m is None for d in unknown.deployments)
+
+
+def test_bad_mat_files(tmp_path):
+    """Missing matrix, wrong columns and non-increasing DR times each name the file."""
+    dr = np.column_stack([np.arange(1.0, 11.0), np.full(10, 0.1), np.zeros(10)])
+    td = np.array([[1.5, 2, 0, 10.0]])
+    f1 = tmp_path / "no_td.mat"
+    scipy.io.savemat(f1, {"DR": dr})
+    with pytest.raises(DataError, match=r"no_td\.mat.*TD"):
+        load_cmu(f1)
+    f2 = tmp_path / "cols.mat"
+    scipy.io.savemat(f2, {"DR": dr[:, :2], "TD": td})
+    with pytest.raises(DataError, match=r"cols\.mat: DR must have 3 columns"):
+        load_cmu(f2)
+    bad = dr.copy()
+    bad[4, 0] = bad[3, 0]
+    f3 = tmp_path / "order.mat"
+    scipy.io.savemat(f3, {"DR": bad, "TD": td})
+    with pytest.raises(DataError, match=r"order\.mat: DR times must increase \(row 5"):
+        load_cmu(f3)
+    (tmp_path / "lonely_DR.txt").write_text("1 0.1 0\n2 0.1 0\n")
+    with pytest.raises(DataError, match="lonely_TD.txt is missing"):
+        load_cmu(tmp_path / "lonely_DR.txt")
+
+
+# --- pyfg ----------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def small_run():
+    import phalanx
+
+    return phalanx.simulate(phalanx.load_scenario("anchored"), seed=4)
+
+
+def _range_key(steps, members, others, values):
+    return sorted(
+        (int(k), min(int(a), int(b)), max(int(a), int(b)), float(v))
+        for k, a, b, v in zip(steps, members, others, values)
+    )
+
+
+def test_pyfg_round_trip(small_run, tmp_path):
+    """Writing a simulation and reading it back gives the same poses, odometry and ranges."""
+    from phalanx.io.pyfg import read_pyfg, write_pyfg
+
+    path = write_pyfg(small_run, tmp_path / "run.pyfg")
+    rec = read_pyfg(path)
+    s = small_run.stream
+    np.testing.assert_array_equal(rec.times_s, s.times_s)
+    np.testing.assert_allclose(rec.odometry, s.odometry, rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(rec.true_poses, small_run.truth.rover_poses)
+    np.testing.assert_array_equal(rec.beacon_xy, small_run.truth.node_xy[rec.beacon_ids])
+    back = to_stream(rec, "unknown")
+    assert _range_key(back.range_step, back.range_member, back.range_other, back.range_m) == \
+        _range_key(s.range_step, s.range_member, s.range_other, s.range_m)
+    assert math.isclose(rec.sigma_range_m, s.sigma_range_m, rel_tol=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("line", "message", "line_no"),
+    [
+        ("VERTEX_SE3:QUAT 0 A2 0 0 0 0 0 0 1", "3-D poses", 4),
+        ("VERTEX_XYZ L9 1 2 3", "3-D landmarks", 4),
+        ("EDGE_SE3:QUAT 0 A0 A1 1 0 0 0 0 0 1", "3-D relative", 4),
+        ("VERTEX_SE2 2.0 B0 0 0 0", "second robot", 4),
+        ("EDGE_SE2 1.0 A0 A1 1 0 0 1 0 0 1 0 1", "second odometry edge", 5),
+        ("EDGE_SE2 1.0 A1 A0 1 0 0 1 0 0 1 0 1", "not between consecutive", 4),
+        ("EDGE_RANGE 1.0 A0 A1 3.0 0.1", "two robot poses", 4),
+        ("FOO 1 2", "unknown record type", 4),
+    ],
+)
+def test_pyfg_unsupported_records_name_the_line(tmp_path, line, message, line_no):
+    """Each unsupported record is refused with its line number, never read wrongly."""
+    good = [
+        "VERTEX_SE2 0.0 A0 0 0 0",
+        "VERTEX_SE2 1.0 A1 1 0 0",
+        "VERTEX_XY L0 5 5",
+        "EDGE_SE2 1.0 A0 A1 1 0 0 0.01 0 0 0.01 0 0.001",
+        "EDGE_RANGE 1.0 A1 L0 6.4 0.04",
+    ]
+    lines = good[:3] + [line] + good[3:]
+    f = tmp_path / "bad.pyfg"
+    f.write_text("\n".join(lines) + "\n")
+    from phalanx.io.pyfg import read_pyfg
+
+    with pytest.raises(DataError, match=rf"bad\.pyfg:{line_no}: .*{message}"):
+        read_pyfg(f)
+    f.write_text("\n".join(good) + "\n")
+    rec = read_pyfg(f)
+    assert rec.n_steps == 1 and rec.range_to.tolist() == [0]
+
+
+# --- initialisation ------------------------------------------------------------------------
+def test_multilateration_robust_and_calibrated():
+    """Outliers (25 % positive NLOS) and a 5 % range scale error: the fit lands within 0.3 m
+    and recovers the scale."""
+    rng = np.random.default_rng(1)
+    t = np.linspace(0, 1, 80)
+    anchors = np.column_stack([40 * t, 25 * np.sin(3 * t)])
+    node = np.array([18.0, 30.0])
+    d = np.linalg.norm(anchors - node, axis=1)
+    z = 1.05 * d + 0.2 + rng.normal(0, 0.2, d.size)
+    bad = rng.random(d.size) < 0.25
+    z[bad] += rng.uniform(3, 15, bad.sum())
+    fit = multilaterate(anchors, z, np.full(d.size, 0.2))
+    assert fit is not None
+    assert np.linalg.norm(fit.position_m - node) < 0.3
+    assert abs(fit.calibration[0] - 0.05) < 0.01
+    assert fit.ambiguous_margin > InitOptions().flip_margin
+    assert (~fit.inliers[bad]).mean() > 0.8
+
+
+def test_multilateration_reports_flip_ambiguity():
+    """Collinear anchors leave the mirror image as good as the truth: the margin is small."""
+    anchors = np.column_stack([np.linspace(0, 40, 50), np.zeros(50)])
+    node = np.array([15.0, 12.0])
+    z = np.linalg.norm(anchors - node, axis=1)
+    fit = multilaterate(anchors, z, np.full(50, 0.2))
+    assert fit is not None
+    assert fit.ambiguous_margin < InitOptions().flip_margin
+    assert min(np.linalg.norm(fit.position_m - node),
+               np.linalg.norm(fit.position_m - node * [1, -1])) < 0.2
+
+
+# --- accuracy on Plaza 2 ---------------------------------------------------------------------
+# Measured (EKF, seed 0, defaults of phalanx.datasets.evaluate): deployed beacon 0.41 m,
+# path 0.60 m; unknown beacon 2.71 m, path 2.29 m. UKF: deployed 0.44 / 0.61, unknown
+# 2.17 / 2.03. Bounds: measured values plus margin, so a regression fails.
+DEPLOYED_BOUNDS = {"ekf": (0.8, 1.0), "ukf": (0.8, 1.0), "isam2": (4.0, 3.5)}
+UNKNOWN_BOUNDS = {"ekf": (4.0, 3.5), "ukf": (4.0, 3.5)}
+DEPLOYED_OPTIONS = {"isam2": {"pose_every": 5}}  # one pose per 5 odometry records: seconds
+SLOW = {"batch", "ekf_batch"}  # minutes on Plaza 2: benchmarks/bench_plaza.py covers them
+
+
+@needs_plaza
+@pytest.mark.parametrize("name", available_estimators())
+def test_plaza_deployed_bounds(plaza, name):
+    """Every estimator's beacon and path RMSE in deployed mode stay below its bound."""
+    if name in SLOW:
+        pytest.skip(f"{name} takes minutes on Plaza 2 (see benchmarks/bench_plaza.py)")
+    if name not in DEPLOYED_BOUNDS:
+        pytest.skip(f"no bound measured for {name} yet")
+    result = evaluate_recording(plaza, name, "deployed", sigma_prior_m=1.0, seed=0,
+                                options=DEPLOYED_OPTIONS.get(name))
+    beacon_max, path_max = DEPLOYED_BOUNDS[name]
+    assert result.beacon_rmse_m < beacon_max
+    assert result.path_rmse_m < path_max
+    assert result.path_rmse_m < 0.2 * result.dead_reckoning_rmse_m
+    assert result.n_ranges_used > 0.9 * result.n_ranges
+
+
+@needs_plaza
+@pytest.mark.parametrize("name", sorted(UNKNOWN_BOUNDS))
+def test_plaza_unknown_bounds(plaza, name):
+    """Unknown mode: every beacon is initialised from ranges and errors stay bounded."""
+    result = evaluate_recording(plaza, name, "unknown")
+    assert result.output.extras["never_initialized"] == []
+    beacon_max, path_max = UNKNOWN_BOUNDS[name]
+    assert result.beacon_rmse_m < beacon_max
+    assert result.path_rmse_m < path_max
+
+
+@needs_plaza
+def test_evaluate_cli(tmp_path, capsys):
+    """``phalanx evaluate`` prints the metrics and writes the figures; a bad file exits 2."""
+    from phalanx.cli import main
+
+    rc = main(["evaluate", str(PLAZA), "--estimator", "ekf", "--mode", "deployed",
+               "--out", str(tmp_path)])
+    out = capsys.readouterr().out
+    assert rc == 0
+    assert "beacon RMSE" in out and "dead reckoning" in out
+    assert (tmp_path / "map.png").stat().st_size > 10_000
+    assert (tmp_path / "error.png").exists()
+    assert main(["evaluate", str(tmp_path / "missing.mat")]) == 2
+    assert "no such file" in capsys.readouterr().err
