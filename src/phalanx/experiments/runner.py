@@ -19,8 +19,11 @@ import logging
 import math
 import os
 import signal
+import sys
+import threading
 from collections.abc import Callable, Iterable, Iterator, Mapping
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -249,26 +252,53 @@ def run_study(
         if on_chunk is not None:
             on_chunk(result, path)
 
-    if scheduler is not None:
-        _run_dask(study, chunks, scheduler, store)
-    elif n_workers == 1:
-        for chunk in chunks:
-            store(run_chunk(study, chunk))
-    else:
-        _run_pool(study, chunks, n_workers, store)
+    with _terminate_as_interrupt():
+        if scheduler is not None:
+            _run_dask(study, chunks, scheduler, store)
+        elif n_workers == 1:
+            for chunk in chunks:
+                store(run_chunk(study, chunk))
+        else:
+            _run_pool(study, chunks, n_workers, store)
     return summary
 
 
-def _ignore_sigint() -> None:
-    """Pool workers leave Ctrl-C to the parent, which stops them."""
+def _worker_init() -> None:
+    """Pool workers leave Ctrl-C to the parent, which stops them, and die with it (Linux)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            pr_set_pdeathsig = 1
+            ctypes.CDLL("libc.so.6", use_errno=True).prctl(pr_set_pdeathsig, signal.SIGKILL)
+        except OSError:  # pragma: no cover - no libc by that name
+            pass
+
+
+@contextmanager
+def _terminate_as_interrupt() -> Iterator[None]:
+    """In the main thread, turn SIGTERM into KeyboardInterrupt so the pool is stopped and
+    the finished chunks stay (a ``kill`` behaves like Ctrl-C)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def _run_pool(
     study: Study, chunks: list[Chunk], workers: int, store: Callable[[ChunkResult], None]
 ) -> None:
     """Run chunks on a local process pool, at most ``2 * workers`` in flight."""
-    executor = ProcessPoolExecutor(max_workers=workers, initializer=_ignore_sigint)
+    executor = ProcessPoolExecutor(max_workers=workers, initializer=_worker_init)
     pending: set[Future[ChunkResult]] = set()
     queue = iter(chunks)
     ok = False
