@@ -13,17 +13,23 @@ from phalanx.models.deployment import landing_jacobians, landing_point
 from phalanx.models.motion import motion_jacobians, motion_step
 
 
-def predict(x, P, r, speed, turn, dt, var_v, var_w):
+def predict(x, P, r, speed, turn, dt, var_v, var_w, bias_col=-1, var_b=0.0):
+    """``r`` = 3 or 4 (scale state); an optional gyro bias state at ``bias_col``."""
     n = x.shape[0]
+    bias = x[bias_col] if bias_col >= 0 else 0.0
     jf, jg = motion_jacobians(x[:r], speed, dt)
     F = np.eye(n)
     F[:r, :r] = jf
     G = np.zeros((n, 2))
     G[:r] = jg
+    Q = G @ np.diag([var_v, var_w]) @ G.T
+    if bias_col >= 0:
+        F[2, bias_col] = dt  # theta += dt (w + b)
+        Q[bias_col, bias_col] += var_b
     x_new = x.copy()
-    x_new[:r] = motion_step(x[:r], speed, turn, dt)
+    x_new[:r] = motion_step(x[:r], speed, turn + bias, dt)
     x_new[2] = (x_new[2] + np.pi) % (2 * np.pi) - np.pi
-    return x_new, F @ P @ F.T + G @ np.diag([var_v, var_w]) @ G.T
+    return x_new, F @ P @ F.T + Q
 
 
 def update_member(x, P, col_a, cols_b, z, var_r):

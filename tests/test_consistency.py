@@ -9,6 +9,12 @@ heading variance at the end of the drive and exceeding it before (docs/model.md)
 thesis-style augmentation (eq. 37, no cross-covariance, no heading term) with an inflated
 white odometry noise instead of the scale state is grossly overconfident (map NEES in the
 hundreds of thousands); with the scale state it happens to pass on this well-ranged scenario.
+
+With the exact gyro model (EKF option ``gyro_bias_state``: the bias is a state) the white-noise
+conservatism disappears; the plain EKF is then very slightly overconfident in the map (mean
+map NEES 10.66 against the bound 10.63, the known EKF linearization effect of range-only
+SLAM), and two Gauss-Newton iterations per member update (``iterations = 2``) bring both
+inside: rover 3.16 in [2.67, 3.35], map 10.57 in [9.39, 10.63].
 """
 
 import numpy as np
@@ -22,9 +28,11 @@ from phalanx.simulation.run import simulate
 RUNS = 200
 
 
-def _nees_over_runs(augmentation: str, odometry_scale: str) -> tuple[float, float, float]:
-    sc = small_scenario(estimator=EstimatorConfig(augmentation=augmentation,
-                                                  odometry_scale=odometry_scale))
+def _nees_over_runs(
+    augmentation: str, odometry_scale: str, options: dict | None = None
+) -> tuple[float, float, float]:
+    sc = small_scenario(estimator=EstimatorConfig(
+        augmentation=augmentation, odometry_scale=odometry_scale, options=options or {}))
     rover, nodes, nis = [], [], []
     for seed in range(RUNS):
         res = simulate(sc, seed=seed)
@@ -44,6 +52,18 @@ def test_full_augmentation_is_consistent():
     lo, hi = chi2_mean_interval(3, RUNS)
     assert rover <= hi, f"rover NEES {rover:.2f} above {hi:.2f}: overconfident"
     assert rover >= 0.75 * 3, f"rover NEES {rover:.2f}: far more conservative than designed"
+    assert 0.95 <= nis <= 1.05
+
+
+def test_exact_gyro_model_iterated_ekf_is_consistent():
+    """With the gyro bias as a state and an iterated update, rover-pose and map NEES are
+    both inside their 95 % chi-square intervals."""
+    rover, nodes, nis = _nees_over_runs("full", "state", {"gyro_bias_state": True,
+                                                          "iterations": 2})
+    lo_map, hi_map = chi2_mean_interval(10, RUNS)
+    lo, hi = chi2_mean_interval(3, RUNS)
+    assert lo_map <= nodes <= hi_map, f"map NEES {nodes:.2f} outside [{lo_map:.2f}, {hi_map:.2f}]"
+    assert lo <= rover <= hi, f"rover NEES {rover:.2f} outside [{lo:.2f}, {hi:.2f}]"
     assert 0.95 <= nis <= 1.05
 
 

@@ -59,14 +59,19 @@ def _random_state(rng, r, n_nodes):
     return x, P
 
 
-@pytest.mark.parametrize("r", [3, 4])
-def test_compiled_predict_equals_dense_thesis_equations(r):
-    """P <- F P F^T + G Q G^T in O(n) equals the dense product."""
+@pytest.mark.parametrize(("r", "bias"), [(3, False), (4, False), (3, True), (4, True)])
+def test_compiled_predict_equals_dense_thesis_equations(r, bias):
+    """P <- F P F^T + G Q G^T in O(n) equals the dense product, with and without the
+    odometry-scale and gyro-bias states."""
     rng = np.random.default_rng(1)
-    x, P = _random_state(rng, r, 3)
-    x_ref, P_ref = ref.predict(x, P, r, 0.2, -0.03, 1.0, 0.01**2, 0.002**2)
+    x, P = _random_state(rng, r + bias, 3)
+    if bias:
+        x[r] = 2e-4  # rad/s
+    bias_col = r if bias else -1
+    x_ref, P_ref = ref.predict(x, P, r, 0.2, -0.03, 1.0, 0.01**2, 0.002**2, bias_col, 1e-9)
     xk, Pk = x.copy(), P.copy()
-    kern.ekf_predict(xk, Pk, x.shape[0], r, 0.2, -0.03, 1.0, 0.01**2, 0.002**2)
+    kern.ekf_predict(xk, Pk, x.shape[0], 3 if r == 4 else -1, bias_col, 0.2, -0.03, 1.0,
+                     0.01**2, 0.002**2, 1e-9)
     np.testing.assert_allclose(xk, x_ref, atol=1e-12)
     np.testing.assert_allclose(Pk, P_ref, atol=1e-12)
     np.testing.assert_array_equal(Pk, Pk.T)

@@ -49,9 +49,11 @@ def test_same_seed_same_numbers_different_seed_different():
     assert a.metrics.node_rmse_m != c.metrics.node_rmse_m
 
 
-def test_compiled_run_equals_event_by_event_loop():
+@pytest.mark.parametrize("options", [{}, {"gyro_bias_state": True}])
+def test_compiled_run_equals_event_by_event_loop(options):
     """EKF.run (one compiled loop) gives the same output as feeding events one by one."""
-    sc = small_scenario(nodes=[*small_scenario().nodes[:3]])
+    sc = small_scenario(nodes=[*small_scenario().nodes[:3]],
+                        estimator=EstimatorConfig(options=options))
     truth, stream = simulate_truth(sc, np.random.default_rng(3))
     setup = estimator_setup(sc, truth)
     fast = ExtendedKalmanFilter(setup).run(stream)

@@ -1,8 +1,8 @@
 """Compiled EKF operations on a preallocated state ``x`` (cap,) and covariance ``P`` (cap, cap).
 
-The live state is ``x[:n]``, ``P[:n, :n]``. Columns: rover ``x, y, heading`` at 0..2, the
-odometry scale at 3 when estimated (rover block size ``r`` = 3 or 4), node slot ``c`` at
-``r + 2c``. Everything outside the live block stays zero.
+The live state is ``x[:n]``, ``P[:n, :n]``. Columns: rover ``x, y, heading`` at 0..2, then
+the odometry scale and the gyro bias when estimated, then calibration states if any (rover
+block size ``r``), node slot ``c`` at ``r + 2c``. Everything outside the live block stays zero.
 
 Why compiled, and why scalar by scalar: one range row touches only four state entries, so
 ``P h`` costs O(n) and the covariance update O(n^2); a Python loop over members and ranges
@@ -27,33 +27,54 @@ _MIN_VARIANCE = 1e-12  # m^2: an innovation std below 1 micrometre carries no in
 
 
 @njit(cache=True)
-def ekf_predict(x, P, n, r, speed, turn_rate, dt, var_speed, var_turn):  # noqa: N803
-    """Unicycle step with ``P = F P F^T + G diag(var) G^T`` in O(n)."""
+def ekf_predict(  # noqa: PLR0913
+    x, P, n, scale_col, bias_col, speed, turn_rate, dt, var_speed, var_turn, var_bias_walk  # noqa: N803
+):
+    """Unicycle step with ``P = F P F^T + G diag(var) G^T`` in O(n).
+
+    ``scale_col``: column of the odometry scale ``s`` (-1: none, ``s = 1``); ``bias_col``:
+    column of the gyro bias ``b`` (-1: none), which enters as ``theta += dt (w + b)`` and
+    random-walks with variance ``var_bias_walk`` per step.
+    """
     c = math.cos(x[2])
     s = math.sin(x[2])
-    scale = x[3] if r == 4 else 1.0
+    has_scale = scale_col >= 0
+    has_bias = bias_col >= 0
+    scale = x[scale_col] if has_scale else 1.0
+    bias = x[bias_col] if has_bias else 0.0
     a0 = -dt * speed * scale * s
     a1 = dt * speed * scale * c
-    b0 = dt * speed * c if r == 4 else 0.0
-    b1 = dt * speed * s if r == 4 else 0.0
+    b0 = dt * speed * c
+    b1 = dt * speed * s
+    # F P: rows 0 and 1 read the old row 2, so row 2 (which reads the bias row) goes last.
     for j in range(n):
-        P[0, j] += a0 * P[2, j] + (b0 * P[3, j] if r == 4 else 0.0)
-        P[1, j] += a1 * P[2, j] + (b1 * P[3, j] if r == 4 else 0.0)
+        P[0, j] += a0 * P[2, j] + (b0 * P[scale_col, j] if has_scale else 0.0)
+        P[1, j] += a1 * P[2, j] + (b1 * P[scale_col, j] if has_scale else 0.0)
+        if has_bias:
+            P[2, j] += dt * P[bias_col, j]
+    # (F P) F^T: the same order over columns.
     for i in range(n):
-        P[i, 0] += a0 * P[i, 2] + (b0 * P[i, 3] if r == 4 else 0.0)
-        P[i, 1] += a1 * P[i, 2] + (b1 * P[i, 3] if r == 4 else 0.0)
-    for j in range(2, n):
+        P[i, 0] += a0 * P[i, 2] + (b0 * P[i, scale_col] if has_scale else 0.0)
+        P[i, 1] += a1 * P[i, 2] + (b1 * P[i, scale_col] if has_scale else 0.0)
+        if has_bias:
+            P[i, 2] += dt * P[i, bias_col]
+    for j in range(3, n):
         P[0, j] = P[j, 0]
         P[1, j] = P[j, 1]
+        P[2, j] = P[j, 2]
+    P[0, 2] = P[2, 0]
+    P[1, 2] = P[2, 1]
     q = dt * dt * var_speed
     P[0, 0] += q * c * c
     P[0, 1] += q * c * s
     P[1, 0] = P[0, 1]
     P[1, 1] += q * s * s
     P[2, 2] += dt * dt * var_turn
+    if has_bias:
+        P[bias_col, bias_col] += var_bias_walk
     x[0] += dt * speed * scale * c
     x[1] += dt * speed * scale * s
-    x[2] = (x[2] + dt * turn_rate + math.pi) % (2.0 * math.pi) - math.pi
+    x[2] = (x[2] + dt * (turn_rate + bias) + math.pi) % (2.0 * math.pi) - math.pi
 
 
 @njit(cache=True)
@@ -249,7 +270,7 @@ def ekf_iterated_update_group(  # noqa: PLR0913
 
 @njit(cache=True)
 def ekf_run(  # noqa: PLR0913
-    x, P, n, r, odometry, var_speed, var_turn,  # noqa: N803
+    x, P, n, scale_col, bias_col, odometry, var_speed, var_turn, var_bias_walk,  # noqa: N803
     dep_step, dep_kind, dep_par, full,
     grp_step, grp_start, grp_stop, col_a, col_b, z, var_range, gate, huber_k,
     anc_step, anc_col, anc_xy, anc_var,
@@ -277,7 +298,10 @@ def ekf_run(  # noqa: PLR0913
     for step in range(k_steps + 1):
         if step > 0:
             o = odometry[step - 1]
-            ekf_predict(x, P, n, r, o[2], o[3], o[1], var_speed, var_turn)
+            ekf_predict(
+                x, P, n, scale_col, bias_col, o[2], o[3], o[1], var_speed, var_turn,
+                var_bias_walk,
+            )
         while di < dep_step.shape[0] and dep_step[di] == step:
             q = dep_par[di]
             if dep_kind[di] == 0:

@@ -40,6 +40,11 @@ class EstimatorSetup:
     odometry_scale : ``"state"`` (estimate it) or ``"inflate"`` (sigmas already cover it).
     augmentation : ``"full"`` (first-order exact) or ``"thesis"`` (thesis eq. 37).
     options : estimator-specific settings (validated by the estimator).
+    sigma_gyro_white_radps, sigma_gyro_bias_radps, sigma_gyro_bias_walk_radps : the gyro
+        model for an estimator that carries the gyro bias as a state (EKF option
+        ``gyro_bias_state``): white rate noise std per step, initial bias std, bias
+        random-walk std per step (rad/s). ``sigma_turn_rate_radps`` is the white equivalent
+        for estimators without that state.
     """
 
     initial_pose: FloatArray
@@ -50,6 +55,9 @@ class EstimatorSetup:
     odometry_scale: str = "state"
     augmentation: str = "full"
     options: dict[str, Any] = field(default_factory=dict)
+    sigma_gyro_white_radps: float = 0.0
+    sigma_gyro_bias_radps: float = 0.0
+    sigma_gyro_bias_walk_radps: float = 0.0
 
 
 @dataclass(frozen=True)

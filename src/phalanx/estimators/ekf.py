@@ -14,6 +14,10 @@ Options (``EstimatorSetup.options``):
     Huber down-weighting beyond this many sigmas.
 ``tukey_c`` (float, default none)
     Tukey biweight: down-weighting that reaches zero (refusal) at this many sigmas.
+``gyro_bias_state`` (bool, default false)
+    carry the gyro bias as a rover state (after the odometry scale) with the exact random-walk
+    model of the simulator (``EstimatorSetup.sigma_gyro_*``), instead of the white
+    turn-rate noise that covers it conservatively.
 ``iterations`` (int, default 1)
     Gauss-Newton iterations of each member's stacked update (iterated EKF); 1 = plain EKF.
 ``calibrate_range`` (bool, default false)
@@ -50,6 +54,7 @@ class EkfOptions(StrictModel):
     tukey_c: float | None = Field(None, gt=0.0)
     iterations: int = Field(1, ge=1, le=50)
     calibrate_range: bool = False
+    gyro_bias_state: bool = False
     sigma_range_bias_m: float = Field(0.5, gt=0.0)
     sigma_range_scale: float = Field(0.01, gt=0.0)
 
@@ -90,7 +95,11 @@ class ExtendedKalmanFilter(Estimator):
     def __init__(self, setup: EstimatorSetup, capacity_nodes: int = 16) -> None:
         super().__init__(setup)
         self.options = parse_options(self.options_model, setup.options, self.name)
-        self.motion_size = 4 if setup.odometry_scale == "state" else 3
+        with_scale = setup.odometry_scale == "state"
+        with_bias = self.options.gyro_bias_state
+        self.scale_col = 3 if with_scale else -1
+        self.bias_col = 3 + with_scale if with_bias else -1
+        self.motion_size = 3 + with_scale + with_bias
         self.rover_size = self.motion_size + (2 if self.options.calibrate_range else 0)
         self._allocate(self.rover_size + 2 * capacity_nodes)
         self.n = self.rover_size
@@ -102,9 +111,11 @@ class ExtendedKalmanFilter(Estimator):
         self.P = np.zeros((capacity, capacity))
         self.x[:3] = self.setup.initial_pose
         self.P[:3, :3] = self.setup.initial_cov
-        if self.motion_size == 4:
-            self.x[3] = 1.0
-            self.P[3, 3] = self.setup.sigma_odometry_scale**2
+        if self.scale_col >= 0:
+            self.x[self.scale_col] = 1.0
+            self.P[self.scale_col, self.scale_col] = self.setup.sigma_odometry_scale**2
+        if self.bias_col >= 0:
+            self.P[self.bias_col, self.bias_col] = self.setup.sigma_gyro_bias_radps**2
         if self.options.calibrate_range:
             m = self.motion_size
             self.P[m, m] = self.options.sigma_range_bias_m**2
@@ -132,15 +143,20 @@ class ExtendedKalmanFilter(Estimator):
         return -1 if slot is None else self.rover_size + 2 * slot
 
     @property
-    def _variances(self) -> tuple[float, float]:
-        return self.setup.sigma_speed_mps**2, self.setup.sigma_turn_rate_radps**2
+    def _variances(self) -> tuple[float, float, float]:
+        """Speed, turn-rate and gyro-bias-walk variances per step."""
+        setup = self.setup
+        if self.bias_col >= 0:
+            return (setup.sigma_speed_mps**2, setup.sigma_gyro_white_radps**2,
+                    setup.sigma_gyro_bias_walk_radps**2)
+        return setup.sigma_speed_mps**2, setup.sigma_turn_rate_radps**2, 0.0
 
     # --- handlers -----------------------------------------------------------------
     def predict(self, event: Odometry) -> None:
-        var_v, var_w = self._variances
+        var_v, var_w, var_b = self._variances
         kern.ekf_predict(
-            self.x, self.P, self.n, self.motion_size,
-            event.speed_mps, event.turn_rate_radps, event.dt_s, var_v, var_w,
+            self.x, self.P, self.n, self.scale_col, self.bias_col,
+            event.speed_mps, event.turn_rate_radps, event.dt_s, var_v, var_w, var_b,
         )
 
     def _new_slot(self, node: int) -> None:
@@ -224,9 +240,10 @@ class ExtendedKalmanFilter(Estimator):
 
     def extras(self) -> dict[str, Any]:
         out: dict[str, Any] = {}
-        if self.motion_size == 4:
-            out = {"odometry_scale": float(self.x[3]), "odometry_scale_std": float(
-                math.sqrt(max(self.P[3, 3], 0.0)))}
+        for name, col in (("odometry_scale", self.scale_col), ("gyro_bias_radps", self.bias_col)):
+            if col >= 0:
+                out[name] = float(self.x[col])
+                out[f"{name}_std"] = float(math.sqrt(max(self.P[col, col], 0.0)))
         if self.options.calibrate_range:
             m = self.motion_size
             out |= {
@@ -244,9 +261,10 @@ class ExtendedKalmanFilter(Estimator):
             return super().run(stream)
         packed = _pack(stream, self.rover_size, self.setup.augmentation == "full")
         self._allocate(self.rover_size + 2 * len(stream.deployments))
-        var_v, var_w = self._variances
+        var_v, var_w, var_b = self._variances
         traj, traj_cov, nis, dof, n, used, rejected = kern.ekf_run(
-            self.x, self.P, self.n, self.rover_size, stream.odometry, var_v, var_w,
+            self.x, self.P, self.n, self.scale_col, self.bias_col, stream.odometry,
+            var_v, var_w, var_b,
             packed["dep_step"], packed["dep_kind"], packed["dep_par"], packed["full"],
             packed["grp_step"], packed["grp_start"], packed["grp_stop"],
             packed["col_a"], packed["col_b"], stream.range_m, stream.sigma_range_m**2,

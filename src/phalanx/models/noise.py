@@ -60,3 +60,14 @@ def filter_sigmas(
         var_end = heading_error_variance(noise, duration_s)
         sigma_w = math.sqrt(var_end / (max(n_steps, 1) * dt_s**2))
     return sigma_v, sigma_w
+
+
+def gyro_state_sigmas(noise: NoiseConfig, dt_s: float) -> tuple[float, float, float]:
+    """The exact gyro model per step for a filter with a bias state: white rate std
+    ``arw / sqrt(dt)``, initial bias std ``drift``, bias walk std ``drift sqrt(dt / 1 h)``."""
+    drift = gyro_drift_radps(noise)
+    return (
+        gyro_arw_rad_per_sqrt_s(noise) / math.sqrt(dt_s),
+        drift,
+        drift * math.sqrt(dt_s / SECONDS_PER_HOUR),
+    )

@@ -18,7 +18,7 @@ from phalanx.metrics.geometry import (
     collinearity,
     mean_momentary_collinearity,
 )
-from phalanx.models.noise import filter_sigmas
+from phalanx.models.noise import filter_sigmas, gyro_state_sigmas
 from phalanx.scenario.model import Scenario
 from phalanx.simulation.truth import GroundTruth, simulate_truth
 from phalanx.types import FloatArray
@@ -55,6 +55,7 @@ def estimator_setup(scenario: Scenario, truth: GroundTruth) -> EstimatorSetup:
         scenario.noise, scenario.estimator, k, scenario.rover.dt_s, scenario.rover.speed_mps
     )
     est = scenario.estimator
+    gyro_white, gyro_bias, gyro_walk = gyro_state_sigmas(scenario.noise, scenario.rover.dt_s)
     return EstimatorSetup(
         initial_pose=truth.planned_poses[0].copy(),
         initial_cov=np.zeros((3, 3)),
@@ -64,6 +65,9 @@ def estimator_setup(scenario: Scenario, truth: GroundTruth) -> EstimatorSetup:
         odometry_scale=est.odometry_scale,
         augmentation=est.augmentation,
         options=dict(est.options),
+        sigma_gyro_white_radps=gyro_white,
+        sigma_gyro_bias_radps=gyro_bias,
+        sigma_gyro_bias_walk_radps=gyro_walk,
     )
 
 
