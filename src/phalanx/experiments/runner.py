@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from phalanx.errors import ConfigError
-from phalanx.experiments.storage import open_study_folder, param_column
+from phalanx.experiments.storage import StudyFolder, open_study_folder, param_column
 from phalanx.experiments.study import Configuration, Study, parse_config_filter
 from phalanx.metrics.errors import sample_steps
 from phalanx.scenario.model import Scenario
@@ -224,13 +224,35 @@ def run_study(
         from it stops the run (stored chunks are kept).
     """
     study = study.with_runs(runs)
+    if workers is not None and workers < 1:
+        raise ConfigError(f"--workers {workers}: needs at least 1")
     folder = open_study_folder(out, study, package_version())
     chosen = select_configurations(study, configs)
     finished = folder.finished_runs()
-    n_workers = workers or os.cpu_count() or 1
-    if n_workers < 1:
-        raise ConfigError(f"--workers {workers}: needs at least 1")
-    chunks = plan_chunks(study, chosen, finished, chunk_runs, 1 if scheduler else n_workers)
+    n_workers = workers if workers is not None else (os.cpu_count() or 1)
+    client, own_client = _connect(scheduler) if scheduler is not None else (None, False)
+    if client is not None:
+        n_workers = max(1, sum(client.nthreads().values()))
+    try:
+        return _execute(study, folder, chosen, finished, n_workers, client, chunk_runs,
+                        on_plan, on_chunk)
+    finally:
+        if own_client:
+            client.close()
+
+
+def _execute(
+    study: Study,
+    folder: StudyFolder,
+    chosen: list[Configuration],
+    finished: Mapping[str, set[int]],
+    n_workers: int,
+    client: Any,
+    chunk_runs: int | None,
+    on_plan: PlanCallback | None,
+    on_chunk: ChunkCallback | None,
+) -> RunSummary:
+    chunks = plan_chunks(study, chosen, finished, chunk_runs, n_workers)
     total = study.runs * len(chosen)
     summary = RunSummary(
         folder=folder.path,
@@ -253,8 +275,8 @@ def run_study(
             on_chunk(result, path)
 
     with _terminate_as_interrupt():
-        if scheduler is not None:
-            _run_dask(study, chunks, scheduler, store)
+        if client is not None:
+            _run_dask(study, chunks, client, store)
         elif n_workers == 1:
             for chunk in chunks:
                 store(run_chunk(study, chunk))
@@ -332,21 +354,28 @@ def _stop_pool(executor: ProcessPoolExecutor, pending: set[Future[ChunkResult]])
     executor.shutdown(wait=True, cancel_futures=True)
 
 
-def _run_dask(
-    study: Study, chunks: list[Chunk], scheduler: Any, store: Callable[[ChunkResult], None]
-) -> None:
-    """Run chunks on a Dask cluster; results come back here and are stored as they finish."""
+def _connect(scheduler: Any) -> tuple[Any, bool]:
+    """A ``distributed.Client`` for ``scheduler`` (address or client) and whether we own it."""
     try:
-        from distributed import Client, as_completed
+        from distributed import Client
     except ImportError:
         raise ConfigError(
             "--scheduler needs Dask distributed: pip install 'phalanx[dask]'"
         ) from None
-    own = not isinstance(scheduler, Client)
+    if isinstance(scheduler, Client):
+        return scheduler, False
     try:
-        client = Client(scheduler, timeout=30) if own else scheduler
-    except OSError as exc:
+        return Client(scheduler, timeout=30), True
+    except (OSError, TimeoutError) as exc:
         raise ConfigError(f"--scheduler {scheduler}: cannot connect: {exc}") from None
+
+
+def _run_dask(
+    study: Study, chunks: list[Chunk], client: Any, store: Callable[[ChunkResult], None]
+) -> None:
+    """Run chunks on a Dask cluster; results come back here and are stored as they finish."""
+    from distributed import as_completed
+
     futures = []
     try:
         study_future = client.scatter(study, broadcast=True)
@@ -356,5 +385,3 @@ def _run_dask(
     finally:
         if futures:
             client.cancel(futures)
-        if own:
-            client.close()
