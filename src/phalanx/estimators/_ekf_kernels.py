@@ -200,8 +200,8 @@ def ekf_update_group_at(  # noqa: PLR0913
             + uy * ((x[ca + 1] - x_lin[ca + 1]) - (x[cb + 1] - x_lin[cb + 1]))
         )
         innovation = z[k] - predicted
-        for i in range(n):
-            p[i] = ux * (P[i, ca] - P[i, cb]) + uy * (P[i, ca + 1] - P[i, cb + 1])
+        for i in range(n):  # P h^T from rows (P is symmetric): contiguous reads
+            p[i] = ux * (P[ca, i] - P[cb, i]) + uy * (P[ca + 1, i] - P[cb + 1, i])
         hph = ux * (p[ca] - p[cb]) + uy * (p[ca + 1] - p[cb + 1])
         s = hph + var_range
         if s <= _MIN_VARIANCE:
@@ -223,17 +223,30 @@ def ekf_update_group_at(  # noqa: PLR0913
         elif tukey_c > 0.0:
             w = 1.0 - nu2 / (tukey_c * tukey_c)
             s = hph + var_range / (w * w)
-        for i in range(n):
-            x[i] += p[i] / s * innovation
-        for i in range(n):
-            ki = p[i] / s
-            for j in range(i, n):
-                kj = p[j] / s
-                v = P[i, j] - ki * p[j] - p[i] * kj + s * ki * kj
-                P[i, j] = v
-                P[j, i] = v
+        joseph_scalar_update(x, P, n, p, s, innovation)
     x[2] = (x[2] + math.pi) % (2.0 * math.pi) - math.pi
     return nis, dof, used, rejected
+
+
+@njit(cache=True)
+def joseph_scalar_update(x, P, n, p, s, innovation):  # noqa: N803
+    """Apply one scalar measurement: ``x += k y`` and the Joseph form
+    ``P <- (I - k h) P (I - k h)^T + k r k^T`` with ``p = P h^T``, ``s = h P h^T + r``,
+    ``k = p / s``, expanded as ``P - (k p^T + p k^T) + s k k^T``.
+
+    Every entry is computed from the same operands in the same order as its mirror, so a
+    symmetric ``P`` stays exactly symmetric; the full rows are updated (contiguous, SIMD)
+    rather than one triangle.
+    """
+    inv_s = 1.0 / s
+    for i in range(n):
+        x[i] += p[i] * inv_s * innovation
+    for i in range(n):
+        pi = p[i]
+        ki = pi * inv_s
+        for j in range(n):
+            kj = p[j] * inv_s
+            P[i, j] = P[i, j] - (ki * p[j] + pi * kj) + s * (ki * kj)
 
 
 @njit(cache=True)
