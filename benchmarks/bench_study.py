@@ -27,12 +27,18 @@ import tempfile
 import time
 from pathlib import Path
 
+import pyarrow.compute as pc
+
 from phalanx.experiments.runner import DEFAULT_CHUNK_RUNS, Chunk, run_chunk, run_study
+from phalanx.experiments.storage import read_results
 from phalanx.experiments.study import builtin_study_names, load_study
 
 
-def scaling(runs: int, workers_list: list[int]) -> dict[int, float]:
-    """Runs per second of the baseline 15-node configuration for each worker count."""
+def scaling(runs: int, workers_list: list[int]) -> dict[int, tuple[float, float]]:
+    """Per worker count: runs per second of the baseline 15-node configuration, and the
+    utilization: summed simulation time / (workers x wall time), i.e. the share of the
+    workers' time spent simulating rather than starting, communicating and storing (a
+    figure that, unlike the speed-up, other load on the machine hardly changes)."""
     study = load_study("baseline")
     rates = {}
     for workers in workers_list:
@@ -42,7 +48,8 @@ def scaling(runs: int, workers_list: list[int]) -> dict[int, float]:
             summary = run_study(study, out / "s", runs=runs, workers=workers,
                                 configs=["n_nodes=15"])
             wall = time.perf_counter() - start
-            rates[workers] = summary.n_runs_done / wall
+            busy = float(pc.sum(read_results(out / "s").column("runtime_s")).as_py())
+            rates[workers] = (summary.n_runs_done / wall, busy / (workers * wall))
         finally:
             shutil.rmtree(out, ignore_errors=True)
     return rates
@@ -101,11 +108,11 @@ def main() -> None:
     run_chunk(load_study("baseline"), Chunk(load_study("baseline").configurations()[-1], 0, 1))
 
     rates = scaling(args.runs, [1, 2])
-    eff = rates[2] / (2 * rates[1])
-    print("\n| baseline, 15 nodes | runs/s | efficiency |")
-    print("|---|---|---|")
-    print(f"| 1 worker | {rates[1]:.1f} | 1.00 |")
-    print(f"| 2 workers | {rates[2]:.1f} | {eff:.2f} |")
+    eff = rates[2][0] / (2 * rates[1][0])
+    print(f"\n| baseline, 15 nodes, {args.runs} runs | runs/s | efficiency | utilization |")
+    print("|---|---|---|---|")
+    print(f"| 1 worker | {rates[1][0]:.1f} | 1.00 | {rates[1][1]:.2f} |")
+    print(f"| 2 workers | {rates[2][0]:.1f} | {eff:.2f} | {rates[2][1]:.2f} |")
 
     if args.measure_suite:
         rows = measure_suite(args.measure_suite, args.out, 2)

@@ -334,3 +334,24 @@ def test_cli_reports_bad_study_cleanly(tmp_path, capsys):
     path.write_text(GOOD.replace("runs = 3", "runs = 3\nrnus = 4"))
     assert main(["experiment", "run", str(path), "--out", str(tmp_path / "o")]) == 2
     assert "rnus: unknown key" in capsys.readouterr().err
+
+
+def test_scenario_generator_with_dotted_overrides():
+    """The built-in 'scenario' generator loads a scenario; dotted sweep keys override its
+    fields (validated), and a key naming no field is a clear error."""
+    study = validate_study({
+        "name": "fixed", "runs": 2, "seed": 1,
+        "generator": {"name": "scenario", "args": {"scenario": "baseline"}},
+        "sweep": {"noise.sigma_range_m": [0.05, 0.4], "ranging.comm_range_m": [25.0]},
+    }, "test")
+    configs = study.configurations()
+    got = [c.scenario(study, 0) for c in configs]
+    assert [s.noise.sigma_range_m for s in got] == [0.05, 0.4]
+    assert all(s.ranging.comm_range_m == 25.0 for s in got) and got[0].name == "baseline"
+    bad = validate_study({**study.model_dump(), "sweep": {"noise.sigma_rnage_m": [0.1]}}, "t")
+    with pytest.raises(ConfigError, match="noise.sigma_rnage_m' does not name a scenario field"):
+        bad.configurations()[0].scenario(bad, 0)
+    negative = validate_study({**study.model_dump(), "sweep": {"noise.sigma_range_m": [-1.0]}},
+                              "t")
+    with pytest.raises(ConfigError, match="noise.sigma_range_m"):
+        negative.configurations()[0].scenario(negative, 0)

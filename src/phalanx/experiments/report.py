@@ -380,7 +380,8 @@ def _markdown(record: Mapping[str, Any], n_rows: int, stats: list[ConfigStats],
               figures: list[tuple[str, Path]], findings: list[Finding] | None) -> str:
     study = record["study"]
     out = [f"# Study report: {study['name']}", "", study.get("description", ""), "",
-           f"- results: {n_rows} runs in {len(stats)} configurations "
+           f"- results: {n_rows} runs in {len(stats)} of {len(record['configurations'])} "
+           "configurations "
            f"(runs per configuration requested: {study['runs']})",
            f"- definition hash `{record['definition_hash']}`, written by phalanx "
            f"{', '.join(record.get('versions', [record['version']]))}",
@@ -418,7 +419,8 @@ def _html(record: Mapping[str, Any], n_rows: int, stats: list[ConfigStats],
     parts = [f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{e(study['name'])}"
              f"</title><style>{_CSS}</style></head><body>",
              f"<h1>Study report: {e(study['name'])}</h1><p>{e(study.get('description', ''))}</p>",
-             f"<p>{n_rows} runs in {len(stats)} configurations (requested "
+             f"<p>{n_rows} runs in {len(stats)} of {len(record['configurations'])} "
+             "configurations (requested "
              f"{study['runs']} per configuration). Definition hash "
              f"<code>{e(record['definition_hash'])}</code>, phalanx "
              f"{e(', '.join(record.get('versions', [record['version']])))}. Images are "
