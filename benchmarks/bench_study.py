@@ -27,29 +27,37 @@ import tempfile
 import time
 from pathlib import Path
 
-import pyarrow.compute as pc
-
-from phalanx.experiments.runner import DEFAULT_CHUNK_RUNS, Chunk, run_chunk, run_study
-from phalanx.experiments.storage import read_results
+from phalanx.experiments.runner import (
+    DEFAULT_CHUNK_RUNS,
+    Chunk,
+    ChunkResult,
+    run_chunk,
+    run_study,
+)
 from phalanx.experiments.study import builtin_study_names, load_study
 
 
 def scaling(runs: int, workers_list: list[int]) -> dict[int, tuple[float, float]]:
     """Per worker count: runs per second of the baseline 15-node configuration, and the
-    utilization: summed simulation time / (workers x wall time), i.e. the share of the
-    workers' time spent simulating rather than starting, communicating and storing (a
-    figure that, unlike the speed-up, other load on the machine hardly changes)."""
+    utilization: summed chunk time in the workers / (workers x wall time), i.e. the share of
+    the workers' time spent generating and simulating rather than starting, waiting,
+    communicating and storing (a figure that other load on the machine changes less than
+    the speed-up)."""
     study = load_study("baseline")
     rates = {}
     for workers in workers_list:
         out = Path(tempfile.mkdtemp(prefix="bench_study_"))
         try:
+            busy = [0.0]
+
+            def add(result: ChunkResult, path: Path, busy: list[float] = busy) -> None:
+                busy[0] += result.wall_s
+
             start = time.perf_counter()
             summary = run_study(study, out / "s", runs=runs, workers=workers,
-                                configs=["n_nodes=15"])
+                                configs=["n_nodes=15"], on_chunk=add)
             wall = time.perf_counter() - start
-            busy = float(pc.sum(read_results(out / "s").column("runtime_s")).as_py())
-            rates[workers] = (summary.n_runs_done / wall, busy / (workers * wall))
+            rates[workers] = (summary.n_runs_done / wall, busy[0] / (workers * wall))
         finally:
             shutil.rmtree(out, ignore_errors=True)
     return rates

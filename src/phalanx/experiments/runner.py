@@ -21,6 +21,7 @@ import os
 import signal
 import sys
 import threading
+import time
 from collections.abc import Callable, Iterable, Iterator, Mapping
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from contextlib import contextmanager
@@ -63,6 +64,8 @@ class ChunkResult:
     chunk: Chunk
     rows: list[dict[str, Any]]
     series: list[dict[str, Any]] | None
+    wall_s: float = 0.0
+    """Wall time (s) the worker spent on the chunk (generation, simulation, metrics)."""
 
 
 @dataclass
@@ -127,6 +130,7 @@ def simulate_row(
 
 def run_chunk(study: Study, chunk: Chunk) -> ChunkResult:
     """Simulate every run of ``chunk`` (placements generated once each)."""
+    start = time.perf_counter()
     cache: dict[int, Scenario] = {}
     rows, series = [], []
     for run_index in range(chunk.start, chunk.stop):
@@ -137,7 +141,8 @@ def run_chunk(study: Study, chunk: Chunk) -> ChunkResult:
         rows.append(row)
         if ts is not None:
             series.append(ts)
-    return ChunkResult(chunk=chunk, rows=rows, series=series if study.timeseries else None)
+    return ChunkResult(chunk=chunk, rows=rows, series=series if study.timeseries else None,
+                       wall_s=time.perf_counter() - start)
 
 
 def _ranges(missing: Iterable[int]) -> Iterator[tuple[int, int]]:
