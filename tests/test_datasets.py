@@ -215,11 +215,12 @@ def test_multilateration_reports_flip_ambiguity():
 
 
 # --- accuracy on Plaza 2 ---------------------------------------------------------------------
-# Measured (EKF, seed 0, defaults of phalanx.datasets.evaluate): deployed beacon 0.41 m,
-# path 0.60 m; unknown beacon 2.71 m, path 2.29 m. UKF: deployed 0.44 / 0.61, unknown
-# 2.17 / 2.03. Bounds: measured values plus margin, so a regression fails.
+# Measured (seed 0, defaults of phalanx.datasets.evaluate; beacon / path RMSE in m):
+# deployed EKF 0.41 / 0.60, UKF 0.44 / 0.61, iSAM2 (pose_every 5, no range calibration)
+# 2.91 / 2.42; unknown EKF 1.69 / 1.41, UKF 1.48 / 1.60. Bounds: measured plus margin, so
+# a regression fails (unknown mode is sensitive to the initialisation, hence wider).
 DEPLOYED_BOUNDS = {"ekf": (0.8, 1.0), "ukf": (0.8, 1.0), "isam2": (4.0, 3.5)}
-UNKNOWN_BOUNDS = {"ekf": (4.0, 3.5), "ukf": (4.0, 3.5)}
+UNKNOWN_BOUNDS = {"ekf": (3.0, 2.5), "ukf": (3.0, 2.5)}
 DEPLOYED_OPTIONS = {"isam2": {"pose_every": 5}}  # one pose per 5 odometry records: seconds
 SLOW = {"batch", "ekf_batch"}  # minutes on Plaza 2: benchmarks/bench_plaza.py covers them
 

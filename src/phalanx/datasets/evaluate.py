@@ -107,7 +107,7 @@ def _accepted_options(name: str, wanted: dict[str, Any]) -> dict[str, Any]:
 
 def _construct(
     cls: type, name: str, recording: Recording, noise: RealDataNoise | None,
-    user: dict[str, Any], robust: bool,
+    user: dict[str, Any], robust: bool, odometry_scale: str = "state",
 ) -> tuple[Any, dict[str, Any]]:
     """Build the estimator with the user's options plus the real-data defaults it accepts.
 
@@ -125,7 +125,7 @@ def _construct(
     for extra in tries:
         opts = extra | user
         try:
-            return cls(real_data_setup(recording, noise, opts)), opts
+            return cls(real_data_setup(recording, noise, opts, odometry_scale)), opts
         except ConfigError as exc:
             last = exc
             if not extra:
@@ -217,6 +217,7 @@ def evaluate_recording(
     robust: bool = True,
     init_options: dict[str, Any] | None = None,
     standstill_bias: bool = True,
+    odometry_scale: str | None = None,
 ) -> EvaluationResult:
     """Run ``estimator`` on ``recording`` and score it.
 
@@ -236,6 +237,11 @@ def evaluate_recording(
     standstill_bias : remove the turn-rate bias seen during the initial standstill
         (:func:`~phalanx.datasets.recording.standstill_turn_rate_bias`) from the odometry
         the estimator gets; the dead-reckoning reference stays the raw odometry.
+    odometry_scale : ``"state"`` (estimate the odometry scale) or ``"inflate"`` (trust the
+        odometry's scale). Default: ``"state"`` in deployed mode, where the beacon priors fix
+        the metric scale, and ``"inflate"`` in unknown mode, where nothing but the odometry
+        does: with the range scale calibrated as well, the two scales would be
+        indistinguishable and the map's scale would drift between them.
 
     Returns
     -------
@@ -257,7 +263,9 @@ def evaluate_recording(
             used = remove_turn_rate_bias(recording, bias)
     stream = to_stream(used, mode, sigma_prior_m, rng)
     cls = estimator_class(estimator)
-    inner, opts = _construct(cls, estimator, used, noise, user, robust)
+    if odometry_scale is None:
+        odometry_scale = "inflate" if mode == "unknown" else "state"
+    inner, opts = _construct(cls, estimator, used, noise, user, robust, odometry_scale)
     start = time.perf_counter()
     if mode == "unknown":
         from phalanx.estimators.initialization import DelayedInitialization

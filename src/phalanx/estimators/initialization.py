@@ -6,9 +6,21 @@ recording) is held back: every range to it is buffered together with the current
 of the other end (the rover's pose, or an initialised node) and that end's covariance. When
 the buffered geometry is good enough, :func:`multilaterate` fits the node robustly, and the
 fit becomes a ``NodePrior`` (position and covariance) handed to the wrapped estimator, which
-from then on receives the node's ranges. The buffered ranges are not replayed (they made the
-prior; applying them again would count them twice). Nodes with a prior and launched nodes
-pass straight through.
+from then on receives the node's ranges. Nodes with a prior and launched nodes pass
+straight through.
+
+Replay (``replay = true``, default): a node is usually initialised only once the rover has
+turned (a straight drive leaves the mirror image as good as the truth), and by then the
+rover's own estimate has drifted. So at each initialisation the wrapped estimator is rebuilt
+and the whole history is fed again, with the new node present from its first event and a
+deliberately weak prior (the fitted position, covariance ``replay_prior_std_m^2 I`` added):
+the fit only chooses the basin (and the side of the mirror), and every range to the node,
+the early ones measured before the drift included, is applied once by the estimator itself.
+Still-pending nodes re-buffer their ranges against the replayed rover estimates. This is
+causal (only past data), costs one pass over the history per initialised node, and the
+rover path reported for the past stays what was output at the time. With
+``replay = false`` the fit's own covariance is the prior and the buffered ranges are not
+applied again (that would count them twice).
 
 The fit (:func:`multilaterate`)
 -------------------------------
@@ -68,6 +80,9 @@ class InitOptions(StrictModel):
     covariance_inflation: float = Field(2.0, ge=1.0)
     max_buffer: int = Field(600, ge=10)
     grid_cells: int = Field(160, ge=20, le=1000)
+    replay: bool = True
+    replay_prior_std_m: float = Field(5.0, gt=0.0)
+    replay_passes: int = Field(1, ge=1, le=10)
 
 
 @dataclass(frozen=True)
@@ -311,6 +326,11 @@ class DelayedInitialization(Estimator):
         from phalanx.estimators.ekf import parse_options
 
         self.inner = inner
+        self._history: list[Any] = []
+        self._replaying = False
+        self._replay_priors: dict[int, NodePrior] = {}
+        self._track: dict[int, _Buffer] = {}
+        self.n_replays = 0
         self.options: InitOptions = parse_options(InitOptions, options or {}, "initialization")
         self.pending: dict[int, _Buffer] = {}
         self.initialized_at: dict[int, float] = {}
@@ -333,12 +353,14 @@ class DelayedInitialization(Estimator):
             return mean, std
         return np.zeros(2), np.array([opt.sigma_range_scale, opt.sigma_range_bias_m])
 
-    def _known(self, member: int, snap: Estimate) -> tuple[FloatArray, FloatArray] | None:
+    def _known(self, member: int) -> tuple[FloatArray, FloatArray] | None:
         """Estimate (2,) and covariance (2, 2) of an initialised member, else None."""
         if member == ROVER:
-            return snap.rover_pose[:2].copy(), snap.rover_cov[:2, :2].copy()
+            pose, cov = self.inner.rover_estimate()
+            return np.array(pose[:2]), np.array(cov[:2, :2])
         if member in self.pending:
             return None
+        snap = self.inner.estimate()
         try:
             i = snap.node_ids.index(member)
         except ValueError:
@@ -371,11 +393,69 @@ class DelayedInitialization(Estimator):
         cov = (fit.covariance_m2 + covs[fit.inliers].mean(axis=0)) * opt.covariance_inflation
         cov = 0.5 * (cov + cov.T)
         del self.pending[node]
-        self.inner.add_node_prior(NodePrior(self._t, node, fit.position_m.copy(), cov))
         self.initialized_at[node] = self._t
         self.init_fits[node] = fit
-        self._init_used += int(fit.inliers.sum())
-        self._init_rejected += int((~fit.inliers).sum())
+        if opt.replay:
+            weak = cov + opt.replay_prior_std_m**2 * np.eye(2)
+            self._replay_priors[node] = NodePrior(self._t, node, fit.position_m.copy(), weak)
+            self._replay(node)
+        else:
+            self.inner.add_node_prior(NodePrior(self._t, node, fit.position_m.copy(), cov))
+            self._init_used += int(fit.inliers.sum())
+            self._init_rejected += int((~fit.inliers).sum())
+
+    def _replay_once(self) -> None:
+        self.inner = type(self.inner)(self.inner.setup)
+        for node in self.pending:
+            self.pending[node] = _Buffer()
+        self._dropped = 0
+        self._replaying = True
+        try:
+            for event in self._history:
+                self._dispatch(event)
+        finally:
+            self._replaying = False
+        self.n_replays += 1
+
+    def _replay(self, node: int) -> None:
+        """Rebuild the inner estimator and feed the whole history again (see module doc).
+
+        Pass ``p < replay_passes`` also records the replayed rover estimate at each range to
+        ``node`` and refits the node from those (better) anchors; the refit becomes the
+        weak prior of the next pass.
+        """
+        opt = self.options
+        for p in range(opt.replay_passes):
+            last = p == opt.replay_passes - 1
+            self._track = {} if last else {node: _Buffer()}
+            self._replay_once()
+            if last:
+                break
+            buf = self._track.pop(node)
+            if len(buf.ranges) < 3:
+                break
+            anchors = np.array(buf.anchors)
+            covs = np.array(buf.anchor_cov)
+            sigma = np.sqrt(self._sigma_range**2 + 0.5 * np.trace(covs, axis1=1, axis2=2))
+            cal_mean, cal_std = self._calibration_prior()
+            old = self._replay_priors[node]
+            fit = multilaterate(anchors, np.array(buf.ranges), sigma, cal_mean, cal_std,
+                                old.position_m, old.covariance_m2, opt)
+            if fit is None:
+                break
+            moved = float(np.linalg.norm(fit.position_m - old.position_m))
+            cov = fit.covariance_m2 * opt.covariance_inflation + opt.replay_prior_std_m**2 * np.eye(2)
+            self._replay_priors[node] = NodePrior(old.t_s, node, fit.position_m.copy(), cov)
+            self.init_fits[node] = fit
+            if moved < 0.05:
+                self._track = {}
+                self._replay_once()
+                break
+        self._track = {}
+        for other in list(self.pending):
+            if other in self.pending:
+                self.pending[other].since_try = opt.retry_every
+                self._try_initialize(other)
 
     @property
     def inner_sigma_range(self) -> float:
@@ -393,19 +473,46 @@ class DelayedInitialization(Estimator):
 
     def add_node_prior(self, event: NodePrior) -> None:
         if event.position_m is None or event.covariance_m2 is None:
-            self.pending[event.node] = _Buffer()
+            if event.node in self._replay_priors:
+                self.inner.add_node_prior(self._replay_priors[event.node])
+            else:
+                self.pending[event.node] = _Buffer()
         else:
             self.inner.add_node_prior(event)
+
+    def _dispatch(self, event: Any) -> None:
+        Estimator.process(self, event)
+
+    def process(self, event: Any) -> None:
+        """Dispatch one event, keeping it for replays."""
+        if self.options.replay:
+            self._history.append(event)
+        self._dispatch(event)
+
+    def rover_estimate(self) -> tuple[FloatArray, FloatArray]:
+        return self.inner.rover_estimate()
+
+    def _record_tracked(self, event: RangesEvent) -> None:
+        """During a refit pass: the current estimate of the other end of each range to a
+        tracked node, taken before the range is applied."""
+        for i, other in enumerate(np.asarray(event.others).tolist()):
+            for node, known in ((event.member, other), (other, event.member)):
+                if node in self._track and known not in self.pending:
+                    ref = self._known(known)
+                    if ref is not None:
+                        self._track[node].add(ref[0], ref[1], float(event.range_m[i]),
+                                              event.t_s, self.options.max_buffer)
 
     def update_ranges(self, event: RangesEvent) -> None:
         self._t = event.t_s
         self._sigma_range = event.sigma_m
+        if self._track:
+            self._record_tracked(event)
         if not self.pending:
             self.inner.update_ranges(event)
             return
         member = event.member
         others = np.asarray(event.others)
-        snap = self.inner.estimate()
         pass_through = np.ones(others.shape[0], dtype=bool)
         touched: list[int] = []
         member_pending = member in self.pending
@@ -418,7 +525,7 @@ class DelayedInitialization(Estimator):
                 self._dropped += 1
                 continue
             node, known = (member, other) if member_pending else (other, member)
-            ref = self._known(known, snap)
+            ref = self._known(known)
             if ref is None:
                 self._dropped += 1
                 continue
@@ -430,6 +537,8 @@ class DelayedInitialization(Estimator):
                 event.t_s, member, others[pass_through],
                 np.asarray(event.range_m)[pass_through], event.sigma_m,
             ))
+        if self._replaying:
+            return
         for node in dict.fromkeys(touched):
             if node in self.pending:
                 self._try_initialize(node)
@@ -456,6 +565,7 @@ class DelayedInitialization(Estimator):
         out["init_ranges_used"] = self._init_used
         out["init_ranges_rejected"] = self._init_rejected
         out["ranges_dropped_uninitialized"] = self._dropped
+        out["replays"] = self.n_replays
         return out
 
     def run(self, stream: EventStream) -> EstimatorOutput:
