@@ -2,8 +2,12 @@
 (``batch``). Needs the optional extra ``phalanx[gtsam]``.
 
 Variables: a ``Pose2`` ``x<k>`` per keyframe (every ``pose_every`` steps, plus every step at
-which a node is launched), a ``Point2`` ``l<j>`` per node, and with
-``odometry_scale = "state"`` one scale variable ``s0`` (a 1-vector, prior ``N(1, sigma_s^2)``).
+which a node is launched), a ``Point2`` ``l<j>`` per node, with
+``odometry_scale = "state"`` one scale variable ``s0`` (a 1-vector, prior ``N(1, sigma_s^2)``),
+and with ``gyro_bias_state = true`` a gyro bias ``b<k>`` per keyframe (prior
+``sigma_gyro_bias_radps``, random walk ``sigma_gyro_bias_walk_radps`` per step, white rate
+noise ``sigma_gyro_white_radps``: the simulator's gyro model, as the EKF's option of that
+name) instead of the white turn-rate noise ``sigma_turn_rate_radps`` that covers it.
 
 Factors (all noise from the :class:`~phalanx.estimators.base.EstimatorSetup`):
 
@@ -12,7 +16,9 @@ Factors (all noise from the :class:`~phalanx.estimators.base.EstimatorSetup`):
 * odometry: :func:`odometry_error`, a custom factor on ``(x_a, x_b[, s0])`` with the exact
   unicycle model of the EKF: over a segment of steps, the dead-reckoned translation ``T``
   (keyframe frame, nominal scale) and turn ``Phi`` give
-  ``e = [R_a^T (t_b - t_a) - s T; wrap(theta_b - theta_a - Phi)]``. Its covariance is the
+  ``e = [R_a^T (t_b - t_a) - s T; wrap(theta_b - theta_a - Phi - dt_seg b_a)]``
+  (the bias term only with bias states; within a segment of several steps the bias's effect
+  on the translation is neglected). Its covariance is the
   EKF's process noise propagated over the segment, plus ``lateral_sigma_m^2`` per step
   across the track (the unicycle has none; a smoother needs a full-rank factor);
 * launch: ``BearingRangeFactor2D`` from the launch pose with the launch target (bearing
@@ -75,6 +81,7 @@ class FactorGraphOptions(StrictModel):
     node_range_fusion: Literal["auto", "mean", "median", "none"] = "auto"
     lateral_sigma_m: float = Field(1e-3, gt=0.0)
     drop_sigma_m: float = Field(1e-3, gt=0.0)
+    gyro_bias_state: bool = False
     relinearize_threshold: float = Field(0.1, gt=0.0)
     relinearize_skip: int = Field(10, ge=1)
     max_iterations: int = Field(100, ge=1)
@@ -86,6 +93,10 @@ def pose_key(k: int) -> int:
 
 def node_key(node: int) -> int:
     return gtsam.symbol("l", node)
+
+
+def bias_key(k: int) -> int:
+    return gtsam.symbol("b", k)
 
 
 SCALE_KEY = gtsam.symbol("s", 0)
@@ -101,8 +112,14 @@ def _rot_t(theta: float) -> FloatArray:
 
 
 def odometry_error(
-    pose_a: FloatArray, pose_b: FloatArray, scale: float, seg_t: FloatArray, seg_phi: float
-) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    pose_a: FloatArray,
+    pose_b: FloatArray,
+    scale: float,
+    seg_t: FloatArray,
+    seg_phi: float,
+    bias: float = 0.0,
+    seg_dt_s: float = 0.0,
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
     """Odometry residual between two keyframes and its Jacobians.
 
     Parameters
@@ -111,6 +128,8 @@ def odometry_error(
     scale : odometry scale ``s``.
     seg_t : (2,) dead-reckoned translation in the frame of ``pose_a`` at scale 1 (m).
     seg_phi : dead-reckoned turn (rad).
+    bias, seg_dt_s : gyro bias (rad/s) over the segment's duration (s): the turn is
+        ``seg_phi + seg_dt_s * bias``.
 
     Returns
     -------
@@ -118,17 +137,19 @@ def odometry_error(
     h_a, h_b : (3, 3) Jacobians w.r.t. GTSAM's ``Pose2`` tangent (body-frame ``dx, dy``,
         ``dtheta``; retract ``p * Expmap(delta)``) of ``pose_a`` and ``pose_b``.
     h_s : (3, 1) Jacobian w.r.t. ``s``.
+    h_bias : (3, 1) Jacobian w.r.t. the bias.
     """
     rt = _rot_t(pose_a[2])
     b = rt @ (pose_b[:2] - pose_a[:2])
     e = np.array([b[0] - scale * seg_t[0], b[1] - scale * seg_t[1],
-                  _wrap(pose_b[2] - pose_a[2] - seg_phi)])
+                  _wrap(pose_b[2] - pose_a[2] - seg_phi - seg_dt_s * bias)])
     h_a = np.array([[-1.0, 0.0, b[1]], [0.0, -1.0, -b[0]], [0.0, 0.0, -1.0]])
     h_b = np.zeros((3, 3))
     h_b[:2, :2] = rt @ _rot_t(pose_b[2]).T
     h_b[2, 2] = 1.0
     h_s = np.array([[-seg_t[0]], [-seg_t[1]], [0.0]])
-    return e, h_a, h_b, h_s
+    h_bias = np.array([[0.0], [0.0], [-seg_dt_s]])
+    return e, h_a, h_b, h_s, h_bias
 
 
 def offset_error(
@@ -154,18 +175,25 @@ def _body_to_world(theta: float) -> FloatArray:
 
 
 def _odometry_factor(
-    noise: Any, keys: list[int], seg_t: FloatArray, seg_phi: float, with_scale: bool
+    noise: Any, keys: list[int], seg_t: FloatArray, seg_phi: float, seg_dt_s: float,
+    with_scale: bool, with_bias: bool,
 ) -> gtsam.CustomFactor:
+    """Keys: ``x_a, x_b`` then ``s0`` (with_scale) then ``b_a`` (with_bias)."""
+
     def error(this: gtsam.CustomFactor, values: gtsam.Values, jac: list | None) -> FloatArray:
-        pa = _vec(values.atPose2(this.keys()[0]))
-        pb = _vec(values.atPose2(this.keys()[1]))
-        s = float(values.atVector(this.keys()[2])[0]) if with_scale else 1.0
-        e, h_a, h_b, h_s = odometry_error(pa, pb, s, seg_t, seg_phi)
+        ks = this.keys()
+        pa = _vec(values.atPose2(ks[0]))
+        pb = _vec(values.atPose2(ks[1]))
+        s = float(values.atVector(ks[2])[0]) if with_scale else 1.0
+        b = float(values.atVector(ks[-1])[0]) if with_bias else 0.0
+        e, h_a, h_b, h_s, h_bias = odometry_error(pa, pb, s, seg_t, seg_phi, b, seg_dt_s)
         if jac is not None:
             jac[0] = h_a
             jac[1] = h_b
             if with_scale:
                 jac[2] = h_s
+            if with_bias:
+                jac[len(ks) - 1] = h_bias
         return e
 
     return gtsam.CustomFactor(noise, keys, error)
@@ -192,6 +220,7 @@ class _Segment:
     phi: float = 0.0
     cov: FloatArray = field(default_factory=lambda: np.zeros((3, 3)))
     steps: int = 0
+    dt_s: float = 0.0
 
     def advance(self, o: Odometry, var_v: float, var_w: float, var_lat: float) -> None:
         dist = o.dt_s * o.speed_mps
@@ -205,6 +234,7 @@ class _Segment:
         self.t = self.t + dist * np.array([c, s])
         self.phi += o.dt_s * o.turn_rate_radps
         self.steps += 1
+        self.dt_s += o.dt_s
 
     def pose(self) -> gtsam.Pose2:
         return gtsam.Pose2(self.t[0], self.t[1], self.phi)
@@ -223,6 +253,7 @@ class FactorGraphEstimator(Estimator):
         self.options = parse_options(self.options_model, setup.options, self.name)
         o = self.options
         self.with_scale = setup.odometry_scale == "state"
+        self.with_bias = o.gyro_bias_state
         self.step = 0
         self.kf_step = 0
         self.keyframes: list[int] = [0]
@@ -245,6 +276,11 @@ class FactorGraphEstimator(Estimator):
                 SCALE_KEY, np.array([1.0]),
                 gtsam.noiseModel.Isotropic.Sigma(1, max(setup.sigma_odometry_scale, _MIN_SIGMA))))
             self.new_values.insert(SCALE_KEY, np.array([1.0]))
+        if self.with_bias:
+            self._add(gtsam.PriorFactorVector(
+                bias_key(0), np.array([0.0]),
+                gtsam.noiseModel.Isotropic.Sigma(1, max(setup.sigma_gyro_bias_radps, 1e-12))))
+            self.new_values.insert(bias_key(0), np.array([0.0]))
 
     # --- what subclasses provide ----------------------------------------------------
     def pose_value(self, key: int) -> gtsam.Pose2:
@@ -255,9 +291,17 @@ class FactorGraphEstimator(Estimator):
         """Current estimate of a node position (2,)."""
         raise NotImplementedError
 
+    def vector_value(self, key: int) -> float:
+        """Current estimate of a 1-vector variable (scale, gyro bias)."""
+        raise NotImplementedError
+
     def scale_value(self) -> float:
         """Current odometry-scale estimate (1 without the scale variable)."""
-        raise NotImplementedError
+        return self.vector_value(SCALE_KEY) if self.with_scale else 1.0
+
+    def bias_value(self) -> float:
+        """Current gyro-bias estimate of the last keyframe (0 without bias states)."""
+        return self.vector_value(bias_key(self.kf_step)) if self.with_bias else 0.0
 
     def marginal_xy(self, key: int) -> FloatArray | None:
         """(2, 2) world-frame position marginal of a variable; ``None``: no gating."""
@@ -285,7 +329,7 @@ class FactorGraphEstimator(Estimator):
         """Estimate of the rover now: last keyframe composed with the scaled segment."""
         seg = self.segment
         s = self.scale_value()
-        offset = gtsam.Pose2(s * seg.t[0], s * seg.t[1], seg.phi)
+        offset = gtsam.Pose2(s * seg.t[0], s * seg.t[1], seg.phi + seg.dt_s * self.bias_value())
         return self.pose_value(self.kf_key).compose(offset)
 
     def _new_keyframe(self) -> None:
@@ -296,8 +340,16 @@ class FactorGraphEstimator(Estimator):
         key = pose_key(self.step)
         self.new_values.insert(key, guess)
         keys = [self.kf_key, key] + ([SCALE_KEY] if self.with_scale else [])
+        if self.with_bias:
+            keys.append(bias_key(self.kf_step))
+            self.new_values.insert(bias_key(self.step), np.array([self.bias_value()]))
+            walk = max(self.setup.sigma_gyro_bias_walk_radps * math.sqrt(seg.steps), 1e-12)
+            self._add(gtsam.BetweenFactorVector(
+                bias_key(self.kf_step), bias_key(self.step), np.array([0.0]),
+                gtsam.noiseModel.Isotropic.Sigma(1, walk)))
         noise = gtsam.noiseModel.Gaussian.Covariance(seg.cov)
-        self._add(_odometry_factor(noise, keys, seg.t.copy(), seg.phi, self.with_scale))
+        self._add(_odometry_factor(noise, keys, seg.t.copy(), seg.phi, seg.dt_s,
+                                   self.with_scale, self.with_bias))
         self.kf_step = self.step
         self.keyframes.append(self.step)
         self.segment = _Segment()
@@ -306,7 +358,9 @@ class FactorGraphEstimator(Estimator):
         self._end_of_step()
         self.step += 1
         var_v = self.setup.sigma_speed_mps**2
-        var_w = self.setup.sigma_turn_rate_radps**2
+        sigma_w = (self.setup.sigma_gyro_white_radps if self.with_bias
+                   else self.setup.sigma_turn_rate_radps)
+        var_w = max(sigma_w, 1e-12) ** 2
         self.segment.advance(event, var_v, var_w, self.options.lateral_sigma_m**2)
         if self.step % self.options.pose_every == 0:
             self._new_keyframe()
@@ -468,8 +522,9 @@ class FactorGraphEstimator(Estimator):
         pose = values.atPose2(self.kf_key)
         if self.segment.steps:
             s = float(values.atVector(SCALE_KEY)[0]) if self.with_scale else 1.0
+            b = float(values.atVector(bias_key(self.kf_step))[0]) if self.with_bias else 0.0
             seg = self.segment
-            pose = pose.compose(gtsam.Pose2(s * seg.t[0], s * seg.t[1], seg.phi))
+            pose = pose.compose(gtsam.Pose2(s * seg.t[0], s * seg.t[1], seg.phi + seg.dt_s * b))
         return _vec(pose)
 
     def _extras_from(self, values: gtsam.Values) -> dict[str, Any]:
@@ -478,6 +533,8 @@ class FactorGraphEstimator(Estimator):
             [_vec(values.atPose2(pose_key(k))) for k in self.keyframes])
         if self.with_scale:
             out["odometry_scale"] = float(values.atVector(SCALE_KEY)[0])
+        if self.with_bias:
+            out["gyro_bias_radps"] = float(values.atVector(bias_key(self.kf_step))[0])
         return out
 
 
@@ -506,7 +563,7 @@ class Isam2Smoother(FactorGraphEstimator):
         params.relinearizeSkip = self.options.relinearize_skip
         self.isam = gtsam.ISAM2(params)
         self._marginal_cache: dict[int, FloatArray] = {}
-        self._scale_cache: float | None = None
+        self._vector_cache: dict[int, float] = {}
         self._end_of_step()
 
     def _end_of_step(self) -> None:
@@ -516,7 +573,7 @@ class Isam2Smoother(FactorGraphEstimator):
         self.new_factors = gtsam.NonlinearFactorGraph()
         self.new_values = gtsam.Values()
         self._marginal_cache = {}
-        self._scale_cache = None
+        self._vector_cache = {}
 
     def _in_solver(self, key: int) -> bool:
         return self.isam.valueExists(key)
@@ -531,14 +588,12 @@ class Isam2Smoother(FactorGraphEstimator):
             return np.asarray(self.new_values.atPoint2(key))
         return np.asarray(self.isam.calculateEstimatePoint2(key))
 
-    def scale_value(self) -> float:
-        if not self.with_scale:
-            return 1.0
-        if self.new_values.exists(SCALE_KEY):
-            return float(self.new_values.atVector(SCALE_KEY)[0])
-        if self._scale_cache is None:
-            self._scale_cache = float(self.isam.calculateEstimateVector(SCALE_KEY)[0])
-        return self._scale_cache
+    def vector_value(self, key: int) -> float:
+        if self.new_values.exists(key):
+            return float(self.new_values.atVector(key)[0])
+        if key not in self._vector_cache:
+            self._vector_cache[key] = float(self.isam.calculateEstimateVector(key)[0])
+        return self._vector_cache[key]
 
     def marginal_xy(self, key: int) -> FloatArray | None:
         if not self._in_solver(key):
@@ -611,10 +666,10 @@ class BatchSmoother(FactorGraphEstimator):
             return np.asarray(self.new_values.atPoint2(key))
         return np.asarray(self.values.atPoint2(key))
 
-    def scale_value(self) -> float:
-        if not self.with_scale:
-            return 1.0
-        return float(self.values.atVector(SCALE_KEY)[0])
+    def vector_value(self, key: int) -> float:
+        if self.new_values.exists(key):
+            return float(self.new_values.atVector(key)[0])
+        return float(self.values.atVector(key)[0])
 
     def rover_estimate(self) -> tuple[FloatArray, FloatArray]:
         return _vec(self._current_pose()), np.full((3, 3), np.nan)
@@ -650,14 +705,14 @@ class BatchSmoother(FactorGraphEstimator):
 
     def finalize(self) -> Estimate:
         result = self.optimize()
-        marginals = gtsam.Marginals(self.graph, result)
+        marginals = marginals_of(self.graph, result)
         self._marginals = marginals
         return self._estimate_from(result, marginals)
 
     def estimate(self) -> Estimate:
         if self.result is None:
             return self.finalize()
-        return self._estimate_from(self.result, gtsam.Marginals(self.graph, self.result))
+        return self._estimate_from(self.result, marginals_of(self.graph, self.result))
 
     def extras(self) -> dict[str, Any]:
         assert self.result is not None
@@ -685,6 +740,14 @@ class BatchSmoother(FactorGraphEstimator):
             nis=out.nis, nis_dof=out.nis_dof, n_ranges_used=self._used,
             n_ranges_rejected=self._rejected, extras=out.extras,
         )
+
+
+def marginals_of(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values) -> Any:
+    """Marginal covariances of ``graph`` linearized at ``values`` (``gtsam.Marginals``).
+
+    GTSAM refuses badly conditioned systems; keep ``lateral_sigma_m`` at or above about
+    1e-3 x the along-track odometry sigma."""
+    return gtsam.Marginals(graph, values)
 
 
 def _is_range_factor(f: Any) -> bool:

@@ -18,7 +18,8 @@ A re-optimization runs
   smoothed one.
 
 What is fed back (exactly): the batch optimum of the current rover pose ``x, y, heading``,
-the odometry scale (when it is a state) and every node position replace the EKF's mean, and
+the odometry scale and the gyro bias (when they are states) and every node position replace
+the EKF's mean, and
 the joint marginal covariance of exactly those variables (GTSAM ``Marginals``, the pose
 block rotated from GTSAM's body-frame tangent to the world frame) replaces the EKF's whole
 covariance, cross-covariances included. The past trajectory is not part of the EKF state, so
@@ -47,6 +48,8 @@ from phalanx.estimators.factor_graph import (
     BatchSmoother,
     _body_to_world,
     _vec,
+    bias_key,
+    marginals_of,
     node_key,
     pose_key,
 )
@@ -83,7 +86,8 @@ class HybridEkfBatch(ExtendedKalmanFilter):
 
     def __init__(self, setup: EstimatorSetup, capacity_nodes: int = 16) -> None:
         super().__init__(setup, capacity_nodes)
-        smoother = dict(self.options.smoother) | {"pose_every": 1}
+        smoother = dict(self.options.smoother) | {
+            "pose_every": 1, "gyro_bias_state": self.options.gyro_bias_state}
         self.batch = BatchSmoother(replace(setup, options=smoother))
         self.step = 0
         self.t_s = 0.0
@@ -153,11 +157,15 @@ class HybridEkfBatch(ExtendedKalmanFilter):
             c = self.column(node)
             b.values.update(node_key(node), gtsam.Point2(self.x[c], self.x[c + 1]))
         if b.with_scale:
-            b.values.update(SCALE_KEY, np.array([self.x[3]]))
+            b.values.update(SCALE_KEY, np.array([self.x[self.scale_col]]))
+        if b.with_bias:
+            b.values.update(bias_key(b.kf_step), np.array([self.x[self.bias_col]]))
         result = b.optimize()
         b.values = gtsam.Values(result)
-        keys = [b.kf_key] + ([SCALE_KEY] if b.with_scale else []) + [node_key(n) for n in ids]
-        joint = gtsam.Marginals(b.graph, result).jointMarginalCovariance(keys).fullMatrix()
+        # the EKF's column order: pose, scale, gyro bias, nodes in slot order
+        keys = ([b.kf_key] + ([SCALE_KEY] if b.with_scale else [])
+                + ([bias_key(b.kf_step)] if b.with_bias else []) + [node_key(n) for n in ids])
+        joint = marginals_of(b.graph, result).jointMarginalCovariance(keys).fullMatrix()
         pose = result.atPose2(b.kf_key)
         t = np.eye(joint.shape[0])
         t[:3, :3] = _body_to_world(pose.theta())
@@ -165,7 +173,9 @@ class HybridEkfBatch(ExtendedKalmanFilter):
         n = self.n
         self.x[:3] = (pose.x(), pose.y(), pose.theta())
         if b.with_scale:
-            self.x[3] = result.atVector(SCALE_KEY)[0]
+            self.x[self.scale_col] = result.atVector(SCALE_KEY)[0]
+        if b.with_bias:
+            self.x[self.bias_col] = result.atVector(bias_key(b.kf_step))[0]
         for node in ids:
             c = self.column(node)
             self.x[c : c + 2] = result.atPoint2(node_key(node))

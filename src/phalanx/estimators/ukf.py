@@ -4,9 +4,10 @@ State (as :mod:`phalanx.estimators.ekf`): rover ``x, y, heading`` (+ odometry sc
 ``odometry_scale = "state"``), optional range calibration ``b, e``
 (:mod:`phalanx.estimators.calibration`), then two columns per node.
 
-* Prediction: augmented-state unscented transform over ``[x; n_v, n_w]`` (the speed and
-  turn-rate noise), Merwe scaled sigma points; the unicycle step is the EKF's,
-  ``x += dt (v s + n_v) cos(theta)``, ``theta += dt (w + n_w)``.
+* Prediction: augmented-state unscented transform over ``[x; n_v, n_w(, n_b)]`` (the speed
+  and turn-rate noise, and the gyro-bias walk with ``gyro_bias_state``), Merwe scaled sigma
+  points; the unicycle step is the EKF's, ``x += dt (v s + n_v) cos(theta)``,
+  ``theta += dt (w + b + n_w)``, ``b += n_b``.
 * Heading: the weighted mean of sigma-point headings is the circular mean, and every
   heading residual is wrapped to ``[-pi, pi)`` (filterpy's ``x_mean_fn`` / ``residual_x``).
 * Launch: ``launch_augmentation = "sigma"`` (default) pushes sigma points of
@@ -140,19 +141,24 @@ class UnscentedKalmanFilter(ExtendedKalmanFilter):
     # --- handlers -----------------------------------------------------------------
     def predict(self, event: Odometry) -> None:
         n = self.n
-        var_v, var_w = self._variances
-        xa = np.concatenate([self.x[:n], [0.0, 0.0]])
-        Pa = np.zeros((n + 2, n + 2))  # noqa: N806
+        var_v, var_w, var_b = self._variances
+        xa = np.concatenate([self.x[:n], [0.0, 0.0, 0.0]])
+        Pa = np.zeros((n + 3, n + 3))  # noqa: N806
         Pa[:n, :n] = self.P[:n, :n]
-        Pa[n, n], Pa[n + 1, n + 1] = var_v, var_w
-        sp = self._points(n + 2)
+        Pa[n, n], Pa[n + 1, n + 1], Pa[n + 2, n + 2] = var_v, var_w, var_b
+        if var_b == 0.0:  # no bias state: two noise inputs
+            xa, Pa = xa[:-1], Pa[:-1, :-1]  # noqa: N806
+        sp = self._points(xa.shape[0])
         chi = sp.points(xa, Pa)
-        scale = chi[:, 3] if self.motion_size == 4 else 1.0
+        scale = chi[:, self.scale_col] if self.scale_col >= 0 else 1.0
+        bias = chi[:, self.bias_col] if self.bias_col >= 0 else 0.0
         dist = event.dt_s * (event.speed_mps * scale + chi[:, n])
         out = chi[:, :n].copy()
         out[:, 0] += dist * np.cos(chi[:, HEADING])
         out[:, 1] += dist * np.sin(chi[:, HEADING])
-        out[:, HEADING] += event.dt_s * (event.turn_rate_radps + chi[:, n + 1])
+        out[:, HEADING] += event.dt_s * (event.turn_rate_radps + bias + chi[:, n + 1])
+        if self.bias_col >= 0 and var_b > 0.0:
+            out[:, self.bias_col] += chi[:, n + 2]
         self._set_from_points(out, sp)
 
     def _set_from_points(self, chi: FloatArray, sp: MerweSigmaPoints) -> None:
