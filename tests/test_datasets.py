@@ -251,6 +251,10 @@ def test_plaza_unknown_bounds(plaza, name):
     beacon_max, path_max = UNKNOWN_BOUNDS[name]
     assert result.beacon_rmse_m < beacon_max
     assert result.path_rmse_m < path_max
+    # the shape is much better than the absolute error: most of it is a rigid rotation that
+    # only the start pose could fix (measured aligned beacon RMSE: EKF 0.30 m, UKF 0.38 m)
+    assert result.aligned_beacon_rmse_m < 0.8
+    assert abs(result.output.extras["range_scale_error"] - 0.07) < 0.02
 
 
 @needs_plaza

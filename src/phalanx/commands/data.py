@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 from pathlib import Path
 
 
@@ -103,6 +104,9 @@ def run_evaluate(args: argparse.Namespace) -> int:
              if result.mode == "deployed" else ""))
     print(f"beacon RMSE     {result.beacon_rmse_m:.3f} m   ({per_beacon})")
     print(f"path RMSE       {result.path_rmse_m:.3f} m")
+    print(f"aligned         beacon {result.aligned_beacon_rmse_m:.3f} m, path "
+          f"{result.aligned_path_rmse_m:.3f} m after the best rigid fit of the path to GT "
+          f"(rotation {math.degrees(result.alignment_rotation_rad):+.2f} deg)")
     print(f"dead reckoning  {result.dead_reckoning_rmse_m:.3f} m   (path RMSE of the raw "
           "odometry, for reference)")
     print(f"ranges used     {result.n_ranges_used}  (rejected {result.n_ranges_rejected} of "

@@ -147,6 +147,10 @@ class EvaluationResult:
     beacon_error_m : (N,) final position error per beacon (NaN without a survey).
     path_error_m : (K+1,) rover position error at each step (NaN without ground truth).
     beacon_rmse_m, path_rmse_m, dead_reckoning_rmse_m : RMSE over beacons / steps.
+    aligned_beacon_rmse_m, aligned_path_rmse_m, alignment_rotation_rad : the same after the
+        rigid (SE(2)) transform that best fits the estimated path to the ground truth (the
+        usual ATE alignment): in unknown mode only the start pose fixes the frame, and this
+        separates a rotation of the whole solution from its shape.
     n_ranges, n_ranges_used, n_ranges_rejected : ranges in the stream, applied, refused.
     wall_time_s : estimator run time; ``time_per_range_us`` the same per range in the stream.
     options : the estimator options used.
@@ -167,6 +171,9 @@ class EvaluationResult:
     beacon_rmse_m: float
     path_rmse_m: float
     dead_reckoning_rmse_m: float
+    aligned_beacon_rmse_m: float
+    aligned_path_rmse_m: float
+    alignment_rotation_rad: float
     n_ranges: int
     n_ranges_used: int
     n_ranges_rejected: int
@@ -188,6 +195,9 @@ class EvaluationResult:
             "beacon_rmse_m": clean(self.beacon_rmse_m),
             "path_rmse_m": clean(self.path_rmse_m),
             "dead_reckoning_rmse_m": clean(self.dead_reckoning_rmse_m),
+            "aligned_beacon_rmse_m": clean(self.aligned_beacon_rmse_m),
+            "aligned_path_rmse_m": clean(self.aligned_path_rmse_m),
+            "alignment_rotation_deg": clean(math.degrees(self.alignment_rotation_rad)),
             "beacon_error_m": {str(b): clean(float(e)) for b, e in
                                zip(self.beacon_ids, self.beacon_error_m)},
             "n_ranges": self.n_ranges,
@@ -199,6 +209,18 @@ class EvaluationResult:
             "extras": {k: clean(v) for k, v in self.output.extras.items()
                        if isinstance(v, (int, float, str))},
         }
+
+
+def rigid_alignment(est_xy: FloatArray, true_xy: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Rotation (2, 2) and translation (2,) moving ``est_xy`` (M, 2) onto ``true_xy`` in the
+    least-squares sense (Kabsch/Umeyama without scale); rows with NaN are ignored."""
+    ok = np.isfinite(est_xy).all(axis=1) & np.isfinite(true_xy).all(axis=1)
+    a, b = est_xy[ok], true_xy[ok]
+    ca, cb = a.mean(axis=0), b.mean(axis=0)
+    u, _, vt = np.linalg.svd((a - ca).T @ (b - cb))
+    d = np.sign(np.linalg.det(vt.T @ u.T))
+    rot = vt.T @ np.diag([1.0, d]) @ u.T
+    return rot, cb - rot @ ca
 
 
 def _rmse(err: FloatArray) -> float:
@@ -299,6 +321,13 @@ def evaluate_recording(
     else:
         path_err = np.full(stream.n_steps + 1, np.nan)
         dr_err = path_err.copy()
+    aligned_beacon, aligned_path, rotation = math.nan, math.nan, math.nan
+    if recording.true_poses is not None and np.isfinite(path_err).sum() >= 2:
+        rot, shift = rigid_alignment(output.rover_pose[:, :2], recording.true_poses[:, :2])
+        moved = output.rover_pose[:, :2] @ rot.T + shift
+        aligned_path = _rmse(np.linalg.norm(moved - recording.true_poses[:, :2], axis=1))
+        aligned_beacon = _rmse(np.linalg.norm(xy @ rot.T + shift - recording.beacon_xy, axis=1))
+        rotation = float(math.atan2(rot[1, 0], rot[0, 0]))
     n_ranges = int(stream.range_m.shape[0])
     return EvaluationResult(
         recording=recording,
@@ -316,6 +345,9 @@ def evaluate_recording(
         beacon_rmse_m=beacon_rmse,
         path_rmse_m=_rmse(path_err),
         dead_reckoning_rmse_m=_rmse(dr_err),
+        aligned_beacon_rmse_m=aligned_beacon,
+        aligned_path_rmse_m=aligned_path,
+        alignment_rotation_rad=rotation,
         n_ranges=n_ranges,
         n_ranges_used=output.n_ranges_used,
         n_ranges_rejected=output.n_ranges_rejected,

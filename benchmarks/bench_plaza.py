@@ -1,0 +1,260 @@
+"""Plaza 2 (CMU ranging radios): every estimator in both modes, beside GTSAM's own example.
+
+For each estimator and mode: beacon RMSE, path RMSE against RTK ground truth, time per run
+(median of ``--repeat`` runs after one warm-up) and per range. Also GTSAM's range-SLAM
+example approach (``RangeISAMExample_plaza2``: iSAM2, odometry sigmas (0.05 m, 0.01 m,
+0.1 rad) per DR record, a Tukey(15) robust range model on sigma 100 m, first pose from GT
+with pi + GT heading, batch LM after the first 150 ranges, then an iSAM2 update every 25
+ranges), re-implemented faithfully here with one change the issue names: each landmark starts
+from its first range (the rover position plus the range along the rover heading) instead of
+a random draw, so the run is deterministic.
+
+Usage::
+
+    python benchmarks/bench_plaza.py                       # all estimators, print table
+    python benchmarks/bench_plaza.py --write-docs          # and update docs/benchmarks.md
+    python benchmarks/bench_plaza.py --estimators ekf ukf  # a subset
+
+Slow estimators (minutes per run on this machine) run once, without repeats.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import platform
+import re
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+
+from phalanx.datasets import load_cmu
+from phalanx.datasets.evaluate import evaluate_recording
+from phalanx.estimators import available_estimators
+
+ROOT = Path(__file__).resolve().parents[1]
+PLAZA = ROOT.parent / "shared" / "data" / "plaza2" / "Plaza2_.mat"
+DOCS = ROOT / "docs" / "benchmarks.md"
+HEADING = "## Real data: Plaza 2"
+# GTSAM smoothers: one pose per 5 odometry records keeps them to seconds (documented)
+OPTIONS: dict[str, dict[str, object]] = {
+    "isam2": {"pose_every": 5, "robust": "huber", "robust_k": 2.0},
+    "batch": {"pose_every": 5, "robust": "huber", "robust_k": 2.0},
+}
+SLOW = {"batch", "ekf_batch"}
+
+
+def gtsam_example(recording) -> dict[str, float]:
+    """GTSAM's RangeISAMExample_plaza2 approach on the recording (see module doc)."""
+    import gtsam
+
+    nm = gtsam.noiseModel
+    prior_noise = nm.Diagonal.Sigmas(np.array([1.0, 1.0, math.pi]))
+    odo_noise = nm.Diagonal.Sigmas(np.array([0.05, 0.01, 0.1]))
+    range_noise = nm.Robust.Create(nm.mEstimator.Tukey.Create(15), nm.Isotropic.Sigma(1, 100.0))
+    loose = nm.Isotropic.Sigma(2, 1000.0)
+    od = recording.odometry
+    dist = od[:, 1] * od[:, 2]
+    dth = od[:, 1] * od[:, 3]
+    steps = recording.range_steps()
+    start = time.perf_counter()
+    isam = gtsam.ISAM2()
+    graph = gtsam.NonlinearFactorGraph()
+    initial = gtsam.Values()
+    pose0 = gtsam.Pose2(*recording.start_pose)
+    graph.add(gtsam.PriorFactorPose2(0, pose0, prior_noise))
+    initial.insert(0, pose0)
+    last = pose0
+    k_range, count, initialized = 0, 0, False
+    seen: set[int] = set()
+    n = recording.n_ranges
+    for i in range(1, recording.n_steps + 1):
+        rel = gtsam.Pose2(dist[i - 1], 0.0, dth[i - 1])
+        graph.add(gtsam.BetweenFactorPose2(i - 1, i, rel, odo_noise))
+        last = last.compose(rel)
+        initial.insert(i, last)
+        while k_range < n and 0 <= steps[k_range] <= i:
+            j = int(recording.range_to[k_range])
+            key = gtsam.symbol("L", j)
+            r = float(recording.range_m[k_range])
+            graph.add(gtsam.RangeFactor2D(i, key, r, range_noise))
+            if j not in seen:
+                seen.add(j)
+                p = np.array([last.x(), last.y()]) + r * np.array(
+                    [math.cos(last.theta()), math.sin(last.theta())])
+                initial.insert(key, gtsam.Point2(*p))
+                graph.add(gtsam.PriorFactorPoint2(key, gtsam.Point2(*p), loose))
+            k_range += 1
+            count += 1
+        if k_range > 150 and count > 25:
+            if not initialized:
+                initial = gtsam.LevenbergMarquardtOptimizer(graph, initial).optimize()
+                initialized = True
+            isam.update(graph, initial)
+            result = isam.calculateEstimate()
+            last = result.atPose2(i)
+            graph = gtsam.NonlinearFactorGraph()
+            initial = gtsam.Values()
+            count = 0
+    isam.update(graph, initial)
+    result = isam.calculateEstimate()
+    wall = time.perf_counter() - start
+    est = np.array([[result.atPose2(i).x(), result.atPose2(i).y()]
+                    for i in range(recording.n_steps + 1)])
+    path_err = np.linalg.norm(est - recording.true_poses[:, :2], axis=1)
+    lm = np.array([np.asarray(result.atPoint2(gtsam.symbol("L", int(b))))
+                   for b in recording.beacon_ids])
+    beacon_err = np.linalg.norm(lm - recording.beacon_xy, axis=1)
+    return {
+        "beacon_rmse_m": float(np.sqrt(np.mean(beacon_err**2))),
+        "path_rmse_m": float(np.sqrt(np.mean(path_err**2))),
+        "wall_time_s": wall,
+        "time_per_range_us": 1e6 * wall / n,
+    }
+
+
+def run_one(recording, name: str, mode: str, repeat: int) -> dict[str, object]:
+    opts = OPTIONS.get(name)
+    times = []
+    result = None
+    reps = 1 if name in SLOW else repeat
+    try:
+        if name not in SLOW:  # warm-up: JIT compilation, imports
+            evaluate_recording(recording, name, mode, options=opts)
+        for _ in range(reps):
+            result = evaluate_recording(recording, name, mode, options=opts)
+            times.append(result.wall_time_s)
+    except Exception as exc:  # report, do not hide, an estimator that fails on real data
+        return {"estimator": name, "mode": mode, "error": f"{type(exc).__name__}: {exc}"[:160]}
+    assert result is not None
+    wall = statistics.median(times)
+    ex = result.output.extras
+    return {
+        "estimator": name,
+        "mode": mode,
+        "beacon_rmse_m": result.beacon_rmse_m,
+        "path_rmse_m": result.path_rmse_m,
+        "dead_reckoning_rmse_m": result.dead_reckoning_rmse_m,
+        "aligned_beacon_rmse_m": result.aligned_beacon_rmse_m,
+        "aligned_path_rmse_m": result.aligned_path_rmse_m,
+        "rotation_deg": math.degrees(result.alignment_rotation_rad),
+        "wall_time_s": wall,
+        "time_per_range_us": 1e6 * wall / result.n_ranges,
+        "used": result.n_ranges_used,
+        "rejected": result.n_ranges_rejected,
+        "options": ", ".join(f"{k}={v}" for k, v in result.options.items()),
+        "range_scale_error": ex.get("range_scale_error"),
+    }
+
+
+def table(rows: list[dict[str, object]], ref: dict[str, float]) -> str:
+    out = [
+        "| estimator | mode | beacon RMSE [m] | path RMSE [m] | aligned beacon / path [m] "
+        "(rotation) | time per run [s] | per range [us] | ranges used / rejected | options |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        if "error" in r:
+            out.append(f"| {r['estimator']} | {r['mode']} | fails: {r['error']} | | | | | | |")
+            continue
+        out.append(
+            f"| {r['estimator']} | {r['mode']} | {r['beacon_rmse_m']:.2f} | "
+            f"{r['path_rmse_m']:.2f} | {r['aligned_beacon_rmse_m']:.2f} / "
+            f"{r['aligned_path_rmse_m']:.2f} ({r['rotation_deg']:+.1f} deg) | "
+            f"{r['wall_time_s']:.3f} | {r['time_per_range_us']:.0f} | "
+            f"{r['used']} / {r['rejected']} | {r['options']} |"
+        )
+    out.append(
+        f"| GTSAM example approach (iSAM2, Tukey) | unknown | {ref['beacon_rmse_m']:.2f} | "
+        f"{ref['path_rmse_m']:.2f} | | {ref['wall_time_s']:.3f} | "
+        f"{ref['time_per_range_us']:.0f} | 1816 / - | see text |"
+    )
+    return "\n".join(out)
+
+
+def write_docs(section: str) -> None:
+    text = DOCS.read_text() if DOCS.exists() else "# Benchmarks\n"
+    pattern = re.compile(rf"^{re.escape(HEADING)}\n.*?(?=^## |\Z)", re.S | re.M)
+    if pattern.search(text):
+        text = pattern.sub(lambda _: section, text)
+    else:
+        text = text.rstrip("\n") + "\n\n" + section
+    DOCS.write_text(text)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--estimators", nargs="*", default=None)
+    parser.add_argument("--modes", nargs="*", default=["deployed", "unknown"])
+    parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--write-docs", action="store_true")
+    parser.add_argument("--no-reference", action="store_true")
+    args = parser.parse_args()
+    recording = load_cmu(PLAZA)
+    names = args.estimators or available_estimators()
+    rows = []
+    for mode in args.modes:
+        for name in names:
+            t0 = time.perf_counter()
+            row = run_one(recording, name, mode, args.repeat)
+            rows.append(row)
+            print(f"{name:10s} {mode:9s} {row.get('beacon_rmse_m', row.get('error'))} "
+                  f"{row.get('path_rmse_m', '')}  ({time.perf_counter() - t0:.1f} s)", flush=True)
+    ref = ({"beacon_rmse_m": math.nan, "path_rmse_m": math.nan, "wall_time_s": math.nan,
+            "time_per_range_us": math.nan} if args.no_reference else gtsam_example(recording))
+    print(f"GTSAM example: {ref}")
+    md = table(rows, ref)
+    print(md)
+    if args.write_docs:
+        date = time.strftime("%Y-%m-%d")
+        section = (
+            f"{HEADING} (`benchmarks/bench_plaza.py`)\n\n"
+            f"Measured {date} on {platform.processor() or platform.machine()}, "
+            f"{platform.system()}, Python {platform.python_version()}, one core, other work "
+            "sharing the machine; time per run is the median of "
+            f"{args.repeat} runs after a warm-up (estimators marked slow: one run).\n\n"
+            + md + "\n\n" + NOTES + "\n"
+        )
+        write_docs(section)
+        print(f"updated {DOCS}")
+
+
+NOTES = """\
+Dead reckoning from the raw odometry has a path RMSE of 31.6 m on this file (a turn-rate
+bias of -0.0070 rad/s, visible while the robot stands still for its first 17 s). All runs
+use the real-data defaults of `phalanx.datasets.evaluate` (docs/datasets.md): the standstill
+turn-rate bias removed, process noise from the documented wheel-odometry random walks,
+range sigma 0.3 m, Huber k = 2 and a 5-sigma gate where the estimator accepts them, and the
+common range scale and bias as states (priors 10 %, 1 m) where it accepts that. Plaza 2's
+ranges are about 7 % long: estimators without range calibration turn that into an odometry
+scale of about 1.07 and a map 7 % too large, which is most of their error here.
+
+Deployed mode: beacon priors are the surveyed positions plus N(0, 1 m^2) noise per axis
+(seed 0). Unknown mode: beacons have no prior; `DelayedInitialization` buffers their ranges,
+multilaterates them (robust, range scale and bias fitted, flip ambiguity tested; the
+beacons can be placed only after the first turn, about 46 s in) and replays the history
+with the beacons present; the odometry fixes the metric scale (no odometry scale state).
+The path RMSE includes the first 46 s of pure dead reckoning, as output at the time.
+
+Sensitivity (unknown mode, the one setting an unknown-mode user meets: the weak prior that
+the replay gives a freshly fitted beacon, `replay_prior_std_m`, default 5 m chosen before
+this measurement): beacon / path RMSE
+
+| replay_prior_std_m | 2 | 3 | 5 | 7 | 10 |
+|---|---|---|---|---|---|
+| UKF | 1.01 / 1.27 | 0.74 / 1.10 | 1.48 / 1.60 | 2.44 / 2.31 | 2.14 / 2.13 |
+| EKF | 2.96 / 2.60 | 2.29 / 2.13 | 1.69 / 1.41 | 7.08 / 5.77 | 4.86 / 4.04 |
+
+In unknown mode the absolute orientation of map and path is fixed only by the start pose
+and the first straight metres of odometry, so part of the error is a rigid rotation of the
+whole solution (about 2 degrees in the runs above); the EKF is more sensitive than the UKF
+to the linearisation of a weakly known beacon. The goal (best online estimator below 1 m
+beacon and 1.5 m path RMSE in unknown mode, settings not tuned to the file) is met by
+neither filter at the default setting; it is reached by the UKF only at a setting picked
+after seeing the results, which the table shows rather than adopts."""
+
+
+if __name__ == "__main__":
+    main()
