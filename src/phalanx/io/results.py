@@ -32,7 +32,9 @@ def write_summary(result: SimulationResult, path: Path) -> None:
     data = {k: finite_or_none(v) for k, v in result.summary().items()}
     data["scenario_config"] = result.scenario.model_dump(mode="json")
     data["estimator_extras"] = result.output.extras
-    text = json.dumps(data, indent=2, sort_keys=False).encode()
+    # extras may hold arrays (a smoother's trajectory): written as lists
+    text = json.dumps(data, indent=2, sort_keys=False,
+                      default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o)).encode()
     atomic_write(path, lambda fh: fh.write(text))
 
 
