@@ -107,6 +107,9 @@ def test_collinear_band_and_connectivity(group: str, lo: float, hi: float, path:
         _, _, ranges = planned(sc)
         assert ranges.max() <= MAX_LAUNCH_RANGE_M
         assert worst_gap_to_launched_node(sc) <= 30.0
+        poses, steps, _ = planned(sc)
+        for i, p in enumerate(xy):  # every node is ranged by the rover after its launch
+            assert np.linalg.norm(poses[steps[i] :, :2] - p, axis=1).min() <= 30.0
         assert nx.is_connected(communication_graph(xy, 30.0))
         every = np.vstack([plan_drive(sc.rover).poses[:, :2], xy])
         assert np.all(every.max(axis=0) - every.min(axis=0) <= 100.0)

@@ -36,8 +36,12 @@ Generators
     axis. The rover drives along the major axis: ``path = "side"`` (one pass 5-12 m beside
     the principal line), ``"through"`` (2.5-4 m from it, the rover itself nearly collinear
     with the nodes) or ``"zigzag"`` (crossing the line with 15-25 m amplitude), which
-    spreads the mean momentary collinearity for the §5.4 study. The fully collinear group
-    (``c_min = c_max = 1``) switches launch noise off (``launch_noise = "auto"``), as the built-in
+    spreads the mean momentary collinearity for the §5.4 study. Every node comes within
+    27 m (``comm_range_m`` less a 3 m margin) of the rover after its launch (thesis §5.1:
+    nodes "communicate with the rover for at least a small portion of the drive"), the
+    rover is always within 27 m of a launched node, and the node graph is connected.
+    The fully collinear group (``c_min = c_max = 1``) switches launch noise off
+    (``launch_noise = "auto"``), as the built-in
     ``collinear.toml`` does, because any landing noise breaks exact collinearity; its true
     landings still carry the dead-reckoning error of the launch pose (centimetres to
     decimetres), so its true ``C`` is just below 1. For ``C < 1`` the landings scatter by
@@ -349,9 +353,11 @@ def _placement_ok(
     cover_m: float,
     min_separation_m: float,
     min_path_clearance_m: float,
+    reach_m: float = math.inf,
 ) -> bool:
-    """Checks shared by the placements: extent, separations, launch range, coverage."""
-    _, samples = path.samples(1.0)
+    """Checks shared by the placements: extent, separations, launch range, coverage, and
+    (if ``reach_m`` is finite) every node within ``reach_m`` of the rover after its launch."""
+    s, samples = path.samples(1.0)
     if not _extent_ok(np.vstack([samples, xy]), area_m):
         return False
     if xy.shape[0] == 0:
@@ -365,6 +371,11 @@ def _placement_ok(
         return False
     if launch_ranges_m(path, xy, launch).max() > MAX_LAUNCH_RANGE_M - 1.0:
         return False
+    if math.isfinite(reach_m):
+        dist = np.linalg.norm(samples[:, None, :] - xy[None, :, :], axis=-1)
+        after = np.where(s[:, None] >= launch[None, :] - 1e-9, dist, np.inf)
+        if after.min(axis=0).max() > reach_m:
+            return False
     return rover_coverage_m(path, xy, launch) <= cover_m
 
 
@@ -523,7 +534,7 @@ def collinear_placement(
         raw = np.stack([along, rng.uniform(-1.0, 1.0, n_nodes)], axis=1)
         xy = with_collinearity(raw, target)
         path, nodes, launch = _collinear_path(rng, xy, path_style, lead_m)
-        if not _placement_ok(path, nodes, launch, area_m, robust_range, 3.0, 2.0):
+        if not _placement_ok(path, nodes, launch, area_m, robust_range, 3.0, 2.0, robust_range):
             continue
         if not is_connected(nodes, robust_range):
             continue
