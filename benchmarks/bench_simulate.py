@@ -1,10 +1,12 @@
 """Time one run of the default scenario (15 nodes, 180 m, ~2100 steps) on one core.
 
 Prints runs per second, the mean time per scalar range update, and the split between ground
-truth simulation and the EKF, against the SPEC.md reference figure (a straightforward NumPy
-EKF: 0.44 s for a 1000-step 15-node drive with ~17,600 ranges, i.e. ~25 us per range). Also
-times the same EKF driven event by event (Python dispatch per event, compiled kernels per
-event) to show what the whole-stream compiled loop saves.
+truth simulation and the EKF, against two references: the SPEC.md figure (a straightforward
+NumPy EKF: 0.44 s for a 1000-step 15-node drive with ~17,600 ranges, ~25 us per range), and a
+measured one, the dense NumPy implementation of the thesis equations that the tests use
+(``tests/reference_ekf.py``: full F, G, H matrices, stacked per-member update, Joseph form)
+run on the same stream. Also times the same EKF driven event by event (Python dispatch per
+event, compiled kernels per event) to show what the whole-stream compiled loop saves.
 
     python benchmarks/bench_simulate.py [--repeat 20]
 """
@@ -20,6 +22,37 @@ import time
 import numpy as np
 
 SPEC_REFERENCE_US_PER_RANGE = 25.0
+
+
+def run_dense_reference(stream, setup) -> float:
+    """Seconds for the dense NumPy thesis EKF over ``stream`` (scale state, full augmentation)."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    import reference_ekf as ref
+
+    from phalanx.events import ROVER, NodeLaunched, Odometry, Ranges
+
+    x = np.concatenate([setup.initial_pose, [1.0]])
+    P = np.zeros((4, 4))
+    P[3, 3] = setup.sigma_odometry_scale**2
+    col: dict[int, int] = {ROVER: 0}
+    var_v, var_w = setup.sigma_speed_mps**2, setup.sigma_turn_rate_radps**2
+    start = time.perf_counter()
+    for event in stream:
+        if isinstance(event, Odometry):
+            x, P = ref.predict(x, P, 4, event.speed_mps, event.turn_rate_radps, event.dt_s,
+                               var_v, var_w)
+        elif isinstance(event, NodeLaunched):
+            col[event.node] = x.shape[0]
+            x, P = ref.augment(x, P, event.range_m, event.azimuth_rad,
+                               event.sigma_range_m**2, event.sigma_azimuth_rad**2)
+        elif isinstance(event, Ranges):
+            cols_b = [col[int(o)] for o in event.others]
+            x, P, _ = ref.update_member(x, P, col[event.member], cols_b,
+                                        np.asarray(event.range_m), event.sigma_m**2)
+    return time.perf_counter() - start
 
 
 def main() -> None:
@@ -57,6 +90,7 @@ def main() -> None:
             Estimator.run(ExtendedKalmanFilter(setup), stream)
             event_s.append(time.perf_counter() - t4)
 
+    dense_s = run_dense_reference(stream, setup)
     n_ranges = statistics.mean(ranges)
     n_steps = stream.n_steps
     us_per_range = statistics.median(ekf_s) / n_ranges * 1e6
@@ -72,6 +106,9 @@ def main() -> None:
     print(f"| EKF, compiled whole-stream loop | {statistics.median(ekf_s) * 1e3:.1f} ms |")
     print(f"| EKF time per scalar range update | {us_per_range:.2f} us |")
     print(f"| EKF, event-by-event dispatch | {statistics.median(event_s) * 1e3:.1f} ms |")
+    dense_us = dense_s / stream.range_m.size * 1e6
+    print(f"| dense NumPy thesis EKF (measured, 1 run) | {dense_s * 1e3:.0f} ms, "
+          f"{dense_us:.1f} us per range -> speed-up {dense_us / us_per_range:.0f}x |")
     print(f"| SPEC reference (NumPy EKF) per range | {SPEC_REFERENCE_US_PER_RANGE:.0f} us "
           f"-> speed-up {SPEC_REFERENCE_US_PER_RANGE / us_per_range:.0f}x |")
 
