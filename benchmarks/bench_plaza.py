@@ -157,7 +157,8 @@ def table(rows: list[dict[str, object]], ref: dict[str, float]) -> str:
     ]
     for r in rows:
         if "error" in r:
-            out.append(f"| {r['estimator']} | {r['mode']} | fails: {r['error']} | | | | | | |")
+            what = r["error"] if str(r["error"]).startswith("not run") else f"fails: {r['error']}"
+            out.append(f"| {r['estimator']} | {r['mode']} | {what} | | | | | | |")
             continue
         out.append(
             f"| {r['estimator']} | {r['mode']} | {r['beacon_rmse_m']:.2f} | "
@@ -191,12 +192,19 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--write-docs", action="store_true")
     parser.add_argument("--no-reference", action="store_true")
+    parser.add_argument("--slow-unknown", action="store_true",
+                        help="also run the slow estimators in unknown mode (each replay of "
+                        "the history costs another full run)")
     args = parser.parse_args()
     recording = load_cmu(PLAZA)
     names = args.estimators or available_estimators()
     rows = []
     for mode in args.modes:
         for name in names:
+            if name in SLOW and mode == "unknown" and not args.slow_unknown:
+                rows.append({"estimator": name, "mode": mode,
+                             "error": "not run (slow: one replay per beacon; --slow-unknown)"})
+                continue
             t0 = time.perf_counter()
             row = run_one(recording, name, mode, args.repeat)
             rows.append(row)

@@ -127,7 +127,7 @@ def small_run():
 def _range_key(steps, members, others, values):
     return sorted(
         (int(k), min(int(a), int(b)), max(int(a), int(b)), float(v))
-        for k, a, b, v in zip(steps, members, others, values)
+        for k, a, b, v in zip(steps, members, others, values, strict=True)
     )
 
 

@@ -35,6 +35,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "standstill turn-rate bias): the estimator as it is")
     p.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
                    help="estimator option (JSON value), repeatable, e.g. --option huber_k=1.5")
+    p.add_argument("--init-option", action="append", default=[], metavar="KEY=VALUE",
+                   help="option of the unknown-mode initialisation (phalanx.estimators."
+                   "initialization.InitOptions), e.g. --init-option min_ranges=30")
     p.add_argument("--out", type=Path, default=Path("out"),
                    help="output folder for figures and summary.json (default ./out)")
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
@@ -71,6 +74,8 @@ def _parse_options(items: list[str]) -> dict[str, object]:
 
 
 def run_evaluate(args: argparse.Namespace) -> int:
+    import numpy as np
+
     from phalanx.datasets import load_recording
     from phalanx.datasets.evaluate import evaluate_recording
     from phalanx.io.results import atomic_write
@@ -79,7 +84,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
     result = evaluate_recording(
         recording, args.estimator, args.mode, sigma_prior_m=args.sigma_prior, seed=args.seed,
         options=_parse_options(args.option), robust=not args.plain,
-        standstill_bias=not args.plain,
+        standstill_bias=not args.plain, init_options=_parse_options(args.init_option),
     )
     out: Path = args.out
     written = [out / "summary.json"]
@@ -94,7 +99,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
             atomic_write(path, lambda fh, fig=fig: fig.savefig(fh, format="png", dpi=130))
             written.append(path)
     per_beacon = "  ".join(f"{b}: {e:.2f}" for b, e in zip(result.beacon_ids,
-                                                           result.beacon_error_m))
+                                                           result.beacon_error_m, strict=True))
     print(f"recording       {recording.name}  ({recording.n_steps} odometry steps, "
           f"{recording.n_ranges} ranges, {len(recording.beacon_ids)} beacons)")
     for note in recording.notes:
@@ -102,7 +107,14 @@ def run_evaluate(args: argparse.Namespace) -> int:
     print(f"estimator       {result.estimator}   mode {result.mode}"
           + (f"   sigma prior {args.sigma_prior} m, seed {args.seed}"
              if result.mode == "deployed" else ""))
-    print(f"beacon RMSE     {result.beacon_rmse_m:.3f} m   ({per_beacon})")
+    missing = [b for b, xy in zip(result.beacon_ids, result.beacon_xy, strict=True)
+               if np.isnan(xy).any()]
+    if missing:
+        print(f"beacon RMSE     n/a: beacons {missing} never initialised (too few ranges, or a "
+              f"rover path too straight to tell a beacon from its mirror image)   "
+              f"({per_beacon})")
+    else:
+        print(f"beacon RMSE     {result.beacon_rmse_m:.3f} m   ({per_beacon})")
     print(f"path RMSE       {result.path_rmse_m:.3f} m")
     print(f"aligned         beacon {result.aligned_beacon_rmse_m:.3f} m, path "
           f"{result.aligned_path_rmse_m:.3f} m after the best rigid fit of the path to GT "

@@ -162,7 +162,9 @@ def _read_text_pair(path: Path) -> dict[str, FloatArray]:
 
 
 # --- conventions --------------------------------------------------------------------------
-def travel_headings(xy: FloatArray, window_m: float = TRAVEL_WINDOW_M) -> tuple[IntArray, FloatArray]:
+def travel_headings(
+    xy: FloatArray, window_m: float = TRAVEL_WINDOW_M
+) -> tuple[IntArray, FloatArray]:
     """Direction of travel (rad) at rows where the path moves ``window_m`` within a few rows.
 
     For each row ``i`` the first later row ``j`` at least ``window_m`` away gives

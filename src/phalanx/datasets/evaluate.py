@@ -199,7 +199,7 @@ class EvaluationResult:
             "aligned_path_rmse_m": clean(self.aligned_path_rmse_m),
             "alignment_rotation_deg": clean(math.degrees(self.alignment_rotation_rad)),
             "beacon_error_m": {str(b): clean(float(e)) for b, e in
-                               zip(self.beacon_ids, self.beacon_error_m)},
+                               zip(self.beacon_ids, self.beacon_error_m, strict=True)},
             "n_ranges": self.n_ranges,
             "n_ranges_used": self.n_ranges_used,
             "n_ranges_rejected": self.n_ranges_rejected,

@@ -185,7 +185,7 @@ def to_stream(
             raise ValueError("deployed mode needs the surveyed position of every beacon")
         noise = rng.normal(0.0, sigma_prior_m, size=recording.beacon_xy.shape)
         cov = sigma_prior_m**2 * np.eye(2)
-        for node, xy, dxy in zip(recording.beacon_ids, recording.beacon_xy, noise):
+        for node, xy, dxy in zip(recording.beacon_ids, recording.beacon_xy, noise, strict=True):
             deployments.append(NodePrior(t0, int(node), xy + dxy, cov.copy()))
     else:
         for node in recording.beacon_ids:

@@ -336,6 +336,7 @@ class DelayedInitialization(Estimator):
         self.initialized_at: dict[int, float] = {}
         self.init_fits: dict[int, MultilaterationFit] = {}
         self._t = 0.0
+        self._sigma_range = 0.3  # replaced by the first range group's claimed sigma
         self._init_used = 0
         self._init_rejected = 0
         self._dropped = 0
@@ -378,7 +379,7 @@ class DelayedInitialization(Estimator):
             return
         covs = np.array(buf.anchor_cov)
         z = np.array(buf.ranges)
-        sigma_r = self.inner_sigma_range
+        sigma_r = self._sigma_range
         sigma = np.sqrt(sigma_r**2 + 0.5 * np.trace(covs, axis1=1, axis2=2))
         cal_mean, cal_std = self._calibration_prior()
         fit = multilaterate(anchors, z, sigma, cal_mean, cal_std, buf.prior_xy, buf.prior_cov,
@@ -444,7 +445,8 @@ class DelayedInitialization(Estimator):
             if fit is None:
                 break
             moved = float(np.linalg.norm(fit.position_m - old.position_m))
-            cov = fit.covariance_m2 * opt.covariance_inflation + opt.replay_prior_std_m**2 * np.eye(2)
+            weak = opt.replay_prior_std_m**2 * np.eye(2)
+            cov = fit.covariance_m2 * opt.covariance_inflation + weak
             self._replay_priors[node] = NodePrior(old.t_s, node, fit.position_m.copy(), cov)
             self.init_fits[node] = fit
             if moved < 0.05:
@@ -456,12 +458,6 @@ class DelayedInitialization(Estimator):
             if other in self.pending:
                 self.pending[other].since_try = opt.retry_every
                 self._try_initialize(other)
-
-    @property
-    def inner_sigma_range(self) -> float:
-        return self._sigma_range
-
-    _sigma_range: float = 0.3
 
     # --- handlers ---------------------------------------------------------------------
     def predict(self, event: Odometry) -> None:

@@ -307,7 +307,7 @@ def write_pyfg(result: SimulationResult, path: str | Path, robot: str = "A") -> 
     var_r = stream.sigma_range_m**2
     for step, member, other, t, r in zip(
         stream.range_step, stream.range_member, stream.range_other, stream.range_t_s,
-        stream.range_m,
+        stream.range_m, strict=True,
     ):
         a = f"{robot}{step}" if member == ROVER else f"L{member}"
         b = f"{robot}{step}" if other == ROVER else f"L{other}"
