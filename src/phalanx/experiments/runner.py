@@ -291,8 +291,14 @@ def _execute(
 
 
 def _worker_init() -> None:
-    """Pool workers leave Ctrl-C to the parent, which stops them, and die with it (Linux)."""
+    """Pool workers leave Ctrl-C to the parent, which stops them, and die with it (Linux).
+
+    SIGTERM gets its default action back: a forked worker inherits the parent's handler
+    of :func:`_terminate_as_interrupt`, and a worker that turned ``terminate()`` into an
+    exception could die or block holding the result queue's lock.
+    """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
     if sys.platform.startswith("linux"):
         try:
             import ctypes
