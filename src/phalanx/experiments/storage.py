@@ -22,6 +22,7 @@ This module and the CLI are the only parts of :mod:`phalanx.experiments` that to
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 import os
@@ -152,6 +153,22 @@ def atomic_write_table(path: Path, table: pa.Table) -> None:
     atomic_write_bytes(path, sink.getvalue().to_pybytes())
 
 
+def code_fingerprint() -> str:
+    """SHA-256 (12 hex digits) of the installed phalanx package's Python sources.
+
+    The package version does not change with every edit; this does, so a study folder
+    records which code computed its rows.
+    """
+    import phalanx
+
+    root = Path(phalanx.__file__).parent
+    digest = hashlib.sha256()
+    for source in sorted(root.rglob("*.py")):
+        digest.update(source.relative_to(root).as_posix().encode())
+        digest.update(source.read_bytes())
+    return digest.hexdigest()[:12]
+
+
 def _study_record(study: Study, version: str, versions: list[str]) -> dict[str, Any]:
     return {
         "format": FORMAT_VERSION,
@@ -230,10 +247,13 @@ def open_study_folder(path: str | Path, study: Study, version: str) -> StudyFold
 
     Raises :class:`ConfigError` if the folder holds a different study (its stored definition
     hash differs): results of two definitions must never mix. Reopening records ``version``
-    and the (possibly changed) runs, description and figures in ``study.json``.
+    and the (possibly changed) runs, description and figures in ``study.json``; a resume
+    by other code (package version or :func:`code_fingerprint`) is logged as a warning and
+    every writer is listed in ``versions``.
     """
     path = Path(path)
     record_path = path / STUDY_FILE
+    version = f"{version} (code {code_fingerprint()})"
     versions = [version]
     if record_path.exists():
         stored = read_study_record(path)
@@ -247,7 +267,8 @@ def open_study_folder(path: str | Path, study: Study, version: str) -> StudyFold
             )
         versions = list(stored.get("versions", [stored.get("version")]))
         if version not in versions:
-            log.warning("%s: resuming results written by phalanx %s with %s", path,
+            log.warning("%s: resuming results written by phalanx %s with %s; runs of different "
+                        "code may differ (in the last bits or more)", path,
                         ", ".join(map(str, versions)), version)
             versions.append(version)
     elif path.exists() and any(path.iterdir()):
