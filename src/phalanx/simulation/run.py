@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import math
 import time
@@ -26,8 +27,10 @@ from phalanx.types import FloatArray
 SeedLike = int | np.random.SeedSequence | np.random.Generator
 
 
+@functools.lru_cache(maxsize=1)
 def package_version() -> str:
-    """Installed phalanx version (``0+unknown`` from a bare source tree)."""
+    """Installed phalanx version (``0+unknown`` from a bare source tree); looked up once
+    (the metadata lookup costs about 1.5 ms, a few percent of a Monte Carlo run)."""
     from importlib.metadata import PackageNotFoundError, version
 
     try:
