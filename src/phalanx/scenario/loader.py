@@ -70,7 +70,7 @@ def builtin_scenario_names() -> list[str]:
 def load_scenario(source: str | Path) -> Scenario:
     """Load a scenario from a TOML path or by built-in name (``phalanx scenarios`` lists them)."""
     path = Path(source)
-    if path.suffix == ".toml" or path.exists():
+    if path.suffix == ".toml" or path.is_file():
         return _checked(load_model(Scenario, path), str(path))
     name = str(source)
     if name not in builtin_scenario_names():
