@@ -220,3 +220,34 @@ def test_strategies_drive_differently() -> None:
             assert not (same_shape and np.allclose(drives[a], drives[b]))
     with pytest.raises(ConfigError, match="strategy"):
         make("trajectory", {"strategy": "random"}, 0)
+
+
+def test_builtin_studies_generate_every_configuration() -> None:
+    from phalanx.experiments.study import builtin_study_names, load_study
+
+    thesis = {
+        "baseline",
+        "anchorization",
+        "anchor_ratio",
+        "collinear",
+        "rover_collinearity",
+        "trajectory",
+        "articulation",
+    }
+    assert thesis <= set(builtin_study_names())
+    names = sorted(thesis)
+    total = 0
+    for name in names:
+        study = load_study(name)
+        configs = study.configurations()
+        total += len(configs) * study.runs
+        if name == "trajectory":  # planning is the slow part; one drive per strategy
+            configs = [c for c in configs if c.swept["placement"] == 0 and c.swept["copy"] == 0]
+        for config in configs:
+            first = config.scenario(study, 0)
+            assert first == config.scenario(study, 0)  # same placement index, same scenario
+            assert isinstance(first, Scenario)
+        if name == "articulation":
+            sc = configs[0].scenario(study, 0)
+            assert sc.noise.sigma_launch_range_fraction == pytest.approx(0.03)
+    assert 1.0e5 <= total <= 1.5e5  # the suite's size at 1000 runs per configuration
