@@ -530,7 +530,7 @@ def validate_study(data: Mapping[str, Any], source: str) -> Study:
 def load_study(source: str | Path) -> Study:
     """Load a study from a TOML path or by built-in name (``phalanx experiment list``)."""
     path = Path(source)
-    if path.suffix == ".toml" or path.exists():
+    if path.suffix == ".toml" or path.is_file():
         return validate_study(read_toml(path), str(path))
     name = str(source)
     names = builtin_study_names()
