@@ -115,16 +115,19 @@ def gtsam_example(recording) -> dict[str, float]:
     }
 
 
-def run_one(recording, name: str, mode: str, repeat: int) -> dict[str, object]:
+def run_one(
+    recording, name: str, mode: str, repeat: int, plain: bool = False
+) -> dict[str, object]:
     opts = OPTIONS.get(name)
     times = []
     result = None
     reps = 1 if name in SLOW else repeat
+    kw = {"robust": False, "standstill_bias": False} if plain else {}
     try:
         if name not in SLOW:  # warm-up: JIT compilation, imports
-            evaluate_recording(recording, name, mode, options=opts)
+            evaluate_recording(recording, name, mode, options=opts, **kw)
         for _ in range(reps):
-            result = evaluate_recording(recording, name, mode, options=opts)
+            result = evaluate_recording(recording, name, mode, options=opts, **kw)
             times.append(result.wall_time_s)
     except Exception as exc:  # report, do not hide, an estimator that fails on real data
         return {"estimator": name, "mode": mode, "error": f"{type(exc).__name__}: {exc}"[:160]}
@@ -132,7 +135,7 @@ def run_one(recording, name: str, mode: str, repeat: int) -> dict[str, object]:
     wall = statistics.median(times)
     ex = result.output.extras
     return {
-        "estimator": name,
+        "estimator": f"{name} (plain)" if plain else name,
         "mode": mode,
         "beacon_rmse_m": result.beacon_rmse_m,
         "path_rmse_m": result.path_rmse_m,
@@ -144,7 +147,8 @@ def run_one(recording, name: str, mode: str, repeat: int) -> dict[str, object]:
         "time_per_range_us": 1e6 * wall / result.n_ranges,
         "used": result.n_ranges_used,
         "rejected": result.n_ranges_rejected,
-        "options": ", ".join(f"{k}={v}" for k, v in result.options.items()),
+        "options": ", ".join(f"{k}={v}" for k, v in result.options.items())
+        or "none; raw odometry (no standstill bias removal)",
         "range_scale_error": ex.get("range_scale_error"),
     }
 
@@ -177,7 +181,7 @@ def table(rows: list[dict[str, object]], ref: dict[str, float]) -> str:
 
 def write_docs(section: str) -> None:
     text = DOCS.read_text() if DOCS.exists() else "# Benchmarks\n"
-    pattern = re.compile(rf"^{re.escape(HEADING)}\n.*?(?=^## |\Z)", re.S | re.M)
+    pattern = re.compile(rf"^{re.escape(HEADING)}[^\n]*\n.*?(?=^## |\Z)", re.S | re.M)
     if pattern.search(text):
         text = pattern.sub(lambda _: section, text)
     else:
@@ -210,6 +214,9 @@ def main() -> None:
             rows.append(row)
             print(f"{name:10s} {mode:9s} {row.get('beacon_rmse_m', row.get('error'))} "
                   f"{row.get('path_rmse_m', '')}  ({time.perf_counter() - t0:.1f} s)", flush=True)
+    if "ekf" in names:
+        for mode in args.modes:
+            rows.append(run_one(recording, "ekf", mode, args.repeat, plain=True))
     ref = ({"beacon_rmse_m": math.nan, "path_rmse_m": math.nan, "wall_time_s": math.nan,
             "time_per_range_us": math.nan} if args.no_reference else gtsam_example(recording))
     print(f"GTSAM example: {ref}")
@@ -223,7 +230,7 @@ def main() -> None:
             f"{platform.system()}, Python {platform.python_version()}, one core, other work "
             "sharing the machine; time per run is the median of "
             f"{args.repeat} runs after a warm-up (estimators marked slow: one run).\n\n"
-            + md + "\n\n" + NOTES + "\n"
+            + md + "\n\n" + NOTES + "\n\n" + speed_note(rows, ref) + "\n"
         )
         write_docs(section)
         print(f"updated {DOCS}")
@@ -232,19 +239,27 @@ def main() -> None:
 NOTES = """\
 Dead reckoning from the raw odometry has a path RMSE of 31.6 m on this file (a turn-rate
 bias of -0.0070 rad/s, visible while the robot stands still for its first 17 s). All runs
-use the real-data defaults of `phalanx.datasets.evaluate` (docs/datasets.md): the standstill
-turn-rate bias removed, process noise from the documented wheel-odometry random walks,
-range sigma 0.3 m, Huber k = 2 and a 5-sigma gate where the estimator accepts them, and the
-common range scale and bias as states (priors 10 %, 1 m) where it accepts that. Plaza 2's
-ranges are about 7 % long: estimators without range calibration turn that into an odometry
-scale of about 1.07 and a map 7 % too large, which is most of their error here.
+but the "plain" ones use the real-data defaults of `phalanx.datasets.evaluate`
+(docs/datasets.md): the standstill turn-rate bias removed, process noise from the
+documented wheel-odometry random walks, range sigma 0.3 m, Huber k = 2 and a 5-sigma gate
+where the estimator accepts them, and the common range scale and bias as states (priors
+10 %, 1 m) where it accepts that (EKF, UKF; not yet the GTSAM smoothers). Plaza 2's ranges
+are about 7 % long (the calibrated filters find +0.067 to +0.071): estimators without range
+calibration turn that into an odometry scale of about 1.07 and a map 7 % too large, which
+is most of their error here. "plain" is the EKF as it is (compiled whole-stream loop, no
+robust weights, no calibration, raw odometry).
 
 Deployed mode: beacon priors are the surveyed positions plus N(0, 1 m^2) noise per axis
 (seed 0). Unknown mode: beacons have no prior; `DelayedInitialization` buffers their ranges,
 multilaterates them (robust, range scale and bias fitted, flip ambiguity tested; the
 beacons can be placed only after the first turn, about 46 s in) and replays the history
 with the beacons present; the odometry fixes the metric scale (no odometry scale state).
-The path RMSE includes the first 46 s of pure dead reckoning, as output at the time.
+The path RMSE includes the first 46 s before any beacon is placed, as output at the time.
+"aligned" applies the rigid transform that best fits the estimated path to the ground truth
+(ATE-style) to path and beacons: in unknown mode only the start pose and the odometry fix the
+orientation, and most of the absolute error is a rotation of the whole solution by 2 to 3
+degrees; the shape (aligned beacon RMSE 0.30 m EKF, 0.38 m UKF) is as good as in deployed
+mode.
 
 Sensitivity (unknown mode, the one setting an unknown-mode user meets: the weak prior that
 the replay gives a freshly fitted beacon, `replay_prior_std_m`, default 5 m chosen before
@@ -255,13 +270,37 @@ this measurement): beacon / path RMSE
 | UKF | 1.01 / 1.27 | 0.74 / 1.10 | 1.48 / 1.60 | 2.44 / 2.31 | 2.14 / 2.13 |
 | EKF | 2.96 / 2.60 | 2.29 / 2.13 | 1.69 / 1.41 | 7.08 / 5.77 | 4.86 / 4.04 |
 
-In unknown mode the absolute orientation of map and path is fixed only by the start pose
-and the first straight metres of odometry, so part of the error is a rigid rotation of the
-whole solution (about 2 degrees in the runs above); the EKF is more sensitive than the UKF
-to the linearisation of a weakly known beacon. The goal (best online estimator below 1 m
-beacon and 1.5 m path RMSE in unknown mode, settings not tuned to the file) is met by
-neither filter at the default setting; it is reached by the UKF only at a setting picked
-after seeing the results, which the table shows rather than adopts."""
+The spread is the orientation: it varies by several degrees with small changes (also with
+the heading random walk), because the odometry heading still drifts systematically after
+the standstill bias is removed (about +0.0024 rad/s while driving) and no estimator here
+models a turn-rate bias; a bias state would be the fix. Goal status: the goal (best online
+estimator below 1 m beacon and 1.5 m path RMSE in unknown mode, settings not tuned to the
+file) is not met in absolute terms at the default setting (UKF 1.48 / 1.60 m, EKF
+1.69 / 1.41 m); the shape meets it by a wide margin; the UKF reaches it only at a setting
+picked after seeing the results, which the table shows rather than adopts.
+
+The GTSAM example itself reaches 5.6 m beacon and 3.7 m path RMSE here (the issue quotes
+roughly 4-5 m and 3 m; its random landmark start is replaced by the first-range start
+here)."""
+
+
+def speed_note(rows: list[dict[str, object]], ref: dict[str, float]) -> str:
+    """The speed comparison, from this run's figures."""
+    per = {(r["estimator"], r["mode"]): r["time_per_range_us"] for r in rows if "error" not in r}
+    ekf = per.get(("ekf", "deployed"))
+    plain = per.get(("ekf (plain)", "deployed"))
+    isam = per.get(("isam2", "deployed"))
+    ex = ref["time_per_range_us"]
+    if ekf is None or plain is None or isam is None or math.isnan(ex):
+        return ""
+    return (
+        f"Speed per range (deployed mode, this run): GTSAM example approach {ex:.0f} us "
+        f"(its C++ iSAM2 updated every 25 ranges); phalanx EKF with range calibration "
+        f"{ekf:.0f} us (event by event: {ex / ekf:.1f}x faster than the example, "
+        f"{isam / ekf:.0f}x faster than phalanx's isam2 estimator at {isam:.0f} us); the plain "
+        f"EKF in its compiled whole-stream loop {plain:.1f} us ({ex / plain:.0f}x faster than "
+        "the example). The calibrated filters do not use the compiled loop yet."
+    )
 
 
 if __name__ == "__main__":
