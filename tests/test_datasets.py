@@ -271,3 +271,22 @@ def test_evaluate_cli(tmp_path, capsys):
     assert (tmp_path / "error.png").exists()
     assert main(["evaluate", str(tmp_path / "missing.mat")]) == 2
     assert "no such file" in capsys.readouterr().err
+
+
+def test_export_from_run_folder_matches_scenario_export(tmp_path, capsys):
+    """``phalanx export RUN_DIR`` rebuilds the stored run: the same file as exporting the
+    scenario with the run's seed; a folder without summary.json exits 2."""
+    from phalanx.cli import main
+
+    run = tmp_path / "run"
+    assert main(["simulate", "anchored", "--seed", "5", "--out", str(run), "--no-plots"]) == 0
+    assert main(["export", str(run), "--out", str(tmp_path / "a.pyfg")]) == 0
+    assert main(["export", "anchored", "--seed", "5", "--out", str(tmp_path / "b.pyfg")]) == 0
+    a = (tmp_path / "a.pyfg").read_text()
+    assert a == (tmp_path / "b.pyfg").read_text()
+    assert a.count("VERTEX_XY") == 15
+    assert main(["export", "anchored", "--seed", "6", "--out", str(tmp_path / "c.pyfg")]) == 0
+    assert (tmp_path / "c.pyfg").read_text() != a
+    capsys.readouterr()
+    assert main(["export", str(tmp_path), "--out", str(tmp_path / "d.pyfg")]) == 2
+    assert "not a stored run" in capsys.readouterr().err

@@ -47,13 +47,16 @@ def register(sub: argparse._SubParsersAction) -> None:
         "export",
         help="simulate a scenario and write it in another tool's format (pyfg)",
         description=(
-            "Simulate one run of a scenario (TOML file or built-in name) with --seed and "
-            "write its ground truth and measurements as a pyfg file for PyFactorGraph/CORA."
+            "Simulate one run of a scenario (TOML file or built-in name) with --seed, or rerun "
+            "a stored run (an output folder of 'phalanx simulate' with its summary.json: same "
+            "scenario, same seed, same numbers), and write its ground truth and measurements "
+            "as a pyfg file for PyFactorGraph/CORA."
         ),
     )
-    x.add_argument("scenario", help="scenario TOML file or built-in name")
+    x.add_argument("scenario", help="scenario TOML file, built-in name, or run folder")
     x.add_argument("--format", choices=["pyfg"], default="pyfg", help="output format (pyfg)")
-    x.add_argument("--seed", type=int, default=0, help="run seed (default 0)")
+    x.add_argument("--seed", type=int, default=None,
+                   help="run seed (default: the run folder's seed, else 0)")
     x.add_argument("--out", type=Path, required=True, help="output file, e.g. run.pyfg")
     x.set_defaults(func=run_export)
 
@@ -138,10 +141,31 @@ def run_export(args: argparse.Namespace) -> int:
     from phalanx.scenario import load_scenario
     from phalanx.simulation.run import simulate
 
-    scenario = load_scenario(args.scenario)
-    result = simulate(scenario, seed=args.seed)
+    run_dir = Path(args.scenario)
+    seed = args.seed
+    if run_dir.is_dir():
+        from phalanx.errors import DataError
+        from phalanx.scenario import Scenario
+        from phalanx.scenario.loader import validate_mapping
+
+        summary_path = run_dir / "summary.json"
+        try:
+            stored = json.loads(summary_path.read_text())
+            config = stored["scenario_config"]
+        except (OSError, ValueError, KeyError) as exc:
+            raise DataError(f"{summary_path}: not a stored run (need summary.json with "
+                            f"scenario_config): {exc}") from None
+        scenario = validate_mapping(Scenario, config, str(summary_path))
+        if seed is None:
+            seed = stored.get("seed")
+            if not isinstance(seed, int):
+                raise DataError(f"{summary_path}: the run has no integer seed; give --seed")
+    else:
+        scenario = load_scenario(args.scenario)
+    seed = 0 if seed is None else seed
+    result = simulate(scenario, seed=seed)
     path = write_pyfg(result, args.out)
-    print(f"scenario        {scenario.name}   seed {args.seed}")
+    print(f"scenario        {scenario.name}   seed {seed}")
     print(f"written         {path}  ({result.stream.n_steps + 1} poses, "
           f"{len(result.stream.node_ids)} landmarks, {result.stream.range_m.shape[0]} ranges)")
     return 0
