@@ -10,9 +10,11 @@ Usage::
    :func:`phalanx.experiments.runner.run_study` (storage included) on 1 and on 2 local
    workers; efficiency = rate(2) / (2 rate(1)).
 2. Suite: for every built-in study (:func:`builtin_study_names`) and every configuration,
-   ``--sample`` runs are timed in this process (generation, simulation, metrics); the
-   suite's wall time at 1000 runs per configuration on 2 workers is estimated as the sum
-   over configurations of ``1000 x mean time per run`` divided by ``2 x efficiency``.
+   ``--sample`` runs are timed in this process (CPU time of generation, simulation,
+   metrics); the suite's wall time at 1000 runs per configuration on 2 workers is
+   estimated as the sum over configurations of ``1000 x mean CPU time per run`` divided by
+   ``2 x utilization`` (a busy machine makes the measured speed-up meaningless, the CPU
+   time and the utilization much less so).
    ``--measure-suite N`` instead runs every built-in study at N runs per configuration into
    ``--out`` (resumable) and reports the measured wall time.
 """
@@ -33,6 +35,7 @@ from phalanx.experiments.runner import (
     ChunkResult,
     run_chunk,
     run_study,
+    simulate_row,
 )
 from phalanx.experiments.study import builtin_study_names, load_study
 
@@ -64,11 +67,14 @@ def scaling(runs: int, workers_list: list[int]) -> dict[int, tuple[float, float]
 
 
 def suite_estimate(sample: int) -> list[tuple[str, int, float, float]]:
-    """Per built-in study: (name, configurations, mean s per run, s for 1000 runs/config).
+    """Per built-in study: (name, configurations, mean CPU s per run, CPU s for 1000
+    runs/config).
 
-    Time per run = mean simulation time (truth, estimator, metrics) over ``sample`` runs plus
-    the generator's time times the generations per run (1 with a new placement every run;
-    ``min(chunk, placements) / chunk`` with ``placements``, as chunks cache placements).
+    CPU time (``time.process_time``) rather than wall time, so that other load on the
+    machine inflates the estimate little. Time per run = simulation (truth, estimator,
+    metrics) over ``sample`` runs plus the generator's time times the generations per run
+    (1 with a new placement every run; ``min(chunk, placements) / chunk`` with
+    ``placements``, as chunks cache their placements).
     """
     rows = []
     for name in builtin_study_names():
@@ -76,15 +82,20 @@ def suite_estimate(sample: int) -> list[tuple[str, int, float, float]]:
         configs = study.configurations()
         total = 0.0
         for config in configs:
-            start = time.perf_counter()
-            config.scenario(study, 0)
-            t_gen = time.perf_counter() - start
-            result = run_chunk(study, Chunk(config, 0, sample))
-            t_sim = sum(r["runtime_s"] for r in result.rows) / sample
+            gen, sim, scenarios = [], [], {}
+            for run_index in range(sample):
+                placement = config.placement_index(study, run_index)
+                if placement not in scenarios:
+                    start = time.process_time()
+                    scenarios[placement] = config.scenario(study, run_index)
+                    gen.append(time.process_time() - start)
+                start = time.process_time()
+                simulate_row(study, config, run_index, scenarios[placement])
+                sim.append(time.process_time() - start)
             per_run = 1.0
             if study.placements:
                 per_run = min(DEFAULT_CHUNK_RUNS, study.placements) / DEFAULT_CHUNK_RUNS
-            total += t_sim + per_run * t_gen
+            total += sum(sim) / len(sim) + per_run * sum(gen) / len(gen)
         rows.append((name, len(configs), total / len(configs), total * 1000.0))
     return rows
 
@@ -132,16 +143,17 @@ def main() -> None:
         return
 
     rows = suite_estimate(args.sample)
-    print(f"\n| study | configurations | mean time per run [ms] | 1000 runs/config, 1 core [s] "
-          f"| on 2 workers (eff. {eff:.2f}) [min] |")
+    util = rates[2][1]
+    print(f"\n| study | configurations | mean CPU time per run [ms] | 1000 runs/config, 1 core "
+          f"[s] | on 2 workers (utilization {util:.2f}) [min] |")
     print("|---|---|---|---|---|")
     for name, n, mean_s, total_s in rows:
         print(f"| {name} | {n} | {1000 * mean_s:.1f} | {total_s:.0f} | "
-              f"{total_s / (2 * eff) / 60:.1f} |")
+              f"{total_s / (2 * util) / 60:.1f} |")
     one_core = sum(r[3] for r in rows)
     n_runs = 1000 * sum(r[1] for r in rows)
     print(f"| **suite** | {sum(r[1] for r in rows)} ({n_runs} runs) | "
-          f"{1000 * one_core / n_runs:.1f} | {one_core:.0f} | {one_core / (2 * eff) / 60:.1f} |")
+          f"{1000 * one_core / n_runs:.1f} | {one_core:.0f} | {one_core / (2 * util) / 60:.1f} |")
 
 
 if __name__ == "__main__":
