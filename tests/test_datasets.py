@@ -290,3 +290,41 @@ def test_export_from_run_folder_matches_scenario_export(tmp_path, capsys):
     capsys.readouterr()
     assert main(["export", str(tmp_path), "--out", str(tmp_path / "d.pyfg")]) == 2
     assert "not a stored run" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("convention", "to_column"),
+    [
+        ("as is", lambda h: h),
+        ("reversed", lambda h: h + math.pi),
+        ("compass", lambda h: math.pi / 2 - h),
+    ],
+)
+def test_cmu_conventions_detected_on_a_synthetic_recording(small_run, tmp_path, convention,
+                                                           to_column):
+    """A CMU-layout file written from a simulation, with the GT heading column in another
+    convention and other radio ids: the loader finds the convention, the start heading and
+    the beacons, and replaying DR reproduces the ground truth."""
+    truth, stream = small_run.truth, small_run.stream
+    poses = truth.rover_poses
+    t = stream.times_s + 100.0
+    step = np.diff(poses[:, :2], axis=0)
+    dist = np.linalg.norm(step, axis=1)
+    dth = np.diff(poses[:, 2])
+    gt = np.column_stack([t, poses[:, 0], poses[:, 1], to_column(poses[:, 2])])
+    dr = np.column_stack([t[1:], dist, dth])
+    ids = np.arange(truth.node_xy.shape[0]) + 10
+    tl = np.column_stack([ids, truth.node_xy])
+    rover = stream.range_member == ROVER
+    td = np.column_stack([stream.range_t_s[rover] + 100.0, np.full(rover.sum(), 7),
+                          stream.range_other[rover] + 10, stream.range_m[rover]])
+    f = tmp_path / "synthetic.mat"
+    scipy.io.savemat(f, {"GT": gt, "DR": dr, "TL": tl, "TD": td})
+    rec = load_cmu(f)
+    assert any(convention in n for n in rec.notes)
+    assert math.isclose(rec.start_pose[2], poses[0, 2], abs_tol=1e-9)
+    replay = rec.dead_reckoning()
+    # the simulated truth moves along the start-of-step heading too: the replay is exact
+    assert np.max(np.linalg.norm(replay[:, :2] - poses[:, :2], axis=1)) < 1e-6
+    assert set(rec.beacon_ids.tolist()) == set(ids.tolist())
+    assert np.all(rec.range_from == ROVER)
