@@ -309,7 +309,8 @@ def test_cmu_conventions_detected_on_a_synthetic_recording(small_run, tmp_path, 
     poses = truth.rover_poses
     t = stream.times_s + 100.0
     step = np.diff(poses[:, :2], axis=0)
-    dist = np.linalg.norm(step, axis=1)
+    # signed: the simulated rover sometimes creeps backwards at its stops
+    dist = step[:, 0] * np.cos(poses[:-1, 2]) + step[:, 1] * np.sin(poses[:-1, 2])
     dth = np.diff(poses[:, 2])
     gt = np.column_stack([t, poses[:, 0], poses[:, 1], to_column(poses[:, 2])])
     dr = np.column_stack([t[1:], dist, dth])
