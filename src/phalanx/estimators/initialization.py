@@ -20,7 +20,9 @@ Still-pending nodes re-buffer their ranges against the replayed rover estimates.
 causal (only past data), costs one pass over the history per initialised node, and the
 rover path reported for the past stays what was output at the time. With
 ``replay = false`` the fit's own covariance is the prior and the buffered ranges are not
-applied again (that would count them twice).
+applied again (that would count them twice). ``replay_passes > 1`` refits the node from the
+replayed rover estimates and replays again (on Plaza 2 this did not help: the replayed
+early estimates are not better than dead reckoning before the filter has converged).
 
 The fit (:func:`multilaterate`)
 -------------------------------
@@ -287,8 +289,6 @@ class _Buffer:
     ranges: list[float] = field(default_factory=list)
     times: list[float] = field(default_factory=list)
     since_try: int = 0
-    prior_xy: FloatArray | None = None
-    prior_cov: FloatArray | None = None
 
     def add(self, xy: FloatArray, cov: FloatArray, z: float, t: float, cap: int) -> None:
         self.anchors.append(xy)
@@ -375,15 +375,14 @@ class DelayedInitialization(Estimator):
             return
         buf.since_try = 0
         anchors = np.array(buf.anchors)
-        if buf.prior_xy is None and anchor_spread_m(anchors) < opt.min_spread_m:
+        if anchor_spread_m(anchors) < opt.min_spread_m:
             return
         covs = np.array(buf.anchor_cov)
         z = np.array(buf.ranges)
         sigma_r = self._sigma_range
         sigma = np.sqrt(sigma_r**2 + 0.5 * np.trace(covs, axis1=1, axis2=2))
         cal_mean, cal_std = self._calibration_prior()
-        fit = multilaterate(anchors, z, sigma, cal_mean, cal_std, buf.prior_xy, buf.prior_cov,
-                            opt)
+        fit = multilaterate(anchors, z, sigma, cal_mean, cal_std, options=opt)
         if fit is None or fit.inliers.sum() < 0.6 * opt.min_ranges:
             return
         if fit.ambiguous_margin < opt.flip_margin:
