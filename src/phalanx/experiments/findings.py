@@ -331,6 +331,31 @@ MMC_THRESHOLD = 0.7
 """Mean momentary collinearity above which the thesis sees errors start to grow."""
 
 
+def _mmc_bins(rows: Rows, mask: np.ndarray) -> tuple[list[str], list[float], list[float]]:
+    """Per 0.1-wide bin of mean momentary collinearity (runs in ``mask``): evidence parts
+    and the node-RMSE medians of the bins below and above :data:`MMC_THRESHOLD`."""
+    mmc = rows.col("mean_momentary_collinearity")
+    edges = np.round(np.arange(0.2, 1.0001, 0.1), 2)
+    parts_out, below, above = [], [], []
+    for metric, label in (("node_rmse_m", "node"), ("rover_rmse_m", "rover")):
+        vals = rows.col(metric)
+        parts = []
+        for lo, hi in zip(edges[:-1], edges[1:], strict=True):
+            top = hi + (1e-9 if hi >= 1.0 else 0.0)
+            inside = mask & (mmc >= lo) & (mmc < top) & np.isfinite(vals)
+            if inside.sum() < MIN_RUNS:
+                continue
+            m = _med(vals[inside])
+            parts.append(
+                f"[{lo:.1f},{hi:.1f}): {_fmt(m)} / {_fmt(_p(vals[inside], 75))} "
+                f"(n={int(inside.sum())})"
+            )
+            if metric == "node_rmse_m":
+                (below if hi <= MMC_THRESHOLD + 1e-9 else above).append(m)
+        parts_out.append(f"{label} RMSE median / 75th (m) per bin: " + ", ".join(parts))
+    return parts_out, below, above
+
+
 @register_findings("rover_collinearity")
 def rover_collinearity_findings(table: pa.Table) -> list[Finding]:
     """Mean momentary collinearity above ~0.7 starts to matter."""
@@ -340,36 +365,35 @@ def rover_collinearity_findings(table: pa.Table) -> list[Finding]:
         "about 0.7 and start to grow above it (thesis §5.4, figs. 32-33). Criterion: the "
         "medians of the 0.1-wide bins below 0.7 stay within x1.25 of each other, and the "
         "largest median of the bins above 0.7 is at least 1.25 x the mean of the medians "
-        "below (node RMSE; rover reported)."
+        "below (node RMSE; rover reported). Runs without launch noise (c_group '1.0') are "
+        "left out of the verdict: their noise-free landings, not their geometry, make them "
+        "better."
     )
-    mmc = rows.col("mean_momentary_collinearity")
-    edges = np.round(np.arange(0.2, 1.0001, 0.1), 2)
-    evidence_parts, below, above = [], [], []
-    for metric, label in (("node_rmse_m", "node"), ("rover_rmse_m", "rover")):
-        vals = rows.col(metric)
-        parts = []
-        for lo, hi in zip(edges[:-1], edges[1:], strict=True):
-            inside = (mmc >= lo) & (mmc < hi + (1e-9 if hi >= 1.0 else 0.0)) & np.isfinite(vals)
-            if inside.sum() < MIN_RUNS:
-                continue
-            m = _med(vals[inside])
-            parts.append(f"[{lo:.1f},{hi:.1f}): {_fmt(m)} (n={int(inside.sum())})")
-            if metric == "node_rmse_m":
-                (below if hi <= MMC_THRESHOLD + 1e-9 else above).append(m)
-        evidence_parts.append(f"{label} median RMSE (m) per bin: " + ", ".join(parts))
+    everything = np.ones(int(rows.keep.sum()), dtype=bool)
+    mask = everything.copy()
+    if rows.has("c_group"):
+        mask = np.array([str(g) != "1.0" for g in rows.param("c_group")])
+    parts, below, above = _mmc_bins(rows, mask)
     if len(below) < 2 or not above:
         return [
             _undecided(
-                statement,
-                "needs at least two bins below and one above 0.7; " + "; ".join(evidence_parts),
+                statement, "needs at least two bins below and one above 0.7; " + "; ".join(parts)
             )
         ]
     flat = max(below) / min(below)
     rise = max(above) / float(np.mean(below))
-    evidence = "; ".join(evidence_parts) + (
+    left_out = int((~mask).sum())
+    evidence = "; ".join(parts) + (
         f". Below 0.7: largest/smallest median x{flat:.2f}; above: largest median / mean "
         f"below x{rise:.2f}."
     )
+    if left_out:
+        all_parts, _, _ = _mmc_bins(rows, everything)
+        evidence += (
+            f" Left out: {left_out} runs of group '1.0' (launch noise off). With them: "
+            + all_parts[0]
+            + "."
+        )
     return [Finding(statement, flat <= 1.25 and rise >= 1.25, evidence)]
 
 
