@@ -12,6 +12,7 @@ import pytest
 
 from phalanx.cli import main
 from phalanx.errors import ConfigError
+from phalanx.estimators import _REGISTRY
 from phalanx.estimators import register as register_estimator
 from phalanx.experiments.report import column, percentiles_by
 from phalanx.experiments.runner import run_study
@@ -30,8 +31,14 @@ from phalanx.experiments.study import (
 )
 from phalanx.scenario import Scenario, validate_mapping
 
-# A second name for the EKF: two "estimators" that must see identical truth and measurements.
-register_estimator("ekf_copy", "phalanx.estimators.ekf:ExtendedKalmanFilter")
+
+@pytest.fixture
+def ekf_copy():
+    """A second name for the EKF (two "estimators" that must see identical truth and
+    measurements), registered only for the test that uses it."""
+    register_estimator("ekf_copy", "phalanx.estimators.ekf:ExtendedKalmanFilter")
+    yield "ekf_copy"
+    _REGISTRY.pop("ekf_copy", None)
 
 
 @register_generator("test_tiny")
@@ -70,7 +77,7 @@ def table_without_runtime(folder: Path) -> pa.Table:
     return read_results(folder, drop=NONDETERMINISTIC_COLUMNS)
 
 
-def test_configurations_product_zip_and_keys():
+def test_configurations_product_zip_and_keys(ekf_copy):
     """The sweep is a product with zip groups as one axis; keys ignore unrelated configs."""
     s = tiny_study(sweep={"n_nodes": [2, 3, 4], "n_anchors": [0, 1, 2], "length_m2": [1, 2]},
                    zip=[["n_nodes", "n_anchors"]])
@@ -88,7 +95,7 @@ def test_configurations_product_zip_and_keys():
     assert two[0].run_seed(s, 3).spawn_key == two[1].run_seed(s, 3).spawn_key
 
 
-def test_adding_configurations_and_estimators_keeps_runs(tmp_path):
+def test_adding_configurations_and_estimators_keeps_runs(tmp_path, ekf_copy):
     """Existing runs keep their numbers when configurations or estimators are added; every
     estimator of a configuration sees the same truth and measurements."""
     small = tiny_study(sweep={"n_nodes": [2], "n_anchors": [1]}, runs=3, timeseries=False)
