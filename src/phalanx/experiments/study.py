@@ -68,14 +68,16 @@ with ``p = run_index % placements`` when ``placements`` is set, else ``p = run_i
 new placement every run). Hence (a) adding or removing configurations, estimators or runs
 never changes the numbers of existing runs; (b) all estimators of a configuration see the
 same placement and the same simulation seed for the same run index: the same ground truth
-and the same measurements (the brief's "key with the estimator" would break that, so the
+and the same measurements (a seed keyed with the estimator would break that, so the
 estimator enters only ``config_key``, never a seed). ``runs`` may not exceed
 ``PLACEMENT_KEY_OFFSET``.
 
 What makes a stored study (its *definition hash*, :func:`definition_hash`): seed,
 estimators, generator, sweep, zip, placements and timeseries. ``runs``, name, description
 and figures are not part of it: a folder can be resumed with more runs, and its report
-redrawn with other figures.
+redrawn with other figures. Runner, storage layout and report:
+:mod:`phalanx.experiments.runner`, :mod:`phalanx.experiments.storage`,
+:mod:`phalanx.experiments.report`; user guide: ``docs/experiments.md``.
 
 Findings
 --------
