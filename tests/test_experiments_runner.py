@@ -228,6 +228,8 @@ n_nodes = [2, 3]
         (("n_nodes = [2, 3]", "n_nodes = [2, 3]\n[[figures]]\nkind = 'box'\nx = 'n_nodes'\n"
           "metrics = ['node_rmse']"), "unknown metric"),
         (("seed = 1", "seed = 1\nzip = [['n_nodes', 'q']]"), "'q' is not in [sweep]"),
+        (("n_nodes = [2, 3]", "n_nodes = [2, 3]\ns = ['a', 'b']\n[[figures]]\nkind = 'lines'\n"
+          "x = 's'"), "figures.0.x: 'lines' figures need a numeric parameter"),
     ],
 )
 def test_bad_study_files_name_file_and_field(tmp_path, edit, expected):
@@ -238,6 +240,7 @@ def test_bad_study_files_name_file_and_field(tmp_path, edit, expected):
         load_study(path)
     assert str(path) in str(info.value)
     assert expected in str(info.value)
+    assert "Value error" not in str(info.value)
 
 
 def test_good_study_file_loads_and_missing_file_is_clear(tmp_path):

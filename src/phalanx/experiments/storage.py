@@ -43,8 +43,8 @@ from phalanx.experiments.study import (
     Configuration,
     Study,
     definition_hash,
+    parse_study,
 )
-from phalanx.scenario.loader import validate_mapping
 
 log = logging.getLogger(__name__)
 
@@ -299,7 +299,7 @@ def read_study_record(path: str | Path) -> dict[str, Any]:
 def read_study(path: str | Path) -> Study:
     """The resolved study stored in a study folder (generators need not be importable)."""
     record = read_study_record(path)
-    return validate_mapping(Study, record["study"], str(Path(path) / STUDY_FILE))
+    return parse_study(record["study"], str(Path(path) / STUDY_FILE))
 
 
 def _read_parts(folder: Path, schema: pa.Schema | None) -> pa.Table | None:

@@ -102,10 +102,10 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
-from pydantic import Field, model_validator
+from pydantic import Field, ValidationError, model_validator
 
 from phalanx.errors import ConfigError
-from phalanx.scenario.loader import read_toml, validate_mapping
+from phalanx.scenario.loader import format_validation_error, read_toml, validate_mapping
 from phalanx.scenario.model import Scenario, StrictModel
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -341,6 +341,10 @@ class Study(StrictModel):
                         f"figures.{i}.{field}: '{value}' is not a swept parameter or 'estimator'"
                         f" (swept: {', '.join(self.sweep) or 'none'})"
                     )
+            if fig.kind == "lines" and (
+                fig.x == "estimator" or {_kind(v) for v in self.sweep.get(fig.x, [])} != {"number"}
+            ):
+                raise ValueError(f"figures.{i}.x: 'lines' figures need a numeric parameter")
             if fig.kind == "timeseries" and not self.timeseries:
                 raise ValueError(f"figures.{i}: kind 'timeseries' needs timeseries = true")
             for key in fig.where:
@@ -352,7 +356,7 @@ class Study(StrictModel):
         """This study with ``runs`` per configuration (``None``: unchanged)."""
         if runs is None or runs == self.runs:
             return self
-        return validate_mapping(Study, {**self.model_dump(), "runs": runs}, "--runs")
+        return parse_study({**self.model_dump(), "runs": runs}, "--runs")
 
     def configurations(self) -> list[Configuration]:
         """All configurations (sweep product x estimators), in definition order."""
@@ -513,9 +517,32 @@ def builtin_study_names() -> list[str]:
     return sorted(f.name.removesuffix(".toml") for f in files if f.name.endswith(".toml"))
 
 
+def parse_study(data: Mapping[str, Any], source: str) -> Study:
+    """Validate ``data`` as a :class:`Study` or raise :class:`ConfigError` naming ``source``.
+
+    Like :func:`phalanx.scenario.validate_mapping`, except that problems found by the
+    models' cross-field validators read ``source: field: message``, without pydantic's
+    "Value error" prefix and the echo of the whole input.
+    """
+    try:
+        return Study.model_validate(dict(data))
+    except ValidationError as exc:
+        lines = []
+        for item in exc.errors():
+            if item["type"] == "value_error":
+                where = ".".join(str(p) for p in item["loc"])
+                msg = item["msg"].removeprefix("Value error, ")
+                lines.append(f"{source}: {where}: {msg}" if where else f"{source}: {msg}")
+        rest = [e for e in exc.errors() if e["type"] != "value_error"]
+        if rest:
+            lines.append(format_validation_error(
+                ValidationError.from_exception_data(exc.title, rest), source))
+        raise ConfigError("\n".join(lines)) from None
+
+
 def validate_study(data: Mapping[str, Any], source: str) -> Study:
     """Validate a study mapping; also checks generator and estimator names exist."""
-    study = validate_mapping(Study, data, source)
+    study = parse_study(data, source)
     get_generator(study.generator.name, source)
     from phalanx.estimators import available_estimators
 
