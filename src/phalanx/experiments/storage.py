@@ -34,6 +34,7 @@ from pathlib import Path
 from typing import Any
 
 import pyarrow as pa
+import pyarrow.dataset as ds
 import pyarrow.parquet as pq
 
 from phalanx.errors import ConfigError, DataError
@@ -302,18 +303,20 @@ def read_study(path: str | Path) -> Study:
     return parse_study(record["study"], str(Path(path) / STUDY_FILE))
 
 
-def _read_parts(folder: Path, schema: pa.Schema | None) -> pa.Table | None:
-    tables = []
-    if folder.is_dir():
-        for entry in sorted(folder.iterdir()):
-            if _PART.match(entry.name):
-                try:
-                    tables.append(pq.read_table(entry, schema=schema))
-                except (pa.ArrowInvalid, OSError) as exc:
-                    raise DataError(f"{entry}: unreadable results file: {exc}") from None
-    if not tables:
+def _read_parts(folder: Path, schema: pa.Schema) -> pa.Table | None:
+    """All part files of ``folder`` as one table (read in parallel), or None if none."""
+    files = sorted(e for e in folder.iterdir() if _PART.match(e.name)) if folder.is_dir() else []
+    if not files:
         return None
-    return pa.concat_tables(tables)
+    try:
+        return ds.dataset([str(f) for f in files], schema=schema, format="parquet").to_table()
+    except (pa.ArrowInvalid, OSError):
+        for entry in files:  # find the file to blame
+            try:
+                pq.read_table(entry, schema=schema)
+            except (pa.ArrowInvalid, OSError) as exc:
+                raise DataError(f"{entry}: unreadable results file: {exc}") from None
+        raise
 
 
 def _sorted_unique(table: pa.Table, source: Path) -> pa.Table:
