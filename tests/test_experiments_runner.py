@@ -11,7 +11,7 @@ import pyarrow as pa
 import pytest
 
 from phalanx.cli import main
-from phalanx.errors import ConfigError
+from phalanx.errors import ConfigError, DataError
 from phalanx.estimators import _REGISTRY
 from phalanx.estimators import register as register_estimator
 from phalanx.experiments.report import column, percentiles_by
@@ -365,3 +365,15 @@ def test_scenario_generator_with_dotted_overrides():
                               "t")
     with pytest.raises(ConfigError, match="noise.sigma_range_m"):
         negative.configurations()[0].scenario(negative, 0)
+
+
+def test_unreadable_results_file_is_named(tmp_path):
+    """A damaged part file (not written by phalanx's atomic writer) gives a DataError
+    naming it, and a folder without study.json is refused as a study folder."""
+    run_study(tiny_study(runs=1, timeseries=False), tmp_path / "s", workers=1)
+    victim = sorted((tmp_path / "s" / "results").iterdir())[0]
+    victim.write_bytes(b"junk")
+    with pytest.raises(DataError, match=victim.name):
+        read_results(tmp_path / "s")
+    with pytest.raises(DataError, match="not a study folder"):
+        read_results(tmp_path)
