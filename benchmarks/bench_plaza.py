@@ -153,6 +153,26 @@ def run_one(
     }
 
 
+def seed_sweep(recording, names: list[str], n_seeds: int) -> str:
+    """Deployed mode over ``n_seeds`` draws of the beacon prior noise: the frame comes from
+    four 1 m priors, so the draw matters."""
+    out = [
+        f"Deployed mode over {n_seeds} draws of the prior noise (seeds 0..{n_seeds - 1}):",
+        "",
+        "| estimator | beacon RMSE median / max [m] | path RMSE median / max [m] | "
+        "aligned beacon median [m] |",
+        "|---|---|---|---|",
+    ]
+    for name in names:
+        res = [evaluate_recording(recording, name, "deployed", seed=s) for s in range(n_seeds)]
+        b = [r.beacon_rmse_m for r in res]
+        p = [r.path_rmse_m for r in res]
+        a = [r.aligned_beacon_rmse_m for r in res]
+        out.append(f"| {name} | {statistics.median(b):.2f} / {max(b):.2f} | "
+                   f"{statistics.median(p):.2f} / {max(p):.2f} | {statistics.median(a):.2f} |")
+    return "\n".join(out)
+
+
 def table(rows: list[dict[str, object]], ref: dict[str, float]) -> str:
     out = [
         "| estimator | mode | beacon RMSE [m] | path RMSE [m] | aligned beacon / path [m] "
@@ -195,6 +215,8 @@ def main() -> None:
     parser.add_argument("--modes", nargs="*", default=["deployed", "unknown"])
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--write-docs", action="store_true")
+    parser.add_argument("--seeds", type=int, default=10,
+                        help="prior-noise draws for the deployed-mode sweep (EKF, UKF)")
     parser.add_argument("--no-reference", action="store_true")
     parser.add_argument("--slow-unknown", action="store_true",
                         help="also run the slow estimators in unknown mode (each replay of "
@@ -221,6 +243,9 @@ def main() -> None:
             "time_per_range_us": math.nan} if args.no_reference else gtsam_example(recording))
     print(f"GTSAM example: {ref}")
     md = table(rows, ref)
+    sweep_names = [n for n in ("ekf", "ukf") if n in names]
+    if sweep_names and "deployed" in args.modes and args.seeds > 1:
+        md += "\n\n" + seed_sweep(recording, sweep_names, args.seeds)
     print(md)
     if args.write_docs:
         date = time.strftime("%Y-%m-%d")
@@ -250,7 +275,8 @@ is most of their error here. "plain" is the EKF as it is (compiled whole-stream 
 robust weights, no calibration, raw odometry).
 
 Deployed mode: beacon priors are the surveyed positions plus N(0, 1 m^2) noise per axis
-(seed 0). Unknown mode: beacons have no prior; `DelayedInitialization` buffers their ranges,
+(seed 0 in the main table; the sweep shows other draws: with four 1 m priors the frame
+itself moves by about half a metre from draw to draw). Unknown mode: beacons have no prior; `DelayedInitialization` buffers their ranges,
 multilaterates them (robust, range scale and bias fitted, flip ambiguity tested; the
 beacons can be placed only after the first turn, about 46 s in) and replays the history
 with the beacons present; the odometry fixes the metric scale (no odometry scale state).
