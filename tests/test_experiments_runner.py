@@ -377,3 +377,25 @@ def test_unreadable_results_file_is_named(tmp_path):
         read_results(tmp_path / "s")
     with pytest.raises(DataError, match="not a study folder"):
         read_results(tmp_path)
+
+
+def test_study_imports_register_user_generators(tmp_path, monkeypatch):
+    """A study's `imports` load the user's module that registers its generator; a module
+    that cannot be imported is a clear error naming the file and the field."""
+    (tmp_path / "user_gens_for_test.py").write_text(
+        "from phalanx.experiments.study import register_generator\n"
+        "from phalanx.scenario import load_scenario\n"
+        "@register_generator('user_fixed_for_test')\n"
+        "def gen(params, rng):\n"
+        "    return load_scenario('baseline')\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    toml = GOOD.replace('name = "test_tiny"', 'name = "user_fixed_for_test"').replace(
+        "seed = 1", 'seed = 1\nimports = ["user_gens_for_test"]').replace(
+        "n_nodes = [2, 3]", "\"noise.sigma_range_m\" = [0.2]")
+    path = tmp_path / "user.toml"
+    path.write_text(toml)
+    study = load_study(path)
+    assert study.configurations()[0].scenario(study, 0).name == "baseline"
+    path.write_text(toml.replace("user_gens_for_test", "no_such_module_xyz"))
+    with pytest.raises(ConfigError, match="imports: cannot import 'no_such_module_xyz'"):
+        load_study(path)

@@ -340,7 +340,7 @@ def run_findings(study: Study, table: pa.Table) -> list[Finding] | None:
     A check that raises becomes one undecided finding carrying the error, so that the
     rest of the report is still written.
     """
-    check = get_findings(study.name)
+    check = get_findings(study.name, study.imports)
     if check is None:
         return None
     try:

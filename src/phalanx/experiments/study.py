@@ -11,6 +11,7 @@ name the file and the field, exactly like scenario files)::
     estimators = ["ekf"]        # each configuration runs with each estimator
     placements = 50             # optional: distinct placements per configuration
     timeseries = false          # optional: store rover error over time per run
+    imports = ["mypkg.gens"]    # optional: modules that register generators / findings
 
     [generator]                 # which scenario generator, and its fixed arguments
     name = "baseline"
@@ -175,8 +176,24 @@ def available_generators() -> list[str]:
     return sorted(GENERATORS)
 
 
-def get_generator(name: str, source: str = "study") -> GeneratorFn:
-    """The generator registered as ``name``; :class:`ConfigError` naming ``source`` if none."""
+def import_modules(modules: list[str] | tuple[str, ...], source: str = "study") -> None:
+    """Import a study's ``imports`` (modules registering its generators and findings)."""
+    for module in modules:
+        try:
+            import_module(module)
+        except ImportError as exc:
+            raise ConfigError(f"{source}: imports: cannot import '{module}': {exc}") from None
+
+
+def get_generator(
+    name: str, source: str = "study", imports: list[str] | tuple[str, ...] = ()
+) -> GeneratorFn:
+    """The generator registered as ``name``; :class:`ConfigError` naming ``source`` if none.
+
+    ``imports`` (a study's ``imports``) are imported first when ``name`` is not known yet.
+    """
+    if name not in GENERATORS:
+        import_modules(imports, source)
     if name not in GENERATORS:
         _import_optional(_GENERATOR_MODULES)
     if name not in GENERATORS:
@@ -301,6 +318,10 @@ class Study(StrictModel):
     placements: int | None = Field(None, ge=1)
     timeseries: bool = False
     figures: list[FigureSpec] = Field(default_factory=list)
+    imports: list[str] = Field(
+        default_factory=list,
+        description="modules to import first: they register the generator and findings",
+    )
 
     @model_validator(mode="after")
     def _check(self) -> Study:
@@ -465,7 +486,7 @@ class Configuration:
 
     def scenario(self, study: Study, run_index: int) -> Scenario:
         """The scenario of run ``run_index``: generated from its placement seed, overridden."""
-        fn = get_generator(self.generator)
+        fn = get_generator(self.generator, study.name, study.imports)
         placement = self.placement_index(study, run_index)
         rng = np.random.default_rng(self.placement_seed(study, placement))
         scenario = fn(self.generator_params(), rng)
@@ -543,6 +564,7 @@ def parse_study(data: Mapping[str, Any], source: str) -> Study:
 def validate_study(data: Mapping[str, Any], source: str) -> Study:
     """Validate a study mapping; also checks generator and estimator names exist."""
     study = parse_study(data, source)
+    import_modules(study.imports, source)
     get_generator(study.generator.name, source)
     from phalanx.estimators import available_estimators
 
@@ -601,8 +623,11 @@ def register_findings(study_name: str) -> Callable[[FindingsFn], FindingsFn]:
     return deco
 
 
-def get_findings(study_name: str) -> FindingsFn | None:
-    """The findings check of ``study_name`` (None if none is registered)."""
+def get_findings(study_name: str, imports: list[str] | tuple[str, ...] = ()) -> FindingsFn | None:
+    """The findings check of ``study_name`` (None if none is registered); ``imports`` as
+    for :func:`get_generator`."""
+    if study_name not in FINDINGS:
+        import_modules(imports, study_name)
     if study_name not in FINDINGS:
         _import_optional(_FINDINGS_MODULES)
     return FINDINGS.get(study_name)
