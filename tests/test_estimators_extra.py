@@ -279,6 +279,36 @@ def test_calibrated_range_jacobian_matches_central_differences():
         atol=1e-7)
 
 
+def test_smoother_calibrated_range_factor_jacobians_match_central_differences():
+    """The smoothers' calibrated range factors: pose (tangent, through a body offset) to
+    point, and point to point, w.r.t. every argument including ``[b, e]``."""
+    from phalanx.estimators.factor_graph import (
+        calibrated_point_range_error,
+        calibrated_pose_range_error,
+    )
+
+    pose, pt, cal = np.array([1.0, -2.0, 0.8]), np.array([7.0, 3.0]), np.array([0.2, 0.03])
+    off, z = np.array([0.6, -0.2]), 8.0
+    _, h_pose, h_pt, h_cal = calibrated_pose_range_error(pose, pt, cal, off, z)
+    f = calibrated_pose_range_error
+    np.testing.assert_allclose(
+        h_pose, numerical_jacobian(lambda d: f(_retract(pose, d), pt, cal, off, z)[0],
+                                   np.zeros(3)), atol=1e-7)
+    np.testing.assert_allclose(
+        h_pt, numerical_jacobian(lambda p: f(pose, p, cal, off, z)[0], pt), atol=1e-7)
+    np.testing.assert_allclose(
+        h_cal, numerical_jacobian(lambda c: f(pose, pt, c, off, z)[0], cal), atol=1e-7)
+    g = calibrated_point_range_error
+    a, b = np.array([1.0, 2.0]), np.array([-3.0, 5.0])
+    _, h_a, h_b, h_c = g(a, b, cal, z)
+    np.testing.assert_allclose(h_a, numerical_jacobian(lambda v: g(v, b, cal, z)[0], a),
+                               atol=1e-7)
+    np.testing.assert_allclose(h_b, numerical_jacobian(lambda v: g(a, v, cal, z)[0], b),
+                               atol=1e-7)
+    np.testing.assert_allclose(h_c, numerical_jacobian(lambda v: g(a, b, v, z)[0], cal),
+                               atol=1e-7)
+
+
 def test_calibrated_kernel_equals_dense_kalman_update():
     """One calibrated range through the compiled kernel equals ``x + K (z - h)``,
     ``P - K S K^T`` with the dense Jacobian of :func:`calibrated_range`."""
@@ -358,12 +388,12 @@ def test_robust_estimators_stay_bounded_with_nlos_outliers():
         assert row.max() < 0.5, spec
 
 
-@pytest.mark.parametrize("name", ["ekf", "ukf"])
+@pytest.mark.parametrize("name", ["ekf", "ukf", "batch"])
 def test_range_calibration_states_converge_to_injected_bias_and_scale(name):
     """Ranges rescaled as ``(1 + 0.01) z + 0.3 m`` (odometry scale exact, so the range scale
-    is observable): over 3 runs the estimated bias is within 0.05 m and 3 sigma of 0.3 m and
-    the scale error within 0.006 and 3 sigma of 0.01 (measured: |db| <= 0.02 m,
-    |de| <= 0.005)."""
+    is observable): over 3 runs the estimated bias is within 0.05 m of 0.3 m and the scale
+    error within 0.006 of 0.01, and for the filters within 3 of their own sigmas (measured:
+    |db| <= 0.02 m, |de| <= 0.005)."""
     bias, scale = 0.3, 0.01
     sc = short_scenario(sigma_odometry_scale=0.0).model_copy(update={"estimator": EstimatorConfig(
         name=name, odometry_scale="inflate", options={"calibrate_range": True})})
@@ -372,8 +402,10 @@ def test_range_calibration_states_converge_to_injected_bias_and_scale(name):
         stream = replace(stream, range_m=(1.0 + scale) * stream.range_m + bias)
         x = make_estimator(name, estimator_setup(sc, truth)).run(stream).extras
         db, de = x["range_bias_m"] - bias, x["range_scale_error"] - scale
-        assert abs(db) < 0.05 and abs(db) < 3 * x["range_bias_std_m"], (seed, x)
-        assert abs(de) < 0.006 and abs(de) < 3 * x["range_scale_error_std"], (seed, x)
+        assert abs(db) < 0.05 and abs(de) < 0.006, (seed, x)
+        if name != "batch":
+            assert abs(db) < 3 * x["range_bias_std_m"], (seed, x)
+            assert abs(de) < 3 * x["range_scale_error_std"], (seed, x)
 
 
 def test_hybrid_feeds_the_batch_optimum_back_into_the_filter():

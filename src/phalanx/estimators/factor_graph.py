@@ -56,7 +56,7 @@ from typing import Any, ClassVar, Literal
 
 import gtsam
 import numpy as np
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from phalanx.errors import ConfigError
 from phalanx.estimators.base import Estimate, Estimator, EstimatorOutput, EstimatorSetup
@@ -74,9 +74,15 @@ class FactorGraphOptions(StrictModel):
     """Validated smoother options (see the module docstring)."""
 
     pose_every: int = Field(1, ge=1)
+    keyframe_s: float = Field(1.0, ge=0.0)
     robust: Literal["none", "huber", "tukey"] = "none"
     robust_k: float | None = Field(None, gt=0.0)
+    huber_k: float | None = Field(None, gt=0.0)
+    tukey_c: float | None = Field(None, gt=0.0)
     gate_sigma: float | None = Field(None, gt=0.0)
+    calibrate_range: bool = False
+    sigma_range_bias_m: float = Field(0.5, gt=0.0)
+    sigma_range_scale: float = Field(0.01, gt=0.0)
     node_range_window: int = Field(10, ge=1)
     node_range_fusion: Literal["auto", "mean", "median", "none"] = "auto"
     lateral_sigma_m: float = Field(1e-3, gt=0.0)
@@ -85,6 +91,23 @@ class FactorGraphOptions(StrictModel):
     relinearize_threshold: float = Field(0.1, gt=0.0)
     relinearize_skip: int = Field(10, ge=1)
     max_iterations: int = Field(100, ge=1)
+
+    @model_validator(mode="after")
+    def _one_kernel(self) -> FactorGraphOptions:
+        given = [self.robust != "none", self.huber_k is not None, self.tukey_c is not None]
+        if sum(given) > 1:
+            raise ValueError("give one of 'robust', 'huber_k', 'tukey_c'")
+        return self
+
+    @property
+    def kernel(self) -> tuple[str, float]:
+        """Robust kernel and its threshold in sigmas (``"none"``, 0 when off)."""
+        if self.huber_k is not None:
+            return "huber", self.huber_k
+        if self.tukey_c is not None:
+            return "tukey", self.tukey_c
+        k = self.robust_k if self.robust_k is not None else _DEFAULT_K.get(self.robust, 0.0)
+        return self.robust, k
 
 
 def pose_key(k: int) -> int:
@@ -100,6 +123,8 @@ def bias_key(k: int) -> int:
 
 
 SCALE_KEY = gtsam.symbol("s", 0)
+CALIBRATION_KEY = gtsam.symbol("c", 0)
+"""``[b, e]``: common range bias (m) and scale error, ``z = (1 + e) d + b``."""
 
 
 def _wrap(a: float) -> float:
@@ -161,6 +186,57 @@ def offset_error(
     b = rt @ (point - pose[:2])
     h_pose = np.array([[-1.0, 0.0, b[1]], [0.0, -1.0, -b[0]]])
     return b - offset, h_pose, rt
+
+
+def calibrated_pose_range_error(
+    pose: FloatArray, point: FloatArray, cal: FloatArray, offset: FloatArray, z: float
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """``(1 + e) ||t + R o - l|| + b - z`` (1,) from a keyframe pose through the body offset
+    ``o`` (2,), and its Jacobians (1, 3) w.r.t. the Pose2 tangent, (1, 2) w.r.t. the point,
+    (1, 2) w.r.t. ``cal = [b, e]``."""
+    r = _rot_t(pose[2]).T
+    q = pose[:2] + r @ offset
+    diff = q - point
+    d = float(np.hypot(*diff))
+    u = diff / d
+    g = 1.0 + cal[1]
+    e = np.array([g * d + cal[0] - z])
+    h_pose = g * np.concatenate([u @ r, [u @ r @ np.array([-offset[1], offset[0]])]])[None, :]
+    return e, h_pose, -g * u[None, :], np.array([[1.0, d]])
+
+
+def calibrated_point_range_error(
+    a: FloatArray, b: FloatArray, cal: FloatArray, z: float
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """``(1 + e) ||a - b|| + b0 - z`` (1,) between two points and its Jacobians (1, 2),
+    (1, 2), (1, 2) w.r.t. ``a``, ``b``, ``cal = [b0, e]``."""
+    diff = a - b
+    d = float(np.hypot(*diff))
+    u = diff / d
+    g = 1.0 + cal[1]
+    return (np.array([g * d + cal[0] - z]), g * u[None, :], -g * u[None, :],
+            np.array([[1.0, d]]))
+
+
+def _calibrated_range_factor(
+    noise: Any, keys: list[int], z: float, offset: FloatArray | None
+) -> gtsam.CustomFactor:
+    """Keys ``[pose, point, c0]`` (``offset`` given) or ``[point, point, c0]``."""
+
+    def error(this: gtsam.CustomFactor, values: gtsam.Values, jac: list | None) -> FloatArray:
+        ks = this.keys()
+        cal = values.atVector(ks[2])
+        if offset is not None:
+            e, h1, h2, hc = calibrated_pose_range_error(
+                _vec(values.atPose2(ks[0])), values.atPoint2(ks[1]), cal, offset, z)
+        else:
+            e, h1, h2, hc = calibrated_point_range_error(
+                values.atPoint2(ks[0]), values.atPoint2(ks[1]), cal, z)
+        if jac is not None:
+            jac[0], jac[1], jac[2] = h1, h2, hc
+        return e
+
+    return gtsam.CustomFactor(noise, keys, error)
 
 
 def _vec(p: gtsam.Pose2) -> FloatArray:
@@ -263,7 +339,9 @@ class FactorGraphEstimator(Estimator):
         self.new_factors = gtsam.NonlinearFactorGraph()
         self.new_values = gtsam.Values()
         self._sigma_range = 0.2
-        self._range_k = o.robust_k if o.robust_k is not None else _DEFAULT_K.get(o.robust, 0.0)
+        self._kernel, self._range_k = o.kernel
+        self.range_log: list[tuple[Any, float, int]] = []
+        """Every range factor added, with its sigma and the ranges it stands for."""
         pose0 = np.asarray(setup.initial_pose, dtype=float)
         cov_w = np.asarray(setup.initial_cov, dtype=float)
         t = _body_to_world(pose0[2]).T
@@ -281,6 +359,11 @@ class FactorGraphEstimator(Estimator):
                 bias_key(0), np.array([0.0]),
                 gtsam.noiseModel.Isotropic.Sigma(1, max(setup.sigma_gyro_bias_radps, 1e-12))))
             self.new_values.insert(bias_key(0), np.array([0.0]))
+        if o.calibrate_range:
+            self._add(gtsam.PriorFactorVector(
+                CALIBRATION_KEY, np.zeros(2), gtsam.noiseModel.Diagonal.Sigmas(
+                    np.array([o.sigma_range_bias_m, o.sigma_range_scale]))))
+            self.new_values.insert(CALIBRATION_KEY, np.zeros(2))
 
     # --- what subclasses provide ----------------------------------------------------
     def pose_value(self, key: int) -> gtsam.Pose2:
@@ -291,8 +374,8 @@ class FactorGraphEstimator(Estimator):
         """Current estimate of a node position (2,)."""
         raise NotImplementedError
 
-    def vector_value(self, key: int) -> float:
-        """Current estimate of a 1-vector variable (scale, gyro bias)."""
+    def vector_value(self, key: int, index: int = 0) -> float:
+        """Current estimate of entry ``index`` of a vector variable (scale, bias, calibration)."""
         raise NotImplementedError
 
     def scale_value(self) -> float:
@@ -313,10 +396,10 @@ class FactorGraphEstimator(Estimator):
 
     def _range_noise(self, sigma_m: float) -> Any:
         base = gtsam.noiseModel.Isotropic.Sigma(1, max(sigma_m, _MIN_SIGMA))
-        if self.options.robust == "huber":
+        if self._kernel == "huber":
             return gtsam.noiseModel.Robust.Create(
                 gtsam.noiseModel.mEstimator.Huber.Create(self._range_k), base)
-        if self.options.robust == "tukey":
+        if self._kernel == "tukey":
             return gtsam.noiseModel.Robust.Create(
                 gtsam.noiseModel.mEstimator.Tukey.Create(self._range_k), base)
         return base
@@ -362,7 +445,8 @@ class FactorGraphEstimator(Estimator):
                    else self.setup.sigma_turn_rate_radps)
         var_w = max(sigma_w, 1e-12) ** 2
         self.segment.advance(event, var_v, var_w, self.options.lateral_sigma_m**2)
-        if self.step % self.options.pose_every == 0:
+        seg = self.segment
+        if seg.steps >= self.options.pose_every and seg.dt_s >= self.options.keyframe_s - 1e-9:
             self._new_keyframe()
         if self.step % self.options.node_range_window == 0:
             self._flush_pairs()
@@ -445,7 +529,9 @@ class FactorGraphEstimator(Estimator):
                 p = self.point_value(node_key(node))
                 diff = np.array([rover_pose.x(), rover_pose.y()]) - p
                 d = float(np.hypot(*diff))
-                ok, nu2 = self._gate(float(z), d, diff / max(d, 1e-9),
+                cal = self._calibration()
+                ok, nu2 = self._gate(float(z), (1.0 + cal[1]) * d + cal[0],
+                                     (1.0 + cal[1]) * diff / max(d, 1e-9),
                                      [self.kf_key, node_key(node)], var)
                 if not ok:
                     rejected += 1
@@ -460,20 +546,34 @@ class FactorGraphEstimator(Estimator):
                 dof += 1
         self._record_group(nis, dof, used, rejected)
 
+    def _add_range(self, factor: Any, sigma_m: float, count: int) -> None:
+        self._add(factor)
+        self.range_log.append((factor, sigma_m, count))
+
+    def _calibration(self) -> FloatArray:
+        """Current ``[b, e]`` (zeros without calibration)."""
+        if not self.options.calibrate_range:
+            return np.zeros(2)
+        return np.array([self.vector_value(CALIBRATION_KEY, 0),
+                         self.vector_value(CALIBRATION_KEY, 1)])
+
     def _add_rover_range(self, node: int, z: float, sigma_m: float) -> None:
         noise = self._range_noise(sigma_m)
-        if self.segment.steps == 0:
-            factor = gtsam.RangeFactor2D(self.kf_key, node_key(node), z, noise)
+        keys = [self.kf_key, node_key(node)]
+        if self.options.calibrate_range:
+            offset = self.segment.t * self.scale_value() if self.segment.steps else np.zeros(2)
+            factor = _calibrated_range_factor(noise, keys + [CALIBRATION_KEY], z, offset)
+        elif self.segment.steps == 0:
+            factor = gtsam.RangeFactor2D(*keys, z, noise)
         else:
-            factor = gtsam.RangeFactorWithTransform2D(
-                self.kf_key, node_key(node), z, noise, self.segment.pose())
-        self._add(factor)
+            factor = gtsam.RangeFactorWithTransform2D(*keys, z, noise, self.segment.pose())
+        self._add_range(factor, sigma_m, 1)
 
     def _flush_pairs(self) -> None:
         sigma = self._sigma_range
         fusion = self.options.node_range_fusion
         if fusion == "auto":
-            robust = self.options.robust != "none" or self.options.gate_sigma is not None
+            robust = self._kernel != "none" or self.options.gate_sigma is not None
             fusion = "none" if robust else "mean"
         groups: list[tuple[int, int, list[float]]] = []
         for (a, b), zs in self.pair_buffer.items():
@@ -493,12 +593,20 @@ class FactorGraphEstimator(Estimator):
             if self.options.gate_sigma is not None and self.online_gate:
                 diff = self.point_value(ka) - self.point_value(kb)
                 d = float(np.hypot(*diff))
-                ok, _ = self._gate(mean, d, diff / max(d, 1e-9), [ka, kb], sigma**2 / m_eff)
+                cal = self._calibration()
+                ok, _ = self._gate(mean, (1.0 + cal[1]) * d + cal[0],
+                                   (1.0 + cal[1]) * diff / max(d, 1e-9), [ka, kb],
+                                   sigma**2 / m_eff)
                 if not ok:
                     self._used -= m
                     self._rejected += m
                     continue
-            self._add(gtsam.RangeFactor2(ka, kb, mean, self._range_noise(sigma / math.sqrt(m_eff))))
+            noise = self._range_noise(sigma / math.sqrt(m_eff))
+            if self.options.calibrate_range:
+                factor = _calibrated_range_factor(noise, [ka, kb, CALIBRATION_KEY], mean, None)
+            else:
+                factor = gtsam.RangeFactor2(ka, kb, mean, noise)
+            self._add_range(factor, sigma / math.sqrt(m_eff), m)
         self.pair_buffer = {}
 
     def _finish_building(self) -> None:
@@ -535,6 +643,9 @@ class FactorGraphEstimator(Estimator):
             out["odometry_scale"] = float(values.atVector(SCALE_KEY)[0])
         if self.with_bias:
             out["gyro_bias_radps"] = float(values.atVector(bias_key(self.kf_step))[0])
+        if self.options.calibrate_range:
+            cal = values.atVector(CALIBRATION_KEY)
+            out["range_bias_m"], out["range_scale_error"] = float(cal[0]), float(cal[1])
         return out
 
 
@@ -563,7 +674,7 @@ class Isam2Smoother(FactorGraphEstimator):
         params.relinearizeSkip = self.options.relinearize_skip
         self.isam = gtsam.ISAM2(params)
         self._marginal_cache: dict[int, FloatArray] = {}
-        self._vector_cache: dict[int, float] = {}
+        self._vector_cache: dict[int, FloatArray] = {}
         self._end_of_step()
 
     def _end_of_step(self) -> None:
@@ -588,12 +699,12 @@ class Isam2Smoother(FactorGraphEstimator):
             return np.asarray(self.new_values.atPoint2(key))
         return np.asarray(self.isam.calculateEstimatePoint2(key))
 
-    def vector_value(self, key: int) -> float:
+    def vector_value(self, key: int, index: int = 0) -> float:
         if self.new_values.exists(key):
-            return float(self.new_values.atVector(key)[0])
+            return float(self.new_values.atVector(key)[index])
         if key not in self._vector_cache:
-            self._vector_cache[key] = float(self.isam.calculateEstimateVector(key)[0])
-        return self._vector_cache[key]
+            self._vector_cache[key] = np.asarray(self.isam.calculateEstimateVector(key))
+        return float(self._vector_cache[key][index])
 
     def marginal_xy(self, key: int) -> FloatArray | None:
         if not self._in_solver(key):
@@ -644,6 +755,7 @@ class BatchSmoother(FactorGraphEstimator):
     online_gate: ClassVar[bool] = False
 
     def __init__(self, setup: EstimatorSetup) -> None:
+        self.factors: list[Any] = []
         super().__init__(setup)
         self.graph = gtsam.NonlinearFactorGraph()
         self.values = gtsam.Values()
@@ -666,13 +778,17 @@ class BatchSmoother(FactorGraphEstimator):
             return np.asarray(self.new_values.atPoint2(key))
         return np.asarray(self.values.atPoint2(key))
 
-    def vector_value(self, key: int) -> float:
+    def vector_value(self, key: int, index: int = 0) -> float:
         if self.new_values.exists(key):
-            return float(self.new_values.atVector(key)[0])
-        return float(self.values.atVector(key)[0])
+            return float(self.new_values.atVector(key)[index])
+        return float(self.values.atVector(key)[index])
 
     def rover_estimate(self) -> tuple[FloatArray, FloatArray]:
         return _vec(self._current_pose()), np.full((3, 3), np.nan)
+
+    def _add(self, factor: Any) -> None:
+        super()._add(factor)
+        self.factors.append(factor)
 
     def optimize(self) -> gtsam.Values:
         """Run LM from the current values (with the batch gate, if set); returns the result."""
@@ -680,20 +796,17 @@ class BatchSmoother(FactorGraphEstimator):
         result = self._lm(self.graph, self.values)
         gate = self.options.gate_sigma
         if gate is not None:
-            kept = gtsam.NonlinearFactorGraph()
-            dropped = 0
-            for i in range(self.graph.size()):
-                f = self.graph.at(i)
-                if _is_range_factor(f):
-                    sigma = float(f.noiseModel().sigmas()[0])
-                    if abs(float(f.unwhitenedError(result)[0])) > gate * sigma:
-                        dropped += max(1, round((self._sigma_range / sigma) ** 2))
-                        continue
-                kept.push_back(f)
-            if dropped:
-                self.graph = kept
-                self._rejected += dropped
-                self._used -= dropped
+            drop = {id(f) for f, sigma, _ in self.range_log
+                    if abs(float(f.unwhitenedError(result)[0])) > gate * sigma}
+            if drop:
+                n_drop = sum(m for f, _, m in self.range_log if id(f) in drop)
+                self.range_log = [r for r in self.range_log if id(r[0]) not in drop]
+                self.factors = [f for f in self.factors if id(f) not in drop]
+                self.graph = gtsam.NonlinearFactorGraph()
+                for f in self.factors:
+                    self.graph.add(f)
+                self._rejected += n_drop
+                self._used -= n_drop
                 result = self._lm(self.graph, result)
         self.result = result
         return result
@@ -748,10 +861,6 @@ def marginals_of(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values) -> Any
     GTSAM refuses badly conditioned systems; keep ``lateral_sigma_m`` at or above about
     1e-3 x the along-track odometry sigma."""
     return gtsam.Marginals(graph, values)
-
-
-def _is_range_factor(f: Any) -> bool:
-    return isinstance(f, gtsam.RangeFactor2D | gtsam.RangeFactor2 | gtsam.RangeFactorWithTransform2D)
 
 
 __all__ = [

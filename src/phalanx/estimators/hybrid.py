@@ -18,18 +18,18 @@ A re-optimization runs
   smoothed one.
 
 What is fed back (exactly): the batch optimum of the current rover pose ``x, y, heading``,
-the odometry scale and the gyro bias (when they are states) and every node position replace
-the EKF's mean, and
+the odometry scale, the gyro bias and the range calibration ``b, e`` (when they are states)
+and every node position replace the EKF's mean, and
 the joint marginal covariance of exactly those variables (GTSAM ``Marginals``, the pose
 block rotated from GTSAM's body-frame tangent to the world frame) replaces the EKF's whole
 covariance, cross-covariances included. The past trajectory is not part of the EKF state, so
 the filtered trajectory already reported is left as it was; the smoothed one is in
 ``extras["smoothed_rover_pose"]``.
 
-Options: every EKF option except ``calibrate_range`` (the smoother has no calibration
-states), plus the trigger options above and ``smoother``: a table of
-:class:`~phalanx.estimators.factor_graph.FactorGraphOptions` for the batch (``pose_every``
-is forced to 1).
+Options: every EKF option (``gyro_bias_state`` and ``calibrate_range`` with their sigmas
+apply to both halves), plus the trigger options above and ``smoother``: a table of
+:class:`~phalanx.estimators.factor_graph.FactorGraphOptions` for the batch (one pose per
+step is forced).
 """
 
 from __future__ import annotations
@@ -39,11 +39,12 @@ from typing import Any, ClassVar
 
 import gtsam
 import numpy as np
-from pydantic import Field, model_validator
+from pydantic import Field
 
 from phalanx.estimators.base import Estimate, Estimator, EstimatorOutput, EstimatorSetup
 from phalanx.estimators.ekf import EkfOptions, ExtendedKalmanFilter
 from phalanx.estimators.factor_graph import (
+    CALIBRATION_KEY,
     SCALE_KEY,
     BatchSmoother,
     _body_to_world,
@@ -68,12 +69,6 @@ class HybridOptions(EkfOptions):
     final_batch: bool = True
     smoother: dict[str, Any] = Field(default_factory=dict)
 
-    @model_validator(mode="after")
-    def _no_calibration(self) -> HybridOptions:
-        if self.calibrate_range:
-            raise ValueError("'calibrate_range' is not supported by ekf_batch")
-        return self
-
 
 class HybridEkfBatch(ExtendedKalmanFilter):
     """EKF online + intermittent batch re-optimization fed back into the filter."""
@@ -86,8 +81,11 @@ class HybridEkfBatch(ExtendedKalmanFilter):
 
     def __init__(self, setup: EstimatorSetup, capacity_nodes: int = 16) -> None:
         super().__init__(setup, capacity_nodes)
-        smoother = dict(self.options.smoother) | {
-            "pose_every": 1, "gyro_bias_state": self.options.gyro_bias_state}
+        o = self.options
+        smoother = dict(o.smoother) | {
+            "pose_every": 1, "keyframe_s": 0.0, "gyro_bias_state": o.gyro_bias_state,
+            "calibrate_range": o.calibrate_range, "sigma_range_bias_m": o.sigma_range_bias_m,
+            "sigma_range_scale": o.sigma_range_scale}
         self.batch = BatchSmoother(replace(setup, options=smoother))
         self.step = 0
         self.t_s = 0.0
@@ -160,11 +158,16 @@ class HybridEkfBatch(ExtendedKalmanFilter):
             b.values.update(SCALE_KEY, np.array([self.x[self.scale_col]]))
         if b.with_bias:
             b.values.update(bias_key(b.kf_step), np.array([self.x[self.bias_col]]))
+        cal = self.options.calibrate_range
+        m = self.motion_size
+        if cal:
+            b.values.update(CALIBRATION_KEY, self.x[m : m + 2].copy())
         result = b.optimize()
         b.values = gtsam.Values(result)
-        # the EKF's column order: pose, scale, gyro bias, nodes in slot order
+        # the EKF's column order: pose, scale, gyro bias, calibration, nodes in slot order
         keys = ([b.kf_key] + ([SCALE_KEY] if b.with_scale else [])
-                + ([bias_key(b.kf_step)] if b.with_bias else []) + [node_key(n) for n in ids])
+                + ([bias_key(b.kf_step)] if b.with_bias else [])
+                + ([CALIBRATION_KEY] if cal else []) + [node_key(n) for n in ids])
         joint = marginals_of(b.graph, result).jointMarginalCovariance(keys).fullMatrix()
         pose = result.atPose2(b.kf_key)
         t = np.eye(joint.shape[0])
@@ -176,6 +179,8 @@ class HybridEkfBatch(ExtendedKalmanFilter):
             self.x[self.scale_col] = result.atVector(SCALE_KEY)[0]
         if b.with_bias:
             self.x[self.bias_col] = result.atVector(bias_key(b.kf_step))[0]
+        if cal:
+            self.x[m : m + 2] = result.atVector(CALIBRATION_KEY)
         for node in ids:
             c = self.column(node)
             self.x[c : c + 2] = result.atPoint2(node_key(node))
