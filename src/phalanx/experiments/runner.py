@@ -231,6 +231,8 @@ def run_study(
     study = study.with_runs(runs)
     if workers is not None and workers < 1:
         raise ConfigError(f"--workers {workers}: needs at least 1")
+    if chunk_runs is not None and chunk_runs < 1:
+        raise ConfigError(f"--chunk-runs {chunk_runs}: needs at least 1")
     folder = open_study_folder(out, study, package_version())
     chosen = select_configurations(study, configs)
     finished = folder.finished_runs()
