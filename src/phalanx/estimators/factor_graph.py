@@ -1,8 +1,10 @@
 """Factor-graph smoothing with GTSAM: iSAM2 online (``isam2``) and batch Levenberg-Marquardt
 (``batch``). Needs the optional extra ``phalanx[gtsam]``.
 
-Variables: a ``Pose2`` ``x<k>`` per keyframe (every ``pose_every`` steps, plus every step at
-which a node is launched), a ``Point2`` ``l<j>`` per node, with
+Variables: a ``Pose2`` ``x<k>`` per keyframe (once at least ``pose_every`` steps and
+``keyframe_s`` seconds have passed since the last one, defaults 1 step and 1 s: every step of
+a 1 s simulation, every tenth of a 10 Hz recording; plus every step at which a node is
+launched), a ``Point2`` ``l<j>`` per node, with
 ``odometry_scale = "state"`` one scale variable ``s0`` (a 1-vector, prior ``N(1, sigma_s^2)``),
 and with ``gyro_bias_state = true`` a gyro bias ``b<k>`` per keyframe (prior
 ``sigma_gyro_bias_radps``, random walk ``sigma_gyro_bias_walk_radps`` per step, white rate
@@ -34,8 +36,14 @@ Factors (all noise from the :class:`~phalanx.estimators.base.EstimatorSetup`):
   variance ``sigma_r^2 / m``: for the Gaussian model this is exact (the sum of squares
   differs by a constant); with a robust kernel the window's mean is weighted as a whole.
 
+Range calibration (``calibrate_range``): one variable ``c0 = [b, e]`` with prior
+``(sigma_range_bias_m, sigma_range_scale)`` and custom range factors
+``(1 + e) ||p_a - p_b|| + b`` (:func:`calibrated_pose_range_error`,
+:func:`calibrated_point_range_error`), as the EKF's option of that name.
+
 Robust ranging: ``robust = "huber" | "tukey"`` wraps every range factor's noise in
-``gtsam.noiseModel.Robust`` (threshold ``robust_k`` sigmas, defaults 1.345 and 4.685).
+``gtsam.noiseModel.Robust`` (threshold ``robust_k`` sigmas, defaults 1.345 and 4.685);
+``huber_k = k`` / ``tukey_c = c`` are the same with the filters' option names.
 Gating (``gate_sigma``): iSAM2 refuses a range whose residual at the current estimate exceeds
 ``gate_sigma`` sigmas of ``sigma_r^2 + u^T (P_a + P_b) u`` (marginals, no cross terms);
 the batch smoother optimizes, drops the range factors whose whitened residual exceeds the
