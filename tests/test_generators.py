@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import networkx as nx
 import numpy as np
+import pyarrow as pa
 import pytest
 
 from phalanx.errors import ConfigError
@@ -251,3 +252,60 @@ def test_builtin_studies_generate_every_configuration() -> None:
             sc = configs[0].scenario(study, 0)
             assert sc.noise.sigma_launch_range_fraction == pytest.approx(0.03)
     assert 1.0e5 <= total <= 1.5e5  # the suite's size at 1000 runs per configuration
+
+
+def _table(columns: dict) -> pa.Table:
+
+    n = len(next(iter(columns.values())))
+    return pa.table({"estimator": ["ekf"] * n, **columns})
+
+
+def test_findings_articulation_spread_and_median() -> None:
+    from phalanx.experiments.findings import articulation_findings
+
+    rng = np.random.default_rng(0)
+    k = np.repeat([0, 1, 2], 400)
+    n = np.tile([4, 8], 600)
+    wide = np.exp(rng.normal(np.log(0.1), np.where(k == 0, 0.3, 0.6)))  # same median, wider
+    for values, expect in ((wide, (True, True)), (wide * np.where(k == 0, 1.0, 2.0), (False,))):
+        table = _table(
+            {
+                "param_n_nodes": n,
+                "param_n_articulation": k,
+                "node_rmse_m": values,
+                "n_articulation_points": k,
+            }
+        )
+        verdicts = tuple(f.reproduced for f in articulation_findings(table))
+        assert verdicts[: len(expect)] == expect
+
+
+def test_findings_anchorization_sharp_cut() -> None:
+    from phalanx.experiments.findings import anchorization_findings
+
+    rows = [(nn, a) for nn in (5, 10, 15) for a in (0, 1, 2, 3, 4) for _ in range(30)]
+    nn, a = (np.array(x) for x in zip(*rows, strict=True))
+    sharp = 1.0 / (1.0 + 3.0 * a) * (1 + 0.01 * nn)  # big first drop, then flat
+    table = _table(
+        {"param_n_nodes": nn, "param_n_anchors": a, "rover_rmse_m": sharp, "node_rmse_m": sharp}
+    )
+    first, second, third = anchorization_findings(table)
+    assert first.reproduced and second.reproduced and third.reproduced
+    flat = _table(
+        {
+            "param_n_nodes": nn,
+            "param_n_anchors": a,
+            "rover_rmse_m": 1.0 - 0.01 * a,
+            "node_rmse_m": 1.0 - 0.01 * a,
+        }
+    )
+    assert anchorization_findings(flat)[0].reproduced is False
+    few = _table(
+        {
+            "param_n_nodes": nn[:5],
+            "param_n_anchors": a[:5],
+            "rover_rmse_m": sharp[:5],
+            "node_rmse_m": sharp[:5],
+        }
+    )
+    assert anchorization_findings(few)[0].reproduced is None
