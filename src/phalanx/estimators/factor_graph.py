@@ -2,9 +2,8 @@
 (``batch``). Needs the optional extra ``phalanx[gtsam]``.
 
 Variables: a ``Pose2`` ``x<k>`` per keyframe (once at least ``pose_every`` steps and
-``keyframe_s`` seconds have passed since the last one, defaults 1 step and 1 s: every step of
-a 1 s simulation, every tenth of a 10 Hz recording; plus every step at which a node is
-launched), a ``Point2`` ``l<j>`` per node, with
+``keyframe_s`` seconds have passed since the last one; defaults 1 step and 0 s: every step;
+plus every step at which a node is launched), a ``Point2`` ``l<j>`` per node, with
 ``odometry_scale = "state"`` one scale variable ``s0`` (a 1-vector, prior ``N(1, sigma_s^2)``),
 and with ``gyro_bias_state = true`` a gyro bias ``b<k>`` per keyframe (prior
 ``sigma_gyro_bias_radps``, random walk ``sigma_gyro_bias_walk_radps`` per step, white rate
@@ -82,7 +81,7 @@ class FactorGraphOptions(StrictModel):
     """Validated smoother options (see the module docstring)."""
 
     pose_every: int = Field(1, ge=1)
-    keyframe_s: float = Field(1.0, ge=0.0)
+    keyframe_s: float = Field(0.0, ge=0.0)
     robust: Literal["none", "huber", "tukey"] = "none"
     robust_k: float | None = Field(None, gt=0.0)
     huber_k: float | None = Field(None, gt=0.0)
