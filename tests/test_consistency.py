@@ -19,8 +19,8 @@ inside: rover 3.16 in [2.67, 3.35], map 10.57 in [9.39, 10.63].
 
 import numpy as np
 import pytest
-
 from conftest import small_scenario
+
 from phalanx.metrics.consistency import chi2_mean_interval, nees, pose_error
 from phalanx.scenario import EstimatorConfig
 from phalanx.simulation.run import simulate

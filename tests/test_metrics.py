@@ -21,7 +21,8 @@ from phalanx.metrics import (
 def test_collinearity_circle_line_and_between():
     """0 for points evenly on a circle, 1 on a line, strictly between otherwise."""
     ang = np.linspace(0, 2 * np.pi, 12, endpoint=False)
-    assert collinearity(np.column_stack([np.cos(ang), np.sin(ang)])) == pytest.approx(0.0, abs=1e-12)
+    circle = np.column_stack([np.cos(ang), np.sin(ang)])
+    assert collinearity(circle) == pytest.approx(0.0, abs=1e-12)
     t = np.linspace(-3, 5, 7)
     assert collinearity(np.column_stack([t, 2 * t + 1])) == pytest.approx(1.0, abs=1e-12)
     rect = np.array([[0, 0], [4, 0], [4, 1], [0, 1]], dtype=float)
@@ -70,7 +71,8 @@ def test_rmse_known_answers():
     assert sample_steps(100, 5).tolist() == [0, 25, 50, 75, 100]
     nodes_t = np.zeros((3, 2))
     nodes_e = np.array([[1.0, 0.0], [0.0, 100.0], [0.0, 3.0]])
-    assert node_rmse(nodes_t, nodes_e, np.array([False, True, False])) == pytest.approx(math.sqrt(5))
+    anchors = np.array([False, True, False])
+    assert node_rmse(nodes_t, nodes_e, anchors) == pytest.approx(math.sqrt(5))
     assert math.isnan(node_rmse(nodes_t, nodes_e, np.ones(3, bool)))
 
 

@@ -3,14 +3,13 @@ NumPy implementation of the thesis equations."""
 
 import numpy as np
 import pytest
+import reference_ekf as ref
 
 from phalanx.estimators import _ekf_kernels as kern
 from phalanx.models.deployment import landing_jacobians, landing_point
 from phalanx.models.motion import motion_jacobians, motion_step
 from phalanx.models.numerical import numerical_jacobian
 from phalanx.models.ranging import range_between, range_jacobian
-
-import reference_ekf as ref
 
 
 @pytest.mark.parametrize("rover", [np.array([1.0, -2.0, 0.7]), np.array([1.0, -2.0, 2.9, 1.04])])
@@ -34,8 +33,10 @@ def test_range_jacobian_matches_finite_differences():
     """d||a-b|| / d(a, b) is (u, -u)."""
     a, b = np.array([3.0, 4.0]), np.array([-1.0, 0.5])
     ja, jb = range_jacobian(a, b)
-    np.testing.assert_allclose(ja, numerical_jacobian(lambda p: range_between(p, b), a)[0], atol=1e-8)
-    np.testing.assert_allclose(jb, numerical_jacobian(lambda p: range_between(a, p), b)[0], atol=1e-8)
+    num_a = numerical_jacobian(lambda p: range_between(p, b), a)[0]
+    num_b = numerical_jacobian(lambda p: range_between(a, p), b)[0]
+    np.testing.assert_allclose(ja, num_a, atol=1e-8)
+    np.testing.assert_allclose(jb, num_b, atol=1e-8)
 
 
 def test_landing_jacobians_match_finite_differences():
@@ -43,7 +44,8 @@ def test_landing_jacobians_match_finite_differences():
     pose = np.array([2.0, 1.0, 0.4])
     rho, beta = 20.0, -0.9
     gx, jl = landing_jacobians(pose, rho, beta)
-    np.testing.assert_allclose(gx, numerical_jacobian(lambda p: landing_point(p, rho, beta), pose), atol=1e-6)
+    num_x = numerical_jacobian(lambda p: landing_point(p, rho, beta), pose)
+    np.testing.assert_allclose(gx, num_x, atol=1e-6)
     num_l = numerical_jacobian(lambda q: landing_point(pose, q[0], q[1]), np.array([rho, beta]))
     np.testing.assert_allclose(jl, num_l, atol=1e-6)
 

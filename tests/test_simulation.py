@@ -4,8 +4,8 @@ import math
 
 import numpy as np
 import pytest
-
 from conftest import small_scenario
+
 from phalanx.estimators import EstimatorSetup
 from phalanx.estimators.base import Estimator
 from phalanx.estimators.ekf import ExtendedKalmanFilter
@@ -88,7 +88,7 @@ def test_stream_order_and_ranges_follow_the_model():
     assert true_d.max() <= sc.ranging.comm_range_m
     resid = stream.range_m - true_d
     assert abs(resid.std() - sc.noise.sigma_range_m) < 0.01
-    pairs = set(zip(step.tolist(), ia.tolist(), ib.tolist()))
+    pairs = set(zip(step.tolist(), ia.tolist(), ib.tolist(), strict=True))
     assert all((s, b, a) in pairs for s, a, b in pairs)
 
 

@@ -43,7 +43,8 @@ def run_simulate(args: argparse.Namespace) -> int:
     print(f"scenario        {scenario.name}  ({scenario.description})")
     print(f"estimator       {result.estimator}   seed {args.seed}")
     print(f"nodes/anchors   {m.n_nodes} / {m.n_anchors}")
-    print(f"rover RMSE      {m.rover_rmse_m:.3f} m   (dead reckoning {m.dead_reckoning_rmse_m:.3f} m,"
+    print(f"rover RMSE      {m.rover_rmse_m:.3f} m   "
+          f"(dead reckoning {m.dead_reckoning_rmse_m:.3f} m,"
           f" max {m.rover_max_error_m:.3f} m)")
     print(f"node RMSE       {m.node_rmse_m:.3f} m   (non-anchor nodes, final)")
     print(f"ranges used     {m.n_ranges_used}  (rejected {m.n_ranges_rejected})")

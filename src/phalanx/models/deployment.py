@@ -45,7 +45,8 @@ def sample_landing(
     sigma_range_m: float,
     sigma_azimuth_rad: float,
 ) -> FloatArray:
-    """True landing: ``rho ~ N(range_m, sigma^2)`` (clipped at 0), ``beta ~ N(azimuth, sigma^2)``."""
+    """True landing: ``rho ~ N(range_m, sigma^2)`` (clipped at 0),
+    ``beta ~ N(azimuth, sigma^2)``."""
     rho = max(0.0, rng.normal(range_m, sigma_range_m))
     beta = rng.normal(azimuth_rad, sigma_azimuth_rad)
     return landing_point(pose, rho, beta)

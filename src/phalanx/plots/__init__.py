@@ -1,1 +1,4 @@
-"""Figures: functions ``plot_x(ax, ...)`` that draw on a given Axes; no computation, no ``plt.show()``."""
+"""Figures: ``plot_x(ax, ...)`` functions draw on a given Axes.
+
+No computation, no ``plt.show()``.
+"""

@@ -56,9 +56,10 @@ class NodePlan(StrictModel):
 
     Launch time, exactly one of: ``launch_at_waypoint`` (when the planned drive reaches
     ``rover.waypoints_m[i]``), ``launch_at_s`` (0 launches before the rover moves), or
-    ``launch_at_distance_m`` (once the planned drive has covered that path length). Target: ``range_m`` and ``azimuth_deg`` relative to the rover
-    heading, or ``target_xy_m`` in the world frame (converted with the planned pose), or
-    ``drop = true`` (left at the rover's position).
+    ``launch_at_distance_m`` (once the planned drive has covered that path length).
+    Target, exactly one of: ``range_m`` and ``azimuth_deg`` relative to the rover heading,
+    ``target_xy_m`` in the world frame (converted with the planned pose), or ``drop = true``
+    (left at the rover's position).
     """
 
     launch_at_waypoint: int | None = Field(None, ge=0)

@@ -7,9 +7,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from phalanx.errors import ConfigError
 from phalanx.models.angles import wrap_angle
 from phalanx.models.motion import integrate_poses
-from phalanx.errors import ConfigError
 from phalanx.scenario.model import MAX_LAUNCH_RANGE_M, RoverConfig, Scenario
 from phalanx.types import FloatArray, IntArray
 

@@ -10,8 +10,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from phalanx.events import EventStream
 from phalanx.estimators import EstimatorOutput, EstimatorSetup, make_estimator
+from phalanx.events import EventStream
 from phalanx.metrics.consistency import nees, pose_error
 from phalanx.metrics.errors import node_rmse, rover_rmse, sample_steps
 from phalanx.metrics.geometry import (

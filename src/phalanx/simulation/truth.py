@@ -147,7 +147,9 @@ def _ranges(
     # Nodes are static: node-node distances once, rover-node distances per step.
     dist = np.zeros((range_steps.shape[0], m, m))
     dist[:, 1:, 1:] = np.hypot(*(nodes[:, None, :] - nodes[None, :, :]).transpose(2, 0, 1))
-    rover_node = np.hypot(rover[:, None, 0] - nodes[None, :, 0], rover[:, None, 1] - nodes[None, :, 1])
+    rover_node = np.hypot(
+        rover[:, None, 0] - nodes[None, :, 0], rover[:, None, 1] - nodes[None, :, 1]
+    )
     dist[:, 0, 1:] = rover_node
     dist[:, 1:, 0] = rover_node
     mask = present[:, :, None] & present[:, None, :] & (dist <= ranging.comm_range_m)
