@@ -216,11 +216,13 @@ def test_multilateration_reports_flip_ambiguity():
 
 # --- accuracy on Plaza 2 ---------------------------------------------------------------------
 # Measured (seed 0, defaults of phalanx.datasets.evaluate; beacon / path RMSE in m):
-# deployed EKF 0.41 / 0.60, UKF 0.44 / 0.61, iSAM2 (pose_every 5, no range calibration)
-# 2.91 / 2.42; unknown EKF 1.69 / 1.41, UKF 1.48 / 1.60. Bounds: measured plus margin, so
-# a regression fails (unknown mode is sensitive to the initialisation, hence wider).
-DEPLOYED_BOUNDS = {"ekf": (0.8, 1.0), "ukf": (0.8, 1.0), "isam2": (4.0, 3.5)}
-UNKNOWN_BOUNDS = {"ekf": (3.0, 2.5), "ukf": (3.0, 2.5)}
+# deployed EKF 0.41 / 0.60, UKF 0.44 / 0.61, iSAM2 (pose_every 5) 1.25 / 0.88; unknown
+# EKF 1.69 / 1.41, UKF 1.48 / 1.60, iSAM2 0.16 / 0.55. Bounds: measured plus margin, so a
+# regression fails (the filters' unknown-mode results are sensitive to the initialisation,
+# hence wider).
+DEPLOYED_BOUNDS = {"ekf": (0.8, 1.0), "ukf": (0.8, 1.0), "isam2": (2.0, 1.5)}
+UNKNOWN_BOUNDS = {"ekf": (3.0, 2.5), "ukf": (3.0, 2.5), "isam2": (0.6, 1.0)}
+UNKNOWN_OPTIONS = {"isam2": {"pose_every": 5}}
 DEPLOYED_OPTIONS = {"isam2": {"pose_every": 5}}  # one pose per 5 odometry records: seconds
 SLOW = {"batch", "ekf_batch"}  # minutes on Plaza 2: benchmarks/bench_plaza.py covers them
 
@@ -246,7 +248,7 @@ def test_plaza_deployed_bounds(plaza, name):
 @pytest.mark.parametrize("name", sorted(UNKNOWN_BOUNDS))
 def test_plaza_unknown_bounds(plaza, name):
     """Unknown mode: every beacon is initialised from ranges and errors stay bounded."""
-    result = evaluate_recording(plaza, name, "unknown")
+    result = evaluate_recording(plaza, name, "unknown", options=UNKNOWN_OPTIONS.get(name))
     assert result.output.extras["never_initialized"] == []
     beacon_max, path_max = UNKNOWN_BOUNDS[name]
     assert result.beacon_rmse_m < beacon_max
