@@ -40,10 +40,15 @@ DOCS = ROOT / "docs" / "benchmarks.md"
 HEADING = "## Real data: Plaza 2"
 # GTSAM smoothers: one pose per 5 odometry records keeps them to seconds (documented)
 OPTIONS: dict[str, dict[str, object]] = {
-    "isam2": {"pose_every": 5, "robust": "huber", "robust_k": 2.0},
-    "batch": {"pose_every": 5, "robust": "huber", "robust_k": 2.0},
+    "isam2": {"pose_every": 5},
+    "batch": {"pose_every": 5},
 }
-SLOW = {"batch", "ekf_batch"}
+SLOW = {"ekf_batch"}
+UNKNOWN_SKIP = {
+    "batch": "not run: an offline smoother has no online rover estimate to place beacons "
+             "with (measured: 150 s, beacons not placed)",
+    "ekf_batch": "not run (slow: one replay per beacon; --slow-unknown)",
+}
 
 
 def gtsam_example(recording) -> dict[str, float]:
@@ -202,10 +207,11 @@ def table(rows: list[dict[str, object]], ref: dict[str, float]) -> str:
 def write_docs(section: str) -> None:
     text = DOCS.read_text() if DOCS.exists() else "# Benchmarks\n"
     pattern = re.compile(rf"^{re.escape(HEADING)}[^\n]*\n.*?(?=^## |\Z)", re.S | re.M)
+    section = section.rstrip("\n") + "\n\n"
     if pattern.search(text):
         text = pattern.sub(lambda _: section, text)
     else:
-        text = text.rstrip("\n") + "\n\n" + section
+        text = text.rstrip("\n") + "\n\n" + section.rstrip("\n") + "\n"
     DOCS.write_text(text)
 
 
@@ -219,7 +225,7 @@ def main() -> None:
                         help="prior-noise draws for the deployed-mode sweep (EKF, UKF)")
     parser.add_argument("--no-reference", action="store_true")
     parser.add_argument("--slow-unknown", action="store_true",
-                        help="also run the slow estimators in unknown mode (each replay of "
+                        help="also run batch and ekf_batch in unknown mode (each replay of "
                         "the history costs another full run)")
     args = parser.parse_args()
     recording = load_cmu(PLAZA)
@@ -227,9 +233,8 @@ def main() -> None:
     rows = []
     for mode in args.modes:
         for name in names:
-            if name in SLOW and mode == "unknown" and not args.slow_unknown:
-                rows.append({"estimator": name, "mode": mode,
-                             "error": "not run (slow: one replay per beacon; --slow-unknown)"})
+            if name in UNKNOWN_SKIP and mode == "unknown" and not args.slow_unknown:
+                rows.append({"estimator": name, "mode": mode, "error": UNKNOWN_SKIP[name]})
                 continue
             t0 = time.perf_counter()
             row = run_one(recording, name, mode, args.repeat)
@@ -255,7 +260,8 @@ def main() -> None:
             f"{platform.system()}, Python {platform.python_version()}, one core, other work "
             "sharing the machine; time per run is the median of "
             f"{args.repeat} runs after a warm-up (estimators marked slow: one run).\n\n"
-            + md + "\n\n" + NOTES + "\n\n" + speed_note(rows, ref) + "\n"
+            + md + "\n\n" + NOTES + "\n\n" + goal_note(rows) + "\n\n"
+            + speed_note(rows, ref) + "\n"
         )
         write_docs(section)
         print(f"updated {DOCS}")
@@ -268,7 +274,7 @@ but the "plain" ones use the real-data defaults of `phalanx.datasets.evaluate`
 (docs/datasets.md): the standstill turn-rate bias removed, process noise from the
 documented wheel-odometry random walks, range sigma 0.3 m, Huber k = 2 and a 5-sigma gate
 where the estimator accepts them, and the common range scale and bias as states (priors
-10 %, 1 m) where it accepts that (EKF, UKF; not yet the GTSAM smoothers). Plaza 2's ranges
+10 %, 1 m) where it accepts that. Plaza 2's ranges
 are about 7 % long (the calibrated filters find +0.067 to +0.071): estimators without range
 calibration turn that into an odometry scale of about 1.07 and a map 7 % too large, which
 is most of their error here. "plain" is the EKF as it is (compiled whole-stream loop, no
@@ -276,16 +282,16 @@ robust weights, no calibration, raw odometry).
 
 Deployed mode: beacon priors are the surveyed positions plus N(0, 1 m^2) noise per axis
 (seed 0 in the main table; the sweep shows other draws: with four 1 m priors the frame
-itself moves by about half a metre from draw to draw). Unknown mode: beacons have no prior; `DelayedInitialization` buffers their ranges,
-multilaterates them (robust, range scale and bias fitted, flip ambiguity tested; the
-beacons can be placed only after the first turn, about 46 s in) and replays the history
+itself moves by about half a metre from draw to draw). Unknown mode: beacons have no prior;
+`DelayedInitialization` buffers their ranges, multilaterates them (robust, range scale and
+bias fitted, flip ambiguity tested; the beacons can be placed only after the first turn,
+about 46 s in) and replays the history
 with the beacons present; the odometry fixes the metric scale (no odometry scale state).
 The path RMSE includes the first 46 s before any beacon is placed, as output at the time.
 "aligned" applies the rigid transform that best fits the estimated path to the ground truth
 (ATE-style) to path and beacons: in unknown mode only the start pose and the odometry fix the
-orientation, and most of the absolute error is a rotation of the whole solution by 2 to 3
-degrees; the shape (aligned beacon RMSE 0.30 m EKF, 0.38 m UKF) is as good as in deployed
-mode.
+orientation, and most of the filters' absolute error is a rotation of the whole solution by
+2 to 3 degrees; their shape (aligned beacon RMSE) is as good as in deployed mode.
 
 Sensitivity (unknown mode, the one setting an unknown-mode user meets: the weak prior that
 the replay gives a freshly fitted beacon, `replay_prior_std_m`, default 5 m chosen before
@@ -296,18 +302,38 @@ this measurement): beacon / path RMSE
 | UKF | 1.01 / 1.27 | 0.74 / 1.10 | 1.48 / 1.60 | 2.44 / 2.31 | 2.14 / 2.13 |
 | EKF | 2.96 / 2.60 | 2.29 / 2.13 | 1.69 / 1.41 | 7.08 / 5.77 | 4.86 / 4.04 |
 
-The spread is the orientation: it varies by several degrees with small changes (also with
-the heading random walk), because the odometry heading still drifts systematically after
-the standstill bias is removed (about +0.0024 rad/s while driving) and no estimator here
-models a turn-rate bias; a bias state would be the fix. Goal status: the goal (best online
-estimator below 1 m beacon and 1.5 m path RMSE in unknown mode, settings not tuned to the
-file) is not met in absolute terms at the default setting (UKF 1.48 / 1.60 m, EKF
-1.69 / 1.41 m); the shape meets it by a wide margin; the UKF reaches it only at a setting
-picked after seeing the results, which the table shows rather than adopts.
+For the filters the spread is the orientation: it varies by several degrees with small
+changes (also with the heading random walk), because in a filter the orientation is settled
+during the first minute, while the beacons are still weakly known and the heading random
+walk lets the whole solution turn; the odometry heading also keeps a 1.5 % turn-scale error
+that nothing here models. The iSAM2 smoother, which relinearises over the whole history with
+the range calibration, does not show that rotation.
 
 The GTSAM example itself reaches 5.6 m beacon and 3.7 m path RMSE here (the issue quotes
 roughly 4-5 m and 3 m; its random landmark start is replaced by the first-range start
 here)."""
+
+
+ONLINE = ("ekf", "ukf", "isam2", "ekf_batch")
+
+
+def goal_note(rows: list[dict[str, object]]) -> str:
+    """Goal status from this run: best online estimator in unknown mode."""
+    cands = [r for r in rows if r["mode"] == "unknown" and r["estimator"] in ONLINE
+             and "error" not in r]
+    if not cands:
+        return ""
+    best = min(cands, key=lambda r: float(r["beacon_rmse_m"]))
+    met = float(best["beacon_rmse_m"]) < 1.0 and float(best["path_rmse_m"]) < 1.5
+    return (
+        "Goal status (this run): the best online estimator in unknown mode is "
+        f"{best['estimator']} with {best['beacon_rmse_m']:.2f} m beacon and "
+        f"{best['path_rmse_m']:.2f} m path RMSE: the goal (below 1 m and 1.5 m, settings not "
+        f"tuned to the file) is {'met' if met else 'not met'}. The defaults used are the "
+        "documented ones of docs/datasets.md, fixed before these results; the filters reach "
+        "the goal only at an initialisation setting picked after seeing the results "
+        "(sensitivity table), which is shown rather than adopted."
+    )
 
 
 def speed_note(rows: list[dict[str, object]], ref: dict[str, float]) -> str:

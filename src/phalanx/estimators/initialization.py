@@ -343,8 +343,11 @@ class DelayedInitialization(Estimator):
 
     # --- helpers ----------------------------------------------------------------------
     def _calibration_prior(self) -> tuple[FloatArray, FloatArray]:
-        ex = self.inner.extras()
         opt = self.options
+        try:
+            ex = self.inner.extras()
+        except Exception:  # noqa: BLE001 - a batch smoother has no extras before finalize
+            ex = {}
         if "range_scale_error" in ex and "range_bias_m" in ex:
             mean = np.array([ex["range_scale_error"], ex["range_bias_m"]])
             std = np.array([
