@@ -69,8 +69,8 @@ def main() -> None:
     if not args.skip_speed:
         scenario = load_scenario("default")
         print(f"\n## speed: default scenario, {args.repeat} runs each")
-        print(f"| estimator | time per run [s] | time per range [us] | ranges per run | "
-              f"node RMSE median [m] |")
+        print("| estimator | time per run [s] | time per range [us] | ranges per run | "
+              "node RMSE median [m] |")
         print("|---|---:|---:|---:|---:|")
         runs = [simulate_truth(scenario, np.random.default_rng(s)) for s in range(args.repeat)]
         per_range = {}

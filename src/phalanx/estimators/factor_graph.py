@@ -471,8 +471,8 @@ class FactorGraphEstimator(Estimator):
         self._new_keyframe()
         pose = self._current_pose()
         key = node_key(event.node)
-        guess = pose.transformFrom(gtsam.Point2(
-            event.range_m * math.cos(event.azimuth_rad), event.range_m * math.sin(event.azimuth_rad)))
+        rho, beta = event.range_m, event.azimuth_rad
+        guess = pose.transformFrom(gtsam.Point2(rho * math.cos(beta), rho * math.sin(beta)))
         self.new_values.insert(key, guess)
         if event.range_m > 0.0:
             noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([
@@ -853,7 +853,8 @@ class BatchSmoother(FactorGraphEstimator):
         rover_pose[exact], rover_cov[exact] = poses[idx[exact]], covs[idx[exact]]
         # between keyframes (pose_every > 1): shift the online path by its keyframe's change
         if not exact.all():
-            rover_pose[~exact, :2] += poses[idx[~exact], :2] - out.rover_pose[steps[idx[~exact]], :2]
+            kf = idx[~exact]
+            rover_pose[~exact, :2] += poses[kf, :2] - out.rover_pose[steps[kf], :2]
             rover_cov[~exact] = covs[idx[~exact]]
         return EstimatorOutput(
             times_s=out.times_s, rover_pose=rover_pose, rover_cov=rover_cov, final=out.final,
