@@ -330,9 +330,10 @@ def goal_note(rows: list[dict[str, object]]) -> str:
         f"{best['estimator']} with {best['beacon_rmse_m']:.2f} m beacon and "
         f"{best['path_rmse_m']:.2f} m path RMSE: the goal (below 1 m and 1.5 m, settings not "
         f"tuned to the file) is {'met' if met else 'not met'}. The defaults used are the "
-        "documented ones of docs/datasets.md, fixed before these results; the filters reach "
-        "the goal only at an initialisation setting picked after seeing the results "
-        "(sensitivity table), which is shown rather than adopted."
+        "documented generic ones of docs/datasets.md (that range calibration and the "
+        "standstill bias removal are on at all was decided after checking this file against "
+        "its ground truth); the filters reach the goal only at an initialisation setting "
+        "picked after seeing the results (sensitivity table), shown rather than adopted."
     )
 
 
