@@ -81,7 +81,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
 
     from phalanx.datasets import load_recording
     from phalanx.datasets.evaluate import evaluate_recording
-    from phalanx.io.results import atomic_write
+    from phalanx.io.atomic import write_figures, write_json
 
     recording = load_recording(args.file)
     result = evaluate_recording(
@@ -92,15 +92,11 @@ def run_evaluate(args: argparse.Namespace) -> int:
     out: Path = args.out
     written = [out / "summary.json"]
     summary = result.summary() | {"source": recording.source, "notes": list(recording.notes)}
-    text = json.dumps(summary, indent=2, default=str).encode()
-    atomic_write(written[0], lambda fh: fh.write(text))
+    write_json(written[0], summary)
     if not args.no_plots:
         from phalanx.plots.recording import recording_figures
 
-        for name, fig in recording_figures(result).items():
-            path = out / f"{name}.png"
-            atomic_write(path, lambda fh, fig=fig: fig.savefig(fh, format="png", dpi=130))
-            written.append(path)
+        written += write_figures(out, recording_figures(result))
     per_beacon = "  ".join(f"{b}: {e:.2f}" for b, e in zip(result.beacon_ids,
                                                            result.beacon_error_m, strict=True))
     print(f"recording       {recording.name}  ({recording.n_steps} odometry steps, "

@@ -312,10 +312,8 @@ def write_pyfg(result: SimulationResult, path: str | Path, robot: str = "A") -> 
         a = f"{robot}{step}" if member == ROVER else f"L{member}"
         b = f"{robot}{step}" if other == ROVER else f"L{other}"
         lines.append(f"EDGE_RANGE {_fmt(t)} {a} {b} {_fmt(r)} {_fmt(var_r)}")
-    from phalanx.io.results import atomic_write
+    from phalanx.io.atomic import atomic_write_bytes
 
     out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    data = ("\n".join(lines) + "\n").encode()
-    atomic_write(out, lambda fh: fh.write(data))
+    atomic_write_bytes(out, ("\n".join(lines) + "\n").encode())
     return out

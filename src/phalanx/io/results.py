@@ -2,29 +2,10 @@
 
 from __future__ import annotations
 
-import json
-import os
-import tempfile
-from collections.abc import Callable
 from pathlib import Path
-from typing import IO
 
+from phalanx.io.atomic import write_figures, write_json
 from phalanx.simulation.run import SimulationResult, finite_or_none
-
-
-def atomic_write(path: Path, write: Callable[[IO[bytes]], None]) -> None:
-    """Write via a temporary file in the same folder, then rename: never a half file."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            write(fh)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def write_summary(result: SimulationResult, path: Path) -> None:
@@ -32,10 +13,7 @@ def write_summary(result: SimulationResult, path: Path) -> None:
     data = {k: finite_or_none(v) for k, v in result.summary().items()}
     data["scenario_config"] = result.scenario.model_dump(mode="json")
     data["estimator_extras"] = result.output.extras
-    # extras may hold arrays (a smoother's trajectory): written as lists
-    text = json.dumps(data, indent=2, sort_keys=False,
-                      default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o)).encode()
-    atomic_write(path, lambda fh: fh.write(text))
+    write_json(path, data)
 
 
 def write_simulation(result: SimulationResult, out_dir: Path, plots: bool = True) -> list[Path]:
@@ -46,8 +24,5 @@ def write_simulation(result: SimulationResult, out_dir: Path, plots: bool = True
     if plots:
         from phalanx.plots.figures import simulation_figures
 
-        for name, fig in simulation_figures(result).items():
-            path = out_dir / f"{name}.png"
-            atomic_write(path, lambda fh, fig=fig: fig.savefig(fh, format="png", dpi=130))
-            written.append(path)
+        written += write_figures(out_dir, simulation_figures(result))
     return written
