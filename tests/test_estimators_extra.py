@@ -12,7 +12,8 @@ from scipy.optimize import least_squares
 
 from phalanx.errors import ConfigError
 from phalanx.estimators import EstimatorSetup, make_estimator
-from phalanx.estimators.calibration import calibrated_range, calibrated_update_group
+from phalanx.estimators._ekf_kernels import ekf_update_group
+from phalanx.estimators.calibration import calibrated_range
 from phalanx.events import ROVER, EventStream, NodePrior
 from phalanx.models.motion import motion_jacobians, motion_step
 from phalanx.models.numerical import numerical_jacobian
@@ -329,7 +330,7 @@ def test_calibrated_kernel_equals_dense_kalman_update():
     x_ref, p_ref = x + k * (z - h), P - np.outer(k, k) * s
     x_ref[2] = (x_ref[2] + math.pi) % (2 * math.pi) - math.pi
     xk, pk = x.copy(), P.copy()
-    nis, dof, used, rej = calibrated_update_group(
+    nis, dof, used, rej = ekf_update_group(
         xk, pk, n, np.array([0]), np.array([col_b]), np.array([z]), var, np.inf, 0.0, 0.0, cal,
         np.empty(n), np.empty(n))
     assert (dof, used, rej) == (1, 1, 0)

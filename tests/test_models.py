@@ -108,7 +108,8 @@ def test_compiled_member_update_equals_stacked_joseph_update():
     xk, Pk = x.copy(), P.copy()
     n = x.shape[0]
     nis, dof, used, rej = kern.ekf_update_group(
-        xk, Pk, n, np.full(4, col_a), cols_b, z, 0.2**2, np.inf, 0.0, np.empty(n), np.empty(n)
+        xk, Pk, n, np.full(4, col_a), cols_b, z, 0.2**2, np.inf, 0.0, 0.0, -1, np.empty(n),
+        np.empty(n)
     )
     assert (dof, used, rej) == (4, 4, 0)
     np.testing.assert_allclose(xk, x_ref, atol=1e-9)
@@ -127,7 +128,8 @@ def test_gate_rejects_outlier_and_keeps_state():
     z = np.array([d + 50.0 * np.sqrt(P[0, 0] + P[3, 3] + s + 10)])
     xk, Pk = x.copy(), P.copy()
     nis, dof, used, rej = kern.ekf_update_group(
-        xk, Pk, n, np.array([0]), np.array([3]), z, 0.2**2, 25.0, 0.0, np.empty(n), np.empty(n)
+        xk, Pk, n, np.array([0]), np.array([3]), z, 0.2**2, 25.0, 0.0, 0.0, -1, np.empty(n),
+        np.empty(n)
     )
     assert (dof, used, rej) == (0, 0, 1)
     np.testing.assert_array_equal(Pk, P)

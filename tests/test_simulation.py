@@ -49,7 +49,9 @@ def test_same_seed_same_numbers_different_seed_different():
     assert a.metrics.node_rmse_m != c.metrics.node_rmse_m
 
 
-@pytest.mark.parametrize("options", [{}, {"gyro_bias_state": True}])
+@pytest.mark.parametrize("options", [
+    {}, {"gyro_bias_state": True}, {"calibrate_range": True, "tukey_c": 4.0, "gate_sigma": 5.0},
+])
 def test_compiled_run_equals_event_by_event_loop(options):
     """EKF.run (one compiled loop) gives the same output as feeding events one by one."""
     sc = small_scenario(nodes=[*small_scenario().nodes[:3]],

@@ -151,35 +151,43 @@ def ekf_anchorize(x, P, n, col, px, py, var):  # noqa: N803
 
 
 @njit(cache=True)
-def ekf_update_group(x, P, n, col_a, col_b, z, var_range, gate, huber_k, x_lin, p):  # noqa: N803
+def ekf_update_group(  # noqa: PLR0913
+    x, P, n, col_a, col_b, z, var_range, gate, huber_k, tukey_c, cal, x_lin, p  # noqa: N803
+):
     """One member's stacked ranges, linearized at the state on entry.
 
     ``col_a``, ``col_b``: (m,) state columns of the two members of each range (-1 unknown);
     ``gate``: reject a range whose squared normalized innovation exceeds it (``inf``: never);
-    ``huber_k``: Huber threshold on the normalized innovation (0: plain Gaussian). Returns
+    ``huber_k``: Huber threshold on the normalized innovation (0: plain Gaussian);
+    ``tukey_c``: Tukey biweight threshold (0: off; refused beyond it); ``cal``: column of the
+    range calibration states ``b``, ``e`` (-1: none), for the model
+    ``z = (1 + e) ||p_a - p_b|| + b`` (:mod:`phalanx.estimators.calibration`). Returns
     ``(nis, dof, used, rejected)``.
     """
     for i in range(n):
         x_lin[i] = x[i]
     return ekf_update_group_at(
-        x, P, n, col_a, col_b, z, var_range, gate, huber_k, 0.0, x_lin, p
+        x, P, n, col_a, col_b, z, var_range, gate, huber_k, tukey_c, cal, x_lin, p
     )
 
 
 @njit(cache=True)
 def ekf_update_group_at(  # noqa: PLR0913
-    x, P, n, col_a, col_b, z, var_range, gate, huber_k, tukey_c, x_lin, p  # noqa: N803
+    x, P, n, col_a, col_b, z, var_range, gate, huber_k, tukey_c, cal, x_lin, p  # noqa: N803
 ):
     """:func:`ekf_update_group` linearized at a given ``x_lin`` (n,) instead of the entry state.
 
     The measurement is ``h(x_lin) + H(x_lin) (x - x_lin)``, so ``x_lin`` = entry state is the
     plain EKF and ``x_lin`` = the previous iterate is one Gauss-Newton step of the iterated
-    EKF. ``tukey_c`` > 0: Tukey biweight on the normalized innovation (refused beyond ``c``).
+    EKF.
     """
     nis = 0.0
     dof = 0
     used = 0
     rejected = 0
+    calibrated = cal >= 0
+    bias = x_lin[cal] if calibrated else 0.0
+    gain = 1.0 + x_lin[cal + 1] if calibrated else 1.0
     for k in range(z.shape[0]):
         ca = col_a[k]
         cb = col_b[k]
@@ -192,17 +200,24 @@ def ekf_update_group_at(  # noqa: PLR0913
         if d0 < _MIN_RANGE_M:
             rejected += 1
             continue
-        ux = dx / d0
-        uy = dy / d0
+        ux = gain * dx / d0
+        uy = gain * dy / d0
         predicted = (
-            d0
+            gain * d0
+            + bias
             + ux * ((x[ca] - x_lin[ca]) - (x[cb] - x_lin[cb]))
             + uy * ((x[ca + 1] - x_lin[ca + 1]) - (x[cb + 1] - x_lin[cb + 1]))
         )
+        if calibrated:
+            predicted += (x[cal] - x_lin[cal]) + d0 * (x[cal + 1] - x_lin[cal + 1])
         innovation = z[k] - predicted
         for i in range(n):  # P h^T from rows (P is symmetric): contiguous reads
             p[i] = ux * (P[ca, i] - P[cb, i]) + uy * (P[ca + 1, i] - P[cb + 1, i])
+            if calibrated:
+                p[i] += P[cal, i] + d0 * P[cal + 1, i]
         hph = ux * (p[ca] - p[cb]) + uy * (p[ca + 1] - p[cb + 1])
+        if calibrated:
+            hph += p[cal] + d0 * p[cal + 1]
         s = hph + var_range
         if s <= _MIN_VARIANCE:
             # Nothing uncertain along this row (noise-free data): the update is a no-op.
@@ -251,7 +266,7 @@ def joseph_scalar_update(x, P, n, p, s, innovation):  # noqa: N803
 
 @njit(cache=True)
 def ekf_iterated_update_group(  # noqa: PLR0913
-    x, P, n, col_a, col_b, z, var_range, gate, huber_k, tukey_c, iterations,  # noqa: N803
+    x, P, n, col_a, col_b, z, var_range, gate, huber_k, tukey_c, cal, iterations,  # noqa: N803
     x_lin, p, x0, P0,  # noqa: N803
 ):
     """Iterated EKF (Gauss-Newton) update of one member's stacked ranges.
@@ -267,7 +282,7 @@ def ekf_iterated_update_group(  # noqa: PLR0913
         for j in range(n):
             P0[i, j] = P[i, j]
     nis, dof, used, rejected = ekf_update_group_at(
-        x, P, n, col_a, col_b, z, var_range, gate, huber_k, tukey_c, x_lin, p
+        x, P, n, col_a, col_b, z, var_range, gate, huber_k, tukey_c, cal, x_lin, p
     )
     for _ in range(1, iterations):
         for i in range(n):
@@ -276,7 +291,7 @@ def ekf_iterated_update_group(  # noqa: PLR0913
             for j in range(n):
                 P[i, j] = P0[i, j]
         _, _, used, rejected = ekf_update_group_at(
-            x, P, n, col_a, col_b, z, var_range, gate, huber_k, tukey_c, x_lin, p
+            x, P, n, col_a, col_b, z, var_range, gate, huber_k, tukey_c, cal, x_lin, p
         )
     return nis, dof, used, rejected
 
@@ -285,7 +300,7 @@ def ekf_iterated_update_group(  # noqa: PLR0913
 def ekf_run(  # noqa: PLR0913
     x, P, n, scale_col, bias_col, odometry, var_speed, var_turn, var_bias_walk,  # noqa: N803
     dep_step, dep_kind, dep_par, full,
-    grp_step, grp_start, grp_stop, col_a, col_b, z, var_range, gate, huber_k,
+    grp_step, grp_start, grp_stop, col_a, col_b, z, var_range, gate, huber_k, tukey_c, cal,
     anc_step, anc_col, anc_xy, anc_var,
 ):
     """A whole stream; see :mod:`phalanx.events` for the order within a step.
@@ -327,7 +342,7 @@ def ekf_run(  # noqa: PLR0913
             hi = grp_stop[gi]
             g_nis, g_dof, g_used, g_rej = ekf_update_group(
                 x, P, n, col_a[lo:hi], col_b[lo:hi], z[lo:hi], var_range, gate, huber_k,
-                x_lin, p,
+                tukey_c, cal, x_lin, p,
             )
             nis[gi] = g_nis
             dof[gi] = g_dof

@@ -25,8 +25,8 @@ Options (``EstimatorSetup.options``):
     (:mod:`phalanx.estimators.calibration`), priors ``sigma_range_bias_m`` (default 0.5 m)
     and ``sigma_range_scale`` (default 0.01).
 
-With ``iterations > 1``, ``tukey_c`` or ``calibrate_range``, ``run`` drives the compiled
-kernels event by event instead of in one compiled loop.
+Every option runs in the one compiled whole-stream loop except ``iterations > 1``, which
+drives the compiled kernels event by event.
 """
 
 from __future__ import annotations
@@ -65,7 +65,7 @@ class EkfOptions(StrictModel):
     @property
     def compiled_run(self) -> bool:
         """True when the whole-stream compiled loop implements these options."""
-        return self.iterations == 1 and self.tukey_c is None and not self.calibrate_range
+        return self.iterations == 1
 
     @property
     def gate(self) -> float:
@@ -100,6 +100,7 @@ class ExtendedKalmanFilter(Estimator):
         self.scale_col = 3 if with_scale else -1
         self.bias_col = 3 + with_scale if with_bias else -1
         self.motion_size = 3 + with_scale + with_bias
+        self.calibration_col = self.motion_size if self.options.calibrate_range else -1
         self.rover_size = self.motion_size + (2 if self.options.calibrate_range else 0)
         self._allocate(self.rover_size + 2 * capacity_nodes)
         self.n = self.rover_size
@@ -191,30 +192,18 @@ class ExtendedKalmanFilter(Estimator):
         col_b = np.array([self.column(int(o)) for o in event.others], dtype=np.int64)
         z = np.asarray(event.range_m, dtype=float)
         o = self.options
-        if o.calibrate_range:
-            from phalanx.estimators.calibration import calibrated_update_group
-
-            nis, dof, used, rejected = calibrated_update_group(
-                self.x, self.P, self.n, col_a, col_b, z, event.sigma_m**2, o.gate, o.huber,
-                o.tukey, self.motion_size, self._x_lin, self._p,
-            )
-        elif o.iterations > 1:
+        var = event.sigma_m**2
+        if o.iterations > 1:
             cap = self.x.shape[0]
             nis, dof, used, rejected = kern.ekf_iterated_update_group(
-                self.x, self.P, self.n, col_a, col_b, z, event.sigma_m**2, o.gate, o.huber,
-                o.tukey, o.iterations, self._x_lin, self._p, np.empty(cap),
+                self.x, self.P, self.n, col_a, col_b, z, var, o.gate, o.huber, o.tukey,
+                self.calibration_col, o.iterations, self._x_lin, self._p, np.empty(cap),
                 np.empty((cap, cap)),
-            )
-        elif o.tukey_c is not None:
-            self._x_lin[: self.n] = self.x[: self.n]
-            nis, dof, used, rejected = kern.ekf_update_group_at(
-                self.x, self.P, self.n, col_a, col_b, z, event.sigma_m**2, o.gate, o.huber,
-                o.tukey, self._x_lin, self._p,
             )
         else:
             nis, dof, used, rejected = kern.ekf_update_group(
-                self.x, self.P, self.n, col_a, col_b, z, event.sigma_m**2, o.gate, o.huber,
-                self._x_lin, self._p,
+                self.x, self.P, self.n, col_a, col_b, z, var, o.gate, o.huber, o.tukey,
+                self.calibration_col, self._x_lin, self._p,
             )
         self._record_group(nis, dof, used, rejected)
 
@@ -268,7 +257,7 @@ class ExtendedKalmanFilter(Estimator):
             packed["dep_step"], packed["dep_kind"], packed["dep_par"], packed["full"],
             packed["grp_step"], packed["grp_start"], packed["grp_stop"],
             packed["col_a"], packed["col_b"], stream.range_m, stream.sigma_range_m**2,
-            self.options.gate, self.options.huber,
+            self.options.gate, self.options.huber, self.options.tukey, self.calibration_col,
             packed["anc_step"], packed["anc_col"], packed["anc_xy"], packed["anc_var"],
         )
         self.n = int(n)
