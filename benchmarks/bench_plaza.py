@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import platform
 import re
 import statistics
@@ -257,8 +258,8 @@ def main() -> None:
         section = (
             f"{HEADING} (`benchmarks/bench_plaza.py`)\n\n"
             f"Measured {date} on {platform.processor() or platform.machine()}, "
-            f"{platform.system()}, Python {platform.python_version()}, one core, other work "
-            "sharing the machine; time per run is the median of "
+            f"{platform.system()}, Python {platform.python_version()}, one core "
+            f"(load average {os.getloadavg()[0]:.1f} at the end); time per run is the median of "
             f"{args.repeat} runs after a warm-up (estimators marked slow: one run).\n\n"
             + md + "\n\n" + NOTES + "\n\n" + goal_note(rows) + "\n\n"
             + speed_note(rows, ref) + "\n"
@@ -348,11 +349,11 @@ def speed_note(rows: list[dict[str, object]], ref: dict[str, float]) -> str:
         return ""
     return (
         f"Speed per range (deployed mode, this run): GTSAM example approach {ex:.0f} us "
-        f"(its C++ iSAM2 updated every 25 ranges); phalanx EKF with range calibration "
-        f"{ekf:.0f} us (event by event: {ex / ekf:.1f}x faster than the example, "
-        f"{isam / ekf:.0f}x faster than phalanx's isam2 estimator at {isam:.0f} us); the plain "
-        f"EKF in its compiled whole-stream loop {plain:.1f} us ({ex / plain:.0f}x faster than "
-        "the example). The calibrated filters do not use the compiled loop yet."
+        f"(its C++ iSAM2 updated every 25 ranges); phalanx EKF with range calibration, "
+        f"robust weights and gating {ekf:.1f} us (compiled whole-stream loop: "
+        f"{ex / ekf:.0f}x faster than the example, {isam / ekf:.0f}x faster than phalanx's "
+        f"isam2 estimator at {isam:.0f} us); the plain EKF {plain:.1f} us. Per-range times of "
+        "a 1-2 ms run are dominated by fixed per-run costs."
     )
 
 
