@@ -15,6 +15,7 @@
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 import os
@@ -128,8 +129,23 @@ def simulate_row(
     return row, series
 
 
+@functools.cache
+def _single_threaded_blas() -> None:
+    """One BLAS/LAPACK thread per worker process, once.
+
+    A simulation's linear algebra is on 2x2 and 3x3 matrices (collinearity, NEES); a
+    multi-threaded OpenBLAS spends a second core spinning on them for ~10 % gain, so two
+    workers each using two threads ran no faster than one worker (measured). Parallelism
+    belongs to the workers.
+    """
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(limits=1)
+
+
 def run_chunk(study: Study, chunk: Chunk) -> ChunkResult:
     """Simulate every run of ``chunk`` (placements generated once each)."""
+    _single_threaded_blas()
     start = time.perf_counter()
     cache: dict[int, Scenario] = {}
     rows, series = [], []
