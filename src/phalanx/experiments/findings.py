@@ -211,19 +211,23 @@ def anchorization_findings(table: pa.Table) -> list[Finding]:
         if len(med) < 2:
             continue
         have += 1
-        lo, hi = min(med), max(med)
-        ratio = med[hi] / med[lo]
+        ratio, text = _by_node_count(med)
         ok_grow &= 1.0 < ratio < 2.0
         ev_grow.append(
-            f"{_num(a)} anchor(s): "
-            + ", ".join(f"N={_num(k)} {_fmt(v)}" for k, v in sorted(med.items()))
-            + f" m (x{ratio:.2f} from N={_num(lo)} to N={_num(hi)})"
+            f"{_num(a)} anchor(s): {text} m "
+            f"(x{ratio:.2f} from N={_num(min(med))} to N={_num(max(med))})"
         )
     if have:
         out.append(Finding(grows, ok_grow, "median node RMSE: " + "; ".join(ev_grow) + "."))
     else:
         out.append(_undecided(grows, "needs at least two node counts at 1-3 anchors"))
     return out
+
+
+def _by_node_count(medians: dict[float, float]) -> tuple[float, str]:
+    """Median at the largest node count over that at the smallest, and all of them as text."""
+    ratio = medians[max(medians)] / medians[min(medians)]
+    return ratio, ", ".join(f"N={_num(k)} {_fmt(v)}" for k, v in sorted(medians.items()))
 
 
 @register_findings("anchor_ratio")
@@ -244,15 +248,11 @@ def anchor_ratio_findings(table: pa.Table) -> list[Finding]:
         if len(node) < 2:
             continue
         have += 1
-        lo, hi = min(node), max(node)
-        ratio = node[hi] / node[lo]
+        ratio, node_text = _by_node_count(node)
         ok &= 0.5 < ratio < 1.0
         ev.append(
-            f"A/N={r:g}: node "
-            + ", ".join(f"N={_num(k)} {_fmt(v)}" for k, v in sorted(node.items()))
-            + f" m (x{ratio:.2f}); rover "
-            + ", ".join(f"N={_num(k)} {_fmt(v)}" for k, v in sorted(rover.items()))
-            + " m"
+            f"A/N={r:g}: node {node_text} m (x{ratio:.2f}); "
+            f"rover {_by_node_count(rover)[1]} m"
         )
     if not have:
         return [_undecided(statement, "needs at least two node counts per ratio")]
