@@ -43,7 +43,7 @@ from phalanx.estimators.base import Estimate, Estimator, EstimatorOutput, Estima
 from phalanx.events import ROVER, EventStream, NodeAnchorized, NodeLaunched, NodePrior, Odometry
 from phalanx.events import Ranges as RangesEvent
 from phalanx.scenario.model import StrictModel
-from phalanx.types import FloatArray, IntArray
+from phalanx.types import FloatArray
 
 
 class EkfOptions(StrictModel):
@@ -276,21 +276,15 @@ class ExtendedKalmanFilter(Estimator):
         )
 
 
-def _member_columns(members: IntArray, slot_of: dict[int, int], rover_size: int) -> IntArray:
-    lookup = {ROVER: 0} | {node: rover_size + 2 * s for node, s in slot_of.items()}
-    return np.array([lookup.get(int(m), -1) for m in members], dtype=np.int64)
-
-
 def _column_lookup(
     stream: EventStream, slot_of: dict[int, int], rover_size: int
 ) -> Any:
     """Vectorized member id -> state column (-1 for members never deployed)."""
-    ids = np.concatenate([stream.range_member, stream.range_other, [ROVER]])
+    ids = np.concatenate([stream.range_member, stream.range_other, [ROVER], list(slot_of)])
     lut = np.full(int(ids.max()) + 2, -1, dtype=np.int64)
     lut[0] = 0
     for node, s in slot_of.items():
-        if node + 1 < lut.shape[0]:
-            lut[node + 1] = rover_size + 2 * s
+        lut[node + 1] = rover_size + 2 * s
     return lambda members: lut[np.asarray(members, dtype=np.int64) + 1]
 
 
@@ -330,10 +324,7 @@ def _pack(stream: EventStream, rover_size: int, full: bool) -> dict[str, Any]:
         "col_a": to_col(stream.range_member),
         "col_b": to_col(stream.range_other),
         "anc_step": np.asarray(stream.anchorization_steps, dtype=np.int64),
-        "anc_col": _member_columns(
-            np.array([a.node for a in stream.anchorizations], dtype=np.int64),
-            slot_of, rover_size,
-        ),
+        "anc_col": to_col([a.node for a in stream.anchorizations]),
         "anc_var": np.array([a.sigma_m**2 for a in stream.anchorizations], dtype=float),
         "anc_xy": anc_xy,
     }
