@@ -307,7 +307,7 @@ def evaluate_recording(
         if b in slot:
             j = slot[b]
             xy[i] = final.node_xy[j]
-            cov[i] = final.map_cov[2 * j : 2 * j + 2, 2 * j : 2 * j + 2]
+            cov[i] = final.node_cov(j)
     beacon_err = np.linalg.norm(xy - recording.beacon_xy, axis=1)
     # a beacon never initialised counts as missing: NaN error, and the RMSE says so
     if np.isnan(xy).any() and not np.isnan(recording.beacon_xy).any():

@@ -71,6 +71,14 @@ class Estimate:
     node_xy: FloatArray
     map_cov: FloatArray
 
+    def node_cov(self, index: int) -> FloatArray:
+        """(2, 2) marginal covariance of the node at ``index`` in deployment order."""
+        return self.map_cov[2 * index : 2 * index + 2, 2 * index : 2 * index + 2].copy()
+
+    def node_covs(self) -> FloatArray:
+        """(n, 2, 2) marginal covariances of all nodes, in deployment order."""
+        return np.array([self.node_cov(i) for i in range(len(self.node_ids))]).reshape(-1, 2, 2)
+
 
 @dataclass(frozen=True)
 class EstimatorOutput:

@@ -369,7 +369,7 @@ class DelayedInitialization(Estimator):
             i = snap.node_ids.index(member)
         except ValueError:
             return None
-        return snap.node_xy[i].copy(), snap.map_cov[2 * i : 2 * i + 2, 2 * i : 2 * i + 2].copy()
+        return snap.node_xy[i].copy(), snap.node_cov(i)
 
     def _try_initialize(self, node: int) -> None:
         buf = self.pending[node]

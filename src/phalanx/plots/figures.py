@@ -10,14 +10,6 @@ from phalanx.plots.maps import finish_map, plot_nodes, plot_paths
 from phalanx.simulation.run import SimulationResult
 
 
-def node_covariances(result: SimulationResult) -> np.ndarray:
-    """(n, 2, 2) marginal covariances of the estimated nodes, in estimate order."""
-    cov = result.output.final.map_cov
-    n = cov.shape[0] // 2
-    return np.stack([cov[2 * i : 2 * i + 2, 2 * i : 2 * i + 2] for i in range(n)]) if n else \
-        np.zeros((0, 2, 2))
-
-
 def simulation_figures(result: SimulationResult) -> dict[str, Figure]:
     """``{"map": ..., "error": ...}`` for one run."""
     truth, out = result.truth, result.output
@@ -31,7 +23,7 @@ def simulation_figures(result: SimulationResult) -> dict[str, Figure]:
         ax,
         true_xy=truth.node_xy,
         est_xy=out.final.node_xy if ids else None,
-        est_cov=node_covariances(result) if ids else None,
+        est_cov=out.final.node_covs() if ids else None,
         anchors=truth.anchorized,
         comm_range_m=truth.comm_range_m,
         labels=[str(i) for i in range(truth.node_xy.shape[0])],
