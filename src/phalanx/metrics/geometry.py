@@ -15,12 +15,16 @@ def collinearity(points: FloatArray) -> float:
     pts = np.asarray(points, dtype=float)
     if pts.shape[0] < 2:
         raise ValueError("collinearity needs at least two points")
-    cov = np.cov(pts.T)
-    lo, hi = np.linalg.eigvalsh(cov)
-    total = hi + max(lo, 0.0)
-    if total <= 0.0:
+    return float(_collinearity_of_covariances(np.cov(pts.T)[None])[0])
+
+
+def _collinearity_of_covariances(cov: FloatArray) -> FloatArray:
+    """``C`` for a stack of 2x2 sample covariances (S, 2, 2) -> (S,)."""
+    eig = np.linalg.eigvalsh(cov)
+    total = eig[:, 1] + np.maximum(eig[:, 0], 0.0)
+    if np.any(total <= 0.0):
         raise ValueError("collinearity of coincident points is undefined")
-    return float(2.0 * hi / total - 1.0)
+    return 2.0 * eig[:, 1] / total - 1.0
 
 
 def mean_momentary_collinearity(
@@ -48,11 +52,7 @@ def mean_momentary_collinearity(
     dn = nodes[None, :, :] - mean[:, None, :]
     dr = rover - mean
     cov = np.einsum("sn,sni,snj->sij", weight, dn, dn) + dr[:, :, None] * dr[:, None, :]
-    eig = np.linalg.eigvalsh(cov / (count - 1.0)[:, None, None])
-    total = eig[:, 1] + np.maximum(eig[:, 0], 0.0)
-    if np.any(total <= 0.0):
-        raise ValueError("collinearity of coincident points is undefined")
-    return float(np.mean(2.0 * eig[:, 1] / total - 1.0))
+    return float(np.mean(_collinearity_of_covariances(cov / (count - 1.0)[:, None, None])))
 
 
 def communication_graph(node_xy: FloatArray, comm_range_m: float) -> nx.Graph:
