@@ -22,7 +22,9 @@ from phalanx.estimators import available_estimators
 from phalanx.estimators.initialization import InitOptions, multilaterate
 from phalanx.events import ROVER
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+# the shared data folder beside the checkout (a git worktree may sit one level deeper)
+DATA = next((d / "shared" / "data" for d in Path(__file__).resolve().parents[1:4]
+             if (d / "shared" / "data").is_dir()), Path("shared") / "data")
 PLAZA = DATA / "plaza2" / "Plaza2_.mat"
 needs_plaza = pytest.mark.skipif(
     not PLAZA.exists(), reason=f"Plaza 2 data not found at {PLAZA} (shared data folder absent)"
@@ -180,6 +182,39 @@ def test_pyfg_unsupported_records_name_the_line(tmp_path, line, message, line_no
     f.write_text("\n".join(good) + "\n")
     rec = read_pyfg(f)
     assert rec.n_steps == 1 and rec.range_to.tolist() == [0]
+
+
+def test_pyfg_repeated_timestamps_give_the_true_dt(tmp_path):
+    """Poses that repeat a time are one instant: their edges merge into one step, every other
+    step keeps its own dt (no nominal 1 s for the file), and ranges attach by time."""
+    from phalanx.io.pyfg import read_pyfg
+
+    times = [0.0, 0.1, 0.1, 0.2, 0.35, 0.35, 0.35, 0.5]
+    lines = [f"VERTEX_SE2 {t} A{k} {0.1 * k} 0 0" for k, t in enumerate(times)]
+    lines.append("VERTEX_XY L0 5 5")
+    lines += [f"EDGE_SE2 {times[k]} A{k - 1} A{k} 0.1 0 0.01 0.0004 0 0 0.0004 0 0.0001"
+              for k in range(1, len(times))]
+    lines += ["EDGE_RANGE 0.1 A1 L0 6.0 0.04", "EDGE_RANGE 0.35 A5 L0 6.1 0.04"]
+    f = tmp_path / "rep.pyfg"
+    f.write_text("\n".join(lines) + "\n")
+    rec = read_pyfg(f)
+    np.testing.assert_allclose(rec.times_s, [0.0, 0.1, 0.2, 0.35, 0.5])
+    np.testing.assert_allclose(rec.odometry[:, 1], [0.1, 0.1, 0.15, 0.15])
+    # merged steps carry the whole motion: 2 edges, then 1, then 3, then 1
+    np.testing.assert_allclose(rec.odometry[:, 1] * rec.odometry[:, 3], [0.02, 0.01, 0.03, 0.01])
+    np.testing.assert_allclose(rec.dead_reckoning()[-1, 2], 0.07)
+    np.testing.assert_allclose(rec.true_poses[:, 0], [0.0, 0.2, 0.3, 0.6, 0.7])
+    assert rec.range_steps().tolist() == [1, 3]
+    assert any("share their time" in n for n in rec.notes)
+    # covariances from the file: per-step std sqrt(0.0004) = 0.02 m over 0.1 s -> 0.2 m/s
+    # (the median over the steps; the merged ones add their edges' variances)
+    assert rec.sigma_speed_mps == pytest.approx(np.median(np.sqrt([0.0008, 0.0004, 0.0012,
+                                                                   0.0004]) /
+                                                          np.array([0.1, 0.1, 0.15, 0.15])))
+    lines[2] = "VERTEX_SE2 0.05 A2 0.2 0 0"  # earlier than A1
+    f.write_text("\n".join(lines) + "\n")
+    with pytest.raises(DataError, match="A2 is earlier than pose A1"):
+        read_pyfg(f)
 
 
 # --- initialisation ------------------------------------------------------------------------

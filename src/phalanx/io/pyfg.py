@@ -29,8 +29,14 @@ This is exact when ``dy = 0`` (what :func:`write_pyfg` writes) and otherwise mis
 pose by ``hypot(dx, dy) * |atan2(dy, |dx|)|`` per step at most (for a smooth arc,
 ``dy ~ dx dtheta / 2``: second order in the step). The stated covariances give the
 odometry sigmas ``sqrt(c11) / dt`` and ``sqrt(c33) / dt`` (medians over the edges), and the
-median range variance gives the range sigma. Poses with times that do not increase get a
-nominal period of 1 s (noted).
+median range variance gives the range sigma.
+
+Time base: ``dt`` of each step comes from the pose times. Poses that repeat the time of the
+pose before (zero-length steps: a logger that stamps several poses with one clock tick) are
+one instant, so their edges are composed into one step ending at the last of them, and a
+range at any of them attaches to that step; the ground truth is the last pose's. Pose times
+that decrease are refused; a file whose poses all carry one time gets a nominal period of
+1 s (noted).
 
 Writing (:func:`write_pyfg`) a phalanx simulation: the true rover poses as robot ``A``, the
 true node positions as landmarks ``L<id>``, one ``EDGE_SE2`` per odometry step (``dy = 0``),
@@ -50,6 +56,7 @@ import numpy as np
 from phalanx.datasets.recording import Recording
 from phalanx.errors import DataError
 from phalanx.events import ROVER
+from phalanx.types import FloatArray, IntArray
 
 if TYPE_CHECKING:
     from phalanx.simulation.run import SimulationResult
@@ -81,6 +88,43 @@ def _floats(path: Path, line_no: int, tokens: list[str]) -> list[float]:
         return [float(x) for x in tokens]
     except ValueError:
         raise DataError(f"{path}:{line_no}: expected numbers, got {' '.join(tokens)}") from None
+
+
+def _steps_from_times(pose_times: FloatArray) -> tuple[IntArray, IntArray]:
+    """Steps of a pose sequence whose times may repeat (zero-length steps).
+
+    Poses that share a time are one instant: they form one step, which ends at the last of
+    them. Returns ``step_of_pose`` (P,), the step each pose belongs to (pose 0's group is
+    step 0), and ``last_pose`` (K+1,), the pose that ends each step (``last_pose[0] = 0``:
+    the start pose is the first one).
+    """
+    new_time = np.concatenate([[True], np.diff(pose_times) > 0])
+    step_of_pose = np.cumsum(new_time) - 1
+    n_steps = int(step_of_pose[-1]) + 1
+    last_pose = np.zeros(n_steps, dtype=np.int64)
+    last_pose[step_of_pose[1:]] = np.arange(1, pose_times.size)
+    return step_of_pose.astype(np.int64), last_pose
+
+
+def _merged_edges(edges: FloatArray, last_pose: IntArray) -> FloatArray:
+    """Compose the odometry edges (P-1, 6: ``dx, dy, dtheta, c11, c33, t``; row ``j`` into
+    pose ``j+1``) into one edge per step (K, 6): step ``i`` runs from pose
+    ``last_pose[i-1]`` to ``last_pose[i]`` (poses of the first time go into step 1).
+
+    The relative poses compose in SE(2); the variances add (the rotation of the position
+    covariance between the merged edges is neglected: they are instantaneous, i.e. short).
+    """
+    if last_pose.size - 1 == edges.shape[0]:
+        return edges
+    out = np.empty((last_pose.size - 1, 6))
+    for i in range(1, last_pose.size):
+        x = y = th = c11 = c33 = 0.0
+        for dx, dy, dth, v11, v33, _ in edges[int(last_pose[i - 1]):int(last_pose[i])]:
+            c, s = math.cos(th), math.sin(th)
+            x, y, th = x + c * dx - s * dy, y + s * dx + c * dy, th + dth
+            c11, c33 = c11 + v11, c33 + v33
+        out[i - 1] = (x, y, th, c11, c33, edges[int(last_pose[i]) - 1, 5])
+    return out
 
 
 def read_pyfg(path: str | Path, sigma_range_m: float | None = None) -> Recording:
@@ -195,12 +239,23 @@ def read_pyfg(path: str | Path, sigma_range_m: float | None = None) -> Recording
     if missing:
         raise DataError(f"{path}: no odometry edge into pose {robot}{missing[0]}")
     table = np.array([poses[int(k)] for k in idx])
-    times = table[:, 0].copy()
-    if np.any(np.diff(times) <= 0):
-        times = np.arange(idx.size, dtype=float)
-        notes.append("pose times do not increase; nominal period 1 s used")
+    pose_times = table[:, 0].copy()
+    if idx.size > 1 and np.all(pose_times == pose_times[0]):
+        pose_times = np.arange(idx.size, dtype=float)
+        notes.append("all poses carry the same time; nominal period 1 s used")
+    back = np.flatnonzero(np.diff(pose_times) < 0)
+    if back.size:
+        k = int(idx[back[0] + 1])
+        raise DataError(f"{path}: pose {robot}{k} is earlier than pose {robot}{k - 1} (pose "
+                        "times must not decrease)")
+    step_of_pose, last_pose = _steps_from_times(pose_times)
+    if last_pose.size < idx.size:
+        notes.append(f"{idx.size - last_pose.size} poses share their time with the pose "
+                     "before; their odometry is merged into one step per time")
+    times = pose_times[last_pose]
+    table = table[last_pose]
     dt = np.diff(times)
-    e = np.array([edges[int(k)] for k in idx[1:]]).reshape(-1, 6)
+    e = _merged_edges(np.array([edges[int(k)] for k in idx[1:]]).reshape(-1, 6), last_pose)
     dist = np.sign(e[:, 0]) * np.hypot(e[:, 0], e[:, 1])
     odometry = np.column_stack([times[1:], dt, dist / dt, e[:, 2] / dt])
     lateral = float(np.max(np.abs(e[:, 1]))) if e.shape[0] else 0.0
@@ -226,7 +281,7 @@ def read_pyfg(path: str | Path, sigma_range_m: float | None = None) -> Recording
                     raise DataError(f"{path}:{line_no}: range from pose {letter}{i}, which has "
                                     "no VERTEX_SE2 record")
                 ends.append(ROVER)
-                t_use = float(times[i - first])
+                t_use = float(times[step_of_pose[i - first]])
         a, b = ends
         if b == ROVER:
             a, b = b, a
