@@ -22,6 +22,7 @@ _COMMAND_MODULES = [
     "phalanx.commands.experiment",
     "phalanx.commands.data",
     "phalanx.commands.estimators",
+    "phalanx.commands.plan",
 ]
 
 

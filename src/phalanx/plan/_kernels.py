@@ -1,0 +1,197 @@
+"""Compiled error-covariance analysis of a (possibly mismatched) EKF along one drive.
+
+Two covariances run side by side over one state layout ``[x, y, heading, scale, bias,
+node slots...]`` (the filter's columns are a subset of the truth's):
+
+* ``P``: what the filter believes, propagated with the filter's own model (its columns,
+  its process noise, its augmentation);
+* ``C``: the covariance of the filter's true error ``e = x_hat - x``, propagated with the
+  truth model's Jacobian and noise (scale and gyro-bias columns always present), through the
+  filter's own gains ``k = P h^T / (h P h^T + r)``. A truth state the filter does not carry
+  (the gyro bias of the default EKF) is an error component that no gain ever corrects.
+
+This is the classic error analysis of a mismatched Kalman filter: where the filter's model
+equals the truth's, ``C == P``. The steps reuse the EKF's own compiled operations
+(:mod:`phalanx.estimators._ekf_kernels`) on both matrices; only the update of ``C`` with a
+gain it did not produce, and the bookkeeping of past rover errors ("clones") for the rover
+RMSE, are new here.
+
+Clones: ``X`` (cap, 2S) is the cross-covariance of the live error with the rover position
+error at the S metric sample steps, ``Cl`` (2S, 2S) the covariance of those sampled errors,
+so the rover RMSE (an average over sample times) gets the right correlation over time.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from phalanx.estimators._ekf_kernels import (
+    ekf_add_launched,
+    ekf_anchorize,
+    ekf_predict,
+    joseph_scalar_update,
+)
+
+POSE_SCALE_BIAS = 5  # columns before the first node slot
+_MIN_VARIANCE = 1e-12
+
+
+@njit(cache=True)
+def _foreign_gain_update(C, X, n, n_cl, ca, cb, ux, uy, k, var):  # noqa: N803
+    """``C <- (I - k h) C (I - k h)^T + k var k^T`` and ``X <- (I - k h) X`` for a range row
+    ``h`` (``+u`` at columns ``ca``, ``-u`` at ``cb``) and a gain ``k`` from another matrix."""
+    c = np.empty(n)
+    for i in range(n):
+        c[i] = ux * (C[ca, i] - C[cb, i]) + uy * (C[ca + 1, i] - C[cb + 1, i])
+    hch = ux * (c[ca] - c[cb]) + uy * (c[ca + 1] - c[cb + 1])
+    s = hch + var
+    for i in range(n):
+        ki = k[i]
+        ci = c[i]
+        for j in range(n):
+            C[i, j] = C[i, j] - (ki * c[j] + ci * k[j]) + s * (ki * k[j])
+    if n_cl:
+        hx = np.empty(n_cl)
+        for q in range(n_cl):
+            hx[q] = ux * (X[ca, q] - X[cb, q]) + uy * (X[ca + 1, q] - X[cb + 1, q])
+        for i in range(n):
+            if k[i] != 0.0:
+                for q in range(n_cl):
+                    X[i, q] -= k[i] * hx[q]
+
+
+@njit(cache=True)
+def _predict_clones(X, n_cl, xc, speed, dt):  # noqa: N803
+    """``X <- F X`` with the truth Jacobian at ``xc`` (before ``xc`` is moved)."""
+    c = math.cos(xc[2])
+    s = math.sin(xc[2])
+    a0 = -dt * speed * xc[3] * s
+    a1 = dt * speed * xc[3] * c
+    b0 = dt * speed * c
+    b1 = dt * speed * s
+    for q in range(n_cl):
+        X[0, q] += a0 * X[2, q] + b0 * X[3, q]
+        X[1, q] += a1 * X[2, q] + b1 * X[3, q]
+        X[2, q] += dt * X[4, q]
+
+
+@njit(cache=True)
+def error_analysis(  # noqa: PLR0913
+    P, C, f_scale_col, f_bias_col, f_var, t_var, full,  # noqa: N803
+    true_poses, true_scale, odometry,
+    dep_step, dep_par, node_xy_slot,
+    rng_step, rng_ca, rng_cb, rng_var,
+    anc_step, anc_col, anc_var,
+    clone_steps,
+):
+    """Run both covariances over the drive.
+
+    ``P``, ``C``: (cap, cap) initial covariances (zeros beyond the rover block);
+    ``f_var``, ``t_var``: (3,) speed, turn-rate and bias-walk variances per step of the filter
+    and of the truth; ``full``: the filter's augmentation; ``true_poses`` (K+1, 3), the
+    linearization point; ``odometry`` (K, 4) the stream's odometry; ``dep_par`` (D, 4) launch
+    target range, azimuth and their variances, ``node_xy_slot`` (D, 2) the true landing of
+    each slot; ranges as merged rows (state columns, variance); anchors as state columns.
+    Returns the true rover position covariance per step (K+1, 2, 2), the filter's (K+1, 2, 2)
+    and the clone covariance (2S, 2S); ``P`` and ``C`` hold the final matrices.
+    """
+    k_steps = odometry.shape[0]
+    cap = P.shape[0]
+    n_cl = 2 * clone_steps.shape[0]
+    X = np.zeros((cap, n_cl))  # noqa: N806
+    Cl = np.zeros((n_cl, n_cl))  # noqa: N806
+    true_cov = np.zeros((k_steps + 1, 2, 2))
+    filt_cov = np.zeros((k_steps + 1, 2, 2))
+    xf = np.zeros(cap)
+    xc = np.zeros(cap)
+    p = np.empty(cap)
+    k = np.empty(cap)
+    n = POSE_SCALE_BIAS
+    di = 0
+    ri = 0
+    ai = 0
+    qi = 0
+    for step in range(k_steps + 1):
+        if step > 0:
+            o = odometry[step - 1]
+            for xx in (xf, xc):
+                xx[0] = true_poses[step - 1, 0]
+                xx[1] = true_poses[step - 1, 1]
+                xx[2] = true_poses[step - 1, 2]
+                xx[3] = true_scale
+                xx[4] = 0.0
+            _predict_clones(X, n_cl, xc, o[2], o[1])
+            ekf_predict(xf, P, n, f_scale_col, f_bias_col, o[2], o[3], o[1],
+                        f_var[0], f_var[1], f_var[2])
+            ekf_predict(xc, C, n, 3, 4, o[2], o[3], o[1], t_var[0], t_var[1], t_var[2])
+        for xx in (xf, xc):
+            xx[0] = true_poses[step, 0]
+            xx[1] = true_poses[step, 1]
+            xx[2] = true_poses[step, 2]
+        while di < dep_step.shape[0] and dep_step[di] == step:
+            q = dep_par[di]
+            bearing = true_poses[step, 2] + q[1]
+            for i in range(n_cl):
+                X[n, i] = X[0, i] - q[0] * math.sin(bearing) * X[2, i]
+                X[n + 1, i] = X[1, i] + q[0] * math.cos(bearing) * X[2, i]
+            ekf_add_launched(xf, P, n, q[0], q[1], q[2], q[3], full)
+            n = ekf_add_launched(xc, C, n, q[0], q[1], q[2], q[3], True)
+            for xx in (xf, xc):
+                xx[n - 2] = node_xy_slot[di, 0]
+                xx[n - 1] = node_xy_slot[di, 1]
+            di += 1
+        while ri < rng_step.shape[0] and rng_step[ri] == step:
+            ca = rng_ca[ri]
+            cb = rng_cb[ri]
+            var = rng_var[ri]
+            ri += 1
+            if ca >= n or cb >= n:
+                continue
+            dx = xc[ca] - xc[cb]
+            dy = xc[ca + 1] - xc[cb + 1]
+            d0 = math.sqrt(dx * dx + dy * dy)
+            if d0 < 1e-9:
+                continue
+            ux = dx / d0
+            uy = dy / d0
+            for i in range(n):
+                p[i] = ux * (P[ca, i] - P[cb, i]) + uy * (P[ca + 1, i] - P[cb + 1, i])
+            s = ux * (p[ca] - p[cb]) + uy * (p[ca + 1] - p[cb + 1]) + var
+            if s <= _MIN_VARIANCE:
+                continue
+            for i in range(n):
+                k[i] = p[i] / s
+            _foreign_gain_update(C, X, n, n_cl, ca, cb, ux, uy, k, var)
+            joseph_scalar_update(xf, P, n, p, s, 0.0)
+        while ai < anc_step.shape[0] and anc_step[ai] == step:
+            col = anc_col[ai]
+            ekf_anchorize(xf, P, n, col, 0.0, 0.0, anc_var[ai])
+            ekf_anchorize(xc, C, n, col, 0.0, 0.0, anc_var[ai])
+            slot = (col - POSE_SCALE_BIAS) // 2  # the fix moved x; linearize at the truth
+            for xx in (xf, xc):
+                xx[col] = node_xy_slot[slot, 0]
+                xx[col + 1] = node_xy_slot[slot, 1]
+            for i in range(n_cl):
+                X[col, i] = 0.0
+                X[col + 1, i] = 0.0
+            ai += 1
+        for i in range(2):
+            for j in range(2):
+                true_cov[step, i, j] = C[i, j]
+                filt_cov[step, i, j] = P[i, j]
+        if qi < clone_steps.shape[0] and clone_steps[qi] == step:
+            b = 2 * qi
+            for i in range(2):
+                for j in range(b):
+                    Cl[b + i, j] = X[i, j]
+                    Cl[j, b + i] = X[i, j]
+                for j in range(2):
+                    Cl[b + i, b + j] = C[i, j]
+            for r in range(n):
+                X[r, b] = C[r, 0]
+                X[r, b + 1] = C[r, 1]
+            qi += 1
+    return true_cov, filt_cov, Cl

@@ -1,0 +1,368 @@
+"""Predict a plan's error without Monte Carlo: covariance analysis along the drive.
+
+For each of a few *geometry draws* (the true drive and landing points of a simulated run,
+which decide which ranges exist and where every Jacobian is evaluated; no measurement values
+are used), the error covariance of the chosen filter is propagated with the mismatched-filter
+analysis of :mod:`phalanx.plan._kernels`: the filter's gains from its own model, the truth's
+noise. The RMSE of a Gaussian error vector has a generalized chi distribution; its
+percentiles are taken from cheap samples of the predicted covariances, pooled over the
+geometry draws (that pooling is what widens the spread the way different landings and drives
+widen the Monte Carlo spread).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from phalanx.errors import ConfigError
+from phalanx.estimators.ekf import EkfOptions, ExtendedKalmanFilter
+from phalanx.events import ROVER, EventStream, NodeLaunched
+from phalanx.metrics.errors import sample_steps
+from phalanx.models.deployment import landing_point, launch_sigmas
+from phalanx.models.noise import gyro_drift_radps, gyro_state_sigmas
+from phalanx.plan._kernels import POSE_SCALE_BIAS, error_analysis
+from phalanx.scenario.model import NoiseConfig, Scenario
+from phalanx.scenario.plan import launch_steps, launch_targets, plan_drive
+from phalanx.simulation.run import estimator_setup
+from phalanx.simulation.truth import GroundTruth, simulate_truth
+from phalanx.types import BoolArray, FloatArray
+
+PREDICTABLE_ESTIMATORS = ("ekf", "ukf")
+"""Filters the analysis models: the UKF has the EKF's model, so to first order its error."""
+
+CHI2_2DOF_95 = 5.991464547107979  # 95 % quantile of chi-square with 2 dof
+DEFAULT_DRAWS = 4
+NOISE_SIGMAS = (
+    "sigma_range_m", "sigma_odometry_scale", "sigma_speed_mps", "gyro_drift_dph",
+    "gyro_arw_deg_per_sqrt_h", "sigma_launch_range_fraction", "sigma_launch_azimuth_deg",
+    "sigma_anchor_m", "range_outlier_probability", "sigma_radio_bias_m", "sigma_radio_scale",
+)
+"""Every random effect of the truth model: zeroed, the simulator gives the planned geometry."""
+DEFAULT_SAMPLES = 4000
+
+
+@dataclass(frozen=True)
+class Percentiles:
+    """RMSE distribution summary (metres)."""
+
+    median_m: float
+    p75_m: float
+    p95_m: float
+
+    @classmethod
+    def of(cls, samples: FloatArray) -> Percentiles | None:
+        if samples.size == 0:
+            return None
+        q = np.percentile(samples, [50, 75, 95])
+        return cls(float(q[0]), float(q[1]), float(q[2]))
+
+    def as_dict(self) -> dict[str, float]:
+        return {"median_m": self.median_m, "p75_m": self.p75_m, "p95_m": self.p95_m}
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """A plan's predicted error.
+
+    Attributes
+    ----------
+    node_rmse, rover_rmse : predicted RMSE percentiles (``node_rmse`` None: no scored node).
+    node_xy : (N, 2) planned landing points, scenario order.
+    node_cov : (N, 2, 2) predicted error covariance of each node's final estimate (m^2),
+        averaged over the geometry draws.
+    filter_node_cov : (N, 2, 2) what the filter itself claims (its covariance).
+    scored : (N,) nodes in the node metric (not anchorized in the draws).
+    rover_xy : (K+1, 2) planned drive; ``rover_var_m2`` (K+1,) predicted trace of the rover
+        position error covariance per step; ``distance_m`` (K+1,) path length covered.
+    node_share : (N,) each node's share of the predicted node mean-square error.
+    stretch_m : (start, stop) of the stretch of the drive (path length) where the rover
+        error is largest, and ``stretch_share`` its share of the rover mean-square error.
+    """
+
+    scenario: str
+    estimator: str
+    draws: int
+    node_rmse: Percentiles | None
+    rover_rmse: Percentiles
+    node_xy: FloatArray
+    node_cov: FloatArray
+    filter_node_cov: FloatArray
+    scored: BoolArray
+    rover_xy: FloatArray
+    rover_var_m2: FloatArray
+    distance_m: FloatArray
+    node_share: FloatArray
+    stretch_m: tuple[float, float]
+    stretch_share: float
+    elapsed_s: float
+    anchors: BoolArray = field(default_factory=lambda: np.zeros(0, bool))
+
+    def ellipse_95(self, node: int) -> tuple[float, float, float]:
+        """Node's predicted 95 % ellipse: semi-major and semi-minor axes (m), orientation of
+        the major axis (degrees from +x)."""
+        vals, vecs = np.linalg.eigh(self.node_cov[node])
+        vals = np.clip(vals, 0.0, None)
+        angle = math.degrees(math.atan2(vecs[1, 1], vecs[0, 1]))
+        return (math.sqrt(CHI2_2DOF_95 * vals[1]), math.sqrt(CHI2_2DOF_95 * vals[0]), angle)
+
+    def dominant_nodes(self, count: int = 3) -> list[int]:
+        """The scored nodes with the largest share of the node error, largest first."""
+        order = np.argsort(-self.node_share)
+        return [int(i) for i in order[:count] if self.scored[i]]
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON-friendly summary (what the CLI writes and the web page shows)."""
+        return {
+            "scenario": self.scenario,
+            "estimator": self.estimator,
+            "draws": self.draws,
+            "node_rmse": None if self.node_rmse is None else self.node_rmse.as_dict(),
+            "rover_rmse": self.rover_rmse.as_dict(),
+            "nodes": [
+                {
+                    "index": i,
+                    "xy_m": [float(v) for v in self.node_xy[i]],
+                    "anchor": bool(self.anchors[i]) if self.anchors.size else False,
+                    "scored": bool(self.scored[i]),
+                    "ellipse95_m": [float(v) for v in self.ellipse_95(i)],
+                    "share": float(self.node_share[i]),
+                }
+                for i in range(self.node_xy.shape[0])
+            ],
+            "dominant_nodes": self.dominant_nodes(),
+            "stretch_m": [float(v) for v in self.stretch_m],
+            "stretch_share": float(self.stretch_share),
+            "elapsed_s": self.elapsed_s,
+        }
+
+
+def planned_landings(scenario: Scenario) -> FloatArray:
+    """(N, 2) where each node lands if the drive and the launch are exact."""
+    plan = plan_drive(scenario.rover)
+    steps = launch_steps(scenario, plan)
+    targets = launch_targets(scenario, plan, steps)
+    out = np.zeros((scenario.n_nodes, 2))
+    for i in range(scenario.n_nodes):
+        out[i] = landing_point(plan.poses[steps[i]], targets[i, 0], targets[i, 1])
+    return out
+
+
+def _filter_for(scenario: Scenario, truth: GroundTruth, estimator: str) -> ExtendedKalmanFilter:
+    """The EKF with the scenario's settings (the model the UKF shares)."""
+    if estimator not in PREDICTABLE_ESTIMATORS:
+        raise ConfigError(
+            f"estimator '{estimator}': the planner predicts "
+            f"{', '.join(PREDICTABLE_ESTIMATORS)} (filters with the EKF's model)"
+        )
+    setup = estimator_setup(scenario, truth)
+    known = set(EkfOptions.model_fields)
+    options = {k: v for k, v in setup.options.items() if k in known}
+    ekf = ExtendedKalmanFilter(
+        type(setup)(**{**setup.__dict__, "options": options}), capacity_nodes=0
+    )
+    if ekf.options.calibrate_range:
+        raise ConfigError("estimator.options.calibrate_range: the planner does not model it")
+    return ekf
+
+
+def _merged_ranges(
+    stream: EventStream, col_of: dict[int, int], sigma_range_m: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Ranges as rows (step, col_a, col_b, variance); repeats of a pair within a step become
+    one row with the variance divided by the count (exact for the linearized update: the
+    stacked update of identical rows equals one row with their mean)."""
+    lut = np.full(max(col_of, default=0) + 2, -1, dtype=np.int64)
+    lut[0] = 0
+    for node, col in col_of.items():
+        lut[node + 1] = col
+    ca = lut[stream.range_member + 1]
+    cb = lut[stream.range_other + 1]
+    keep = (ca >= 0) & (cb >= 0)
+    lo, hi = np.minimum(ca, cb)[keep], np.maximum(ca, cb)[keep]
+    width = int(max(lut.max(), 1)) + 2
+    key = (stream.range_step[keep] * width + lo) * width + hi
+    uniq, counts = np.unique(key, return_counts=True)
+    step, rest = np.divmod(uniq, width * width)
+    a, b = np.divmod(rest, width)
+    return step, a, b, sigma_range_m**2 / counts
+
+
+@dataclass(frozen=True)
+class _DrawResult:
+    node_err_cov: FloatArray  # (2N, 2N) scenario order
+    filter_node_cov: FloatArray  # (N, 2, 2)
+    scored: BoolArray
+    rover_var: FloatArray  # (K+1,)
+    clone_cov: FloatArray  # (2S, 2S)
+
+
+def analyse_draw(
+    scenario: Scenario, truth: GroundTruth, stream: EventStream, estimator: str = "ekf"
+) -> _DrawResult:
+    """The mismatched-filter error analysis for one geometry draw."""
+    ekf = _filter_for(scenario, truth, estimator)
+    setup = ekf.setup
+    noise = scenario.noise
+    deps = stream.deployments
+    cap = POSE_SCALE_BIAS + 2 * len(deps)
+    col_of = {dep.node: POSE_SCALE_BIAS + 2 * i for i, dep in enumerate(deps)}
+    dep_par = np.zeros((len(deps), 4))
+    for i, dep in enumerate(deps):
+        if not isinstance(dep, NodeLaunched):
+            raise ConfigError(f"node {dep.node}: the planner models launched nodes only")
+        sig_rho, sig_beta = launch_sigmas(dep.range_m, noise.sigma_launch_range_fraction,
+                                          math.radians(noise.sigma_launch_azimuth_deg))
+        dep_par[i] = (dep.range_m, dep.azimuth_rad, sig_rho**2, sig_beta**2)
+    node_slot_xy = truth.node_xy[list(stream.node_ids)] if deps else np.zeros((0, 2))
+    P = np.zeros((cap, cap))  # noqa: N806
+    C = np.zeros((cap, cap))  # noqa: N806
+    P[:3, :3] = setup.initial_cov
+    C[:3, :3] = setup.initial_cov
+    f_scale = 3 if ekf.scale_col >= 0 else -1
+    f_bias = 4 if ekf.bias_col >= 0 else -1
+    if f_scale >= 0:
+        P[3, 3] = setup.sigma_odometry_scale**2
+    if f_bias >= 0:
+        P[4, 4] = setup.sigma_gyro_bias_radps**2
+    C[3, 3] = noise.sigma_odometry_scale**2
+    C[4, 4] = gyro_drift_radps(noise) ** 2
+    white, _, walk = gyro_state_sigmas(noise, scenario.rover.dt_s)
+    f_var = np.array(ekf._variances)  # the filter's own per-step process variances
+    t_var = np.array([noise.sigma_speed_mps**2, white**2, walk**2])
+    r_step, r_a, r_b, r_var = _merged_ranges(stream, col_of, noise.sigma_range_m)
+    anc_col = np.array([col_of[a.node] for a in stream.anchorizations], dtype=np.int64)
+    clone_steps = sample_steps(stream.n_steps, scenario.metrics.rover_samples)
+    true_cov, _, clone_cov = error_analysis(
+        P, C, f_scale, f_bias, f_var, t_var, setup.augmentation == "full",
+        truth.rover_poses, float(truth.odometry_scale), stream.odometry,
+        np.asarray(stream.deployment_steps, dtype=np.int64), dep_par, node_slot_xy,
+        r_step, r_a, r_b, r_var,
+        np.asarray(stream.anchorization_steps, dtype=np.int64), anc_col,
+        np.full(len(stream.anchorizations), noise.sigma_anchor_m**2),
+        clone_steps,
+    )
+    n = scenario.n_nodes
+    node_err = np.zeros((2 * n, 2 * n))
+    filt = np.zeros((n, 2, 2))
+    cols = np.array([[col_of[j], col_of[j] + 1] for j in range(n)], dtype=np.int64).ravel() \
+        if n else np.zeros(0, np.int64)
+    node_err[:] = C[np.ix_(cols, cols)]
+    for j in range(n):
+        c = col_of[j]
+        filt[j] = P[c:c + 2, c:c + 2]
+    rover_var = true_cov[:, 0, 0] + true_cov[:, 1, 1]
+    return _DrawResult(node_err, filt, ~truth.anchorized, rover_var, clone_cov)
+
+
+def _rmse_samples(cov: FloatArray, per: int, rng: np.random.Generator, n: int) -> FloatArray:
+    """RMSE samples of a Gaussian error vector with covariance ``cov`` averaged over ``per``
+    points: ``sqrt(sum_i lambda_i z_i^2 / per)`` (generalized chi)."""
+    lam = np.clip(np.linalg.eigvalsh(0.5 * (cov + cov.T)), 0.0, None)
+    z = rng.standard_normal((n, lam.size))
+    return np.sqrt((z * z) @ lam / per)
+
+
+def predict(
+    scenario: Scenario,
+    estimator: str | None = None,
+    draws: int = DEFAULT_DRAWS,
+    seed: int = 0,
+    samples: int = DEFAULT_SAMPLES,
+) -> Prediction:
+    """Predict rover and node RMSE percentiles, node ellipses and what dominates the error.
+
+    Parameters
+    ----------
+    scenario : the plan.
+    estimator : ``"ekf"`` or ``"ukf"``; default the scenario's estimator.
+    draws : geometry draws (true drive and landings) the analysis is averaged over; 0: the
+        planned geometry only (drive as commanded, every node on its target).
+    seed : seed of the geometry draws and of the RMSE sampling (the result is reproducible).
+    samples : Gaussian samples per draw for the RMSE percentiles.
+    """
+    start = time.perf_counter()
+    name = estimator or scenario.estimator.name
+    if draws < 0:
+        raise ConfigError(f"draws: need 0 or more, got {draws}")
+    seeds = np.random.SeedSequence(seed).spawn(draws + 1)
+    sampler = np.random.default_rng(seeds[-1])
+    results = [
+        analyse_draw(scenario, *simulate_truth(geometry, np.random.default_rng(ss)), name)
+        for geometry, ss in _geometries(scenario, seeds[:-1])
+    ]
+    node_samples, rover_samples = [], []
+    n = scenario.n_nodes
+    for res in results:
+        keep = np.flatnonzero(res.scored)
+        if keep.size:
+            cols = np.stack([2 * keep, 2 * keep + 1], axis=1).ravel()
+            node_samples.append(_rmse_samples(res.node_err_cov[np.ix_(cols, cols)],
+                                              keep.size, sampler, samples))
+        rover_samples.append(_rmse_samples(res.clone_cov, res.clone_cov.shape[0] // 2,
+                                           sampler, samples))
+    node_cov = np.mean([_blocks(r.node_err_cov) for r in results], axis=0) if n \
+        else np.zeros((0, 2, 2))
+    scored = np.mean([r.scored for r in results], axis=0) >= 0.5
+    traces = np.trace(node_cov, axis1=1, axis2=2) * scored if n else np.zeros(0)
+    share = traces / traces.sum() if traces.sum() > 0 else np.zeros(n)
+    plan = plan_drive(scenario.rover)
+    distance = np.concatenate([[0.0], np.cumsum(plan.speed_mps * plan.dt_s)])
+    rover_var = np.mean([r.rover_var for r in results], axis=0)
+    stretch, stretch_share = _worst_stretch(distance, rover_var)
+    return Prediction(
+        scenario=scenario.name,
+        estimator=name,
+        draws=draws,
+        node_rmse=Percentiles.of(np.concatenate(node_samples)) if node_samples else None,
+        rover_rmse=Percentiles.of(np.concatenate(rover_samples)),  # type: ignore[arg-type]
+        node_xy=planned_landings(scenario),
+        node_cov=node_cov,
+        filter_node_cov=np.mean([r.filter_node_cov for r in results], axis=0),
+        scored=scored,
+        rover_xy=plan.poses[:, :2],
+        rover_var_m2=rover_var,
+        distance_m=distance,
+        node_share=share,
+        stretch_m=stretch,
+        stretch_share=stretch_share,
+        elapsed_s=time.perf_counter() - start,
+        anchors=np.array([node.anchor for node in scenario.nodes], dtype=bool),
+    )
+
+
+def _geometries(
+    scenario: Scenario, seeds: list[np.random.SeedSequence]
+) -> list[tuple[Scenario, np.random.SeedSequence]]:
+    """The scenarios whose simulated truth gives each draw's geometry: the scenario itself
+    (one seed per draw), or with no seeds a noise-free copy (the planned geometry)."""
+    if seeds:
+        return [(scenario, ss) for ss in seeds]
+    exact = scenario.model_copy(update={
+        "noise": NoiseConfig(**{k: 0.0 for k in NOISE_SIGMAS}),
+        "ranging": scenario.ranging.model_copy(update={"dropout_probability": 0.0}),
+    })
+    return [(exact, np.random.SeedSequence(0))]
+
+
+def _blocks(cov: FloatArray) -> FloatArray:
+    n = cov.shape[0] // 2
+    return np.array([cov[2 * i:2 * i + 2, 2 * i:2 * i + 2] for i in range(n)])
+
+
+def _worst_stretch(
+    distance_m: FloatArray, rover_var: FloatArray, pieces: int = 10
+) -> tuple[tuple[float, float], float]:
+    """The tenth of the drive (by time) with the largest rover mean-square error, and its
+    share of the total."""
+    edges = np.linspace(0, rover_var.shape[0], pieces + 1).astype(int)
+    sums = np.array([rover_var[a:b].sum() for a, b in zip(edges[:-1], edges[1:], strict=True)])
+    best = int(np.argmax(sums))
+    total = float(sums.sum())
+    lo, hi = edges[best], max(edges[best + 1] - 1, edges[best])
+    return (float(distance_m[lo]), float(distance_m[hi])), (float(sums[best]) / total
+                                                           if total > 0 else 0.0)

@@ -1,0 +1,51 @@
+"""Monte Carlo check of a prediction: the real simulator and estimator, seeded runs."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from phalanx.plan.prediction import Percentiles
+from phalanx.scenario.model import Scenario
+from phalanx.simulation.run import simulate
+
+
+@dataclass(frozen=True)
+class MonteCarlo:
+    """Per-run RMSE values (m) of ``runs`` seeded simulations and their percentiles."""
+
+    runs: int
+    seed: int
+    node_rmse_m: np.ndarray
+    rover_rmse_m: np.ndarray
+
+    @property
+    def node(self) -> Percentiles | None:
+        values = self.node_rmse_m[np.isfinite(self.node_rmse_m)]
+        return Percentiles.of(values)
+
+    @property
+    def rover(self) -> Percentiles:
+        return Percentiles.of(self.rover_rmse_m)  # type: ignore[return-value]
+
+
+def monte_carlo(
+    scenario: Scenario,
+    runs: int,
+    seed: int = 0,
+    estimator: str | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> MonteCarlo:
+    """Simulate ``runs`` runs with seeds ``seed, seed + 1, ...`` (the same seeds for every
+    plan, so a before/after comparison is paired) and collect node and rover RMSE."""
+    node = np.empty(runs)
+    rover = np.empty(runs)
+    for i in range(runs):
+        m = simulate(scenario, seed=seed + i, estimator=estimator).metrics
+        node[i] = m.node_rmse_m
+        rover[i] = m.rover_rmse_m
+        if progress is not None:
+            progress(i + 1, runs)
+    return MonteCarlo(runs, seed, node, rover)

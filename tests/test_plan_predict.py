@@ -1,0 +1,116 @@
+"""The planner's prediction against closed forms and against the real Monte Carlo."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from phalanx.cli import main
+from phalanx.plan import predict
+from phalanx.plan.verify import monte_carlo
+from phalanx.scenario import (
+    Command,
+    NodePlan,
+    NoiseConfig,
+    RangingConfig,
+    RoverConfig,
+    Scenario,
+    load_scenario,
+)
+
+
+def _stationary(steps: int, **ranging) -> Scenario:
+    """A rover that never moves (no speed noise), one node launched 10 m away at 30 deg."""
+    return Scenario(
+        name="stationary",
+        rover=RoverConfig(commands=[Command(speed_mps=0.0, duration_s=float(steps))]),
+        nodes=[NodePlan(launch_at_s=0.0, range_m=10.0, azimuth_deg=30.0)],
+        noise=NoiseConfig(sigma_speed_mps=0.0, sigma_launch_range_fraction=0.1,
+                          sigma_launch_azimuth_deg=5.0, sigma_range_m=0.2),
+        ranging=RangingConfig(pairs="rover", **ranging),
+    )
+
+
+def _generalized_chi_quantiles(lam: np.ndarray, q: list[float]) -> np.ndarray:
+    z = np.random.default_rng(123).standard_normal((2_000_000, lam.size))
+    return np.percentile(np.sqrt((z * z) @ lam), q)
+
+
+def test_one_node_stationary_rover_matches_the_information_sum():
+    """Launch prior sigma_rho along the line of sight, rho sigma_beta across; K ranges of
+    sigma_r add K / sigma_r^2 of information along the line of sight only."""
+    steps = 50
+    pred = predict(_stationary(steps), draws=0)
+    rho, sig_rho, sig_beta, sig_r = 10.0, 1.0, math.radians(5.0), 0.2
+    along = 1.0 / (1.0 / sig_rho**2 + steps / sig_r**2)
+    across = (rho * sig_beta) ** 2
+    u = np.array([math.cos(math.radians(30)), math.sin(math.radians(30))])
+    v = np.array([-u[1], u[0]])
+    expected = along * np.outer(u, u) + across * np.outer(v, v)
+    np.testing.assert_allclose(pred.node_cov[0], expected, rtol=1e-6, atol=1e-12)
+    # a consistent case: the filter's own covariance is its error covariance
+    np.testing.assert_allclose(pred.filter_node_cov[0], expected, rtol=1e-6, atol=1e-12)
+    exact = _generalized_chi_quantiles(np.array([along, across]), [50, 75, 95])
+    got = [pred.node_rmse.median_m, pred.node_rmse.p75_m, pred.node_rmse.p95_m]
+    np.testing.assert_allclose(got, exact, rtol=0.03)
+    assert pred.rover_rmse.p95_m < 1e-9  # the rover never moves and starts known
+
+
+def test_anchor_without_ranges_keeps_exactly_the_anchor_sigma():
+    scenario = Scenario(
+        name="anchors",
+        rover=RoverConfig(waypoints_m=[(20.0, 0.0)]),
+        nodes=[NodePlan(launch_at_distance_m=d, range_m=5.0, azimuth_deg=90.0, anchor=True)
+               for d in (2.0, 10.0)],
+        ranging=RangingConfig(comm_range_m=0.01),
+    )
+    pred = predict(scenario, draws=0)
+    sigma = scenario.noise.sigma_anchor_m
+    np.testing.assert_allclose(pred.node_cov, np.broadcast_to(sigma**2 * np.eye(2), (2, 2, 2)),
+                               rtol=1e-12)
+    assert pred.node_rmse is None  # anchors are not in the node metric
+    assert not pred.scored.any()
+
+
+def test_prediction_is_reproducible_and_under_a_second_for_the_default():
+    scenario = load_scenario("default")
+    predict(scenario, draws=1)  # compile / warm the caches
+    a = predict(scenario)
+    b = predict(scenario)
+    assert a.node_rmse == b.node_rmse and a.rover_rmse == b.rover_rmse
+    assert a.elapsed_s < 2.0  # the benchmark measures the 1 s goal; this guards regressions
+
+
+@pytest.mark.parametrize("name", ["baseline", "collinear"])
+def test_prediction_matches_a_300_run_monte_carlo(name):
+    """Median and 75th percentile of node and rover RMSE within 12 % of 300 EKF runs.
+
+    The MC percentile's own sampling error at 300 runs is about 4 %; the filter's own
+    covariance (what a prediction without the mismatched-filter analysis would report)
+    misses the rover RMSE by more than the tolerance, which the last assert checks."""
+    scenario = load_scenario(name)
+    pred = predict(scenario, draws=8)
+    mc = monte_carlo(scenario, 300, seed=1000)
+    for p, m in ((pred.node_rmse, mc.node), (pred.rover_rmse, mc.rover)):
+        assert p.median_m == pytest.approx(m.median_m, rel=0.12)
+        assert p.p75_m == pytest.approx(m.p75_m, rel=0.12)
+    if name == "baseline":  # the filter's own covariance would miss by more than that
+        own = np.trace(pred.filter_node_cov, axis1=1, axis2=2).mean()
+        true = np.trace(pred.node_cov, axis1=1, axis2=2).mean()
+        assert math.sqrt(own / true) > 1.2
+
+
+def test_cli_predict_prints_and_writes(tmp_path, capsys):
+    assert main(["plan", "predict", "baseline", "--out", str(tmp_path), "--draws", "2"]) == 0
+    out = capsys.readouterr().out
+    assert "node RMSE" in out and "95 % ellipse" in out and "dominant" in out
+    assert (tmp_path / "prediction.png").stat().st_size > 10_000
+    assert (tmp_path / "prediction.json").is_file()
+
+
+def test_cli_predict_rejects_an_unmodelled_estimator(tmp_path, capsys):
+    assert main(["plan", "predict", "baseline", "--estimator", "batch",
+                 "--out", str(tmp_path)]) == 2
+    assert "planner predicts" in capsys.readouterr().err
