@@ -21,7 +21,7 @@ import numpy as np
 
 from phalanx.errors import ConfigError
 from phalanx.estimators.ekf import EkfOptions, ExtendedKalmanFilter
-from phalanx.events import ROVER, EventStream, NodeLaunched
+from phalanx.events import EventStream, NodeLaunched
 from phalanx.metrics.errors import sample_steps
 from phalanx.models.deployment import landing_point, launch_sigmas
 from phalanx.models.noise import gyro_drift_radps, gyro_state_sigmas
