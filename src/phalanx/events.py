@@ -69,13 +69,17 @@ class NodePrior:
     """Node ``node`` joins the map with an absolute prior in the world frame.
 
     ``position_m`` shape (2,); ``covariance_m2`` shape (2, 2), or ``None`` when nothing is
-    known (the estimator must initialise the node from ranges itself).
+    known (the estimator must initialise the node from ranges itself). A blind drop may
+    still know how far from the rover's current pose the node went: ``launch_range_m``
+    (with std ``sigma_launch_range_m``) puts it on a ring around that pose, direction unknown.
     """
 
     t_s: float
     node: int
     position_m: FloatArray | None
     covariance_m2: FloatArray | None
+    launch_range_m: float | None = None
+    sigma_launch_range_m: float = 0.0
 
 
 @dataclass(frozen=True, slots=True)

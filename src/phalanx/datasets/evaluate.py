@@ -74,9 +74,10 @@ def real_data_setup(
     noise: RealDataNoise | None = None,
     options: dict[str, Any] | None = None,
     odometry_scale: str = "state",
+    seed: int | None = None,
 ) -> EstimatorSetup:
     """The :class:`EstimatorSetup` for ``recording`` with the documented defaults (odometry
-    sigmas the recording states itself win)."""
+    sigmas the recording states itself win); ``seed`` seeds the estimator's generator."""
     noise = noise or RealDataNoise()
     dt = float(np.median(recording.odometry[:, 1]))
     cov = np.diag(
@@ -94,6 +95,7 @@ def real_data_setup(
         sigma_odometry_scale=noise.sigma_odometry_scale,
         odometry_scale=odometry_scale,
         options=dict(options or {}),
+        rng=None if seed is None else np.random.default_rng(seed),
     )
 
 
@@ -108,6 +110,7 @@ def _accepted_options(name: str, wanted: dict[str, Any]) -> dict[str, Any]:
 def _construct(
     cls: type, name: str, recording: Recording, noise: RealDataNoise | None,
     user: dict[str, Any], robust: bool, odometry_scale: str = "state",
+    seed: int | None = None,
 ) -> tuple[Any, dict[str, Any]]:
     """Build the estimator with the user's options plus the real-data defaults it accepts.
 
@@ -125,7 +128,7 @@ def _construct(
     for extra in tries:
         opts = extra | user
         try:
-            return cls(real_data_setup(recording, noise, opts, odometry_scale)), opts
+            return cls(real_data_setup(recording, noise, opts, odometry_scale, seed)), opts
         except ConfigError as exc:
             last = exc
             if not extra:
@@ -249,7 +252,8 @@ def evaluate_recording(
     estimator : registered estimator name.
     mode : ``"deployed"`` or ``"unknown"`` (see :func:`phalanx.datasets.to_stream`). In
         ``unknown`` mode the estimator runs inside
-        :class:`~phalanx.estimators.initialization.DelayedInitialization`.
+        :class:`~phalanx.estimators.initialization.DelayedInitialization`, except ``rbpf``
+        and ``mhekf``, which keep every beacon as a ring of hypotheses from its first range.
     sigma_prior_m : prior noise std (m) of the beacons in ``deployed`` mode.
     seed : seeds the prior noise.
     options : estimator options; with ``robust`` the :data:`REAL_DATA_OPTIONS` the
@@ -287,9 +291,11 @@ def evaluate_recording(
     cls = estimator_class(estimator)
     if odometry_scale is None:
         odometry_scale = "inflate" if mode == "unknown" else "state"
-    inner, opts = _construct(cls, estimator, used, noise, user, robust, odometry_scale)
+    est_seed = int(rng.integers(0, 2**63 - 1))  # after the prior noise: changes no other draw
+    inner, opts = _construct(cls, estimator, used, noise, user, robust, odometry_scale,
+                             est_seed)
     start = time.perf_counter()
-    if mode == "unknown":
+    if mode == "unknown" and not cls.initializes_nodes:
         from phalanx.estimators.initialization import DelayedInitialization
 
         est: Any = DelayedInitialization(inner, init_options)

@@ -10,6 +10,7 @@ from importlib import import_module
 
 from phalanx.errors import ConfigError
 from phalanx.estimators.base import Estimate, Estimator, EstimatorOutput, EstimatorSetup
+from phalanx.events import EventStream, NodePrior
 
 _REGISTRY: dict[str, str] = {
     "ekf": "phalanx.estimators.ekf:ExtendedKalmanFilter",
@@ -17,6 +18,8 @@ _REGISTRY: dict[str, str] = {
     "isam2": "phalanx.estimators.factor_graph:Isam2Smoother",
     "batch": "phalanx.estimators.factor_graph:BatchSmoother",
     "ekf_batch": "phalanx.estimators.hybrid:HybridEkfBatch",
+    "mhekf": "phalanx.estimators.mhekf:MultiHypothesisEkf",
+    "rbpf": "phalanx.estimators.rbpf:RaoBlackwellizedParticleFilter",
 }
 
 
@@ -55,6 +58,30 @@ def make_estimator(name: str, setup: EstimatorSetup) -> Estimator:
     return estimator_class(name)(setup)
 
 
+def has_unknown_nodes(stream: EventStream) -> bool:
+    """True when some node joins without a position prior (blind drop, unknown beacon)."""
+    return any(
+        isinstance(d, NodePrior) and d.position_m is None for d in stream.deployments
+    )
+
+
+def make_estimator_for(
+    name: str, setup: EstimatorSetup, stream: EventStream, init_options: dict | None = None
+) -> Estimator:
+    """The estimator ``name`` for ``stream``: wrapped in
+    :class:`~phalanx.estimators.initialization.DelayedInitialization` when the stream has
+    nodes without a prior and the estimator does not initialise them itself (``ekf``,
+    ``ukf``, the smoothers); ``rbpf`` and ``mhekf`` keep their own multi-modal
+    initialisation."""
+    cls = estimator_class(name)
+    est = cls(setup)
+    if cls.initializes_nodes or not has_unknown_nodes(stream):
+        return est
+    from phalanx.estimators.initialization import DelayedInitialization
+
+    return DelayedInitialization(est, init_options)
+
+
 __all__ = [
     "Estimate",
     "Estimator",
@@ -62,6 +89,8 @@ __all__ = [
     "EstimatorSetup",
     "available_estimators",
     "estimator_class",
+    "has_unknown_nodes",
     "make_estimator",
+    "make_estimator_for",
     "register",
 ]

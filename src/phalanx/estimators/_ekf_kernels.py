@@ -181,6 +181,38 @@ def ekf_update_group_at(  # noqa: PLR0913
     plain EKF and ``x_lin`` = the previous iterate is one Gauss-Newton step of the iterated
     EKF.
     """
+    nis, dof, used, rejected, _ = ekf_update_group_loglik_at(
+        x, P, n, col_a, col_b, z, var_range, gate, huber_k, tukey_c, cal, math.inf, x_lin, p
+    )
+    return nis, dof, used, rejected
+
+
+@njit(cache=True)
+def ekf_update_group_loglik(  # noqa: PLR0913
+    x, P, n, col_a, col_b, z, var_range, gate, huber_k, tukey_c, cal, nu2_cap, x_lin, p  # noqa: N803
+):
+    """:func:`ekf_update_group` that also returns the group's innovation log-likelihood
+    (fifth value), for weighting hypotheses (:mod:`phalanx.estimators.mhekf`).
+
+    The log-likelihood is ``-0.5 sum(min(nu_k^2, nu2_cap) + log(2 pi s_k))`` over the
+    sequential scalar innovations actually applied, which for a linear measurement equals
+    the stacked ``log N(nu; 0, S)``; ``nu2_cap`` (``inf``: plain Gaussian) bounds what one
+    range (an outlier) can take away from a hypothesis. Refused ranges add nothing.
+    """
+    for i in range(n):
+        x_lin[i] = x[i]
+    return ekf_update_group_loglik_at(
+        x, P, n, col_a, col_b, z, var_range, gate, huber_k, tukey_c, cal, nu2_cap, x_lin, p
+    )
+
+
+@njit(cache=True)
+def ekf_update_group_loglik_at(  # noqa: PLR0913
+    x, P, n, col_a, col_b, z, var_range, gate, huber_k, tukey_c, cal, nu2_cap, x_lin, p  # noqa: N803
+):
+    """The one implementation behind :func:`ekf_update_group_at` and
+    :func:`ekf_update_group_loglik`."""
+    loglik = 0.0
     nis = 0.0
     dof = 0
     used = 0
@@ -233,6 +265,7 @@ def ekf_update_group_at(  # noqa: PLR0913
         nis += nu2
         dof += 1
         used += 1
+        loglik -= 0.5 * (min(nu2, nu2_cap) + math.log(2.0 * math.pi * s))
         if huber_k > 0.0 and nu2 > huber_k * huber_k:
             s = hph + var_range * math.sqrt(nu2) / huber_k
         elif tukey_c > 0.0:
@@ -240,7 +273,7 @@ def ekf_update_group_at(  # noqa: PLR0913
             s = hph + var_range / (w * w)
         joseph_scalar_update(x, P, n, p, s, innovation)
     x[2] = (x[2] + math.pi) % (2.0 * math.pi) - math.pi
-    return nis, dof, used, rejected
+    return nis, dof, used, rejected, loglik
 
 
 @njit(cache=True)

@@ -45,6 +45,10 @@ class EstimatorSetup:
         ``gyro_bias_state``): white rate noise std per step, initial bias std, bias
         random-walk std per step (rad/s). ``sigma_turn_rate_radps`` is the white equivalent
         for estimators without that state.
+    rng : the generator of an estimator that draws random numbers (a particle filter);
+        derived from the run's seed (:func:`phalanx.simulation.run.estimator_rng`), so
+        results are identical across workers and resume. ``None``: such an estimator seeds
+        a fixed ``default_rng(0)``.
     """
 
     initial_pose: FloatArray
@@ -58,6 +62,11 @@ class EstimatorSetup:
     sigma_gyro_white_radps: float = 0.0
     sigma_gyro_bias_radps: float = 0.0
     sigma_gyro_bias_walk_radps: float = 0.0
+    rng: np.random.Generator | None = None
+
+    def generator(self) -> np.random.Generator:
+        """The generator to draw from (see ``rng``)."""
+        return self.rng if self.rng is not None else np.random.default_rng(0)
 
 
 @dataclass(frozen=True)
@@ -112,6 +121,10 @@ class Estimator(ABC):
 
     name: ClassVar[str] = "estimator"
     summary: ClassVar[str] = ""
+    initializes_nodes: ClassVar[bool] = False
+    """True when the estimator initialises nodes without a position prior itself (blind
+    drops, unknown beacons); otherwise the pipeline wraps it in
+    :class:`~phalanx.estimators.initialization.DelayedInitialization`."""
 
     def __init__(self, setup: EstimatorSetup) -> None:
         self.setup = setup

@@ -26,12 +26,13 @@ from typing import Any
 import numpy as np
 
 from phalanx.errors import ConfigError
-from phalanx.estimators import estimator_class, make_estimator
+from phalanx.estimators import estimator_class, make_estimator_for
 from phalanx.scenario.model import Scenario
 from phalanx.simulation.run import (
     RunMetrics,
     compute_metrics,
     config_hash,
+    estimator_seed,
     estimator_setup,
     package_version,
 )
@@ -156,13 +157,15 @@ class CompareResult:
 def _one_run(
     scenario: Scenario, specs: Sequence[EstimatorSpec], seq: np.random.SeedSequence
 ) -> list[tuple[RunMetrics, float]]:
-    truth, stream = simulate_truth(scenario, np.random.default_rng(seq))
+    rng = np.random.default_rng(seq)
+    truth, stream = simulate_truth(scenario, rng)
+    seed = estimator_seed(rng)
     out = []
     for spec in specs:
         est_cfg = scenario.estimator.model_copy(update={"name": spec.name,
                                                         "options": spec.options})
         sc = scenario.model_copy(update={"estimator": est_cfg})
-        estimator = make_estimator(spec.name, estimator_setup(sc, truth))
+        estimator = make_estimator_for(spec.name, estimator_setup(sc, truth, seed), stream)
         start = time.perf_counter()
         output = estimator.run(stream)
         wall = time.perf_counter() - start

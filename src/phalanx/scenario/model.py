@@ -75,6 +75,13 @@ class NodePlan(StrictModel):
     anchor_at_s: float | None = Field(
         None, ge=0.0, description="anchorize at this time instead of when the rover is near"
     )
+    blind: Literal["none", "range_only", "unknown"] = Field(
+        "none",
+        description=(
+            "blind drop: the estimator is not told the launch azimuth ('range_only': only the"
+            " launch range; 'unknown': nothing), so the node's position is ambiguous"
+        ),
+    )
 
     @model_validator(mode="after")
     def _one_time_one_target(self) -> NodePlan:
@@ -96,6 +103,8 @@ class NodePlan(StrictModel):
             )
         if self.anchor_at_s is not None and not self.anchor:
             raise ValueError("'anchor_at_s' needs 'anchor = true'")
+        if self.blind == "range_only" and self.drop:
+            raise ValueError("blind = 'range_only' needs a launch range ('drop' has none)")
         return self
 
 

@@ -10,7 +10,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from phalanx.estimators import EstimatorOutput, EstimatorSetup, make_estimator
+from phalanx.estimators import EstimatorOutput, EstimatorSetup, make_estimator_for
 from phalanx.events import EventStream
 from phalanx.metrics.consistency import nees, pose_error
 from phalanx.metrics.errors import node_rmse, rover_rmse, sample_steps
@@ -51,8 +51,18 @@ def make_rng(seed: SeedLike) -> np.random.Generator:
     return np.random.default_rng(seed)
 
 
-def estimator_setup(scenario: Scenario, truth: GroundTruth) -> EstimatorSetup:
-    """What the estimator is told: the exact start pose and the matched noise sigmas."""
+def estimator_seed(rng: np.random.Generator) -> int:
+    """The seed of the estimator's own generator, drawn from the run's generator *after*
+    the truth and measurements, so that it changes no other draw of the run; every
+    estimator of one run gets a generator from this one seed."""
+    return int(rng.integers(0, 2**63 - 1))
+
+
+def estimator_setup(
+    scenario: Scenario, truth: GroundTruth, seed: int | None = None
+) -> EstimatorSetup:
+    """What the estimator is told: the exact start pose and the matched noise sigmas;
+    ``seed`` (:func:`estimator_seed`) seeds its generator (``None``: a fixed one)."""
     k = truth.times_s.shape[0] - 1
     sigma_v, sigma_w = filter_sigmas(
         scenario.noise, scenario.estimator, k, scenario.rover.dt_s, scenario.rover.speed_mps
@@ -71,6 +81,7 @@ def estimator_setup(scenario: Scenario, truth: GroundTruth) -> EstimatorSetup:
         sigma_gyro_white_radps=gyro_white,
         sigma_gyro_bias_radps=gyro_bias,
         sigma_gyro_bias_walk_radps=gyro_walk,
+        rng=None if seed is None else np.random.default_rng(seed),
     )
 
 
@@ -214,8 +225,10 @@ def simulate(
         scenario = default_scenario()
     name = estimator or scenario.estimator.name
     start = time.perf_counter()
-    truth, stream = simulate_truth(scenario, make_rng(seed))
-    output = make_estimator(name, estimator_setup(scenario, truth)).run(stream)
+    rng = make_rng(seed)
+    truth, stream = simulate_truth(scenario, rng)
+    setup = estimator_setup(scenario, truth, estimator_seed(rng))
+    output = make_estimator_for(name, setup, stream).run(stream)
     metrics = compute_metrics(scenario, truth, output)
     wall = time.perf_counter() - start
     return SimulationResult(

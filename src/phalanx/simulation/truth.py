@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from phalanx.events import ROVER, EventStream, NodeAnchorized, NodeLaunched
+from phalanx.events import ROVER, Deployment, EventStream, NodeAnchorized, NodeLaunched, NodePrior
 from phalanx.models.deployment import landing_point, launch_sigmas
 from phalanx.models.motion import integrate_poses
 from phalanx.models.noise import SECONDS_PER_HOUR, gyro_arw_rad_per_sqrt_s, gyro_drift_radps
@@ -84,7 +84,7 @@ def _landings(
     steps: IntArray,
     targets: FloatArray,
     rng: np.random.Generator,
-) -> tuple[FloatArray, list[NodeLaunched]]:
+) -> tuple[FloatArray, list[Deployment]]:
     noise = scenario.noise
     n = scenario.n_nodes
     std_normal = rng.standard_normal((n, 2))
@@ -99,8 +99,23 @@ def _landings(
         beta = beta_t + sigma_beta * std_normal[i, 1]
         node_xy[i] = landing_point(rover_poses[steps[i]], rho, beta)
         t = float(steps[i] * plan.dt_s)
-        events.append(NodeLaunched(t, i, float(rho_t), float(beta_t), sigma_rho, sigma_beta))
+        events.append(_deployment(scenario.nodes[i].blind, t, i, rho_t, beta_t, sigma_rho,
+                                  sigma_beta))
     return node_xy, events
+
+
+def _deployment(
+    blind: str, t: float, node: int, rho_t: float, beta_t: float, sigma_rho: float,
+    sigma_beta: float,
+) -> Deployment:
+    """What the estimator is told of a launch: the targets, or for a blind drop only the
+    launch range ('range_only') or nothing ('unknown'). The landing is drawn the same way
+    either way, so blind drops do not change any other draw of the run."""
+    if blind == "none":
+        return NodeLaunched(t, node, float(rho_t), float(beta_t), sigma_rho, sigma_beta)
+    if blind == "range_only":
+        return NodePrior(t, node, None, None, float(rho_t), sigma_rho)
+    return NodePrior(t, node, None, None)
 
 
 def _anchor_steps(

@@ -1,0 +1,435 @@
+"""Gaussian-sum / multi-hypothesis EKF (``mhekf``): a bank of thesis EKFs that splits where a
+node's initialisation is ambiguous and weights its hypotheses by their innovations.
+
+Each hypothesis ``h`` is a whole EKF state (mean ``x_h``, covariance ``P_h``: rover, odometry
+scale, gyro bias and calibration states as configured, every node) with a log weight. All
+hypotheses share one state layout, so one compiled call updates the whole bank with the
+EKF's own kernels (:mod:`phalanx.estimators._ekf_kernels`: unicycle prediction, launch
+augmentation, Joseph range updates); nothing of the model is re-implemented here.
+
+Splits (:mod:`phalanx.estimators._gaussian_sum`)
+    * a node with no position prior (blind drop, unknown beacon): a ring of modes around the
+      rover, of the launch range (``range_only`` blind drop, at the drop) or of the first
+      rover range to the node (``unknown``; that range is the initialisation). Each mode is
+      the launch augmentation from the hypothesis' rover pose (radius, mode azimuth, radial
+      variance, tangential ``(dtheta R / 3)^2``), so the node carries its cross-covariance
+      with the rover: the ring is tied to the rover, not to a fixed point. Node-node ranges
+      to a node that has no ring yet are refused and counted (``ranges_before_init``);
+    * a launch whose azimuth std exceeds ``split_azimuth_deg``: the same over ``+-3 sigma``
+      with Gaussian prior weights.
+    Every hypothesis splits into every mode; if that exceeds ``max_hypotheses`` the bank is
+    first cut to its best ``max_hypotheses // modes`` hypotheses.
+
+Weights: after each member's stacked ranges, ``log w_h += log N(nu_h; 0, S_h)`` (summed over
+the sequential scalar updates, each capped at ``lik_nu2_cap`` so one outlier cannot kill
+the right hypothesis), then normalised. Hypotheses below ``prune_ratio`` times the best are
+dropped; once per step, hypotheses whose rover position and every node lie within a squared
+Mahalanobis distance ``merge_chi2`` of a heavier one (in its marginals) are merged into it by
+moment matching. With one hypothesis everything is exactly the EKF.
+
+Output: the moment-matched mixture (``report = "mixture"``, default; heading averaged
+around the best hypothesis' heading) or the best hypothesis (``"best"``). The NIS recorded
+is the best hypothesis'. ``extras``: per step (K+1,) ``hypotheses`` (count),
+``best_weight`` and ``effective_hypotheses`` (``1 / sum w^2``), and the EKF extras
+(odometry scale, ...) of the best hypothesis.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from typing import Any, ClassVar, Literal
+
+import numpy as np
+from numba import njit
+from pydantic import Field
+
+from phalanx.estimators import _ekf_kernels as kern
+from phalanx.estimators._gaussian_sum import ModeSet, arc_modes, normalize_log_weights, ring_modes
+from phalanx.estimators.base import Estimate, Estimator, EstimatorSetup
+from phalanx.estimators.ekf import EkfOptions, ExtendedKalmanFilter, parse_options
+from phalanx.events import ROVER, NodeAnchorized, NodeLaunched, NodePrior, Odometry
+from phalanx.events import Ranges as RangesEvent
+from phalanx.scenario.model import StrictModel
+from phalanx.types import FloatArray
+
+_OWN_OPTIONS = (
+    "max_hypotheses", "ring_spacing_m", "max_ring_modes", "split_azimuth_deg", "prune_ratio",
+    "merge_chi2", "lik_nu2_cap", "report",
+)
+
+
+class MhekfOptions(EkfOptions):
+    """The EKF's options (``iterations`` must stay 1) plus the bank's."""
+
+    iterations: int = Field(1, ge=1, le=1)
+    max_hypotheses: int = Field(64, ge=1, le=4096)
+    ring_spacing_m: float = Field(2.0, gt=0.0)
+    max_ring_modes: int = Field(48, ge=3, le=1024)
+    split_azimuth_deg: float | None = Field(30.0, gt=0.0)
+    prune_ratio: float = Field(1e-4, gt=0.0, lt=1.0)
+    merge_chi2: float = Field(4.0, ge=0.0)
+    lik_nu2_cap: float = Field(25.0, gt=0.0)
+    report: Literal["mixture", "best"] = "mixture"
+
+
+# --- compiled bank operations (each loops the EKF kernel over the hypotheses) --------------
+@njit(cache=True)
+def _bank_predict(X, P, h, n, scale_col, bias_col, v, w, dt, var_v, var_w, var_b):  # noqa: N803
+    for i in range(h):
+        kern.ekf_predict(X[i], P[i], n, scale_col, bias_col, v, w, dt, var_v, var_w, var_b)
+
+
+@njit(cache=True)
+def _bank_update(  # noqa: PLR0913
+    X, P, h, n, col_a, col_b, z, var, gate, huber, tukey, cal, nu2_cap, x_lin, p,  # noqa: N803
+    out,
+):
+    """Update every hypothesis; ``out[i]`` = (nis, dof, used, rejected, loglik)."""
+    for i in range(h):
+        nis, dof, used, rej, ll = kern.ekf_update_group_loglik(
+            X[i], P[i], n, col_a, col_b, z, var, gate, huber, tukey, cal, nu2_cap, x_lin, p
+        )
+        out[i, 0] = nis
+        out[i, 1] = dof
+        out[i, 2] = used
+        out[i, 3] = rej
+        out[i, 4] = ll
+
+
+@njit(cache=True)
+def _bank_add_launched(X, P, h, n, rng_m, azimuth, var_r, var_az, full):  # noqa: N803
+    for i in range(h):
+        kern.ekf_add_launched(X[i], P[i], n, rng_m, azimuth, var_r, var_az, full)
+    return n + 2
+
+
+@njit(cache=True)
+def _bank_split(X, P, h, n, src, rng_m, azimuths, var_r, var_az, full, X_out, P_out):  # noqa: N803
+    """Hypothesis ``src[j]`` x mode ``k`` -> row ``j * M + k`` of ``X_out``, ``P_out``, the
+    node appended by the launch model with that mode's azimuth."""
+    m = azimuths.shape[0]
+    for j in range(src.shape[0]):
+        for k in range(m):
+            r = j * m + k
+            X_out[r, :] = X[src[j]]
+            P_out[r, :, :] = P[src[j]]
+            kern.ekf_add_launched(X_out[r], P_out[r], n, rng_m, azimuths[k], var_r, var_az,
+                                  full)
+
+
+def _wrap(a: FloatArray) -> FloatArray:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+class MultiHypothesisEkf(Estimator):
+    """A weighted bank of EKFs sharing one state layout (see the module doc)."""
+
+    name: ClassVar[str] = "mhekf"
+    summary: ClassVar[str] = (
+        "multi-hypothesis EKF: splits ambiguous node initialisations, weights by innovations"
+    )
+    options_model: ClassVar[type[StrictModel]] = MhekfOptions
+    initializes_nodes: ClassVar[bool] = True
+
+    def __init__(self, setup: EstimatorSetup, capacity_nodes: int = 16) -> None:
+        super().__init__(setup)
+        self.options: MhekfOptions = parse_options(MhekfOptions, setup.options, self.name)
+        ekf_options = {k: v for k, v in setup.options.items() if k not in _OWN_OPTIONS}
+        # The EKF gives the layout (scale, bias, calibration columns), the initial state and
+        # the extras; its own state is only ever a view of one hypothesis.
+        self.ekf = ExtendedKalmanFilter(replace(setup, options=ekf_options), capacity_nodes)
+        cap = self.ekf.x.shape[0]
+        self.X = self.ekf.x[None, :].copy()
+        self.P = self.ekf.P[None, :, :].copy()
+        self.logw = np.zeros(1)
+        self.n = self.ekf.rover_size
+        self.slots: dict[int, int] = {}
+        self.pending: dict[int, None] = {}
+        self._x_lin = np.empty(cap)
+        self._p = np.empty(cap)
+        self._full = setup.augmentation == "full"
+        self._history: list[tuple[int, float, float]] = []
+        self.ranges_before_init = 0
+        self.n_splits = 0
+        self.max_seen = 1
+
+    # --- bank bookkeeping ---------------------------------------------------------------
+    @property
+    def size(self) -> int:
+        """Number of hypotheses."""
+        return int(self.logw.shape[0])
+
+    def weights(self) -> FloatArray:
+        """Normalized hypothesis weights (H,)."""
+        return np.exp(self.logw)
+
+    def _ensure_room(self) -> None:
+        cap = self.X.shape[1]
+        if self.n + 2 <= cap:
+            return
+        h = self.size
+        X = np.zeros((h, 2 * cap))
+        P = np.zeros((h, 2 * cap, 2 * cap))
+        X[:, :cap] = self.X
+        P[:, :cap, :cap] = self.P
+        self.X, self.P = X, P
+        self._x_lin = np.empty(2 * cap)
+        self._p = np.empty(2 * cap)
+
+    def _new_slot(self, node: int) -> None:
+        if node in self.slots:
+            raise ValueError(f"node {node} deployed twice")
+        self._ensure_room()
+        self.slots[node] = len(self.slots)
+
+    def column(self, member: int) -> int:
+        """State column of a member's x coordinate; -1 when not (yet) in the state."""
+        if member == ROVER:
+            return 0
+        slot = self.slots.get(member)
+        return -1 if slot is None else self.ekf.rover_size + 2 * slot
+
+    def _keep(self, idx: np.ndarray) -> None:
+        self.X = np.ascontiguousarray(self.X[idx])
+        self.P = np.ascontiguousarray(self.P[idx])
+        self.logw = normalize_log_weights(self.logw[idx])
+
+    def _prune(self) -> None:
+        if self.size == 1:
+            return
+        keep = np.flatnonzero(self.logw - self.logw.max() >= math.log(self.options.prune_ratio))
+        if keep.size > self.options.max_hypotheses:
+            keep = np.sort(keep[np.argsort(-self.logw[keep])[: self.options.max_hypotheses]])
+        if keep.size < self.size:
+            self._keep(keep)
+
+    def _position_blocks(self) -> np.ndarray:
+        """Columns of the 2-D blocks compared when merging: rover xy, then every node."""
+        return np.array([0, *(self.ekf.rover_size + 2 * s for s in range(len(self.slots)))])
+
+    def _merge(self) -> None:
+        """Absorb hypotheses close to a heavier one (moment matching)."""
+        if self.size == 1:
+            return
+        cols = self._position_blocks()
+        order = np.argsort(-self.logw)
+        absorbed = np.zeros(self.size, dtype=bool)
+        groups: list[np.ndarray] = []
+        xy = np.stack([self.X[:, cols], self.X[:, cols + 1]], axis=-1)  # (H, B, 2)
+        for lead in order:
+            if absorbed[lead]:
+                continue
+            free = np.flatnonzero(~absorbed)
+            cov = np.empty((cols.size, 2, 2))
+            for b, c in enumerate(cols):
+                cov[b] = self.P[lead, c : c + 2, c : c + 2]
+            inv = np.linalg.inv(cov + 1e-12 * np.eye(2))
+            d = xy[free] - xy[lead]
+            d2 = np.einsum("hbi,bij,hbj->hb", d, inv, d).max(axis=1)
+            members = free[d2 <= self.options.merge_chi2]
+            absorbed[members] = True
+            groups.append(members)
+        if len(groups) == self.size:
+            return
+        h_new = len(groups)
+        cap = self.X.shape[1]
+        X = np.zeros((h_new, cap))
+        P = np.zeros((h_new, cap, cap))
+        logw = np.zeros(h_new)
+        n = self.n
+        for g, members in enumerate(groups):
+            w = np.exp(self.logw[members])
+            total = w.sum()
+            w = w / total
+            lead = members[0]
+            dx = self.X[members, :n] - self.X[lead, :n]
+            dx[:, 2] = _wrap(dx[:, 2])
+            mean_dx = w @ dx
+            X[g, :n] = self.X[lead, :n] + mean_dx
+            X[g, 2] = _wrap(X[g, 2])
+            spread = dx - mean_dx
+            P[g, :n, :n] = np.einsum("h,hij->ij", w, self.P[members, :n, :n]) + (
+                spread.T * w) @ spread
+            P[g] = 0.5 * (P[g] + P[g].T)
+            logw[g] = math.log(total)
+        self.X, self.P, self.logw = X, P, normalize_log_weights(logw)
+
+    def _split(self, modes: ModeSet, range_m: float, var_range: float) -> None:
+        """Every hypothesis x every mode: the new node placed by the launch model."""
+        m = modes.size
+        budget = max(1, self.options.max_hypotheses // m)
+        src = np.argsort(-self.logw)[:budget] if self.size > budget else np.arange(self.size)
+        src = np.sort(src)
+        cap = self.X.shape[1]
+        X = np.zeros((src.size * m, cap))
+        P = np.zeros((src.size * m, cap, cap))
+        _bank_split(self.X, self.P, src.size, self.n, src, range_m, modes.azimuth_rad,
+                    var_range, modes.var_azimuth_rad2, self._full, X, P)
+        logw = (self.logw[src][:, None] + modes.log_weight[None, :]).ravel()
+        self.X, self.P, self.logw = X, P, normalize_log_weights(logw)
+        self.n += 2
+        self.n_splits += 1
+        self._prune()
+        self.max_seen = max(self.max_seen, self.size)
+
+    def _add_ring(self, node: int, radius_m: float, var_radius: float) -> None:
+        self.pending.pop(node, None)
+        self._new_slot(node)
+        o = self.options
+        self._split(ring_modes(radius_m, o.ring_spacing_m, self._mode_cap), radius_m,
+                    var_radius)
+
+    @property
+    def _mode_cap(self) -> int:
+        """Modes per split: ``max_ring_modes``, but never more than the bank may hold."""
+        return min(self.options.max_ring_modes, self.options.max_hypotheses)
+
+    # --- handlers -------------------------------------------------------------------------
+    def predict(self, event: Odometry) -> None:
+        self._record_step()
+        self._merge()
+        var_v, var_w, var_b = self.ekf._variances
+        _bank_predict(self.X, self.P, self.size, self.n, self.ekf.scale_col, self.ekf.bias_col,
+                      event.speed_mps, event.turn_rate_radps, event.dt_s, var_v, var_w, var_b)
+
+    def add_launched_node(self, event: NodeLaunched) -> None:
+        o = self.options
+        split = (
+            o.split_azimuth_deg is not None and event.range_m > 0.0
+            and event.sigma_azimuth_rad > math.radians(o.split_azimuth_deg)
+        )
+        self._new_slot(event.node)
+        if split:
+            modes = arc_modes(event.azimuth_rad, event.sigma_azimuth_rad, event.range_m,
+                              o.ring_spacing_m, self._mode_cap)
+            self._split(modes, event.range_m, event.sigma_range_m**2)
+            return
+        self.n = _bank_add_launched(
+            self.X, self.P, self.size, self.n, event.range_m, event.azimuth_rad,
+            event.sigma_range_m**2, event.sigma_azimuth_rad**2, self._full,
+        )
+
+    def add_node_prior(self, event: NodePrior) -> None:
+        if event.position_m is None or event.covariance_m2 is None:
+            if event.launch_range_m is not None and event.launch_range_m > 0.0:
+                self._add_ring(event.node, event.launch_range_m, event.sigma_launch_range_m**2)
+            else:
+                self.pending[event.node] = None
+            return
+        self._new_slot(event.node)
+        c = event.covariance_m2
+        for i in range(self.size):
+            kern.ekf_add_prior(self.X[i], self.P[i], self.n, event.position_m[0],
+                               event.position_m[1], c[0, 0], c[0, 1], c[1, 1])
+        self.n += 2
+
+    def _initialize_pending(self, event: RangesEvent) -> np.ndarray:
+        """Rings for pending nodes from this group's rover ranges; returns the mask of the
+        ranges left for the update."""
+        others = np.asarray(event.others)
+        keep = np.ones(others.shape[0], dtype=bool)
+        for i, other in enumerate(others.tolist()):
+            node = other if event.member == ROVER else event.member
+            partner = event.member if event.member != ROVER else other
+            if node not in self.pending and partner not in self.pending:
+                continue
+            keep[i] = False
+            if ROVER in (event.member, other) and node in self.pending:
+                self._add_ring(node, float(event.range_m[i]), event.sigma_m**2)
+                self._used += 1
+            else:
+                self.ranges_before_init += 1
+                self._rejected += 1
+        return keep
+
+    def update_ranges(self, event: RangesEvent) -> None:
+        keep = self._initialize_pending(event) if self.pending else None
+        others = np.asarray(event.others)
+        z = np.asarray(event.range_m, dtype=float)
+        if keep is not None:
+            others, z = others[keep], z[keep]
+            if others.size == 0:
+                return
+        col_a = np.full(others.shape[0], self.column(event.member), dtype=np.int64)
+        col_b = np.array([self.column(int(o)) for o in others], dtype=np.int64)
+        o = self.ekf.options
+        out = np.empty((self.size, 5))
+        _bank_update(self.X, self.P, self.size, self.n, col_a, col_b, z, event.sigma_m**2,
+                     o.gate, o.huber, o.tukey, self.ekf.calibration_col,
+                     self.options.lik_nu2_cap, self._x_lin, self._p, out)
+        best = int(np.argmax(self.logw))
+        self._record_group(out[best, 0], int(out[best, 1]), int(out[best, 2]),
+                           int(out[best, 3]))
+        if self.size > 1:
+            self.logw = normalize_log_weights(self.logw + out[:, 4])
+            self._prune()
+
+    def anchorize(self, event: NodeAnchorized) -> None:
+        if event.node in self.pending:
+            cov = event.sigma_m**2 * np.eye(2)
+            self.pending.pop(event.node)
+            self.add_node_prior(NodePrior(event.t_s, event.node, event.position_m, cov))
+        col = self.column(event.node)
+        if col < 0:
+            raise ValueError(f"node {event.node} anchorized before it was deployed")
+        for i in range(self.size):
+            kern.ekf_anchorize(self.X[i], self.P[i], self.n, col, event.position_m[0],
+                               event.position_m[1], event.sigma_m**2)
+
+    # --- output ---------------------------------------------------------------------------
+    def _moments(self, stop: int) -> tuple[FloatArray, FloatArray]:
+        """Mean and covariance of the first ``stop`` state entries: the mixture's, or the
+        best hypothesis' (``report = "best"``)."""
+        best = int(np.argmax(self.logw))
+        if self.size == 1 or self.options.report == "best":
+            return self.X[best, :stop].copy(), self.P[best, :stop, :stop].copy()
+        w = self.weights()
+        dx = self.X[:, :stop] - self.X[best, :stop]
+        dx[:, 2] = _wrap(dx[:, 2])
+        mean_dx = w @ dx
+        mean = self.X[best, :stop] + mean_dx
+        mean[2] = _wrap(mean[2])
+        spread = dx - mean_dx
+        cov = np.einsum("h,hij->ij", w, self.P[:, :stop, :stop]) + (spread.T * w) @ spread
+        return mean, 0.5 * (cov + cov.T)
+
+    def rover_estimate(self) -> tuple[FloatArray, FloatArray]:
+        mean, cov = self._moments(3)
+        return mean, cov
+
+    def estimate(self) -> Estimate:
+        r, n = self.ekf.rover_size, self.n
+        mean, cov = self._moments(n)
+        ids = tuple(sorted(self.slots, key=self.slots.__getitem__))
+        return Estimate(
+            rover_pose=mean[:3].copy(),
+            rover_cov=cov[:3, :3].copy(),
+            node_ids=ids,
+            node_xy=mean[r:n].reshape(-1, 2).copy(),
+            map_cov=cov[r:n, r:n].copy(),
+        )
+
+    def _record_step(self) -> None:
+        self._history.append(self._step_now())
+
+    def extras(self) -> dict[str, Any]:
+        best = int(np.argmax(self.logw))
+        self.ekf.x, self.ekf.P, self.ekf.n = self.X[best], self.P[best], self.n
+        out = self.ekf.extras()
+        steps = [*self._history, self._step_now()]
+        out |= {
+            "hypotheses": np.array([s[0] for s in steps], dtype=np.int64),
+            "best_weight": np.array([s[1] for s in steps]),
+            "effective_hypotheses": np.array([s[2] for s in steps]),
+            "max_hypotheses_seen": self.max_seen,
+            "splits": self.n_splits,
+            "ranges_before_init": self.ranges_before_init,
+            "never_initialized": sorted(self.pending),
+        }
+        return out
+
+    def _step_now(self) -> tuple[int, float, float]:
+        w = self.weights()
+        return self.size, float(w.max()), float(1.0 / np.sum(w**2))
+
