@@ -14,6 +14,7 @@ import logging
 import sys
 from collections.abc import Sequence
 from importlib import import_module
+from typing import NoReturn
 
 from phalanx.errors import PhalanxError
 
@@ -26,8 +27,16 @@ _COMMAND_MODULES = [
 ]
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """Argument errors as one line, ``phalanx CMD: error: ...``, exit code 2; no usage
+    block (``phalanx CMD --help`` shows it). Sub-command parsers are of this class too."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog="phalanx",
         description=(
             "Range-only wireless-sensor-network SLAM for planetary rovers: simulate drives "
@@ -55,8 +64,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(package_version())
         return 0
     if not getattr(args, "func", None):
-        parser.print_help()
-        return 0
+        parser.print_help(sys.stderr)
+        return 2
     try:
         return int(args.func(args) or 0)
     except PhalanxError as exc:

@@ -7,6 +7,9 @@ import json
 import math
 from pathlib import Path
 
+from phalanx.commands import argtypes
+from phalanx.commands.text import num
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -21,15 +24,17 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("file", type=Path, help="recording: NAME.mat, NAME_DR.txt, NAME_TD.txt or "
                    "NAME.pyfg")
-    p.add_argument("--estimator", default="ekf", help="estimator name (default ekf; see "
+    p.add_argument("--estimator", default="ekf", type=argtypes.name,
+                   help="estimator name (default ekf; see "
                    "'phalanx estimators')")
     p.add_argument("--mode", choices=["deployed", "unknown"], default="deployed",
                    help="deployed: beacons start from their surveyed position plus noise of "
                    "--sigma-prior; unknown: beacons are initialised from the ranges "
                    "(default deployed)")
-    p.add_argument("--sigma-prior", type=float, default=1.0,
+    p.add_argument("--sigma-prior", type=argtypes.non_negative_float, default=1.0,
                    help="std (m) of the beacon prior noise in deployed mode (default 1.0)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the prior noise (default 0)")
+    p.add_argument("--seed", type=argtypes.seed, default=0,
+                   help="seed of the prior noise (default 0)")
     p.add_argument("--plain", action="store_true",
                    help="no real-data options (robust weights, gating, range calibration, "
                    "standstill turn-rate bias): the estimator as it is")
@@ -38,7 +43,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--init-option", action="append", default=[], metavar="KEY=VALUE",
                    help="option of the unknown-mode initialisation (phalanx.estimators."
                    "initialization.InitOptions), e.g. --init-option min_ranges=30")
-    p.add_argument("--out", type=Path, default=Path("out"),
+    p.add_argument("--out", type=argtypes.out_folder, default=Path("out"),
                    help="output folder for figures and summary.json (default ./out)")
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
     p.set_defaults(func=run_evaluate)
@@ -53,11 +58,13 @@ def register(sub: argparse._SubParsersAction) -> None:
             "as a pyfg file for PyFactorGraph/CORA."
         ),
     )
-    x.add_argument("scenario", help="scenario TOML file, built-in name, or run folder")
+    x.add_argument("scenario", type=argtypes.name,
+                   help="scenario TOML file, built-in name, or run folder")
     x.add_argument("--format", choices=["pyfg"], default="pyfg", help="output format (pyfg)")
-    x.add_argument("--seed", type=int, default=None,
+    x.add_argument("--seed", type=argtypes.seed, default=None,
                    help="run seed (default: the run folder's seed, else 0)")
-    x.add_argument("--out", type=Path, required=True, help="output file, e.g. run.pyfg")
+    x.add_argument("--out", type=argtypes.out_file, required=True,
+                   help="output file, e.g. run.pyfg")
     x.set_defaults(func=run_export)
 
 
@@ -97,7 +104,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
         from phalanx.plots.recording import recording_figures
 
         written += write_figures(out, recording_figures(result))
-    per_beacon = "  ".join(f"{b}: {e:.2f}" for b, e in zip(result.beacon_ids,
+    per_beacon = "  ".join(f"{b}: {num(e, '.2f')}" for b, e in zip(result.beacon_ids,
                                                            result.beacon_error_m, strict=True))
     print(f"recording       {recording.name}  ({recording.n_steps} odometry steps, "
           f"{recording.n_ranges} ranges, {len(recording.beacon_ids)} beacons)")
@@ -113,21 +120,22 @@ def run_evaluate(args: argparse.Namespace) -> int:
               f"rover path too straight to tell a beacon from its mirror image)   "
               f"({per_beacon})")
     else:
-        print(f"beacon RMSE     {result.beacon_rmse_m:.3f} m   ({per_beacon})")
-    print(f"path RMSE       {result.path_rmse_m:.3f} m")
-    print(f"aligned         beacon {result.aligned_beacon_rmse_m:.3f} m, path "
-          f"{result.aligned_path_rmse_m:.3f} m after the best rigid fit of the path to GT "
-          f"(rotation {math.degrees(result.alignment_rotation_rad):+.2f} deg)")
-    print(f"dead reckoning  {result.dead_reckoning_rmse_m:.3f} m   (path RMSE of the raw "
+        print(f"beacon RMSE     {num(result.beacon_rmse_m)} m   ({per_beacon})")
+    print(f"path RMSE       {num(result.path_rmse_m)} m")
+    print(f"aligned         beacon {num(result.aligned_beacon_rmse_m)} m, path "
+          f"{num(result.aligned_path_rmse_m)} m after the best rigid fit of the path to GT "
+          f"(rotation {num(math.degrees(result.alignment_rotation_rad), '+.2f')} deg)")
+    print(f"dead reckoning  {num(result.dead_reckoning_rmse_m)} m   (path RMSE of the raw "
           "odometry, for reference)")
     print(f"ranges used     {result.n_ranges_used}  (rejected {result.n_ranges_rejected} of "
           f"{result.n_ranges})")
     ex = result.output.extras
     if "range_scale_error" in ex:
-        print(f"calibration     range scale error {ex['range_scale_error']:+.4f}, bias "
-              f"{ex['range_bias_m']:+.3f} m, odometry scale {ex.get('odometry_scale', 1.0):.4f}")
-    print(f"wall time       {result.wall_time_s:.3f} s   ({result.time_per_range_us:.1f} us per "
-          "range)")
+        print(f"calibration     range scale error {num(ex['range_scale_error'], '+.4f')}, bias "
+              f"{num(ex['range_bias_m'], '+.3f')} m, "
+              f"odometry scale {num(ex.get('odometry_scale', 1.0), '.4f')}")
+    print(f"wall time       {result.wall_time_s:.3f} s   "
+          f"({num(result.time_per_range_us, '.1f')} us per range)")
     print(f"written         {', '.join(str(p) for p in written)}")
     return 0
 

@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import argparse
-import json
-import math
-from pathlib import Path
+
+from phalanx.commands import argtypes
+from phalanx.commands.text import num
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -22,14 +22,17 @@ def register(sub: argparse._SubParsersAction) -> None:
             "run, and write compare.png/.svg, summary.json and runs.csv to --out."
         ),
     )
-    c.add_argument("scenario", help="scenario TOML file or built-in name")
-    c.add_argument("--runs", type=int, default=200, help="simulations (default 200)")
-    c.add_argument("--estimators", default=None,
+    c.add_argument("scenario", type=argtypes.name, help="scenario TOML file or built-in name")
+    c.add_argument("--runs", type=argtypes.at_least(1, 100_000), default=200,
+                   help="simulations (default 200)")
+    c.add_argument("--estimators", default=None, type=argtypes.estimator_list,
                    help="comma-separated names, each optionally with options, e.g. "
                         "'ekf,ukf,isam2(robust=tukey)' (default: all available)")
-    c.add_argument("--seed", type=int, default=0, help="base seed (default 0)")
-    c.add_argument("--workers", type=int, default=1, help="processes (default 1)")
-    c.add_argument("--out", type=Path, default=None, help="output folder (default: none)")
+    c.add_argument("--seed", type=argtypes.seed, default=0, help="base seed (default 0)")
+    c.add_argument("--workers", type=argtypes.at_least(1), default=1,
+                   help="processes (default 1)")
+    c.add_argument("--out", type=argtypes.out_folder, default=None,
+                   help="output folder (default: none)")
     c.set_defaults(func=run_compare)
 
 
@@ -52,10 +55,6 @@ def run_estimators(args: argparse.Namespace) -> int:
     return 0
 
 
-def _fmt(v: float) -> str:
-    return "   nan" if isinstance(v, float) and math.isnan(v) else f"{v:6.3f}"
-
-
 def run_compare(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
@@ -76,24 +75,24 @@ def run_compare(args: argparse.Namespace) -> int:
           f"{'rover RMSE p50/p95':>18s}  {'NEES r/3':>8s} {'map/dof':>7s}  "
           f"{'s/run':>7s} {'us/range':>8s}")
     for r in rows:
-        node = "/".join(f"{r[f'node_rmse_m_p{p}']:.3f}" for p in (5, 25, 50, 75, 95))
-        rover = f"{r['rover_rmse_m_p50']:.3f}/{r['rover_rmse_m_p95']:.3f}"
+        node = "/".join(num(r[f"node_rmse_m_p{p}"]) for p in (5, 25, 50, 75, 95))
+        rover = f"{num(r['rover_rmse_m_p50'])}/{num(r['rover_rmse_m_p95'])}"
         print(f"{r['estimator']:28s} {node:>36s}  {rover:>18s}  "
-              f"{_fmt(r['rover_nees_mean'] / 3):>8s} {_fmt(r['map_nees_per_dof']):>7s}  "
-              f"{r['time_per_run_s']:7.3f} {r['time_per_range_us']:8.1f}")
+              f"{num(r['rover_nees_mean'] / 3, '6.3f'):>8s} "
+              f"{num(r['map_nees_per_dof'], '6.3f'):>7s}  "
+              f"{num(r['time_per_run_s'], '7.3f')} {num(r['time_per_range_us'], '8.1f')}")
     if args.out is not None:
+        from phalanx.io.atomic import atomic_write_bytes, write_figures, write_json
         from phalanx.plots.compare import compare_figure
 
-        args.out.mkdir(parents=True, exist_ok=True)
-        fig = compare_figure(result)
-        for ext in ("png", "svg"):
-            fig.savefig(args.out / f"compare.{ext}", dpi=120)
+        write_figures(args.out, {"compare": compare_figure(result)}, dpi=120,
+                      formats=("png", "svg"))
         meta = {"scenario": scenario.name, "runs": result.runs, "seed": args.seed,
                 "config_hash": result.config_hash, "version": result.version,
                 "estimators": [{"label": s.label, "name": s.name, "options": s.options}
                                for s in result.specs],
                 "summary": rows}
-        (args.out / "summary.json").write_text(json.dumps(meta, indent=2, default=float))
+        write_json(args.out / "summary.json", meta)
         fields = list(result.metrics[result.labels[0]][0].as_dict())
         lines = [",".join(["estimator", "run", *fields, "wall_time_s"])]
         for label in result.labels:
@@ -101,6 +100,6 @@ def run_compare(args: argparse.Namespace) -> int:
                 vals = [str(v) for v in m.as_dict().values()]
                 lines.append(",".join([f'"{label}"', str(i), *vals,
                                        str(result.wall_time_s[label][i])]))
-        (args.out / "runs.csv").write_text("\n".join(lines) + "\n")
+        atomic_write_bytes(args.out / "runs.csv", ("\n".join(lines) + "\n").encode())
         print(f"written {args.out}/compare.png, compare.svg, summary.json, runs.csv")
     return 0

@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
+
+from phalanx.commands import argtypes
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -16,7 +19,7 @@ def register(sub: argparse._SubParsersAction) -> None:
             "study folder and can be interrupted and rerun to finish."
         ),
     )
-    p.set_defaults(func=lambda args: (p.print_help(), 0)[1])
+    p.set_defaults(func=lambda args: (p.print_help(sys.stderr), 2)[1])
     ps = p.add_subparsers(dest="experiment_command", metavar="ACTION")
 
     ls = ps.add_parser("list", help="the built-in studies, one line each",
@@ -33,21 +36,22 @@ def register(sub: argparse._SubParsersAction) -> None:
             "are identical whatever the workers, backend or resumes."
         ),
     )
-    r.add_argument("study", help="study TOML file or built-in name (see 'phalanx experiment "
+    r.add_argument("study", type=argtypes.name,
+                   help="study TOML file or built-in name (see 'phalanx experiment "
                                  "list')")
-    r.add_argument("--runs", type=int, default=None,
+    r.add_argument("--runs", type=argtypes.at_least(1, 1_000_000), default=None,
                    help="simulations per configuration (default: the study's 'runs')")
-    r.add_argument("--out", type=Path, default=None,
+    r.add_argument("--out", type=argtypes.out_folder, default=None,
                    help="study folder (default: ./studies/<study name>)")
-    r.add_argument("--workers", type=int, default=None,
+    r.add_argument("--workers", type=argtypes.at_least(1), default=None,
                    help="local worker processes (default: all cores; 1: in this process)")
-    r.add_argument("--scheduler", default=None, metavar="ADDRESS",
+    r.add_argument("--scheduler", default=None, metavar="ADDRESS", type=argtypes.scheduler_address,
                    help="run on a Dask cluster at ADDRESS, e.g. tcp://HOST:8786 "
                         "(needs phalanx[dask] on every worker)")
     r.add_argument("--configs", action="append", default=None, metavar="KEY=V1,V2",
                    help="only configurations whose swept KEY (or 'estimator') is one of "
                         "the values; repeat for several keys")
-    r.add_argument("--chunk-runs", type=int, default=None,
+    r.add_argument("--chunk-runs", type=argtypes.at_least(1), default=None,
                    help="runs per stored chunk (default: up to 50; results do not depend on "
                         "it)")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -63,8 +67,9 @@ def register(sub: argparse._SubParsersAction) -> None:
             "self-contained report.html, and the thesis findings checks."
         ),
     )
-    rep.add_argument("folder", type=Path, help="study folder written by 'experiment run'")
-    rep.add_argument("--out", type=Path, default=None,
+    rep.add_argument("folder", type=argtypes.existing_folder,
+                     help="study folder written by 'experiment run'")
+    rep.add_argument("--out", type=argtypes.out_folder, default=None,
                      help="report folder (default: FOLDER/report)")
     rep.set_defaults(func=run_report)
 

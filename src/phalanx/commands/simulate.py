@@ -5,6 +5,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from phalanx.commands import argtypes
+from phalanx.commands.text import num
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -16,12 +19,12 @@ def register(sub: argparse._SubParsersAction) -> None:
             "and error figures plus summary.json to the output folder."
         ),
     )
-    p.add_argument("scenario", nargs="?", default="default",
+    p.add_argument("scenario", nargs="?", default="default", type=argtypes.name,
                    help="scenario TOML file or built-in name (see 'phalanx scenarios')")
-    p.add_argument("--seed", type=int, default=0, help="run seed (default 0)")
-    p.add_argument("--estimator", default=None,
+    p.add_argument("--seed", type=argtypes.seed, default=0, help="run seed (default 0)")
+    p.add_argument("--estimator", default=None, type=argtypes.name,
                    help="estimator name overriding the scenario's (see 'phalanx estimators')")
-    p.add_argument("--out", type=Path, default=Path("out"),
+    p.add_argument("--out", type=argtypes.out_folder, default=Path("out"),
                    help="output folder for figures and summary.json (default ./out)")
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
     p.set_defaults(func=run_simulate)
@@ -42,15 +45,17 @@ def run_simulate(args: argparse.Namespace) -> int:
     m = result.metrics
     print(f"scenario        {scenario.name}  ({scenario.description})")
     print(f"estimator       {result.estimator}   seed {args.seed}")
+    n = num
     print(f"nodes/anchors   {m.n_nodes} / {m.n_anchors}")
-    print(f"rover RMSE      {m.rover_rmse_m:.3f} m   "
-          f"(dead reckoning {m.dead_reckoning_rmse_m:.3f} m,"
-          f" max {m.rover_max_error_m:.3f} m)")
-    print(f"node RMSE       {m.node_rmse_m:.3f} m   (non-anchor nodes, final)")
+    print(f"rover RMSE      {n(m.rover_rmse_m)} m   "
+          f"(dead reckoning {n(m.dead_reckoning_rmse_m)} m,"
+          f" max {n(m.rover_max_error_m)} m)")
+    print(f"node RMSE       {n(m.node_rmse_m)} m   (non-anchor nodes, final)")
     print(f"ranges used     {m.n_ranges_used}  (rejected {m.n_ranges_rejected})")
-    print(f"NEES rover      {m.rover_nees_mean:.2f} (3 dof)   map {m.map_nees:.1f} "
-          f"({m.map_nees_dof} dof)   NIS/dof {m.nis_per_dof:.2f}")
-    print(f"collinearity    {m.collinearity:.2f}   momentary {m.mean_momentary_collinearity:.2f}"
+    print(f"NEES rover      {n(m.rover_nees_mean, '.2f')} (3 dof)   map {n(m.map_nees, '.1f')} "
+          f"({m.map_nees_dof} dof)   NIS/dof {n(m.nis_per_dof, '.2f')}")
+    print(f"collinearity    {n(m.collinearity, '.2f')}   "
+          f"momentary {n(m.mean_momentary_collinearity, '.2f')}"
           f"   articulation points {m.n_articulation_points}")
     print(f"wall time       {result.wall_time_s:.3f} s")
     print(f"written         {', '.join(str(p) for p in written)}")
@@ -58,8 +63,8 @@ def run_simulate(args: argparse.Namespace) -> int:
 
 
 def run_scenarios(args: argparse.Namespace) -> int:
-    from phalanx.scenario import builtin_scenario_names, load_scenario
+    from phalanx.scenario.loader import builtin_scenario_description, builtin_scenario_names
 
     for name in builtin_scenario_names():
-        print(f"{name:16s} {load_scenario(name).description}")
+        print(f"{name:16s} {builtin_scenario_description(name)}")
     return 0

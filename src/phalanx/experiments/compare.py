@@ -15,7 +15,6 @@ a bare word is a string).
 from __future__ import annotations
 
 import math
-import re
 import time
 import tomllib
 from collections.abc import Callable, Sequence
@@ -26,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from phalanx.errors import ConfigError
+from phalanx.estimator_specs import split_estimator_specs
 from phalanx.estimators import estimator_class, make_estimator_for
 from phalanx.scenario.model import Scenario
 from phalanx.simulation.run import (
@@ -63,25 +63,13 @@ def parse_estimator_specs(text: str, scenario: Scenario) -> list[EstimatorSpec]:
     Raises :class:`ConfigError` on a malformed spec or an unknown estimator name.
     """
     specs = []
-    for part in re.findall(r"[^,(]+(?:\([^)]*\))?", text):
-        part = part.strip()
-        if not part:
-            continue
-        m = re.fullmatch(r"([A-Za-z0-9_]+)(?:\((.*)\))?", part)
-        if m is None:
-            raise ConfigError(f"--estimators: cannot read '{part}' (use name or name(k=v,...))")
-        name, args = m.group(1), m.group(2)
+    for label, name, args in split_estimator_specs(text):
         estimator_class(name)
         if args is None:
             options = dict(scenario.estimator.options) if name == scenario.estimator.name else {}
         else:
-            options = {}
-            for item in filter(None, (a.strip() for a in args.split(","))):
-                if "=" not in item:
-                    raise ConfigError(f"--estimators: '{item}' in '{part}' is not key=value")
-                key, value = item.split("=", 1)
-                options[key.strip()] = _scalar(value.strip())
-        specs.append(EstimatorSpec(part, name, options))
+            options = {key: _scalar(value) for key, value in args.items()}
+        specs.append(EstimatorSpec(label, name, options))
     if not specs:
         raise ConfigError("--estimators: no estimator given")
     labels = [s.label for s in specs]

@@ -23,13 +23,14 @@ def format_validation_error(error: ValidationError, source: str) -> str:
     lines = []
     for item in error.errors():
         where = ".".join(str(p) for p in item["loc"]) or "(top level)"
-        msg = item["msg"]
+        msg = item["msg"].removeprefix("Value error, ")
         if item["type"] == "extra_forbidden":
             msg = "unknown key (check spelling; see the documented fields)"
         elif item["type"] == "missing":
             msg = "required field is missing"
         got = item.get("input")
-        shown = "" if item["type"] in ("missing", "extra_forbidden") else f" (got {got!r})"
+        echo = item["type"] not in ("missing", "extra_forbidden") and not isinstance(got, Mapping)
+        shown = f" (got {got!r})" if echo else ""
         if len(shown) > 80:
             shown = shown[:77] + "...)"
         lines.append(f"{source}: {where}: {msg}{shown}")
@@ -44,15 +45,43 @@ def validate_mapping(model: type[M], data: Mapping[str, Any], source: str) -> M:
         raise ConfigError(format_validation_error(exc, source)) from None
 
 
-def read_toml(path: Path) -> dict[str, Any]:
-    """Parse a TOML file or raise :class:`ConfigError` naming it."""
+MAX_CONFIG_BYTES = 10 * 1024**2
+"""Largest scenario or study file read (the built-in ones are a few kB)."""
+
+
+def read_text_file(path: Path, what: str = "file", max_bytes: int = MAX_CONFIG_BYTES) -> str:
+    """The UTF-8 text of ``path``, or :class:`ConfigError` naming it: missing, a folder,
+    unreadable, too large, binary or not UTF-8."""
     try:
         with path.open("rb") as fh:
-            return tomllib.load(fh)
+            data = fh.read(max_bytes + 1)
     except FileNotFoundError:
         raise ConfigError(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{path}: is a folder, expected a {what}") from None
+    except PermissionError:
+        raise ConfigError(f"{path}: permission denied (cannot read the {what})") from None
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read the {what}: {exc.strerror or exc}") from None
+    if len(data) > max_bytes:
+        raise ConfigError(f"{path}: larger than {max_bytes // 1024**2} MiB; not a {what}")
+    if b"\0" in data:
+        raise ConfigError(f"{path}: binary data (NUL bytes); expected a text {what}")
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: not UTF-8 text (byte {exc.start}); expected a {what}") from None
+
+
+def read_toml(path: Path) -> dict[str, Any]:
+    """Parse a TOML file or raise :class:`ConfigError` naming it."""
+    text = read_text_file(path, "TOML file")
+    try:
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    except RecursionError:
+        raise ConfigError(f"{path}: not valid TOML: nested too deeply") from None
 
 
 def load_model(model: type[M], path: str | Path) -> M:
@@ -65,6 +94,12 @@ def builtin_scenario_names() -> list[str]:
     """Names of the scenarios shipped with phalanx."""
     files = resources.files(_BUILTIN_PACKAGE).iterdir()
     return sorted(f.name.removesuffix(".toml") for f in files if f.name.endswith(".toml"))
+
+
+def builtin_scenario_description(name: str) -> str:
+    """The ``description`` of a built-in scenario, read without validating it (fast)."""
+    resource = resources.files(_BUILTIN_PACKAGE) / f"{name}.toml"
+    return str(tomllib.loads(resource.read_text("utf-8")).get("description", ""))
 
 
 def load_scenario(source: str | Path) -> Scenario:
@@ -84,12 +119,31 @@ def load_scenario(source: str | Path) -> Scenario:
 
 
 def _checked(scenario: Scenario, source: str) -> Scenario:
-    """Checks that need the planned drive (world launch targets within launcher reach)."""
+    """Checks that need more than the document: world launch targets within launcher reach
+    (the planned drive), and the estimator's name and options (its options model)."""
     from phalanx.scenario.plan import launch_steps, launch_targets, plan_drive
 
     plan = plan_drive(scenario.rover)
     launch_targets(scenario, plan, launch_steps(scenario, plan), source)
+    check_estimator_options(scenario.estimator.name, scenario.estimator.options, source)
     return scenario
+
+
+def check_estimator_options(name: str, options: Mapping[str, Any], source: str) -> None:
+    """Raise :class:`ConfigError` naming ``source`` if estimator ``name`` is unknown or does
+    not accept ``options`` (so a bad option fails before a simulation, not after it)."""
+    from phalanx.estimators import available_estimators, estimator_class
+
+    if name not in available_estimators():
+        raise ConfigError(f"{source}: estimator.name: unknown estimator '{name}' "
+                          f"(available: {', '.join(available_estimators())})")
+    try:
+        cls = estimator_class(name)
+    except ConfigError:  # an optional dependency is missing: said when it is run
+        return
+    model = getattr(cls, "options_model", None)
+    if model is not None:
+        validate_mapping(model, options, f"{source}: estimator.options")
 
 
 def default_scenario() -> Scenario:

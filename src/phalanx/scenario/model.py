@@ -6,36 +6,101 @@ and listed in ``docs/assumptions.md``. Units are in the field names.
 
 from __future__ import annotations
 
+import math
+import types
+import typing
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
 
 MAX_LAUNCH_RANGE_M = 40.0
 
+# Physical upper bounds of a scenario (docs/inputs.md says why each value was chosen). They
+# are checked on the document, before anything is allocated, so that an absurd request is
+# refused with a message naming the bound instead of exhausting memory or never ending.
+MIN_DT_S = 0.01
+MAX_DT_S = 60.0
+MAX_DURATION_S = 100_000.0
+MAX_DRIVE_LENGTH_M = 10_000.0
+MAX_STEPS = 200_000
+MAX_COORDINATE_M = 100_000.0
+MAX_NODES = 100
+MAX_SPEED_MPS = 5.0
+MAX_TURN_RATE_DPS = 360.0
+MAX_ANGLE_DEG = 360.0
+MAX_SIMULATION_BYTES = 2 * 1024**3
+MAX_FILTER_WORK = 1e12
+BYTES_PER_RANGE_SLOT = 32
+"""Truth simulation memory per (ranging step, member, member) cell: distances, masks, noise."""
+
+
+def _exact_type_problem(annotation: Any, value: Any) -> str | None:
+    """Why ``value`` is not literally of ``annotation`` (None when it is, or when unsure).
+
+    Pydantic's lax mode turns ``"yes"`` into True and ``"0.2"`` into 0.2; in a scenario
+    file such a value is a mistake (a quoted number, a word for a switch) to be reported.
+    Walks tuples and lists of numbers so that coordinates are held to the same rule.
+    """
+    origin = typing.get_origin(annotation)
+    if origin in (typing.Union, types.UnionType):
+        members = typing.get_args(annotation)
+        if value is None and type(None) in members:
+            return None
+        problems = [_exact_type_problem(m, value) for m in members if m is not type(None)]
+        return None if any(p is None for p in problems) else problems[0]
+    if annotation is bool:
+        return None if isinstance(value, bool) else "expected true or false"
+    if annotation in (int, float):
+        if isinstance(value, bool | str | bytes):
+            return "expected a number"
+        return None
+    if origin in (tuple, list) and isinstance(value, list | tuple):
+        args = [a for a in typing.get_args(annotation) if a is not Ellipsis]
+        for i, item in enumerate(value):
+            inner = args[0] if origin is list or len(args) == 1 else args[min(i, len(args) - 1)]
+            problem = _exact_type_problem(inner, item)
+            if problem is not None:
+                return f"item {i}: {problem}"
+    return None
+
 
 class StrictModel(BaseModel):
-    """Frozen, no unknown keys: a typo in a scenario file is an error, not a silent default."""
+    """Frozen, no unknown keys, finite numbers only, no coercion of text to numbers or
+    switches: a typo or an ``inf`` in a scenario file is an error, not a silent default."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    @field_validator("*", mode="before")
+    @classmethod
+    def _exact_types(cls, value: Any, info: ValidationInfo) -> Any:
+        field = cls.model_fields.get(info.field_name or "")
+        if field is not None:
+            problem = _exact_type_problem(field.annotation, value)
+            if problem is not None:
+                raise ValueError(problem)
+        return value
 
 
 class Command(StrictModel):
     """A constant command held for ``duration_s``."""
 
-    speed_mps: float = Field(ge=0.0)
-    turn_rate_dps: float = 0.0
-    duration_s: float = Field(gt=0.0)
+    speed_mps: float = Field(ge=0.0, le=MAX_SPEED_MPS)
+    turn_rate_dps: float = Field(0.0, ge=-MAX_TURN_RATE_DPS, le=MAX_TURN_RATE_DPS)
+    duration_s: float = Field(gt=0.0, le=MAX_DURATION_S)
 
 
 class RoverConfig(StrictModel):
     """The rover and its planned drive, in the world (start) frame."""
 
     start_xy_m: tuple[float, float] = (0.0, 0.0)
-    start_heading_deg: float = 0.0
-    speed_mps: float = Field(0.1, gt=0.0, description="assumption: cruise speed")
-    dt_s: float = Field(1.0, gt=0.0, description="assumption: filter and ranging step")
+    start_heading_deg: float = Field(0.0, ge=-MAX_ANGLE_DEG, le=MAX_ANGLE_DEG)
+    speed_mps: float = Field(0.1, gt=0.0, le=MAX_SPEED_MPS, description="assumption: cruise speed")
+    dt_s: float = Field(
+        1.0, ge=MIN_DT_S, le=MAX_DT_S, description="assumption: filter and ranging step"
+    )
     max_turn_rate_dps: float = Field(
-        10.0, gt=0.0, description="assumption: in-place turn rate at waypoints"
+        10.0, gt=0.0, le=MAX_TURN_RATE_DPS,
+        description="assumption: in-place turn rate at waypoints",
     )
     waypoints_m: list[tuple[float, float]] | None = Field(
         None, description="planned path; the rover turns in place, then drives straight"
@@ -48,7 +113,44 @@ class RoverConfig(StrictModel):
             raise ValueError("give exactly one of 'waypoints_m' or 'commands'")
         if self.waypoints_m is not None and len(self.waypoints_m) < 1:
             raise ValueError("'waypoints_m' needs at least one point")
+        points = [self.start_xy_m, *(self.waypoints_m or [])]
+        if max(abs(c) for p in points for c in p) > MAX_COORDINATE_M:
+            raise ValueError(
+                f"coordinates (start_xy_m, waypoints_m) beyond the bound of "
+                f"{MAX_COORDINATE_M:g} m from the origin"
+            )
+        length, duration, steps = self.planned_extent()
+        for what, value, bound, unit in (
+            ("drive length", length, MAX_DRIVE_LENGTH_M, " m"),
+            ("drive duration", duration, MAX_DURATION_S, " s"),
+            ("number of steps", steps, MAX_STEPS, ""),
+        ):
+            if value > bound:
+                raise ValueError(
+                    f"the planned {what} is {value:.4g}{unit}, beyond the bound of "
+                    f"{bound:g}{unit} (dt_s = {self.dt_s:g} s; see docs/inputs.md)"
+                )
         return self
+
+    def planned_extent(self) -> tuple[float, float, int]:
+        """Path length (m), duration (s) and steps of the planned drive, computed without
+        building it (an upper estimate for waypoint turns), so bounds hold before any
+        allocation."""
+        if self.commands is not None:
+            steps = sum(max(1, round(c.duration_s / self.dt_s)) for c in self.commands)
+            length = sum(c.speed_mps * c.duration_s for c in self.commands)
+            return length, steps * self.dt_s, steps
+        assert self.waypoints_m is not None
+        turn_steps = math.ceil(180.0 / (self.max_turn_rate_dps * self.dt_s))
+        step_m = self.speed_mps * self.dt_s
+        length, steps = 0.0, 0
+        previous = self.start_xy_m
+        for point in self.waypoints_m:
+            dist = math.hypot(point[0] - previous[0], point[1] - previous[1])
+            length += dist
+            steps += turn_steps + math.ceil(dist / step_m)
+            previous = point
+        return length, steps * self.dt_s, steps
 
 
 class NodePlan(StrictModel):
@@ -68,7 +170,7 @@ class NodePlan(StrictModel):
         None, ge=0.0, description="launch once the planned drive has covered this distance"
     )
     range_m: float | None = Field(None, ge=0.0)
-    azimuth_deg: float | None = None
+    azimuth_deg: float | None = Field(None, ge=-MAX_ANGLE_DEG, le=MAX_ANGLE_DEG)
     target_xy_m: tuple[float, float] | None = None
     drop: bool = False
     anchor: bool = False
@@ -105,50 +207,52 @@ class NodePlan(StrictModel):
             raise ValueError("'anchor_at_s' needs 'anchor = true'")
         if self.blind == "range_only" and self.drop:
             raise ValueError("blind = 'range_only' needs a launch range ('drop' has none)")
+        if self.target_xy_m is not None and max(map(abs, self.target_xy_m)) > MAX_COORDINATE_M:
+            raise ValueError(f"target_xy_m beyond the bound of {MAX_COORDINATE_M:g} m")
         return self
 
 
 class NoiseConfig(StrictModel):
     """Ground-truth noise (what the world does); SPEC.md defaults."""
 
-    sigma_range_m: float = Field(0.20, ge=0.0, description="UWB range std (thesis)")
+    sigma_range_m: float = Field(0.20, ge=0.0, le=10.0, description="UWB range std (thesis)")
     sigma_odometry_scale: float = Field(
-        0.05, ge=0.0, description="per-run odometry scale std: '5 % of distance' (thesis)"
+        0.05, ge=0.0, le=1.0, description="per-run odometry scale std: '5 % of distance' (thesis)"
     )
     sigma_speed_mps: float = Field(
-        0.005, ge=0.0, description="assumption: white per-step speed noise"
+        0.005, ge=0.0, le=MAX_SPEED_MPS, description="assumption: white per-step speed noise"
     )
     gyro_drift_dph: float = Field(
-        1.5, ge=0.0, description="gyro bias: initial std and random-walk growth per hour"
+        1.5, ge=0.0, le=3600.0, description="gyro bias: initial std and random-walk growth per hour"
     )
     gyro_arw_deg_per_sqrt_h: float = Field(
-        0.15, ge=0.0, description="assumption: gyro angle random walk (white rate noise)"
+        0.15, ge=0.0, le=100.0, description="assumption: gyro angle random walk (white rate noise)"
     )
     sigma_launch_range_fraction: float = Field(
-        0.10, ge=0.0, description="assumption: launch range std as a fraction of target"
+        0.10, ge=0.0, le=1.0, description="assumption: launch range std as a fraction of target"
     )
     sigma_launch_azimuth_deg: float = Field(
-        5.0, ge=0.0, description="assumption: launch azimuth std"
+        5.0, ge=0.0, le=180.0, description="assumption: launch azimuth std"
     )
-    sigma_anchor_m: float = Field(0.20, ge=0.0, description="anchorization std (thesis)")
+    sigma_anchor_m: float = Field(0.20, ge=0.0, le=10.0, description="anchorization std (thesis)")
     range_outlier_probability: float = Field(
         0.0, ge=0.0, le=1.0, description="chance a range is NLOS/multipath (default off)"
     )
     range_outlier_mean_m: float = Field(
-        2.0, ge=0.0, description="mean of the positive exponential NLOS excess"
+        2.0, ge=0.0, le=100.0, description="mean of the positive exponential NLOS excess"
     )
     sigma_radio_bias_m: float = Field(
-        0.0, ge=0.0, description="per-radio range bias std (antenna delay); default off"
+        0.0, ge=0.0, le=10.0, description="per-radio range bias std (antenna delay); default off"
     )
     sigma_radio_scale: float = Field(
-        0.0, ge=0.0, description="per-radio range scale error std (clock rate); default off"
+        0.0, ge=0.0, le=0.5, description="per-radio range scale error std (clock rate); default off"
     )
 
 
 class RangingConfig(StrictModel):
     """Who ranges to whom, and when."""
 
-    comm_range_m: float = Field(30.0, gt=0.0, description="communication range (thesis)")
+    comm_range_m: float = Field(30.0, gt=0.0, le=1000.0, description="communication range (thesis)")
     dropout_probability: float = Field(
         0.0, ge=0.0, lt=1.0, description="chance an in-range measurement is missing"
     )
@@ -159,14 +263,17 @@ class RangingConfig(StrictModel):
             " 'once': each pair once; 'rover': only rover-node ranges"
         ),
     )
-    every_n_steps: int = Field(1, ge=1, description="assumption: ranging at every step")
+    every_n_steps: int = Field(
+        1, ge=1, le=MAX_STEPS, description="assumption: ranging at every step"
+    )
 
 
 class AnchoringConfig(StrictModel):
     """When an anchor node is localized by the rover's cameras."""
 
     within_m: float = Field(
-        30.0, gt=0.0, description="assumption: anchorize when the rover first comes this near"
+        30.0, gt=0.0, le=1000.0,
+        description="assumption: anchorize when the rover first comes this near",
     )
 
 
@@ -184,9 +291,11 @@ class EstimatorConfig(StrictModel):
         "state",
         description="'state': the scale is an extra estimated state; 'inflate': white sigma_v",
     )
-    sigma_speed_mps: float | None = Field(None, ge=0.0, description="None: matched to truth")
+    sigma_speed_mps: float | None = Field(
+        None, ge=0.0, le=MAX_SPEED_MPS, description="None: matched to truth"
+    )
     sigma_turn_rate_radps: float | None = Field(
-        None, ge=0.0, description="None: covers the gyro model over the drive"
+        None, ge=0.0, le=1.0, description="None: covers the gyro model over the drive"
     )
     options: dict[str, Any] = Field(default_factory=dict)
 
@@ -194,7 +303,9 @@ class EstimatorConfig(StrictModel):
 class MetricsConfig(StrictModel):
     """How metrics sample the run."""
 
-    rover_samples: int = Field(100, ge=1, description="evenly spaced samples for rover RMSE")
+    rover_samples: int = Field(
+        100, ge=1, le=MAX_STEPS, description="evenly spaced samples for rover RMSE"
+    )
 
 
 class Scenario(StrictModel):
@@ -203,7 +314,7 @@ class Scenario(StrictModel):
     name: str = "scenario"
     description: str = ""
     rover: RoverConfig
-    nodes: list[NodePlan] = Field(default_factory=list)
+    nodes: list[NodePlan] = Field(default_factory=list, max_length=MAX_NODES)
     noise: NoiseConfig = NoiseConfig()
     ranging: RangingConfig = RangingConfig()
     anchoring: AnchoringConfig = AnchoringConfig()
@@ -222,7 +333,32 @@ class Scenario(StrictModel):
                         f"nodes[{i}].launch_at_waypoint = {wp} but the path has "
                         f"{len(self.rover.waypoints_m)} waypoints"
                     )
+        memory, work = self.cost_estimate()
+        if memory > MAX_SIMULATION_BYTES:
+            raise ValueError(
+                f"the simulation would need about {memory / 1024**3:.3g} GiB for its range "
+                f"table, beyond the bound of {MAX_SIMULATION_BYTES / 1024**3:g} GiB (fewer "
+                "nodes, a shorter drive, a larger dt_s or ranging.every_n_steps)"
+            )
+        if work > MAX_FILTER_WORK:
+            raise ValueError(
+                f"the filter would do up to {work:.3g} multiply-adds, beyond the bound of "
+                f"{MAX_FILTER_WORK:g} (fewer nodes, a shorter drive or sparser ranging)"
+            )
         return self
+
+    def cost_estimate(self) -> tuple[float, float]:
+        """Upper estimates, from the document alone, of the truth simulation's range-table
+        memory (bytes) and of the filter's work (multiply-adds: one state-sized covariance
+        update per possible range)."""
+        _, _, steps = self.rover.planned_extent()
+        ranging_steps = steps / self.ranging.every_n_steps + 1
+        members = self.n_nodes + 1
+        memory = ranging_steps * members**2 * BYTES_PER_RANGE_SLOT
+        pairs = {"all": members * (members - 1), "once": members * (members - 1) / 2,
+                 "rover": self.n_nodes}[self.ranging.pairs]
+        state = 3 + 2 * self.n_nodes
+        return memory, ranging_steps * pairs * state**2
 
     @property
     def n_nodes(self) -> int:
