@@ -27,6 +27,37 @@ def register(sub: argparse._SubParsersAction) -> None:
     _common(pr)
     pr.set_defaults(func=run_predict)
 
+    sg = plan_sub.add_parser(
+        "suggest",
+        help="suggest anchors, extra nodes and a changed drive that cut the predicted error",
+        description=(
+            "Greedy (lazy) anchor choice, greedy extra nodes from launch points along the drive "
+            "x targets within 40 m, and a CMA-ES drive search from the current drive and the "
+            "thesis §5.5 strategies, under one path-length budget and the launch and "
+            "communication constraints. Writes suggested.toml (phalanx simulate runs it), "
+            "before_after.png, suggestion.json and, with --verify-runs, verify.csv."
+        ),
+    )
+    sg.add_argument("scenario", help="scenario TOML file or built-in name")
+    sg.add_argument("--anchors", type=int, default=0, help="nodes to anchorize (default 0)")
+    sg.add_argument("--add-nodes", type=int, default=0, help="nodes to add (default 0)")
+    sg.add_argument("--drive", action="store_true", help="optimize the drive's waypoints")
+    sg.add_argument("--move-targets", action="store_true",
+                    help="with --drive, also move the launch targets")
+    sg.add_argument("--budget-m", type=float, default=None,
+                    help="longest drive (m); default: the current drive's length")
+    sg.add_argument("--rover-weight", type=float, default=0.0,
+                    help="weight of the rover mean-square error in the objective (default 0)")
+    sg.add_argument("--no-coverage", action="store_true",
+                    help="do not require the rover to stay in range of a launched node")
+    sg.add_argument("--max-evals", type=int, default=120,
+                    help="objective evaluations of the drive search (default 120)")
+    sg.add_argument("--verify-runs", type=int, default=0,
+                    help="Monte Carlo runs before and after (same seeds) to check the "
+                    "prediction (default 0: none)")
+    _common(sg)
+    sg.set_defaults(func=run_suggest)
+
 
 def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--estimator", default=None, help="ekf or ukf (default: the scenario's)")
@@ -72,4 +103,65 @@ def run_predict(args: argparse.Namespace) -> int:
     written = write_figures(
         args.out, {"prediction": prediction_figure(pred, scenario.ranging.comm_range_m)})
     print(f"written      {args.out / 'prediction.json'}, {', '.join(map(str, written))}")
+    return 0
+
+
+def _progress_bar():  # noqa: ANN202
+    from tqdm import tqdm
+
+    bar = tqdm(total=100, unit="%", leave=False, bar_format="{desc} {bar} {n_fmt}%")
+
+    def update(stage: str, fraction: float) -> None:
+        bar.set_description(stage)
+        bar.n = int(100 * fraction)
+        bar.refresh()
+
+    return bar, update
+
+
+def run_suggest(args: argparse.Namespace) -> int:
+    from phalanx.io.atomic import atomic_write_bytes, write_figures, write_json
+    from phalanx.plan.figures import before_after_figure
+    from phalanx.plan.suggest import suggest
+    from phalanx.plan.toml import scenario_toml
+    from phalanx.plan.verify import verify_table
+    from phalanx.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    bar, update = _progress_bar()
+    with bar:
+        result = suggest(
+            scenario, anchors=args.anchors, add_nodes=args.add_nodes, drive=args.drive,
+            budget_m=args.budget_m, rover_weight=args.rover_weight,
+            coverage=False if args.no_coverage else None, move_targets=args.move_targets,
+            seed=args.seed, max_evals=args.max_evals, progress=update,
+        )
+    for line in result.log:
+        print(line)
+    print(f"objective    {result.objective_before:.4f} m -> {result.objective_after:.4f} m "
+          f"({result.evaluations} evaluations, {result.elapsed_s:.1f} s)")
+    print("before:")
+    print_prediction(result.before)
+    print("after:")
+    print_prediction(result.after)
+    out = args.out
+    atomic_write_bytes(out / "suggested.toml", scenario_toml(result.scenario).encode())
+    summary = {
+        "anchors": result.anchors, "added_nodes": result.added_nodes,
+        "drive_start": result.drive_start, "budget_m": result.budget_m,
+        "objective_before_m": result.objective_before,
+        "objective_after_m": result.objective_after,
+        "before": result.before.as_dict(), "after": result.after.as_dict(),
+        "log": result.log,
+    }
+    if args.verify_runs > 0:
+        table = verify_table(scenario, result, args.verify_runs, args.seed)
+        atomic_write_bytes(out / "verify.csv", table.encode())
+        print(table, end="")
+        summary["verify_csv"] = table
+    write_json(out / "suggestion.json", summary)
+    written = write_figures(out, {"before_after": before_after_figure(
+        result.before, result.after, scenario.ranging.comm_range_m)})
+    print(f"written      {out / 'suggested.toml'}, {', '.join(map(str, written))}, "
+          f"{out / 'suggestion.json'}")
     return 0

@@ -67,9 +67,15 @@ def prediction_figure(pred: Prediction, comm_range_m: float) -> Figure:
 def before_after_figure(before: Prediction, after: Prediction, comm_range_m: float) -> Figure:
     """Side-by-side maps of the plan before and after a suggestion, one ellipse scale."""
     fig = Figure(figsize=(12, 5.5))
-    axes = fig.subplots(1, 2, sharex=True, sharey=True)
+    axes = fig.subplots(1, 2)
     scale = ellipse_exaggeration([before, after])
     draw_prediction(axes[0], before, comm_range_m, scale, "before")
     draw_prediction(axes[1], after, comm_range_m, scale, "after (suggested)")
+    lo = np.minimum(*(np.array([a.get_xlim(), a.get_ylim()])[:, 0] for a in axes))
+    hi = np.maximum(*(np.array([a.get_xlim(), a.get_ylim()])[:, 1] for a in axes))
+    for ax in axes:  # one window for both, so the change is visible
+        ax.set_xlim(lo[0], hi[0])
+        ax.set_ylim(lo[1], hi[1])
+        ax.set_aspect("equal", adjustable="box")
     fig.tight_layout()
     return fig

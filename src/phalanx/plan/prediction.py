@@ -198,13 +198,29 @@ class _DrawResult:
     filter_node_cov: FloatArray  # (N, 2, 2)
     scored: BoolArray
     rover_var: FloatArray  # (K+1,)
-    clone_cov: FloatArray  # (2S, 2S)
+    clone_cov: FloatArray  # (2S, 2S), empty without clones
+    sample_steps: np.ndarray  # (S,) the rover metric's sample steps
+
+    def mean_squares(self) -> tuple[float, float]:
+        """Predicted mean over scored nodes of the squared final error and mean over the
+        rover metric's sample times of the squared position error (m^2); NaN node value when
+        no node is scored."""
+        keep = np.flatnonzero(self.scored)
+        diag = np.diag(self.node_err_cov)
+        node = float((diag[2 * keep] + diag[2 * keep + 1]).mean()) if keep.size else math.nan
+        return node, float(self.rover_var[self.sample_steps].mean())
 
 
 def analyse_draw(
-    scenario: Scenario, truth: GroundTruth, stream: EventStream, estimator: str = "ekf"
+    scenario: Scenario,
+    truth: GroundTruth,
+    stream: EventStream,
+    estimator: str = "ekf",
+    clones: bool = True,
 ) -> _DrawResult:
-    """The mismatched-filter error analysis for one geometry draw."""
+    """The mismatched-filter error analysis for one geometry draw; ``clones=False`` skips the
+    rover-error correlation over time (what the rover RMSE percentiles need), about half the
+    work, for objectives that use only the mean-square errors."""
     ekf = _filter_for(scenario, truth, estimator)
     setup = ekf.setup
     noise = scenario.noise
@@ -237,6 +253,9 @@ def analyse_draw(
     r_step, r_a, r_b, r_var = _merged_ranges(stream, col_of, noise.sigma_range_m)
     anc_col = np.array([col_of[a.node] for a in stream.anchorizations], dtype=np.int64)
     clone_steps = sample_steps(stream.n_steps, scenario.metrics.rover_samples)
+    rover_sample_steps = clone_steps
+    if not clones:
+        clone_steps = clone_steps[:0]
     true_cov, _, clone_cov = error_analysis(
         P, C, f_scale, f_bias, f_var, t_var, setup.augmentation == "full",
         truth.rover_poses, float(truth.odometry_scale), stream.odometry,
@@ -256,7 +275,8 @@ def analyse_draw(
         c = col_of[j]
         filt[j] = P[c:c + 2, c:c + 2]
     rover_var = true_cov[:, 0, 0] + true_cov[:, 1, 1]
-    return _DrawResult(node_err, filt, ~truth.anchorized, rover_var, clone_cov)
+    return _DrawResult(node_err, filt, ~truth.anchorized, rover_var, clone_cov,
+                       rover_sample_steps)
 
 
 def _rmse_samples(cov: FloatArray, per: int, rng: np.random.Generator, n: int) -> FloatArray:
@@ -333,6 +353,15 @@ def predict(
         elapsed_s=time.perf_counter() - start,
         anchors=np.array([node.anchor for node in scenario.nodes], dtype=bool),
     )
+
+
+def nominal_analysis(
+    scenario: Scenario, estimator: str | None = None, clones: bool = False
+) -> _DrawResult:
+    """The analysis on the planned geometry alone: deterministic, what optimizers compare."""
+    geometry, ss = _geometries(scenario, [])[0]
+    truth, stream = simulate_truth(geometry, np.random.default_rng(ss))
+    return analyse_draw(scenario, truth, stream, estimator or scenario.estimator.name, clones)
 
 
 def _geometries(

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from phalanx.plan.prediction import Percentiles
+from phalanx.plan.prediction import Percentiles, Prediction
 from phalanx.scenario.model import Scenario
 from phalanx.simulation.run import simulate
 
@@ -49,3 +49,26 @@ def monte_carlo(
         if progress is not None:
             progress(i + 1, runs)
     return MonteCarlo(runs, seed, node, rover)
+
+
+def verify_table(scenario: Scenario, suggestion, runs: int, seed: int = 0) -> str:  # noqa: ANN001
+    """CSV of predicted against Monte Carlo percentiles before and after a suggestion, the
+    same seeds for both plans."""
+    lines = ["plan,metric,percentile,predicted_m,monte_carlo_m,runs"]
+    for label, plan, pred in (("before", scenario, suggestion.before),
+                              ("after", suggestion.scenario, suggestion.after)):
+        mc = monte_carlo(plan, runs, seed=seed)
+        lines += _rows(label, pred, mc)
+    return "\n".join(lines) + "\n"
+
+
+def _rows(label: str, pred: Prediction, mc: MonteCarlo) -> list[str]:
+    rows = []
+    for metric, p, m in (("node_rmse", pred.node_rmse, mc.node),
+                         ("rover_rmse", pred.rover_rmse, mc.rover)):
+        if p is None or m is None:
+            continue
+        for q, a, b in (("median", p.median_m, m.median_m), ("p75", p.p75_m, m.p75_m),
+                        ("p95", p.p95_m, m.p95_m)):
+            rows.append(f"{label},{metric},{q},{a:.4f},{b:.4f},{mc.runs}")
+    return rows
