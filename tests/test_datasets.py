@@ -4,6 +4,7 @@ and estimator accuracy bounds on Plaza 2 (bounds set from measured values with m
 from __future__ import annotations
 
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -23,11 +24,14 @@ from phalanx.estimators.initialization import InitOptions, multilaterate
 from phalanx.events import ROVER
 
 # the shared data folder beside the checkout (a git worktree may sit one level deeper)
-DATA = next((d / "shared" / "data" for d in Path(__file__).resolve().parents[1:4]
-             if (d / "shared" / "data").is_dir()), Path("shared") / "data")
+# (or wherever PHALANX_DATA points)
+DATA = Path(os.environ["PHALANX_DATA"]) if os.environ.get("PHALANX_DATA") else next(
+    (d / "shared" / "data" for d in Path(__file__).resolve().parents[1:4]
+     if (d / "shared" / "data").is_dir()), Path("shared") / "data")
 PLAZA = DATA / "plaza2" / "Plaza2_.mat"
 needs_plaza = pytest.mark.skipif(
-    not PLAZA.exists(), reason=f"Plaza 2 data not found at {PLAZA} (shared data folder absent)"
+    not PLAZA.exists(), reason=f"Plaza 2 data not found at {PLAZA} (no shared/data beside the checkout; set "
+    "PHALANX_DATA to the data folder)"
 )
 
 
@@ -98,7 +102,7 @@ def test_stream_time_base_and_priors(plaza):
 def test_bad_mat_files(tmp_path):
     """Missing matrix, wrong columns and non-increasing DR times each name the file."""
     dr = np.column_stack([np.arange(1.0, 11.0), np.full(10, 0.1), np.zeros(10)])
-    td = np.array([[1.5, 2, 0, 10.0]])
+    td = np.array([[1.5, 2, 0, 10.0], [2.5, 2, 0, 10.1]])
     f1 = tmp_path / "no_td.mat"
     scipy.io.savemat(f1, {"DR": dr})
     with pytest.raises(DataError, match=r"no_td\.mat.*TD"):

@@ -8,6 +8,7 @@ import os
 import stat
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from phalanx.cli import main
@@ -171,7 +172,6 @@ def test_atomic_writes_get_the_umask_mode(tmp_path, monkeypatch):
 
 
 def test_json_keeps_null_for_missing_values(tmp_path):
-    import numpy as np
 
     atomic.write_json(tmp_path / "s.json", {"a": float("nan"), "b": [np.float64("inf"), 1.5],
                                             "c": np.array([np.nan, 2.0])})
@@ -196,3 +196,215 @@ def test_printed_numbers_say_n_a_where_missing():
     assert num(float("nan"), "6.3f") == "   n/a"
     assert num(None) == "n/a"
     assert num(1.23456) == "1.235"
+
+
+STUDY = """name = "tiny"
+runs = 2
+seed = 7
+[generator]
+name = "baseline"
+args = {ARGS}
+[sweep]
+{SWEEP}
+"""
+
+
+def study_file(tmp_path: Path, args: str = "{}", sweep: str = "n_nodes = [2, 3]",
+               extra: str = "") -> Path:
+    path = tmp_path / "study.toml"
+    path.write_text(extra + STUDY.replace("{ARGS}", args).replace("{SWEEP}", sweep))
+    return path
+
+
+@pytest.mark.parametrize(("args", "sweep", "extra", "expected"), [
+    ('{ n_anchors = "many" }', "n_nodes = [2, 3]", "", "cannot use its arguments"),
+    ("{}", "n_nodes = [2, nan]", "", "finite number"),
+    ("{ n_nodes = nan }", "n_anchors = [0]", "", "cannot use its arguments"),
+    ("{ wibble = 3 }", "n_nodes = [2]", "", "generator.args.wibble: unknown argument"),
+    ("{}", "n_nodes = [2]\nwibble = [1, 2]", "", "sweep.wibble: unknown argument"),
+    ("{}", '"noise.wibble" = [1]', "", "does not name a scenario field"),
+    ("{}", '"noise.sigma_range_m" = [1e9]', "", "less than or equal to 10"),
+    ("{}", "n_nodes = [2]", 'imports = ["phalanx_broken_module_i7"]\n', "SyntaxError"),
+    ("{}", "n_nodes = [2]", "wibble = 1\n", "wibble: unknown key"),
+])
+def test_bad_studies_fail_before_anything_is_written(tmp_path, capsys, monkeypatch, args,
+                                                     sweep, extra, expected):
+    (tmp_path / "phalanx_broken_module_i7.py").write_text("def f(:\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    path = study_file(tmp_path, args, sweep, extra)
+    out = tmp_path / "folder"
+    rc, _, err = run_cli(["experiment", "run", path, "--out", out, "--workers", "2",
+                          "--no-progress"], capsys)
+    assert_clean_error(rc, err)
+    assert expected in err
+    assert not out.exists()
+
+
+def test_a_run_failing_in_a_worker_is_one_line_and_the_folder_resumes(tmp_path, capsys,
+                                                                      monkeypatch):
+    from phalanx.experiments import runner
+
+    path = study_file(tmp_path)
+    out = tmp_path / "folder"
+
+    def broken(*args, **kwargs):
+        raise ValueError("boom")
+
+    monkeypatch.setattr(runner, "simulate_row", broken)
+    rc, _, err = run_cli(["experiment", "run", path, "--out", out, "--workers", "1",
+                          "--no-progress"], capsys)
+    assert_clean_error(rc, err)
+    assert "run 0" in err and "ValueError: boom" in err
+    monkeypatch.undo()
+    rc, stdout, err = run_cli(["experiment", "run", path, "--out", out, "--workers", "1",
+                               "--no-progress"], capsys)
+    assert rc == 0, err
+    assert "done: 4 runs" in stdout
+
+
+def test_coincident_nodes_run_and_report_collinearity_as_n_a(tmp_path, capsys):
+    drops = "\n[[nodes]]\nlaunch_at_s = 0\ndrop = true\n" * 5
+    path = tmp_path / "drops.toml"
+    path.write_text('name = "drops"\n[rover]\ncommands = [{ speed_mps = 0.1, duration_s = 60 }]\n'
+                    + drops)
+    out = tmp_path / "out"
+    rc, stdout, err = run_cli(["simulate", path, "--no-plots", "--out", out], capsys)
+    assert rc == 0, err
+    assert "collinearity    n/a" in stdout and "nan" not in stdout
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["collinearity"] is None
+
+
+# --- recordings ----------------------------------------------------------------------------
+def cmu_tables(n: int = 40) -> dict[str, np.ndarray]:
+    """A small valid CMU recording: a straight drive past three surveyed beacons."""
+
+    t = np.arange(1.0, n + 1.0)
+    x = 0.5 * (t - 1.0)
+    gt = np.column_stack([t, x, np.zeros(n), np.zeros(n)])
+    dr = np.column_stack([t[1:], np.full(n - 1, 0.5), np.zeros(n - 1)])
+    tl = np.array([[0, 5.0, 8.0], [1, 15.0, -6.0], [2, 10.0, 12.0]])
+    rows = []
+    for k in range(1, n - 1, 2):
+        for b, bx, by in tl:
+            rows.append([t[k] + 0.01, 100, b, float(np.hypot(x[k] - bx, by))])
+    return {"GT": gt, "DR": dr, "TL": tl, "TD": np.array(rows)}
+
+
+def write_mat(path: Path, tables) -> Path:
+    import scipy.io
+
+    scipy.io.savemat(path, tables)
+    return path
+
+
+def test_a_valid_small_recording_loads(tmp_path):
+    from phalanx.datasets import load_cmu
+
+    rec = load_cmu(write_mat(tmp_path / "ok.mat", cmu_tables()))
+    assert rec.n_ranges == 57 and len(rec.beacon_ids) == 3
+
+
+@pytest.mark.parametrize(("change", "expected"), [
+    (lambda t: t.update(TD=np.array([["a", "b"], ["c", "d"]], dtype=object)), "numeric matrix"),
+    (lambda t: t.update(TD=np.array(["1 2 3 4", "5 6 7 8"])), "numeric matrix"),
+    (lambda t: t.update(GT=t["GT"][:1]), "GT has 1 row"),
+    (lambda t: t.update(TD=t["TD"][:1]), "TD has 1 row"),
+    (lambda t: t.update(TL=t["TL"][:1]), "TL has 1 row"),
+    (lambda t: t.update(TD=t["TD"].T.copy()), "looks transposed"),
+    (lambda t: t["TD"].__setitem__((3, 3), np.nan), "TD row 4 holds a non-finite value"),
+    (lambda t: t["DR"].__setitem__((5, 0), np.inf), "DR row 6 holds a non-finite value"),
+    (lambda t: t.update(DR=t["DR"][::-1].copy()), "DR times must increase"),
+    (lambda t: t["TD"].__setitem__((0, 2), 1e300), "non-negative integers"),
+])
+def test_corrupt_mat_recordings_are_clean_errors(tmp_path, capsys, change, expected):
+    tables = cmu_tables()
+    change(tables)
+    path = write_mat(tmp_path / "bad.mat", tables)
+    out = tmp_path / "out"
+    rc, _, err = run_cli(["evaluate", path, "--out", out, "--no-plots"], capsys)
+    assert_clean_error(rc, err)
+    assert expected in err and "bad.mat" in err
+    assert not out.exists()
+
+
+def test_shuffled_range_log_is_sorted_with_a_note(tmp_path):
+    from phalanx.datasets import load_cmu
+
+    tables = cmu_tables()
+    reference = load_cmu(write_mat(tmp_path / "a.mat", tables))
+    tables["TD"] = tables["TD"][np.random.default_rng(1).permutation(len(tables["TD"]))]
+    shuffled = load_cmu(write_mat(tmp_path / "b.mat", tables))
+    assert any("sorted" in n for n in shuffled.notes)
+    assert np.array_equal(shuffled.range_t_s, reference.range_t_s)
+
+
+PYFG = """VERTEX_SE2 0.0 A0 0 0 0
+VERTEX_SE2 1.0 A1 0.5 0 0
+VERTEX_SE2 2.0 A2 1.0 0 0
+VERTEX_XY L0 3 4
+EDGE_SE2 1.0 A0 A1 0.5 0 0 0.0001 0 0 0.0001 0 0.0001
+EDGE_SE2 2.0 A1 A2 0.5 0 0 0.0001 0 0 0.0001 0 0.0001
+EDGE_RANGE 1.0 A1 L0 4.7 0.04
+EDGE_RANGE 2.0 A2 L0 4.5 0.04
+"""
+
+
+@pytest.mark.parametrize(("old", "new", "expected"), [
+    ("VERTEX_XY L0 3 4", "VERTEX_XY L0 nan 4", "not a finite number"),
+    ("EDGE_SE2 2.0 A1", "EDGE_SE2 nan A1", "not a finite number"),
+    ("EDGE_SE2 2.0 A1", "EDGE_SE2 soon A1", "expected numbers"),
+    ("VERTEX_SE2 1.0 A1", "VERTEX_SE2 1.0 A" + "9" * 5000, "not a pyfg name"),
+    ("0.0001 0 0.0001\nEDGE_RANGE", "-0.0001 0 0.0001\nEDGE_RANGE", "must not be negative"),
+    ("4.5 0.04", "4.5 inf", "not a finite number"),
+])
+def test_corrupt_pyfg_lines_are_clean_errors(tmp_path, capsys, old, new, expected):
+    path = tmp_path / "bad.pyfg"
+    assert old in PYFG
+    path.write_text(PYFG.replace(old, new, 1))
+    rc, _, err = run_cli(["evaluate", path, "--mode", "unknown", "--no-plots",
+                          "--out", tmp_path / "o"], capsys)
+    assert_clean_error(rc, err)
+    assert expected in err and "bad.pyfg" in err
+
+
+def test_a_one_pose_pyfg_is_refused(tmp_path):
+    from phalanx.errors import DataError
+    from phalanx.io.pyfg import read_pyfg
+
+    path = tmp_path / "one.pyfg"
+    path.write_text("VERTEX_SE2 0.0 A0 0 0 0\nVERTEX_XY L0 3 4\n")
+    with pytest.raises(DataError, match="at least two poses"):
+        read_pyfg(path)
+    path.write_bytes(b"\x00\x01binary")
+    with pytest.raises(DataError, match="binary"):
+        read_pyfg(path)
+
+
+# --- solver failures -----------------------------------------------------------------------
+def test_solver_exceptions_become_clear_errors():
+    from phalanx.errors import SolverError, solver_errors
+
+    with pytest.raises(SolverError, match="indeterminate linear system.*variable x7"):
+        with solver_errors("estimator 'isam2'"):
+            raise RuntimeError("Indeterminant linear system detected while working near "
+                               "variable x7 (Key 7).")
+    with pytest.raises(SolverError, match="singular"):
+        with solver_errors("estimator 'batch'"):
+            raise np.linalg.LinAlgError("Singular matrix")
+    with pytest.raises(KeyError):  # not a solver failure: a bug stays visible
+        with solver_errors("estimator 'ekf'"):
+            raise KeyError("x")
+
+
+def test_a_solver_failure_in_simulate_exits_2_in_one_line(tmp_path, capsys, monkeypatch):
+    from phalanx.estimators.ekf import ExtendedKalmanFilter
+
+    def degenerate(self, stream):
+        raise np.linalg.LinAlgError("Eigenvalues did not converge")
+
+    monkeypatch.setattr(ExtendedKalmanFilter, "run", degenerate)
+    rc, _, err = run_cli(["simulate", "baseline", "--no-plots", "--out", tmp_path / "o"], capsys)
+    assert_clean_error(rc, err)
+    assert "estimator 'ekf' on scenario 'baseline'" in err and "singular" in err
+    assert not (tmp_path / "o").exists()

@@ -32,12 +32,12 @@ def test_collinearity_circle_line_and_between():
     assert c == pytest.approx(2 * 16 / 17 - 1)
 
 
-def test_collinearity_rejects_degenerate_input():
-    """One point or coincident points have no collinearity."""
+def test_collinearity_of_degenerate_input():
+    """One point is refused; coincident points have an undefined collinearity: NaN, a
+    value to report, not an error (issue 7)."""
     with pytest.raises(ValueError):
         collinearity(np.zeros((1, 2)))
-    with pytest.raises(ValueError):
-        collinearity(np.ones((3, 2)))
+    assert np.isnan(collinearity(np.ones((3, 2))))
 
 
 def test_mean_momentary_collinearity_counts_only_placed_nodes():

@@ -42,6 +42,7 @@ else one median ``DR`` period before it).
 
 from __future__ import annotations
 
+import io
 import math
 from pathlib import Path
 
@@ -50,6 +51,7 @@ import numpy as np
 from phalanx.datasets.recording import Recording
 from phalanx.errors import DataError
 from phalanx.events import ROVER
+from phalanx.io.text import read_text_file
 from phalanx.models.angles import wrap_angle
 from phalanx.types import FloatArray, IntArray
 
@@ -61,6 +63,12 @@ HEADING_AGREEMENT_RAD = math.radians(20.0)
 
 TRAVEL_WINDOW_M = 1.0
 """Displacement over which the direction of travel is measured from ground truth."""
+
+MIN_ROWS = 2
+"""Fewest rows of any table (see :func:`_check_table`)."""
+
+MAX_ID = 2**31 - 1
+"""Largest radio id (ids are matrix entries stored as floats; beyond this they are noise)."""
 
 _COLUMNS = {"GT": 4, "DR": 3, "DRp": 4, "TL": 3, "TD": 4}
 _CONVENTIONS: tuple[tuple[str, float, float], ...] = (
@@ -100,17 +108,30 @@ def load_cmu(path: str | Path, sigma_range_m: float = DEFAULT_SIGMA_RANGE_M) -> 
 
 # --- reading --------------------------------------------------------------------------
 def _check_table(path: Path, name: str, table: object) -> FloatArray:
-    arr = np.asarray(table, dtype=float)
-    if arr.ndim == 1 and arr.size == _COLUMNS[name]:
+    try:
+        arr = np.asarray(table, dtype=float)
+    except (ValueError, TypeError):
+        kind = getattr(getattr(table, "dtype", None), "kind", type(table).__name__)
+        raise DataError(f"{path}: {name} must be a numeric matrix (got data of kind "
+                        f"'{kind}', e.g. text or cells)") from None
+    columns = _COLUMNS[name]
+    if arr.ndim == 1 and arr.size == columns:
         arr = arr[None, :]
-    if arr.ndim != 2 or arr.shape[1] < _COLUMNS[name]:
+    if arr.ndim != 2 or arr.shape[1] < columns:
         raise DataError(
-            f"{path}: {name} must have {_COLUMNS[name]} columns (one row per record), "
+            f"{path}: {name} must have {columns} columns (one row per record), "
             f"got shape {arr.shape}"
         )
-    arr = arr[:, : _COLUMNS[name]]
+    if arr.shape[0] <= columns < arr.shape[1] // 2:
+        raise DataError(f"{path}: {name} has shape {arr.shape}: looks transposed (expected "
+                        f"one row per record and {columns} columns)")
+    arr = arr[:, :columns]
     if arr.shape[0] == 0:
         raise DataError(f"{path}: {name} is empty")
+    if arr.shape[0] < MIN_ROWS:
+        raise DataError(f"{path}: {name} has {arr.shape[0]} row; at least {MIN_ROWS} are "
+                        "needed (a one-row table is more likely truncated or transposed, and "
+                        "no path, range log or map is defined by one record)")
     bad = ~np.isfinite(arr)
     if name == "GT":
         bad[:, 3] = False  # a missing heading is allowed; travel gives it
@@ -137,8 +158,9 @@ def _read_mat(path: Path) -> dict[str, FloatArray]:
 
 
 def _load_txt(path: Path, name: str) -> FloatArray:
+    text = read_text_file(path, "text table", DataError)
     try:
-        table = np.loadtxt(path, ndmin=2)
+        table = np.loadtxt(io.StringIO(text), ndmin=2)
     except ValueError as exc:
         raise DataError(f"{path}: cannot be read as whitespace-separated numbers ({exc})") from None
     return _check_table(path, name, table)
@@ -250,8 +272,9 @@ def _members(
     """(from, to, keep mask, notes) with robot radios mapped to ``ROVER``."""
     notes: list[str] = []
     ids = td[:, 1:3]
-    if np.any(ids != np.round(ids)) or np.any(ids < 0):
-        row = int(np.flatnonzero(((ids != np.round(ids)) | (ids < 0)).any(axis=1))[0])
+    bad_ids = (ids != np.round(ids)) | (ids < 0) | (ids > MAX_ID)
+    if bad_ids.any():
+        row = int(np.flatnonzero(bad_ids.any(axis=1))[0])
         raise DataError(f"{path}: TD row {row + 1}: sender and receiver ids must be "
                         "non-negative integers")
     sender = td[:, 1].astype(np.int64)
@@ -301,7 +324,9 @@ def _build(path: Path, tables: dict[str, FloatArray], sigma_range_m: float) -> R
 
     # beacons
     if tl is not None:
-        if np.any(tl[:, 0] != np.round(tl[:, 0])) or np.any(tl[:, 0] < 0):
+        if np.any(tl[:, 0] != np.round(tl[:, 0])) or np.any(tl[:, 0] < 0) or np.any(
+            tl[:, 0] > MAX_ID
+        ):
             raise DataError(f"{path}: TL beacon ids must be non-negative integers")
         beacon_ids = tl[:, 0].astype(np.int64)
         if np.unique(beacon_ids).size != beacon_ids.size:

@@ -24,7 +24,7 @@ from phalanx.datasets.recording import (
     standstill_turn_rate_bias,
     to_stream,
 )
-from phalanx.errors import ConfigError, DataError
+from phalanx.errors import ConfigError, DataError, solver_errors
 from phalanx.estimators import EstimatorOutput, EstimatorSetup, estimator_class
 from phalanx.events import EventStream
 from phalanx.types import FloatArray
@@ -301,7 +301,8 @@ def evaluate_recording(
         est: Any = DelayedInitialization(inner, init_options)
     else:
         est = inner
-    output = est.run(stream)
+    with solver_errors(f"{recording.source}: estimator '{estimator}'"):
+        output = est.run(stream)
     wall = time.perf_counter() - start
 
     ids = tuple(int(b) for b in recording.beacon_ids)

@@ -32,9 +32,14 @@ from typing import Any
 
 import numpy as np
 
-from phalanx.errors import ConfigError
+from phalanx.errors import ConfigError, PhalanxError
 from phalanx.experiments.storage import StudyFolder, open_study_folder, param_column
-from phalanx.experiments.study import Configuration, Study, parse_config_filter
+from phalanx.experiments.study import (
+    Configuration,
+    Study,
+    check_configurations,
+    parse_config_filter,
+)
 from phalanx.metrics.errors import sample_steps
 from phalanx.scenario.model import Scenario
 from phalanx.simulation.run import SimulationResult, package_version, simulate
@@ -150,15 +155,30 @@ def run_chunk(study: Study, chunk: Chunk) -> ChunkResult:
     cache: dict[int, Scenario] = {}
     rows, series = [], []
     for run_index in range(chunk.start, chunk.stop):
-        placement = chunk.config.placement_index(study, run_index)
-        if placement not in cache:
-            cache[placement] = chunk.config.scenario(study, run_index)
-        row, ts = simulate_row(study, chunk.config, run_index, cache[placement], study.timeseries)
+        try:
+            placement = chunk.config.placement_index(study, run_index)
+            if placement not in cache:
+                cache[placement] = chunk.config.scenario(study, run_index)
+            row, ts = simulate_row(study, chunk.config, run_index, cache[placement],
+                                   study.timeseries)
+        except Exception as exc:  # reaches the user (maybe from a worker) as one line
+            raise _run_failure(study, chunk.config, run_index, exc) from None
         rows.append(row)
         if ts is not None:
             series.append(ts)
     return ChunkResult(chunk=chunk, rows=rows, series=series if study.timeseries else None,
                        wall_s=time.perf_counter() - start)
+
+
+def _run_failure(
+    study: Study, config: Configuration, run_index: int, exc: Exception
+) -> PhalanxError:
+    """The error of a failed run, naming the study, configuration and run; a phalanx error
+    keeps its class. Stored chunks stay, so the folder can be resumed once it is fixed."""
+    where = f"study {study.name}: configuration {config.label}, run {run_index}"
+    if isinstance(exc, PhalanxError):
+        return type(exc)(f"{where}: {exc}")
+    return PhalanxError(f"{where}: {type(exc).__name__}: {exc}")
 
 
 def _ranges(missing: Iterable[int]) -> Iterator[tuple[int, int]]:
@@ -249,8 +269,9 @@ def run_study(
         raise ConfigError(f"--workers {workers}: needs at least 1")
     if chunk_runs is not None and chunk_runs < 1:
         raise ConfigError(f"--chunk-runs {chunk_runs}: needs at least 1")
-    folder = open_study_folder(out, study, package_version())
     chosen = select_configurations(study, configs)
+    check_configurations(study, chosen, study.name)
+    folder = open_study_folder(out, study, package_version())
     finished = folder.finished_runs()
     n_workers = workers if workers is not None else (os.cpu_count() or 1)
     client, own_client = _connect(scheduler) if scheduler is not None else (None, False)

@@ -96,7 +96,7 @@ from __future__ import annotations
 import hashlib
 import itertools
 import json
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from importlib import import_module, resources
 from pathlib import Path
@@ -181,8 +181,10 @@ def import_modules(modules: list[str] | tuple[str, ...], source: str = "study") 
     for module in modules:
         try:
             import_module(module)
-        except ImportError as exc:
-            raise ConfigError(f"{source}: imports: cannot import '{module}': {exc}") from None
+        except Exception as exc:  # a syntax error or a failing import inside the module too
+            raise ConfigError(
+                f"{source}: imports: cannot import '{module}': {type(exc).__name__}: {exc}"
+            ) from None
 
 
 def get_generator(
@@ -503,6 +505,81 @@ class Configuration:
             if value is None or not {_canonical(value), str(value)} & set(wanted):
                 return False
         return True
+
+
+class _ReadTracker(Mapping[str, Any]):
+    """The parameters handed to a generator in a dry run, noting which keys it reads, so
+    that an argument no generator reads is reported instead of silently ignored."""
+
+    def __init__(self, data: Mapping[str, Any]) -> None:
+        self._data = dict(data)
+        self.read: set[str] = set()
+
+    def __getitem__(self, key: str) -> Any:
+        self.read.add(key)
+        return self._data[key]
+
+    def __contains__(self, key: object) -> bool:
+        if isinstance(key, str):
+            self.read.add(key)
+        return key in self._data
+
+    def __iter__(self) -> Iterator[str]:
+        self.read.update(self._data)  # a generator that iterates sees every key
+        return iter(self._data)
+
+    def __len__(self) -> int:
+        return len(self._data)
+
+
+_GENERATOR_FAILURES = (ValueError, TypeError, KeyError, IndexError, ArithmeticError)
+"""What a generator raises on arguments it cannot use (``int("many")``, ``int(nan)``)."""
+
+
+def check_configurations(study: Study, configs: list[Configuration], source: str) -> None:
+    """Generate the first placement of enough configurations of ``configs`` that every
+    swept value is used once, before any worker starts or anything is written: a generator
+    failing on its arguments, an argument (fixed or swept) that the generator never reads, a
+    dotted override that names no scenario field or a generated scenario beyond a bound is a
+    :class:`ConfigError` naming ``source``, the configuration and the key.
+
+    Covering each value rather than every combination keeps the check cheap for generators
+    with expensive placements (the trajectory planner: 0.4 s each); a failure only a
+    combination provokes is still a one-line error, from the run, and the folder resumes.
+    """
+    covered: set[tuple[str, str]] = set()
+    for config in configs:
+        values = {(k, _canonical(v)) for k, v in config.swept.items()}
+        if covered and values <= covered:
+            continue
+        covered |= values | {("", "")}
+        where = f"{source}: configuration {config.label.rsplit(' [', 1)[0] or '(fixed)'}"
+        fn = get_generator(config.generator, source, study.imports)
+        params = _ReadTracker(config.generator_params())
+        rng = np.random.default_rng(config.placement_seed(study, 0))
+        try:
+            scenario = fn(params, rng)
+        except ConfigError as exc:
+            raise ConfigError(f"{where}: {exc}") from None
+        except _GENERATOR_FAILURES as exc:
+            raise ConfigError(
+                f"{where}: generator '{config.generator}' cannot use its arguments: "
+                f"{type(exc).__name__}: {exc}"
+            ) from None
+        unread = sorted(set(config.generator_params()) - params.read)
+        for key in unread:
+            table = "sweep" if key in study.sweep else "generator.args"
+            raise ConfigError(
+                f"{source}: {table}.{key}: unknown argument of generator '{config.generator}' "
+                f"(it reads: {', '.join(sorted(params.read)) or 'nothing'})"
+            )
+        if not isinstance(scenario, Scenario):
+            raise ConfigError(f"{where}: generator '{config.generator}' returned "
+                              f"{type(scenario).__name__}, not a Scenario")
+        try:
+            apply_overrides(scenario, config.overrides())
+        except ConfigError as exc:
+            raise ConfigError(f"{where}: {exc}") from None
 
 
 def parse_config_filter(items: list[str] | None, study: Study) -> dict[str, list[str]]:

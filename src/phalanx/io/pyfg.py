@@ -56,12 +56,13 @@ import numpy as np
 from phalanx.datasets.recording import Recording
 from phalanx.errors import DataError
 from phalanx.events import ROVER
+from phalanx.io.text import read_text_file
 from phalanx.types import FloatArray, IntArray
 
 if TYPE_CHECKING:
     from phalanx.simulation.run import SimulationResult
 
-_NAME = re.compile(r"^([A-Z])(\d+)$")
+_NAME = re.compile(r"^([A-Z])(\d{1,9})$")
 _UNSUPPORTED = {
     "VERTEX_SE3:QUAT": "3-D poses are not supported",
     "VERTEX_SE3:QUAT:PRIOR": "3-D poses are not supported",
@@ -85,9 +86,13 @@ def _name(path: Path, line_no: int, token: str) -> tuple[str, int]:
 
 def _floats(path: Path, line_no: int, tokens: list[str]) -> list[float]:
     try:
-        return [float(x) for x in tokens]
+        values = [float(x) for x in tokens]
     except ValueError:
         raise DataError(f"{path}:{line_no}: expected numbers, got {' '.join(tokens)}") from None
+    if not all(map(math.isfinite, values)):
+        raise DataError(f"{path}:{line_no}: a field is not a finite number "
+                        f"({' '.join(tokens)})")
+    return values
 
 
 def _steps_from_times(pose_times: FloatArray) -> tuple[IntArray, IntArray]:
@@ -141,12 +146,7 @@ def read_pyfg(path: str | Path, sigma_range_m: float | None = None) -> Recording
     DataError naming the line of the first record this reader cannot represent.
     """
     path = Path(path)
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise DataError(f"{path}: no such file") from None
-    except UnicodeDecodeError:
-        raise DataError(f"{path}: not a text file") from None
+    text = read_text_file(path, "pyfg file", DataError)
     robot: str | None = None
     poses: dict[int, tuple[float, float, float, float]] = {}
     landmarks: dict[int, tuple[float, float]] = {}
@@ -210,10 +210,13 @@ def read_pyfg(path: str | Path, sigma_range_m: float | None = None) -> Recording
                 raise DataError(f"{path}:{line_no}: EDGE_SE2 {tok[2]} -> {tok[3]} is not "
                                 "between consecutive poses (loop closures are not supported)")
             vals = _floats(path, line_no, tok[4:13])
-            dx, dy, dth, c11, _, _, _, _, c33 = vals
+            dx, dy, dth, c11, _, _, c22, _, c33 = vals
+            if min(c11, c22, c33) < 0:
+                raise DataError(f"{path}:{line_no}: EDGE_SE2 variances c11, c22 and c33 must "
+                                "not be negative")
             if ib in edges:
                 raise DataError(f"{path}:{line_no}: a second odometry edge into {tok[3]}")
-            edges[ib] = (dx, dy, dth, c11, c33, float(tok[1]))
+            edges[ib] = (dx, dy, dth, c11, c33, _floats(path, line_no, tok[1:2])[0])
         else:  # EDGE_RANGE
             la, ia = _name(path, line_no, tok[2])
             lb, ib = _name(path, line_no, tok[3])
@@ -231,6 +234,9 @@ def read_pyfg(path: str | Path, sigma_range_m: float | None = None) -> Recording
     if not poses:
         raise DataError(f"{path}: no VERTEX_SE2 record (a pyfg recording needs the robot's "
                         "poses)")
+    if len(poses) < 2:
+        raise DataError(f"{path}: one VERTEX_SE2 record; a recording needs at least two poses "
+                        "(and the odometry between them)")
     idx = np.array(sorted(poses))
     if np.any(np.diff(idx) != 1):
         raise DataError(f"{path}: robot poses must be numbered consecutively, found gaps")

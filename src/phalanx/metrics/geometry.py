@@ -11,7 +11,9 @@ from phalanx.types import FloatArray, IntArray
 
 def collinearity(points: FloatArray) -> float:
     """``C = 2 l+ / (l+ + l-) - 1`` from the eigenvalues of the sample covariance of
-    ``points`` (n, 2): 0 for points evenly on a circle, 1 on a line. Needs n >= 2 distinct."""
+    ``points`` (n, 2): 0 for points evenly on a circle, 1 on a line. Needs n >= 2; NaN
+    (undefined, not an error) when all points coincide: a degenerate but valid placement,
+    e.g. several nodes dropped at one spot, is reported, not refused."""
     pts = np.asarray(points, dtype=float)
     if pts.shape[0] < 2:
         raise ValueError("collinearity needs at least two points")
@@ -19,12 +21,14 @@ def collinearity(points: FloatArray) -> float:
 
 
 def _collinearity_of_covariances(cov: FloatArray) -> FloatArray:
-    """``C`` for a stack of 2x2 sample covariances (S, 2, 2) -> (S,)."""
+    """``C`` for a stack of 2x2 sample covariances (S, 2, 2) -> (S,); NaN where the points
+    coincide (zero spread: no direction, so no collinearity)."""
     eig = np.linalg.eigvalsh(cov)
     total = eig[:, 1] + np.maximum(eig[:, 0], 0.0)
-    if np.any(total <= 0.0):
-        raise ValueError("collinearity of coincident points is undefined")
-    return 2.0 * eig[:, 1] / total - 1.0
+    spread = total > 0.0
+    out = np.full(total.shape, np.nan)
+    out[spread] = 2.0 * eig[spread, 1] / total[spread] - 1.0
+    return out
 
 
 def mean_momentary_collinearity(
@@ -36,8 +40,9 @@ def mean_momentary_collinearity(
     """Mean over the drive of ``C`` of all placed nodes plus the rover (thesis §5.4).
 
     Sampled at ``n_samples`` evenly spaced steps; steps with fewer than two placed nodes
-    (three points with the rover) are skipped, since two points are always collinear.
-    NaN when no step qualifies.
+    (three points with the rover) are skipped, since two points are always collinear, and
+    so are steps where every point coincides (collinearity undefined). NaN when no step
+    qualifies.
     """
     steps = sample_steps(rover_xy.shape[0] - 1, n_samples)
     placed = np.asarray(launch_steps)[None, :] <= steps[:, None]  # (S, N), vectorized
@@ -52,7 +57,9 @@ def mean_momentary_collinearity(
     dn = nodes[None, :, :] - mean[:, None, :]
     dr = rover - mean
     cov = np.einsum("sn,sni,snj->sij", weight, dn, dn) + dr[:, :, None] * dr[:, None, :]
-    return float(np.mean(_collinearity_of_covariances(cov / (count - 1.0)[:, None, None])))
+    values = _collinearity_of_covariances(cov / (count - 1.0)[:, None, None])
+    defined = values[np.isfinite(values)]
+    return float(np.mean(defined)) if defined.size else float("nan")
 
 
 def communication_graph(node_xy: FloatArray, comm_range_m: float) -> nx.Graph:

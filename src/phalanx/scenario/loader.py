@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import tomllib
 from collections.abc import Mapping
 from importlib import resources
@@ -11,6 +12,7 @@ from typing import Any, TypeVar
 from pydantic import BaseModel, ValidationError
 
 from phalanx.errors import ConfigError
+from phalanx.io.text import read_text_file
 from phalanx.scenario.model import Scenario
 
 M = TypeVar("M", bound=BaseModel)
@@ -18,10 +20,33 @@ M = TypeVar("M", bound=BaseModel)
 _BUILTIN_PACKAGE = "phalanx.scenarios"
 
 
+_UNION_TAG = re.compile(r"^(bool|int|float|str|list|dict|tuple|none|literal)(\[.*\])?$", re.I)
+
+
+def _one_per_union(items: list[Any]) -> list[Any]:
+    """Pydantic reports a value failing a union (``bool | int | float | str``) once per
+    member, the member's name last in the location; keep one, the most telling (a broken
+    constraint such as "finite number" over a mere type mismatch), at the field's location."""
+    groups: dict[tuple[Any, ...], list[Any]] = {}
+    for item in items:
+        loc = tuple(item["loc"])
+        tagged = bool(loc) and isinstance(loc[-1], str) and _UNION_TAG.match(loc[-1])
+        key = (loc[:-1], repr(item.get("input"))) if tagged else (loc, id(item))
+        groups.setdefault(key, []).append(item)
+    out = []
+    for (parent, _), group in groups.items():
+        if len(group) < 2:
+            out.extend(group)
+            continue
+        best = min(group, key=lambda i: i["type"].endswith(("_type", "_parsing")))
+        out.append({**best, "loc": parent})
+    return out
+
+
 def format_validation_error(error: ValidationError, source: str) -> str:
     """One line per problem: ``source: field.path: message (got value)``."""
     lines = []
-    for item in error.errors():
+    for item in _one_per_union(error.errors()):
         where = ".".join(str(p) for p in item["loc"]) or "(top level)"
         msg = item["msg"].removeprefix("Value error, ")
         if item["type"] == "extra_forbidden":
@@ -49,33 +74,9 @@ MAX_CONFIG_BYTES = 10 * 1024**2
 """Largest scenario or study file read (the built-in ones are a few kB)."""
 
 
-def read_text_file(path: Path, what: str = "file", max_bytes: int = MAX_CONFIG_BYTES) -> str:
-    """The UTF-8 text of ``path``, or :class:`ConfigError` naming it: missing, a folder,
-    unreadable, too large, binary or not UTF-8."""
-    try:
-        with path.open("rb") as fh:
-            data = fh.read(max_bytes + 1)
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: no such file") from None
-    except IsADirectoryError:
-        raise ConfigError(f"{path}: is a folder, expected a {what}") from None
-    except PermissionError:
-        raise ConfigError(f"{path}: permission denied (cannot read the {what})") from None
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read the {what}: {exc.strerror or exc}") from None
-    if len(data) > max_bytes:
-        raise ConfigError(f"{path}: larger than {max_bytes // 1024**2} MiB; not a {what}")
-    if b"\0" in data:
-        raise ConfigError(f"{path}: binary data (NUL bytes); expected a text {what}")
-    try:
-        return data.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise ConfigError(f"{path}: not UTF-8 text (byte {exc.start}); expected a {what}") from None
-
-
 def read_toml(path: Path) -> dict[str, Any]:
     """Parse a TOML file or raise :class:`ConfigError` naming it."""
-    text = read_text_file(path, "TOML file")
+    text = read_text_file(path, "TOML file", ConfigError, MAX_CONFIG_BYTES)
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

@@ -10,6 +10,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from phalanx.errors import solver_errors
 from phalanx.estimators import EstimatorOutput, EstimatorSetup, make_estimator_for
 from phalanx.events import EventStream
 from phalanx.metrics.consistency import nees, pose_error
@@ -228,7 +229,8 @@ def simulate(
     rng = make_rng(seed)
     truth, stream = simulate_truth(scenario, rng)
     setup = estimator_setup(scenario, truth, estimator_seed(rng))
-    output = make_estimator_for(name, setup, stream).run(stream)
+    with solver_errors(f"estimator '{name}' on scenario '{scenario.name}'"):
+        output = make_estimator_for(name, setup, stream).run(stream)
     metrics = compute_metrics(scenario, truth, output)
     wall = time.perf_counter() - start
     return SimulationResult(
