@@ -30,8 +30,9 @@ DATA = Path(os.environ["PHALANX_DATA"]) if os.environ.get("PHALANX_DATA") else n
      if (d / "shared" / "data").is_dir()), Path("shared") / "data")
 PLAZA = DATA / "plaza2" / "Plaza2_.mat"
 needs_plaza = pytest.mark.skipif(
-    not PLAZA.exists(), reason=f"Plaza 2 data not found at {PLAZA} (no shared/data beside the checkout; set "
-    "PHALANX_DATA to the data folder)"
+    not PLAZA.exists(),
+    reason=f"Plaza 2 data not found at {PLAZA} (no shared/data beside the checkout; set "
+    "PHALANX_DATA to the data folder)",
 )
 
 
