@@ -1,20 +1,23 @@
-"""Statistical consistency of the EKF over 200 seeded runs (NEES against chi-square bounds).
+"""Statistical consistency of the EKF over seeded runs (NEES against chi-square bounds).
 
-Numbers (small scenario: 60 m drive, 5 nodes, no anchors; measured at commit time):
-full augmentation with the odometry scale as a state gives mean final map NEES ~10.0 for 10
-dof (95 % interval for the mean of 200 runs: [9.39, 10.63]) and mean final rover-pose NEES
-~2.5 for 3 dof (interval [2.67, 3.35]): slightly *below*, i.e. conservative, by design: the
-gyro bias is a correlated error that a white turn-rate noise can only cover by matching the
-heading variance at the end of the drive and exceeding it before (docs/model.md). The
-thesis-style augmentation (eq. 37, no cross-covariance, no heading term) with an inflated
-white odometry noise instead of the scale state is grossly overconfident (map NEES in the
-hundreds of thousands); with the scale state it happens to pass on this well-ranged scenario.
+The default filter carries the gyro model it runs against (EKF option ``gyro_bias_state``,
+on by default: the bias of the default ``bias_walk`` truth is a state). On the built-in
+``baseline`` scenario (8 nodes off a 100 m drive, 1006 steps, no anchors; 300 runs, seeds
+0-299) it measured: final rover-pose NEES 3.00 for 3 dof (95 % interval of the mean of 300
+runs [2.73, 3.28]), time-averaged rover NEES 3.11, final map NEES 16.46 for 16 dof
+([15.37, 16.65]), NIS per dof 1.000.
 
-With the exact gyro model (EKF option ``gyro_bias_state``: the bias is a state) the white-noise
-conservatism disappears; the plain EKF is then very slightly overconfident in the map (mean
-map NEES 10.66 against the bound 10.63, the known EKF linearization effect of range-only
-SLAM), and two Gauss-Newton iterations per member update (``iterations = 2``) bring both
-inside: rover 3.16 in [2.67, 3.35], map 10.57 in [9.39, 10.63].
+The thesis' white turn-rate model (``gyro_bias_state = false``: a white noise whose variance
+over the drive equals the heading variance at its end) is conservative on the same runs:
+rover NEES 1.90 (final), 1.66 (time-averaged), map 15.41. The thesis' launch augmentation
+(eq. 37, no cross-covariance, no heading term) with an inflated white odometry noise is
+grossly overconfident (map NEES in the hundreds of thousands on the small scenario).
+
+Under the ``heading_walk`` gyro reading (white, so the filter's model is exact without a
+bias state) the EKF is slightly overconfident on the same runs: rover 3.43, map 17.26
+(iterated updates do not change it: 3.42 / 17.31), the known EKF-SLAM inconsistency in the
+unobservable map rotation, which grows with the heading uncertainty (0.8 deg at the end of
+the drive, against 0.44 deg under ``bias_walk``). docs/model.md.
 """
 
 import numpy as np
@@ -22,54 +25,89 @@ import pytest
 from conftest import small_scenario
 
 from phalanx.metrics.consistency import chi2_mean_interval, nees, pose_error
-from phalanx.scenario import EstimatorConfig
+from phalanx.metrics.errors import sample_steps
+from phalanx.scenario import EstimatorConfig, load_scenario
 from phalanx.simulation.run import simulate
 
-RUNS = 200
+RUNS = 300
+SMALL_RUNS = 200
 
 
-def _nees_over_runs(
-    augmentation: str, odometry_scale: str, options: dict | None = None
-) -> tuple[float, float, float]:
-    sc = small_scenario(estimator=EstimatorConfig(
-        augmentation=augmentation, odometry_scale=odometry_scale, options=options or {}))
-    rover, nodes, nis = [], [], []
+def _baseline_nees(options: dict | None = None) -> dict[str, float]:
+    """Mean NEES over ``RUNS`` seeded runs of the built-in baseline scenario: rover pose at
+    the last step and averaged over the metric sample steps (step 0, exact, left out), the
+    final map; and NIS per dof."""
+    sc = load_scenario("baseline")
+    sc = sc.model_copy(update={"estimator": EstimatorConfig(options=options or {})})
+    final, averaged, nodes, nis = [], [], [], []
     for seed in range(RUNS):
         res = simulate(sc, seed=seed)
-        err = pose_error(res.truth.rover_poses[-1], res.output.rover_pose[-1])
-        rover.append(float(nees(err, res.output.rover_cov[-1])))
+        truth, out = res.truth, res.output
+        idx = sample_steps(truth.times_s.shape[0] - 1, sc.metrics.rover_samples)[1:]
+        err = pose_error(truth.rover_poses[idx], out.rover_pose[idx])
+        step_nees = nees(err, out.rover_cov[idx])
+        final.append(float(step_nees[-1]))
+        averaged.append(float(np.mean(step_nees)))
         nodes.append(res.metrics.map_nees)
         nis.append(res.metrics.nis_per_dof)
-    assert res.metrics.map_nees_dof == 10
-    return float(np.mean(rover)), float(np.mean(nodes)), float(np.mean(nis))
+    assert res.metrics.map_nees_dof == 16
+    return {"final": float(np.mean(final)), "averaged": float(np.mean(averaged)),
+            "map": float(np.mean(nodes)), "nis": float(np.mean(nis))}
 
 
-def test_full_augmentation_is_consistent():
-    """Map NEES inside the 95 % interval; rover NEES conservative but not far off; NIS ~ 1."""
-    rover, nodes, nis = _nees_over_runs("full", "state")
-    lo_map, hi_map = chi2_mean_interval(10, RUNS)
-    assert lo_map <= nodes <= hi_map, f"map NEES {nodes:.2f} outside [{lo_map:.2f}, {hi_map:.2f}]"
-    lo, hi = chi2_mean_interval(3, RUNS)
-    assert rover <= hi, f"rover NEES {rover:.2f} above {hi:.2f}: overconfident"
-    assert rover >= 0.75 * 3, f"rover NEES {rover:.2f}: far more conservative than designed"
-    assert 0.95 <= nis <= 1.05
+def _inside(value: float, bounds: tuple[float, float], what: str) -> None:
+    lo, hi = bounds
+    assert lo <= value <= hi, f"{what} {value:.3f} outside [{lo:.3f}, {hi:.3f}]"
 
 
-def test_exact_gyro_model_iterated_ekf_is_consistent():
-    """With the gyro bias as a state and an iterated update, rover-pose and map NEES are
-    both inside their 95 % chi-square intervals."""
-    rover, nodes, nis = _nees_over_runs("full", "state", {"gyro_bias_state": True,
-                                                          "iterations": 2})
-    lo_map, hi_map = chi2_mean_interval(10, RUNS)
-    lo, hi = chi2_mean_interval(3, RUNS)
-    assert lo_map <= nodes <= hi_map, f"map NEES {nodes:.2f} outside [{lo_map:.2f}, {hi_map:.2f}]"
-    assert lo <= rover <= hi, f"rover NEES {rover:.2f} outside [{lo:.2f}, {hi:.2f}]"
-    assert 0.95 <= nis <= 1.05
+def test_default_filter_is_consistent_on_the_baseline_scenario():
+    """Rover-pose and map NEES of the default EKF inside both 95 % chi-square bounds.
+
+    The final-step means are exactly chi-square(dof * RUNS) / RUNS under consistency. The
+    time average of one run's per-step NEES has the mean 3 and at most the variance of one
+    step's, so the interval of the final step bounds it too (conservatively)."""
+    got = _baseline_nees()
+    rover_bounds = chi2_mean_interval(3, RUNS)
+    _inside(got["final"], rover_bounds, "final rover NEES")
+    _inside(got["averaged"], rover_bounds, "time-averaged rover NEES")
+    _inside(got["map"], chi2_mean_interval(16, RUNS), "map NEES")
+    assert 0.98 <= got["nis"] <= 1.02
+
+
+def test_white_turn_rate_model_is_conservative_on_the_baseline_scenario():
+    """The thesis' white gyro model (no bias state) covers the bias only at the end of the
+    drive: the rover NEES falls below its lower bound (why the default carries the bias)."""
+    got = _baseline_nees({"gyro_bias_state": False})
+    lo, _ = chi2_mean_interval(3, RUNS)
+    assert got["averaged"] < lo and got["final"] < lo, got
+    _, hi_map = chi2_mean_interval(16, RUNS)
+    assert got["map"] <= hi_map, got
+
+
+def _small_nees(augmentation: str, odometry_scale: str, options: dict | None = None) -> float:
+    sc = small_scenario(estimator=EstimatorConfig(
+        augmentation=augmentation, odometry_scale=odometry_scale, options=options or {}))
+    nodes = [simulate(sc, seed=seed).metrics.map_nees for seed in range(SMALL_RUNS)]
+    return float(np.mean(nodes))
 
 
 @pytest.mark.parametrize("odometry_scale", ["inflate"])
 def test_thesis_augmentation_is_overconfident(odometry_scale):
     """Thesis eq. (37) drops the heading term and cross-covariances: with a white odometry
     model its map NEES is far above the 95 % bound (this is expected and documented)."""
-    _, nodes, _ = _nees_over_runs("thesis", odometry_scale)
-    assert nodes > 10 * chi2_mean_interval(10, RUNS)[1]
+    nodes = _small_nees("thesis", odometry_scale)
+    assert nodes > 10 * chi2_mean_interval(10, SMALL_RUNS)[1]
+
+
+def test_named_thesis_filter_model_is_the_thesis_configuration():
+    """``ekf_thesis`` runs the EKF with eq. 37, inflated odometry and the white gyro model:
+    the same numbers as spelling those settings out."""
+    base = small_scenario()
+    spelled = small_scenario(estimator=EstimatorConfig(
+        augmentation="thesis", odometry_scale="inflate", options={"gyro_bias_state": False}))
+    for seed in range(3):
+        named = simulate(base, seed=seed, estimator="ekf_thesis")
+        explicit = simulate(spelled, seed=seed)
+        assert named.estimator == "ekf_thesis"
+        np.testing.assert_array_equal(named.output.final.node_xy, explicit.output.final.node_xy)
+        assert named.metrics.map_nees == explicit.metrics.map_nees

@@ -7,10 +7,12 @@ Registered by name; a name maps to ``module:Class`` so that optional heavy depen
 from __future__ import annotations
 
 from importlib import import_module
+from typing import Any
 
 from phalanx.errors import ConfigError
 from phalanx.estimators.base import Estimate, Estimator, EstimatorOutput, EstimatorSetup
 from phalanx.events import EventStream, NodePrior
+from phalanx.scenario.model import EstimatorConfig
 
 _REGISTRY: dict[str, str] = {
     "ekf": "phalanx.estimators.ekf:ExtendedKalmanFilter",
@@ -23,18 +25,45 @@ _REGISTRY: dict[str, str] = {
 }
 
 
+FILTER_MODELS: dict[str, tuple[str, dict[str, Any]]] = {
+    "ekf_thesis": (
+        "ekf",
+        {"augmentation": "thesis", "odometry_scale": "inflate",
+         "options": {"gyro_bias_state": False}},
+    ),
+}
+"""Named filter models: an estimator run with a fixed model of what it cannot know.
+``ekf_thesis`` is the thesis' filter model (launch covariance of eq. 37, white speed noise
+inflated to cover the per-run odometry scale, white turn-rate noise matched to the heading
+variance at the end of the drive instead of the gyro bias state), kept by name for the
+comparison studies (``filter_model``, ``gyro_reading``)."""
+
+
 def register(name: str, target: str) -> None:
     """Register ``module:Class`` under ``name`` (later registrations win)."""
     _REGISTRY[name] = target
 
 
 def available_estimators() -> list[str]:
-    """Registered names, sorted."""
-    return sorted(_REGISTRY)
+    """Registered names and named filter models, sorted."""
+    return sorted({*_REGISTRY, *FILTER_MODELS})
+
+
+def resolve_filter_model(name: str, config: EstimatorConfig) -> tuple[str, EstimatorConfig]:
+    """The registered estimator behind ``name`` and ``config`` with the named filter model
+    applied (its options under the config's own); other names come back unchanged."""
+    if name not in FILTER_MODELS:
+        return name, config
+    base, fields = FILTER_MODELS[name]
+    options = {**fields.get("options", {}), **config.options}
+    update = {**fields, "name": base, "options": options}
+    return base, config.model_copy(update=update)
 
 
 def estimator_class(name: str) -> type[Estimator]:
-    """The class registered as ``name``; :class:`ConfigError` if unknown or not installed."""
+    """The class registered as ``name`` (for a named filter model: its estimator's);
+    :class:`ConfigError` if unknown or not installed."""
+    name = FILTER_MODELS[name][0] if name in FILTER_MODELS else name
     target = _REGISTRY.get(name)
     if target is None:
         raise ConfigError(
@@ -83,6 +112,7 @@ def make_estimator_for(
 
 
 __all__ = [
+    "FILTER_MODELS",
     "Estimate",
     "Estimator",
     "EstimatorOutput",
@@ -93,4 +123,5 @@ __all__ = [
     "make_estimator",
     "make_estimator_for",
     "register",
+    "resolve_filter_model",
 ]

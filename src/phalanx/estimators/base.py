@@ -68,6 +68,11 @@ class EstimatorSetup:
         """The generator to draw from (see ``rng``)."""
         return self.rng if self.rng is not None else np.random.default_rng(0)
 
+    @property
+    def has_gyro_bias(self) -> bool:
+        """Whether the gyro model has a bias to carry as a state (``bias_walk`` reading)."""
+        return self.sigma_gyro_bias_radps > 0.0 or self.sigma_gyro_bias_walk_radps > 0.0
+
 
 @dataclass(frozen=True)
 class Estimate:

@@ -14,10 +14,13 @@ Options (``EstimatorSetup.options``):
     Huber down-weighting beyond this many sigmas.
 ``tukey_c`` (float, default none)
     Tukey biweight: down-weighting that reaches zero (refusal) at this many sigmas.
-``gyro_bias_state`` (bool, default false)
+``gyro_bias_state`` (bool, default true)
     carry the gyro bias as a rover state (after the odometry scale) with the exact random-walk
-    model of the simulator (``EstimatorSetup.sigma_gyro_*``), instead of the white
-    turn-rate noise that covers it conservatively.
+    model of the simulator (``EstimatorSetup.sigma_gyro_*``), whenever that model has a bias
+    (``bias_walk`` reading; under ``heading_walk``, or without a gyro model as on real data,
+    the white turn-rate noise is used and is the exact model). ``false``: the thesis' white
+    turn-rate noise matched to the heading variance at the end of the drive, which covers a
+    bias conservatively.
 ``iterations`` (int, default 1)
     Gauss-Newton iterations of each member's stacked update (iterated EKF); 1 = plain EKF.
 ``calibrate_range`` (bool, default false)
@@ -54,7 +57,7 @@ class EkfOptions(StrictModel):
     tukey_c: float | None = Field(None, gt=0.0)
     iterations: int = Field(1, ge=1, le=50)
     calibrate_range: bool = False
-    gyro_bias_state: bool = False
+    gyro_bias_state: bool = True
     sigma_range_bias_m: float = Field(0.5, gt=0.0)
     sigma_range_scale: float = Field(0.01, gt=0.0)
 
@@ -96,7 +99,7 @@ class ExtendedKalmanFilter(Estimator):
         super().__init__(setup)
         self.options = parse_options(self.options_model, setup.options, self.name)
         with_scale = setup.odometry_scale == "state"
-        with_bias = self.options.gyro_bias_state
+        with_bias = self.options.gyro_bias_state and setup.has_gyro_bias
         self.scale_col = 3 if with_scale else -1
         self.bias_col = 3 + with_scale if with_bias else -1
         self.motion_size = 3 + with_scale + with_bias

@@ -336,7 +336,7 @@ class FactorGraphEstimator(Estimator):
         self.options = parse_options(self.options_model, setup.options, self.name)
         o = self.options
         self.with_scale = setup.odometry_scale == "state"
-        self.with_bias = o.gyro_bias_state
+        self.with_bias = o.gyro_bias_state and setup.has_gyro_bias
         self.step = 0
         self.kf_step = 0
         self.keyframes: list[int] = [0]

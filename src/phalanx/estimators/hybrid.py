@@ -83,7 +83,7 @@ class HybridEkfBatch(ExtendedKalmanFilter):
         super().__init__(setup, capacity_nodes)
         o = self.options
         smoother = dict(o.smoother) | {
-            "pose_every": 1, "keyframe_s": 0.0, "gyro_bias_state": o.gyro_bias_state,
+            "pose_every": 1, "keyframe_s": 0.0, "gyro_bias_state": self.bias_col >= 0,
             "calibrate_range": o.calibrate_range, "sigma_range_bias_m": o.sigma_range_bias_m,
             "sigma_range_scale": o.sigma_range_scale}
         self.batch = BatchSmoother(replace(setup, options=smoother))

@@ -26,7 +26,7 @@ import numpy as np
 
 from phalanx.errors import ConfigError
 from phalanx.estimator_specs import split_estimator_specs
-from phalanx.estimators import estimator_class, make_estimator_for
+from phalanx.estimators import estimator_class, make_estimator_for, resolve_filter_model
 from phalanx.scenario.model import Scenario
 from phalanx.simulation.run import (
     RunMetrics,
@@ -152,8 +152,9 @@ def _one_run(
     for spec in specs:
         est_cfg = scenario.estimator.model_copy(update={"name": spec.name,
                                                         "options": spec.options})
+        base, est_cfg = resolve_filter_model(spec.name, est_cfg)
         sc = scenario.model_copy(update={"estimator": est_cfg})
-        estimator = make_estimator_for(spec.name, estimator_setup(sc, truth, seed), stream)
+        estimator = make_estimator_for(base, estimator_setup(sc, truth, seed), stream)
         start = time.perf_counter()
         output = estimator.run(stream)
         wall = time.perf_counter() - start

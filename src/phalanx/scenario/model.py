@@ -222,8 +222,20 @@ class NoiseConfig(StrictModel):
     sigma_speed_mps: float = Field(
         0.005, ge=0.0, le=MAX_SPEED_MPS, description="assumption: white per-step speed noise"
     )
+    gyro_drift_model: Literal["bias_walk", "heading_walk"] = Field(
+        "bias_walk",
+        description=(
+            "reading of the thesis' '1-2 deg/h, time-dependent increasing variance' gyro"
+            " drift: 'bias_walk' (default) a rate bias that random-walks (gyro_drift_dph);"
+            " 'heading_walk' a heading random walk (gyro_heading_walk_deg_per_sqrt_h)"
+        ),
+    )
     gyro_drift_dph: float = Field(
-        1.5, ge=0.0, le=3600.0, description="gyro bias: initial std and random-walk growth per hour"
+        1.5, ge=0.0, le=3600.0,
+        description="bias_walk: bias initial std and random-walk growth per hour",
+    )
+    gyro_heading_walk_deg_per_sqrt_h: float = Field(
+        1.5, ge=0.0, le=100.0, description="heading_walk: heading random-walk coefficient"
     )
     gyro_arw_deg_per_sqrt_h: float = Field(
         0.15, ge=0.0, le=100.0, description="assumption: gyro angle random walk (white rate noise)"

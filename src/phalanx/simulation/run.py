@@ -11,7 +11,12 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from phalanx.errors import solver_errors
-from phalanx.estimators import EstimatorOutput, EstimatorSetup, make_estimator_for
+from phalanx.estimators import (
+    EstimatorOutput,
+    EstimatorSetup,
+    make_estimator_for,
+    resolve_filter_model,
+)
 from phalanx.events import EventStream
 from phalanx.metrics.consistency import nees, pose_error
 from phalanx.metrics.errors import node_rmse, rover_rmse, sample_steps
@@ -228,9 +233,11 @@ def simulate(
     start = time.perf_counter()
     rng = make_rng(seed)
     truth, stream = simulate_truth(scenario, rng)
-    setup = estimator_setup(scenario, truth, estimator_seed(rng))
+    base, config = resolve_filter_model(name, scenario.estimator)
+    filter_scenario = scenario.model_copy(update={"estimator": config})
+    setup = estimator_setup(filter_scenario, truth, estimator_seed(rng))
     with solver_errors(f"estimator '{name}' on scenario '{scenario.name}'"):
-        output = make_estimator_for(name, setup, stream).run(stream)
+        output = make_estimator_for(base, setup, stream).run(stream)
     metrics = compute_metrics(scenario, truth, output)
     wall = time.perf_counter() - start
     return SimulationResult(

@@ -15,7 +15,7 @@ import numpy as np
 from phalanx.events import ROVER, Deployment, EventStream, NodeAnchorized, NodeLaunched, NodePrior
 from phalanx.models.deployment import landing_point, launch_sigmas
 from phalanx.models.motion import integrate_poses
-from phalanx.models.noise import SECONDS_PER_HOUR, gyro_arw_rad_per_sqrt_s, gyro_drift_radps
+from phalanx.models.noise import SECONDS_PER_HOUR, gyro_drift_radps, gyro_white_rad_per_sqrt_s
 from phalanx.scenario.model import Scenario
 from phalanx.scenario.plan import DrivePlan, launch_steps, launch_targets, plan_drive
 from phalanx.types import BoolArray, FloatArray, IntArray
@@ -67,11 +67,13 @@ def _true_poses(
     dt = plan.dt_s
     scale = float(rng.normal(1.0, noise.sigma_odometry_scale))
     speed = scale * plan.speed_mps + rng.normal(0.0, noise.sigma_speed_mps, k)
+    # Both gyro readings draw the same numbers (the bias terms scaled by 0 under
+    # heading_walk), so a seed gives the same launches and range noise under either.
     drift = gyro_drift_radps(noise)
     initial_bias = rng.normal(0.0, drift)
     walk = rng.normal(0.0, drift * math.sqrt(dt / SECONDS_PER_HOUR), k)
     bias = initial_bias + np.cumsum(walk) - walk
-    white = rng.normal(0.0, gyro_arw_rad_per_sqrt_s(noise) / math.sqrt(dt), k)
+    white = rng.normal(0.0, gyro_white_rad_per_sqrt_s(noise) / math.sqrt(dt), k)
     turn = plan.turn_rate_radps + bias + white
     poses = integrate_poses(plan.poses[0], speed, turn, np.full(k, dt))
     return poses, scale, bias
