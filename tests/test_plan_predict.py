@@ -12,6 +12,7 @@ from phalanx.plan import predict
 from phalanx.plan.verify import monte_carlo
 from phalanx.scenario import (
     Command,
+    EstimatorConfig,
     NodePlan,
     NoiseConfig,
     RangingConfig,
@@ -96,10 +97,21 @@ def test_prediction_matches_a_300_run_monte_carlo(name):
     for p, m in ((pred.node_rmse, mc.node), (pred.rover_rmse, mc.rover)):
         assert p.median_m == pytest.approx(m.median_m, rel=0.12)
         assert p.p75_m == pytest.approx(m.p75_m, rel=0.12)
-    if name == "baseline":  # the filter's own covariance would miss by more than that
-        own = np.trace(pred.filter_node_cov, axis1=1, axis2=2).mean()
-        true = np.trace(pred.node_cov, axis1=1, axis2=2).mean()
-        assert math.sqrt(own / true) > 1.2
+    if name == "baseline":
+        # The default filter carries the truth's gyro model: its own covariance is the true
+        # one. The thesis' white gyro model (gyro_bias_state = false) claims a covariance
+        # that misses the true one by more than the tolerance.
+        assert _own_over_true(pred) == pytest.approx(1.0, abs=0.02)
+        white = scenario.model_copy(
+            update={"estimator": EstimatorConfig(options={"gyro_bias_state": False})})
+        assert _own_over_true(predict(white, draws=8)) > 1.2
+
+
+def _own_over_true(pred) -> float:
+    """RMS node sigma the filter claims over the predicted true one."""
+    own = np.trace(pred.filter_node_cov, axis1=1, axis2=2).mean()
+    true = np.trace(pred.node_cov, axis1=1, axis2=2).mean()
+    return math.sqrt(own / true)
 
 
 def test_cli_predict_prints_and_writes(tmp_path, capsys):

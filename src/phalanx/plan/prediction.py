@@ -39,7 +39,8 @@ CHI2_2DOF_95 = 5.991464547107979  # 95 % quantile of chi-square with 2 dof
 DEFAULT_DRAWS = 4
 NOISE_SIGMAS = (
     "sigma_range_m", "sigma_odometry_scale", "sigma_speed_mps", "gyro_drift_dph",
-    "gyro_arw_deg_per_sqrt_h", "sigma_launch_range_fraction", "sigma_launch_azimuth_deg",
+    "gyro_arw_deg_per_sqrt_h", "gyro_heading_walk_deg_per_sqrt_h", "sigma_launch_range_fraction",
+    "sigma_launch_azimuth_deg",
     "sigma_anchor_m", "range_outlier_probability", "sigma_radio_bias_m", "sigma_radio_scale",
 )
 """Every random effect of the truth model: zeroed, the simulator gives the planned geometry."""
