@@ -58,6 +58,23 @@ def register(sub: argparse._SubParsersAction) -> None:
     _common(sg)
     sg.set_defaults(func=run_suggest)
 
+    sv = plan_sub.add_parser(
+        "serve",
+        help="local web page to plan in (place nodes, drag waypoints, see predictions live)",
+        description=(
+            "Start the planner's web page on 127.0.0.1 (offline: every asset ships with "
+            "phalanx). Saved plans go to --out only. Needs the 'plan' extra."
+        ),
+    )
+    sv.add_argument("scenario", nargs="?", default=None,
+                    help="scenario TOML file or built-in name to open first (default: a menu)")
+    sv.add_argument("--port", type=int, default=8050, help="port (default 8050)")
+    sv.add_argument("--host", default="127.0.0.1",
+                    help="interface (default 127.0.0.1: this machine only)")
+    sv.add_argument("--out", type=Path, default=Path("out"),
+                    help="the only folder the page writes to (default ./out)")
+    sv.set_defaults(func=run_serve)
+
 
 def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--estimator", default=None, help="ekf or ukf (default: the scenario's)")
@@ -164,4 +181,21 @@ def run_suggest(args: argparse.Namespace) -> int:
         result.before, result.after, scenario.ranging.comm_range_m)})
     print(f"written      {out / 'suggested.toml'}, {', '.join(map(str, written))}, "
           f"{out / 'suggestion.json'}")
+    return 0
+
+
+def run_serve(args: argparse.Namespace) -> int:
+    from phalanx.errors import ConfigError
+    from phalanx.scenario import load_scenario
+
+    try:
+        from phalanx.plan.web.app import serve
+    except ImportError as exc:  # pragma: no cover - the extra is missing
+        raise ConfigError(f"phalanx plan serve needs {exc.name}: pip install 'phalanx[plan]'") \
+            from None
+    initial = load_scenario(args.scenario) if args.scenario else None
+    args.out.mkdir(parents=True, exist_ok=True)
+    print(f"phalanx planner on http://{args.host}:{args.port}/  (Ctrl-C stops; saves go to "
+          f"{args.out})")
+    serve(args.out, initial, args.host, args.port)
     return 0
