@@ -59,7 +59,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         format="%(levelname)s %(name)s: %(message)s",
     )
     if args.version:
-        from phalanx.simulation.run import package_version
+        from phalanx.version import package_version
 
         print(package_version())
         return 0

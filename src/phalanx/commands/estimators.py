@@ -38,14 +38,18 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def _available() -> list[tuple[str, str]]:
     from phalanx.errors import ConfigError
-    from phalanx.estimators import available_estimators, estimator_class
+    from phalanx.estimators import available_estimators, estimator_summary
 
     rows = []
     for name in available_estimators():
         try:
-            rows.append((name, estimator_class(name).summary))
+            summary, missing = estimator_summary(name)
         except ConfigError as exc:
-            rows.append((name, f"(unavailable: {exc})"))
+            summary, missing = f"(unavailable: {exc})", None
+        if missing is not None:
+            summary = (f"(unavailable: needs the optional package '{missing}': pip install "
+                       f"'phalanx[{missing}]')")
+        rows.append((name, summary))
     return rows
 
 

@@ -6,13 +6,29 @@ Registered by name; a name maps to ``module:Class`` so that optional heavy depen
 
 from __future__ import annotations
 
+import ast
+import importlib.util
+import sys
 from importlib import import_module
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from phalanx.errors import ConfigError
-from phalanx.estimators.base import Estimate, Estimator, EstimatorOutput, EstimatorSetup
-from phalanx.events import EventStream, NodePrior
-from phalanx.scenario.model import EstimatorConfig
+
+if TYPE_CHECKING:  # pragma: no cover
+    from phalanx.estimators.base import Estimate, Estimator, EstimatorOutput, EstimatorSetup
+    from phalanx.events import EventStream
+    from phalanx.scenario.model import EstimatorConfig
+
+_BASE_NAMES = ("Estimate", "Estimator", "EstimatorOutput", "EstimatorSetup")
+
+
+def __getattr__(name: str) -> Any:
+    # the interface types load NumPy: imported on first use, so listing estimators is instant
+    if name in _BASE_NAMES:
+        from phalanx.estimators import base
+
+        return getattr(base, name)
+    raise AttributeError(f"module 'phalanx.estimators' has no attribute '{name}'")
 
 _REGISTRY: dict[str, str] = {
     "ekf": "phalanx.estimators.ekf:ExtendedKalmanFilter",
@@ -82,6 +98,52 @@ def estimator_class(name: str) -> type[Estimator]:
     return cls
 
 
+def estimator_summary(name: str) -> tuple[str, str | None]:
+    """``(summary, missing)`` of estimator ``name`` without importing it: the class's
+    ``summary`` string and the first third-party package its module imports that is not
+    installed (None when all are). Read from the module's source, so that ``phalanx
+    estimators`` does not load numba or GTSAM; an estimator whose summary is not a literal
+    string is imported."""
+    if name in FILTER_MODELS:
+        base = FILTER_MODELS[name][0]
+        summary, missing = estimator_summary(base)
+        return f"{base} with the filter model '{name}': {summary}", missing
+    target = _REGISTRY.get(name)
+    if target is None:
+        raise ConfigError(f"estimator.name: unknown estimator '{name}'")
+    module_name, cls_name = target.split(":")
+    spec = importlib.util.find_spec(module_name)
+    if spec is None or spec.origin is None or not spec.origin.endswith(".py"):
+        return estimator_class(name).summary, None
+    with open(spec.origin, encoding="utf-8") as fh:
+        tree = ast.parse(fh.read())
+    missing = next((m for m in _third_party_imports(tree)
+                    if importlib.util.find_spec(m) is None), None)
+    for node in tree.body:
+        if isinstance(node, ast.ClassDef) and node.name == cls_name:
+            for item in node.body:
+                target_name = getattr(getattr(item, "target", None), "id", None)
+                value = getattr(item, "value", None)
+                if target_name == "summary" and isinstance(value, ast.Constant):
+                    return str(value.value), missing
+    if missing is not None:
+        return "", missing
+    return estimator_class(name).summary, None
+
+
+def _third_party_imports(tree: ast.Module) -> list[str]:
+    """Top-level packages a module imports at its top level, other than phalanx and the
+    standard library."""
+    names = []
+    for node in tree.body:
+        if isinstance(node, ast.Import):
+            names += [a.name.split(".")[0] for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            names.append(node.module.split(".")[0])
+    return [n for n in dict.fromkeys(names)
+            if n != "phalanx" and n not in sys.stdlib_module_names and n != "__future__"]
+
+
 def make_estimator(name: str, setup: EstimatorSetup) -> Estimator:
     """Instantiate the estimator registered as ``name``."""
     return estimator_class(name)(setup)
@@ -89,6 +151,8 @@ def make_estimator(name: str, setup: EstimatorSetup) -> Estimator:
 
 def has_unknown_nodes(stream: EventStream) -> bool:
     """True when some node joins without a position prior (blind drop, unknown beacon)."""
+    from phalanx.events import NodePrior
+
     return any(
         isinstance(d, NodePrior) and d.position_m is None for d in stream.deployments
     )
@@ -119,6 +183,7 @@ __all__ = [
     "EstimatorSetup",
     "available_estimators",
     "estimator_class",
+    "estimator_summary",
     "has_unknown_nodes",
     "make_estimator",
     "make_estimator_for",

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-from scipy import stats
 
 from phalanx.models.angles import wrap_angle
 from phalanx.types import FloatArray
@@ -38,6 +37,8 @@ def chi2_mean_interval(dof: int, n_runs: int, confidence: float = 0.95) -> tuple
     """
     total = n_runs * dof
     tail = (1.0 - confidence) / 2.0
+    from scipy import stats  # 0.5-2 s to import; only the interval needs it
+
     lo = stats.chi2.ppf(tail, total) / n_runs
     hi = stats.chi2.ppf(1.0 - tail, total) / n_runs
     return float(lo), float(hi)

@@ -7,15 +7,18 @@ import tomllib
 from collections.abc import Mapping
 from importlib import resources
 from pathlib import Path
-from typing import Any, TypeVar
-
-from pydantic import BaseModel, ValidationError
+from typing import TYPE_CHECKING, Any, TypeVar
 
 from phalanx.errors import ConfigError
 from phalanx.io.text import read_text_file
-from phalanx.scenario.model import Scenario
 
-M = TypeVar("M", bound=BaseModel)
+if TYPE_CHECKING:  # pragma: no cover
+    from pydantic import BaseModel, ValidationError
+
+    from phalanx.scenario.model import Scenario
+
+# Pydantic and the model load on first validation: listing built-in scenarios stays instant.
+M = TypeVar("M", bound="BaseModel")
 
 _BUILTIN_PACKAGE = "phalanx.scenarios"
 
@@ -64,6 +67,8 @@ def format_validation_error(error: ValidationError, source: str) -> str:
 
 def validate_mapping(model: type[M], data: Mapping[str, Any], source: str) -> M:
     """Validate ``data`` as ``model`` or raise :class:`ConfigError` naming ``source``."""
+    from pydantic import ValidationError
+
     try:
         return model.model_validate(dict(data))
     except ValidationError as exc:
@@ -105,6 +110,8 @@ def builtin_scenario_description(name: str) -> str:
 
 def load_scenario(source: str | Path) -> Scenario:
     """Load a scenario from a TOML path or by built-in name (``phalanx scenarios`` lists them)."""
+    from phalanx.scenario.model import Scenario
+
     path = Path(source)
     if path.suffix == ".toml" or path.is_file():
         return _checked(load_model(Scenario, path), str(path))

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import functools
 import hashlib
 import math
 import time
@@ -29,20 +28,9 @@ from phalanx.models.noise import filter_sigmas, gyro_state_sigmas
 from phalanx.scenario.model import Scenario
 from phalanx.simulation.truth import GroundTruth, simulate_truth
 from phalanx.types import FloatArray
+from phalanx.version import package_version
 
 SeedLike = int | np.random.SeedSequence | np.random.Generator
-
-
-@functools.lru_cache(maxsize=1)
-def package_version() -> str:
-    """Installed phalanx version (``0+unknown`` from a bare source tree); looked up once
-    (the metadata lookup costs about 1.5 ms, a few percent of a Monte Carlo run)."""
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        return version("phalanx")
-    except PackageNotFoundError:  # pragma: no cover
-        return "0+unknown"
 
 
 def config_hash(scenario: Scenario) -> str:
