@@ -161,10 +161,10 @@ def test_pyfg_round_trip(small_run, tmp_path):
         ("VERTEX_SE3:QUAT 0 A2 0 0 0 0 0 0 1", "3-D poses", 4),
         ("VERTEX_XYZ L9 1 2 3", "3-D landmarks", 4),
         ("EDGE_SE3:QUAT 0 A0 A1 1 0 0 0 0 0 1", "3-D relative", 4),
-        ("VERTEX_SE2 2.0 B0 0 0 0", "second robot", 4),
+        ("EDGE_SE2 1.0 A0 B1 1 0 0 1 0 0 1 0 1", "not between consecutive poses of one", 4),
         ("EDGE_SE2 1.0 A0 A1 1 0 0 1 0 0 1 0 1", "second odometry edge", 5),
         ("EDGE_SE2 1.0 A1 A0 1 0 0 1 0 0 1 0 1", "not between consecutive", 4),
-        ("EDGE_RANGE 1.0 A0 A1 3.0 0.1", "two robot poses", 4),
+        ("EDGE_RANGE 1.0 A0 A1 3.0 0.1", "two poses of one robot", 4),
         ("FOO 1 2", "unknown record type", 4),
     ],
 )

@@ -72,7 +72,7 @@ def test_compiled_predict_equals_dense_thesis_equations(r, bias):
     bias_col = r if bias else -1
     x_ref, P_ref = ref.predict(x, P, r, 0.2, -0.03, 1.0, 0.01**2, 0.002**2, bias_col, 1e-9)
     xk, Pk = x.copy(), P.copy()
-    kern.ekf_predict(xk, Pk, x.shape[0], 3 if r == 4 else -1, bias_col, 0.2, -0.03, 1.0,
+    kern.ekf_predict(xk, Pk, x.shape[0], 0, 3 if r == 4 else -1, bias_col, 0.2, -0.03, 1.0,
                      0.01**2, 0.002**2, 1e-9)
     np.testing.assert_allclose(xk, x_ref, atol=1e-12)
     np.testing.assert_allclose(Pk, P_ref, atol=1e-12)
@@ -89,7 +89,7 @@ def test_compiled_augmentation_equals_dense(full):
     xk = np.zeros(n + 2)
     Pk = np.zeros((n + 2, n + 2))
     xk[:n], Pk[:n, :n] = x, P
-    assert kern.ekf_add_launched(xk, Pk, n, 25.0, 0.6, 2.5**2, np.radians(5) ** 2, full) == n + 2
+    assert kern.ekf_add_launched(xk, Pk, n, 0, 25.0, 0.6, 2.5**2, np.radians(5) ** 2, full) == n + 2
     np.testing.assert_allclose(xk, x_ref, atol=1e-12)
     np.testing.assert_allclose(Pk, P_ref, atol=1e-10)
 

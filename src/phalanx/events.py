@@ -31,7 +31,17 @@ import numpy as np
 from phalanx.types import FloatArray, IntArray
 
 ROVER: Final[int] = -1
-"""Member id of the rover; nodes have ids ``0, 1, ...``."""
+"""Member id of the rover (rover 0 of a team); nodes have ids ``0, 1, ...``."""
+
+
+def rover_member(rover: int) -> int:
+    """Member id of rover ``rover`` (0, 1, ...) of a team: ``-1 - rover``."""
+    return -1 - rover
+
+
+def member_rover(member: int) -> int:
+    """Rover index of a rover member id (inverse of :func:`rover_member`); -1 for a node."""
+    return -1 - member if member < 0 else -1
 
 
 @dataclass(frozen=True, slots=True)
@@ -39,18 +49,19 @@ class Odometry:
     """Rover motion input over one step: commanded/measured speed and turn rate.
 
     ``speed_mps`` m/s along the heading, ``turn_rate_radps`` rad/s, held for ``dt_s`` seconds,
-    ending at time ``t_s``.
+    ending at time ``t_s``; ``rover`` is the team index of the rover that moves.
     """
 
     t_s: float
     dt_s: float
     speed_mps: float
     turn_rate_radps: float
+    rover: int = 0
 
 
 @dataclass(frozen=True, slots=True)
 class NodeLaunched:
-    """Node ``node`` was launched from the rover's current pose toward a target.
+    """Node ``node`` was launched from rover ``rover``'s current pose toward a target.
 
     Target ``range_m`` and ``azimuth_rad`` (relative to the rover heading) with the launch
     accuracy ``sigma_range_m`` and ``sigma_azimuth_rad``. A drop at the rover has range 0.
@@ -62,6 +73,7 @@ class NodeLaunched:
     azimuth_rad: float
     sigma_range_m: float
     sigma_azimuth_rad: float
+    rover: int = 0
 
 
 @dataclass(frozen=True, slots=True)
@@ -99,12 +111,15 @@ class Ranges:
 
 @dataclass(frozen=True, slots=True)
 class NodeAnchorized:
-    """Node ``node`` was localized by external means at ``position_m`` (2,), std ``sigma_m``."""
+    """Node ``node`` was localized by external means at ``position_m`` (2,), std ``sigma_m``
+    (by rover ``rover``'s cameras; the fix is in the world frame, so the estimators need not
+    know which rover made it)."""
 
     t_s: float
     node: int
     position_m: FloatArray
     sigma_m: float
+    rover: int = 0
 
 
 Event = Odometry | NodeLaunched | NodePrior | Ranges | NodeAnchorized
@@ -127,10 +142,15 @@ class EventStream:
     ----------
     odometry : (K, 4) float array
         Columns ``t_s, dt_s, speed_mps, turn_rate_radps``; row ``k-1`` opens step ``k``.
+    odometry_rover : (K,) int array
+        The rover each odometry row moves (team index, default all 0).
+    n_rovers : int
+        Team size (default 1; at least one more than the largest rover index used).
     t0_s : float
         Time of step 0.
     range_step, range_member, range_other : (R,) int arrays
-        Step of each range, the measuring member and the ranged member (``ROVER`` = -1).
+        Step of each range, the measuring member and the ranged member (rover ``r`` is
+        ``rover_member(r) = -1 - r``; ``ROVER = -1``).
         Sorted by step, then by group (consecutive rows with one step and member form one
         :class:`Ranges` group).
     range_t_s, range_m : (R,) float arrays
@@ -153,10 +173,16 @@ class EventStream:
     deployment_steps: tuple[int, ...] = ()
     anchorizations: tuple[NodeAnchorized, ...] = ()
     anchorization_steps: tuple[int, ...] = ()
+    odometry_rover: IntArray = None  # type: ignore[assignment]  # None: all rover 0
+    n_rovers: int = 1
 
     def __post_init__(self) -> None:
         if self.odometry.ndim != 2 or self.odometry.shape[1] != 4:
             raise ValueError(f"odometry must have shape (K, 4), got {self.odometry.shape}")
+        if self.odometry_rover is None:
+            object.__setattr__(self, "odometry_rover", np.zeros(self.n_steps, dtype=np.int64))
+        elif self.odometry_rover.shape != (self.n_steps,):
+            raise ValueError(f"odometry_rover must have shape ({self.n_steps},)")
         n = self.range_m.shape[0]
         for name in ("range_step", "range_member", "range_other", "range_t_s"):
             if getattr(self, name).shape != (n,):
@@ -167,11 +193,22 @@ class EventStream:
             raise ValueError("one step per deployment")
         if len(self.anchorizations) != len(self.anchorization_steps):
             raise ValueError("one step per anchorization")
+        highest = int(self.odometry_rover.max()) if self.n_steps else 0
+        if n:
+            highest = max(highest, -1 - int(min(self.range_member.min(), self.range_other.min())))
+        if not 0 <= highest < self.n_rovers:
+            raise ValueError(f"rover index {highest} is outside the team of {self.n_rovers}")
 
     @property
     def n_steps(self) -> int:
         """Number of odometry steps ``K``."""
         return int(self.odometry.shape[0])
+
+    def rover_steps(self, rover: int) -> IntArray:
+        """Steps (0 and every step that moves ``rover``), ascending: rover ``rover``'s own
+        pose history, shape (K_r + 1,)."""
+        own = np.flatnonzero(self.odometry_rover == rover) + 1
+        return np.concatenate([[0], own]).astype(np.int64)
 
     @property
     def times_s(self) -> FloatArray:
@@ -202,7 +239,8 @@ class EventStream:
         for step in range(self.n_steps + 1):
             if step > 0:
                 t, dt, v, w = self.odometry[step - 1]
-                yield Odometry(float(t), float(dt), float(v), float(w))
+                rover = int(self.odometry_rover[step - 1])
+                yield Odometry(float(t), float(dt), float(v), float(w), rover)
             while d < len(self.deployments) and self.deployment_steps[d] == step:
                 yield self.deployments[d]
                 d += 1

@@ -29,7 +29,7 @@ from typing import Final, Literal
 
 import numpy as np
 
-from phalanx.events import ROVER, EventStream, NodePrior
+from phalanx.events import EventStream, NodePrior, rover_member
 from phalanx.models.motion import integrate_poses
 from phalanx.types import FloatArray, IntArray
 
@@ -60,6 +60,13 @@ class Recording:
     sigma_speed_mps, sigma_turn_rate_radps : odometry noise the file states (pyfg edge
         covariances); ``None`` lets the evaluation use its documented defaults.
     notes : what the loader found and decided (heading convention, dropped records...).
+    robots : names of the rovers of a team recording, in team order (empty: one rover).
+    odometry_rover : (K,) the rover each odometry row moves (``None``: all rover 0).
+    start_poses : (n_rovers, 3) every rover's start pose (``None``: ``start_pose`` only).
+    team_true_poses : (K+1, n_rovers, 3) every rover's true pose at each step, held between
+        its own steps (a team recording's ground truth; ``true_poses`` is then ``None``).
+    range_steps_given : (R,) the step of each range when the loader knows it exactly (a team
+        recording: the later of the two poses' steps); ``None``: from the range times.
     """
 
     name: str
@@ -79,6 +86,39 @@ class Recording:
     sigma_speed_mps: float | None = None
     sigma_turn_rate_radps: float | None = None
     notes: tuple[str, ...] = field(default_factory=tuple)
+    robots: tuple[str, ...] = ()
+    odometry_rover: IntArray | None = None
+    start_poses: FloatArray | None = None
+    team_true_poses: FloatArray | None = None
+    range_steps_given: IntArray | None = None
+
+    @property
+    def n_rovers(self) -> int:
+        """Team size (1 for a single-rover recording)."""
+        return 1 if self.start_poses is None else int(self.start_poses.shape[0])
+
+    @property
+    def rovers_of_steps(self) -> IntArray:
+        """(K,) the rover each step moves."""
+        if self.odometry_rover is None:
+            return np.zeros(self.n_steps, dtype=np.int64)
+        return self.odometry_rover
+
+    def rover_steps(self, rover: int) -> IntArray:
+        """Steps of rover ``rover``'s own poses: 0 and the steps that move it, (K_r+1,)."""
+        return np.concatenate([[0], np.flatnonzero(self.rovers_of_steps == rover) + 1])
+
+    def rover_true_poses(self, rover: int) -> FloatArray | None:
+        """(K_r+1, 3) rover ``rover``'s ground truth at its own poses (``None`` if none)."""
+        if self.team_true_poses is not None:
+            return self.team_true_poses[self.rover_steps(rover), rover]
+        return self.true_poses
+
+    def rover_dead_reckoning(self, rover: int) -> FloatArray:
+        """(K_r+1, 3) rover ``rover``'s poses from replaying its own odometry."""
+        od = self.odometry[self.rovers_of_steps == rover]
+        start = self.start_pose if self.start_poses is None else self.start_poses[rover]
+        return integrate_poses(start, od[:, 2], od[:, 3], od[:, 1])
 
     @property
     def n_steps(self) -> int:
@@ -91,13 +131,15 @@ class Recording:
         return int(self.range_m.shape[0])
 
     def dead_reckoning(self) -> FloatArray:
-        """(K+1, 3) poses from replaying the odometry from :attr:`start_pose`."""
-        od = self.odometry
-        return integrate_poses(self.start_pose, od[:, 2], od[:, 3], od[:, 1])
+        """(K+1, 3) poses from replaying the odometry from :attr:`start_pose` (one rover)."""
+        return self.rover_dead_reckoning(0)
 
     def range_steps(self) -> IntArray:
         """(R,) step each range attaches to (see the module doc); -1 for dropped ones."""
-        steps = np.searchsorted(self.times_s, self.range_t_s, side="left").astype(np.int64)
+        if self.range_steps_given is not None:
+            steps = self.range_steps_given.astype(np.int64)
+        else:
+            steps = np.searchsorted(self.times_s, self.range_t_s, side="left").astype(np.int64)
         steps[steps > self.n_steps] = -1
         return steps
 
@@ -143,12 +185,16 @@ def remove_turn_rate_bias(recording: Recording, bias_radps: float) -> Recording:
 
 
 def _group_order(
-    steps: IntArray, members: IntArray, times: FloatArray, member_rank: dict[int, int]
+    steps: IntArray, members: IntArray, times: FloatArray, member_rank: dict[int, int],
+    by_time: bool = False,
 ) -> IntArray:
-    """Row order: by step, then member (rover first, then nodes in deployment order), then
-    time (stable)."""
+    """Row order: by step, then member (rovers first, then nodes in deployment order), then
+    time (stable). ``by_time``: by step, then time, then member: a team's ranges within a
+    step in the order they were measured, so that the rovers' numbering does not change the
+    order of the updates."""
     rank = np.array([member_rank[int(m)] for m in members], dtype=np.int64)
-    return np.lexsort((times, rank, steps)).astype(np.int64)
+    keys = (rank, times, steps) if by_time else (times, rank, steps)
+    return np.lexsort(keys).astype(np.int64)
 
 
 def to_stream(
@@ -172,7 +218,7 @@ def to_stream(
     Returns
     -------
     EventStream whose nodes are the beacons (ids as in the file) and whose ranges are those
-    inside the odometry time span, rover member ``ROVER``.
+    inside the odometry time span, rover ``r`` member ``rover_member(r)``.
     """
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
@@ -198,8 +244,10 @@ def to_stream(
     times = recording.range_t_s[keep]
     values = recording.range_m[keep]
     steps = steps[keep]
-    member_rank = {ROVER: 0} | {int(b): i + 1 for i, b in enumerate(recording.beacon_ids)}
-    order = _group_order(steps, members, times, member_rank)
+    n_rovers = recording.n_rovers
+    member_rank = {rover_member(r): r for r in range(n_rovers)}
+    member_rank |= {int(b): n_rovers + i for i, b in enumerate(recording.beacon_ids)}
+    order = _group_order(steps, members, times, member_rank, by_time=n_rovers > 1)
     return EventStream(
         odometry=recording.odometry.copy(),
         t0_s=t0,
@@ -211,4 +259,6 @@ def to_stream(
         sigma_range_m=recording.sigma_range_m if sigma_range_m is None else sigma_range_m,
         deployments=tuple(deployments),
         deployment_steps=tuple(0 for _ in deployments),
+        odometry_rover=recording.rovers_of_steps.copy(),
+        n_rovers=n_rovers,
     )

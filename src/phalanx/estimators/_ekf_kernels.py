@@ -1,8 +1,10 @@
 """Compiled EKF operations on a preallocated state ``x`` (cap,) and covariance ``P`` (cap, cap).
 
-The live state is ``x[:n]``, ``P[:n, :n]``. Columns: rover ``x, y, heading`` at 0..2, then
-the odometry scale and the gyro bias when estimated, then calibration states if any (rover
-block size ``r``), node slot ``c`` at ``r + 2c``. Everything outside the live block stays zero.
+The live state is ``x[:n]``, ``P[:n, :n]``. Columns: one motion block per rover (rover ``i``
+at ``base = i m``: ``x, y, heading``, then the odometry scale and the gyro bias when
+estimated; ``m`` the motion block size), then calibration states if any (team block size
+``r``), node slot ``c`` at ``r + 2c``. A single rover is the team of one (``base = 0``).
+Everything outside the live block stays zero.
 
 Why compiled, and why scalar by scalar: one range row touches only four state entries, so
 ``P h`` costs O(n) and the covariance update O(n^2); a Python loop over members and ranges
@@ -28,16 +30,21 @@ _MIN_VARIANCE = 1e-12  # m^2: an innovation std below 1 micrometre carries no in
 
 @njit(cache=True)
 def ekf_predict(  # noqa: PLR0913
-    x, P, n, scale_col, bias_col, speed, turn_rate, dt, var_speed, var_turn, var_bias_walk  # noqa: N803
+    x, P, n, base, scale_col, bias_col, speed, turn_rate, dt, var_speed, var_turn,  # noqa: N803
+    var_bias_walk,
 ):
-    """Unicycle step with ``P = F P F^T + G diag(var) G^T`` in O(n).
+    """Unicycle step of the rover whose ``x, y, heading`` sit at ``base..base+2``, with
+    ``P = F P F^T + G diag(var) G^T`` in O(n).
 
-    ``scale_col``: column of the odometry scale ``s`` (-1: none, ``s = 1``); ``bias_col``:
-    column of the gyro bias ``b`` (-1: none), which enters as ``theta += dt (w + b)`` and
-    random-walks with variance ``var_bias_walk`` per step.
+    ``scale_col``: column of that rover's odometry scale ``s`` (-1: none, ``s = 1``);
+    ``bias_col``: column of its gyro bias ``b`` (-1: none), which enters as
+    ``theta += dt (w + b)`` and random-walks with variance ``var_bias_walk`` per step.
     """
-    c = math.cos(x[2])
-    s = math.sin(x[2])
+    i0 = base
+    i1 = base + 1
+    i2 = base + 2
+    c = math.cos(x[i2])
+    s = math.sin(x[i2])
     has_scale = scale_col >= 0
     has_bias = bias_col >= 0
     scale = x[scale_col] if has_scale else 1.0
@@ -48,70 +55,74 @@ def ekf_predict(  # noqa: PLR0913
     b1 = dt * speed * s
     # F P: rows 0 and 1 read the old row 2, so row 2 (which reads the bias row) goes last.
     for j in range(n):
-        P[0, j] += a0 * P[2, j] + (b0 * P[scale_col, j] if has_scale else 0.0)
-        P[1, j] += a1 * P[2, j] + (b1 * P[scale_col, j] if has_scale else 0.0)
+        P[i0, j] += a0 * P[i2, j] + (b0 * P[scale_col, j] if has_scale else 0.0)
+        P[i1, j] += a1 * P[i2, j] + (b1 * P[scale_col, j] if has_scale else 0.0)
         if has_bias:
-            P[2, j] += dt * P[bias_col, j]
+            P[i2, j] += dt * P[bias_col, j]
     # (F P) F^T: the same order over columns.
     for i in range(n):
-        P[i, 0] += a0 * P[i, 2] + (b0 * P[i, scale_col] if has_scale else 0.0)
-        P[i, 1] += a1 * P[i, 2] + (b1 * P[i, scale_col] if has_scale else 0.0)
+        P[i, i0] += a0 * P[i, i2] + (b0 * P[i, scale_col] if has_scale else 0.0)
+        P[i, i1] += a1 * P[i, i2] + (b1 * P[i, scale_col] if has_scale else 0.0)
         if has_bias:
-            P[i, 2] += dt * P[i, bias_col]
-    for j in range(3, n):
-        P[0, j] = P[j, 0]
-        P[1, j] = P[j, 1]
-        P[2, j] = P[j, 2]
-    P[0, 2] = P[2, 0]
-    P[1, 2] = P[2, 1]
+            P[i, i2] += dt * P[i, bias_col]
+    for j in range(n):
+        if j < i0 or j > i2:
+            P[i0, j] = P[j, i0]
+            P[i1, j] = P[j, i1]
+            P[i2, j] = P[j, i2]
+    P[i0, i2] = P[i2, i0]
+    P[i1, i2] = P[i2, i1]
     q = dt * dt * var_speed
-    P[0, 0] += q * c * c
-    P[0, 1] += q * c * s
-    P[1, 0] = P[0, 1]
-    P[1, 1] += q * s * s
-    P[2, 2] += dt * dt * var_turn
+    P[i0, i0] += q * c * c
+    P[i0, i1] += q * c * s
+    P[i1, i0] = P[i0, i1]
+    P[i1, i1] += q * s * s
+    P[i2, i2] += dt * dt * var_turn
     if has_bias:
         P[bias_col, bias_col] += var_bias_walk
-    x[0] += dt * speed * scale * c
-    x[1] += dt * speed * scale * s
-    x[2] = (x[2] + dt * (turn_rate + bias) + math.pi) % (2.0 * math.pi) - math.pi
+    x[i0] += dt * speed * scale * c
+    x[i1] += dt * speed * scale * s
+    x[i2] = (x[i2] + dt * (turn_rate + bias) + math.pi) % (2.0 * math.pi) - math.pi
 
 
 @njit(cache=True)
-def ekf_add_launched(x, P, n, range_m, azimuth, var_range, var_azimuth, full):  # noqa: N803
-    """Append a node launched from the rover; returns the new state size ``n + 2``.
+def ekf_add_launched(x, P, n, base, range_m, azimuth, var_range, var_azimuth, full):  # noqa: N803
+    """Append a node launched from the rover at ``base``; returns the new state size ``n + 2``.
 
     ``full``: ``P_new = G_x P G_x^T + J_l P_l J_l^T`` with cross-covariance ``G_x P``;
     otherwise thesis eq. (37): rover position block plus ``J_l P_l J_l^T``, no cross terms.
     """
-    bc = math.cos(x[2] + azimuth)
-    bs = math.sin(x[2] + azimuth)
+    i0 = base
+    i1 = base + 1
+    i2 = base + 2
+    bc = math.cos(x[i2] + azimuth)
+    bs = math.sin(x[i2] + azimuth)
     g0 = -range_m * bs
     g1 = range_m * bc
-    x[n] = x[0] + range_m * bc
-    x[n + 1] = x[1] + range_m * bs
+    x[n] = x[i0] + range_m * bc
+    x[n + 1] = x[i1] + range_m * bs
     rr = range_m * range_m * var_azimuth
     l00 = bc * bc * var_range + bs * bs * rr
     l01 = bc * bs * var_range - bs * bc * rr
     l11 = bs * bs * var_range + bc * bc * rr
     if full:
         for j in range(n):
-            P[n, j] = P[0, j] + g0 * P[2, j]
-            P[n + 1, j] = P[1, j] + g1 * P[2, j]
+            P[n, j] = P[i0, j] + g0 * P[i2, j]
+            P[n + 1, j] = P[i1, j] + g1 * P[i2, j]
             P[j, n] = P[n, j]
             P[j, n + 1] = P[n + 1, j]
-        a00 = P[n, 0] + g0 * P[n, 2]
-        a01 = P[n, 1] + g1 * P[n, 2]
-        a11 = P[n + 1, 1] + g1 * P[n + 1, 2]
+        a00 = P[n, i0] + g0 * P[n, i2]
+        a01 = P[n, i1] + g1 * P[n, i2]
+        a11 = P[n + 1, i1] + g1 * P[n + 1, i2]
     else:
         for j in range(n):
             P[n, j] = 0.0
             P[n + 1, j] = 0.0
             P[j, n] = 0.0
             P[j, n + 1] = 0.0
-        a00 = P[0, 0]
-        a01 = P[0, 1]
-        a11 = P[1, 1]
+        a00 = P[i0, i0]
+        a01 = P[i0, i1]
+        a11 = P[i1, i1]
     P[n, n] = a00 + l00
     P[n, n + 1] = a01 + l01
     P[n + 1, n] = a01 + l01
@@ -331,21 +342,26 @@ def ekf_iterated_update_group(  # noqa: PLR0913
 
 @njit(cache=True)
 def ekf_run(  # noqa: PLR0913
-    x, P, n, scale_col, bias_col, odometry, var_speed, var_turn, var_bias_walk,  # noqa: N803
-    dep_step, dep_kind, dep_par, full,
+    x, P, n, motion_size, scale_off, bias_off, odometry, odo_rover, rover_var,  # noqa: N803
+    dep_step, dep_kind, dep_par, dep_rover, full,
     grp_step, grp_start, grp_stop, col_a, col_b, z, var_range, gate, huber_k, tukey_c, cal,
     anc_step, anc_col, anc_xy, anc_var,
 ):
     """A whole stream; see :mod:`phalanx.events` for the order within a step.
 
-    ``dep_kind`` 0: launched, ``dep_par`` = (range, azimuth, var_range, var_azimuth, 0);
-    1: prior, ``dep_par`` = (x, y, cxx, cxy, cyy). Returns the rover trajectory (K+1, 3),
-    its covariance (K+1, 3, 3), per-group NIS and dof (G,), the final size ``n`` and the
-    counts of ranges used and rejected.
+    Rover ``i``'s motion block starts at ``i * motion_size``; its scale and gyro bias sit at
+    ``scale_off`` and ``bias_off`` inside it (-1: not estimated). ``odo_rover`` (K,) is the
+    rover each odometry row moves and ``rover_var`` (R, 3) each rover's speed, turn-rate and
+    bias-walk variances per step. ``dep_kind`` 0: launched by rover ``dep_rover``,
+    ``dep_par`` = (range, azimuth, var_range, var_azimuth, 0); 1: prior, ``dep_par`` =
+    (x, y, cxx, cxy, cyy). Returns every rover's trajectory (K+1, R, 3), its covariance
+    (K+1, R, 3, 3), per-group NIS and dof (G,), the final size ``n`` and the counts of
+    ranges used and rejected.
     """
     k_steps = odometry.shape[0]
-    traj = np.zeros((k_steps + 1, 3))
-    traj_cov = np.zeros((k_steps + 1, 3, 3))
+    n_rovers = rover_var.shape[0]
+    traj = np.zeros((k_steps + 1, n_rovers, 3))
+    traj_cov = np.zeros((k_steps + 1, n_rovers, 3, 3))
     n_groups = grp_step.shape[0]
     nis = np.zeros(n_groups)
     dof = np.zeros(n_groups)
@@ -359,14 +375,19 @@ def ekf_run(  # noqa: PLR0913
     for step in range(k_steps + 1):
         if step > 0:
             o = odometry[step - 1]
+            r = odo_rover[step - 1]
+            base = r * motion_size
             ekf_predict(
-                x, P, n, scale_col, bias_col, o[2], o[3], o[1], var_speed, var_turn,
-                var_bias_walk,
+                x, P, n, base, base + scale_off if scale_off >= 0 else -1,
+                base + bias_off if bias_off >= 0 else -1, o[2], o[3], o[1],
+                rover_var[r, 0], rover_var[r, 1], rover_var[r, 2],
             )
         while di < dep_step.shape[0] and dep_step[di] == step:
             q = dep_par[di]
             if dep_kind[di] == 0:
-                n = ekf_add_launched(x, P, n, q[0], q[1], q[2], q[3], full)
+                n = ekf_add_launched(
+                    x, P, n, dep_rover[di] * motion_size, q[0], q[1], q[2], q[3], full
+                )
             else:
                 n = ekf_add_prior(x, P, n, q[0], q[1], q[2], q[3], q[4])
             di += 1
@@ -385,8 +406,13 @@ def ekf_run(  # noqa: PLR0913
         while ai < anc_step.shape[0] and anc_step[ai] == step:
             ekf_anchorize(x, P, n, anc_col[ai], anc_xy[ai, 0], anc_xy[ai, 1], anc_var[ai])
             ai += 1
-        for i in range(3):
-            traj[step, i] = x[i]
-            for j in range(3):
-                traj_cov[step, i, j] = P[i, j]
+        for r in range(n_rovers):
+            base = r * motion_size
+            # an update wraps rover 0's heading only; the others are wrapped here
+            if x[base + 2] >= math.pi or x[base + 2] < -math.pi:
+                x[base + 2] = (x[base + 2] + math.pi) % (2.0 * math.pi) - math.pi
+            for i in range(3):
+                traj[step, r, i] = x[base + i]
+                for j in range(3):
+                    traj_cov[step, r, i, j] = P[base + i, base + j]
     return traj, traj_cov, nis, dof, n, used, rejected

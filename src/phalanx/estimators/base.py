@@ -33,8 +33,10 @@ class EstimatorSetup:
 
     Attributes
     ----------
-    initial_pose : (3,) ``x_m, y_m, heading_rad`` in the world frame.
-    initial_cov : (3, 3) its covariance (zeros: the start pose defines the frame).
+    initial_pose : (3,) ``x_m, y_m, heading_rad`` in the world frame; for a team of ``R``
+        rovers (R, 3), one row per rover.
+    initial_cov : (3, 3) its covariance (zeros: the start pose defines the frame); for a team
+        the joint (3R, 3R) covariance of all start poses (a prior on their relative poses).
     sigma_speed_mps, sigma_turn_rate_radps : white process noise on the odometry inputs.
     sigma_odometry_scale : prior std of the odometry scale (used when it is a state).
     odometry_scale : ``"state"`` (estimate it) or ``"inflate"`` (sigmas already cover it).
@@ -49,6 +51,8 @@ class EstimatorSetup:
         derived from the run's seed (:func:`phalanx.simulation.run.estimator_rng`), so
         results are identical across workers and resume. ``None``: such an estimator seeds
         a fixed ``default_rng(0)``.
+    rover_sigmas : per rover ``(sigma_speed_mps, sigma_turn_rate_radps)`` of a team whose
+        rovers differ (empty: every rover has the two above).
     """
 
     initial_pose: FloatArray
@@ -63,6 +67,7 @@ class EstimatorSetup:
     sigma_gyro_bias_radps: float = 0.0
     sigma_gyro_bias_walk_radps: float = 0.0
     rng: np.random.Generator | None = None
+    rover_sigmas: tuple[tuple[float, float], ...] = ()
 
     def generator(self) -> np.random.Generator:
         """The generator to draw from (see ``rng``)."""
@@ -72,6 +77,21 @@ class EstimatorSetup:
     def has_gyro_bias(self) -> bool:
         """Whether the gyro model has a bias to carry as a state (``bias_walk`` reading)."""
         return self.sigma_gyro_bias_radps > 0.0 or self.sigma_gyro_bias_walk_radps > 0.0
+
+    @property
+    def n_rovers(self) -> int:
+        """Team size (1 for a single rover)."""
+        return 1 if np.ndim(self.initial_pose) == 1 else int(np.shape(self.initial_pose)[0])
+
+    def start_poses(self) -> FloatArray:
+        """(R, 3) every rover's start pose."""
+        return np.asarray(self.initial_pose, dtype=float).reshape(-1, 3)
+
+    def odometry_sigmas(self, rover: int) -> tuple[float, float]:
+        """``(sigma_speed_mps, sigma_turn_rate_radps)`` of rover ``rover``."""
+        if self.rover_sigmas:
+            return self.rover_sigmas[rover]
+        return self.sigma_speed_mps, self.sigma_turn_rate_radps
 
 
 @dataclass(frozen=True)
@@ -108,6 +128,8 @@ class EstimatorOutput:
     nis_dof : (G,) its degrees of freedom (ranges used in the group).
     n_ranges_used, n_ranges_rejected : ranges applied and refused (gated, degenerate).
     extras : estimator-specific values (e.g. estimated odometry scale).
+    team_pose, team_cov : (K+1, R, 3) and (K+1, R, 3, 3) every rover of a team after each
+        step (``None`` for a single rover: :attr:`rover_pose` is rover 0).
     """
 
     times_s: FloatArray
@@ -119,6 +141,21 @@ class EstimatorOutput:
     n_ranges_used: int
     n_ranges_rejected: int
     extras: dict[str, Any] = field(default_factory=dict)
+    team_pose: FloatArray | None = None
+    team_cov: FloatArray | None = None
+
+    @property
+    def n_rovers(self) -> int:
+        """Team size of the run."""
+        return 1 if self.team_pose is None else int(self.team_pose.shape[1])
+
+    def rover_track(self, rover: int) -> tuple[FloatArray, FloatArray]:
+        """Rover ``rover``'s estimate (K+1, 3) and covariance (K+1, 3, 3) after each step."""
+        if self.team_pose is None or self.team_cov is None:
+            if rover != 0:
+                raise IndexError(f"rover {rover} of a single-rover run")
+            return self.rover_pose, self.rover_cov
+        return self.team_pose[:, rover], self.team_cov[:, rover]
 
 
 class Estimator(ABC):
@@ -130,6 +167,8 @@ class Estimator(ABC):
     """True when the estimator initialises nodes without a position prior itself (blind
     drops, unknown beacons); otherwise the pipeline wraps it in
     :class:`~phalanx.estimators.initialization.DelayedInitialization`."""
+    supports_team: ClassVar[bool] = False
+    """True when the estimator handles a stream of several rovers jointly."""
 
     def __init__(self, setup: EstimatorSetup) -> None:
         self.setup = setup
@@ -173,6 +212,11 @@ class Estimator(ABC):
         snap = self.estimate()
         return snap.rover_pose, snap.rover_cov
 
+    def team_estimate(self) -> tuple[FloatArray, FloatArray]:
+        """Every rover's pose (R, 3) and covariance (R, 3, 3); a team estimator overrides."""
+        pose, cov = self.rover_estimate()
+        return pose[None], cov[None]
+
     # --- driving ------------------------------------------------------------------
     def process(self, event: Event) -> None:
         """Dispatch one event to its handler."""
@@ -200,26 +244,40 @@ class Estimator(ABC):
         """Called after the last event; a smoother optimises here. Default: :meth:`estimate`."""
         return self.estimate()
 
+    def check_team(self, stream: EventStream) -> None:
+        """Refuse a stream whose team this estimator cannot or was not set up to handle."""
+        from phalanx.errors import ConfigError
+
+        if stream.n_rovers > 1 and not self.supports_team:
+            raise ConfigError(f"estimator '{self.name}' handles one rover; this stream has a "
+                              f"team of {stream.n_rovers} (team estimators: ekf, ukf)")
+        if stream.n_rovers != self.setup.n_rovers:
+            raise ConfigError(f"the stream has {stream.n_rovers} rovers but the estimator "
+                              f"setup {self.setup.n_rovers} start poses")
+
     def run(self, stream: EventStream) -> EstimatorOutput:
-        """Feed every event of ``stream`` in order; record the rover after each step."""
-        k = stream.n_steps
-        poses = np.zeros((k + 1, 3))
-        covs = np.zeros((k + 1, 3, 3))
+        """Feed every event of ``stream`` in order; record the rovers after each step."""
+        self.check_team(stream)
+        k, team = stream.n_steps, stream.n_rovers
+        poses = np.zeros((k + 1, team, 3))
+        covs = np.zeros((k + 1, team, 3, 3))
         step = 0
         for event in stream:
             if isinstance(event, Odometry):
-                poses[step], covs[step] = self.rover_estimate()
+                poses[step], covs[step] = self.team_estimate()
                 step += 1
             self.process(event)
-        poses[step], covs[step] = self.rover_estimate()
+        poses[step], covs[step] = self.team_estimate()
         return EstimatorOutput(
             times_s=stream.times_s,
-            rover_pose=poses,
-            rover_cov=covs,
+            rover_pose=np.ascontiguousarray(poses[:, 0]),
+            rover_cov=np.ascontiguousarray(covs[:, 0]),
             final=self.finalize(),
             nis=np.asarray(self._nis, dtype=float),
             nis_dof=np.asarray(self._nis_dof, dtype=float),
             n_ranges_used=self._used,
             n_ranges_rejected=self._rejected,
             extras=self.extras(),
+            team_pose=poses if team > 1 else None,
+            team_cov=covs if team > 1 else None,
         )

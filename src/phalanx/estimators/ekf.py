@@ -43,8 +43,17 @@ from pydantic import Field
 from phalanx.errors import ConfigError
 from phalanx.estimators import _ekf_kernels as kern
 from phalanx.estimators.base import Estimate, Estimator, EstimatorOutput, EstimatorSetup
-from phalanx.events import ROVER, EventStream, NodeAnchorized, NodeLaunched, NodePrior, Odometry
+from phalanx.events import (
+    ROVER,
+    EventStream,
+    NodeAnchorized,
+    NodeLaunched,
+    NodePrior,
+    Odometry,
+    member_rover,
+)
 from phalanx.events import Ranges as RangesEvent
+from phalanx.models.angles import wrap_angle
 from phalanx.scenario.model import StrictModel
 from phalanx.types import FloatArray
 
@@ -94,34 +103,50 @@ class ExtendedKalmanFilter(Estimator):
         "thesis EKF: stacked per-member range updates, Joseph form, launch augmentation"
     )
     options_model: ClassVar[type[StrictModel]] = EkfOptions
+    supports_team: ClassVar[bool] = True
 
     def __init__(self, setup: EstimatorSetup, capacity_nodes: int = 16) -> None:
         super().__init__(setup)
         self.options = parse_options(self.options_model, setup.options, self.name)
         with_scale = setup.odometry_scale == "state"
         with_bias = self.options.gyro_bias_state and setup.has_gyro_bias
+        # offsets inside one rover's motion block; scale_col/bias_col are rover 0's columns
         self.scale_col = 3 if with_scale else -1
         self.bias_col = 3 + with_scale if with_bias else -1
         self.motion_size = 3 + with_scale + with_bias
-        self.calibration_col = self.motion_size if self.options.calibrate_range else -1
-        self.rover_size = self.motion_size + (2 if self.options.calibrate_range else 0)
+        self.n_rovers = setup.n_rovers
+        team = self.n_rovers * self.motion_size
+        self.calibration_col = team if self.options.calibrate_range else -1
+        self.rover_size = team + (2 if self.options.calibrate_range else 0)
         self._allocate(self.rover_size + 2 * capacity_nodes)
         self.n = self.rover_size
         self.slots: dict[int, int] = {}
 
     # --- state storage ------------------------------------------------------------
+    def rover_columns(self, rover: int) -> tuple[int, int, int]:
+        """Columns of rover ``rover``'s ``x`` (its block start), odometry scale and gyro bias
+        (-1 where not estimated)."""
+        base = rover * self.motion_size
+        return (base, base + self.scale_col if self.scale_col >= 0 else -1,
+                base + self.bias_col if self.bias_col >= 0 else -1)
+
     def _allocate(self, capacity: int) -> None:
         self.x = np.zeros(capacity)
         self.P = np.zeros((capacity, capacity))
-        self.x[:3] = self.setup.initial_pose
-        self.P[:3, :3] = self.setup.initial_cov
-        if self.scale_col >= 0:
-            self.x[self.scale_col] = 1.0
-            self.P[self.scale_col, self.scale_col] = self.setup.sigma_odometry_scale**2
-        if self.bias_col >= 0:
-            self.P[self.bias_col, self.bias_col] = self.setup.sigma_gyro_bias_radps**2
+        poses = self.setup.start_poses()
+        pose_cols = np.concatenate(
+            [np.arange(3) + self.rover_columns(r)[0] for r in range(self.n_rovers)])
+        self.x[pose_cols] = poses.ravel()
+        self.P[np.ix_(pose_cols, pose_cols)] = self.setup.initial_cov
+        for r in range(self.n_rovers):
+            _, scale_col, bias_col = self.rover_columns(r)
+            if scale_col >= 0:
+                self.x[scale_col] = 1.0
+                self.P[scale_col, scale_col] = self.setup.sigma_odometry_scale**2
+            if bias_col >= 0:
+                self.P[bias_col, bias_col] = self.setup.sigma_gyro_bias_radps**2
         if self.options.calibrate_range:
-            m = self.motion_size
+            m = self.calibration_col
             self.P[m, m] = self.options.sigma_range_bias_m**2
             self.P[m + 1, m + 1] = self.options.sigma_range_scale**2
         self._x_lin = np.empty(capacity)
@@ -141,25 +166,32 @@ class ExtendedKalmanFilter(Estimator):
 
     def column(self, member: int) -> int:
         """State column of a member's x coordinate; -1 when the node is not in the state."""
-        if member == ROVER:
-            return 0
+        if member < 0:
+            rover = member_rover(member)
+            return self.rover_columns(rover)[0] if rover < self.n_rovers else -1
         slot = self.slots.get(member)
         return -1 if slot is None else self.rover_size + 2 * slot
 
     @property
     def _variances(self) -> tuple[float, float, float]:
-        """Speed, turn-rate and gyro-bias-walk variances per step."""
+        """Rover 0's speed, turn-rate and gyro-bias-walk variances per step."""
+        return self.rover_variances(0)
+
+    def rover_variances(self, rover: int) -> tuple[float, float, float]:
+        """Speed, turn-rate and gyro-bias-walk variances per step of rover ``rover``."""
         setup = self.setup
+        sigma_v, sigma_w = setup.odometry_sigmas(rover)
         if self.bias_col >= 0:
-            return (setup.sigma_speed_mps**2, setup.sigma_gyro_white_radps**2,
+            return (sigma_v**2, setup.sigma_gyro_white_radps**2,
                     setup.sigma_gyro_bias_walk_radps**2)
-        return setup.sigma_speed_mps**2, setup.sigma_turn_rate_radps**2, 0.0
+        return sigma_v**2, sigma_w**2, 0.0
 
     # --- handlers -----------------------------------------------------------------
     def predict(self, event: Odometry) -> None:
-        var_v, var_w, var_b = self._variances
+        var_v, var_w, var_b = self.rover_variances(event.rover)
+        base, scale_col, bias_col = self.rover_columns(event.rover)
         kern.ekf_predict(
-            self.x, self.P, self.n, self.scale_col, self.bias_col,
+            self.x, self.P, self.n, base, scale_col, bias_col,
             event.speed_mps, event.turn_rate_radps, event.dt_s, var_v, var_w, var_b,
         )
 
@@ -172,7 +204,8 @@ class ExtendedKalmanFilter(Estimator):
     def add_launched_node(self, event: NodeLaunched) -> None:
         self._new_slot(event.node)
         self.n = kern.ekf_add_launched(
-            self.x, self.P, self.n, event.range_m, event.azimuth_rad,
+            self.x, self.P, self.n, self.rover_columns(event.rover)[0], event.range_m,
+            event.azimuth_rad,
             event.sigma_range_m**2, event.sigma_azimuth_rad**2,
             self.setup.augmentation == "full",
         )
@@ -219,6 +252,13 @@ class ExtendedKalmanFilter(Estimator):
             event.sigma_m**2,
         )
 
+    def team_estimate(self) -> tuple[FloatArray, FloatArray]:
+        """Every rover's pose (R, 3), heading wrapped, and covariance (R, 3, 3)."""
+        bases = [self.rover_columns(r)[0] for r in range(self.n_rovers)]
+        pose = np.array([self.x[b : b + 3] for b in bases])
+        pose[1:, 2] = wrap_angle(pose[1:, 2])  # an update wraps rover 0's heading only
+        return pose, np.array([self.P[b : b + 3, b : b + 3] for b in bases])
+
     def estimate(self) -> Estimate:
         r, n = self.rover_size, self.n
         ids = tuple(sorted(self.slots, key=self.slots.__getitem__))
@@ -237,7 +277,7 @@ class ExtendedKalmanFilter(Estimator):
                 out[name] = float(self.x[col])
                 out[f"{name}_std"] = float(math.sqrt(max(self.P[col, col], 0.0)))
         if self.options.calibrate_range:
-            m = self.motion_size
+            m = self.calibration_col
             out |= {
                 "range_bias_m": float(self.x[m]),
                 "range_bias_std_m": float(math.sqrt(max(self.P[m, m], 0.0))),
@@ -251,13 +291,16 @@ class ExtendedKalmanFilter(Estimator):
         """Same result as the event-by-event loop, in one compiled call."""
         if self.slots or self.n != self.rover_size or not self.options.compiled_run:
             return super().run(stream)
-        packed = _pack(stream, self.rover_size, self.setup.augmentation == "full")
+        self.check_team(stream)
+        packed = _pack(stream, self.rover_size, self.motion_size,
+                       self.setup.augmentation == "full")
         self._allocate(self.rover_size + 2 * len(stream.deployments))
-        var_v, var_w, var_b = self._variances
+        rover_var = np.array([self.rover_variances(r) for r in range(self.n_rovers)])
         traj, traj_cov, nis, dof, n, used, rejected = kern.ekf_run(
-            self.x, self.P, self.n, self.scale_col, self.bias_col, stream.odometry,
-            var_v, var_w, var_b,
-            packed["dep_step"], packed["dep_kind"], packed["dep_par"], packed["full"],
+            self.x, self.P, self.n, self.motion_size, self.scale_col, self.bias_col,
+            stream.odometry, stream.odometry_rover, rover_var,
+            packed["dep_step"], packed["dep_kind"], packed["dep_par"], packed["dep_rover"],
+            packed["full"],
             packed["grp_step"], packed["grp_start"], packed["grp_stop"],
             packed["col_a"], packed["col_b"], stream.range_m, stream.sigma_range_m**2,
             self.options.gate, self.options.huber, self.options.tukey, self.calibration_col,
@@ -266,38 +309,45 @@ class ExtendedKalmanFilter(Estimator):
         self.n = int(n)
         self.slots = {node: i for i, node in enumerate(stream.node_ids)}
         keep = dof > 0
+        team = self.n_rovers > 1
         return EstimatorOutput(
             times_s=stream.times_s,
-            rover_pose=traj,
-            rover_cov=traj_cov,
+            rover_pose=np.ascontiguousarray(traj[:, 0]),
+            rover_cov=np.ascontiguousarray(traj_cov[:, 0]),
             final=self.estimate(),
             nis=nis[keep],
             nis_dof=dof[keep],
             n_ranges_used=int(used),
             n_ranges_rejected=int(rejected),
             extras=self.extras(),
+            team_pose=traj if team else None,
+            team_cov=traj_cov if team else None,
         )
 
 
 def _column_lookup(
-    stream: EventStream, slot_of: dict[int, int], rover_size: int
+    stream: EventStream, slot_of: dict[int, int], rover_size: int, motion_size: int
 ) -> Any:
-    """Vectorized member id -> state column (-1 for members never deployed)."""
+    """Vectorized member id -> state column (-1 for members never deployed); rover ``r``
+    (member ``-1 - r``) is its motion block at ``r * motion_size``."""
+    team = stream.n_rovers
     ids = np.concatenate([stream.range_member, stream.range_other, [ROVER], list(slot_of)])
-    lut = np.full(int(ids.max()) + 2, -1, dtype=np.int64)
-    lut[0] = 0
+    lut = np.full(int(ids.max()) + 1 + team, -1, dtype=np.int64)
+    lut[:team] = motion_size * np.arange(team)[::-1]
     for node, s in slot_of.items():
-        lut[node + 1] = rover_size + 2 * s
-    return lambda members: lut[np.asarray(members, dtype=np.int64) + 1]
+        lut[node + team] = rover_size + 2 * s
+    return lambda members: lut[np.asarray(members, dtype=np.int64) + team]
 
 
-def _pack(stream: EventStream, rover_size: int, full: bool) -> dict[str, Any]:
+def _pack(stream: EventStream, rover_size: int, motion_size: int, full: bool) -> dict[str, Any]:
     """Arrays the compiled loop needs; members become state columns."""
     slot_of = {node: i for i, node in enumerate(stream.node_ids)}
     dep_par = np.zeros((len(stream.deployments), 5))
     dep_kind = np.zeros(len(stream.deployments), dtype=np.int64)
+    dep_rover = np.zeros(len(stream.deployments), dtype=np.int64)
     for i, dep in enumerate(stream.deployments):
         if isinstance(dep, NodeLaunched):
+            dep_rover[i] = dep.rover
             dep_par[i, :4] = (
                 dep.range_m, dep.azimuth_rad, dep.sigma_range_m**2, dep.sigma_azimuth_rad**2
             )
@@ -311,7 +361,7 @@ def _pack(stream: EventStream, rover_size: int, full: bool) -> dict[str, Any]:
             dep_par[i] = (dep.position_m[0], dep.position_m[1], c[0, 0], c[0, 1], c[1, 1])
             dep_kind[i] = 1
     starts, stops = stream.range_groups()
-    to_col = _column_lookup(stream, slot_of, rover_size)
+    to_col = _column_lookup(stream, slot_of, rover_size, motion_size)
     n_anc = len(stream.anchorizations)
     anc_xy: FloatArray = np.zeros((n_anc, 2))
     for i, a in enumerate(stream.anchorizations):
@@ -320,6 +370,7 @@ def _pack(stream: EventStream, rover_size: int, full: bool) -> dict[str, Any]:
         "dep_step": np.asarray(stream.deployment_steps, dtype=np.int64),
         "dep_kind": dep_kind,
         "dep_par": dep_par,
+        "dep_rover": dep_rover,
         "full": full,
         "grp_step": stream.range_step[starts] if starts.size else np.zeros(0, np.int64),
         "grp_start": starts,

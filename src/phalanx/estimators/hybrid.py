@@ -78,6 +78,7 @@ class HybridEkfBatch(ExtendedKalmanFilter):
         "thesis proposal: EKF online + periodic / outlier-triggered batch re-optimization"
     )
     options_model: ClassVar[type[StrictModel]] = HybridOptions
+    supports_team: ClassVar[bool] = False
 
     def __init__(self, setup: EstimatorSetup, capacity_nodes: int = 16) -> None:
         super().__init__(setup, capacity_nodes)

@@ -130,6 +130,7 @@ class UnscentedKalmanFilter(ExtendedKalmanFilter):
         "unscented KF: Merwe sigma points, augmented process noise, sigma-point launches"
     )
     options_model: ClassVar[type[StrictModel]] = UkfOptions
+    supports_team: ClassVar[bool] = False
 
     def _points(self, n: int) -> MerweSigmaPoints:
         o = self.options

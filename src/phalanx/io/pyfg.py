@@ -13,13 +13,17 @@ Names are one letter and an index: ``A12`` is pose 12 of robot ``A``, ``L3`` lan
 (``L`` is reserved for landmarks). In recorded files the vertex values are the ground
 truth.
 
-Supported here: one robot (any letter but ``L``) in 2-D, its odometry between consecutive
-poses, ranges pose-landmark, landmark-landmark, and pose-pose of the same robot is
-rejected (it says nothing about the map). ``VERTEX_SE2:PRIOR`` on the first pose is
+Supported here: any number of robots (any letter but ``L``) in 2-D, each robot's odometry
+between its consecutive poses, ranges pose-landmark, pose-pose of two robots and
+landmark-landmark; a range between two poses of the same robot is rejected (it says nothing
+about the map). Several robots form a team (:attr:`~phalanx.datasets.Recording.n_rovers`):
+robots in letter order are rovers ``0, 1, ...``, their steps interleave by time, and a range
+between two robots' poses attaches to the later of the two poses' steps (the first robot
+named measures). ``VERTEX_SE2:PRIOR`` on the first pose is
 accepted and ignored (the first vertex is the start pose); ``VERTEX_XY:PRIOR`` is accepted
 and ignored (deployed mode draws its priors from the landmark truth). Everything else
 (``VERTEX_SE3:QUAT``, ``VERTEX_XYZ``, ``EDGE_SE3:QUAT``, ``EDGE_SE2_XY``, loop closures,
-several robots, unknown records) raises :class:`~phalanx.errors.DataError` naming the line.
+unknown records) raises :class:`~phalanx.errors.DataError` naming the line.
 
 Odometry conversion. ``EDGE_SE2`` between poses ``k-1`` and ``k`` gives the motion in the
 frame of pose ``k-1``. phalanx's unicycle step moves ``v dt`` along the heading it starts
@@ -48,14 +52,15 @@ from __future__ import annotations
 
 import math
 import re
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from phalanx.datasets.recording import Recording
 from phalanx.errors import DataError
-from phalanx.events import ROVER
+from phalanx.events import ROVER, rover_member
 from phalanx.io.text import read_text_file
 from phalanx.types import FloatArray, IntArray
 
@@ -95,6 +100,16 @@ def _floats(path: Path, line_no: int, tokens: list[str]) -> list[float]:
     return values
 
 
+@dataclass
+class _Robot:
+    """What the file says about one robot: poses by index and the odometry edge into each."""
+
+    letter: str
+    poses: dict[int, tuple[float, float, float, float]] = field(default_factory=dict)
+    edges: dict[int, tuple[float, float, float, float, float, float]] = field(
+        default_factory=dict)
+
+
 def _steps_from_times(pose_times: FloatArray) -> tuple[IntArray, IntArray]:
     """Steps of a pose sequence whose times may repeat (zero-length steps).
 
@@ -132,8 +147,55 @@ def _merged_edges(edges: FloatArray, last_pose: IntArray) -> FloatArray:
     return out
 
 
+def _robot_track(path: Path, robot: _Robot, label: str, notes: list[str]) -> dict[str, Any]:
+    """One robot's own steps: the step of each pose (P,), true poses at the steps
+    (K_r+1, 3), step times (K_r+1,), odometry (K_r, 4) and per-step variances of distance
+    and heading (K_r, 2); poses that repeat a time merge into one step."""
+    idx = np.array(sorted(robot.poses))
+    if idx.size < 2:
+        raise DataError(f"{path}: one VERTEX_SE2 record of robot {robot.letter}; a recording "
+                        "needs at least two poses (and the odometry between them)")
+    if np.any(np.diff(idx) != 1):
+        raise DataError(f"{path}: poses of robot {robot.letter} must be numbered "
+                        "consecutively, found gaps")
+    missing = [int(k) for k in idx[1:] if int(k) not in robot.edges]
+    if missing:
+        raise DataError(f"{path}: no odometry edge into pose {robot.letter}{missing[0]}")
+    table = np.array([robot.poses[int(k)] for k in idx])
+    pose_times = table[:, 0].copy()
+    if idx.size > 1 and np.all(pose_times == pose_times[0]):
+        pose_times = np.arange(idx.size, dtype=float)
+        notes.append(f"{label}all poses carry the same time; nominal period 1 s used")
+    back = np.flatnonzero(np.diff(pose_times) < 0)
+    if back.size:
+        k = int(idx[back[0] + 1])
+        raise DataError(f"{path}: pose {robot.letter}{k} is earlier than pose "
+                        f"{robot.letter}{k - 1} (pose times must not decrease)")
+    step_of_pose, last_pose = _steps_from_times(pose_times)
+    if last_pose.size < idx.size:
+        notes.append(f"{label}{idx.size - last_pose.size} poses share their time with the "
+                     "pose before; their odometry is merged into one step per time")
+    times = pose_times[last_pose]
+    table = table[last_pose]
+    dt = np.diff(times)
+    e = _merged_edges(np.array([robot.edges[int(k)] for k in idx[1:]]).reshape(-1, 6),
+                      last_pose)
+    dist = np.sign(e[:, 0]) * np.hypot(e[:, 0], e[:, 1])
+    odometry = np.column_stack([times[1:], dt, dist / dt, e[:, 2] / dt])
+    lateral = float(np.max(np.abs(e[:, 1]))) if e.shape[0] else 0.0
+    if lateral > 0:
+        notes.append(f"{label}odometry edges have lateral components up to {lateral:.3g} m "
+                     "(converted to the unicycle step, see phalanx.io.pyfg)")
+    return {"first": int(idx[0]), "step_of_pose": step_of_pose, "times": times,
+            "poses": table[:, 1:4].copy(), "odometry": odometry, "var": e[:, 3:5], "dt": dt}
+
+
 def read_pyfg(path: str | Path, sigma_range_m: float | None = None) -> Recording:
-    """Read a 2-D single-robot pyfg file as a :class:`~phalanx.datasets.Recording`.
+    """Read a 2-D pyfg file, one robot or several, as a :class:`~phalanx.datasets.Recording`.
+
+    Several robots become a team (:attr:`Recording.n_rovers` > 1): robots in letter order
+    are rovers ``0, 1, ...``; their steps interleave by time; a range between two robots'
+    poses attaches to the later of the two poses' steps.
 
     Parameters
     ----------
@@ -147,20 +209,13 @@ def read_pyfg(path: str | Path, sigma_range_m: float | None = None) -> Recording
     """
     path = Path(path)
     text = read_text_file(path, "pyfg file", DataError)
-    robot: str | None = None
-    poses: dict[int, tuple[float, float, float, float]] = {}
+    robots: dict[str, _Robot] = {}
     landmarks: dict[int, tuple[float, float]] = {}
-    edges: dict[int, tuple[float, float, float, float, float, float]] = {}
     ranges: list[tuple[float, str, int, str, int, float, float, int]] = []
     notes: list[str] = []
 
-    def robot_of(line_no: int, letter: str) -> None:
-        nonlocal robot
-        if robot is None:
-            robot = letter
-        elif letter != robot:
-            raise DataError(f"{path}:{line_no}: a second robot '{letter}' (first was "
-                            f"'{robot}'); several robots in one file are not supported")
+    def robot_of(letter: str) -> _Robot:
+        return robots.setdefault(letter, _Robot(letter))
 
     for line_no, raw in enumerate(text.splitlines(), start=1):
         line = raw.strip()
@@ -176,7 +231,7 @@ def read_pyfg(path: str | Path, sigma_range_m: float | None = None) -> Recording
             # accepted and ignored; checked for shape only
             if kind == "VERTEX_SE2:PRIOR":
                 letter, idx = _name(path, line_no, tok[2])
-                robot_of(line_no, letter)
+                poses = robot_of(letter).poses
                 if idx != 0 and not (poses and idx == min(poses)):
                     raise DataError(f"{path}:{line_no}: a pose prior on {tok[2]} (not the first "
                                     "pose) is not supported")
@@ -189,8 +244,8 @@ def read_pyfg(path: str | Path, sigma_range_m: float | None = None) -> Recording
             letter, idx = _name(path, line_no, tok[2])
             if letter == "L":
                 raise DataError(f"{path}:{line_no}: pose named {tok[2]}: L is for landmarks")
-            robot_of(line_no, letter)
             t, x, y, th = _floats(path, line_no, [tok[1], *tok[3:6]])
+            poses = robot_of(letter).poses
             if idx in poses:
                 raise DataError(f"{path}:{line_no}: pose {tok[2]} given twice")
             poses[idx] = (t, x, y, th)
@@ -204,122 +259,119 @@ def read_pyfg(path: str | Path, sigma_range_m: float | None = None) -> Recording
         elif kind == "EDGE_SE2":
             la, ia = _name(path, line_no, tok[2])
             lb, ib = _name(path, line_no, tok[3])
-            robot_of(line_no, la)
-            robot_of(line_no, lb)
-            if ib != ia + 1:
+            if la != lb or ib != ia + 1:
                 raise DataError(f"{path}:{line_no}: EDGE_SE2 {tok[2]} -> {tok[3]} is not "
-                                "between consecutive poses (loop closures are not supported)")
+                                "between consecutive poses of one robot (loop closures are "
+                                "not supported)")
             vals = _floats(path, line_no, tok[4:13])
             dx, dy, dth, c11, _, _, c22, _, c33 = vals
             if min(c11, c22, c33) < 0:
                 raise DataError(f"{path}:{line_no}: EDGE_SE2 variances c11, c22 and c33 must "
                                 "not be negative")
+            edges = robot_of(la).edges
             if ib in edges:
                 raise DataError(f"{path}:{line_no}: a second odometry edge into {tok[3]}")
             edges[ib] = (dx, dy, dth, c11, c33, _floats(path, line_no, tok[1:2])[0])
         else:  # EDGE_RANGE
             la, ia = _name(path, line_no, tok[2])
             lb, ib = _name(path, line_no, tok[3])
-            for letter in (la, lb):
-                if letter != "L":
-                    robot_of(line_no, letter)
-            if la != "L" and lb != "L":
-                raise DataError(f"{path}:{line_no}: a range between two robot poses is not "
-                                "supported")
+            if la == lb and la != "L":
+                raise DataError(f"{path}:{line_no}: a range between two poses of one robot "
+                                f"({tok[2]}, {tok[3]}) is not supported")
             t, r, var = _floats(path, line_no, [tok[1], tok[4], tok[5]])
             if not (r > 0 and var > 0):
                 raise DataError(f"{path}:{line_no}: range and variance must be positive")
             ranges.append((t, la, ia, lb, ib, r, var, line_no))
 
-    if not poses:
+    if not any(rb.poses for rb in robots.values()):
         raise DataError(f"{path}: no VERTEX_SE2 record (a pyfg recording needs the robot's "
                         "poses)")
-    if len(poses) < 2:
-        raise DataError(f"{path}: one VERTEX_SE2 record; a recording needs at least two poses "
-                        "(and the odometry between them)")
-    idx = np.array(sorted(poses))
-    if np.any(np.diff(idx) != 1):
-        raise DataError(f"{path}: robot poses must be numbered consecutively, found gaps")
-    first = int(idx[0])
-    missing = [int(k) for k in idx[1:] if int(k) not in edges]
-    if missing:
-        raise DataError(f"{path}: no odometry edge into pose {robot}{missing[0]}")
-    table = np.array([poses[int(k)] for k in idx])
-    pose_times = table[:, 0].copy()
-    if idx.size > 1 and np.all(pose_times == pose_times[0]):
-        pose_times = np.arange(idx.size, dtype=float)
-        notes.append("all poses carry the same time; nominal period 1 s used")
-    back = np.flatnonzero(np.diff(pose_times) < 0)
-    if back.size:
-        k = int(idx[back[0] + 1])
-        raise DataError(f"{path}: pose {robot}{k} is earlier than pose {robot}{k - 1} (pose "
-                        "times must not decrease)")
-    step_of_pose, last_pose = _steps_from_times(pose_times)
-    if last_pose.size < idx.size:
-        notes.append(f"{idx.size - last_pose.size} poses share their time with the pose "
-                     "before; their odometry is merged into one step per time")
-    times = pose_times[last_pose]
-    table = table[last_pose]
-    dt = np.diff(times)
-    e = _merged_edges(np.array([edges[int(k)] for k in idx[1:]]).reshape(-1, 6), last_pose)
-    dist = np.sign(e[:, 0]) * np.hypot(e[:, 0], e[:, 1])
-    odometry = np.column_stack([times[1:], dt, dist / dt, e[:, 2] / dt])
-    lateral = float(np.max(np.abs(e[:, 1]))) if e.shape[0] else 0.0
-    if lateral > 0:
-        notes.append(f"odometry edges have lateral components up to {lateral:.3g} m "
-                     "(converted to the unicycle step, see phalanx.io.pyfg)")
+    letters = sorted(robots)
+    team = len(letters) > 1
+    tracks = [_robot_track(path, robots[a], f"robot {a}: " if team else "", notes)
+              for a in letters]
+    # the team's steps: every robot's own steps merged by time (stable: robot order on ties)
+    rover_of_step = np.concatenate([np.full(t["odometry"].shape[0], r, dtype=np.int64)
+                                    for r, t in enumerate(tracks)])
+    odometry = np.concatenate([t["odometry"] for t in tracks])
+    order = np.argsort(odometry[:, 0], kind="stable")
+    odometry, rover_of_step = odometry[order], rover_of_step[order]
+    team_step = np.empty(order.size, dtype=np.int64)
+    team_step[order] = np.arange(1, order.size + 1)
+    offsets = np.cumsum([0] + [t["odometry"].shape[0] for t in tracks])
+    # step_of[r][i]: the team step at which robot r reaches its pose i (0: its first pose)
+    step_of = [np.concatenate([[0], team_step[offsets[r]:offsets[r + 1]]])
+               for r in range(len(tracks))]
+    t0 = min(float(t["times"][0]) for t in tracks)
+    times = np.concatenate([[t0], odometry[:, 0]])
 
     beacon_ids = np.array(sorted(landmarks), dtype=np.int64)
     beacon_xy = np.array([landmarks[int(b)] for b in beacon_ids]).reshape(-1, 2)
-    r_t, r_from, r_to, r_val, r_var = [], [], [], [], []
-    known_lm = set(landmarks)
+    rank = {a: r for r, a in enumerate(letters)}
+    r_t, r_step, r_from, r_to, r_val, r_var = [], [], [], [], [], []
     for t, la, ia, lb, ib, r, var, line_no in ranges:
-        ends = []
-        t_use = t
+        # a range between landmarks happens at its own time; one with a pose at that pose's
+        ends, step = [], int(np.searchsorted(times, t, side="left"))
+        if la != "L" or lb != "L":
+            step = 0
         for letter, i in ((la, ia), (lb, ib)):
             if letter == "L":
-                if i not in known_lm:
+                if i not in landmarks:
                     raise DataError(f"{path}:{line_no}: range to landmark L{i}, which has no "
                                     "VERTEX_XY record")
                 ends.append(i)
-            else:
-                if i not in poses:
-                    raise DataError(f"{path}:{line_no}: range from pose {letter}{i}, which has "
-                                    "no VERTEX_SE2 record")
-                ends.append(ROVER)
-                t_use = float(times[step_of_pose[i - first]])
+                continue
+            if letter not in rank or i not in robots[letter].poses:
+                raise DataError(f"{path}:{line_no}: range from pose {letter}{i}, which has "
+                                "no VERTEX_SE2 record")
+            rover = rank[letter]
+            ends.append(rover_member(rover))
+            own = tracks[rover]["step_of_pose"][i - tracks[rover]["first"]]
+            step = max(step, int(step_of[rover][own]))
         a, b = ends
-        if b == ROVER:
-            a, b = b, a
-        r_t.append(t_use)
+        if b < 0 <= a:
+            a, b = b, a  # the rover measures; between two rovers, the first one named
+        r_t.append(t)
+        r_step.append(step)
         r_from.append(a)
         r_to.append(b)
         r_val.append(r)
         r_var.append(var)
-    order = np.argsort(np.array(r_t), kind="stable")
+    r_steps = np.array(r_step, dtype=np.int64)
+    by_step = np.lexsort((np.array(r_t), r_steps))
     sig_r = sigma_range_m
     if sig_r is None:
         sig_r = float(math.sqrt(np.median(r_var))) if r_var else 0.3
-    sig_v = float(np.median(np.sqrt(e[:, 3]) / dt)) if e.shape[0] else None
-    sig_w = float(np.median(np.sqrt(e[:, 4]) / dt)) if e.shape[0] else None
-    true_poses = table[:, 1:4].copy()
+    var_e = np.concatenate([t["var"] for t in tracks])
+    dt_e = np.concatenate([t["dt"] for t in tracks])
+    sig_v = float(np.median(np.sqrt(var_e[:, 0]) / dt_e)) if dt_e.size else None
+    sig_w = float(np.median(np.sqrt(var_e[:, 1]) / dt_e)) if dt_e.size else None
+    # each robot's true pose at every team step: held between its own steps
+    held = np.stack([t["poses"][np.searchsorted(s, np.arange(times.size), side="right") - 1]
+                     for t, s in zip(tracks, step_of, strict=True)], axis=1)
+    start_poses = np.array([t["poses"][0] for t in tracks])
     return Recording(
         name=path.stem,
         source=str(path),
         times_s=times,
         odometry=odometry,
-        start_pose=true_poses[0].copy(),
-        true_poses=true_poses,
+        start_pose=start_poses[0].copy(),
+        true_poses=None if team else tracks[0]["poses"],
         beacon_ids=beacon_ids,
         beacon_xy=beacon_xy,
-        range_t_s=np.array(r_t, dtype=float)[order],
-        range_from=np.array(r_from, dtype=np.int64)[order],
-        range_to=np.array(r_to, dtype=np.int64)[order],
-        range_m=np.array(r_val, dtype=float)[order],
+        range_t_s=(times[r_steps] if not team else np.array(r_t))[by_step],
+        range_from=np.array(r_from, dtype=np.int64)[by_step],
+        range_to=np.array(r_to, dtype=np.int64)[by_step],
+        range_m=np.array(r_val, dtype=float)[by_step],
         sigma_range_m=sig_r,
         sigma_speed_mps=sig_v,
         sigma_turn_rate_radps=sig_w,
         notes=tuple(notes),
+        robots=tuple(letters),
+        odometry_rover=rover_of_step,
+        start_poses=start_poses,
+        team_true_poses=held,
+        range_steps_given=r_steps[by_step],
     )
 
 

@@ -1,0 +1,169 @@
+"""A team of rovers: the multi-robot pyfg reader (TIERS), rover ids in the event stream, the
+joint EKF (a team of one is the single rover; a passive second rover changes nothing; rover
+order changes nothing but labels)."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from phalanx.datasets import to_stream
+from phalanx.estimators import make_estimator
+from phalanx.events import EventStream, rover_member
+
+TIERS = Path(__file__).resolve().parents[2] / "shared" / "data" / "tiers" / "tiers.pyfg"
+if not TIERS.exists():
+    TIERS = Path("/work/shared/data/tiers/tiers.pyfg")
+
+needs_tiers = pytest.mark.skipif(not TIERS.exists(), reason=f"TIERS recording not at {TIERS}")
+
+
+@pytest.fixture(scope="module")
+def tiers():
+    from phalanx.io.pyfg import read_pyfg
+
+    return read_pyfg(TIERS)
+
+
+@needs_tiers
+def test_tiers_reader_counts_and_repeated_timestamps(tiers):
+    """Four robots of 2442 poses each, one landmark, every range and odometry edge kept; the
+    zero-length steps get a positive dt inside the interval to the next distinct time."""
+    assert tiers.robots == ("A", "B", "C", "D") and tiers.n_rovers == 4
+    assert tiers.n_steps == 9764 and tiers.n_ranges == 7789
+    assert tiers.beacon_ids.tolist() == [0]
+    for r in range(4):
+        assert tiers.rover_steps(r).shape == (2442,)
+        assert tiers.rover_true_poses(r).shape == (2442, 3)
+    assert np.all(tiers.odometry[:, 1] > 0)
+    assert np.all(np.diff(tiers.times_s) >= 0)
+    # the file's own counts: 20, 2, 22, 22 repeated timestamps (robots A..D)
+    raw = {}
+    for line in TIERS.read_text().splitlines():
+        tok = line.split()
+        if tok[0] == "VERTEX_SE2":
+            raw.setdefault(tok[2][0], []).append(float(tok[1]))
+    for r, letter in enumerate(tiers.robots):
+        t_raw = np.array(raw[letter])
+        own = tiers.odometry[tiers.rovers_of_steps == r]
+        t_new = np.concatenate([[t_raw[0]], own[:, 0]])
+        repeated = np.flatnonzero(np.diff(t_raw) == 0) + 1
+        assert repeated.size == {"A": 20, "B": 2, "C": 22, "D": 22}[letter]
+        fixed = np.setdiff1d(np.arange(t_raw.size), repeated)
+        np.testing.assert_array_equal(t_new[fixed], t_raw[fixed])
+        # a repeated stamp moves forward, but never past the next pose's time
+        assert np.all(t_new[repeated] > t_raw[repeated])
+        nxt = np.minimum(repeated + 1, t_raw.size - 1)
+        assert np.all(t_new[repeated] < np.maximum(t_raw[nxt], t_raw[repeated] + 1.0))
+    stream = to_stream(tiers, "unknown")
+    members = np.concatenate([stream.range_member, stream.range_other])
+    assert stream.n_rovers == 4 and set(np.unique(members)) == {-4, -3, -2, -1, 0}
+    robot_robot = int(np.sum(stream.range_other < 0))
+    assert robot_robot == 1310 + 770 + 764 + 703 + 599 + 567
+    # each range is applied at a step where both ends' true positions fit it (UWB noise 4 cm)
+    truth = tiers.team_true_poses
+
+    def position(member, step):
+        return truth[step, -1 - member, :2] if member < 0 else tiers.beacon_xy[member]
+
+    res = [z - np.linalg.norm(position(a, k) - position(b, k)) for k, a, b, z in
+           zip(stream.range_step, stream.range_member, stream.range_other, stream.range_m,
+               strict=True)]
+    assert abs(np.mean(res)) < 0.005 and np.std(res) < 0.045
+
+
+def _single_run():
+    import phalanx
+
+    return phalanx.simulate(phalanx.load_scenario("anchored"), seed=5)
+
+
+def _with_passive_rover(stream: EventStream) -> EventStream:
+    """The same stream as a team of two whose second rover never moves and never ranges."""
+    return replace(stream, n_rovers=2)
+
+
+@pytest.mark.parametrize("options", [{}, {"calibrate_range": True, "gyro_bias_state": True}])
+def test_passive_second_rover_changes_nothing(options):
+    """Two rovers whose second never moves and never ranges give exactly the numbers of the
+    first rover alone (compiled and event-by-event loops)."""
+    from phalanx.simulation.run import estimator_setup
+
+    run = _single_run()
+    setup = replace(estimator_setup(run.scenario, run.truth), options=options)
+    team_setup = replace(setup, initial_pose=np.array([setup.initial_pose, [5.0, 5.0, 1.0]]),
+                         initial_cov=np.zeros((6, 6)))
+    for iterations in (1, 2):
+        opts = options | {"iterations": iterations}
+        ref = make_estimator("ekf", replace(setup, options=opts)).run(run.stream)
+        team = make_estimator("ekf", replace(team_setup, options=opts)).run(
+            _with_passive_rover(run.stream))
+        np.testing.assert_array_equal(team.rover_pose, ref.rover_pose)
+        np.testing.assert_array_equal(team.team_pose[:, 0], ref.rover_pose)
+        np.testing.assert_array_equal(team.final.node_xy, ref.final.node_xy)
+        np.testing.assert_array_equal(team.final.map_cov, ref.final.map_cov)
+        np.testing.assert_array_equal(team.nis, ref.nis)
+        assert np.all(team.team_pose[:, 1] == [5.0, 5.0, 1.0])
+
+
+def test_single_rover_estimator_refuses_a_team():
+    """An estimator without team support says so instead of mixing rovers up."""
+    from phalanx.errors import ConfigError
+    from phalanx.simulation.run import estimator_setup
+
+    run = _single_run()
+    setup = estimator_setup(run.scenario, run.truth)
+    with pytest.raises(ConfigError, match="handles one rover"):
+        make_estimator("ekf_batch", setup).run(_with_passive_rover(run.stream))
+    with pytest.raises(ConfigError, match="2 rovers but the estimator setup 1"):
+        make_estimator("ekf", setup).run(_with_passive_rover(run.stream))
+
+
+def _tiers_head(path: Path, out: Path, poses: int, rename: dict[str, str]) -> Path:
+    """The first ``poses`` poses of each TIERS robot (and their edges and ranges), robots
+    renamed by ``rename``."""
+    keep = []
+    for line in path.read_text().splitlines():
+        tok = line.split()
+        names = tok[2:4] if tok[0] in ("EDGE_SE2", "EDGE_RANGE") else tok[2:3]
+        if tok[0] == "VERTEX_XY":
+            names = []
+        if any(n[0] != "L" and int(n[1:]) >= 100 + poses for n in names):
+            continue
+        for i in (2, 3):
+            if i < len(tok) and tok[i][0] in rename:
+                tok[i] = rename[tok[i][0]] + tok[i][1:]
+        keep.append(" ".join(tok))
+    out.write_text("\n".join(keep) + "\n")
+    return out
+
+
+def _joint_ekf(rec):
+    from phalanx.datasets.evaluate import real_data_setup
+
+    base = real_data_setup(rec, odometry_scale="inflate")
+    setup = replace(base, initial_pose=rec.start_poses,
+                    initial_cov=np.kron(np.eye(rec.n_rovers), base.initial_cov))
+    return make_estimator("ekf", setup).run(to_stream(rec, "deployed",
+                                                      rng=np.random.default_rng(0)))
+
+
+@needs_tiers
+def test_swapping_rovers_changes_only_labels(tmp_path):
+    """Robots A and C swapped in the file: every rover's estimate and the map are the same,
+    under the swapped labels (to rounding: simultaneous steps run in another order)."""
+    from phalanx.io.pyfg import read_pyfg
+
+    a = read_pyfg(_tiers_head(TIERS, tmp_path / "a.pyfg", 400, {}))
+    b = read_pyfg(_tiers_head(TIERS, tmp_path / "b.pyfg", 400, {"A": "C", "C": "A"}))
+    out_a, out_b = _joint_ekf(a), _joint_ekf(b)
+    perm = [2, 1, 0, 3]
+    for r in range(4):
+        np.testing.assert_allclose(
+            out_a.team_pose[a.rover_steps(r), r],
+            out_b.team_pose[b.rover_steps(perm[r]), perm[r]], atol=1e-9)
+    np.testing.assert_allclose(out_a.final.node_xy, out_b.final.node_xy, atol=1e-9)
+    assert rover_member(2) == -3
