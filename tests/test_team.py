@@ -30,34 +30,31 @@ def tiers():
 
 @needs_tiers
 def test_tiers_reader_counts_and_repeated_timestamps(tiers):
-    """Four robots of 2442 poses each, one landmark, every range and odometry edge kept; the
-    zero-length steps get a positive dt inside the interval to the next distinct time."""
+    """Four robots of 2442 poses each, one landmark, every range kept; poses that repeat
+    their predecessor's time (20, 2, 22, 22 of them) merge into that step, every other pose
+    is a step of its own with its own dt."""
     assert tiers.robots == ("A", "B", "C", "D") and tiers.n_rovers == 4
-    assert tiers.n_steps == 9764 and tiers.n_ranges == 7789
-    assert tiers.beacon_ids.tolist() == [0]
-    for r in range(4):
-        assert tiers.rover_steps(r).shape == (2442,)
-        assert tiers.rover_true_poses(r).shape == (2442, 3)
-    assert np.all(tiers.odometry[:, 1] > 0)
-    assert np.all(np.diff(tiers.times_s) >= 0)
-    # the file's own counts: 20, 2, 22, 22 repeated timestamps (robots A..D)
+    assert tiers.n_ranges == 7789 and tiers.beacon_ids.tolist() == [0]
     raw = {}
     for line in TIERS.read_text().splitlines():
         tok = line.split()
         if tok[0] == "VERTEX_SE2":
-            raw.setdefault(tok[2][0], []).append(float(tok[1]))
+            raw.setdefault(tok[2][0], []).append((float(tok[1]), *map(float, tok[3:6])))
+    repeats = {"A": 20, "B": 2, "C": 22, "D": 22}
+    assert tiers.n_steps == sum(2441 - n for n in repeats.values())
+    assert np.all(tiers.odometry[:, 1] > 0) and np.all(np.diff(tiers.times_s) >= 0)
     for r, letter in enumerate(tiers.robots):
-        t_raw = np.array(raw[letter])
+        table = np.array(raw[letter])
+        assert table.shape[0] == 2442
+        assert int(np.sum(np.diff(table[:, 0]) == 0)) == repeats[letter]
+        steps = tiers.rover_steps(r)
+        assert steps.shape == (2442 - repeats[letter],)
+        # each step ends at the last pose of its time: its truth and time are that pose's
+        last = np.concatenate([np.flatnonzero(np.diff(table[:, 0]) > 0), [table.shape[0] - 1]])
+        np.testing.assert_array_equal(tiers.rover_true_poses(r)[1:], table[last[1:], 1:])
         own = tiers.odometry[tiers.rovers_of_steps == r]
-        t_new = np.concatenate([[t_raw[0]], own[:, 0]])
-        repeated = np.flatnonzero(np.diff(t_raw) == 0) + 1
-        assert repeated.size == {"A": 20, "B": 2, "C": 22, "D": 22}[letter]
-        fixed = np.setdiff1d(np.arange(t_raw.size), repeated)
-        np.testing.assert_array_equal(t_new[fixed], t_raw[fixed])
-        # a repeated stamp moves forward, but never past the next pose's time
-        assert np.all(t_new[repeated] > t_raw[repeated])
-        nxt = np.minimum(repeated + 1, t_raw.size - 1)
-        assert np.all(t_new[repeated] < np.maximum(t_raw[nxt], t_raw[repeated] + 1.0))
+        np.testing.assert_array_equal(own[:, 0], table[last[1:], 0])
+        np.testing.assert_allclose(own[:, 1], np.diff(table[last, 0]))
     stream = to_stream(tiers, "unknown")
     members = np.concatenate([stream.range_member, stream.range_other])
     assert stream.n_rovers == 4 and set(np.unique(members)) == {-4, -3, -2, -1, 0}

@@ -299,7 +299,7 @@ def read_pyfg(path: str | Path, sigma_range_m: float | None = None) -> Recording
     team_step = np.empty(order.size, dtype=np.int64)
     team_step[order] = np.arange(1, order.size + 1)
     offsets = np.cumsum([0] + [t["odometry"].shape[0] for t in tracks])
-    # step_of[r][i]: the team step at which robot r reaches its pose i (0: its first pose)
+    # step_of[r][k]: the team step that ends robot r's own step k (0: its first pose)
     step_of = [np.concatenate([[0], team_step[offsets[r]:offsets[r + 1]]])
                for r in range(len(tracks))]
     t0 = min(float(t["times"][0]) for t in tracks)
@@ -331,7 +331,8 @@ def read_pyfg(path: str | Path, sigma_range_m: float | None = None) -> Recording
         a, b = ends
         if b < 0 <= a:
             a, b = b, a  # the rover measures; between two rovers, the first one named
-        r_t.append(t)
+        # a team orders a step's ranges by their own times (see to_stream)
+        r_t.append(t if team or (la == "L" and lb == "L") else float(times[step]))
         r_step.append(step)
         r_from.append(a)
         r_to.append(b)
@@ -359,7 +360,7 @@ def read_pyfg(path: str | Path, sigma_range_m: float | None = None) -> Recording
         true_poses=None if team else tracks[0]["poses"],
         beacon_ids=beacon_ids,
         beacon_xy=beacon_xy,
-        range_t_s=(times[r_steps] if not team else np.array(r_t))[by_step],
+        range_t_s=np.array(r_t)[by_step],
         range_from=np.array(r_from, dtype=np.int64)[by_step],
         range_to=np.array(r_to, dtype=np.int64)[by_step],
         range_m=np.array(r_val, dtype=float)[by_step],

@@ -124,9 +124,9 @@ def error_analysis(  # noqa: PLR0913
                 xx[3] = true_scale
                 xx[4] = 0.0
             _predict_clones(X, n_cl, xc, o[2], o[1])
-            ekf_predict(xf, P, n, f_scale_col, f_bias_col, o[2], o[3], o[1],
+            ekf_predict(xf, P, n, 0, f_scale_col, f_bias_col, o[2], o[3], o[1],
                         f_var[0], f_var[1], f_var[2])
-            ekf_predict(xc, C, n, 3, 4, o[2], o[3], o[1], t_var[0], t_var[1], t_var[2])
+            ekf_predict(xc, C, n, 0, 3, 4, o[2], o[3], o[1], t_var[0], t_var[1], t_var[2])
         for xx in (xf, xc):
             xx[0] = true_poses[step, 0]
             xx[1] = true_poses[step, 1]
@@ -137,8 +137,8 @@ def error_analysis(  # noqa: PLR0913
             for i in range(n_cl):
                 X[n, i] = X[0, i] - q[0] * math.sin(bearing) * X[2, i]
                 X[n + 1, i] = X[1, i] + q[0] * math.cos(bearing) * X[2, i]
-            ekf_add_launched(xf, P, n, q[0], q[1], q[2], q[3], full)
-            n = ekf_add_launched(xc, C, n, q[0], q[1], q[2], q[3], True)
+            ekf_add_launched(xf, P, n, 0, q[0], q[1], q[2], q[3], full)
+            n = ekf_add_launched(xc, C, n, 0, q[0], q[1], q[2], q[3], True)
             for xx in (xf, xc):
                 xx[n - 2] = node_xy_slot[di, 0]
                 xx[n - 1] = node_xy_slot[di, 1]
