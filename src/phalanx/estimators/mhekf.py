@@ -77,7 +77,7 @@ class MhekfOptions(EkfOptions):
 @njit(cache=True)
 def _bank_predict(X, P, h, n, scale_col, bias_col, v, w, dt, var_v, var_w, var_b):  # noqa: N803
     for i in range(h):
-        kern.ekf_predict(X[i], P[i], n, scale_col, bias_col, v, w, dt, var_v, var_w, var_b)
+        kern.ekf_predict(X[i], P[i], n, 0, scale_col, bias_col, v, w, dt, var_v, var_w, var_b)
 
 
 @njit(cache=True)
@@ -100,7 +100,7 @@ def _bank_update(  # noqa: PLR0913
 @njit(cache=True)
 def _bank_add_launched(X, P, h, n, rng_m, azimuth, var_r, var_az, full):  # noqa: N803
     for i in range(h):
-        kern.ekf_add_launched(X[i], P[i], n, rng_m, azimuth, var_r, var_az, full)
+        kern.ekf_add_launched(X[i], P[i], n, 0, rng_m, azimuth, var_r, var_az, full)
     return n + 2
 
 
@@ -114,7 +114,7 @@ def _bank_split(X, P, h, n, src, rng_m, azimuths, var_r, var_az, full, X_out, P_
             r = j * m + k
             X_out[r, :] = X[src[j]]
             P_out[r, :, :] = P[src[j]]
-            kern.ekf_add_launched(X_out[r], P_out[r], n, rng_m, azimuths[k], var_r, var_az,
+            kern.ekf_add_launched(X_out[r], P_out[r], n, 0, rng_m, azimuths[k], var_r, var_az,
                                   full)
 
 
