@@ -684,9 +684,15 @@ def articulation_placement(
             f"(at most {n_nodes - 2})"
         )
     cover = COMM_RANGE_M - range_margin_m
+    # Ladders and node moves from separate streams: the groups of one placement seed (a
+    # paired study, placement_keys = ["n_nodes"]) draw the same ladders, and the 1- and
+    # 2-point groups differ from the 0-point one by the move alone unless the first
+    # accepted ladder admits no move.
+    ladder_rng, move_rng = rng.spawn(2)
     for _ in range(5 * MAX_TRIES):
         path, xy, launch = _ladder(
-            rng, n_nodes, spacing_m, offset_m, 20.0, (5.0, 20.0), 0.0, 3, (15.0, 60.0), 0.1
+            ladder_rng, n_nodes, spacing_m, offset_m, 20.0, (5.0, 20.0), 0.0, 3, (15.0, 60.0),
+            0.1,
         )
         if _in_gap(xy, COMM_RANGE_M, gap_m) or not is_connected(xy) or cut_vertices(xy):
             continue
@@ -696,7 +702,7 @@ def articulation_placement(
         def accept(trial: FloatArray, path: Polyline = path, launch: FloatArray = launch) -> bool:
             return _placement_ok(path, trial, launch, area_m, cover, 4.0, 3.0)
 
-        moved = _articulated(rng, xy, n_articulation, accept, move_max_m, gap_m)
+        moved = _articulated(move_rng, xy, n_articulation, accept, move_max_m, gap_m)
         if moved is not None:
             return path, moved, launch
     raise ConfigError(

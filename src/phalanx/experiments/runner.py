@@ -35,6 +35,7 @@ import numpy as np
 from phalanx.errors import ConfigError, PhalanxError
 from phalanx.experiments.storage import StudyFolder, open_study_folder, param_column
 from phalanx.experiments.study import (
+    CRB_COLUMN,
     Configuration,
     Study,
     check_configurations,
@@ -111,7 +112,9 @@ def simulate_row(
     ``scenario`` may be passed when the caller already generated this run's placement
     (it must be ``config.scenario(study, run_index)``). The row holds the identification
     columns, ``param_<name>`` per swept parameter, every :class:`~phalanx.simulation.run.
-    RunMetrics` field and ``runtime_s`` (wall time of the simulation, s).
+    RunMetrics` field, ``runtime_s`` (wall time of the simulation, s) and, in a study with
+    ``crb_runs``, the posterior CRB on the node RMSE (:data:`~phalanx.experiments.study.
+    CRB_COLUMN`; NaN from run ``crb_runs`` on).
     """
     if scenario is None:
         scenario = config.scenario(study, run_index)
@@ -128,10 +131,19 @@ def simulate_row(
     row.update({param_column(k): v for k, v in config.swept.items()})
     row.update(result.metrics.as_dict())
     row["runtime_s"] = result.wall_time_s
+    if study.crb_runs:
+        row[CRB_COLUMN] = _crb(result) if run_index < study.crb_runs else math.nan
     series = None
     if timeseries:
         series = {"config_key": config.key_hex, "run_index": run_index, **_series(result)}
     return row, series
+
+
+def _crb(result: SimulationResult) -> float:
+    """The posterior CRB on the node RMSE of the run's truth (the start pose is exact)."""
+    from phalanx.metrics.crb import posterior_crb
+
+    return posterior_crb(result.scenario.noise, result.truth, result.stream).node_rmse_bound_m
 
 
 @functools.cache

@@ -37,6 +37,7 @@ import pyarrow.parquet as pq
 
 from phalanx.errors import ConfigError, DataError
 from phalanx.experiments.study import (
+    CRB_COLUMN,
     METRIC_COLUMNS,
     PARAM_PREFIX,
     Configuration,
@@ -97,6 +98,8 @@ def results_schema(study: Study) -> pa.Schema:
     fields += [
         pa.field(m, pa.int64() if m in _INT_METRICS else pa.float64()) for m in METRIC_COLUMNS
     ]
+    if study.crb_runs:
+        fields.append(pa.field(CRB_COLUMN, pa.float64()))
     return pa.schema(fields)
 
 

@@ -10,6 +10,8 @@ name the file and the field, exactly like scenario files)::
     seed = 20200501             # study seed: entropy of every SeedSequence below
     estimators = ["ekf"]        # each configuration runs with each estimator
     placements = 50             # optional: distinct placements per configuration
+    placement_keys = ["n_nodes"]  # optional: only these parameters enter the seeds (paired)
+    crb_runs = 100              # optional: the first 100 runs also store the posterior CRB
     timeseries = false          # optional: store rover error over time per run
     imports = ["mypkg.gens"]    # optional: modules that register generators / findings
 
@@ -53,7 +55,12 @@ lists them, times the estimators. Each configuration has
 
 * ``scenario_key``: the first 8 bytes (big-endian unsigned) of the SHA-256 of the canonical
   JSON (``sort_keys``, no spaces) of ``{"generator": name, "params": {...all parameters,
-  fixed and swept, dotted ones included...}}``. It does *not* include the estimator.
+  fixed and swept, dotted ones included...}}``. It does *not* include the estimator. With
+  ``placement_keys`` only the parameters listed there enter it (a *paired* design:
+  configurations that agree in those parameters and differ in others, such as a filter
+  setting, a gyro reading or a small node move that the generator makes after drawing the
+  placement, share their placement and run seeds, hence their truths up to what the other
+  parameters change).
 * ``config_key``: the same hash with ``"estimator": name`` added; rows and chunk files are
   keyed by it (16 hex digits in storage).
 
@@ -74,7 +81,8 @@ estimator enters only ``config_key``, never a seed). ``runs`` may not exceed
 ``PLACEMENT_KEY_OFFSET``.
 
 What makes a stored study (its *definition hash*, :func:`definition_hash`): seed,
-estimators, generator, sweep, zip, placements and timeseries. ``runs``, name, description
+estimators, generator, sweep, zip, placements, timeseries, and ``placement_keys`` and
+``crb_runs`` when given. ``runs``, name, description
 and figures are not part of it: a folder can be resumed with more runs, and its report
 redrawn with other figures. Runner, storage layout and report:
 :mod:`phalanx.experiments.runner`, :mod:`phalanx.experiments.storage`,
@@ -145,6 +153,11 @@ METRIC_COLUMNS: tuple[str, ...] = (
     "runtime_s",
 )
 """Per-run result columns (besides identification and parameter columns)."""
+
+CRB_COLUMN = "crb_node_rmse_m"
+"""Posterior Cramer-Rao bound on the node RMSE of a run's truth (:mod:`phalanx.metrics.crb`),
+stored for the first ``crb_runs`` runs of each configuration (NaN for the others); the
+column exists only in studies with ``crb_runs``."""
 
 PARAM_PREFIX = "param_"
 """Swept parameters are stored as columns ``param_<name>`` (dotted names kept as they are)."""
@@ -219,7 +232,9 @@ def scenario_generator(params: Mapping[str, Any], rng: np.random.Generator) -> S
 def apply_overrides(scenario: Scenario, overrides: Mapping[str, Any]) -> Scenario:
     """Return ``scenario`` with dotted fields replaced, e.g. ``{"noise.sigma_range_m": 0.3}``.
 
-    The result is validated again; an unknown field raises :class:`ConfigError`.
+    ``estimator.options.<name>`` sets one estimator option (options are a free table, so the
+    name need not be there yet; the estimator validates it). The result is validated again;
+    an unknown field raises :class:`ConfigError`.
     """
     if not overrides:
         return scenario
@@ -231,7 +246,7 @@ def apply_overrides(scenario: Scenario, overrides: Mapping[str, Any]) -> Scenari
             if not isinstance(target.get(part), dict):
                 raise ConfigError(f"sweep: '{dotted}' does not name a scenario field")
             target = target[part]
-        if parts[-1] not in target:
+        if parts[-1] not in target and parts[:-1] != ["estimator", "options"]:
             raise ConfigError(f"sweep: '{dotted}' does not name a scenario field")
         target[parts[-1]] = value
     return validate_mapping(Scenario, data, f"scenario {scenario.name} with overrides")
@@ -318,6 +333,13 @@ class Study(StrictModel):
     sweep: dict[str, list[Scalar]] = Field(default_factory=dict)
     zip: list[list[str]] = Field(default_factory=list)
     placements: int | None = Field(None, ge=1)
+    placement_keys: list[str] | None = Field(
+        None,
+        description="parameters that enter the seeds (default: all); see the module docstring",
+    )
+    crb_runs: int = Field(
+        0, ge=0, description="the first crb_runs runs of each configuration store the CRB"
+    )
     timeseries: bool = False
     figures: list[FigureSpec] = Field(default_factory=list)
     imports: list[str] = Field(
@@ -333,7 +355,8 @@ class Study(StrictModel):
             kinds = {_kind(v) for v in values}
             if len(kinds) > 1:
                 raise ValueError(f"sweep.{key}: values must all be numbers, strings or bools")
-            if len({_canonical(v) for v in values}) != len(values):
+            zipped = any(key in group for group in self.zip)
+            if not zipped and len({_canonical(v) for v in values}) != len(values):
                 raise ValueError(f"sweep.{key}: repeated value")
             if key in self.generator.args:
                 raise ValueError(f"sweep.{key}: also fixed in generator.args; give it once")
@@ -352,8 +375,20 @@ class Study(StrictModel):
             lengths = {len(self.sweep[k]) for k in group}
             if len(lengths) != 1:
                 raise ValueError(f"zip group {group}: value lists have different lengths")
+            rows = [_canonical(r) for r in zip(*(self.sweep[k] for k in group), strict=True)]
+            if len(set(rows)) != len(rows):
+                raise ValueError(f"zip group {group}: repeated combination of values")
         if len(set(self.estimators)) != len(self.estimators):
             raise ValueError("estimators: repeated name")
+        for key in self.placement_keys or []:
+            if key not in self.sweep and key not in self.generator.args:
+                raise ValueError(
+                    f"placement_keys: '{key}' is not a swept parameter or a generator argument"
+                )
+        if self.placement_keys is not None and len(set(self.placement_keys)) != len(
+            self.placement_keys
+        ):
+            raise ValueError("placement_keys: repeated name")
         names = set(self.sweep) | {"estimator"}
         for i, fig in enumerate(self.figures):
             for field, value in (("x", fig.x), ("group", fig.group)):
@@ -445,12 +480,15 @@ class Configuration:
     def build(cls, study: Study, swept: Mapping[str, Scalar], estimator: str) -> Configuration:
         params = {**study.generator.args, **swept}
         base = {"generator": study.generator.name, "params": params}
+        seeded = params
+        if study.placement_keys is not None:
+            seeded = {k: v for k, v in params.items() if k in study.placement_keys}
         return cls(
             swept=dict(swept),
             params=params,
             generator=study.generator.name,
             estimator=estimator,
-            scenario_key=_key64(base),
+            scenario_key=_key64({"generator": study.generator.name, "params": seeded}),
             config_key=_key64({**base, "estimator": estimator}),
         )
 
@@ -601,8 +639,13 @@ def parse_config_filter(items: list[str] | None, study: Study) -> dict[str, list
 
 def definition_hash(study: Study) -> str:
     """SHA-256 (16 hex digits) of what defines the stored rows (see module docstring)."""
-    keep = ("seed", "estimators", "generator", "sweep", "zip", "placements", "timeseries")
-    data = study.model_dump(mode="json", include=set(keep))
+    keep = {"seed", "estimators", "generator", "sweep", "zip", "placements", "timeseries"}
+    # given only when set, so that the hash of a study without them stays what it was
+    if study.placement_keys is not None:
+        keep.add("placement_keys")
+    if study.crb_runs:
+        keep.add("crb_runs")
+    data = study.model_dump(mode="json", include=keep)
     return hashlib.sha256(_canonical(data).encode()).hexdigest()[:16]
 
 
