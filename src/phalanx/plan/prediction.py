@@ -32,8 +32,10 @@ from phalanx.simulation.run import estimator_setup
 from phalanx.simulation.truth import GroundTruth, simulate_truth
 from phalanx.types import BoolArray, FloatArray
 
-PREDICTABLE_ESTIMATORS = ("ekf", "ukf")
-"""Filters the analysis models: the UKF has the EKF's model, so to first order its error."""
+PREDICTABLE_ESTIMATORS = ("ekf", "ukf", "ekf_thesis")
+"""Filters the analysis models: the UKF has the EKF's model, so to first order its error;
+``ekf_thesis`` is the EKF with the thesis' filter model (white gyro and speed noise, eq. 37
+launch covariance), the mismatched case."""
 
 CHI2_2DOF_95 = 5.991464547107979  # 95 % quantile of chi-square with 2 dof
 DEFAULT_DRAWS = 4
@@ -160,7 +162,10 @@ def _filter_for(scenario: Scenario, truth: GroundTruth, estimator: str) -> Exten
             f"estimator '{estimator}': the planner predicts "
             f"{', '.join(PREDICTABLE_ESTIMATORS)} (filters with the EKF's model)"
         )
-    setup = estimator_setup(scenario, truth)
+    from phalanx.estimators import resolve_filter_model
+
+    _, config = resolve_filter_model(estimator, scenario.estimator)
+    setup = estimator_setup(scenario.model_copy(update={"estimator": config}), truth)
     known = set(EkfOptions.model_fields)
     options = {k: v for k, v in setup.options.items() if k in known}
     ekf = ExtendedKalmanFilter(

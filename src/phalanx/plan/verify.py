@@ -20,6 +20,7 @@ class MonteCarlo:
     seed: int
     node_rmse_m: np.ndarray
     rover_rmse_m: np.ndarray
+    map_nees_per_dof: np.ndarray  # (runs,) the filter's map NEES / dof (1: consistent)
 
     @property
     def node(self) -> Percentiles | None:
@@ -42,13 +43,15 @@ def monte_carlo(
     plan, so a before/after comparison is paired) and collect node and rover RMSE."""
     node = np.empty(runs)
     rover = np.empty(runs)
+    nees = np.empty(runs)
     for i in range(runs):
         m = simulate(scenario, seed=seed + i, estimator=estimator).metrics
         node[i] = m.node_rmse_m
         rover[i] = m.rover_rmse_m
+        nees[i] = m.map_nees / m.map_nees_dof if m.map_nees_dof else np.nan
         if progress is not None:
             progress(i + 1, runs)
-    return MonteCarlo(runs, seed, node, rover)
+    return MonteCarlo(runs, seed, node, rover, nees)
 
 
 def verify_table(scenario: Scenario, suggestion, runs: int, seed: int = 0) -> str:  # noqa: ANN001

@@ -252,7 +252,15 @@ def create_app(out_dir: Path, initial: Scenario | None = None) -> Any:
 
 
 def serve(out_dir: Path, initial: Scenario | None, host: str, port: int) -> None:
-    """Run the app with uvicorn until interrupted."""
+    """Run the app with uvicorn until interrupted (after one small prediction, so that the
+    compiled kernels are loaded before the first edit)."""
     import uvicorn
+
+    from phalanx.plan.prediction import predict
+    from phalanx.scenario.model import NodePlan
+
+    warm = blank_scenario()
+    predict(warm.model_copy(update={"nodes": [NodePlan(launch_at_s=0.0, range_m=5.0,
+                                                       azimuth_deg=90.0)]}), draws=1)
 
     uvicorn.run(create_app(out_dir, initial), host=host, port=port, log_level="warning")

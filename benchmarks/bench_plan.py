@@ -1,0 +1,274 @@
+"""The mission planner against Monte Carlo: prediction accuracy, suggestion quality, timing.
+
+``accuracy``: >= 50 plans drawn from the built-in studies' generators (baseline,
+anchorization = baseline with anchors, collinear, trajectory); for each, the predicted median
+and 75th percentile of node and rover RMSE (``phalanx.plan.predict``, 4 geometry draws) against
+an N-run Monte Carlo of the default EKF (seeds 0..N-1). Writes ``plan_accuracy.csv`` and the
+scatter plot ``plan_accuracy.png``.
+
+``suggest``: >= 20 plans with 2 anchors each (10 trajectory placements with the greedy §5.5
+drive, 10 baseline placements of 10 nodes); Monte Carlo median and 95th percentile of node
+RMSE (same seeds everywhere) for the anchor heuristics (every k-th = the generators' own
+choice, random, farthest point), the best thesis §5.5 trajectory strategy (trajectory plans),
+the exhaustive optimum of the predicted objective, and ``phalanx.plan.suggest`` (2 anchors +
+drive, budget = the plan's own drive length). Writes ``plan_suggest.csv``.
+
+``timing``: seconds per predict and per suggest (2 anchors, drive with 40 evaluations) for 5,
+15 and 50 nodes, against the time of one Monte Carlo run of the same plan (the reference:
+what a prediction replaces), best of 3.
+
+    python benchmarks/bench_plan.py accuracy [--runs 200] [--out benchmarks/out]
+    python benchmarks/bench_plan.py suggest [--runs 200]
+    python benchmarks/bench_plan.py timing
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from phalanx.experiments import generators as gen
+from phalanx.plan import predict, suggest
+from phalanx.plan.suggest import (
+    Objective,
+    drive_polyline,
+    every_kth_anchors,
+    exhaustive_anchors,
+    farthest_point_anchors,
+    random_anchors,
+    with_anchors,
+    with_world_targets,
+)
+from phalanx.plan.verify import monte_carlo
+from phalanx.scenario import NodePlan, RoverConfig, Scenario
+
+
+def accuracy_plans() -> list[Scenario]:
+    """52 plans: 12 baseline, 12 anchorization, 12 collinear, 16 trajectory."""
+    plans = []
+    for i, n in enumerate([3, 5, 8, 10, 12, 15] * 2):
+        plans.append(gen.baseline({"n_nodes": n}, np.random.default_rng(100 + i)))
+    for i, (n, a) in enumerate([(n, a) for n in (5, 8, 10, 15) for a in (1, 2, 3)]):
+        plans.append(gen.baseline({"n_nodes": n, "n_anchors": a}, np.random.default_rng(200 + i)))
+    for i, (c, path) in enumerate([(c, p) for c in ("0.0-0.3", "0.3-0.6", "0.6-0.9", "1.0")
+                                   for p in ("side", "through", "zigzag")]):
+        plans.append(gen.collinear({"c_group": c, "path": path}, np.random.default_rng(300 + i)))
+    for p in range(4):
+        for s in gen.STRATEGIES:
+            plans.append(gen.trajectory({"placement": p, "strategy": s}, np.random.default_rng(0)))
+    return plans
+
+
+def _rel(a: float, b: float) -> float:
+    return (a - b) / b if b else math.nan
+
+
+def run_accuracy(runs: int, out: Path, limit: int | None = None) -> None:
+    rows = []
+    start = time.perf_counter()
+    for i, plan in enumerate(accuracy_plans()[:limit]):
+        pred = predict(plan)
+        mc = monte_carlo(plan, runs, seed=0)
+        boot = np.random.default_rng(i)
+        row = {"plan": plan.name, "n_nodes": plan.n_nodes, "predict_s": pred.elapsed_s,
+               "mc_map_nees_per_dof_median": float(np.nanmedian(mc.map_nees_per_dof))
+               if np.isfinite(mc.map_nees_per_dof).any() else math.nan}
+        for metric, p, m, values in (
+            ("node", pred.node_rmse, mc.node, mc.node_rmse_m[np.isfinite(mc.node_rmse_m)]),
+            ("rover", pred.rover_rmse, mc.rover, mc.rover_rmse_m),
+        ):
+            if p is None or m is None:
+                continue
+            for q, pv, mv, pct in (("median", p.median_m, m.median_m, 50),
+                                   ("p75", p.p75_m, m.p75_m, 75)):
+                resampled = [np.percentile(boot.choice(values, values.size), pct)
+                             for _ in range(200)]
+                row[f"{metric}_{q}_pred_m"] = pv
+                row[f"{metric}_{q}_mc_m"] = mv
+                row[f"{metric}_{q}_rel"] = _rel(pv, mv)
+                row[f"{metric}_{q}_mc_se_rel"] = float(np.std(resampled)) / mv
+        rows.append(row)
+        print(f"{i + 1:3d} {plan.name:40s} node median {row.get('node_median_rel', math.nan):+.3f} "
+              f"p75 {row.get('node_p75_rel', math.nan):+.3f}  rover median "
+              f"{row['rover_median_rel']:+.3f} p75 {row['rover_p75_rel']:+.3f}  MC map NEES/dof "
+              f"{row['mc_map_nees_per_dof_median']:.2f}", flush=True)
+    _write(out / "plan_accuracy.csv", rows)
+    _summary_accuracy(rows, runs, time.perf_counter() - start)
+    _scatter(rows, out / "plan_accuracy.png", runs)
+
+
+def _summary_accuracy(rows: list[dict], runs: int, wall_s: float) -> None:
+    print(f"\n{len(rows)} plans, {runs} Monte Carlo runs each, {wall_s:.0f} s")
+    consistent = [r for r in rows if r["mc_map_nees_per_dof_median"] <= 1.2]
+    for subset, label in ((rows, "all plans"), (consistent, "EKF consistent (map NEES/dof "
+                                                             "median <= 1.2)")):
+        print(f"-- {label}: {len(subset)}")
+        for key in ("node_median", "node_p75", "rover_median", "rover_p75"):
+            rel = np.array([r[f"{key}_rel"] for r in subset if f"{key}_rel" in r])
+            se = np.array([r[f"{key}_mc_se_rel"] for r in subset if f"{key}_rel" in r])
+            if not rel.size:
+                continue
+            print(f"{key:13s} within 10 %: {np.mean(np.abs(rel) <= 0.10):5.0%} of {rel.size}  "
+                  f"median |error| {np.median(np.abs(rel)):.3f}  bias {np.median(rel):+.3f}  "
+                  f"worst {rel[np.argmax(np.abs(rel))]:+.3f}  (MC's own std error: median "
+                  f"{np.median(se):.3f})")
+
+
+def _scatter(rows: list[dict], path: Path, runs: int) -> None:
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(10, 4.6))
+    for ax, metric in zip(fig.subplots(1, 2), ("node", "rover"), strict=True):
+        for q, marker in (("median", "o"), ("p75", "^")):
+            mc = np.array([r[f"{metric}_{q}_mc_m"] for r in rows if f"{metric}_{q}_mc_m" in r])
+            pr = np.array([r[f"{metric}_{q}_pred_m"] for r in rows if f"{metric}_{q}_mc_m" in r])
+            ax.scatter(mc, pr, marker=marker, s=18, label=f"{q}")
+        lim = ax.get_xlim()[1]
+        xs = np.linspace(0, lim, 2)
+        ax.plot(xs, xs, color="k", lw=0.8, label="equal")
+        ax.fill_between(xs, 0.9 * xs, 1.1 * xs, color="0.85", label="+-10 %")
+        ax.set_xlabel(f"Monte Carlo {metric} RMSE [m] ({runs} runs)")
+        ax.set_ylabel(f"predicted {metric} RMSE [m]")
+        ax.set_title(f"{metric} RMSE, {len(rows)} plans")
+        ax.grid(True, lw=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
+def suggest_plans() -> list[Scenario]:
+    plans = [gen.trajectory({"placement": p, "strategy": "greedy"}, np.random.default_rng(0))
+             for p in range(10)]
+    plans += [gen.baseline({"n_nodes": 10, "n_anchors": 2}, np.random.default_rng(500 + i))
+              for i in range(10)]
+    return plans
+
+
+def run_suggest(runs: int, out: Path, limit: int | None = None) -> None:
+    rows = []
+    for i, plan in enumerate(suggest_plans()[:limit]):
+        plan = with_world_targets(plan)
+        k = sum(n.anchor for n in plan.nodes)
+        bare = with_anchors(plan.model_copy(update={"nodes": [
+            n.model_copy(update={"anchor": False}) for n in plan.nodes]}), set())
+        objective = Objective()
+        variants = {
+            "every_kth": with_anchors(bare, set(every_kth_anchors(bare, k))),
+            "random": with_anchors(bare, set(random_anchors(bare, k, np.random.default_rng(i)))),
+            "farthest": with_anchors(bare, set(farthest_point_anchors(bare, k))),
+            "exhaustive": with_anchors(bare, set(exhaustive_anchors(bare, k, objective)[0])),
+        }
+        if plan.name.startswith("trajectory"):
+            best = None
+            for s in gen.STRATEGIES:
+                drv = gen.trajectory({"placement": int(plan.name.split("-p")[1].split("-")[0]),
+                                      "strategy": s}, np.random.default_rng(0))
+                mc = monte_carlo(drv, runs, seed=0)
+                if best is None or mc.node.median_m < best[0].node.median_m:
+                    best = (mc, s)
+            best_strategy = best
+        start = time.perf_counter()
+        sug = suggest(bare, anchors=k, drive=True, max_evals=80, seed=i,
+                      budget_m=drive_polyline(plan).length_m)
+        suggest_s = time.perf_counter() - start
+        variants["suggest"] = sug.scenario
+        row = {"plan": plan.name, "anchors": k, "suggest_s": suggest_s}
+        for name, sc in variants.items():
+            mc = monte_carlo(sc, runs, seed=0)
+            row[f"{name}_median_m"] = mc.node.median_m
+            row[f"{name}_p95_m"] = mc.node.p95_m
+        if plan.name.startswith("trajectory"):
+            row["strategy_median_m"] = best_strategy[0].node.median_m
+            row["strategy_p95_m"] = best_strategy[0].node.p95_m
+            row["strategy"] = best_strategy[1]
+        heur = [row[f"{h}_median_m"] for h in ("every_kth", "random", "farthest", "strategy")
+                if f"{h}_median_m" in row]
+        row["best_heuristic_median_m"] = min(heur)
+        row["cut_vs_best_heuristic"] = 1 - row["suggest_median_m"] / min(heur)
+        rows.append(row)
+        print(f"{i + 1:3d} {plan.name:36s} best heuristic {min(heur):.3f} m  exhaustive "
+              f"{row['exhaustive_median_m']:.3f} m  suggest {row['suggest_median_m']:.3f} m  "
+              f"cut {row['cut_vs_best_heuristic']:+.0%}  ({suggest_s:.1f} s)", flush=True)
+    _write(out / "plan_suggest.csv", rows)
+    cuts = np.array([r["cut_vs_best_heuristic"] for r in rows])
+    print(f"\n{len(rows)} plans, {runs} runs: median cut vs best heuristic {np.median(cuts):+.0%}"
+          f", >= 30 % on {np.mean(cuts >= 0.30):.0%}, worse on {np.mean(cuts < 0):.0%}")
+    for h in ("every_kth", "random", "farthest", "strategy", "exhaustive", "suggest"):
+        vals = [r[f"{h}_median_m"] for r in rows if f"{h}_median_m" in r]
+        p95 = [r[f"{h}_p95_m"] for r in rows if f"{h}_p95_m" in r]
+        print(f"{h:11s} median of MC median {np.median(vals):.3f} m, of MC p95 "
+              f"{np.median(p95):.3f} m ({len(vals)} plans)")
+
+
+def ladder(n_nodes: int) -> Scenario:
+    """``n_nodes`` nodes 8 m off a zigzag drive, one every 9 m (timing only)."""
+    legs = max(1, math.ceil(n_nodes * 9.0 / 60.0))
+    wps = [(60.0 * ((j + 1) % 2), 20.0 * (j + 1)) for j in range(legs)]
+    scenario = Scenario(name=f"ladder-{n_nodes}", rover=RoverConfig(waypoints_m=wps))
+    nodes = [NodePlan(launch_at_distance_m=2.0 + 9.0 * i, range_m=8.0,
+                      azimuth_deg=90.0 if i % 2 == 0 else -90.0) for i in range(n_nodes)]
+    return scenario.model_copy(update={"nodes": nodes})
+
+
+def run_timing() -> None:
+    from phalanx.scenario import load_scenario
+    from phalanx.simulation.run import simulate
+
+    print(f"machine: {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}")
+    predict(load_scenario("baseline"))  # compile
+    for label, plan in (("5 nodes", ladder(5)), ("15 nodes (default)", load_scenario("default")),
+                        ("50 nodes", ladder(50))):
+        t_pred = min(_timed(lambda p=plan: predict(p)) for _ in range(3))
+        t_mc = min(_timed(lambda p=plan: simulate(p, seed=0)) for _ in range(3))
+        t_sug = _timed(lambda p=plan: suggest(p, anchors=2, drive=True, max_evals=40))
+        steps = plan_steps(plan)
+        print(f"{label:20s} {steps:5d} steps  predict {t_pred:6.2f} s  suggest(2 anchors + "
+              f"drive, 40 evals) {t_sug:6.1f} s  one MC run {t_mc:6.3f} s "
+              f"(1000 runs {1000 * t_mc:6.0f} s)")
+
+
+def plan_steps(plan: Scenario) -> int:
+    from phalanx.scenario.plan import plan_drive
+
+    return plan_drive(plan.rover).n_steps
+
+
+def _timed(fn) -> float:
+    start = time.perf_counter()
+    fn()
+    return time.perf_counter() - start
+
+
+def _write(path: Path, rows: list[dict]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    keys = sorted({k for r in rows for k in r}, key=lambda k: (k != "plan", k))
+    with path.open("w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=keys)
+        w.writeheader()
+        w.writerows(rows)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("what", choices=["accuracy", "suggest", "timing"])
+    parser.add_argument("--runs", type=int, default=200, help="Monte Carlo runs per plan")
+    parser.add_argument("--out", type=Path, default=Path("benchmarks/out"))
+    parser.add_argument("--plans", type=int, default=None, help="only the first N plans (smoke)")
+    args = parser.parse_args()
+    print(f"machine: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f} at start")
+    if args.what == "accuracy":
+        run_accuracy(args.runs, args.out, args.plans)
+    elif args.what == "suggest":
+        run_suggest(args.runs, args.out, args.plans)
+    else:
+        run_timing()
+
+
+if __name__ == "__main__":
+    main()
