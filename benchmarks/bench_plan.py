@@ -11,7 +11,7 @@ drive, 10 baseline placements of 10 nodes); Monte Carlo median and 95th percenti
 RMSE (same seeds everywhere) for the anchor heuristics (every k-th = the generators' own
 choice, random, farthest point), the best thesis §5.5 trajectory strategy (trajectory plans),
 the exhaustive optimum of the predicted objective, and ``phalanx.plan.suggest`` (2 anchors +
-drive, budget = the plan's own drive length). Writes ``plan_suggest.csv``.
+drive with 60 evaluations, budget = the plan's own drive length). Writes ``plan_suggest.csv``.
 
 ``timing``: seconds per predict and per suggest (2 anchors, drive with 40 evaluations) for 5,
 15 and 50 nodes, against the time of one Monte Carlo run of the same plan (the reference:
@@ -20,6 +20,7 @@ what a prediction replaces), best of 3.
     python benchmarks/bench_plan.py accuracy [--runs 200] [--out benchmarks/out]
     python benchmarks/bench_plan.py suggest [--runs 200]
     python benchmarks/bench_plan.py timing
+    python benchmarks/bench_plan.py report [--runs N]   # summaries + plot from the CSVs
 """
 
 from __future__ import annotations
@@ -98,7 +99,7 @@ def run_accuracy(runs: int, out: Path, limit: int | None = None) -> None:
               f"p75 {row.get('node_p75_rel', math.nan):+.3f}  rover median "
               f"{row['rover_median_rel']:+.3f} p75 {row['rover_p75_rel']:+.3f}  MC map NEES/dof "
               f"{row['mc_map_nees_per_dof_median']:.2f}", flush=True)
-    _write(out / "plan_accuracy.csv", rows)
+        _write(out / "plan_accuracy.csv", rows)  # after every plan: partial results count
     _summary_accuracy(rows, runs, time.perf_counter() - start)
     _scatter(rows, out / "plan_accuracy.png", runs)
 
@@ -174,7 +175,7 @@ def run_suggest(runs: int, out: Path, limit: int | None = None) -> None:
                     best = (mc, s)
             best_strategy = best
         start = time.perf_counter()
-        sug = suggest(bare, anchors=k, drive=True, max_evals=80, seed=i,
+        sug = suggest(bare, anchors=k, drive=True, max_evals=60, seed=i,
                       budget_m=drive_polyline(plan).length_m)
         suggest_s = time.perf_counter() - start
         variants["suggest"] = sug.scenario
@@ -195,7 +196,11 @@ def run_suggest(runs: int, out: Path, limit: int | None = None) -> None:
         print(f"{i + 1:3d} {plan.name:36s} best heuristic {min(heur):.3f} m  exhaustive "
               f"{row['exhaustive_median_m']:.3f} m  suggest {row['suggest_median_m']:.3f} m  "
               f"cut {row['cut_vs_best_heuristic']:+.0%}  ({suggest_s:.1f} s)", flush=True)
-    _write(out / "plan_suggest.csv", rows)
+        _write(out / "plan_suggest.csv", rows)
+    _summary_suggest(rows, runs)
+
+
+def _summary_suggest(rows: list[dict], runs: int) -> None:
     cuts = np.array([r["cut_vs_best_heuristic"] for r in rows])
     print(f"\n{len(rows)} plans, {runs} runs: median cut vs best heuristic {np.median(cuts):+.0%}"
           f", >= 30 % on {np.mean(cuts >= 0.30):.0%}, worse on {np.mean(cuts < 0):.0%}")
@@ -204,6 +209,27 @@ def run_suggest(runs: int, out: Path, limit: int | None = None) -> None:
         p95 = [r[f"{h}_p95_m"] for r in rows if f"{h}_p95_m" in r]
         print(f"{h:11s} median of MC median {np.median(vals):.3f} m, of MC p95 "
               f"{np.median(p95):.3f} m ({len(vals)} plans)")
+
+
+def _read(path: Path) -> list[dict]:
+    def value(v: str) -> object:
+        try:
+            return float(v)
+        except ValueError:
+            return v
+
+    with path.open() as fh:
+        return [{k: value(v) for k, v in row.items() if v != ""} for row in csv.DictReader(fh)]
+
+
+def run_report(runs: int, out: Path) -> None:
+    """Summaries and the scatter plot from the CSVs (also of a run stopped part-way)."""
+    if (out / "plan_accuracy.csv").is_file():
+        rows = _read(out / "plan_accuracy.csv")
+        _summary_accuracy(rows, runs, math.nan)
+        _scatter(rows, out / "plan_accuracy.png", runs)
+    if (out / "plan_suggest.csv").is_file():
+        _summary_suggest(_read(out / "plan_suggest.csv"), runs)
 
 
 def ladder(n_nodes: int) -> Scenario:
@@ -256,7 +282,7 @@ def _write(path: Path, rows: list[dict]) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("what", choices=["accuracy", "suggest", "timing"])
+    parser.add_argument("what", choices=["accuracy", "suggest", "timing", "report"])
     parser.add_argument("--runs", type=int, default=200, help="Monte Carlo runs per plan")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/out"))
     parser.add_argument("--plans", type=int, default=None, help="only the first N plans (smoke)")
@@ -266,6 +292,8 @@ def main() -> None:
         run_accuracy(args.runs, args.out, args.plans)
     elif args.what == "suggest":
         run_suggest(args.runs, args.out, args.plans)
+    elif args.what == "report":
+        run_report(args.runs, args.out)
     else:
         run_timing()
 

@@ -47,6 +47,11 @@ NOISE_SIGMAS = (
 )
 """Every random effect of the truth model: zeroed, the simulator gives the planned geometry."""
 DEFAULT_SAMPLES = 4000
+MAX_CLONES = 25
+"""Rover errors at most this many of the metric's sample times are carried jointly (most of
+the work grows with this count); the error is smooth on that scale: thinning the 100
+default samples to 25 moved the rover median, p75 and p95 by at most 0.5 % (the sampling
+noise) on the default, baseline and collinear plans, and cut the time 3x."""
 
 
 @dataclass(frozen=True)
@@ -207,6 +212,16 @@ class _DrawResult:
     clone_cov: FloatArray  # (2S, 2S), empty without clones
     sample_steps: np.ndarray  # (S,) the rover metric's sample steps
 
+    def rover_rmse_samples(self, rng: np.random.Generator, n: int) -> FloatArray:
+        """Rover RMSE samples from the clones' joint covariance, scaled so that their mean
+        square is the exact one over all the metric's sample times (the clones may be a
+        thinned subset of them)."""
+        per = self.clone_cov.shape[0] // 2
+        samples = _rmse_samples(self.clone_cov, per, rng, n)
+        clone_ms = np.trace(self.clone_cov) / per
+        exact_ms = self.mean_squares()[1]
+        return samples * math.sqrt(exact_ms / clone_ms) if clone_ms > 0 else samples
+
     def mean_squares(self) -> tuple[float, float]:
         """Predicted mean over scored nodes of the squared final error and mean over the
         rover metric's sample times of the squared position error (m^2); NaN node value when
@@ -258,10 +273,9 @@ def analyse_draw(
     t_var = np.array([noise.sigma_speed_mps**2, white**2, walk**2])
     r_step, r_a, r_b, r_var = _merged_ranges(stream, col_of, noise.sigma_range_m)
     anc_col = np.array([col_of[a.node] for a in stream.anchorizations], dtype=np.int64)
-    clone_steps = sample_steps(stream.n_steps, scenario.metrics.rover_samples)
-    rover_sample_steps = clone_steps
-    if not clones:
-        clone_steps = clone_steps[:0]
+    rover_sample_steps = sample_steps(stream.n_steps, scenario.metrics.rover_samples)
+    stride = max(1, math.ceil(rover_sample_steps.size / MAX_CLONES))
+    clone_steps = rover_sample_steps[::stride] if clones else rover_sample_steps[:0]
     true_cov, _, clone_cov = error_analysis(
         P, C, f_scale, f_bias, f_var, t_var, setup.augmentation == "full",
         truth.rover_poses, float(truth.odometry_scale), stream.odometry,
@@ -329,8 +343,7 @@ def predict(
             cols = np.stack([2 * keep, 2 * keep + 1], axis=1).ravel()
             node_samples.append(_rmse_samples(res.node_err_cov[np.ix_(cols, cols)],
                                               keep.size, sampler, samples))
-        rover_samples.append(_rmse_samples(res.clone_cov, res.clone_cov.shape[0] // 2,
-                                           sampler, samples))
+        rover_samples.append(res.rover_rmse_samples(sampler, samples))
     node_cov = np.mean([_blocks(r.node_err_cov) for r in results], axis=0) if n \
         else np.zeros((0, 2, 2))
     scored = np.mean([r.scored for r in results], axis=0) >= 0.5
