@@ -141,9 +141,8 @@ def _tiers_head(path: Path, out: Path, poses: int, rename: dict[str, str]) -> Pa
 def _joint_ekf(rec):
     from phalanx.datasets.evaluate import real_data_setup
 
-    base = real_data_setup(rec, odometry_scale="inflate")
-    setup = replace(base, initial_pose=rec.start_poses,
-                    initial_cov=np.kron(np.eye(rec.n_rovers), base.initial_cov))
+    setup = real_data_setup(rec, odometry_scale="inflate")
+    assert setup.n_rovers == 4 and setup.initial_cov.shape == (12, 12)
     return make_estimator("ekf", setup).run(to_stream(rec, "deployed",
                                                       rng=np.random.default_rng(0)))
 
@@ -164,3 +163,25 @@ def test_swapping_rovers_changes_only_labels(tmp_path):
             out_b.team_pose[b.rover_steps(perm[r]), perm[r]], atol=1e-9)
     np.testing.assert_allclose(out_a.final.node_xy, out_b.final.node_xy, atol=1e-9)
     assert rover_member(2) == -3
+
+
+@needs_tiers
+def test_evaluate_tiers_joint_beats_dead_reckoning_and_alone(tmp_path, capsys):
+    """``phalanx evaluate tiers.pyfg``: per-robot path RMSE, landmark RMSE, dead reckoning
+    and each robot alone; with matched odometry noise every robot's joint path beats both
+    its dead reckoning and the same estimator on that robot alone."""
+    import json
+
+    from phalanx.cli import main
+
+    out = tmp_path / "tiers"
+    assert main(["evaluate", str(TIERS), "--odometry-noise", "matched", "--out", str(out),
+                 "--no-plots"]) == 0
+    text = capsys.readouterr().out
+    assert "team of 4: A, B, C, D" in text and "landmark RMSE" in text
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["n_rovers"] == 4 and summary["n_ranges_used"] == 7789
+    for name, r in summary["rovers"].items():
+        assert r["path_rmse_m"] < r["dead_reckoning_rmse_m"], name
+        assert r["path_rmse_m"] < r["alone_path_rmse_m"], name
+    assert summary["beacon_rmse_m"] < 0.05

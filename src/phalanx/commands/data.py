@@ -6,9 +6,13 @@ import argparse
 import json
 import math
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from phalanx.commands import argtypes
 from phalanx.commands.text import num
+
+if TYPE_CHECKING:
+    from phalanx.datasets.recording import Recording
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -46,6 +50,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=argtypes.out_folder, default=Path("out"),
                    help="output folder for figures and summary.json (default ./out)")
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
+    p.add_argument("--odometry-noise", choices=["stated", "matched"], default="stated",
+                   help="team recordings: the odometry sigmas the file states, or those "
+                   "scaled by the factor whose innovations fit best (NIS/dof nearest 1; "
+                   "see phalanx.datasets.team) (default stated)")
+    p.add_argument("--no-alone", action="store_true",
+                   help="team recordings: skip running each robot alone for comparison")
     p.set_defaults(func=run_evaluate)
 
     x = sub.add_parser(
@@ -91,6 +101,8 @@ def run_evaluate(args: argparse.Namespace) -> int:
     from phalanx.io.atomic import write_figures, write_json
 
     recording = load_recording(args.file)
+    if recording.n_rovers > 1:
+        return _evaluate_team(args, recording)
     result = evaluate_recording(
         recording, args.estimator, args.mode, sigma_prior_m=args.sigma_prior, seed=args.seed,
         options=_parse_options(args.option), robust=not args.plain,
@@ -136,6 +148,60 @@ def run_evaluate(args: argparse.Namespace) -> int:
               f"odometry scale {num(ex.get('odometry_scale', 1.0), '.4f')}")
     print(f"wall time       {result.wall_time_s:.3f} s   "
           f"({num(result.time_per_range_us, '.1f')} us per range)")
+    print(f"written         {', '.join(str(p) for p in written)}")
+    return 0
+
+
+def _evaluate_team(args: argparse.Namespace, recording: Recording) -> int:
+    """``phalanx evaluate`` on a team recording: the joint estimate, per robot."""
+    from phalanx.datasets.team import evaluate_team
+    from phalanx.io.atomic import write_figures, write_json
+
+    if args.mode != "deployed":
+        from phalanx.errors import ConfigError
+
+        raise ConfigError("--mode: a team recording runs in deployed mode only (the joint "
+                          "initialisation of unknown beacons is not built)")
+    result = evaluate_team(
+        recording, args.estimator, sigma_prior_m=args.sigma_prior, seed=args.seed,
+        options=_parse_options(args.option), robust=not args.plain,
+        odometry_noise=args.odometry_noise, alone=not args.no_alone,
+    )
+    out: Path = args.out
+    written = [out / "summary.json"]
+    write_json(written[0], result.summary() | {"source": recording.source,
+                                               "notes": list(recording.notes)})
+    if not args.no_plots:
+        from phalanx.plots.team import team_figures
+
+        rovers = range(recording.n_rovers)
+        written += write_figures(out, team_figures(
+            f"{recording.name}: joint {result.estimator}", recording.robots, result.stream,
+            result.output.team_pose, [recording.rover_steps(r) for r in rovers],
+            [recording.rover_true_poses(r) for r in rovers],
+            [recording.rover_dead_reckoning(r) for r in rovers], recording.beacon_xy,
+            result.beacon_xy, result.output.final.node_covs()))
+    print(f"recording       {recording.name}  (team of {recording.n_rovers}: "
+          f"{', '.join(recording.robots)}; {recording.n_steps} odometry steps, "
+          f"{recording.n_ranges} ranges, {len(recording.beacon_ids)} landmarks)")
+    for note in recording.notes:
+        print(f"  note          {note}")
+    print(f"estimator       joint {result.estimator}   mode deployed   sigma prior "
+          f"{args.sigma_prior} m, seed {args.seed}   odometry noise {args.odometry_noise} "
+          f"(factor {result.noise_factor:g})")
+    print("robot  poses   path RMSE   dead reckoning   alone")
+    for r in result.rovers:
+        print(f"{r.name:<6} {r.n_poses:>5}   {num(r.path_rmse_m, '.3f'):>7} m   "
+              f"{num(r.dead_reckoning_rmse_m, '.3f'):>9} m      {num(r.alone_path_rmse_m, '.3f')}"
+              + (" m" if not args.no_alone else ""))
+    print(f"path RMSE       {num(result.path_rmse_m, '.3f')} m   (all robots' poses pooled)")
+    per = "  ".join(f"L{b}: {num(e, '.3f')}" for b, e in zip(result.beacon_ids,
+                                                          result.beacon_error_m, strict=True))
+    print(f"landmark RMSE   {num(result.beacon_rmse_m, '.3f')} m   ({per})")
+    print(f"ranges used     {result.n_ranges_used}  (rejected {result.n_ranges_rejected} of "
+          f"{result.n_ranges})")
+    print(f"wall time       {result.wall_time_s:.3f} s   ({result.time_per_range_us:.1f} us per "
+          "range, joint run)")
     print(f"written         {', '.join(str(p) for p in written)}")
     return 0
 

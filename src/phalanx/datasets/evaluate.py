@@ -77,15 +77,18 @@ def real_data_setup(
     seed: int | None = None,
 ) -> EstimatorSetup:
     """The :class:`EstimatorSetup` for ``recording`` with the documented defaults (odometry
-    sigmas the recording states itself win); ``seed`` seeds the estimator's generator."""
+    sigmas the recording states itself win); ``seed`` seeds the estimator's generator. A
+    team recording gives every rover its start pose with the same uncertainty, independent
+    between rovers."""
     noise = noise or RealDataNoise()
     dt = float(np.median(recording.odometry[:, 1]))
     cov = np.diag(
         [noise.sigma_start_xy_m**2, noise.sigma_start_xy_m**2, noise.sigma_start_heading_rad**2]
     )
+    team = recording.start_poses is not None
     return EstimatorSetup(
-        initial_pose=recording.start_pose.copy(),
-        initial_cov=cov,
+        initial_pose=(recording.start_poses if team else recording.start_pose).copy(),
+        initial_cov=np.kron(np.eye(recording.n_rovers), cov) if team else cov,
         sigma_speed_mps=noise.q_distance_m_per_sqrt_s / math.sqrt(dt)
         if recording.sigma_speed_mps is None
         else recording.sigma_speed_mps,

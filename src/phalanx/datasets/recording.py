@@ -29,7 +29,7 @@ from typing import Final, Literal
 
 import numpy as np
 
-from phalanx.events import EventStream, NodePrior, rover_member
+from phalanx.events import ROVER, EventStream, NodePrior, rover_member
 from phalanx.models.motion import integrate_poses
 from phalanx.types import FloatArray, IntArray
 
@@ -182,6 +182,60 @@ def remove_turn_rate_bias(recording: Recording, bias_radps: float) -> Recording:
     od[:, 3] -= bias_radps
     note = f"turn-rate bias {bias_radps:.6f} rad/s (initial standstill) removed from odometry"
     return replace(recording, odometry=od, notes=recording.notes + (note,))
+
+
+def remove_standstill_biases(recording: Recording) -> Recording:
+    """Every rover's initial-standstill turn-rate bias
+    (:func:`standstill_turn_rate_bias` of its own odometry) removed from its odometry; a
+    rover without a long enough initial standstill keeps its odometry."""
+    od = recording.odometry.copy()
+    notes = list(recording.notes)
+    rovers = recording.rovers_of_steps
+    for r in range(recording.n_rovers):
+        own = rovers == r
+        bias = standstill_turn_rate_bias(od[own])
+        if not math.isnan(bias):
+            od[own, 3] -= bias
+            who = f"{recording.robots[r]}: " if recording.robots else ""
+            notes.append(f"{who}turn-rate bias {bias:.6f} rad/s (initial standstill) removed "
+                         "from odometry")
+    return replace(recording, odometry=od, notes=tuple(notes))
+
+
+def rover_alone(recording: Recording, rover: int) -> Recording:
+    """Rover ``rover`` of a team recording on its own data only: its odometry, ground truth
+    and its ranges to the beacons (ranges to other rovers dropped), as a one-rover
+    recording."""
+    own = recording.rovers_of_steps == rover
+    steps = recording.rover_steps(rover)
+    member = rover_member(rover)
+    keep = ((recording.range_from == member) & (recording.range_to >= 0)) | (
+        (recording.range_to == member) & (recording.range_from >= 0))
+    # a range at team step k belongs to this rover's latest own step at or before k
+    given = recording.range_steps()[keep]
+    own_step = np.searchsorted(steps, given, side="right") - 1
+    start = recording.start_pose if recording.start_poses is None else recording.start_poses[rover]
+    name = recording.robots[rover] if recording.robots else str(rover)
+    frm = np.where(recording.range_from[keep] == member, ROVER, recording.range_from[keep])
+    to = np.where(recording.range_to[keep] == member, ROVER, recording.range_to[keep])
+    return replace(
+        recording,
+        name=f"{recording.name}-{name}",
+        times_s=recording.times_s[steps],
+        odometry=recording.odometry[own],
+        start_pose=start.copy(),
+        true_poses=recording.rover_true_poses(rover),
+        range_t_s=recording.range_t_s[keep],
+        range_from=frm,
+        range_to=to,
+        range_m=recording.range_m[keep],
+        robots=(),
+        odometry_rover=None,
+        start_poses=None,
+        team_true_poses=None,
+        range_steps_given=own_step.astype(np.int64),
+        notes=recording.notes + (f"robot {name} alone: its odometry and its beacon ranges",),
+    )
 
 
 def _group_order(
