@@ -42,7 +42,7 @@ def test_builtins_load_and_include_the_required_kinds():
     [
         (GOOD.replace("waypoints_m = [[20.0, 0.0]]", ""), "rover", "exactly one of"),
         (GOOD.replace("[rover]\nwaypoints_m = [[20.0, 0.0]]\n", ""), "rover",
-         "required field is missing"),
+         "exactly one of 'rover' (one rover) or '[[rovers]]'"),
         (GOOD + "[noise]\nsigma_range_m = -0.2\n", "noise.sigma_range_m",
          "greater than or equal to 0"),
         (GOOD.replace("range_m = 10", "range_m = 45"), "nodes.0", "exceeds the launcher's 40"),

@@ -185,3 +185,107 @@ def test_evaluate_tiers_joint_beats_dead_reckoning_and_alone(tmp_path, capsys):
         assert r["path_rmse_m"] < r["dead_reckoning_rmse_m"], name
         assert r["path_rmse_m"] < r["alone_path_rmse_m"], name
     assert summary["beacon_rmse_m"] < 0.05
+
+
+# --- simulated teams -------------------------------------------------------------------------
+def _team_scenario(rovers: int = 2, noise=None, team=None, nodes_per_rover: int = 2,
+                   legs_m: float = 30.0):
+    """A small team: rover ``r`` starts at (0, 12 r) and drives east then back north-west,
+    launching ``nodes_per_rover`` nodes along its way (the first rover's first one an
+    anchor)."""
+    from phalanx.scenario.model import Scenario
+
+    spec = []
+    for r in range(rovers):
+        y = 12.0 * r
+        nodes = [{"launch_at_distance_m": legs_m * (i + 0.5) / nodes_per_rover, "range_m": 8.0,
+                  "azimuth_deg": 90.0 if i % 2 else -90.0, "anchor": r == 0 and i == 0}
+                 for i in range(nodes_per_rover)]
+        spec.append({"start_xy_m": (0.0, y), "dt_s": 2.0, "speed_mps": 0.5,
+                     "waypoints_m": [(legs_m, y), (legs_m, y + 8.0)], "nodes": nodes})
+    doc = {"name": f"team{rovers}", "rovers": spec}
+    if noise is not None:
+        doc["noise"] = noise
+    if team is not None:
+        doc["team"] = team
+    return Scenario.model_validate(doc)
+
+
+def test_rover_to_rover_range_update_matches_central_differences():
+    """The compiled range update between two rovers' blocks is the EKF update with the
+    Jacobian of ``||p_a - p_b||`` by central differences (state of two rovers, a node)."""
+    from phalanx.estimators import _ekf_kernels as kern
+
+    rng = np.random.default_rng(4)
+    n = 10  # two motion blocks of 4 (pose, scale), one node
+    x = rng.normal(0.0, 5.0, n)
+    a_ = rng.normal(size=(n, n))
+    P = a_ @ a_.T / n + 0.1 * np.eye(n)
+    col_a, col_b, z, var = 4, 0, np.linalg.norm(x[4:6] - x[0:2]) + 0.3, 0.04
+
+    def h(v):
+        return np.linalg.norm(v[col_a:col_a + 2] - v[col_b:col_b + 2])
+
+    H = np.array([(h(x + 1e-6 * e) - h(x - 1e-6 * e)) / 2e-6 for e in np.eye(n)])
+    S = H @ P @ H + var
+    K = P @ H / S
+    x_ref = x + K * (z - h(x))
+    IKH = np.eye(n) - np.outer(K, H)
+    P_ref = IKH @ P @ IKH.T + var * np.outer(K, K)
+    xk, Pk = x.copy(), P.copy()
+    nis, dof, used, rejected = kern.ekf_update_group(
+        xk, Pk, n, np.array([col_a]), np.array([col_b]), np.array([z]), var, np.inf, 0.0, 0.0,
+        -1, np.empty(n), np.empty(n))
+    assert (dof, used, rejected) == (1, 1, 0)
+    assert nis == pytest.approx((z - h(x)) ** 2 / S, rel=1e-6)
+    np.testing.assert_allclose(xk[[0, 1, 3, 4, 5, 6, 7, 8, 9]],
+                               x_ref[[0, 1, 3, 4, 5, 6, 7, 8, 9]], atol=1e-7)
+    np.testing.assert_allclose(Pk, P_ref, atol=1e-7)
+
+
+NOISE_FREE = {"sigma_range_m": 0.0, "sigma_odometry_scale": 0.0, "sigma_speed_mps": 0.0,
+              "gyro_drift_dph": 0.0, "gyro_arw_deg_per_sqrt_h": 0.0,
+              "sigma_launch_range_fraction": 0.0, "sigma_launch_azimuth_deg": 0.0,
+              "sigma_anchor_m": 0.0}
+
+
+@pytest.mark.parametrize("rovers", [2, 3])
+def test_noise_free_team_recovers_the_truth(rovers):
+    """Every noise off, rover-to-rover ranges exact: each rover's joint estimate and every
+    node equal the truth."""
+    from phalanx.simulation.team import simulate_team
+
+    sc = _team_scenario(rovers, noise=NOISE_FREE, team={"sigma_rover_range_m": 0.0})
+    res = simulate_team(sc, seed=2)
+    for r in range(rovers):
+        steps = res.truth.rover_steps[r]
+        np.testing.assert_allclose(res.output.rover_track(r)[0][steps],
+                                   res.truth.rover_poses(r), atol=1e-9)
+    np.testing.assert_allclose(res.output.final.node_xy,
+                               res.truth.node_xy[list(res.output.final.node_ids)], atol=1e-9)
+    assert res.metrics.n_rover_ranges > 0 and res.stream.n_rovers == rovers
+
+
+def test_team_nees_within_chi_square_bounds():
+    """Over 200 seeded runs of a small two-rover team ranging each other, the mean NEES of
+    each rover's final pose (3 dof) and of the map (non-anchor nodes) lie
+    inside their two-sided 99 % chi-square intervals."""
+    from scipy.stats import chi2
+
+    from phalanx.metrics.consistency import nees, pose_error
+    from phalanx.simulation.team import simulate_team
+
+    sc = _team_scenario(2, legs_m=20.0)
+    runs = 200
+    rover_nees = np.zeros((runs, 2))
+    map_nees, map_dof = np.zeros(runs), 0
+    for seed in range(runs):
+        res = simulate_team(sc, seed=seed)
+        for r in range(2):
+            pose, cov = res.output.rover_track(r)
+            true = res.truth.rover_poses(r)[-1]
+            rover_nees[seed, r] = nees(pose_error(true, pose[-1]), cov[-1])
+        map_nees[seed], map_dof = res.metrics.map_nees, res.metrics.map_nees_dof
+    for dof, values in ((3, rover_nees[:, 0]), (3, rover_nees[:, 1]), (map_dof, map_nees)):
+        lo, hi = chi2.ppf([0.005, 0.995], dof * runs) / runs
+        assert lo <= values.mean() <= hi, (dof, values.mean(), lo, hi)

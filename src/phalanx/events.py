@@ -157,6 +157,9 @@ class EventStream:
         Time and value of each range.
     sigma_range_m : float
         Range standard deviation the source claims.
+    range_sigma_m : (R,) float array or None
+        Per-range standard deviation where ranges differ (a team's rover-to-rover radios);
+        ``None``: every range has ``sigma_range_m``. A range group never mixes sigmas.
     deployments, deployment_steps : tuple of events and their steps (ascending).
     anchorizations, anchorization_steps : likewise for anchorizations.
     """
@@ -175,6 +178,7 @@ class EventStream:
     anchorization_steps: tuple[int, ...] = ()
     odometry_rover: IntArray = None  # type: ignore[assignment]  # None: all rover 0
     n_rovers: int = 1
+    range_sigma_m: FloatArray | None = None
 
     def __post_init__(self) -> None:
         if self.odometry.ndim != 2 or self.odometry.shape[1] != 4:
@@ -187,6 +191,8 @@ class EventStream:
         for name in ("range_step", "range_member", "range_other", "range_t_s"):
             if getattr(self, name).shape != (n,):
                 raise ValueError(f"{name} must have shape ({n},)")
+        if self.range_sigma_m is not None and self.range_sigma_m.shape != (n,):
+            raise ValueError(f"range_sigma_m must have shape ({n},)")
         if n and np.any(np.diff(self.range_step) < 0):
             raise ValueError("ranges must be sorted by step")
         if len(self.deployments) != len(self.deployment_steps):
@@ -220,12 +226,20 @@ class EventStream:
         """Ids of deployed nodes in deployment order."""
         return tuple(d.node for d in self.deployments)
 
+    def range_sigmas(self) -> FloatArray:
+        """(R,) standard deviation of each range."""
+        if self.range_sigma_m is None:
+            return np.full(self.range_m.shape[0], self.sigma_range_m)
+        return self.range_sigma_m
+
     def range_groups(self) -> tuple[IntArray, IntArray]:
         """Start indices (G,) and stop indices (G,) of the stacked range groups."""
         n = self.range_m.shape[0]
         if n == 0:
             return _empty_int(), _empty_int()
         change = (np.diff(self.range_step) != 0) | (np.diff(self.range_member) != 0)
+        if self.range_sigma_m is not None:
+            change |= np.diff(self.range_sigma_m) != 0
         starts = np.concatenate([[0], np.flatnonzero(change) + 1]).astype(np.int64)
         stops = np.concatenate([starts[1:], [n]]).astype(np.int64)
         return starts, stops
@@ -233,6 +247,7 @@ class EventStream:
     def __iter__(self) -> Iterator[Event]:
         """Yield every event as an object, in the documented order."""
         starts, stops = self.range_groups()
+        sigmas = self.range_sigmas()
         g = 0
         d = 0
         a = 0
@@ -251,7 +266,7 @@ class EventStream:
                     int(self.range_member[lo]),
                     self.range_other[lo:hi],
                     self.range_m[lo:hi],
-                    self.sigma_range_m,
+                    float(sigmas[lo]),
                 )
                 g += 1
             while a < len(self.anchorizations) and self.anchorization_steps[a] == step:

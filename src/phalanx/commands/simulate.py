@@ -4,9 +4,13 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from phalanx.commands import argtypes
 from phalanx.commands.text import num
+
+if TYPE_CHECKING:
+    from phalanx.scenario.model import Scenario
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -40,6 +44,8 @@ def run_simulate(args: argparse.Namespace) -> int:
     from phalanx.simulation.run import simulate
 
     scenario = load_scenario(args.scenario)
+    if scenario.rover is None:
+        return _simulate_team(args, scenario)
     result = simulate(scenario, seed=args.seed, estimator=args.estimator)
     written = write_simulation(result, args.out, plots=not args.no_plots)
     m = result.metrics
@@ -57,6 +63,43 @@ def run_simulate(args: argparse.Namespace) -> int:
     print(f"collinearity    {n(m.collinearity, '.2f')}   "
           f"momentary {n(m.mean_momentary_collinearity, '.2f')}"
           f"   articulation points {m.n_articulation_points}")
+    print(f"wall time       {result.wall_time_s:.3f} s")
+    print(f"written         {', '.join(str(p) for p in written)}")
+    return 0
+
+
+def _simulate_team(args: argparse.Namespace, scenario: Scenario) -> int:
+    """``phalanx simulate`` on a ``[[rovers]]`` scenario: the joint estimate, per rover."""
+    from phalanx.io.atomic import write_figures, write_json
+    from phalanx.simulation.team import simulate_team
+
+    result = simulate_team(scenario, seed=args.seed, estimator=args.estimator)
+    m, truth, n = result.metrics, result.truth, num
+    out = args.out
+    written = [out / "summary.json"]
+    write_json(written[0], result.summary() | {"scenario_config": scenario.model_dump()})
+    if not args.no_plots:
+        from phalanx.plots.team import team_figures
+
+        rovers = range(truth.n_rovers)
+        names = [r.name or str(i) for i, r in enumerate(scenario.team_rovers)]
+        written += write_figures(out, team_figures(
+            f"{scenario.name}: joint {result.estimator}", names, result.stream,
+            result.output.team_pose, truth.rover_steps, [truth.rover_poses(r) for r in rovers],
+            [truth.planned[truth.rover_steps[r], r] for r in rovers], truth.node_xy,
+            result.output.final.node_xy, result.output.final.node_covs()))
+    print(f"scenario        {scenario.name}  (team of {truth.n_rovers}; {scenario.description})")
+    print(f"estimator       joint {result.estimator}   seed {args.seed}   start "
+          f"{scenario.team.start}   rover-to-rover ranges {m.n_rover_ranges}")
+    print("rover  RMSE       dead reckoning   NEES (3 dof)")
+    for r, rover in enumerate(scenario.team_rovers):
+        label = rover.name or str(r)
+        print(f"{label:<6} {n(m.rover_rmse_m[r]):>7} m  {n(m.dead_reckoning_rmse_m[r]):>9} m   "
+              f"{n(m.rover_nees_mean[r], '.2f'):>8}")
+    print(f"rover RMSE      {n(m.pooled_rover_rmse_m)} m   (pooled)")
+    print(f"node RMSE       {n(m.node_rmse_m)} m   (non-anchor nodes, final)   map NEES "
+          f"{n(m.map_nees, '.1f')} ({m.map_nees_dof} dof)")
+    print(f"ranges used     {m.n_ranges_used}  (rejected {m.n_ranges_rejected})")
     print(f"wall time       {result.wall_time_s:.3f} s")
     print(f"written         {', '.join(str(p) for p in written)}")
     return 0

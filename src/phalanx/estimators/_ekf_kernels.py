@@ -344,17 +344,17 @@ def ekf_iterated_update_group(  # noqa: PLR0913
 def ekf_run(  # noqa: PLR0913
     x, P, n, motion_size, scale_off, bias_off, odometry, odo_rover, rover_var,  # noqa: N803
     dep_step, dep_kind, dep_par, dep_rover, full,
-    grp_step, grp_start, grp_stop, col_a, col_b, z, var_range, gate, huber_k, tukey_c, cal,
+    grp_step, grp_start, grp_stop, grp_var, col_a, col_b, z, gate, huber_k, tukey_c, cal,
     anc_step, anc_col, anc_xy, anc_var,
 ):
     """A whole stream; see :mod:`phalanx.events` for the order within a step.
 
-    Rover ``i``'s motion block starts at ``i * motion_size``; its scale and gyro bias sit at
-    ``scale_off`` and ``bias_off`` inside it (-1: not estimated). ``odo_rover`` (K,) is the
-    rover each odometry row moves and ``rover_var`` (R, 3) each rover's speed, turn-rate and
-    bias-walk variances per step. ``dep_kind`` 0: launched by rover ``dep_rover``,
-    ``dep_par`` = (range, azimuth, var_range, var_azimuth, 0); 1: prior, ``dep_par`` =
-    (x, y, cxx, cxy, cyy). Returns every rover's trajectory (K+1, R, 3), its covariance
+    ``grp_var`` (G,): the range variance of each group. Rover ``i``'s motion block starts
+    at ``i * motion_size``; its scale and gyro bias sit at ``scale_off`` and ``bias_off``
+    inside it (-1: not estimated). ``odo_rover`` (K,) is the rover each odometry row moves
+    and ``rover_var`` (R, 3) each rover's speed, turn-rate and bias-walk variances per step.
+    ``dep_kind`` 0: launched by rover ``dep_rover``, ``dep_par`` = (range, azimuth,
+    var_range, var_azimuth, 0); 1: prior, ``dep_par`` = (x, y, cxx, cxy, cyy). Returns every rover's trajectory (K+1, R, 3), its covariance
     (K+1, R, 3, 3), per-group NIS and dof (G,), the final size ``n`` and the counts of
     ranges used and rejected.
     """
@@ -395,7 +395,7 @@ def ekf_run(  # noqa: PLR0913
             lo = grp_start[gi]
             hi = grp_stop[gi]
             g_nis, g_dof, g_used, g_rej = ekf_update_group(
-                x, P, n, col_a[lo:hi], col_b[lo:hi], z[lo:hi], var_range, gate, huber_k,
+                x, P, n, col_a[lo:hi], col_b[lo:hi], z[lo:hi], grp_var[gi], gate, huber_k,
                 tukey_c, cal, x_lin, p,
             )
             nis[gi] = g_nis

@@ -301,8 +301,8 @@ class ExtendedKalmanFilter(Estimator):
             stream.odometry, stream.odometry_rover, rover_var,
             packed["dep_step"], packed["dep_kind"], packed["dep_par"], packed["dep_rover"],
             packed["full"],
-            packed["grp_step"], packed["grp_start"], packed["grp_stop"],
-            packed["col_a"], packed["col_b"], stream.range_m, stream.sigma_range_m**2,
+            packed["grp_step"], packed["grp_start"], packed["grp_stop"], packed["grp_var"],
+            packed["col_a"], packed["col_b"], stream.range_m,
             self.options.gate, self.options.huber, self.options.tukey, self.calibration_col,
             packed["anc_step"], packed["anc_col"], packed["anc_xy"], packed["anc_var"],
         )
@@ -375,6 +375,7 @@ def _pack(stream: EventStream, rover_size: int, motion_size: int, full: bool) ->
         "grp_step": stream.range_step[starts] if starts.size else np.zeros(0, np.int64),
         "grp_start": starts,
         "grp_stop": stops,
+        "grp_var": stream.range_sigmas()[starts] ** 2,
         "col_a": to_col(stream.range_member),
         "col_b": to_col(stream.range_other),
         "anc_step": np.asarray(stream.anchorization_steps, dtype=np.int64),

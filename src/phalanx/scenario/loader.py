@@ -131,8 +131,10 @@ def _checked(scenario: Scenario, source: str) -> Scenario:
     (the planned drive), and the estimator's name and options (its options model)."""
     from phalanx.scenario.plan import launch_steps, launch_targets, plan_drive
 
-    plan = plan_drive(scenario.rover)
-    launch_targets(scenario, plan, launch_steps(scenario, plan), source)
+    for r in range(scenario.n_rovers):
+        solo = scenario.solo(r)
+        plan = plan_drive(solo.rover)  # type: ignore[arg-type]
+        launch_targets(solo, plan, launch_steps(solo, plan), source)
     check_estimator_options(scenario.estimator.name, scenario.estimator.options, source)
     return scenario
 

@@ -25,6 +25,8 @@ MAX_DRIVE_LENGTH_M = 10_000.0
 MAX_STEPS = 200_000
 MAX_COORDINATE_M = 100_000.0
 MAX_NODES = 100
+MAX_ROVERS = 8
+MAX_SIGMA_M = 10.0
 MAX_SPEED_MPS = 5.0
 MAX_TURN_RATE_DPS = 360.0
 MAX_ANGLE_DEG = 360.0
@@ -320,13 +322,49 @@ class MetricsConfig(StrictModel):
     )
 
 
+class TeamRover(RoverConfig):
+    """One rover of a team (``[[rovers]]``): its drive as :class:`RoverConfig`, its own node
+    launches (``[[rovers.nodes]]``) and optionally its own truth noise (odometry and gyro;
+    ``None``: the scenario's ``noise``)."""
+
+    name: str = ""
+    nodes: list[NodePlan] = Field(default_factory=list, max_length=MAX_NODES)
+    noise: NoiseConfig | None = None
+
+
+class TeamConfig(StrictModel):
+    """How the rovers of a team range each other and what they know of their start poses."""
+
+    rover_to_rover: bool = Field(True, description="rovers range each other")
+    sigma_rover_range_m: float = Field(
+        0.20, ge=0.0, le=MAX_SIGMA_M, description="assumption: rover-to-rover range std"
+    )
+    rover_comm_range_m: float = Field(
+        30.0, gt=0.0, le=MAX_COORDINATE_M, description="assumption: rover-to-rover range"
+    )
+    start: Literal["known", "prior"] = Field(
+        "known", description="'known': exact start poses; 'prior': rovers 1.. start uncertain"
+    )
+    sigma_start_xy_m: float = Field(
+        1.0, ge=0.0, le=MAX_SIGMA_M, description="prior start position std (start = prior)"
+    )
+    sigma_start_heading_deg: float = Field(
+        5.0, ge=0.0, le=180.0, description="prior start heading std (start = prior)"
+    )
+
+
 class Scenario(StrictModel):
     """A whole simulation set-up. Load one with :func:`phalanx.scenario.load_scenario`."""
 
     name: str = "scenario"
     description: str = ""
-    rover: RoverConfig
+    rover: RoverConfig | None = None
     nodes: list[NodePlan] = Field(default_factory=list, max_length=MAX_NODES)
+    rovers: list[TeamRover] = Field(
+        default_factory=list, max_length=MAX_ROVERS,
+        description="a team: each rover's drive and launches (instead of rover and nodes)",
+    )
+    team: TeamConfig = TeamConfig()
     noise: NoiseConfig = NoiseConfig()
     ranging: RangingConfig = RangingConfig()
     anchoring: AnchoringConfig = AnchoringConfig()
@@ -335,16 +373,27 @@ class Scenario(StrictModel):
 
     @model_validator(mode="after")
     def _waypoint_launches_exist(self) -> Scenario:
-        for i, node in enumerate(self.nodes):
-            wp = node.launch_at_waypoint
-            if wp is not None:
-                if self.rover.waypoints_m is None:
-                    raise ValueError(f"nodes[{i}].launch_at_waypoint needs rover.waypoints_m")
-                if wp >= len(self.rover.waypoints_m):
-                    raise ValueError(
-                        f"nodes[{i}].launch_at_waypoint = {wp} but the path has "
-                        f"{len(self.rover.waypoints_m)} waypoints"
-                    )
+        if (self.rover is None) == (not self.rovers):
+            raise ValueError("give exactly one of 'rover' (one rover) or '[[rovers]]' (a team)")
+        if self.rovers and self.nodes:
+            raise ValueError("a team launches its nodes per rover: '[[rovers.nodes]]', not "
+                             "'[[nodes]]'")
+        if len({r.dt_s for r in self.team_rovers}) > 1:
+            raise ValueError("the rovers of a team share one dt_s")
+        for r, rover in enumerate(self.team_rovers):
+            where = "nodes" if self.rover is not None else f"rovers[{r}].nodes"
+            drive = "rover" if self.rover is not None else f"rovers[{r}]"
+            for i, node in enumerate(rover.nodes):
+                wp = node.launch_at_waypoint
+                if wp is not None:
+                    if rover.waypoints_m is None:
+                        raise ValueError(f"{where}[{i}].launch_at_waypoint needs "
+                                         f"{drive}.waypoints_m")
+                    if wp >= len(rover.waypoints_m):
+                        raise ValueError(
+                            f"{where}[{i}].launch_at_waypoint = {wp} but the path has "
+                            f"{len(rover.waypoints_m)} waypoints"
+                        )
         memory, work = self.cost_estimate()
         if memory > MAX_SIMULATION_BYTES:
             raise ValueError(
@@ -363,19 +412,46 @@ class Scenario(StrictModel):
         """Upper estimates, from the document alone, of the truth simulation's range-table
         memory (bytes) and of the filter's work (multiply-adds: one state-sized covariance
         update per possible range)."""
-        _, _, steps = self.rover.planned_extent()
+        steps = max(r.planned_extent()[2] for r in self.team_rovers)
         ranging_steps = steps / self.ranging.every_n_steps + 1
-        members = self.n_nodes + 1
+        members = self.n_nodes + self.n_rovers
         memory = ranging_steps * members**2 * BYTES_PER_RANGE_SLOT
         pairs = {"all": members * (members - 1), "once": members * (members - 1) / 2,
                  "rover": self.n_nodes}[self.ranging.pairs]
-        state = 3 + 2 * self.n_nodes
+        state = 3 * self.n_rovers + 2 * self.n_nodes
         return memory, ranging_steps * pairs * state**2
 
     @property
+    def team_rovers(self) -> tuple[TeamRover, ...]:
+        """Every rover with its own nodes: ``[[rovers]]``, or the one ``rover`` with
+        ``nodes`` (a team of one)."""
+        if self.rover is not None:
+            return (TeamRover(**dict(self.rover), nodes=list(self.nodes)),)
+        return tuple(self.rovers)
+
+    @property
+    def n_rovers(self) -> int:
+        return 1 if self.rover is not None else len(self.rovers)
+
+    def solo(self, rover: int) -> Scenario:
+        """Rover ``rover`` of the team as a one-rover scenario: its drive, its nodes and
+        its noise (the scenario's where it has none of its own)."""
+        if self.rover is not None:
+            return self
+        own = self.rovers[rover]
+        drive = RoverConfig(**{k: v for k, v in dict(own).items() if k in RoverConfig.model_fields})
+        return self.model_copy(update={"rover": drive, "rovers": [], "nodes": list(own.nodes),
+                                       "noise": own.noise or self.noise})
+
+    @property
+    def all_nodes(self) -> list[NodePlan]:
+        """Every node of the scenario, in node-id order (a team: rover by rover)."""
+        return [node for rover in self.team_rovers for node in rover.nodes]
+
+    @property
     def n_nodes(self) -> int:
-        return len(self.nodes)
+        return len(self.all_nodes)
 
     @property
     def anchor_nodes(self) -> tuple[int, ...]:
-        return tuple(i for i, n in enumerate(self.nodes) if n.anchor)
+        return tuple(i for i, n in enumerate(self.all_nodes) if n.anchor)
