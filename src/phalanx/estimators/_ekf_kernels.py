@@ -354,8 +354,8 @@ def ekf_run(  # noqa: PLR0913
     inside it (-1: not estimated). ``odo_rover`` (K,) is the rover each odometry row moves
     and ``rover_var`` (R, 3) each rover's speed, turn-rate and bias-walk variances per step.
     ``dep_kind`` 0: launched by rover ``dep_rover``, ``dep_par`` = (range, azimuth,
-    var_range, var_azimuth, 0); 1: prior, ``dep_par`` = (x, y, cxx, cxy, cyy). Returns every rover's trajectory (K+1, R, 3), its covariance
-    (K+1, R, 3, 3), per-group NIS and dof (G,), the final size ``n`` and the counts of
+    var_range, var_azimuth, 0); 1: prior, ``dep_par`` = (x, y, cxx, cxy, cyy). Returns
+    every rover's trajectory (K+1, R, 3), its covariance (K+1, R, 3, 3), per-group NIS and dof (G,), the final size ``n`` and the counts of
     ranges used and rejected.
     """
     k_steps = odometry.shape[0]
