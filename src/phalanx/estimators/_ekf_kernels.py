@@ -355,8 +355,8 @@ def ekf_run(  # noqa: PLR0913
     and ``rover_var`` (R, 3) each rover's speed, turn-rate and bias-walk variances per step.
     ``dep_kind`` 0: launched by rover ``dep_rover``, ``dep_par`` = (range, azimuth,
     var_range, var_azimuth, 0); 1: prior, ``dep_par`` = (x, y, cxx, cxy, cyy). Returns
-    every rover's trajectory (K+1, R, 3), its covariance (K+1, R, 3, 3), per-group NIS and dof (G,), the final size ``n`` and the counts of
-    ranges used and rejected.
+    every rover's trajectory (K+1, R, 3), its covariance (K+1, R, 3, 3), per-group NIS and
+    dof (G,), the final size ``n`` and the counts of ranges used and rejected.
     """
     k_steps = odometry.shape[0]
     n_rovers = rover_var.shape[0]
