@@ -408,3 +408,27 @@ def test_a_solver_failure_in_simulate_exits_2_in_one_line(tmp_path, capsys, monk
     assert_clean_error(rc, err)
     assert "estimator 'ekf' on scenario 'baseline'" in err and "singular" in err
     assert not (tmp_path / "o").exists()
+
+
+# --- report findings -------------------------------------------------------------------------
+def _anchor_table(anchors, runs):
+    import pyarrow as pa
+
+    rows = [(n, a, 1.0 / (1 + a), 2.0 / (1 + a)) for n in (5, 10) for a in anchors
+            for _ in range(runs)]
+    n, a, rover, node = zip(*rows, strict=True)
+    return pa.table({"estimator": ["ekf"] * len(rows), "param_n_nodes": list(n),
+                     "param_n_anchors": list(a), "rover_rmse_m": list(rover),
+                     "node_rmse_m": list(node)})
+
+
+def test_findings_say_too_few_runs_rather_than_missing():
+    from phalanx.experiments.findings import anchorization_findings
+
+    few = anchorization_findings(_anchor_table((0, 2, 4), runs=5))
+    assert few[0].reproduced is None and few[1].reproduced is None
+    assert "too few runs" in few[1].evidence and "missing" not in few[1].evidence
+    assert "n_anchors = 4: 5" in few[1].evidence
+    no_four = anchorization_findings(_anchor_table((0, 2), runs=25))
+    assert no_four[0].reproduced is True
+    assert no_four[1].evidence == "configurations missing (n_anchors = 4)"

@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from phalanx.errors import ConfigError
+from phalanx.errors import ConfigError, solver_errors
 from phalanx.estimator_specs import split_estimator_specs
 from phalanx.estimators import estimator_class, make_estimator_for, resolve_filter_model
 from phalanx.scenario.model import Scenario
@@ -156,7 +156,8 @@ def _one_run(
         sc = scenario.model_copy(update={"estimator": est_cfg})
         estimator = make_estimator_for(base, estimator_setup(sc, truth, seed), stream)
         start = time.perf_counter()
-        output = estimator.run(stream)
+        with solver_errors(f"estimator '{spec.label}' on scenario '{scenario.name}'"):
+            output = estimator.run(stream)
         wall = time.perf_counter() - start
         out.append((compute_metrics(sc, truth, output), wall))
     return out

@@ -93,6 +93,30 @@ def _undecided(statement: str, why: str) -> Finding:
     return Finding(statement, None, why)
 
 
+def _shortfall(rows: Rows, key: str, needed: Sequence[Any], per: str | None = None,
+               metric: str = "node_rmse_m") -> str:
+    """Why configurations with ``key`` in ``needed`` decide nothing: missing from the table,
+    or present with fewer than :data:`MIN_RUNS` runs (the fewest over the values of the
+    parameter ``per``, when given; the counts are said)."""
+    groups = _values(rows, per) if per and rows.has(per) else [None]
+    absent, short = [], []
+    for value in needed:
+        n = min(rows.select(metric, **{key: value}, **({per: g} if g is not None else {})).size
+                for g in groups)
+        label = f"{key} = {_num(value) if isinstance(value, float) else value}"
+        if n == 0:
+            absent.append(label)
+        elif n < MIN_RUNS:
+            short.append(f"{label}: {n}")
+    parts = []
+    if short:
+        parts.append(f"too few runs ({'; '.join(short)}; a verdict needs {MIN_RUNS} per "
+                     "configuration)")
+    if absent:
+        parts.append(f"configurations missing ({', '.join(absent)})")
+    return " and ".join(parts) or "no configuration decides it"
+
+
 def _values(rows: Rows, name: str) -> list[Any]:
     """Distinct values of swept parameter ``name`` in the table, sorted."""
     vals = rows.param(name)
@@ -200,11 +224,12 @@ def anchorization_findings(table: pa.Table) -> list[Finding]:
     if decided and ev_sharp:
         out.append(Finding(sharp, ok_sharp, "; ".join(ev_sharp) + "."))
     else:
-        out.append(_undecided(sharp, "0- or 2-anchor configurations missing or too few runs"))
+        out.append(_undecided(sharp, _shortfall(rows, "n_anchors", (0.0, 2.0), per="n_nodes")))
     if ev_dim:
         out.append(Finding(diminishing, ok_dim, "; ".join(ev_dim) + "."))
     else:
-        out.append(_undecided(diminishing, "4-anchor configurations missing"))
+        reason = _shortfall(rows, "n_anchors", (0.0, 2.0, 4.0), per="n_nodes")
+        out.append(_undecided(diminishing, reason))
     ev_grow, ok_grow, have = [], True, 0
     for a in (1.0, 2.0, 3.0):
         med = _medians_by(rows, "node_rmse_m", "n_nodes", n_anchors=a)
@@ -323,7 +348,7 @@ def collinear_findings(table: pa.Table) -> list[Finding]:
         )
         out.append(Finding(full, ratio >= 1.25, evidence))
     else:
-        out.append(_undecided(full, "the exactly collinear group '1.0' is missing"))
+        out.append(_undecided(full, _shortfall(rows, "c_group", ("1.0",))))
     return out
 
 
