@@ -946,3 +946,50 @@ def trajectory(params: Mapping[str, Any], rng: np.random.Generator) -> Scenario:
         int(params.get("n_anchors", 2)),
         float(params.get("visit_radius_m", 10.0)),
     )
+
+
+# --------------------------------------------------------------------------------------
+# Ambiguous nodes (multi-modal estimators: rbpf, mhekf)
+# --------------------------------------------------------------------------------------
+
+AMBIGUITY_CASES: dict[str, dict[str, Any]] = {
+    "clean": {},
+    "blind_range": {"blind": "range_only"},
+    "blind_unknown": {"blind": "unknown"},
+    "launch_45deg": {"noise": {"sigma_launch_azimuth_deg": 45.0,
+                               "sigma_launch_range_fraction": 0.2}},
+    "collinear": {"placement": "collinear"},
+    "outliers_10pct": {"noise": {"range_outlier_probability": 0.1,
+                                 "range_outlier_mean_m": 3.0}},
+    "range_0.5m": {"noise": {"sigma_range_m": 0.5}},
+    "range_1m": {"noise": {"sigma_range_m": 1.0}},
+}
+"""What makes a node ambiguous, one case each (``ambiguity`` generator)."""
+
+
+@register_generator("ambiguity")
+def ambiguity(params: Mapping[str, Any], rng: np.random.Generator) -> Scenario:
+    """A baseline placement of ``n_nodes`` (6) nodes, no anchors, with one cause of
+    ambiguity per ``case`` (:data:`AMBIGUITY_CASES`): ``blind_range``/``blind_unknown``
+    make ``n_blind`` (2) nodes, spread along the drive, blind drops (launch range only /
+    nothing); ``launch_45deg`` launches with 45 deg azimuth and 20 % range std;
+    ``collinear`` uses the ``collinear`` placement with C in [0.97, 1] beside the drive;
+    ``outliers_10pct`` 10 % NLOS ranges (mean excess 3 m); ``range_0.5m``/``range_1m``
+    raise the range noise."""
+    case = str(params.get("case", "clean"))
+    if case not in AMBIGUITY_CASES:
+        raise ConfigError(f"case = '{case}': expected one of {', '.join(AMBIGUITY_CASES)}")
+    spec = AMBIGUITY_CASES[case]
+    n = int(params.get("n_nodes", 6))
+    if spec.get("placement") == "collinear":
+        path, xy, launch, _ = collinear_placement(rng, n, (0.97, 1.0), path_style="side")
+    else:
+        path, xy, launch = baseline_placement(rng, n)
+    scenario = _build(f"ambiguity-{case}", f"{n} nodes, case {case}", path, xy, launch, [])
+    blind = spec.get("blind")
+    n_blind = int(params.get("n_blind", 2)) if blind else 0
+    chosen = set(anchor_indices(n, n_blind)) if n_blind else set()
+    nodes = [node.model_copy(update={"blind": blind}) if i in chosen else node
+             for i, node in enumerate(scenario.nodes)]
+    noise = scenario.noise.model_copy(update=spec.get("noise", {}))
+    return scenario.model_copy(update={"nodes": nodes, "noise": noise})
