@@ -1,0 +1,160 @@
+"""The Rao-Blackwellized particle filter (``rbpf``): agreement with the EKF where the problem
+is near-linear, the right mirror mode on the flip case, resampling, reproducibility across
+workers and resume, the per-particle node update held to the range model."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from phalanx.estimators import make_estimator, make_estimator_for
+from phalanx.estimators.rbpf import _mode_update, low_variance_resample
+from phalanx.experiments.runner import run_study
+from phalanx.experiments.storage import NONDETERMINISTIC_COLUMNS, read_results
+from phalanx.experiments.study import validate_study
+from phalanx.models.ranging import range_between, range_jacobian
+from phalanx.scenario import NodePlan, RoverConfig, Scenario, load_scenario
+from phalanx.simulation.run import estimator_seed, estimator_setup
+from phalanx.simulation.truth import simulate_truth
+
+
+def near_linear_scenario() -> Scenario:
+    """A 36 m drive with a bend; three nodes launched 8 m off the path, one dropped at the
+    start (200 steps at 0.2 m/s): every node is ranged from many directions."""
+    nodes = [NodePlan(launch_at_s=0, drop=True)] + [
+        NodePlan(launch_at_distance_m=2.0 + 8.0 * i, range_m=8.0,
+                 azimuth_deg=90.0 if i % 2 == 0 else -90.0)
+        for i in range(3)
+    ]
+    return Scenario(name="near_linear",
+                    rover=RoverConfig(speed_mps=0.2, waypoints_m=[(20.0, 0.0), (20.0, 16.0)]),
+                    nodes=nodes)
+
+
+def seeded(scenario, seed):
+    rng = np.random.default_rng(seed)
+    truth, stream = simulate_truth(scenario, rng)
+    return truth, stream, estimator_setup(scenario, truth, estimator_seed(rng))
+
+
+def test_many_particles_agree_with_the_ekf():
+    """With 2000 particles the final node estimates are within 3 EKF standard deviations
+    of the EKF's on each coordinate, and the mean squared normalized difference over seeds
+    and coordinates is at most 1 (the particle filter's Monte Carlo error is small)."""
+    sc = near_linear_scenario()
+    z2 = []
+    for seed in range(3):
+        _, stream, setup = seeded(sc, seed)
+        ekf = make_estimator("ekf", setup).run(stream).final
+        pf = make_estimator("rbpf", replace(setup, options={"particles": 2000})).run(stream)
+        # node 0 is dropped at the exactly known start: zero variance in both filters
+        np.testing.assert_allclose(pf.final.node_xy[0], ekf.node_xy[0], atol=1e-9)
+        std = np.sqrt(np.diag(ekf.map_cov)).reshape(-1, 2)[1:]
+        z = (pf.final.node_xy[1:] - ekf.node_xy[1:]) / std
+        assert np.all(np.abs(z) < 3.0), z
+        z2.extend((z**2).ravel().tolist())
+    assert np.mean(z2) <= 1.0, np.mean(z2)
+
+
+def test_flip_case_right_mode_wins_after_the_turn():
+    """The blind node of the flip scenario keeps both mirror modes along the straight leg;
+    after the turn the true one wins in every seed (share of seeds checked)."""
+    sc = load_scenario("flip")
+    seeds = range(5)
+    right = 0
+    for seed in seeds:
+        truth, stream, setup = seeded(sc, seed)
+        out = make_estimator_for("rbpf", setup, stream).run(stream)
+        node = list(out.final.node_ids).index(1)
+        right += np.linalg.norm(out.final.node_xy[node] - truth.node_xy[1]) < 0.5
+        modes = out.extras["node_modes"]
+        assert modes[395] >= 3.0, "node 0 plus at least two modes of the blind node"
+        assert modes[-1] == pytest.approx(2.0), "one Gaussian per node at the end"
+    assert right == len(seeds), f"right mode in {right}/{len(seeds)} seeds"
+
+
+def test_low_variance_resampling():
+    """Count fixed; each particle kept floor(N w) or ceil(N w) times; sorted indices."""
+    rng = np.random.default_rng(0)
+    for n in (1, 7, 100):
+        w = rng.dirichlet(np.full(n, 0.3))
+        idx = low_variance_resample(w, rng)
+        assert idx.shape == (n,) and np.all(np.diff(idx) >= 0)
+        counts = np.bincount(idx, minlength=n)
+        assert np.all(counts >= np.floor(n * w) - 1e-9) and np.all(counts <= np.ceil(n * w))
+        assert counts.sum() == n
+
+
+def test_weights_normalized_and_count_fixed_through_a_run():
+    sc = load_scenario("flip")
+    _, stream, setup = seeded(sc, 1)
+    est = make_estimator_for("rbpf", replace(setup, options={"particles": 64}), stream)
+    out = est.run(stream)
+    assert est.n_particles == 64 and est.pose.shape == (64, 4) and est.mu.shape[0] == 64
+    assert math.isclose(est.weights().sum(), 1.0, rel_tol=1e-12)
+    assert np.all(out.extras["particles"] == 64)
+    assert np.all((out.extras["ess"] >= 1.0 - 1e-9) & (out.extras["ess"] <= 64 + 1e-9))
+    assert out.extras["resamples"] > 0
+    assert out.extras["ess"].shape == out.times_s.shape
+
+
+def test_mode_update_is_the_range_model():
+    """One mode's update: innovation and Jacobian from phalanx.models.ranging, the Kalman
+    update of the 2-D Gaussian, and the Gaussian log-likelihood of the innovation."""
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        node = rng.normal(0.0, 10.0, 2)
+        c = np.array([[2.0, 0.3], [0.3, 1.0]]) * rng.uniform(0.1, 2.0)
+        rover = rng.normal(0.0, 10.0, 2)
+        z, var, extra = float(range_between(node, rover) + 0.3), 0.04, 0.5
+        mu = node.reshape(1, 1, 1, 2).copy()
+        cov = np.array([c[0, 0], c[0, 1], c[1, 1]]).reshape(1, 1, 1, 3)
+        ll, nu2 = _mode_update(mu, cov, 0, 0, 0, rover[0], rover[1], extra, z, var, 1e9)
+        u, _ = range_jacobian(node, rover)
+        s = u @ c @ u + extra + var
+        nu = z - range_between(node, rover)
+        k = c @ u / s
+        np.testing.assert_allclose(mu[0, 0, 0], node + k * nu, atol=1e-12)
+        post = c - np.outer(k, k) * s
+        np.testing.assert_allclose(cov[0, 0, 0], [post[0, 0], post[0, 1], post[1, 1]],
+                                   atol=1e-12)
+        assert math.isclose(nu2, nu**2 / s, rel_tol=1e-12)
+        assert math.isclose(ll, -0.5 * (nu**2 / s + math.log(2 * math.pi * s)), rel_tol=1e-12)
+
+
+def test_identical_across_workers_and_resume(tmp_path):
+    """A tiny study with rbpf and mhekf on blind drops: 1 worker, 2 workers and a resumed
+    run store the same rows (each run's estimator generator comes from the run's seed)."""
+    study = validate_study({
+        "name": "tiny_ambiguity", "runs": 2, "seed": 5,
+        "estimators": ["rbpf", "mhekf"],
+        "generator": {"name": "ambiguity", "args": {"n_nodes": 3, "n_blind": 1}},
+        "sweep": {"case": ["blind_unknown"]},
+    }, "test")
+    run_study(study, tmp_path / "one", workers=1)
+    run_study(study, tmp_path / "two", workers=2, chunk_runs=1)
+    calls = []
+
+    def stop_after_one(result, path):
+        calls.append(path)
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run_study(study, tmp_path / "resumed", workers=1, chunk_runs=1, on_chunk=stop_after_one)
+    run_study(study, tmp_path / "resumed", workers=1, chunk_runs=1)
+    ref = read_results(tmp_path / "one", drop=NONDETERMINISTIC_COLUMNS)
+    assert ref.num_rows == 4
+    assert read_results(tmp_path / "two", drop=NONDETERMINISTIC_COLUMNS).equals(ref)
+    assert read_results(tmp_path / "resumed", drop=NONDETERMINISTIC_COLUMNS).equals(ref)
+
+
+def test_bad_particle_count_is_a_clear_error():
+    from phalanx.errors import ConfigError
+
+    sc = load_scenario("flip")
+    _, _, setup = seeded(sc, 0)
+    with pytest.raises(ConfigError, match="particles"):
+        make_estimator("rbpf", replace(setup, options={"particles": 0}))
