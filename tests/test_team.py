@@ -289,3 +289,45 @@ def test_team_nees_within_chi_square_bounds():
     for dof, values in ((3, rover_nees[:, 0]), (3, rover_nees[:, 1]), (map_dof, map_nees)):
         lo, hi = chi2.ppf([0.005, 0.995], dof * runs) / runs
         assert lo <= values.mean() <= hi, (dof, values.mean(), lo, hi)
+
+
+def test_team_pyfg_export_round_trips(tmp_path, capsys):
+    """``phalanx export`` of a team scenario writes a multi-robot pyfg file; reading it back
+    gives every rover's poses, odometry and start, the landmarks, and every range (robot-robot
+    and robot-landmark) at the right poses."""
+    import tomli_w
+
+    from phalanx.cli import main
+    from phalanx.io.pyfg import read_pyfg
+    from phalanx.simulation.team import simulate_team
+
+    sc = _team_scenario(3)
+    doc = sc.model_dump(exclude_defaults=True)
+    src = tmp_path / "team.toml"
+    src.write_bytes(tomli_w.dumps(doc).encode())
+    out = tmp_path / "team.pyfg"
+    assert main(["export", str(src), "--seed", "3", "--out", str(out)]) == 0
+    res = simulate_team(sc, seed=3)
+    rec = read_pyfg(out)
+    assert rec.robots == ("A", "B", "C") and rec.n_rovers == 3
+    np.testing.assert_array_equal(rec.start_poses, res.truth.start_poses)
+    np.testing.assert_array_equal(rec.beacon_xy, res.truth.node_xy[rec.beacon_ids])
+    s = res.stream
+    for r in range(3):
+        np.testing.assert_array_equal(rec.rover_true_poses(r), res.truth.rover_poses(r))
+        np.testing.assert_allclose(rec.odometry[rec.rovers_of_steps == r],
+                                   s.odometry[s.odometry_rover == r], rtol=1e-12, atol=1e-12)
+    back = to_stream(rec, "unknown")
+
+    def key(stream, rover_steps):
+        # (robot and pose index, or -1 and landmark, of each end; value): the step a range
+        # attaches to may differ (the reader uses the later pose's step), the poses may not
+        def end(m, k):
+            return (-1, int(m)) if m >= 0 else (
+                int(-1 - m), int(np.searchsorted(rover_steps[-1 - m], k, side="right")) - 1)
+        return sorted((*sorted([end(a, k), end(b, k)]), round(float(z), 12)) for k, a, b, z in
+                      zip(stream.range_step, stream.range_member, stream.range_other,
+                          stream.range_m, strict=True))
+
+    assert key(back, [rec.rover_steps(r) for r in range(3)]) == key(s, res.truth.rover_steps)
+    assert int(np.sum(back.range_other < 0)) == res.metrics.n_rover_ranges

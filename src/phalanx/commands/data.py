@@ -6,7 +6,7 @@ import argparse
 import json
 import math
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from phalanx.commands import argtypes
 from phalanx.commands.text import num
@@ -233,7 +233,12 @@ def run_export(args: argparse.Namespace) -> int:
     else:
         scenario = load_scenario(args.scenario)
     seed = 0 if seed is None else seed
-    result = simulate(scenario, seed=seed)
+    if scenario.rover is None:
+        from phalanx.simulation.team import simulate_team
+
+        result: Any = simulate_team(scenario, seed=seed)
+    else:
+        result = simulate(scenario, seed=seed)
     path = write_pyfg(result, args.out)
     print(f"scenario        {scenario.name}   seed {seed}")
     print(f"written         {path}  ({result.stream.n_steps + 1} poses, "

@@ -60,12 +60,13 @@ import numpy as np
 
 from phalanx.datasets.recording import Recording
 from phalanx.errors import DataError
-from phalanx.events import ROVER, rover_member
+from phalanx.events import rover_member
 from phalanx.io.text import read_text_file
 from phalanx.types import FloatArray, IntArray
 
 if TYPE_CHECKING:
     from phalanx.simulation.run import SimulationResult
+    from phalanx.simulation.team import TeamSimulationResult
 
 _NAME = re.compile(r"^([A-Z])(\d{1,9})$")
 _UNSUPPORTED = {
@@ -380,14 +381,43 @@ def _fmt(x: float) -> str:
     return repr(float(x))
 
 
-def write_pyfg(result: SimulationResult, path: str | Path, robot: str = "A") -> Path:
+def _team_letters(n: int, first: str = "A") -> list[str]:
+    """``n`` robot letters from ``first`` on, skipping ``L`` (reserved for landmarks)."""
+    letters = [c for c in "ABCDEFGHIJKMNOPQRSTUVWXYZ" if c >= first]
+    if n > len(letters):
+        raise DataError(f"a pyfg file names at most {len(letters)} robots from '{first}'")
+    return letters[:n]
+
+
+def _tracks(result: Any, robot: str) -> list[tuple[str, IntArray, FloatArray, float, float]]:
+    """Per rover: its letter, its own steps (team steps), true poses at them and the
+    odometry sigmas the estimator is told (speed m/s, turn rate rad/s)."""
+    if hasattr(result.truth, "rover_steps"):  # a team (phalanx.simulation.team)
+        from phalanx.simulation.team import team_setup
+
+        truth = result.truth
+        setup = team_setup(result.scenario, truth, truth.start_poses)
+        return [(letter, truth.rover_steps[r], truth.rover_poses(r), *setup.odometry_sigmas(r))
+                for r, letter in enumerate(_team_letters(truth.n_rovers, robot))]
+    from phalanx.simulation.run import estimator_setup
+
+    setup = estimator_setup(result.scenario, result.truth)
+    poses = result.truth.rover_poses
+    return [(robot, np.arange(poses.shape[0]), poses, setup.sigma_speed_mps,
+             setup.sigma_turn_rate_radps)]
+
+
+def write_pyfg(result: SimulationResult | TeamSimulationResult, path: str | Path,
+               robot: str = "A") -> Path:
     """Write a phalanx simulation (truth and measurements) as a pyfg file.
 
     Parameters
     ----------
-    result : from :func:`phalanx.simulate`.
+    result : from :func:`phalanx.simulate`, or a team's from
+        :func:`phalanx.simulation.team.simulate_team` (robots ``A, B, ...``, ranges between
+        rovers as pose-pose ``EDGE_RANGE``).
     path : output file (written atomically).
-    robot : the robot's letter (not ``L``).
+    robot : the (first) robot's letter (not ``L``).
 
     Returns
     -------
@@ -395,37 +425,42 @@ def write_pyfg(result: SimulationResult, path: str | Path, robot: str = "A") -> 
     """
     if not (len(robot) == 1 and robot.isupper() and robot != "L"):
         raise DataError(f"robot letter must be one capital letter other than L, got '{robot}'")
-    from phalanx.simulation.run import estimator_setup
-
-    truth, stream = result.truth, result.stream
-    setup = estimator_setup(result.scenario, truth)
+    stream = result.stream
     times = stream.times_s
-    poses = truth.rover_poses
+    tracks = _tracks(result, robot)
     lines: list[str] = []
-    for k in range(poses.shape[0]):
-        x, y, th = poses[k]
-        lines.append(f"VERTEX_SE2 {_fmt(times[k])} {robot}{k} {_fmt(x)} {_fmt(y)} {_fmt(th)}")
+    for letter, steps, poses, _, _ in tracks:
+        for k in range(poses.shape[0]):
+            x, y, th = poses[k]
+            lines.append(f"VERTEX_SE2 {_fmt(times[steps[k]])} {letter}{k} {_fmt(x)} {_fmt(y)} "
+                         f"{_fmt(th)}")
     node_ids = sorted(stream.node_ids)
     for node in node_ids:
-        x, y = truth.node_xy[node]
+        x, y = result.truth.node_xy[node]
         lines.append(f"VERTEX_XY L{node} {_fmt(x)} {_fmt(y)}")
-    for k in range(1, poses.shape[0]):
-        t, dt, v, w = stream.odometry[k - 1]
-        var_xy = (setup.sigma_speed_mps * dt) ** 2
-        var_th = (setup.sigma_turn_rate_radps * dt) ** 2
-        cov = [var_xy, 0.0, 0.0, var_xy, 0.0, var_th]
-        lines.append(
-            f"EDGE_SE2 {_fmt(t)} {robot}{k - 1} {robot}{k} {_fmt(v * dt)} 0.0 {_fmt(w * dt)} "
-            + " ".join(_fmt(c) for c in cov)
-        )
-    var_r = stream.sigma_range_m**2
-    for step, member, other, t, r in zip(
+    for letter, steps, poses, sigma_v, sigma_w in tracks:
+        for k in range(1, poses.shape[0]):
+            t, dt, v, w = stream.odometry[steps[k] - 1]
+            var_xy = (sigma_v * dt) ** 2
+            var_th = (sigma_w * dt) ** 2
+            cov = [var_xy, 0.0, 0.0, var_xy, 0.0, var_th]
+            lines.append(
+                f"EDGE_SE2 {_fmt(t)} {letter}{k - 1} {letter}{k} {_fmt(v * dt)} 0.0 "
+                f"{_fmt(w * dt)} " + " ".join(_fmt(c) for c in cov)
+            )
+
+    def name(member: int, step: int) -> str:
+        if member >= 0:
+            return f"L{member}"
+        letter, steps = tracks[-1 - member][:2]
+        return f"{letter}{int(np.searchsorted(steps, step, side='right')) - 1}"
+
+    for step, member, other, t, r, sigma in zip(
         stream.range_step, stream.range_member, stream.range_other, stream.range_t_s,
-        stream.range_m, strict=True,
+        stream.range_m, stream.range_sigmas(), strict=True,
     ):
-        a = f"{robot}{step}" if member == ROVER else f"L{member}"
-        b = f"{robot}{step}" if other == ROVER else f"L{other}"
-        lines.append(f"EDGE_RANGE {_fmt(t)} {a} {b} {_fmt(r)} {_fmt(var_r)}")
+        lines.append(f"EDGE_RANGE {_fmt(t)} {name(member, step)} {name(other, step)} "
+                     f"{_fmt(r)} {_fmt(sigma**2)}")
     from phalanx.io.atomic import atomic_write_bytes
 
     out = Path(path)
