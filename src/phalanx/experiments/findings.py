@@ -589,3 +589,54 @@ __all__: Sequence[str] = [
     "rover_collinearity_findings",
     "trajectory_findings",
 ]
+
+
+# --------------------------------------------------------------------------------------
+# team: rovers sharing one node budget (not a thesis study; phalanx's own question)
+# --------------------------------------------------------------------------------------
+
+
+@register_findings("team")
+def team_findings(table: pa.Table) -> list[Finding]:
+    """Rover-to-rover ranging helps a team; more rovers on the same node budget."""
+    rows = Rows(table)
+    if not (rows.has("n_rovers") and rows.has("rover_to_rover")):
+        return [_undecided("team findings", "needs swept n_rovers and rover_to_rover")]
+    out = []
+    statement = (
+        "Rover-to-rover ranging lowers the team's rover error. Criterion: for every team of "
+        "two or more rovers the median pooled rover RMSE with rover-to-rover ranges is below "
+        "that without."
+    )
+    ev, ok, have = [], True, 0
+    for n in _values(rows, "n_rovers"):
+        if n < 2:
+            continue
+        on = rows.select("rover_rmse_m", n_rovers=n, rover_to_rover=True)
+        off = rows.select("rover_rmse_m", n_rovers=n, rover_to_rover=False)
+        if min(on.size, off.size) < MIN_RUNS:
+            continue
+        have += 1
+        ok &= _med(on) < _med(off)
+        ev.append(f"{_num(n)} rovers: {_med(on):.3f} m with, {_med(off):.3f} m without")
+    out.append(Finding(statement, ok, "medians: " + "; ".join(ev) + ".") if have
+               else _undecided(statement, "needs teams of 2+ rovers with both settings"))
+    statement = (
+        "Sharing the node budget among more rovers, each rover's error stays within a factor "
+        "2 of the single rover's (with rover-to-rover ranging). Criterion: the median pooled "
+        "rover RMSE of every team size is below twice that of one rover."
+    )
+    one = rows.select("rover_rmse_m", n_rovers=1.0, rover_to_rover=True)
+    if one.size < MIN_RUNS:
+        out.append(_undecided(statement, "needs one-rover runs"))
+        return out
+    ev, ok = [f"1 rover: {_med(one):.3f} m"], True
+    for n in _values(rows, "n_rovers"):
+        vals = rows.select("rover_rmse_m", n_rovers=n, rover_to_rover=True)
+        node = rows.select("node_rmse_m", n_rovers=n, rover_to_rover=True)
+        if n < 2 or vals.size < MIN_RUNS:
+            continue
+        ok &= _med(vals) < 2.0 * _med(one)
+        ev.append(f"{_num(n)} rovers: {_med(vals):.3f} m (nodes {_med(node):.3f} m)")
+    out.append(Finding(statement, ok, "medians: " + "; ".join(ev) + "."))
+    return out

@@ -993,3 +993,49 @@ def ambiguity(params: Mapping[str, Any], rng: np.random.Generator) -> Scenario:
              for i, node in enumerate(scenario.nodes)]
     noise = scenario.noise.model_copy(update=spec.get("noise", {}))
     return scenario.model_copy(update={"nodes": nodes, "noise": noise})
+
+
+# --------------------------------------------------------------------------------------
+# team: 1-4 rovers sharing one node budget
+# --------------------------------------------------------------------------------------
+TEAM_AREA_M = (60.0, 40.0)
+"""The team study's region: rovers drive east across 60 m, spread over 40 m north-south."""
+
+
+@register_generator("team")
+def team(params: Mapping[str, Any], rng: np.random.Generator) -> Scenario:
+    """``n_rovers`` rovers (``1..4``, default 2) cross the same 60 m x 40 m region on
+    parallel east-bound legs, evenly spaced north-south, and share a budget of ``n_nodes``
+    (default 12) nodes split among their launches (as evenly as possible, the first rovers
+    take the remainder); each node is launched at a uniform random distance along its
+    rover's leg, 8-12 m to a random side. Node 0 is an anchor. ``rover_to_rover`` (default
+    true) lets the rovers range each other (``sigma_rover_range_m``, default 0.2 m, within
+    30 m); ``start`` (``known`` or ``prior``) as :class:`~phalanx.scenario.model.TeamConfig`.
+    A one-rover team is written in the single-rover form (``rover`` and ``nodes``)."""
+    n_rovers = int(params.get("n_rovers", 2))
+    n_nodes = int(params.get("n_nodes", 12))
+    if not 1 <= n_rovers <= 4 or n_nodes < 1:
+        raise ConfigError(f"team: n_rovers must be 1..4 and n_nodes >= 1, got {n_rovers}, "
+                          f"{n_nodes}")
+    length, width = TEAM_AREA_M
+    share = [n_nodes // n_rovers + (r < n_nodes % n_rovers) for r in range(n_rovers)]
+    rovers = []
+    node = 0
+    for r in range(n_rovers):
+        y = width * (r + 0.5) / n_rovers
+        nodes = []
+        for _ in range(share[r]):
+            nodes.append(NodePlan(
+                launch_at_distance_m=float(rng.uniform(0.0, length)),
+                range_m=float(rng.uniform(8.0, 12.0)),
+                azimuth_deg=float(rng.choice([-90.0, 90.0])), anchor=node == 0))
+            node += 1
+        rovers.append({"start_xy_m": (0.0, y), "waypoints_m": [(length, y)],
+                       "speed_mps": 0.2, "dt_s": 1.0, "nodes": nodes})
+    team_cfg = {"rover_to_rover": bool(params.get("rover_to_rover", True)),
+                "sigma_rover_range_m": float(params.get("sigma_rover_range_m", 0.2)),
+                "start": str(params.get("start", "known"))}
+    if n_rovers == 1:
+        drive = {k: v for k, v in rovers[0].items() if k != "nodes"}
+        return Scenario(name="team", rover=RoverConfig(**drive), nodes=rovers[0]["nodes"])
+    return Scenario.model_validate({"name": "team", "rovers": rovers, "team": team_cfg})

@@ -100,6 +100,38 @@ def _series(result: SimulationResult) -> dict[str, Any]:
     }
 
 
+def _identification(study: Study, config: Configuration, run_index: int) -> dict[str, Any]:
+    row: dict[str, Any] = {
+        "config_key": config.key_hex,
+        "config_label": config.label,
+        "estimator": config.estimator,
+        "run_index": run_index,
+        "placement_index": config.placement_index(study, run_index),
+        "seed_entropy": study.seed,
+        "seed_scenario_key": config.scenario_key,
+    }
+    row.update({param_column(k): v for k, v in config.swept.items()})
+    return row
+
+
+def _team_row(
+    study: Study, config: Configuration, run_index: int, scenario: Scenario, timeseries: bool
+) -> tuple[dict[str, Any], dict[str, Any] | None]:
+    """:func:`simulate_row` for a team scenario: the joint estimate's pooled metrics
+    (:meth:`~phalanx.simulation.team.TeamSimulationResult.run_metrics`)."""
+    from phalanx.errors import ConfigError
+    from phalanx.simulation.team import simulate_team
+
+    if timeseries or study.crb_runs:
+        raise ConfigError(f"study '{study.name}': time series and crb_runs are not built for "
+                          "team scenarios")
+    result = simulate_team(scenario, seed=config.run_seed(study, run_index),
+                           estimator=config.estimator)
+    row = _identification(study, config, run_index) | result.run_metrics().as_dict()
+    row["runtime_s"] = result.wall_time_s
+    return row, None
+
+
 def simulate_row(
     study: Study,
     config: Configuration,
@@ -118,17 +150,10 @@ def simulate_row(
     """
     if scenario is None:
         scenario = config.scenario(study, run_index)
+    if scenario.rover is None:  # a team (phalanx.simulation.team)
+        return _team_row(study, config, run_index, scenario, timeseries)
     result = simulate(scenario, seed=config.run_seed(study, run_index), estimator=config.estimator)
-    row: dict[str, Any] = {
-        "config_key": config.key_hex,
-        "config_label": config.label,
-        "estimator": config.estimator,
-        "run_index": run_index,
-        "placement_index": config.placement_index(study, run_index),
-        "seed_entropy": study.seed,
-        "seed_scenario_key": config.scenario_key,
-    }
-    row.update({param_column(k): v for k, v in config.swept.items()})
+    row = _identification(study, config, run_index)
     row.update(result.metrics.as_dict())
     row["runtime_s"] = result.wall_time_s
     if study.crb_runs:

@@ -38,7 +38,13 @@ from phalanx.models.deployment import landing_point, launch_sigmas
 from phalanx.models.noise import filter_sigmas, gyro_state_sigmas
 from phalanx.scenario.model import Scenario
 from phalanx.scenario.plan import DrivePlan, launch_steps, launch_targets, plan_drive
-from phalanx.simulation.run import SeedLike, config_hash, make_rng, package_version
+from phalanx.simulation.run import (
+    RunMetrics,
+    SeedLike,
+    config_hash,
+    make_rng,
+    package_version,
+)
 from phalanx.simulation.truth import _true_poses
 from phalanx.types import BoolArray, FloatArray, IntArray
 
@@ -120,6 +126,25 @@ class TeamSimulationResult:
     wall_time_s: float
     config_hash: str
     version: str
+
+    def run_metrics(self) -> RunMetrics:
+        """The team's metrics in the single-rover table form of the studies: rover RMSE,
+        dead reckoning and NEES pooled over the rovers' poses (NEES: mean of the rovers'
+        means); the geometry metrics of one drive do not apply (NaN, 0)."""
+        m, truth = self.metrics, self.truth
+        nis_dof = float(self.output.nis_dof.sum())
+        return RunMetrics(
+            rover_rmse_m=m.pooled_rover_rmse_m, node_rmse_m=m.node_rmse_m,
+            rover_max_error_m=math.nan, node_max_error_m=math.nan,
+            dead_reckoning_rmse_m=float(np.sqrt(np.mean(np.square(m.dead_reckoning_rmse_m)))),
+            rover_nees_mean=float(np.mean(m.rover_nees_mean)), map_nees=m.map_nees,
+            map_nees_dof=m.map_nees_dof,
+            nis_per_dof=float(self.output.nis.sum()) / nis_dof if nis_dof else math.nan,
+            n_nodes=int(truth.node_xy.shape[0]), n_anchors=int(truth.anchorized.sum()),
+            n_ranges_used=m.n_ranges_used, n_ranges_rejected=m.n_ranges_rejected,
+            collinearity=math.nan, mean_momentary_collinearity=math.nan,
+            n_articulation_points=0,
+        )
 
     def summary(self) -> dict[str, object]:
         return {"scenario": self.scenario.name, "estimator": self.estimator,
