@@ -331,3 +331,19 @@ def test_team_pyfg_export_round_trips(tmp_path, capsys):
 
     assert key(back, [rec.rover_steps(r) for r in range(3)]) == key(s, res.truth.rover_steps)
     assert int(np.sum(back.range_other < 0)) == res.metrics.n_rover_ranges
+
+
+def test_ukf_estimates_the_team_jointly():
+    """The UKF carries every rover as well: on 30 seeded two-rover runs its pooled rover and
+    node RMSE are within 25 % of the EKF's and its rover NEES is near 3 (3 dof)."""
+    from phalanx.simulation.team import simulate_team
+
+    sc = _team_scenario(2, legs_m=20.0)
+    ekf, ukf = [], []
+    for seed in range(30):
+        for est, out in (("ekf", ekf), ("ukf", ukf)):
+            m = simulate_team(sc, seed=seed, estimator=est).metrics
+            out.append((m.pooled_rover_rmse_m, m.node_rmse_m, np.mean(m.rover_nees_mean)))
+    e, u = np.median(ekf, axis=0), np.median(ukf, axis=0)
+    assert np.all(np.abs(u[:2] / e[:2] - 1.0) < 0.25), (e, u)
+    assert 2.0 < u[2] < 4.5

@@ -94,19 +94,27 @@ def wrap(angle: FloatArray | float) -> FloatArray:
     return (np.asarray(angle) + math.pi) % (2.0 * math.pi) - math.pi
 
 
-def state_mean(chi: FloatArray, wm: FloatArray, heading: int | None = HEADING) -> FloatArray:
-    """Weighted mean of sigma points (p, n); the heading column is averaged on the circle."""
+Headings = int | tuple[int, ...] | None
+"""Heading column(s) of a state: one rover's, a team's (one per rover), or none."""
+
+
+def _columns(heading: Headings) -> tuple[int, ...]:
+    return () if heading is None else (heading,) if isinstance(heading, int) else heading
+
+
+def state_mean(chi: FloatArray, wm: FloatArray, heading: Headings = HEADING) -> FloatArray:
+    """Weighted mean of sigma points (p, n); heading columns are averaged on the circle."""
     mean = wm @ chi
-    if heading is not None:
-        mean[heading] = math.atan2(wm @ np.sin(chi[:, heading]), wm @ np.cos(chi[:, heading]))
+    for h in _columns(heading):
+        mean[h] = math.atan2(wm @ np.sin(chi[:, h]), wm @ np.cos(chi[:, h]))
     return mean
 
 
-def state_residual(chi: FloatArray, mean: FloatArray, heading: int | None = HEADING) -> FloatArray:
-    """``chi - mean`` (p, n) with the heading difference wrapped."""
+def state_residual(chi: FloatArray, mean: FloatArray, heading: Headings = HEADING) -> FloatArray:
+    """``chi - mean`` (p, n) with heading differences wrapped."""
     res = chi - mean[None, :]
-    if heading is not None:
-        res[:, heading] = wrap(res[:, heading])
+    for h in _columns(heading):
+        res[:, h] = wrap(res[:, h])
     return res
 
 
@@ -130,7 +138,12 @@ class UnscentedKalmanFilter(ExtendedKalmanFilter):
         "unscented KF: Merwe sigma points, augmented process noise, sigma-point launches"
     )
     options_model: ClassVar[type[StrictModel]] = UkfOptions
-    supports_team: ClassVar[bool] = False
+    supports_team: ClassVar[bool] = True
+
+    @property
+    def headings(self) -> tuple[int, ...]:
+        """Heading column of every rover."""
+        return tuple(self.rover_columns(r)[0] + HEADING for r in range(self.n_rovers))
 
     def _points(self, n: int) -> MerweSigmaPoints:
         o = self.options
@@ -142,7 +155,9 @@ class UnscentedKalmanFilter(ExtendedKalmanFilter):
     # --- handlers -----------------------------------------------------------------
     def predict(self, event: Odometry) -> None:
         n = self.n
-        var_v, var_w, var_b = self._variances
+        var_v, var_w, var_b = self.rover_variances(event.rover)
+        base, scale_col, bias_col = self.rover_columns(event.rover)
+        heading = base + HEADING
         xa = np.concatenate([self.x[:n], [0.0, 0.0, 0.0]])
         Pa = np.zeros((n + 3, n + 3))  # noqa: N806
         Pa[:n, :n] = self.P[:n, :n]
@@ -151,21 +166,22 @@ class UnscentedKalmanFilter(ExtendedKalmanFilter):
             xa, Pa = xa[:-1], Pa[:-1, :-1]  # noqa: N806
         sp = self._points(xa.shape[0])
         chi = sp.points(xa, Pa)
-        scale = chi[:, self.scale_col] if self.scale_col >= 0 else 1.0
-        bias = chi[:, self.bias_col] if self.bias_col >= 0 else 0.0
+        scale = chi[:, scale_col] if scale_col >= 0 else 1.0
+        bias = chi[:, bias_col] if bias_col >= 0 else 0.0
         dist = event.dt_s * (event.speed_mps * scale + chi[:, n])
         out = chi[:, :n].copy()
-        out[:, 0] += dist * np.cos(chi[:, HEADING])
-        out[:, 1] += dist * np.sin(chi[:, HEADING])
-        out[:, HEADING] += event.dt_s * (event.turn_rate_radps + bias + chi[:, n + 1])
-        if self.bias_col >= 0 and var_b > 0.0:
-            out[:, self.bias_col] += chi[:, n + 2]
+        out[:, base] += dist * np.cos(chi[:, heading])
+        out[:, base + 1] += dist * np.sin(chi[:, heading])
+        out[:, heading] += event.dt_s * (event.turn_rate_radps + bias + chi[:, n + 1])
+        if bias_col >= 0 and var_b > 0.0:
+            out[:, bias_col] += chi[:, n + 2]
         self._set_from_points(out, sp)
 
     def _set_from_points(self, chi: FloatArray, sp: MerweSigmaPoints) -> None:
         n = chi.shape[1]
-        mean = state_mean(chi, sp.wm)
-        res = state_residual(chi, mean)
+        heading = HEADING if self.n_rovers == 1 else self.headings
+        mean = state_mean(chi, sp.wm, heading)
+        res = state_residual(chi, mean, heading)
         self.x[:n] = mean
         self.P[:n, :n] = (res.T * sp.wc) @ res
 
@@ -181,12 +197,13 @@ class UnscentedKalmanFilter(ExtendedKalmanFilter):
         Pa[n, n], Pa[n + 1, n + 1] = event.sigma_range_m**2, event.sigma_azimuth_rad**2
         sp = self._points(n + 2)
         chi = sp.points(xa, Pa)
+        base = self.rover_columns(event.rover)[0]
         rho = event.range_m + chi[:, n]
-        bearing = chi[:, HEADING] + event.azimuth_rad + chi[:, n + 1]
+        bearing = chi[:, base + HEADING] + event.azimuth_rad + chi[:, n + 1]
         out = np.empty((chi.shape[0], n + 2))
         out[:, :n] = chi[:, :n]
-        out[:, n] = chi[:, 0] + rho * np.cos(bearing)
-        out[:, n + 1] = chi[:, 1] + rho * np.sin(bearing)
+        out[:, n] = chi[:, base] + rho * np.cos(bearing)
+        out[:, n + 1] = chi[:, base + 1] + rho * np.sin(bearing)
         self._set_from_points(out, sp)
         self.n = n + 2
 
@@ -208,11 +225,11 @@ class UnscentedKalmanFilter(ExtendedKalmanFilter):
         diff_y = chi[:, col_a + 1, None] - chi[:, cols_b + 1]
         zs = np.hypot(diff_x, diff_y)
         if o.calibrate_range:
-            m = self.motion_size
+            m = self.calibration_col
             zs = (1.0 + chi[:, m + 1, None]) * zs + chi[:, m, None]
         z_mean = sp.wm @ zs
         dz = zs - z_mean
-        dx = state_residual(chi, self.x[:n])
+        dx = state_residual(chi, self.x[:n], HEADING if self.n_rovers == 1 else self.headings)
         var_r = event.sigma_m**2
         S = (dz.T * sp.wc) @ dz + var_r * np.eye(z.shape[0])  # noqa: N806
         C = (dx.T * sp.wc) @ dz  # noqa: N806
@@ -230,7 +247,8 @@ class UnscentedKalmanFilter(ExtendedKalmanFilter):
         S_r = S + np.diag(var_r * (1.0 / w - 1.0))  # noqa: N806
         gain = np.linalg.solve(S_r, C.T).T
         self.x[:n] += gain @ nu
-        self.x[HEADING] = float(wrap(self.x[HEADING]))
+        for h in self.headings:
+            self.x[h] = float(wrap(self.x[h]))
         P = self.P[:n, :n] - gain @ S_r @ gain.T  # noqa: N806
         self.P[:n, :n] = 0.5 * (P + P.T)
         used = int(keep.sum())
