@@ -208,7 +208,9 @@ def ekf_update_group_loglik(  # noqa: PLR0913
     The log-likelihood is ``-0.5 sum(min(nu_k^2, nu2_cap) + log(2 pi s_k))`` over the
     sequential scalar innovations actually applied, which for a linear measurement equals
     the stacked ``log N(nu; 0, S)``; ``nu2_cap`` (``inf``: plain Gaussian) bounds what one
-    range (an outlier) can take away from a hypothesis. Refused ranges add nothing.
+    range (an outlier) can take away from a hypothesis. A range refused by the gate or the
+    Tukey weight is not applied but still counts (capped the same way), so that a wrong
+    hypothesis cannot gain weight by refusing the ranges it cannot explain.
     """
     for i in range(n):
         x_lin[i] = x[i]
@@ -267,10 +269,10 @@ def ekf_update_group_loglik_at(  # noqa: PLR0913
             used += 1
             continue
         nu2 = innovation * innovation / s
-        if nu2 > gate:
-            rejected += 1
-            continue
-        if tukey_c > 0.0 and nu2 >= tukey_c * tukey_c:
+        if nu2 > gate or (tukey_c > 0.0 and nu2 >= tukey_c * tukey_c):
+            # refused, yet it still tells against this linearization point: a hypothesis
+            # must not gain weight by refusing what it cannot explain
+            loglik -= 0.5 * (min(nu2, nu2_cap) + math.log(2.0 * math.pi * s))
             rejected += 1
             continue
         nis += nu2
