@@ -432,3 +432,34 @@ def test_findings_say_too_few_runs_rather_than_missing():
     no_four = anchorization_findings(_anchor_table((0, 2), runs=25))
     assert no_four[0].reproduced is True
     assert no_four[1].evidence == "configurations missing (n_anchors = 4)"
+
+
+# --- start-up: the fast commands load no heavy dependency (times: docs/benchmarks.md) --------
+@pytest.mark.parametrize("argv", [["--help"], ["--version"], ["scenarios"], ["estimators"]])
+def test_fast_commands_import_no_heavy_dependency(argv):
+    import subprocess
+    import sys
+
+    heavy = ["numpy", "scipy", "numba", "gtsam", "matplotlib", "dask", "pyarrow", "pydantic",
+             "networkx"]
+    code = ("import sys, contextlib, io\nfrom phalanx.cli import main\n"
+            "with contextlib.redirect_stdout(io.StringIO()):\n"
+            "    try:\n        main(sys.argv[1:])\n    except SystemExit:\n        pass\n"
+            f"print([m for m in {heavy!r} if m in sys.modules])")
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1] / "src")}
+    out = subprocess.run([sys.executable, "-c", code, *argv], capture_output=True, text=True,
+                         env=env, check=True).stdout
+    assert out.strip().splitlines()[-1] == "[]", out
+
+
+def test_environment_errors_while_writing_are_one_line(tmp_path, capsys, monkeypatch):
+    from phalanx.commands import simulate as simulate_command
+
+    def full_disk(*args, **kwargs):
+        raise OSError(28, "No space left on device", str(tmp_path / "out" / "summary.json"))
+
+    monkeypatch.setattr(simulate_command, "run_simulate", full_disk)
+    rc, _, err = run_cli(["simulate", "baseline", "--no-plots", "--out", tmp_path / "out"],
+                         capsys)
+    assert_clean_error(rc, err)
+    assert "No space left on device" in err and "summary.json" in err

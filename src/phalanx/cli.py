@@ -71,6 +71,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except PhalanxError as exc:
         print(f"phalanx: error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:  # the environment, not the input: a full disk, a vanished folder
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"phalanx: error: {where}{exc.strerror or exc}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("phalanx: interrupted; finished work is kept", file=sys.stderr)
         return 130
