@@ -50,8 +50,11 @@ def _exact_type_problem(annotation: Any, value: Any) -> str | None:
             return None
         problems = [_exact_type_problem(m, value) for m in members if m is not type(None)]
         return None if any(p is None for p in problems) else problems[0]
-    if annotation is bool:
-        return None if isinstance(value, bool) else "expected true or false"
+    if annotation is bool:  # NumPy's bool_ from a computed plan is a switch too
+        kind = type(value)
+        is_switch = isinstance(value, bool) or (kind.__module__ == "numpy"
+                                                and kind.__name__ in ("bool", "bool_"))
+        return None if is_switch else "expected true or false"
     if annotation in (int, float):
         if isinstance(value, bool | str | bytes):
             return "expected a number"
