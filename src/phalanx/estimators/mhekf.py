@@ -63,9 +63,9 @@ class MhekfOptions(EkfOptions):
     """The EKF's options (``iterations`` must stay 1) plus the bank's."""
 
     iterations: int = Field(1, ge=1, le=1)
-    max_hypotheses: int = Field(64, ge=1, le=4096)
+    max_hypotheses: int = Field(1024, ge=1, le=65536)
     ring_spacing_m: float = Field(2.0, gt=0.0)
-    max_ring_modes: int = Field(48, ge=3, le=1024)
+    max_ring_modes: int = Field(24, ge=3, le=1024)
     split_azimuth_deg: float | None = Field(30.0, gt=0.0)
     prune_ratio: float = Field(1e-4, gt=0.0, lt=1.0)
     merge_chi2: float = Field(4.0, ge=0.0)
