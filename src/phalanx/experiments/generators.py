@@ -987,8 +987,8 @@ def ambiguity(params: Mapping[str, Any], rng: np.random.Generator) -> Scenario:
         path, xy, launch = baseline_placement(rng, n)
     scenario = _build(f"ambiguity-{case}", f"{n} nodes, case {case}", path, xy, launch, [])
     blind = spec.get("blind")
-    n_blind = int(params.get("n_blind", 2)) if blind else 0
-    chosen = set(anchor_indices(n, n_blind)) if n_blind else set()
+    n_blind = int(params.get("n_blind", 2))
+    chosen = set(anchor_indices(n, n_blind)) if blind and n_blind else set()
     nodes = [node.model_copy(update={"blind": blind}) if i in chosen else node
              for i, node in enumerate(scenario.nodes)]
     noise = scenario.noise.model_copy(update=spec.get("noise", {}))
