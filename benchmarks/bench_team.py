@@ -4,7 +4,7 @@ default scenario (the reference for "keeps its speed": run this script once with
 ``PYTHONPATH`` pointing at the code before the team changes and once at the current code,
 on the same machine, and compare ``default_ekf_us_per_range``).
 
-    python benchmarks/bench_team.py [--repeat 5] [--single-only]
+    python benchmarks/bench_team.py [--repeat 5] [--single-only] [--crb-runs 150]
 
 Every figure is the median of ``--repeat`` timed runs after one warm-up run (numba
 compilation excluded), with the min-max spread.
@@ -66,16 +66,43 @@ def team(repeat: int) -> None:
               f"{1e3 * med:7.1f} ({1e3 * lo:.1f}-{1e3 * hi:.1f})  {1e6 * med / n:8.3f}")
 
 
+def crb(runs: int) -> None:
+    """A 4-rover team (8 nodes, the test scenario of tests/test_team.py): RMS over ``runs``
+    seeds of the joint EKF's node RMSE against the RMS of its posterior CRB."""
+    import math
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    from test_team import _team_scenario
+
+    from phalanx.metrics.crb import posterior_crb
+    from phalanx.simulation.team import simulate_team
+
+    sc = _team_scenario(4)
+    err2, bound2 = [], []
+    for seed in range(runs):
+        res = simulate_team(sc, seed=seed)
+        err2.append(res.metrics.node_rmse_m**2)
+        bound2.append(posterior_crb(sc.noise, res.truth, res.stream).node_rmse_bound_m**2)
+    e, b = math.sqrt(np.mean(err2)), math.sqrt(np.mean(bound2))
+    print(f"4 rovers, {runs} runs: node RMSE {e:.4f} m, CRB {b:.4f} m, ratio {e / b:.3f}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--single-only", action="store_true")
+    ap.add_argument("--crb-runs", type=int, default=0,
+                    help="also the 4-rover node RMSE against its CRB over this many seeds")
     args = ap.parse_args()
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"load average {os.getloadavg()[0]:.1f}")
     single_rover(args.repeat)
     if not args.single_only:
         team(args.repeat)
+    if args.crb_runs:
+        crb(args.crb_runs)
 
 
 if __name__ == "__main__":

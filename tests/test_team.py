@@ -4,6 +4,7 @@ order changes nothing but labels)."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 from pathlib import Path
 
@@ -347,3 +348,37 @@ def test_ukf_estimates_the_team_jointly():
     e, u = np.median(ekf, axis=0), np.median(ukf, axis=0)
     assert np.all(np.abs(u[:2] / e[:2] - 1.0) < 0.25), (e, u)
     assert 2.0 < u[2] < 4.5
+
+
+def test_team_crb_passive_rover_and_four_rover_efficiency():
+    """The posterior CRB of a team: a second rover that never moves and never ranges leaves
+    the single rover's bound unchanged; a 4-rover team's EKF node RMSE (RMS over 60 seeded
+    runs) lies within 5 % below to 20 % above its bound (150 runs: 7 % above, see
+    docs/benchmarks.md)."""
+    from phalanx.metrics.crb import posterior_crb
+    from phalanx.simulation.team import simulate_team
+
+    run = _single_run()
+    alone = posterior_crb(run.scenario.noise, run.truth, run.stream)
+    team = _with_passive_rover(run.stream)
+    # a team truth with the same first rover and a second one standing at (5, 5)
+    from phalanx.simulation.team import TeamTruth
+
+    steps = np.arange(run.truth.rover_poses.shape[0])
+    still = np.broadcast_to([5.0, 5.0, 1.0], run.truth.rover_poses.shape)
+    truth = TeamTruth(run.truth.times_s, np.stack([run.truth.rover_poses, still], axis=1),
+                      np.stack([run.truth.planned_poses, still], axis=1),
+                      (steps, np.zeros(1, dtype=np.int64)), run.truth.node_xy,
+                      np.zeros(run.truth.node_xy.shape[0], dtype=np.int64),
+                      run.truth.anchor_steps, np.array([run.truth.rover_poses[0], still[0]]))
+    both = posterior_crb(run.scenario.noise, truth, team)
+    np.testing.assert_allclose(both.node_cov, alone.node_cov, rtol=1e-9, atol=1e-15)
+
+    sc = _team_scenario(4)
+    err2, bound2 = [], []
+    for seed in range(60):
+        res = simulate_team(sc, seed=seed)
+        err2.append(res.metrics.node_rmse_m**2)
+        bound2.append(posterior_crb(sc.noise, res.truth, res.stream).node_rmse_bound_m**2)
+    ratio = math.sqrt(np.mean(err2) / np.mean(bound2))
+    assert 0.95 < ratio < 1.2, ratio

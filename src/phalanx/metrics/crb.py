@@ -41,12 +41,13 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from phalanx.events import ROVER, EventStream, NodeLaunched
+from phalanx.events import EventStream, NodeLaunched
 from phalanx.models.noise import SECONDS_PER_HOUR, gyro_drift_radps, gyro_white_rad_per_sqrt_s
 from phalanx.types import FloatArray
 
 if TYPE_CHECKING:
     from phalanx.scenario.model import NoiseConfig
+    from phalanx.simulation.team import TeamTruth
     from phalanx.simulation.truth import GroundTruth
 
 
@@ -101,55 +102,76 @@ class _Rows:
         )
 
 
-def posterior_crb(
-    noise: NoiseConfig,
-    truth: GroundTruth,
-    stream: EventStream,
-    initial_cov: FloatArray | None = None,
-    gyro_model: Literal["true", "filter"] = "true",
-    sigma_speed_mps: float | None = None,
-    sigma_turn_rate_radps: float | None = None,
-    lateral_sigma_m: float = 1e-4,
-) -> CrbResult:
-    """Posterior CRB of the final node positions for one simulated run.
+@dataclass(frozen=True)
+class _Track:
+    """One rover's share of the problem: its poses (K_r+1, 3) at its own steps, its odometry
+    rows (K_r, 4), the team step of each own pose (K_r+1,), and where its variables sit."""
 
-    Parameters
-    ----------
-    noise : the scenario's noise model (truth side).
-    truth : the run's ground truth (poses (K+1, 3), node positions (N, 2), launch steps).
-    stream : the run's event stream (which ranges exist, launch targets, anchor fixes).
-    initial_cov : (3, 3) start-pose covariance; ``None`` or zeros: the start is known.
-    gyro_model : ``"true"`` (bias states, the simulator's model) or ``"filter"``.
-    sigma_speed_mps, sigma_turn_rate_radps : the filter's white sigmas (``"filter"`` only).
-    lateral_sigma_m : std standing in for the exact zero lateral motion.
-    """
-    poses = truth.rover_poses
-    k_steps = poses.shape[0] - 1
-    n_nodes = truth.node_xy.shape[0]
-    known_start = initial_cov is None or not np.any(initial_cov)
-    first_pose = 1 if known_start else 0
-    drift = gyro_drift_radps(noise)
-    with_bias = gyro_model == "true" and drift > 0.0
-    with_scale = noise.sigma_odometry_scale > 0.0
+    poses: FloatArray
+    odometry: FloatArray
+    steps: np.ndarray
+    first_pose: int
+    col0: int
+    with_scale: bool
+    with_bias: bool
 
-    # column layout
-    n_pose_vars = k_steps + 1 - first_pose
-    col_s = 3 * n_pose_vars if with_scale else -1
-    col_b0 = 3 * n_pose_vars + (1 if with_scale else 0)
-    col_nodes = col_b0 + (k_steps if with_bias else 0)
-    n_cols = col_nodes + 2 * n_nodes
+    @property
+    def n_steps(self) -> int:
+        return int(self.poses.shape[0]) - 1
 
-    def pcol(k: np.ndarray, i: int) -> np.ndarray:
+    @property
+    def n_pose_vars(self) -> int:
+        return self.n_steps + 1 - self.first_pose
+
+    @property
+    def col_s(self) -> int:
+        return self.col0 + 3 * self.n_pose_vars if self.with_scale else -1
+
+    @property
+    def col_b0(self) -> int:
+        return self.col0 + 3 * self.n_pose_vars + (1 if self.with_scale else 0)
+
+    @property
+    def n_cols(self) -> int:
+        return self.col_b0 - self.col0 + (self.n_steps if self.with_bias else 0)
+
+    def pcol(self, k: np.ndarray, i: int) -> np.ndarray:
         k = np.asarray(k)
-        return np.where(k >= first_pose, 3 * (k - first_pose) + i, -1)
+        return np.where(k >= self.first_pose, self.col0 + 3 * (k - self.first_pose) + i, -1)
 
-    def ncol(j: np.ndarray, i: int) -> np.ndarray:
-        return col_nodes + 2 * np.asarray(j) + i
+    def own_step(self, team_step: np.ndarray) -> np.ndarray:
+        """Own pose index current at each team step."""
+        return np.searchsorted(self.steps, team_step, side="right") - 1
 
-    rows = _Rows()
+
+def _tracks(truth: GroundTruth | TeamTruth, stream: EventStream, initial_cov: FloatArray | None,
+            with_scale: bool, with_bias: bool) -> list[_Track]:
+    """Every rover's track (one for a single rover), columns laid out rover by rover."""
+    if hasattr(truth, "rover_steps"):  # a team (phalanx.simulation.team.TeamTruth)
+        parts = [(truth.rover_poses(r), stream.odometry[stream.odometry_rover == r],
+                  np.asarray(truth.rover_steps[r])) for r in range(truth.n_rovers)]
+    else:
+        poses = truth.rover_poses
+        parts = [(poses, stream.odometry, np.arange(poses.shape[0]))]
+    tracks, col0 = [], 0
+    for r, (poses, odometry, steps) in enumerate(parts):
+        block = None if initial_cov is None else initial_cov[3 * r:3 * r + 3, 3 * r:3 * r + 3]
+        first = 1 if block is None or not np.any(block) else 0
+        track = _Track(poses, odometry, steps, first, col0, with_scale, with_bias)
+        tracks.append(track)
+        col0 += track.n_cols
+    return tracks
+
+
+def _motion_rows(rows: _Rows, t: _Track, noise: NoiseConfig, gyro_model: str,
+                 sigma_speed_mps: float | None, sigma_turn_rate_radps: float | None,
+                 lateral_sigma_m: float, drift: float) -> None:
+    """Odometry, heading, gyro-bias and scale rows of one rover."""
+    k_steps = t.n_steps
     k = np.arange(k_steps)
-    dt = stream.odometry[:, 1]
-    v = stream.odometry[:, 2]
+    dt = t.odometry[:, 1]
+    v = t.odometry[:, 2]
+    poses = t.poses
     th = poses[:-1, 2]
     c, s_ = np.cos(th), np.sin(th)
     dp = poses[1:, :2] - poses[:-1, :2]
@@ -163,12 +185,13 @@ def posterior_crb(
         sig_w = sigma_turn_rate_radps * dt
     sig_v = np.maximum(sig_v, 1e-9)
     sig_w = np.maximum(sig_w, 1e-12)
+    pcol = t.pcol
     # along-track
     rows.add(
         [pcol(k + 1, 0), pcol(k + 1, 1), pcol(k, 0), pcol(k, 1), pcol(k, 2),
-         np.full(k_steps, col_s)],
+         np.full(k_steps, t.col_s)],
         [c, s_, -c, -s_, dp[:, 0] * -s_ + dp[:, 1] * c,
-         -dt * v if with_scale else np.zeros(k_steps)],
+         -dt * v if t.with_scale else np.zeros(k_steps)],
         sig_v,
     )
     # across-track (exactly zero motion)
@@ -180,33 +203,80 @@ def posterior_crb(
     # heading
     heading_cols = [pcol(k + 1, 2), pcol(k, 2)]
     heading_vals = [np.ones(k_steps), -np.ones(k_steps)]
-    if with_bias:
-        heading_cols.append(col_b0 + k)
+    if t.with_bias:
+        heading_cols.append(t.col_b0 + k)
         heading_vals.append(-dt)
     rows.add(heading_cols, heading_vals, sig_w)
-    if with_bias:
-        rows.add([np.array([col_b0])], [np.ones(1)], np.array([drift]))
+    if t.with_bias and k_steps > 0:  # a rover that never moves has no bias variable
+        rows.add([np.array([t.col_b0])], [np.ones(1)], np.array([drift]))
         if k_steps > 1:
             kb = np.arange(k_steps - 1)
-            rows.add([col_b0 + kb + 1, col_b0 + kb], [np.ones(k_steps - 1), -np.ones(k_steps - 1)],
+            rows.add([t.col_b0 + kb + 1, t.col_b0 + kb],
+                     [np.ones(k_steps - 1), -np.ones(k_steps - 1)],
                      drift * np.sqrt(dt[:-1] / SECONDS_PER_HOUR))
-    if with_scale:
-        rows.add([np.array([col_s])], [np.ones(1)], np.array([noise.sigma_odometry_scale]))
-    if not known_start:
-        assert initial_cov is not None
-        vals, vecs = np.linalg.eigh(initial_cov)
-        for lam, vec in zip(vals, vecs.T, strict=True):
-            rows.add([np.array([i]) for i in range(3)], [np.array([vec[i]]) for i in range(3)],
-                     np.array([math.sqrt(max(lam, 1e-18))]))
+    if t.with_scale:
+        rows.add([np.array([t.col_s])], [np.ones(1)], np.array([noise.sigma_odometry_scale]))
+
+
+def posterior_crb(
+    noise: NoiseConfig,
+    truth: GroundTruth | TeamTruth,
+    stream: EventStream,
+    initial_cov: FloatArray | None = None,
+    gyro_model: Literal["true", "filter"] = "true",
+    sigma_speed_mps: float | None = None,
+    sigma_turn_rate_radps: float | None = None,
+    lateral_sigma_m: float = 1e-4,
+) -> CrbResult:
+    """Posterior CRB of the final node positions for one simulated run (one rover, or a
+    team: every rover with its own poses, odometry scale and gyro bias, the ranges between
+    rovers as between two poses).
+
+    Parameters
+    ----------
+    noise : the scenario's noise model (truth side).
+    truth : the run's ground truth (poses (K+1, 3), node positions (N, 2), launch steps), or
+        a team's (:class:`~phalanx.simulation.team.TeamTruth`).
+    stream : the run's event stream (which ranges exist, launch targets, anchor fixes).
+    initial_cov : (3, 3) start-pose covariance (a team: (3R, 3R), block diagonal); ``None``
+        or zeros: the start is known (per rover, by its block).
+    gyro_model : ``"true"`` (bias states, the simulator's model) or ``"filter"``.
+    sigma_speed_mps, sigma_turn_rate_radps : the filter's white sigmas (``"filter"`` only).
+    lateral_sigma_m : std standing in for the exact zero lateral motion.
+    """
+    n_nodes = truth.node_xy.shape[0]
+    drift = gyro_drift_radps(noise)
+    with_bias = gyro_model == "true" and drift > 0.0
+    with_scale = noise.sigma_odometry_scale > 0.0
+    tracks = _tracks(truth, stream, initial_cov, with_scale, with_bias)
+    col_nodes = sum(t.n_cols for t in tracks)
+    n_cols = col_nodes + 2 * n_nodes
+
+    def ncol(j: np.ndarray, i: int) -> np.ndarray:
+        return col_nodes + 2 * np.asarray(j) + i
+
+    rows = _Rows()
+    for r, t in enumerate(tracks):
+        _motion_rows(rows, t, noise, gyro_model, sigma_speed_mps, sigma_turn_rate_radps,
+                     lateral_sigma_m, drift)
+        if t.first_pose == 0:
+            assert initial_cov is not None
+            vals, vecs = np.linalg.eigh(initial_cov[3 * r:3 * r + 3, 3 * r:3 * r + 3])
+            for lam, vec in zip(vals, vecs.T, strict=True):
+                rows.add([t.pcol(np.array([0]), i) for i in range(3)],
+                         [np.array([vec[i]]) for i in range(3)],
+                         np.array([math.sqrt(max(lam, 1e-18))]))
 
     # launches
     for dep, step in zip(stream.deployments, stream.deployment_steps, strict=True):
         j = dep.node
         if not isinstance(dep, NodeLaunched):
             continue
-        diff = truth.node_xy[j] - poses[step, :2]
+        t = tracks[dep.rover]
+        own = t.own_step(np.array([step]))
+        diff = truth.node_xy[j] - t.poses[own[0], :2]
         d = float(np.hypot(*diff))
-        pk = [pcol(np.array([step]), i) for i in range(3)]
+        pk = [t.pcol(own, i) for i in range(3)]
         nj = [ncol(np.array([j]), i) for i in range(2)]
         if dep.range_m == 0.0 or d < 1e-9:
             for i in range(2):
@@ -220,22 +290,27 @@ def posterior_crb(
                  [g[:1], g[1:], -g[:1], -g[1:], -np.ones(1)],
                  np.array([max(dep.sigma_azimuth_rad, 1e-9)]))
 
-    # ranges
+    # ranges: a rover member is its pose current at the range's step
     step_r = stream.range_step
-    a, b = stream.range_member, stream.range_other
-    pos_a = np.where((a == ROVER)[:, None], poses[step_r, :2], truth.node_xy[np.maximum(a, 0)])
-    pos_b = np.where((b == ROVER)[:, None], poses[step_r, :2], truth.node_xy[np.maximum(b, 0)])
-    diff = pos_a - pos_b
-    dist = np.maximum(np.hypot(diff[:, 0], diff[:, 1]), 1e-9)
-    u = diff / dist[:, None]
 
-    def member_col(m: np.ndarray, i: int) -> np.ndarray:
-        return np.where(m == ROVER, pcol(step_r, i), ncol(np.maximum(m, 0), i))
+    def member(m: np.ndarray) -> tuple[FloatArray, np.ndarray, np.ndarray]:
+        pos = truth.node_xy[np.maximum(m, 0)].copy()
+        cx, cy = ncol(np.maximum(m, 0), 0), ncol(np.maximum(m, 0), 1)
+        for r, t in enumerate(tracks):
+            mine = m == -1 - r
+            own = t.own_step(step_r[mine])
+            pos[mine] = t.poses[own, :2]
+            cx[mine], cy[mine] = t.pcol(own, 0), t.pcol(own, 1)
+        return pos, cx, cy
 
-    if a.size:
-        rows.add([member_col(a, 0), member_col(a, 1), member_col(b, 0), member_col(b, 1)],
-                 [u[:, 0], u[:, 1], -u[:, 0], -u[:, 1]],
-                 np.full(a.shape[0], stream.sigma_range_m))
+    if step_r.size:
+        pos_a, ax, ay = member(stream.range_member)
+        pos_b, bx, by = member(stream.range_other)
+        diff = pos_a - pos_b
+        dist = np.maximum(np.hypot(diff[:, 0], diff[:, 1]), 1e-9)
+        u = diff / dist[:, None]
+        rows.add([ax, ay, bx, by], [u[:, 0], u[:, 1], -u[:, 0], -u[:, 1]],
+                 stream.range_sigmas())
     # anchor fixes
     for anc in stream.anchorizations:
         for i in range(2):
@@ -248,11 +323,14 @@ def posterior_crb(
     # symmetric positive definite, so no pivoting is needed. 15 x faster than the default
     # column ordering on a 15-node run (the same bound to 1e-8 relative).
     order_key = np.full(n_cols, np.inf)
-    order_key[: 3 * n_pose_vars] = np.repeat(np.arange(first_pose, k_steps + 1), 3)
-    if with_bias:
-        order_key[col_b0 : col_b0 + k_steps] = np.arange(k_steps) + 0.5
-    if with_scale:
-        order_key[col_s] = k_steps + 1.0
+    last = max(int(t.steps[-1]) for t in tracks)
+    for t in tracks:
+        own = t.steps[t.first_pose:].astype(float)
+        order_key[t.col0 : t.col0 + 3 * t.n_pose_vars] = np.repeat(own, 3)
+        if t.with_bias:
+            order_key[t.col_b0 : t.col_b0 + t.n_steps] = t.steps[:-1] + 0.5
+        if t.with_scale:
+            order_key[t.col_s] = last + 1.0
     perm = np.argsort(order_key, kind="stable")
     n_map = 2 * n_nodes
     rhs = np.zeros((n_cols, n_map))
