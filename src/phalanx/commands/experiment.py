@@ -71,6 +71,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                      help="study folder written by 'experiment run'")
     rep.add_argument("--out", type=argtypes.out_folder, default=None,
                      help="report folder (default: FOLDER/report)")
+    rep.add_argument("--note", default=None,
+                     help="a paragraph for the report's header (e.g. the commit and machine "
+                          "that computed the results)")
     rep.set_defaults(func=run_report)
 
 
@@ -133,7 +136,7 @@ def run_experiment(args: argparse.Namespace) -> int:
 def run_report(args: argparse.Namespace) -> int:
     from phalanx.experiments.report import build_report
 
-    report = build_report(args.folder, args.out)
+    report = build_report(args.folder, args.out, getattr(args, "note", None))
     print(f"report of {report.n_rows} runs in {len(report.stats)} configurations: "
           f"{report.folder / 'report.html'}")
     for f in report.findings:

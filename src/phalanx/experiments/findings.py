@@ -13,7 +13,7 @@ have fewer than :data:`MIN_RUNS` runs.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -36,16 +36,25 @@ SIGMA_RANGE_M = 0.20
 # --------------------------------------------------------------------------------------
 
 
+def _equal(values: np.ndarray, value: Any) -> np.ndarray:
+    """Elementwise ``values == value``: numbers numerically, anything else as text."""
+    if values.dtype == object:
+        return np.array([str(v) == str(value) for v in values], dtype=bool)
+    return np.isclose(values.astype(float), float(value))
+
+
 class Rows:
     """The results of one estimator as NumPy columns, with selections by parameter."""
 
-    def __init__(self, table: pa.Table) -> None:
+    def __init__(self, table: pa.Table, estimator: str | None = None) -> None:
+        """``estimator``: whose rows (default: ``ekf`` if present, else the first name)."""
         self.table = table
         est = column(table, "estimator") if "estimator" in table.column_names else None
-        self.estimator = "ekf"
+        self.estimator = estimator or "ekf"
         if est is not None and est.size:
             names = sorted({str(e) for e in est})
-            self.estimator = "ekf" if "ekf" in names else names[0]
+            if estimator is None:
+                self.estimator = "ekf" if "ekf" in names else names[0]
             self.keep = np.array([str(e) == self.estimator for e in est])
         else:
             self.keep = np.ones(table.num_rows, dtype=bool)
@@ -60,17 +69,26 @@ class Rows:
     def has(self, name: str) -> bool:
         return PARAM_PREFIX + name in self.table.column_names
 
-    def select(self, metric: str, **where: Any) -> np.ndarray:
-        """Finite values of ``metric`` in the rows whose parameters equal ``where``."""
+    def mask(self, **where: Any) -> np.ndarray:
+        """Which of this estimator's rows have the parameters ``where``."""
         mask = np.ones(int(self.keep.sum()), dtype=bool)
         for key, value in where.items():
-            values = self.param(key)
-            if values.dtype == object:
-                mask &= np.array([str(v) == str(value) for v in values])
-            else:
-                mask &= np.isclose(values.astype(float), float(value))
-        out = self.col(metric)[mask].astype(float)
+            mask &= _equal(self.param(key), value)
+        return mask
+
+
+    def select(self, metric: str, **where: Any) -> np.ndarray:
+        """Finite values of ``metric`` in the rows whose parameters equal ``where``."""
+        out = self.col(metric)[self.mask(**where)].astype(float)
         return out[np.isfinite(out)]
+
+    def by_run(self, metric: str, **where: Any) -> dict[int, float]:
+        """``run_index -> metric`` in the rows whose parameters equal ``where`` (NaN kept), to
+        pair configurations that share their seeds (``placement_keys``, estimators)."""
+        mask = self.mask(**where)
+        runs = self.col("run_index")[mask].astype(int)
+        vals = self.col(metric)[mask].astype(float)
+        return dict(zip(runs.tolist(), vals.tolist(), strict=True))
 
 
 def _med(values: np.ndarray) -> float:
@@ -130,6 +148,85 @@ def _num(v: float) -> str:
 
 
 # --------------------------------------------------------------------------------------
+# intervals
+# --------------------------------------------------------------------------------------
+
+BOOTSTRAP_RESAMPLES = 2000
+"""Resamples of every bootstrap interval (95 %, percentile method, fixed seed)."""
+
+DIVERGED_FACTOR = 10.0
+DIVERGED_M = 10.0
+"""A run *diverged* when its node RMSE exceeds ``DIVERGED_FACTOR`` x the median of its
+configuration or ``DIVERGED_M`` metres."""
+
+
+def median_interval(values: np.ndarray) -> tuple[float, float]:
+    """Distribution-free 95 % interval of the median: order statistics ``n/2 -+ 1.96
+    sqrt(n)/2`` (the normal approximation of the binomial count below the median)."""
+    x = np.sort(values[np.isfinite(values)])
+    n = x.size
+    if n < MIN_RUNS:
+        return float("nan"), float("nan")
+    half = 1.96 * np.sqrt(n) / 2.0
+    lo = max(0, int(np.floor(n / 2.0 - half)) - 1)
+    hi = min(n - 1, int(np.ceil(n / 2.0 + half)))
+    return float(x[lo]), float(x[hi])
+
+
+def bootstrap_interval(
+    stat: Any, *samples: np.ndarray, paired: bool = False, seed: int = 0
+) -> tuple[float, float]:
+    """95 % percentile-bootstrap interval of ``stat(*samples)``. ``paired``: the samples are
+    aligned run by run and resampled with the same indices (a paired design); otherwise
+    each is resampled on its own."""
+    if any(x.size < MIN_RUNS for x in samples):
+        return float("nan"), float("nan")
+    rng = np.random.default_rng(seed)
+    values = np.empty(BOOTSTRAP_RESAMPLES)
+    for i in range(BOOTSTRAP_RESAMPLES):
+        if paired:
+            idx = rng.integers(0, samples[0].size, samples[0].size)
+            values[i] = stat(*(x[idx] for x in samples))
+        else:
+            values[i] = stat(*(x[rng.integers(0, x.size, x.size)] for x in samples))
+    lo, hi = np.percentile(values, [2.5, 97.5])
+    return float(lo), float(hi)
+
+
+def _ratio_of_medians(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.median(a) / np.median(b))
+
+
+def _ci(interval: tuple[float, float], digits: int = 3) -> str:
+    lo, hi = interval
+    if not (np.isfinite(lo) and np.isfinite(hi)):
+        return "[n/a]"
+    return f"[{lo:.{digits}f}, {hi:.{digits}f}]"
+
+
+def wilson_interval(hits: int, n: int) -> tuple[float, float]:
+    """95 % Wilson score interval of a proportion ``hits / n``."""
+    if n == 0:
+        return float("nan"), float("nan")
+    z = 1.96
+    p = hits / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return float(max(0.0, centre - half)), float(min(1.0, centre + half))
+
+
+def crb_ratio(rmse: np.ndarray, bound: np.ndarray) -> float:
+    """``sqrt(mean RMSE^2) / sqrt(mean bound^2)`` over runs (1: at the Cramer-Rao bound)."""
+    return float(np.sqrt(np.mean(rmse**2) / np.mean(bound**2)))
+
+
+def _paired(a: dict[int, float], b: dict[int, float]) -> tuple[np.ndarray, np.ndarray]:
+    """Values of the runs present and finite in both, aligned by run index."""
+    runs = sorted(r for r in a.keys() & b.keys() if np.isfinite(a[r]) and np.isfinite(b[r]))
+    return np.array([a[r] for r in runs]), np.array([b[r] for r in runs])
+
+
+# --------------------------------------------------------------------------------------
 # §5.1 baseline
 # --------------------------------------------------------------------------------------
 
@@ -157,8 +254,9 @@ def baseline_findings(table: pa.Table) -> list[Finding]:
     )
     dr = rows.select("rover_rmse_m", n_nodes=0)
     evidence = (
-        f"pooled medians: node RMSE {_fmt(_med(node))} m, rover RMSE {_fmt(_med(rover))} m "
-        f"(75th percentiles {_fmt(_p(node, 75))} / {_fmt(_p(rover, 75))} m); dead reckoning "
+        f"pooled medians: node RMSE {_fmt(_med(node))} m {_ci(median_interval(node))}, rover "
+        f"RMSE {_fmt(_med(rover))} m {_ci(median_interval(rover))} (95 % intervals; 75th "
+        f"percentiles {_fmt(_p(node, 75))} / {_fmt(_p(rover, 75))} m); dead reckoning "
         f"(0 nodes) rover median {_fmt(_med(dr))} m. Medians per node count (m): {per_n}."
     )
     ok = _med(node) >= 2 * SIGMA_RANGE_M and _med(rover) >= 2 * SIGMA_RANGE_M
@@ -211,9 +309,13 @@ def anchorization_findings(table: pa.Table) -> list[Finding]:
                 continue
             ratio = med[2.0] / med[0.0]
             ok_sharp &= ratio <= 0.5
+            interval = bootstrap_interval(
+                _ratio_of_medians, rows.select(metric, n_nodes=n, n_anchors=2),
+                rows.select(metric, n_nodes=n, n_anchors=0))
             ev_sharp.append(
                 f"N={_num(n)} {label}: 0 anchors {_fmt(med[0.0])} -> 1: "
-                f"{_fmt(med.get(1.0, np.nan))} -> 2: {_fmt(med[2.0])} m (x{ratio:.2f})"
+                f"{_fmt(med.get(1.0, np.nan))} -> 2: {_fmt(med[2.0])} m (x{ratio:.2f} "
+                f"{_ci(interval, 2)})"
             )
             if 4.0 in med:
                 first, later = med[0.0] - med[2.0], med[2.0] - med[4.0]
@@ -580,8 +682,280 @@ def articulation_findings(table: pa.Table) -> list[Finding]:
     return [Finding(median, ok_med, evidence), Finding(spread, ok_spread, evidence)]
 
 
+# --------------------------------------------------------------------------------------
+# filter models and gyro readings (not thesis experiments: why the results differ)
+# --------------------------------------------------------------------------------------
+
+GYRO_PARAM = "noise.gyro_drift_model"
+READINGS = ("bias_walk", "heading_walk")
+
+
+def _subtable(table: pa.Table, estimator: str | None = None, **where: Any) -> pa.Table:
+    """The rows of ``estimator`` (any if None) whose parameters equal ``where``."""
+    mask = np.ones(table.num_rows, dtype=bool)
+    if estimator is not None:
+        mask &= np.array([str(e) == estimator for e in column(table, "estimator")])
+    for key, value in where.items():
+        mask &= _equal(column(table, PARAM_PREFIX + key), value)
+    import pyarrow as pa
+
+    return table.filter(pa.array(mask))
+
+
+def _divergence(rows: Rows, **where: Any) -> tuple[int, int]:
+    """Diverged runs (see :data:`DIVERGED_FACTOR`) over the configurations matching
+    ``where``, pooled: (diverged, runs)."""
+    hits, total = 0, 0
+    keys = rows.col("config_key")
+    mask = rows.mask(**where)
+    node = rows.col("node_rmse_m").astype(float)
+    for key in sorted(set(keys[mask].tolist())):
+        vals = node[mask & (keys == key)]
+        vals = vals[np.isfinite(vals)]
+        if not vals.size:
+            continue
+        hits += int(np.sum((vals > DIVERGED_FACTOR * np.median(vals)) | (vals > DIVERGED_M)))
+        total += vals.size
+    return hits, total
+
+
+def _divergence_text(rows: Rows, label: str, **where: Any) -> tuple[str, int]:
+    hits, total = _divergence(rows, **where)
+    if not total:
+        return f"{label}: no runs", 0
+    nees = rows.col("map_nees").astype(float)
+    dof = rows.col("map_nees_dof").astype(float)
+    mask = rows.mask(**where)
+    ok = mask & np.isfinite(nees) & (dof > 0)
+    per_dof = nees[ok] / dof[ok]
+    rate = hits / total
+    return (
+        f"{label}: {hits} of {total} runs diverged ({100 * rate:.2f} % "
+        f"{_ci(tuple(100 * v for v in wilson_interval(hits, total)), 2)} %), map NEES per "
+        f"dof mean {np.mean(per_dof):.3g}, median {np.median(per_dof):.3g}"
+    ), hits
+
+
+def _tails_without_diverged(rows: Rows, **where: Any) -> str:
+    """Node RMSE median / 95th percentile pooled over ``where``, with and without the
+    diverged runs (how divergence moves the percentiles)."""
+    keys = rows.col("config_key")
+    node = rows.col("node_rmse_m").astype(float)
+    mask = rows.mask(**where)
+    kept, every = [], []
+    for key in sorted(set(keys[mask].tolist())):
+        vals = node[mask & (keys == key)]
+        vals = vals[np.isfinite(vals)]
+        bad = (vals > DIVERGED_FACTOR * np.median(vals)) | (vals > DIVERGED_M)
+        kept.append(vals[~bad])
+        every.append(vals)
+    if not every:
+        return "n/a"
+    a, b = np.concatenate(every), np.concatenate(kept)
+    return (f"node RMSE median {_fmt(_med(a))} / 95th {_fmt(_p(a, 95))} m, without the "
+            f"diverged runs {_fmt(_med(b))} / {_fmt(_p(b, 95))} m")
+
+
+def _short(statement: str) -> str:
+    return statement.split(" Criterion:")[0]
+
+
+@register_findings("gyro_reading")
+def gyro_reading_findings(table: pa.Table) -> list[Finding]:
+    """The thesis findings of §5.1-5.2 under both gyro readings; the thesis filter model
+    against the default; Cramer-Rao ratios; the thesis model's divergence rate."""
+    if GYRO_PARAM not in {c.removeprefix(PARAM_PREFIX) for c in table.column_names}:
+        return [_undecided("gyro reading findings", f"needs swept {GYRO_PARAM}")]
+    out: list[Finding] = []
+    verdicts: dict[str, dict[str, bool | None]] = {}
+    for estimator, name in (("ekf", "default filter"), ("ekf_thesis", "thesis filter model")):
+        for reading in READINGS:
+            sub = _subtable(table, estimator, **{GYRO_PARAM: reading})
+            if not sub.num_rows:
+                continue
+            anchor_free = _subtable(sub, n_anchors=0)  # the baseline study has no anchors
+            for f in baseline_findings(anchor_free) + anchorization_findings(sub):
+                out.append(Finding(f"[{reading}, {name}] {f.statement}", f.reproduced,
+                                   f.evidence))
+                if estimator == "ekf":
+                    verdicts.setdefault(_short(f.statement), {})[reading] = f.reproduced
+    words = {True: "reproduced", False: "not reproduced", None: "undecided"}
+    both = {k: v for k, v in verdicts.items() if len(v) == 2 and None not in v.values()}
+    depends = [k for k, v in both.items() if v[READINGS[0]] != v[READINGS[1]]]
+    decided = bool(depends) or (bool(verdicts) and len(both) == len(verdicts))
+    evidence = "; ".join(
+        f"'{k}': " + ", ".join(f"{r} {words[v.get(r)]}" for r in READINGS)
+        for k, v in verdicts.items()
+    )
+    summary = Finding(
+        "No thesis finding checked here depends on how its gyro drift is read (default "
+        "filter). Criterion: the same verdict under bias_walk and heading_walk.",
+        (not depends) if decided else None,
+        (f"depend on the reading: {'; '.join(depends)}. " if depends else "") + evidence + ".",
+    )
+    rows = {e: Rows(table, e) for e in ("ekf", "ekf_thesis")}
+    return [summary, *_filter_ratio_findings(rows), *_crb_findings(rows),
+            _divergence_finding(rows), *out]
+
+
+def _filter_ratio_findings(rows: Mapping[str, Rows]) -> list[Finding]:
+    """Thesis filter model over the default, per reading and node count, no anchors."""
+    statement = (
+        "The thesis filter model roughly doubles the anchor-free node error of the default "
+        "filter (docs/reproduction, earlier reading). Criterion: under each gyro reading the "
+        "paired ratio of median node RMSE (thesis model / default, 0 anchors) is at least "
+        "1.8 at every node count."
+    )
+    parts, ok, have = [], True, False
+    for reading in READINGS:
+        cells = []
+        for n in _values(rows["ekf"], "n_nodes"):
+            where = {"n_nodes": n, "n_anchors": 0, GYRO_PARAM: reading}
+            thesis, default = _paired(rows["ekf_thesis"].by_run("node_rmse_m", **where),
+                                      rows["ekf"].by_run("node_rmse_m", **where))
+            if not _enough(thesis):
+                continue
+            have = True
+            ratio = _ratio_of_medians(thesis, default)
+            ok &= ratio >= 1.8
+            ci = bootstrap_interval(_ratio_of_medians, thesis, default, paired=True)
+            cells.append(f"N={_num(n)} {_fmt(_med(default))} -> {_fmt(_med(thesis))} m "
+                         f"(x{ratio:.2f} {_ci(ci, 2)})")
+        if cells:
+            parts.append(f"{reading}: " + ", ".join(cells))
+    if not have:
+        return [_undecided(statement, "needs both estimators at 0 anchors")]
+    return [Finding(statement, ok, "median node RMSE default -> thesis model, 95 % paired "
+                    "bootstrap interval of the ratio: " + "; ".join(parts) + ".")]
+
+
+def _crb_findings(rows: Mapping[str, Rows]) -> list[Finding]:
+    """Node RMSE over the posterior Cramer-Rao bound, per reading, filter and anchors."""
+    from phalanx.experiments.study import CRB_COLUMN
+
+    if CRB_COLUMN not in rows["ekf"].table.column_names:
+        return []
+    statement = (
+        "The default filter's node error is within 10 % of the posterior Cramer-Rao bound "
+        "(a phalanx goal, not a thesis finding). Criterion: sqrt(mean node RMSE^2) / "
+        "sqrt(mean bound^2), pooled over node counts, at most 1.10 under each reading and "
+        "anchor count."
+    )
+    parts, ok, have = [], True, False
+    for reading in READINGS:
+        for a in _values(rows["ekf"], "n_anchors"):
+            cells = []
+            for est, label in (("ekf", "default"), ("ekf_thesis", "thesis model")):
+                where = {"n_anchors": a, GYRO_PARAM: reading}
+                rmse, bound = _pooled_pairs(rows[est], CRB_COLUMN, **where)
+                if not _enough(rmse):
+                    continue
+                ratio = crb_ratio(rmse, bound)
+                if est == "ekf":
+                    have = True
+                    ok &= ratio <= 1.10
+                ci = bootstrap_interval(crb_ratio, rmse, bound, paired=True)
+                cells.append(f"{label} {ratio:.3f} {_ci(ci)} (n={rmse.size})")
+            if cells:
+                parts.append(f"{reading}, {_num(a)} anchors: " + ", ".join(cells))
+    if not have:
+        return [_undecided(statement, "no runs with a stored bound")]
+    return [Finding(statement, ok, "ratio to the bound with 95 % bootstrap interval: "
+                    + "; ".join(parts) + ".")]
+
+
+def _pooled_pairs(rows: Rows, other: str, **where: Any) -> tuple[np.ndarray, np.ndarray]:
+    """(node RMSE, ``other``) of every row matching ``where`` where both are finite."""
+    mask = rows.mask(**where)
+    a = rows.col("node_rmse_m")[mask].astype(float)
+    b = rows.col(other)[mask].astype(float)
+    ok = np.isfinite(a) & np.isfinite(b)
+    return a[ok], b[ok]
+
+
+def _divergence_finding(rows: Mapping[str, Rows]) -> Finding:
+    parts, total_hits = [], 0
+    for reading in READINGS:
+        for est, label in (("ekf", "default"), ("ekf_thesis", "thesis model")):
+            text, hits = _divergence_text(rows[est], f"{reading}, {label}",
+                                          **{GYRO_PARAM: reading})
+            if est == "ekf_thesis":
+                total_hits += hits
+                text += "; 0 anchors: " + _tails_without_diverged(
+                    rows[est], n_anchors=0, **{GYRO_PARAM: reading})
+            parts.append(text)
+    return Finding(
+        "The thesis filter model does not diverge (a check of the comparison, not a thesis "
+        f"finding). Criterion: no run whose node RMSE exceeds {DIVERGED_FACTOR:g} x its "
+        f"configuration's median or {DIVERGED_M:g} m.",
+        total_hits == 0,
+        "; ".join(parts) + " (95 % Wilson intervals).",
+    )
+
+
+FILTER_VARIANTS = (
+    ("default", {"estimator.augmentation": "full", "estimator.options.gyro_bias_state": True}),
+    ("white gyro", {"estimator.augmentation": "full",
+                    "estimator.options.gyro_bias_state": False}),
+    ("thesis model", {"estimator.augmentation": "thesis",
+                      "estimator.options.gyro_bias_state": False}),
+)
+
+
+@register_findings("filter_model")
+def filter_model_findings(table: pa.Table) -> list[Finding]:
+    """The thesis filter model and the white-gyro default against the default filter."""
+    rows = Rows(table)
+    if not (rows.has("estimator.augmentation") and rows.has("estimator.options.gyro_bias_state")):
+        return [_undecided("filter model findings", "needs the three filter variants")]
+    out = []
+    for name, variant in FILTER_VARIANTS[1:]:
+        statement = (
+            f"The {name} variant has larger node errors than the default filter. Criterion: "
+            "the paired ratio of median node RMSE (variant / default) exceeds 1 at every "
+            "node and anchor count."
+        )
+        cells, ok, have = [], True, False
+        for a in _values(rows, "n_anchors"):
+            for n in _values(rows, "n_nodes"):
+                var, default = _paired(
+                    rows.by_run("node_rmse_m", n_nodes=n, n_anchors=a, **variant),
+                    rows.by_run("node_rmse_m", n_nodes=n, n_anchors=a, **FILTER_VARIANTS[0][1]))
+                if not _enough(var):
+                    continue
+                have = True
+                ratio = _ratio_of_medians(var, default)
+                ok &= ratio > 1.0
+                ci = bootstrap_interval(_ratio_of_medians, var, default, paired=True)
+                cells.append(f"N={_num(n)} A={_num(a)}: {_fmt(_med(default))} -> "
+                             f"{_fmt(_med(var))} m (x{ratio:.2f} {_ci(ci, 2)})")
+        out.append(Finding(statement, ok if have else None,
+                           "median node RMSE default -> variant, 95 % paired bootstrap "
+                           "interval of the ratio: " + "; ".join(cells) + "."))
+    parts, hits_all = [], 0
+    for name, variant in FILTER_VARIANTS:
+        text, hits = _divergence_text(rows, name, **variant)
+        hits_all += hits if name == "thesis model" else 0
+        parts.append(text)
+    out.append(Finding(
+        "The thesis filter model does not diverge (a check of the comparison). Criterion: no "
+        f"run whose node RMSE exceeds {DIVERGED_FACTOR:g} x its configuration's median or "
+        f"{DIVERGED_M:g} m.",
+        hits_all == 0,
+        "; ".join(parts) + "; thesis model at 0 anchors: "
+        + _tails_without_diverged(rows, n_anchors=0, **FILTER_VARIANTS[2][1]) + ".",
+    ))
+    return out
+
+
 __all__: Sequence[str] = [
     "anchor_ratio_findings",
+    "bootstrap_interval",
+    "crb_ratio",
+    "filter_model_findings",
+    "gyro_reading_findings",
+    "median_interval",
+    "wilson_interval",
     "anchorization_findings",
     "articulation_findings",
     "baseline_findings",

@@ -377,7 +377,8 @@ def _csv(stats: list[ConfigStats]) -> str:
 
 
 def _markdown(record: Mapping[str, Any], n_rows: int, stats: list[ConfigStats],
-              figures: list[tuple[str, Path]], findings: list[Finding] | None) -> str:
+              figures: list[tuple[str, Path]], findings: list[Finding] | None,
+              note: str | None = None) -> str:
     study = record["study"]
     out = [f"# Study report: {study['name']}", "", study.get("description", ""), "",
            f"- results: {n_rows} runs in {len(stats)} of {len(record['configurations'])} "
@@ -386,8 +387,10 @@ def _markdown(record: Mapping[str, Any], n_rows: int, stats: list[ConfigStats],
            f"- definition hash `{record['definition_hash']}`, written by phalanx "
            f"{', '.join(record.get('versions', [record['version']]))}",
            f"- percentiles: {', '.join(str(p) for p in PERCENTILES)}; whiskers of the box "
-           "plots at 5/95, boxes 25/75, line at the median", "",
-           "## Findings", ""]
+           "plots at 5/95, boxes 25/75, line at the median", ""]
+    if note:
+        out += [note, ""]
+    out += ["## Findings", ""]
     if findings is None:
         out.append("No findings check is registered for this study.")
     for f in findings or []:
@@ -413,7 +416,8 @@ _CSS = ("body{font-family:sans-serif;max-width:1100px;margin:2em auto;padding:0 
 
 
 def _html(record: Mapping[str, Any], n_rows: int, stats: list[ConfigStats],
-          figures: list[tuple[str, Path]], findings: list[Finding] | None) -> str:
+          figures: list[tuple[str, Path]], findings: list[Finding] | None,
+          note: str | None = None) -> str:
     e = html.escape
     study = record["study"]
     parts = [f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{e(study['name'])}"
@@ -425,6 +429,7 @@ def _html(record: Mapping[str, Any], n_rows: int, stats: list[ConfigStats],
              f"<code>{e(record['definition_hash'])}</code>, phalanx "
              f"{e(', '.join(record.get('versions', [record['version']])))}. Images are "
              "embedded as base64 PNG; SVG versions are in <code>figures/</code>.</p>",
+             f"<p>{e(note)}</p>" if note else "",
              "<h2>Findings</h2>"]
     if findings is None:
         parts.append("<p>No findings check is registered for this study.</p>")
@@ -449,9 +454,13 @@ def _html(record: Mapping[str, Any], n_rows: int, stats: list[ConfigStats],
     return "\n".join(parts)
 
 
-def build_report(folder: str | Path, out: str | Path | None = None) -> Report:
+def build_report(
+    folder: str | Path, out: str | Path | None = None, note: str | None = None
+) -> Report:
     """Write the report of the study folder ``folder`` into ``out`` (default
-    ``folder/report``): tables, figures (PNG and SVG), Markdown and HTML, findings."""
+    ``folder/report``): tables, figures (PNG and SVG), Markdown and HTML, findings.
+    ``note``: a paragraph put under the header (e.g. which commit and machine computed the
+    results)."""
     folder = Path(folder)
     out = Path(out) if out is not None else folder / "report"
     record = read_study_record(folder)
@@ -476,8 +485,8 @@ def build_report(folder: str | Path, out: str | Path | None = None) -> Report:
         figures.append((fig.get_suptitle() or stem, fig_dir / f"{stem}.png"))
     texts = {
         "percentiles.csv": _csv(stats),
-        "report.md": _markdown(record, table.num_rows, stats, figures, findings),
-        "report.html": _html(record, table.num_rows, stats, figures, findings),
+        "report.md": _markdown(record, table.num_rows, stats, figures, findings, note),
+        "report.html": _html(record, table.num_rows, stats, figures, findings, note),
     }
     for name, text in texts.items():
         atomic_write_bytes(out / name, text.encode())
