@@ -74,7 +74,8 @@ def suite_estimate(sample: int) -> list[tuple[str, int, float, float]]:
     machine inflates the estimate little. Time per run = simulation (truth, estimator,
     metrics) over ``sample`` runs plus the generator's time times the generations per run
     (1 with a new placement every run; ``min(chunk, placements) / chunk`` with
-    ``placements``, as chunks cache their placements).
+    ``placements``, as chunks cache their placements), plus, in a study with ``crb_runs``,
+    the bound's time times the share of runs that compute it (``crb_runs / 1000``).
     """
     rows = []
     for name in builtin_study_names():
@@ -82,7 +83,8 @@ def suite_estimate(sample: int) -> list[tuple[str, int, float, float]]:
         configs = study.configurations()
         total = 0.0
         for config in configs:
-            gen, sim, scenarios = [], [], {}
+            gen, sim, crb, scenarios = [], [], [], {}
+            plain = study.model_copy(update={"crb_runs": 0})
             for run_index in range(sample):
                 placement = config.placement_index(study, run_index)
                 if placement not in scenarios:
@@ -90,12 +92,18 @@ def suite_estimate(sample: int) -> list[tuple[str, int, float, float]]:
                     scenarios[placement] = config.scenario(study, run_index)
                     gen.append(time.process_time() - start)
                 start = time.process_time()
-                simulate_row(study, config, run_index, scenarios[placement])
+                simulate_row(plain, config, run_index, scenarios[placement])
                 sim.append(time.process_time() - start)
+                if study.crb_runs:
+                    start = time.process_time()
+                    simulate_row(study, config, run_index, scenarios[placement])
+                    crb.append(time.process_time() - start - sim[-1])
             per_run = 1.0
             if study.placements:
                 per_run = min(DEFAULT_CHUNK_RUNS, study.placements) / DEFAULT_CHUNK_RUNS
             total += sum(sim) / len(sim) + per_run * sum(gen) / len(gen)
+            if crb:
+                total += min(study.crb_runs, 1000) / 1000.0 * max(0.0, sum(crb) / len(crb))
         rows.append((name, len(configs), total / len(configs), total * 1000.0))
     return rows
 
@@ -119,6 +127,9 @@ def main() -> None:
                         help="really run the whole suite at N runs per configuration")
     parser.add_argument("--out", type=Path, default=Path("studies"),
                         help="study folders for --measure-suite")
+    parser.add_argument("--utilization", type=float, default=None,
+                        help="skip the scaling runs and estimate with this utilization (a "
+                             "busy machine cannot measure it; 0.98 was measured idle)")
     args = parser.parse_args()
 
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
@@ -126,12 +137,16 @@ def main() -> None:
           f"{' '.join(f'{x:.1f}' for x in os.getloadavg())}")
     run_chunk(load_study("baseline"), Chunk(load_study("baseline").configurations()[-1], 0, 1))
 
-    rates = scaling(args.runs, [1, 2])
-    eff = rates[2][0] / (2 * rates[1][0])
-    print(f"\n| baseline, 15 nodes, {args.runs} runs | runs/s | efficiency | utilization |")
-    print("|---|---|---|---|")
-    print(f"| 1 worker | {rates[1][0]:.1f} | 1.00 | {rates[1][1]:.2f} |")
-    print(f"| 2 workers | {rates[2][0]:.1f} | {eff:.2f} | {rates[2][1]:.2f} |")
+    if args.utilization is None:
+        rates = scaling(args.runs, [1, 2])
+        eff = rates[2][0] / (2 * rates[1][0])
+        print(f"\n| baseline, 15 nodes, {args.runs} runs | runs/s | efficiency | utilization |")
+        print("|---|---|---|---|")
+        print(f"| 1 worker | {rates[1][0]:.1f} | 1.00 | {rates[1][1]:.2f} |")
+        print(f"| 2 workers | {rates[2][0]:.1f} | {eff:.2f} | {rates[2][1]:.2f} |")
+        util = rates[2][1]
+    else:
+        util = args.utilization
 
     if args.measure_suite:
         rows = measure_suite(args.measure_suite, args.out, 2)
@@ -143,7 +158,6 @@ def main() -> None:
         return
 
     rows = suite_estimate(args.sample)
-    util = rates[2][1]
     print(f"\n| study | configurations | mean CPU time per run [ms] | 1000 runs/config, 1 core "
           f"[s] | on 2 workers (utilization {util:.2f}) [min] |")
     print("|---|---|---|---|---|")

@@ -77,7 +77,8 @@ def test_gyro_reading_findings_name_the_findings_that_depend_on_the_reading():
     crb = next(f for f in findings if "Cramer-Rao" in f.statement)
     assert crb.reproduced is True and "default 1.0" in crb.evidence
     diverged = next(f for f in findings if "does not diverge" in f.statement)
-    assert diverged.reproduced is False and "thesis model: 2 of 240 runs diverged" in diverged.evidence
+    assert diverged.reproduced is False
+    assert "thesis model: 2 of 240 runs diverged" in diverged.evidence
     same = gyro_reading_findings(_table({"bias_walk": 0.1, "heading_walk": 0.12}))[0]
     assert same.reproduced is True
 
