@@ -33,7 +33,7 @@ from phalanx.datasets.evaluate import (
     evaluate_recording,
 )
 from phalanx.datasets.recording import Recording, remove_standstill_biases, rover_alone, to_stream
-from phalanx.errors import ConfigError, solver_errors
+from phalanx.errors import ConfigError, DataError, solver_errors
 from phalanx.estimators import EstimatorOutput, estimator_class
 from phalanx.events import EventStream
 from phalanx.types import FloatArray
@@ -214,6 +214,9 @@ def evaluate_team(
     for r in range(recording.n_rovers):
         steps = recording.rover_steps(r)
         truth = recording.rover_true_poses(r)
+        if truth is None:
+            raise DataError(f"{recording.source}: a team recording without ground truth "
+                            "cannot be scored")
         est = output.rover_track(r)[0][steps]
         err = np.linalg.norm(est[:, :2] - truth[:, :2], axis=1)
         dr = np.linalg.norm(recording.rover_dead_reckoning(r)[:, :2] - truth[:, :2], axis=1)

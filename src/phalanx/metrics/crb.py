@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 import scipy.sparse as sp
@@ -148,8 +148,9 @@ def _tracks(truth: GroundTruth | TeamTruth, stream: EventStream, initial_cov: Fl
             with_scale: bool, with_bias: bool) -> list[_Track]:
     """Every rover's track (one for a single rover), columns laid out rover by rover."""
     if hasattr(truth, "rover_steps"):  # a team (phalanx.simulation.team.TeamTruth)
-        parts = [(truth.rover_poses(r), stream.odometry[stream.odometry_rover == r],
-                  np.asarray(truth.rover_steps[r])) for r in range(truth.n_rovers)]
+        team: Any = truth  # duck-typed: metrics sits below the simulation layer
+        parts = [(team.rover_poses(r), stream.odometry[stream.odometry_rover == r],
+                  np.asarray(team.rover_steps[r])) for r in range(team.n_rovers)]
     else:
         poses = truth.rover_poses
         parts = [(poses, stream.odometry, np.arange(poses.shape[0]))]
