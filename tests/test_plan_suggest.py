@@ -64,12 +64,12 @@ def plans(draw) -> Scenario:
 
 
 @settings(max_examples=4, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(plans(), st.floats(0.8, 1.2))
-def test_suggestions_keep_launch_budget_and_comm_constraints(scenario, budget_factor):
+@given(plans(), st.floats(0.8, 1.2), st.booleans())
+def test_suggestions_keep_launch_budget_and_comm_constraints(scenario, budget_factor, move):
     length = float(plan_drive(scenario.rover).speed_mps.sum())
     budget = budget_factor * length if budget_factor >= 1.0 else None
     result = suggest(scenario, anchors=1, add_nodes=1, drive=True, budget_m=budget,
-                     max_evals=8, seed=3)
+                     max_evals=8, seed=3, move_targets=move)
     assert result.objective_after <= result.objective_before + 1e-12
     coverage = "coverage kept" in result.log[0]
     _independent_check(result.scenario, budget or length, coverage)
