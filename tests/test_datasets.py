@@ -255,15 +255,14 @@ def test_multilateration_reports_flip_ambiguity():
 
 
 # --- accuracy on Plaza 2 ---------------------------------------------------------------------
-# Measured (seed 0, defaults of phalanx.datasets.evaluate; beacon / path RMSE in m):
-# deployed EKF 0.41 / 0.60, UKF 0.44 / 0.61, iSAM2 (pose_every 5) 1.25 / 0.88; unknown
-# EKF 1.69 / 1.41, UKF 1.48 / 1.60, iSAM2 0.16 / 0.55. Bounds: measured plus margin, so a
-# regression fails (the filters' unknown-mode results are sensitive to the initialisation,
-# hence wider).
-DEPLOYED_BOUNDS = {"ekf": (0.8, 1.0), "ukf": (0.8, 1.0), "isam2": (2.0, 1.5)}
-UNKNOWN_BOUNDS = {"ekf": (3.0, 2.5), "ukf": (3.0, 2.5), "isam2": (0.6, 1.0)}
-UNKNOWN_OPTIONS = {"isam2": {"pose_every": 5}}
-DEPLOYED_OPTIONS = {"isam2": {"pose_every": 5}}  # one pose per 5 odometry records: seconds
+# Measured (seed 0, defaults of phalanx.datasets.evaluate: motion-scaled odometry noise and a
+# turn-scale state; beacon / path RMSE in m): deployed EKF 0.77 / 0.75, UKF 0.80 / 0.76,
+# iSAM2 0.85 / 0.79; unknown EKF 0.24 / 0.60, UKF 2.36 / 1.81, iSAM2 0.22 / 0.59. Bounds: the
+# measurement plus about 25 % (0.1 m at least), so that a regression fails.
+DEPLOYED_BOUNDS = {"ekf": (0.95, 0.9), "ukf": (1.0, 0.95), "isam2": (1.05, 1.0)}
+UNKNOWN_BOUNDS = {"ekf": (0.35, 0.75), "ukf": (2.9, 2.2), "isam2": (0.32, 0.72)}
+UNKNOWN_OPTIONS: dict[str, dict] = {}
+DEPLOYED_OPTIONS: dict[str, dict] = {}
 SLOW = {"batch", "ekf_batch"}  # minutes on Plaza 2: benchmarks/bench_plaza.py covers them
 
 

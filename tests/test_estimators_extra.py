@@ -114,14 +114,18 @@ def test_known_heading_dead_reckoning_all_estimators_agree():
     map_cov = np.zeros((4, 4))
     map_cov[:2, :2], map_cov[2:, 2:] = p0, 2.0 * p0
     for name in ALL:
-        opts = {"lateral_sigma_m": lateral}
+        opts = {"lateral_sigma_m": lateral, "min_step_heading_sigma_rad": 1e-6,
+                "parameter_walk_per_sqrt_s": 1e-5}
         opts = {"smoother": opts} if name == "ekf_batch" else opts if name in (
             "batch", "isam2") else {}
         out = make_estimator(name, replace(setup, options=opts)).run(stream)
         # the hybrid's trajectory is its online EKF; its final map comes from the batch
         xr, pr = (x_ref, p_ref) if name in ("ekf", "ukf", "ekf_batch") else (x_lat, p_lat)
         np.testing.assert_allclose(out.rover_pose[-1], xr[:3], atol=1e-9, err_msg=name)
-        np.testing.assert_allclose(out.rover_cov[-1], pr[:3, :3], atol=1e-9, err_msg=name)
+        # the smoothers' odometry scale is a chain of keyframe variables with a (here tiny)
+        # random walk instead of one constant: equal to 1e-6
+        cov_tol = 1e-9 if name in ("ekf", "ukf") else 1e-6
+        np.testing.assert_allclose(out.rover_cov[-1], pr[:3, :3], atol=cov_tol, err_msg=name)
         np.testing.assert_allclose(out.final.node_xy, [[5.0, 3.0], [-2.0, 7.0]], atol=1e-9,
                                    err_msg=name)
         np.testing.assert_allclose(out.final.map_cov, map_cov, atol=1e-9, err_msg=name)
@@ -218,23 +222,25 @@ def _retract(pose: np.ndarray, delta: np.ndarray) -> np.ndarray:
 
 
 def test_odometry_factor_jacobians_match_central_differences():
-    """The custom odometry factor (poses in GTSAM's tangent, scale, gyro bias)."""
+    """The custom odometry factor (poses in GTSAM's tangent, scale, gyro bias, turn scale)."""
     pa, pb = np.array([1.0, 2.0, 0.4]), np.array([1.7, 2.9, 0.55])
-    seg_t, seg_phi, s, b, dt = np.array([1.1, 0.2]), 0.12, 1.03, 2e-3, 4.0
-    e, h_a, h_b, h_s, h_bias = odometry_error(pa, pb, s, seg_t, seg_phi, b, dt)
+    seg_t, seg_phi, s, b, dt, k = np.array([1.1, 0.2]), 0.12, 1.03, 2e-3, 4.0, 0.98
+    e, h_a, h_b, h_s, h_bias, h_turn = odometry_error(pa, pb, s, seg_t, seg_phi, b, dt, k)
     z3 = np.zeros(3)
+
+    def err(pa=pa, pb=pb, s=s, b=b, k=k):
+        return odometry_error(pa, pb, s, seg_t, seg_phi, b, dt, k)[0]
+
     np.testing.assert_allclose(
-        h_a, numerical_jacobian(lambda d: odometry_error(_retract(pa, d), pb, s, seg_t, seg_phi,
-                                                         b, dt)[0], z3), atol=1e-7)
+        h_a, numerical_jacobian(lambda d: err(pa=_retract(pa, d)), z3), atol=1e-7)
     np.testing.assert_allclose(
-        h_b, numerical_jacobian(lambda d: odometry_error(pa, _retract(pb, d), s, seg_t, seg_phi,
-                                                         b, dt)[0], z3), atol=1e-7)
+        h_b, numerical_jacobian(lambda d: err(pb=_retract(pb, d)), z3), atol=1e-7)
     np.testing.assert_allclose(
-        h_s, numerical_jacobian(lambda v: odometry_error(pa, pb, v[0], seg_t, seg_phi, b,
-                                                         dt)[0], np.array([s])), atol=1e-7)
+        h_s, numerical_jacobian(lambda v: err(s=v[0]), np.array([s])), atol=1e-7)
     np.testing.assert_allclose(
-        h_bias, numerical_jacobian(lambda v: odometry_error(pa, pb, s, seg_t, seg_phi, v[0],
-                                                            dt)[0], np.array([b])), atol=1e-7)
+        h_bias, numerical_jacobian(lambda v: err(b=v[0]), np.array([b])), atol=1e-7)
+    np.testing.assert_allclose(
+        h_turn, numerical_jacobian(lambda v: err(k=v[0]), np.array([k])), atol=1e-7)
 
 
 def test_drop_offset_factor_jacobians_match_central_differences():

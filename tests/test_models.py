@@ -79,6 +79,52 @@ def test_compiled_predict_equals_dense_thesis_equations(r, bias):
     np.testing.assert_array_equal(Pk, Pk.T)
 
 
+def test_compiled_predict_with_turn_scale_follows_the_model():
+    """With a turn-scale column the compiled step moves the state as ``motion_step`` with
+    ``turn_scale`` does, and its covariance is ``F P F^T + G Q G^T`` with ``F`` the
+    finite-difference Jacobian of that model function (the kernel inlines the model)."""
+    rng = np.random.default_rng(4)
+    r = 5  # x, y, heading, odometry scale, turn scale
+    x, P = _random_state(rng, r, 2)
+    x[3], x[4] = 1.02, 0.985
+    v, w, dt, var_v, var_w = 0.4, 0.07, 0.5, 0.01**2, 0.002**2
+
+    def step(state):
+        out = state.copy()
+        out[:4] = motion_step(state[:4], v, w, dt, turn_scale=state[4])
+        return out
+
+    jac_f = numerical_jacobian(step, x)
+    jac_g = np.zeros((x.shape[0], 2))
+    jac_g[:3] = motion_jacobians(x[:4], v, dt)[1][:3]
+    p_ref = jac_f @ P @ jac_f.T + jac_g @ np.diag([var_v, var_w]) @ jac_g.T
+    xk, Pk = x.copy(), P.copy()
+    kern.ekf_predict(xk, Pk, x.shape[0], 0, 3, -1, v, w, dt, var_v, var_w, 0.0, 4)
+    np.testing.assert_allclose(xk, step(x), atol=1e-12)
+    np.testing.assert_allclose(Pk, p_ref, atol=1e-8)
+    np.testing.assert_array_equal(Pk, Pk.T)
+
+
+def test_motion_noise_stops_at_a_standstill():
+    """Motion-scaled variances: zero where the odometry says the rover stands still, the
+    gyro's white turn-rate noise regardless; per step ``q^2 d`` for the motion terms."""
+    from phalanx.models.motion import MotionNoise, input_variances
+
+    noise = MotionNoise(0.03, 0.003, 0.02, standstill_speed_mps=0.05,
+                        standstill_turn_rate_radps=0.02)
+    v = np.array([0.0, 0.01, 2.0, 0.0])
+    w = np.array([0.0, -0.01, 0.1, 0.5])
+    dt = np.full(4, 0.1)
+    var_v, var_w = input_variances(v, w, dt, 0.0, 0.0, noise)
+    np.testing.assert_array_equal(var_v[:2], 0.0)
+    np.testing.assert_array_equal(var_w[:2], 0.0)
+    np.testing.assert_allclose(var_v[2] * dt[2] ** 2, 0.03**2 * 0.2)
+    np.testing.assert_allclose(var_w[2] * dt[2] ** 2, 0.003**2 * 0.2 + 0.02**2 * 0.01)
+    np.testing.assert_allclose(var_w[3] * dt[3] ** 2, 0.02**2 * 0.05)  # a turn on the spot
+    _, var_w_gyro = input_variances(v, w, dt, 0.0, 1e-3, noise)
+    np.testing.assert_allclose(var_w_gyro[:2], 1e-6)
+
+
 @pytest.mark.parametrize("full", [True, False])
 def test_compiled_augmentation_equals_dense(full):
     """Launch augmentation: standard (full cross-covariance) and thesis eq. (37) forms."""

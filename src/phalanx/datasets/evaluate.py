@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -27,6 +27,7 @@ from phalanx.datasets.recording import (
 from phalanx.errors import ConfigError, DataError, solver_errors
 from phalanx.estimators import EstimatorOutput, EstimatorSetup, estimator_class
 from phalanx.events import EventStream
+from phalanx.models.motion import MotionNoise
 from phalanx.types import FloatArray
 
 REAL_DATA_OPTIONS: dict[str, Any] = {
@@ -45,28 +46,63 @@ clock-rate and antenna-delay errors of that order are common; Plaza 2's ranges a
 
 @dataclass(frozen=True)
 class RealDataNoise:
-    """Process noise a filter assumes on real ground-robot data.
+    """Process noise a filter assumes on real ground-robot data with wheel odometry.
 
-    Given as random-walk densities so the per-step sigmas follow the recording's odometry
-    period ``dt`` (median): ``sigma_speed = q_distance / sqrt(dt)``,
-    ``sigma_turn_rate = q_heading / sqrt(dt)``; a filter's error variance then grows as
-    ``q^2 t`` whatever the rate of the odometry.
+    The odometry errors grow with the motion, not with time
+    (:class:`~phalanx.models.motion.MotionNoise`): per metre driven and per radian turned,
+    and not at all while the odometry says the rover stands still. A small white speed
+    noise (a density, per-step sigma ``q / sqrt(dt)`` with the median period) keeps a
+    smoother's odometry factors full rank; there is no white heading noise (no gyro).
 
     Attributes
     ----------
-    q_distance_m_per_sqrt_s : distance random walk, 0.03 m/sqrt(s) (about 0.6 m after 400 s).
-    q_heading_rad_per_sqrt_s : heading random walk, 0.015 rad/sqrt(s) (0.86 deg/sqrt(s),
-        about 17 deg after 400 s): wheel-odometry heading on a skid/differential drive.
+    q_distance_m_per_sqrt_m : distance random walk, 0.03 m/sqrt(m): 0.3 m after 100 m
+        (wheel slip of about 1 % over 10 m).
+    q_heading_rad_per_sqrt_m : heading random walk per distance, 0.003 rad/sqrt(m): 1.7 deg
+        after 100 m straight (wheel-radius mismatch and uneven ground).
+    q_turn_rad_per_sqrt_rad : heading random walk per angle turned, 0.02 rad/sqrt(rad):
+        2.9 deg after a full turn, 0.8 % (skid-steer slip while turning).
+    q_speed_white_m_per_sqrt_s : white speed noise density, 0.005 m/sqrt(s) (a floor).
+    standstill_speed_mps, standstill_turn_rate_radps : odometry below both is a standstill,
+        5 cm/s and 0.02 rad/s (1.1 deg/s): encoder noise floors well below any driving speed.
     sigma_odometry_scale : prior std of the odometry scale state (SPEC.md: 5 %).
+    sigma_turn_scale : prior std of the turn-scale state, 3 % (skid-steer and differential
+        drives misjudge turns by a few per cent: track width, tyre slip).
     sigma_start_xy_m, sigma_start_heading_rad : start pose uncertainty (the ground truth's
         first fix, RTK grade: 0.05 m; heading from it: 2 deg).
     """
 
-    q_distance_m_per_sqrt_s: float = 0.03
-    q_heading_rad_per_sqrt_s: float = 0.015
+    q_distance_m_per_sqrt_m: float = 0.03
+    q_heading_rad_per_sqrt_m: float = 0.003
+    q_turn_rad_per_sqrt_rad: float = 0.02
+    q_speed_white_m_per_sqrt_s: float = 0.005
+    standstill_speed_mps: float = 0.05
+    standstill_turn_rate_radps: float = 0.02
     sigma_odometry_scale: float = 0.05
+    sigma_turn_scale: float = 0.03
     sigma_start_xy_m: float = 0.05
     sigma_start_heading_rad: float = math.radians(2.0)
+
+    def scaled(self, factor: float) -> RealDataNoise:
+        """The same defaults with every odometry noise density times ``factor``."""
+        return replace(
+            self,
+            q_distance_m_per_sqrt_m=factor * self.q_distance_m_per_sqrt_m,
+            q_heading_rad_per_sqrt_m=factor * self.q_heading_rad_per_sqrt_m,
+            q_turn_rad_per_sqrt_rad=factor * self.q_turn_rad_per_sqrt_rad,
+            q_speed_white_m_per_sqrt_s=factor * self.q_speed_white_m_per_sqrt_s,
+        )
+
+    @property
+    def motion(self) -> MotionNoise:
+        """The motion-scaled part as the model's :class:`MotionNoise`."""
+        return MotionNoise(
+            q_distance_m_per_sqrt_m=self.q_distance_m_per_sqrt_m,
+            q_heading_rad_per_sqrt_m=self.q_heading_rad_per_sqrt_m,
+            q_turn_rad_per_sqrt_rad=self.q_turn_rad_per_sqrt_rad,
+            standstill_speed_mps=self.standstill_speed_mps,
+            standstill_turn_rate_radps=self.standstill_turn_rate_radps,
+        )
 
 
 def real_data_setup(
@@ -76,29 +112,32 @@ def real_data_setup(
     odometry_scale: str = "state",
     seed: int | None = None,
 ) -> EstimatorSetup:
-    """The :class:`EstimatorSetup` for ``recording`` with the documented defaults (odometry
-    sigmas the recording states itself win); ``seed`` seeds the estimator's generator. A
-    team recording gives every rover its start pose with the same uncertainty, independent
-    between rovers."""
+    """The :class:`EstimatorSetup` for ``recording`` with the documented defaults; ``seed``
+    seeds the estimator's generator. A team recording gives every rover its start pose with
+    the same uncertainty, independent between rovers.
+
+    A recording that states its odometry covariances (pyfg edges) is taken at its word:
+    its white sigmas, without the motion-scaled defaults.
+    """
     noise = noise or RealDataNoise()
     dt = float(np.median(recording.odometry[:, 1]))
     cov = np.diag(
         [noise.sigma_start_xy_m**2, noise.sigma_start_xy_m**2, noise.sigma_start_heading_rad**2]
     )
     team = recording.start_poses is not None
+    stated = recording.sigma_speed_mps is not None and recording.sigma_turn_rate_radps is not None
     return EstimatorSetup(
         initial_pose=(recording.start_poses if team else recording.start_pose).copy(),
         initial_cov=np.kron(np.eye(recording.n_rovers), cov) if team else cov,
-        sigma_speed_mps=noise.q_distance_m_per_sqrt_s / math.sqrt(dt)
-        if recording.sigma_speed_mps is None
-        else recording.sigma_speed_mps,
-        sigma_turn_rate_radps=noise.q_heading_rad_per_sqrt_s / math.sqrt(dt)
-        if recording.sigma_turn_rate_radps is None
-        else recording.sigma_turn_rate_radps,
+        sigma_speed_mps=recording.sigma_speed_mps if stated
+        else noise.q_speed_white_m_per_sqrt_s / math.sqrt(dt),
+        sigma_turn_rate_radps=recording.sigma_turn_rate_radps if stated else 0.0,
         sigma_odometry_scale=noise.sigma_odometry_scale,
+        sigma_turn_scale=noise.sigma_turn_scale,
         odometry_scale=odometry_scale,
         options=dict(options or {}),
         rng=None if seed is None else np.random.default_rng(seed),
+        motion_noise=MotionNoise() if stated else noise.motion,
     )
 
 

@@ -130,8 +130,7 @@ def scaled_noise(recording: Recording, noise: RealDataNoise | None,
 
     rec = replace(recording, sigma_speed_mps=times(recording.sigma_speed_mps),
                   sigma_turn_rate_radps=times(recording.sigma_turn_rate_radps))
-    return rec, replace(noise, q_distance_m_per_sqrt_s=factor * noise.q_distance_m_per_sqrt_s,
-                        q_heading_rad_per_sqrt_s=factor * noise.q_heading_rad_per_sqrt_s)
+    return rec, noise.scaled(factor)
 
 
 def nis_per_dof(output: EstimatorOutput) -> float:

@@ -31,14 +31,16 @@ _MIN_VARIANCE = 1e-12  # m^2: an innovation std below 1 micrometre carries no in
 @njit(cache=True)
 def ekf_predict(  # noqa: PLR0913
     x, P, n, base, scale_col, bias_col, speed, turn_rate, dt, var_speed, var_turn,  # noqa: N803
-    var_bias_walk,
+    var_bias_walk, turn_col=-1,
 ):
     """Unicycle step of the rover whose ``x, y, heading`` sit at ``base..base+2``, with
     ``P = F P F^T + G diag(var) G^T`` in O(n).
 
     ``scale_col``: column of that rover's odometry scale ``s`` (-1: none, ``s = 1``);
-    ``bias_col``: column of its gyro bias ``b`` (-1: none), which enters as
-    ``theta += dt (w + b)`` and random-walks with variance ``var_bias_walk`` per step.
+    ``bias_col``: column of its gyro bias ``b`` (-1: none), which random-walks with variance
+    ``var_bias_walk`` per step; ``turn_col``: column of its turn scale ``k`` (-1: none,
+    ``k = 1``). The heading moves by ``dt (k w + b)``
+    (:func:`phalanx.models.motion.motion_step`).
     """
     i0 = base
     i1 = base + 1
@@ -47,6 +49,9 @@ def ekf_predict(  # noqa: PLR0913
     s = math.sin(x[i2])
     has_scale = scale_col >= 0
     has_bias = bias_col >= 0
+    has_turn = turn_col >= 0
+    turn_scale = x[turn_col] if has_turn else 1.0
+    dk = dt * turn_rate
     scale = x[scale_col] if has_scale else 1.0
     bias = x[bias_col] if has_bias else 0.0
     a0 = -dt * speed * scale * s
@@ -59,12 +64,16 @@ def ekf_predict(  # noqa: PLR0913
         P[i1, j] += a1 * P[i2, j] + (b1 * P[scale_col, j] if has_scale else 0.0)
         if has_bias:
             P[i2, j] += dt * P[bias_col, j]
+        if has_turn:
+            P[i2, j] += dk * P[turn_col, j]
     # (F P) F^T: the same order over columns.
     for i in range(n):
         P[i, i0] += a0 * P[i, i2] + (b0 * P[i, scale_col] if has_scale else 0.0)
         P[i, i1] += a1 * P[i, i2] + (b1 * P[i, scale_col] if has_scale else 0.0)
         if has_bias:
             P[i, i2] += dt * P[i, bias_col]
+        if has_turn:
+            P[i, i2] += dk * P[i, turn_col]
     for j in range(n):
         if j < i0 or j > i2:
             P[i0, j] = P[j, i0]
@@ -82,7 +91,7 @@ def ekf_predict(  # noqa: PLR0913
         P[bias_col, bias_col] += var_bias_walk
     x[i0] += dt * speed * scale * c
     x[i1] += dt * speed * scale * s
-    x[i2] = (x[i2] + dt * (turn_rate + bias) + math.pi) % (2.0 * math.pi) - math.pi
+    x[i2] = (x[i2] + dt * (turn_scale * turn_rate + bias) + math.pi) % (2.0 * math.pi) - math.pi
 
 
 @njit(cache=True)
@@ -344,7 +353,8 @@ def ekf_iterated_update_group(  # noqa: PLR0913
 
 @njit(cache=True)
 def ekf_run(  # noqa: PLR0913
-    x, P, n, motion_size, scale_off, bias_off, odometry, odo_rover, rover_var,  # noqa: N803
+    x, P, n, motion_size, scale_off, bias_off, turn_off, odometry, odo_rover, odo_var,  # noqa: N803
+    n_rovers,
     dep_step, dep_kind, dep_par, dep_rover, full,
     grp_step, grp_start, grp_stop, grp_var, col_a, col_b, z, gate, huber_k, tukey_c, cal,
     anc_step, anc_col, anc_xy, anc_var,
@@ -352,16 +362,17 @@ def ekf_run(  # noqa: PLR0913
     """A whole stream; see :mod:`phalanx.events` for the order within a step.
 
     ``grp_var`` (G,): the range variance of each group. Rover ``i``'s motion block starts
-    at ``i * motion_size``; its scale and gyro bias sit at ``scale_off`` and ``bias_off``
-    inside it (-1: not estimated). ``odo_rover`` (K,) is the rover each odometry row moves
-    and ``rover_var`` (R, 3) each rover's speed, turn-rate and bias-walk variances per step.
-    ``dep_kind`` 0: launched by rover ``dep_rover``, ``dep_par`` = (range, azimuth,
-    var_range, var_azimuth, 0); 1: prior, ``dep_par`` = (x, y, cxx, cxy, cyy). Returns
-    every rover's trajectory (K+1, R, 3), its covariance (K+1, R, 3, 3), per-group NIS and
-    dof (G,), the final size ``n`` and the counts of ranges used and rejected.
+    at ``i * motion_size``; its scale, gyro bias and turn scale sit at ``scale_off``,
+    ``bias_off`` and ``turn_off`` inside it (-1: not estimated). ``odo_rover`` (K,) is the
+    rover each odometry row moves and ``odo_var`` (K, 3) the speed, turn-rate and bias-walk
+    variances of each row (motion-scaled: :func:`phalanx.models.motion.input_variances`);
+    ``n_rovers`` the team size. ``dep_kind`` 0: launched by rover ``dep_rover``,
+    ``dep_par`` = (range, azimuth, var_range, var_azimuth, 0); 1: prior, ``dep_par`` =
+    (x, y, cxx, cxy, cyy). Returns every rover's trajectory (K+1, R, 3), its covariance
+    (K+1, R, 3, 3), per-group NIS and dof (G,), the final size ``n`` and the counts of
+    ranges used and rejected.
     """
     k_steps = odometry.shape[0]
-    n_rovers = rover_var.shape[0]
     traj = np.zeros((k_steps + 1, n_rovers, 3))
     traj_cov = np.zeros((k_steps + 1, n_rovers, 3, 3))
     n_groups = grp_step.shape[0]
@@ -382,7 +393,8 @@ def ekf_run(  # noqa: PLR0913
             ekf_predict(
                 x, P, n, base, base + scale_off if scale_off >= 0 else -1,
                 base + bias_off if bias_off >= 0 else -1, o[2], o[3], o[1],
-                rover_var[r, 0], rover_var[r, 1], rover_var[r, 2],
+                odo_var[step - 1, 0], odo_var[step - 1, 1], odo_var[step - 1, 2],
+                base + turn_off if turn_off >= 0 else -1,
             )
         while di < dep_step.shape[0] and dep_step[di] == step:
             q = dep_par[di]

@@ -24,6 +24,7 @@ from phalanx.events import (
     Odometry,
     Ranges,
 )
+from phalanx.models.motion import MotionNoise, input_variances
 from phalanx.types import FloatArray
 
 
@@ -53,6 +54,10 @@ class EstimatorSetup:
         a fixed ``default_rng(0)``.
     rover_sigmas : per rover ``(sigma_speed_mps, sigma_turn_rate_radps)`` of a team whose
         rovers differ (empty: every rover has the two above).
+    sigma_turn_scale : prior std of the turn scale ``k`` (heading moves by ``dt (k w + b)``),
+        carried as a state where it is positive (default 0: no state, ``k = 1``).
+    motion_noise : odometry noise that scales with the motion and stops at a standstill
+        (:class:`~phalanx.models.motion.MotionNoise`; default none: only the white sigmas).
     """
 
     initial_pose: FloatArray
@@ -68,6 +73,8 @@ class EstimatorSetup:
     sigma_gyro_bias_walk_radps: float = 0.0
     rng: np.random.Generator | None = None
     rover_sigmas: tuple[tuple[float, float], ...] = ()
+    sigma_turn_scale: float = 0.0
+    motion_noise: MotionNoise = field(default_factory=MotionNoise)
 
     def generator(self) -> np.random.Generator:
         """The generator to draw from (see ``rng``)."""
@@ -92,6 +99,19 @@ class EstimatorSetup:
         if self.rover_sigmas:
             return self.rover_sigmas[rover]
         return self.sigma_speed_mps, self.sigma_turn_rate_radps
+
+    def input_variances(
+        self, speed_mps: Any, turn_rate_radps: Any, dt_s: Any, gyro_bias_state: bool = False,
+        rover: int = 0,
+    ) -> tuple[FloatArray, FloatArray]:
+        """Speed and turn-rate noise variances of odometry steps of rover ``rover``
+        (:func:`phalanx.models.motion.input_variances`); with ``gyro_bias_state`` the white
+        gyro noise replaces the turn-rate sigma that covers the bias."""
+        sigma_v, sigma_w = self.odometry_sigmas(rover)
+        if gyro_bias_state:
+            sigma_w = self.sigma_gyro_white_radps
+        return input_variances(speed_mps, turn_rate_radps, dt_s, sigma_v, sigma_w,
+                               self.motion_noise)
 
 
 @dataclass(frozen=True)

@@ -113,7 +113,9 @@ class ExtendedKalmanFilter(Estimator):
         # offsets inside one rover's motion block; scale_col/bias_col are rover 0's columns
         self.scale_col = 3 if with_scale else -1
         self.bias_col = 3 + with_scale if with_bias else -1
-        self.motion_size = 3 + with_scale + with_bias
+        with_turn = setup.sigma_turn_scale > 0.0
+        self.turn_col = 3 + with_scale + with_bias if with_turn else -1
+        self.motion_size = 3 + with_scale + with_bias + with_turn
         self.n_rovers = setup.n_rovers
         team = self.n_rovers * self.motion_size
         self.calibration_col = team if self.options.calibrate_range else -1
@@ -145,6 +147,10 @@ class ExtendedKalmanFilter(Estimator):
                 self.P[scale_col, scale_col] = self.setup.sigma_odometry_scale**2
             if bias_col >= 0:
                 self.P[bias_col, bias_col] = self.setup.sigma_gyro_bias_radps**2
+            turn_col = self.turn_column(r)
+            if turn_col >= 0:
+                self.x[turn_col] = 1.0
+                self.P[turn_col, turn_col] = self.setup.sigma_turn_scale**2
         if self.options.calibrate_range:
             m = self.calibration_col
             self.P[m, m] = self.options.sigma_range_bias_m**2
@@ -177,6 +183,21 @@ class ExtendedKalmanFilter(Estimator):
         """Rover 0's speed, turn-rate and gyro-bias-walk variances per step."""
         return self.rover_variances(0)
 
+    def turn_column(self, rover: int) -> int:
+        """Column of rover ``rover``'s turn scale (-1 where not estimated)."""
+        return rover * self.motion_size + self.turn_col if self.turn_col >= 0 else -1
+
+    def step_variances(
+        self, rover: int, speed_mps: Any, turn_rate_radps: Any, dt_s: Any
+    ) -> FloatArray:
+        """(..., 3) speed, turn-rate and gyro-bias-walk variances of odometry steps of
+        rover ``rover``: its white sigmas plus the motion-scaled noise of the setup
+        (:func:`phalanx.models.motion.input_variances`)."""
+        var_v, var_w = self.setup.input_variances(
+            speed_mps, turn_rate_radps, dt_s, self.bias_col >= 0, rover)
+        var_b = self.setup.sigma_gyro_bias_walk_radps**2 if self.bias_col >= 0 else 0.0
+        return np.stack(np.broadcast_arrays(var_v, var_w, var_b), axis=-1)
+
     def rover_variances(self, rover: int) -> tuple[float, float, float]:
         """Speed, turn-rate and gyro-bias-walk variances per step of rover ``rover``."""
         setup = self.setup
@@ -188,11 +209,13 @@ class ExtendedKalmanFilter(Estimator):
 
     # --- handlers -----------------------------------------------------------------
     def predict(self, event: Odometry) -> None:
-        var_v, var_w, var_b = self.rover_variances(event.rover)
+        var_v, var_w, var_b = self.step_variances(
+            event.rover, event.speed_mps, event.turn_rate_radps, event.dt_s).tolist()
         base, scale_col, bias_col = self.rover_columns(event.rover)
         kern.ekf_predict(
             self.x, self.P, self.n, base, scale_col, bias_col,
             event.speed_mps, event.turn_rate_radps, event.dt_s, var_v, var_w, var_b,
+            self.turn_column(event.rover),
         )
 
     def _new_slot(self, node: int) -> None:
@@ -272,7 +295,8 @@ class ExtendedKalmanFilter(Estimator):
 
     def extras(self) -> dict[str, Any]:
         out: dict[str, Any] = {}
-        for name, col in (("odometry_scale", self.scale_col), ("gyro_bias_radps", self.bias_col)):
+        for name, col in (("odometry_scale", self.scale_col), ("gyro_bias_radps", self.bias_col),
+                          ("turn_scale", self.turn_col)):
             if col >= 0:
                 out[name] = float(self.x[col])
                 out[f"{name}_std"] = float(math.sqrt(max(self.P[col, col], 0.0)))
@@ -295,10 +319,14 @@ class ExtendedKalmanFilter(Estimator):
         packed = _pack(stream, self.rover_size, self.motion_size,
                        self.setup.augmentation == "full")
         self._allocate(self.rover_size + 2 * len(stream.deployments))
-        rover_var = np.array([self.rover_variances(r) for r in range(self.n_rovers)])
+        od = stream.odometry
+        odo_var = np.zeros((od.shape[0], 3))
+        for r in range(self.n_rovers):
+            rows = stream.odometry_rover == r
+            odo_var[rows] = self.step_variances(r, od[rows, 2], od[rows, 3], od[rows, 1])
         traj, traj_cov, nis, dof, n, used, rejected = kern.ekf_run(
             self.x, self.P, self.n, self.motion_size, self.scale_col, self.bias_col,
-            stream.odometry, stream.odometry_rover, rover_var,
+            self.turn_col, od, stream.odometry_rover, odo_var, self.n_rovers,
             packed["dep_step"], packed["dep_kind"], packed["dep_par"], packed["dep_rover"],
             packed["full"],
             packed["grp_step"], packed["grp_start"], packed["grp_stop"], packed["grp_var"],

@@ -65,11 +65,12 @@ import gtsam
 import numpy as np
 from pydantic import Field, model_validator
 
-from phalanx.errors import ConfigError
+from phalanx.errors import ConfigError, SolverError
 from phalanx.estimators.base import Estimate, Estimator, EstimatorOutput, EstimatorSetup
 from phalanx.estimators.ekf import parse_options
 from phalanx.events import ROVER, EventStream, NodeAnchorized, NodeLaunched, NodePrior, Odometry
 from phalanx.events import Ranges as RangesEvent
+from phalanx.models.motion import motion_jacobians
 from phalanx.scenario.model import StrictModel
 from phalanx.types import FloatArray
 
@@ -81,7 +82,7 @@ class FactorGraphOptions(StrictModel):
     """Validated smoother options (see the module docstring)."""
 
     pose_every: int = Field(1, ge=1)
-    keyframe_s: float = Field(0.0, ge=0.0)
+    keyframe_s: float = Field(0.5, ge=0.0)
     robust: Literal["none", "huber", "tukey"] = "none"
     robust_k: float | None = Field(None, gt=0.0)
     huber_k: float | None = Field(None, gt=0.0)
@@ -97,6 +98,10 @@ class FactorGraphOptions(StrictModel):
     gyro_bias_state: bool = False
     relinearize_threshold: float = Field(0.1, gt=0.0)
     relinearize_skip: int = Field(10, ge=1)
+    relinearize_position_m: float = Field(1.0, gt=0.0)
+    update_ranges: int = Field(10, ge=1)
+    parameter_walk_per_sqrt_s: float = Field(3e-4, gt=0.0)
+    min_step_heading_sigma_rad: float = Field(1e-4, gt=0.0)
     max_iterations: int = Field(100, ge=1)
 
     @model_validator(mode="after")
@@ -129,7 +134,14 @@ def bias_key(k: int) -> int:
     return gtsam.symbol("b", k)
 
 
-SCALE_KEY = gtsam.symbol("s", 0)
+def scale_key(k: int) -> int:
+    return gtsam.symbol("s", k)
+
+
+def turn_key(k: int) -> int:
+    return gtsam.symbol("k", k)
+
+
 CALIBRATION_KEY = gtsam.symbol("c", 0)
 """``[b, e]``: common range bias (m) and scale error, ``z = (1 + e) d + b``."""
 
@@ -151,7 +163,8 @@ def odometry_error(
     seg_phi: float,
     bias: float = 0.0,
     seg_dt_s: float = 0.0,
-) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+    turn_scale: float = 1.0,
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
     """Odometry residual between two keyframes and its Jacobians.
 
     Parameters
@@ -160,8 +173,9 @@ def odometry_error(
     scale : odometry scale ``s``.
     seg_t : (2,) dead-reckoned translation in the frame of ``pose_a`` at scale 1 (m).
     seg_phi : dead-reckoned turn (rad).
-    bias, seg_dt_s : gyro bias (rad/s) over the segment's duration (s): the turn is
-        ``seg_phi + seg_dt_s * bias``.
+    bias, seg_dt_s : gyro bias (rad/s) over the segment's duration (s).
+    turn_scale : ``k``: the turn is ``k seg_phi + seg_dt_s * bias``
+        (:func:`phalanx.models.motion.motion_step`).
 
     Returns
     -------
@@ -170,18 +184,20 @@ def odometry_error(
         ``dtheta``; retract ``p * Expmap(delta)``) of ``pose_a`` and ``pose_b``.
     h_s : (3, 1) Jacobian w.r.t. ``s``.
     h_bias : (3, 1) Jacobian w.r.t. the bias.
+    h_turn : (3, 1) Jacobian w.r.t. the turn scale.
     """
     rt = _rot_t(pose_a[2])
     b = rt @ (pose_b[:2] - pose_a[:2])
     e = np.array([b[0] - scale * seg_t[0], b[1] - scale * seg_t[1],
-                  _wrap(pose_b[2] - pose_a[2] - seg_phi - seg_dt_s * bias)])
+                  _wrap(pose_b[2] - pose_a[2] - turn_scale * seg_phi - seg_dt_s * bias)])
     h_a = np.array([[-1.0, 0.0, b[1]], [0.0, -1.0, -b[0]], [0.0, 0.0, -1.0]])
     h_b = np.zeros((3, 3))
     h_b[:2, :2] = rt @ _rot_t(pose_b[2]).T
     h_b[2, 2] = 1.0
     h_s = np.array([[-seg_t[0]], [-seg_t[1]], [0.0]])
     h_bias = np.array([[0.0], [0.0], [-seg_dt_s]])
-    return e, h_a, h_b, h_s, h_bias
+    h_turn = np.array([[0.0], [0.0], [-seg_phi]])
+    return e, h_a, h_b, h_s, h_bias, h_turn
 
 
 def offset_error(
@@ -259,24 +275,25 @@ def _body_to_world(theta: float) -> FloatArray:
 
 def _odometry_factor(
     noise: Any, keys: list[int], seg_t: FloatArray, seg_phi: float, seg_dt_s: float,
-    with_scale: bool, with_bias: bool,
+    params: tuple[str, ...],
 ) -> gtsam.CustomFactor:
-    """Keys: ``x_a, x_b`` then ``s0`` (with_scale) then ``b_a`` (with_bias)."""
+    """Keys: ``x_a, x_b`` then one per name in ``params`` (``"scale"``, ``"bias"``,
+    ``"turn"``, in that order: the keyframe's odometry parameters)."""
 
     def error(this: gtsam.CustomFactor, values: gtsam.Values, jac: list | None) -> FloatArray:
         ks = this.keys()
         pa = _vec(values.atPose2(ks[0]))
         pb = _vec(values.atPose2(ks[1]))
-        s = float(values.atVector(ks[2])[0]) if with_scale else 1.0
-        b = float(values.atVector(ks[-1])[0]) if with_bias else 0.0
-        e, h_a, h_b, h_s, h_bias = odometry_error(pa, pb, s, seg_t, seg_phi, b, seg_dt_s)
+        par = {name: float(values.atVector(ks[2 + i])[0]) for i, name in enumerate(params)}
+        e, h_a, h_b, h_s, h_bias, h_turn = odometry_error(
+            pa, pb, par.get("scale", 1.0), seg_t, seg_phi, par.get("bias", 0.0), seg_dt_s,
+            par.get("turn", 1.0))
         if jac is not None:
             jac[0] = h_a
             jac[1] = h_b
-            if with_scale:
-                jac[2] = h_s
-            if with_bias:
-                jac[len(ks) - 1] = h_bias
+            h = {"scale": h_s, "bias": h_bias, "turn": h_turn}
+            for i, name in enumerate(params):
+                jac[2 + i] = h[name]
         return e
 
     return gtsam.CustomFactor(noise, keys, error)
@@ -356,16 +373,20 @@ class FactorGraphEstimator(Estimator):
         self._add(gtsam.PriorFactorPose2(
             pose_key(0), gtsam.Pose2(*pose0), gtsam.noiseModel.Gaussian.Covariance(cov_b)))
         self.new_values.insert(pose_key(0), gtsam.Pose2(*pose0))
+        # the odometry parameters, one variable per keyframe each (a chain, so that the cost
+        # of an update does not grow with the run): name, key, prior mean and std
+        self.params: list[tuple[str, Any, float, float]] = []
         if self.with_scale:
-            self._add(gtsam.PriorFactorVector(
-                SCALE_KEY, np.array([1.0]),
-                gtsam.noiseModel.Isotropic.Sigma(1, max(setup.sigma_odometry_scale, _MIN_SIGMA))))
-            self.new_values.insert(SCALE_KEY, np.array([1.0]))
+            self.params.append(("scale", scale_key, 1.0, max(setup.sigma_odometry_scale,
+                                                             _MIN_SIGMA)))
         if self.with_bias:
+            self.params.append(("bias", bias_key, 0.0, max(setup.sigma_gyro_bias_radps, 1e-12)))
+        if setup.sigma_turn_scale > 0.0:
+            self.params.append(("turn", turn_key, 1.0, setup.sigma_turn_scale))
+        for _, key, mean, sigma in self.params:
             self._add(gtsam.PriorFactorVector(
-                bias_key(0), np.array([0.0]),
-                gtsam.noiseModel.Isotropic.Sigma(1, max(setup.sigma_gyro_bias_radps, 1e-12))))
-            self.new_values.insert(bias_key(0), np.array([0.0]))
+                key(0), np.array([mean]), gtsam.noiseModel.Isotropic.Sigma(1, sigma)))
+            self.new_values.insert(key(0), np.array([mean]))
         if o.calibrate_range:
             self._add(gtsam.PriorFactorVector(
                 CALIBRATION_KEY, np.zeros(2), gtsam.noiseModel.Diagonal.Sigmas(
@@ -385,13 +406,24 @@ class FactorGraphEstimator(Estimator):
         """Current estimate of entry ``index`` of a vector variable (scale, bias, calibration)."""
         raise NotImplementedError
 
+    def param_value(self, name: str, values: gtsam.Values | None = None) -> float:
+        """Current estimate of an odometry parameter at the last keyframe (``"scale"``,
+        ``"bias"``, ``"turn"``; 1, 0, 1 where it is not a variable), from ``values`` or the
+        solver."""
+        for pname, key, _, _ in self.params:
+            if pname == name:
+                if values is not None:
+                    return float(values.atVector(key(self.kf_step))[0])
+                return self.vector_value(key(self.kf_step))
+        return 0.0 if name == "bias" else 1.0
+
     def scale_value(self) -> float:
         """Current odometry-scale estimate (1 without the scale variable)."""
-        return self.vector_value(SCALE_KEY) if self.with_scale else 1.0
+        return self.param_value("scale")
 
-    def bias_value(self) -> float:
-        """Current gyro-bias estimate of the last keyframe (0 without bias states)."""
-        return self.vector_value(bias_key(self.kf_step)) if self.with_bias else 0.0
+    def param_keys(self) -> list[int]:
+        """Keys of the last keyframe's odometry parameters, in the EKF's column order."""
+        return [key(self.kf_step) for _, key, _, _ in self.params]
 
     def marginal_xy(self, key: int) -> FloatArray | None:
         """(2, 2) world-frame position marginal of a variable; ``None``: no gating."""
@@ -415,12 +447,17 @@ class FactorGraphEstimator(Estimator):
     def kf_key(self) -> int:
         return pose_key(self.kf_step)
 
+    def _segment_offset(self, values: gtsam.Values | None = None) -> gtsam.Pose2:
+        """The segment since the last keyframe under the current odometry parameters."""
+        seg = self.segment
+        s = self.param_value("scale", values)
+        turn = self.param_value("turn", values) * seg.phi + seg.dt_s * self.param_value(
+            "bias", values)
+        return gtsam.Pose2(s * seg.t[0], s * seg.t[1], turn)
+
     def _current_pose(self) -> gtsam.Pose2:
         """Estimate of the rover now: last keyframe composed with the scaled segment."""
-        seg = self.segment
-        s = self.scale_value()
-        offset = gtsam.Pose2(s * seg.t[0], s * seg.t[1], seg.phi + seg.dt_s * self.bias_value())
-        return self.pose_value(self.kf_key).compose(offset)
+        return self.pose_value(self.kf_key).compose(self._segment_offset())
 
     def _new_keyframe(self) -> None:
         seg = self.segment
@@ -429,17 +466,19 @@ class FactorGraphEstimator(Estimator):
         guess = self._current_pose()
         key = pose_key(self.step)
         self.new_values.insert(key, guess)
-        keys = [self.kf_key, key] + ([SCALE_KEY] if self.with_scale else [])
-        if self.with_bias:
-            keys.append(bias_key(self.kf_step))
-            self.new_values.insert(bias_key(self.step), np.array([self.bias_value()]))
-            walk = max(self.setup.sigma_gyro_bias_walk_radps * math.sqrt(seg.steps), 1e-12)
+        keys = [self.kf_key, key, *self.param_keys()]
+        for name, pkey, _, _ in self.params:
+            self.new_values.insert(pkey(self.step), np.array([self.param_value(name)]))
+            if name == "bias":
+                walk = max(self.setup.sigma_gyro_bias_walk_radps * math.sqrt(seg.steps), 1e-12)
+            else:
+                walk = self.options.parameter_walk_per_sqrt_s * math.sqrt(max(seg.dt_s, 1e-9))
             self._add(gtsam.BetweenFactorVector(
-                bias_key(self.kf_step), bias_key(self.step), np.array([0.0]),
+                pkey(self.kf_step), pkey(self.step), np.array([0.0]),
                 gtsam.noiseModel.Isotropic.Sigma(1, walk)))
         noise = gtsam.noiseModel.Gaussian.Covariance(seg.cov)
         self._add(_odometry_factor(noise, keys, seg.t.copy(), seg.phi, seg.dt_s,
-                                   self.with_scale, self.with_bias))
+                                   tuple(name for name, _, _, _ in self.params)))
         self.kf_step = self.step
         self.keyframes.append(self.step)
         self.segment = _Segment()
@@ -447,11 +486,12 @@ class FactorGraphEstimator(Estimator):
     def predict(self, event: Odometry) -> None:
         self._end_of_step()
         self.step += 1
-        var_v = self.setup.sigma_speed_mps**2
-        sigma_w = (self.setup.sigma_gyro_white_radps if self.with_bias
-                   else self.setup.sigma_turn_rate_radps)
-        var_w = max(sigma_w, 1e-12) ** 2
-        self.segment.advance(event, var_v, var_w, self.options.lateral_sigma_m**2)
+        var_v, var_w = self.setup.input_variances(
+            event.speed_mps, event.turn_rate_radps, event.dt_s, self.with_bias)
+        # a floor keeps the factor full rank at a standstill (no heading noise there)
+        floor = (self.options.min_step_heading_sigma_rad / event.dt_s) ** 2
+        self.segment.advance(event, float(var_v), max(float(var_w), floor),
+                             self.options.lateral_sigma_m**2)
         seg = self.segment
         if seg.steps >= self.options.pose_every and seg.dt_s >= self.options.keyframe_s - 1e-9:
             self._new_keyframe()
@@ -636,20 +676,16 @@ class FactorGraphEstimator(Estimator):
     def _pose_from(self, values: gtsam.Values) -> FloatArray:
         pose = values.atPose2(self.kf_key)
         if self.segment.steps:
-            s = float(values.atVector(SCALE_KEY)[0]) if self.with_scale else 1.0
-            b = float(values.atVector(bias_key(self.kf_step))[0]) if self.with_bias else 0.0
-            seg = self.segment
-            pose = pose.compose(gtsam.Pose2(s * seg.t[0], s * seg.t[1], seg.phi + seg.dt_s * b))
+            pose = pose.compose(self._segment_offset(values))
         return _vec(pose)
 
     def _extras_from(self, values: gtsam.Values) -> dict[str, Any]:
         out: dict[str, Any] = {"keyframe_steps": np.array(self.keyframes, dtype=np.int64)}
         out["smoothed_rover_pose"] = np.array(
             [_vec(values.atPose2(pose_key(k))) for k in self.keyframes])
-        if self.with_scale:
-            out["odometry_scale"] = float(values.atVector(SCALE_KEY)[0])
-        if self.with_bias:
-            out["gyro_bias_radps"] = float(values.atVector(bias_key(self.kf_step))[0])
+        names = {"scale": "odometry_scale", "bias": "gyro_bias_radps", "turn": "turn_scale"}
+        for name, _, _, _ in self.params:
+            out[names[name]] = self.param_value(name, values)
         if self.options.calibrate_range:
             cal = values.atVector(CALIBRATION_KEY)
             out["range_bias_m"], out["range_scale_error"] = float(cal[0]), float(cal[1])
@@ -667,7 +703,14 @@ def _segment_cov_world(seg: _Segment, kf_theta: float) -> FloatArray:
 
 
 class Isam2Smoother(FactorGraphEstimator):
-    """Online incremental smoothing (iSAM2): one update per step."""
+    """Online incremental smoothing (iSAM2), updated in batches of ranges.
+
+    As GTSAM's own range-SLAM example does, the new factors are handed to iSAM2 once
+    ``update_ranges`` range factors have come in (and at the end), not at every step; in
+    between, the rover estimate is the last solution dead-reckoned forward and its
+    covariance is propagated with the motion model (the odometry parameters' uncertainty
+    is left out of that propagation until the next update).
+    """
 
     name: ClassVar[str] = "isam2"
     summary: ClassVar[str] = (
@@ -677,21 +720,91 @@ class Isam2Smoother(FactorGraphEstimator):
     def __init__(self, setup: EstimatorSetup) -> None:
         super().__init__(setup)
         params = gtsam.ISAM2Params()
-        params.setRelinearizeThreshold(self.options.relinearize_threshold)
+        params.setRelinearizeThreshold(self._thresholds())
         params.relinearizeSkip = self.options.relinearize_skip
         self.isam = gtsam.ISAM2(params)
         self._marginal_cache: dict[int, FloatArray] = {}
         self._vector_cache: dict[int, FloatArray] = {}
-        self._end_of_step()
+        self._pending_ranges = 0
+        self._rover_cov: FloatArray | None = None
+        self._flush()
+
+    def _thresholds(self) -> Any:
+        """Relinearization thresholds per variable type: ``relinearize_position_m`` for
+        positions (poses and nodes), ``relinearize_threshold`` for headings and the scalar
+        variables. A position change of that size turns a range's direction by
+        ``dx / distance`` (1 m at 20 m: 3 deg) and leaves an odometry factor's Jacobian as it
+        is, while relinearizing a node re-eliminates every pose that ranged to it: the
+        whole history."""
+        o = self.options
+        out = gtsam.ISAM2ThresholdMap()
+        pos = o.relinearize_position_m
+        out.insert(("x", np.array([pos, pos, o.relinearize_threshold])))
+        out.insert(("l", np.array([pos, pos])))
+        out.insert(("c", np.full(2, o.relinearize_threshold)))
+        for letter in "sbk":
+            out.insert((letter, np.array([o.relinearize_threshold])))
+        return out
+
+    def _add_range(self, factor: Any, sigma_m: float, count: int) -> None:
+        super()._add_range(factor, sigma_m, count)
+        self._pending_ranges += 1
 
     def _end_of_step(self) -> None:
+        if self._pending_ranges >= self.options.update_ranges:
+            self._flush()
+
+    def _flush(self) -> None:
+        """Hand the new factors and values to iSAM2."""
         if self.new_factors.size() == 0 and self.new_values.size() == 0:
             return
-        self.isam.update(self.new_factors, self.new_values)
+        try:
+            self.isam.update(self.new_factors, self.new_values)
+        except RuntimeError as exc:
+            if "Indeterminate" not in str(exc):
+                raise
+            raise SolverError(
+                f"isam2: the data leave the system undetermined near step {self.step} "
+                f"({str(exc).split('(Symbol: ')[-1].split(')')[0]}); GTSAM said: "
+                "IndeterminateSystemException") from None
         self.new_factors = gtsam.NonlinearFactorGraph()
         self.new_values = gtsam.Values()
         self._marginal_cache = {}
         self._vector_cache = {}
+        self._pending_ranges = 0
+        self._rover_cov = None
+
+    def predict(self, event: Odometry) -> None:
+        if self._rover_cov is not None:
+            self._propagate(event)
+        super().predict(event)
+
+    def _propagate(self, event: Odometry) -> None:
+        """One motion step of the joint covariance of the rover pose (world frame) and the
+        odometry parameters, as the EKF predicts it (:mod:`phalanx.models.motion`)."""
+        pose = _vec(self._current_pose())
+        var_v, var_w = self.setup.input_variances(
+            event.speed_mps, event.turn_rate_radps, event.dt_s, self.with_bias)
+        scale = self.scale_value()
+        pose_f, pose_g = motion_jacobians(np.append(pose, scale), event.speed_mps, event.dt_s)
+        n = self._rover_cov.shape[0]
+        jac_f = np.eye(n)
+        jac_f[:3, :3] = pose_f[:3, :3]
+        jac_g = np.zeros((n, 2))
+        jac_g[:3] = pose_g[:3]
+        q = np.zeros((n, n))
+        across = np.array([-math.sin(pose[2]), math.cos(pose[2])])  # the lateral stand-in
+        q[:2, :2] = self.options.lateral_sigma_m**2 * np.outer(across, across)
+        for i, (name, _, _, _) in enumerate(self.params):
+            if name == "scale":
+                jac_f[:3, 3 + i] = pose_f[:3, 3]
+            elif name == "bias":
+                jac_f[2, 3 + i] = event.dt_s
+                q[3 + i, 3 + i] = self.setup.sigma_gyro_bias_walk_radps**2
+            else:
+                jac_f[2, 3 + i] = event.dt_s * event.turn_rate_radps
+        self._rover_cov = (jac_f @ self._rover_cov @ jac_f.T
+                           + jac_g @ np.diag([float(var_v), float(var_w)]) @ jac_g.T + q)
 
     def _in_solver(self, key: int) -> bool:
         return self.isam.valueExists(key)
@@ -714,6 +827,8 @@ class Isam2Smoother(FactorGraphEstimator):
         return float(self._vector_cache[key][index])
 
     def marginal_xy(self, key: int) -> FloatArray | None:
+        if key == self.kf_key and not self._in_solver(key):
+            return self.rover_estimate()[1][:2, :2]
         if not self._in_solver(key):
             return None
         if key not in self._marginal_cache:
@@ -726,21 +841,34 @@ class Isam2Smoother(FactorGraphEstimator):
     def rover_estimate(self) -> tuple[FloatArray, FloatArray]:
         self._end_of_step()
         pose = _vec(self._current_pose())
+        if self._rover_cov is None:
+            self._rover_cov = self._solved_rover_cov()
+        return pose, self._rover_cov[:3, :3].copy()
+
+    def _solved_rover_cov(self) -> FloatArray:
+        """Joint covariance of the rover now (world frame) and the odometry parameters from
+        the solver (the last keyframe must be in it): the keyframe's marginal composed with
+        the segment since."""
+        if not self._in_solver(self.kf_key):
+            self._flush()
         kf = self.isam.calculateEstimatePose2(self.kf_key)
-        cov_b = self.isam.marginalCovariance(self.kf_key)
-        cov = _pose_cov_world(cov_b, kf)
+        keys = [self.kf_key, *self.param_keys()]
+        joint = self.isam.jointMarginalCovariance(keys).fullMatrix()
+        t = np.eye(joint.shape[0])
+        t[:3, :3] = _body_to_world(kf.theta())
+        cov = t @ joint @ t.T
         if self.segment.steps:
             # first order: the segment offset rotates with the keyframe heading
             seg = self.segment
-            s = self.scale_value()
-            off = _rot_t(kf.theta()).T @ (s * seg.t)
-            j = np.eye(3)
+            off = _rot_t(kf.theta()).T @ (self.scale_value() * seg.t)
+            j = np.eye(cov.shape[0])
             j[0, 2], j[1, 2] = -off[1], off[0]
-            cov = j @ cov @ j.T + _segment_cov_world(seg, kf.theta())
-        return pose, cov
+            cov = j @ cov @ j.T
+            cov[:3, :3] += _segment_cov_world(seg, kf.theta())
+        return cov
 
     def estimate(self) -> Estimate:
-        self._end_of_step()
+        self._flush()
         values = self.isam.calculateEstimate()
         return self._estimate_from(values, self.isam)
 
@@ -749,6 +877,7 @@ class Isam2Smoother(FactorGraphEstimator):
         return self.estimate()
 
     def extras(self) -> dict[str, Any]:
+        self._flush()
         return self._extras_from(self.isam.calculateEstimate())
 
 

@@ -45,11 +45,9 @@ from phalanx.estimators.base import Estimate, Estimator, EstimatorOutput, Estima
 from phalanx.estimators.ekf import EkfOptions, ExtendedKalmanFilter
 from phalanx.estimators.factor_graph import (
     CALIBRATION_KEY,
-    SCALE_KEY,
     BatchSmoother,
     _body_to_world,
     _vec,
-    bias_key,
     marginals_of,
     node_key,
     pose_key,
@@ -155,20 +153,18 @@ class HybridEkfBatch(ExtendedKalmanFilter):
         for node in ids:
             c = self.column(node)
             b.values.update(node_key(node), gtsam.Point2(self.x[c], self.x[c + 1]))
-        if b.with_scale:
-            b.values.update(SCALE_KEY, np.array([self.x[self.scale_col]]))
-        if b.with_bias:
-            b.values.update(bias_key(b.kf_step), np.array([self.x[self.bias_col]]))
+        motion_cols = [c for c in (self.scale_col, self.bias_col, self.turn_col) if c >= 0]
+        for key, col in zip(b.param_keys(), motion_cols, strict=True):
+            b.values.update(key, np.array([self.x[col]]))
         cal = self.options.calibrate_range
         m = self.motion_size
         if cal:
             b.values.update(CALIBRATION_KEY, self.x[m : m + 2].copy())
         result = b.optimize()
         b.values = gtsam.Values(result)
-        # the EKF's column order: pose, scale, gyro bias, calibration, nodes in slot order
-        keys = ([b.kf_key] + ([SCALE_KEY] if b.with_scale else [])
-                + ([bias_key(b.kf_step)] if b.with_bias else [])
-                + ([CALIBRATION_KEY] if cal else []) + [node_key(n) for n in ids])
+        # the EKF's column order: pose, scale, gyro bias, turn scale, calibration, nodes
+        keys = ([b.kf_key] + b.param_keys() + ([CALIBRATION_KEY] if cal else [])
+                + [node_key(n) for n in ids])
         joint = marginals_of(b.graph, result).jointMarginalCovariance(keys).fullMatrix()
         pose = result.atPose2(b.kf_key)
         t = np.eye(joint.shape[0])
@@ -176,10 +172,8 @@ class HybridEkfBatch(ExtendedKalmanFilter):
         cov = t @ joint @ t.T
         n = self.n
         self.x[:3] = (pose.x(), pose.y(), pose.theta())
-        if b.with_scale:
-            self.x[self.scale_col] = result.atVector(SCALE_KEY)[0]
-        if b.with_bias:
-            self.x[self.bias_col] = result.atVector(bias_key(b.kf_step))[0]
+        for key, col in zip(b.param_keys(), motion_cols, strict=True):
+            self.x[col] = result.atVector(key)[0]
         if cal:
             self.x[m : m + 2] = result.atVector(CALIBRATION_KEY)
         for node in ids:

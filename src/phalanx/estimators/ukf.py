@@ -155,8 +155,10 @@ class UnscentedKalmanFilter(ExtendedKalmanFilter):
     # --- handlers -----------------------------------------------------------------
     def predict(self, event: Odometry) -> None:
         n = self.n
-        var_v, var_w, var_b = self.rover_variances(event.rover)
+        var_v, var_w, var_b = self.step_variances(
+            event.rover, event.speed_mps, event.turn_rate_radps, event.dt_s).tolist()
         base, scale_col, bias_col = self.rover_columns(event.rover)
+        turn_col = self.turn_column(event.rover)
         heading = base + HEADING
         xa = np.concatenate([self.x[:n], [0.0, 0.0, 0.0]])
         Pa = np.zeros((n + 3, n + 3))  # noqa: N806
@@ -172,7 +174,8 @@ class UnscentedKalmanFilter(ExtendedKalmanFilter):
         out = chi[:, :n].copy()
         out[:, base] += dist * np.cos(chi[:, heading])
         out[:, base + 1] += dist * np.sin(chi[:, heading])
-        out[:, heading] += event.dt_s * (event.turn_rate_radps + bias + chi[:, n + 1])
+        turn = chi[:, turn_col] if turn_col >= 0 else 1.0
+        out[:, heading] += event.dt_s * (turn * event.turn_rate_radps + bias + chi[:, n + 1])
         if bias_col >= 0 and var_b > 0.0:
             out[:, bias_col] += chi[:, n + 2]
         self._set_from_points(out, sp)

@@ -8,21 +8,29 @@ without the scale state.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
-from phalanx.types import FloatArray
+from phalanx.types import BoolArray, FloatArray
 
 
 def motion_step(
-    rover: FloatArray, speed_mps: float, turn_rate_radps: float, dt_s: float
+    rover: FloatArray, speed_mps: float, turn_rate_radps: float, dt_s: float,
+    turn_scale: float = 1.0,
 ) -> FloatArray:
-    """Apply one step to a rover block of size 3 or 4; returns a new array."""
+    """Apply one step to a rover block of size 3 or 4; returns a new array.
+
+    ``turn_scale`` ``k`` scales the odometry's turn (``theta += dt k w``): the heading-scale
+    error of wheel odometry or a gyro, estimated as a state where
+    ``EstimatorSetup.sigma_turn_scale > 0``.
+    """
     out = np.array(rover, dtype=float)
     scale = out[3] if out.shape[0] == 4 else 1.0
     dist = dt_s * speed_mps * scale
     out[0] += dist * np.cos(rover[2])
     out[1] += dist * np.sin(rover[2])
-    out[2] += dt_s * turn_rate_radps
+    out[2] += dt_s * turn_scale * turn_rate_radps
     return out
 
 
@@ -60,3 +68,67 @@ def integrate_poses(
     x = start_pose[0] + np.concatenate([[0.0], np.cumsum(dist * np.cos(headings[:-1]))])
     y = start_pose[1] + np.concatenate([[0.0], np.cumsum(dist * np.sin(headings[:-1]))])
     return np.column_stack([x, y, headings])
+
+
+@dataclass(frozen=True)
+class MotionNoise:
+    """Odometry noise that scales with the motion (wheel odometry), on top of the white
+    time-based sigmas of :class:`~phalanx.estimators.base.EstimatorSetup`.
+
+    Over a step of distance ``d = |v| dt`` and turn ``a = |w| dt`` the distance error
+    variance grows by ``q_distance^2 d`` and the heading error variance by
+    ``q_heading^2 d + q_turn^2 a``: random walks in distance driven and angle turned, so a
+    rover that does not move accumulates nothing. A step counts as a standstill (no
+    motion-scaled noise) when ``|v| <= standstill_speed_mps`` and
+    ``|w| <= standstill_turn_rate_radps``: the odometry says the wheels did not turn. The
+    white sigmas of the setup run regardless (the gyro's turn-rate noise does; a smoother
+    also needs a full-rank odometry factor).
+
+    Attributes
+    ----------
+    q_distance_m_per_sqrt_m : distance random walk per metre driven (m/sqrt(m)).
+    q_heading_rad_per_sqrt_m : heading random walk per metre driven (rad/sqrt(m)).
+    q_turn_rad_per_sqrt_rad : heading random walk per radian turned (rad/sqrt(rad)).
+    standstill_speed_mps, standstill_turn_rate_radps : odometry at or below both is a
+        standstill. Zeros (the default) make only an exact zero reading a standstill.
+    """
+
+    q_distance_m_per_sqrt_m: float = 0.0
+    q_heading_rad_per_sqrt_m: float = 0.0
+    q_turn_rad_per_sqrt_rad: float = 0.0
+    standstill_speed_mps: float = 0.0
+    standstill_turn_rate_radps: float = 0.0
+
+
+def moving(speed_mps: FloatArray, turn_rate_radps: FloatArray, noise: MotionNoise) -> BoolArray:
+    """True where the odometry says the rover moves (see :class:`MotionNoise`)."""
+    return (np.abs(speed_mps) > noise.standstill_speed_mps) | (
+        np.abs(turn_rate_radps) > noise.standstill_turn_rate_radps)
+
+
+def input_variances(
+    speed_mps: FloatArray | float,
+    turn_rate_radps: FloatArray | float,
+    dt_s: FloatArray | float,
+    sigma_speed_mps: float,
+    sigma_turn_rate_radps: float,
+    noise: MotionNoise,
+) -> tuple[FloatArray, FloatArray]:
+    """Variances of the additive speed (m^2/s^2) and turn-rate (rad^2/s^2) noise of each step
+    (the ``G`` inputs of :func:`motion_jacobians`), same shape as the inputs.
+
+    ``var_speed = sigma_speed^2 + [moving] q_distance^2 |v| / dt``,
+    ``var_turn = sigma_turn^2 + [moving] (q_heading^2 |v| + q_turn^2 |w|) / dt``: the
+    white sigmas run whether the rover moves or not (the turn-rate one is the gyro's: zero
+    for wheel odometry alone); the motion terms stop with the wheels. Over a step the pose error then
+    grows by ``dt^2 var``, i.e. ``q^2 d`` for the motion terms.
+    """
+    v = np.abs(np.asarray(speed_mps, dtype=float))
+    w = np.abs(np.asarray(turn_rate_radps, dtype=float))
+    dt = np.maximum(np.asarray(dt_s, dtype=float), 1e-12)
+    on = moving(v, w, noise)
+    var_v = sigma_speed_mps**2 + np.where(on, noise.q_distance_m_per_sqrt_m**2 * v / dt, 0.0)
+    var_w = sigma_turn_rate_radps**2 + np.where(
+        on, (noise.q_heading_rad_per_sqrt_m**2 * v + noise.q_turn_rad_per_sqrt_rad**2 * w) / dt,
+        0.0)
+    return var_v, var_w
