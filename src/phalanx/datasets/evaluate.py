@@ -117,7 +117,7 @@ def real_data_setup(
     the same uncertainty, independent between rovers.
 
     A recording that states its odometry covariances (pyfg edges) is taken at its word:
-    its white sigmas, without the motion-scaled defaults.
+    its white sigmas, without the motion-scaled defaults and the turn-scale state.
     """
     noise = noise or RealDataNoise()
     dt = float(np.median(recording.odometry[:, 1]))
@@ -133,7 +133,7 @@ def real_data_setup(
         else noise.q_speed_white_m_per_sqrt_s / math.sqrt(dt),
         sigma_turn_rate_radps=recording.sigma_turn_rate_radps if stated else 0.0,
         sigma_odometry_scale=noise.sigma_odometry_scale,
-        sigma_turn_scale=noise.sigma_turn_scale,
+        sigma_turn_scale=0.0 if stated else noise.sigma_turn_scale,
         odometry_scale=odometry_scale,
         options=dict(options or {}),
         rng=None if seed is None else np.random.default_rng(seed),
