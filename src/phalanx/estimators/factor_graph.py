@@ -366,8 +366,8 @@ class FactorGraphEstimator(Estimator):
         self._kernel, self._range_k = o.kernel
         self.range_log: list[tuple[Any, float, int]] = []
         """Every range factor added, with its sigma and the ranges it stands for."""
-        pose0 = np.asarray(setup.initial_pose, dtype=float)
-        cov_w = np.asarray(setup.initial_cov, dtype=float)
+        pose0 = setup.start_poses()[0]  # a team of one may come as (1, 3)
+        cov_w = np.asarray(setup.initial_cov, dtype=float)[:3, :3]
         t = _body_to_world(pose0[2]).T
         cov_b = t @ cov_w @ t.T + _MIN_SIGMA**2 * np.eye(3)
         self._add(gtsam.PriorFactorPose2(
@@ -889,6 +889,8 @@ class BatchSmoother(FactorGraphEstimator):
         "GTSAM batch Levenberg-Marquardt smoother over the whole history (offline)"
     )
     online_gate: ClassVar[bool] = False
+    online_estimate: ClassVar[bool] = False
+    """No rover estimate until the end: nothing to place unknown nodes from."""
 
     def __init__(self, setup: EstimatorSetup) -> None:
         self.factors: list[Any] = []
