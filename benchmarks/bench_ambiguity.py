@@ -63,6 +63,8 @@ def main() -> None:
     parser.add_argument("--out", type=Path)
     parser.add_argument("--estimators", default=",".join(ESTIMATORS),
                         help="comma-separated; only runs that all of them finished count")
+    parser.add_argument("--runs", type=int, default=None,
+                        help="use only run indices below this (the same count per case)")
     args = parser.parse_args()
     table = read_results(args.study)
     est = np.asarray(column(table, "estimator"))
@@ -73,6 +75,8 @@ def main() -> None:
     # only the (case, run) pairs that every estimator has: the same seeded runs for all
     pairs = [set(zip(case[est == e], run[est == e], strict=True)) for e in names]
     common = set.intersection(*pairs) if pairs else set()
+    if args.runs is not None:
+        common = {(c, r) for c, r in common if r < args.runs}
     keep = np.array([(c, r) in common for c, r in zip(case, run, strict=True)], dtype=bool)
     est, case, rmse = est[keep], case[keep], rmse[keep]
     lines = [f"# Tails of the ambiguity study ({args.study.name})", "",
@@ -88,9 +92,11 @@ def main() -> None:
                 continue
             t = pooled[e]
             cut = ref["above_1m"] / t["above_1m"] if t["above_1m"] > 0 else math.inf
+            ratio = (f"{t['p99'] / ref['p99']:.2f}" if math.isfinite(ref["p99"])
+                     else "n/a: the EKF left a node without an estimate")
             lines.append(
                 f"* {e}: p99 {_fmt(t['p99'])} m vs EKF {_fmt(ref['p99'])} m (ratio "
-                f"{t['p99'] / ref['p99']:.2f}, goal <= 0.5); share > 1 m "
+                f"{ratio}, goal <= 0.5); share > 1 m "
                 f"{100 * t['above_1m']:.1f} % vs {100 * ref['above_1m']:.1f} % (cut "
                 f"{cut:.1f}x, goal >= 5x); median {_fmt(t['median'])} m vs "
                 f"{_fmt(ref['median'])} m ({100 * (t['median'] / ref['median'] - 1):+.0f} %, "
