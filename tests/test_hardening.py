@@ -463,3 +463,13 @@ def test_environment_errors_while_writing_are_one_line(tmp_path, capsys, monkeyp
                          capsys)
     assert_clean_error(rc, err)
     assert "No space left on device" in err and "summary.json" in err
+
+
+def test_a_team_is_held_to_the_node_bound_in_total(tmp_path, capsys):
+    rover = ('\n[[rovers]]\ncommands = [{ speed_mps = 0.1, duration_s = 30 }]\n'
+             + "\n[[rovers.nodes]]\nlaunch_at_s = 0\ndrop = true\n" * 60)
+    path = tmp_path / "team.toml"
+    path.write_text('name = "team"\n' + rover * 2)
+    rc, _, err = run_cli(["simulate", path, "--no-plots", "--out", tmp_path / "o"], capsys)
+    assert_clean_error(rc, err)
+    assert "120 nodes, beyond the bound of 100" in err

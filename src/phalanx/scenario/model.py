@@ -383,6 +383,9 @@ class Scenario(StrictModel):
                              "'[[nodes]]'")
         if len({r.dt_s for r in self.team_rovers}) > 1:
             raise ValueError("the rovers of a team share one dt_s")
+        if self.rovers and sum(len(r.nodes) for r in self.rovers) > MAX_NODES:
+            raise ValueError(f"the team launches {sum(len(r.nodes) for r in self.rovers)} "
+                             f"nodes, beyond the bound of {MAX_NODES} (see docs/inputs.md)")
         for r, rover in enumerate(self.team_rovers):
             where = "nodes" if self.rover is not None else f"rovers[{r}].nodes"
             drive = "rover" if self.rover is not None else f"rovers[{r}]"
