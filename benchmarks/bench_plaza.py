@@ -36,12 +36,13 @@ from phalanx.datasets.evaluate import evaluate_recording
 from phalanx.estimators import available_estimators
 
 ROOT = Path(__file__).resolve().parents[1]
-PLAZA = ROOT.parent / "shared" / "data" / "plaza2" / "Plaza2_.mat"
+# the shared data folder beside the checkout (a git worktree may sit one level deeper)
+PLAZA = next((d / "shared" / "data" for d in ROOT.parents if (d / "shared" / "data").is_dir()),
+             ROOT.parent / "shared" / "data") / "plaza2" / "Plaza2_.mat"
 DOCS = ROOT / "docs" / "benchmarks.md"
 HEADING = "## Real data: Plaza 2"
 # GTSAM smoothers: one pose per 5 odometry records keeps them to seconds (documented)
 OPTIONS: dict[str, dict[str, object]] = {
-    "isam2": {"pose_every": 5},
     "batch": {"pose_every": 5},
 }
 SLOW = {"ekf_batch"}
@@ -119,6 +120,56 @@ def gtsam_example(recording) -> dict[str, float]:
         "wall_time_s": wall,
         "time_per_range_us": 1e6 * wall / n,
     }
+
+
+def cut(recording, share: float):
+    """The first ``share`` of the recording's steps with their ranges (a shorter drive)."""
+    from dataclasses import replace
+
+    k = int(recording.n_steps * share)
+    keep = recording.range_t_s <= recording.times_s[k]
+    return replace(
+        recording, times_s=recording.times_s[: k + 1], odometry=recording.odometry[:k],
+        true_poses=recording.true_poses[: k + 1], range_t_s=recording.range_t_s[keep],
+        range_from=recording.range_from[keep], range_to=recording.range_to[keep],
+        range_m=recording.range_m[keep], dead_reckoning_file=None)
+
+
+def scaling(recording, shares=(0.25, 0.5, 0.75, 1.0)) -> str:
+    """isam2 (deployed, defaults) and GTSAM's example approach on the recording cut at
+    ``shares``: CPU time (process time, robust to a loaded machine) and per range."""
+    lines = ["| share of Plaza 2 | steps | ranges | isam2 CPU [s] | per range [us] | "
+             "GTSAM example CPU [s] | per range [us] | ratio |", "|---|---|---|---|---|---|---|---|"]
+    for share in shares:
+        rec = cut(recording, share)
+        t = time.process_time()
+        evaluate_recording(rec, "isam2", "deployed")
+        ours = time.process_time() - t
+        t = time.process_time()
+        gtsam_example(rec)
+        ref = time.process_time() - t
+        n = rec.n_ranges
+        lines.append(f"| {share:.0%} | {rec.n_steps} | {n} | {ours:.2f} | {1e6 * ours / n:.0f} "
+                     f"| {ref:.2f} | {1e6 * ref / n:.0f} | {ours / ref:.1f} |")
+    return "\n".join(lines)
+
+
+def consistency(recording, names=("ekf", "ukf", "isam2")) -> str:
+    """Real-data NEES (rover position vs RTK ground truth, 2 dof) and NIS per dof."""
+    from scipy.stats import chi2
+
+    lines = ["| estimator | mode | mean NEES (2 dof) | inside 3 sigma | NIS per dof |",
+             "|---|---|---|---|---|"]
+    for mode in ("deployed", "unknown"):
+        for name in names:
+            res = evaluate_recording(recording, name, mode)
+            out = res.output
+            err = out.rover_pose[:, :2] - recording.true_poses[:, :2]
+            nees = np.einsum("ki,kij,kj->k", err, np.linalg.inv(out.rover_cov[:, :2, :2]), err)
+            inside = float(np.mean(nees < chi2.ppf(0.9973, 2)))
+            nis = float(out.nis.sum() / max(out.nis_dof.sum(), 1))
+            lines.append(f"| {name} | {mode} | {np.mean(nees):.2f} | {inside:.0%} | {nis:.2f} |")
+    return "\n".join(lines)
 
 
 def run_one(
@@ -225,11 +276,19 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=10,
                         help="prior-noise draws for the deployed-mode sweep (EKF, UKF)")
     parser.add_argument("--no-reference", action="store_true")
+    parser.add_argument("--scaling", action="store_true",
+                        help="only: isam2 vs GTSAM's example on Plaza 2 cut at 25/50/75/100 %%, "
+                        "and real-data NEES/NIS")
     parser.add_argument("--slow-unknown", action="store_true",
                         help="also run batch and ekf_batch in unknown mode (each replay of "
                         "the history costs another full run)")
     args = parser.parse_args()
     recording = load_cmu(PLAZA)
+    if args.scaling:
+        print(scaling(recording))
+        print()
+        print(consistency(recording))
+        return
     names = args.estimators or available_estimators()
     rows = []
     for mode in args.modes:

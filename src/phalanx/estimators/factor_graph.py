@@ -2,10 +2,15 @@
 (``batch``). Needs the optional extra ``phalanx[gtsam]``.
 
 Variables: a ``Pose2`` ``x<k>`` per keyframe (once at least ``pose_every`` steps and
-``keyframe_s`` seconds have passed since the last one; defaults 1 step and 0 s: every step;
-plus every step at which a node is launched), a ``Point2`` ``l<j>`` per node, with
-``odometry_scale = "state"`` one scale variable ``s0`` (a 1-vector, prior ``N(1, sigma_s^2)``),
-and with ``gyro_bias_state = true`` a gyro bias ``b<k>`` per keyframe (prior
+``keyframe_s`` seconds have passed since the last one; defaults 1 step and 0.5 s: at most
+two poses a second, every step of a slower odometry such as the simulator's 1 s; plus every
+step at which a node is launched), a ``Point2`` ``l<j>`` per node, and per keyframe the
+odometry parameters that are states, each a 1-vector chained from keyframe to keyframe (so
+that the cost of an update does not grow with the run, as one variable shared by every
+odometry factor made it): with ``odometry_scale = "state"`` the scale ``s<k>`` (prior
+``N(1, sigma_s^2)`` on the first, random walk ``parameter_walk_per_sqrt_s`` = 3e-4 per
+sqrt(s) between keyframes: nearly constant), with ``sigma_turn_scale > 0`` the turn scale
+``k<k>`` (the same), and with ``gyro_bias_state = true`` a gyro bias ``b<k>`` (prior
 ``sigma_gyro_bias_radps``, random walk ``sigma_gyro_bias_walk_radps`` per step, white rate
 noise ``sigma_gyro_white_radps``: the simulator's gyro model, as the EKF's option of that
 name) instead of the white turn-rate noise ``sigma_turn_rate_radps`` that covers it.
@@ -47,6 +52,14 @@ Gating (``gate_sigma``): iSAM2 refuses a range whose residual at the current est
 ``gate_sigma`` sigmas of ``sigma_r^2 + u^T (P_a + P_b) u`` (marginals, no cross terms);
 the batch smoother optimizes, drops the range factors whose whitened residual exceeds the
 gate, and optimizes again.
+
+iSAM2 cadence (as GTSAM's range-SLAM example): the new factors go to the solver once
+``update_ranges`` (10) range factors have come in; relinearization as GTSAM's defaults
+(``relinearize_threshold`` 0.1, ``relinearize_skip`` 10) except positions of poses and nodes,
+relinearized beyond ``relinearize_position_m`` (1 m). A standstill adds no heading noise, so
+each odometry factor's heading sigma is floored at ``min_step_heading_sigma_rad`` (1e-4 rad
+per step) to stay well conditioned. An indeterminate system still left ends in a
+:class:`~phalanx.errors.SolverError` naming the variable (exit code 2 in the CLI).
 
 Output: ``rover_pose`` of ``isam2`` is the online (filtered) estimate after each step with
 its marginal covariance; the smoothed trajectory is in ``extras["smoothed_rover_pose"]``.
