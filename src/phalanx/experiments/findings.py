@@ -855,13 +855,17 @@ def _crb_findings(rows: Mapping[str, Rows]) -> list[Finding]:
                     have = True
                     ok &= ratio <= 1.10
                 ci = bootstrap_interval(crb_ratio, rmse, bound, paired=True)
-                cells.append(f"{label} {ratio:.3f} {_ci(ci)} (n={rmse.size})")
+                per_run = rmse / bound
+                cells.append(f"{label} {ratio:.3f} {_ci(ci)}, median per-run ratio "
+                             f"{_med(per_run):.3f} {_ci(median_interval(per_run))} "
+                             f"(n={rmse.size})")
             if cells:
                 parts.append(f"{reading}, {_num(a)} anchors: " + ", ".join(cells))
     if not have:
         return [_undecided(statement, "no runs with a stored bound")]
-    return [Finding(statement, ok, "ratio to the bound with 95 % bootstrap interval: "
-                    + "; ".join(parts) + ".")]
+    return [Finding(statement, ok, "ratio to the bound with 95 % bootstrap interval (the "
+                    "RMS ratio is dominated by the few diverged runs; the median of the per-run "
+                    "ratios is not): " + "; ".join(parts) + ".")]
 
 
 def _pooled_pairs(rows: Rows, other: str, **where: Any) -> tuple[np.ndarray, np.ndarray]:
