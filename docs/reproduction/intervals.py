@@ -47,7 +47,8 @@ def anchor_ratio(rows: Rows) -> None:
     for r in (0.2, 0.4):
         a = rows.select("node_rmse_m", anchor_ratio=r, n_nodes=15)
         b = rows.select("node_rmse_m", anchor_ratio=r, n_nodes=5)
-        print(_fmt(f"A/N={r}: node median N=15 / N=5", _ratio(a, b), bootstrap_interval(_ratio, a, b)))
+        print(_fmt(f"A/N={r}: node median N=15 / N=5", _ratio(a, b),
+                   bootstrap_interval(_ratio, a, b)))
 
 
 def articulation(rows: Rows) -> None:
