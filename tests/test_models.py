@@ -180,3 +180,61 @@ def test_gate_rejects_outlier_and_keeps_state():
     assert (dof, used, rej) == (0, 0, 1)
     np.testing.assert_array_equal(Pk, P)
     np.testing.assert_array_equal(xk[:2], x[:2])
+
+
+def test_range_bearing_jacobians_match_finite_differences():
+    """The launch model read backwards (CRB, smoothers): analytic = central differences."""
+    from phalanx.models.deployment import range_bearing, range_bearing_jacobians
+
+    rng = np.random.default_rng(5)
+    for _ in range(10):
+        pose = np.array([*rng.normal(0, 5, 2), rng.uniform(-3, 3)])
+        point = pose[:2] + rng.normal(0, 10, 2)
+        jac_pose, jac_point = range_bearing_jacobians(pose, point)
+        np.testing.assert_allclose(
+            jac_pose, numerical_jacobian(lambda p, q=point: range_bearing(p, q), pose), atol=1e-6)
+        np.testing.assert_allclose(
+            jac_point, numerical_jacobian(lambda q, p=pose: range_bearing(p, q), point), atol=1e-6)
+        rho, beta = range_bearing(pose, point)
+        np.testing.assert_allclose(landing_point(pose, rho, beta), point, atol=1e-9)
+
+
+def test_track_residual_jacobians_match_finite_differences():
+    """The unicycle step as along/across constraints: zero across-track for a model step,
+    analytic Jacobians = central differences."""
+    from phalanx.models.motion import track_residual_jacobians
+
+    rng = np.random.default_rng(6)
+    for _ in range(10):
+        a = np.array([*rng.normal(0, 5, 2), rng.uniform(-3, 3)])
+        b = motion_step(a, 0.3, 0.05, 2.0)
+        res, jac_from, jac_to = track_residual_jacobians(a, b)
+        np.testing.assert_allclose(res, [0.6, 0.0], atol=1e-12)
+        b = b + rng.normal(0, 0.2, 3)
+        _, jac_from, jac_to = track_residual_jacobians(a, b)
+        np.testing.assert_allclose(
+            jac_from, numerical_jacobian(lambda p, b=b: track_residual_jacobians(p, b)[0], a),
+            atol=1e-6)
+        np.testing.assert_allclose(
+            jac_to, numerical_jacobian(
+                lambda q, a=a, b=b: track_residual_jacobians(a, np.r_[q, b[2]])[0], b[:2]),
+            atol=1e-6)
+
+
+def test_vectorized_model_functions_equal_the_scalar_ones():
+    """Sigma points and particles call the same functions on stacks: same numbers."""
+    from phalanx.models.motion import unicycle_step
+
+    rng = np.random.default_rng(7)
+    poses = rng.normal(0, 3, (6, 3))
+    dist, turn = rng.uniform(0, 1, 6), rng.normal(0, 0.1, 6)
+    stacked = unicycle_step(poses, dist, turn)
+    for i in range(6):
+        np.testing.assert_array_equal(stacked[i], unicycle_step(poses[i], dist[i], turn[i]))
+        np.testing.assert_array_equal(landing_point(poses, dist, turn)[i],
+                                      landing_point(poses[i], dist[i], turn[i]))
+    u, _ = range_jacobian(poses[:, :2], np.zeros(2))
+    np.testing.assert_allclose(np.linalg.norm(u, axis=1), 1.0)
+    u0, _ = range_jacobian(np.ones(2), np.ones(2))
+    np.testing.assert_array_equal(u0, 0.0)
+    np.testing.assert_allclose(range_between(poses[:, :2], 0.0), np.hypot(*poses[:, :2].T))

@@ -144,8 +144,7 @@ def real_data_setup(
 def _accepted_options(name: str, wanted: dict[str, Any]) -> dict[str, Any]:
     """The subset of ``wanted`` that estimator ``name`` declares in its options model."""
     cls = estimator_class(name)
-    model = getattr(cls, "options_model", None)
-    fields = getattr(model, "model_fields", {}) if model is not None else {}
+    fields = cls.options_model.model_fields
     return {k: v for k, v in wanted.items() if k in fields}
 
 

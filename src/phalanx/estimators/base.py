@@ -15,6 +15,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from phalanx.core.config import StrictModel
+from phalanx.core.validation import validate_mapping
 from phalanx.events import (
     Event,
     EventStream,
@@ -178,8 +180,22 @@ class EstimatorOutput:
         return self.team_pose[:, rover], self.team_cov[:, rover]
 
 
+def parse_options(model: type[StrictModel], options: dict[str, Any], estimator: str) -> Any:
+    """Validate ``options`` for ``estimator`` or raise :class:`~phalanx.errors.ConfigError`."""
+    return validate_mapping(model, options, f"estimator '{estimator}' options")
+
+
+class NoOptions(StrictModel):
+    """An estimator without options: any key given is an error."""
+
+
 class Estimator(ABC):
-    """Base class: dispatch events, record the rover estimate after each step."""
+    """Base class: dispatch events, record the rover estimate after each step.
+
+    ``options_model`` declares the estimator's options; the constructor validates
+    ``setup.options`` (or ``options``, for a wrapper with options of its own) against it into
+    ``self.options``, so a subclass never parses options itself.
+    """
 
     name: ClassVar[str] = "estimator"
     summary: ClassVar[str] = ""
@@ -189,13 +205,20 @@ class Estimator(ABC):
     :class:`~phalanx.estimators.initialization.DelayedInitialization`."""
     supports_team: ClassVar[bool] = False
     """True when the estimator handles a stream of several rovers jointly."""
+    options_model: ClassVar[type[StrictModel]] = NoOptions
 
-    def __init__(self, setup: EstimatorSetup) -> None:
+    def __init__(self, setup: EstimatorSetup, options: dict[str, Any] | None = None) -> None:
         self.setup = setup
+        self.options: Any = self.parse_options(setup.options if options is None else options)
         self._nis: list[float] = []
         self._nis_dof: list[int] = []
         self._used = 0
         self._rejected = 0
+
+    @classmethod
+    def parse_options(cls, options: dict[str, Any]) -> Any:
+        """``options`` validated against :attr:`options_model` (:class:`ConfigError` if not)."""
+        return parse_options(cls.options_model, options, cls.name)
 
     # --- event handlers -------------------------------------------------------------
     @abstractmethod

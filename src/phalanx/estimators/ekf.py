@@ -40,9 +40,16 @@ from typing import Any, ClassVar
 import numpy as np
 from pydantic import Field
 
+from phalanx.core.config import StrictModel
 from phalanx.errors import ConfigError
 from phalanx.estimators import _ekf_kernels as kern
-from phalanx.estimators.base import Estimate, Estimator, EstimatorOutput, EstimatorSetup
+from phalanx.estimators.base import (  # parse_options: re-exported from its old home
+    Estimate,
+    Estimator,
+    EstimatorOutput,
+    EstimatorSetup,
+    parse_options,
+)
 from phalanx.events import (
     ROVER,
     EventStream,
@@ -54,7 +61,6 @@ from phalanx.events import (
 )
 from phalanx.events import Ranges as RangesEvent
 from phalanx.models.angles import wrap_angle
-from phalanx.scenario.model import StrictModel
 from phalanx.types import FloatArray
 
 
@@ -88,13 +94,6 @@ class EkfOptions(StrictModel):
         return 0.0 if self.huber_k is None else self.huber_k
 
 
-def parse_options(model: type[StrictModel], options: dict[str, Any], estimator: str) -> Any:
-    """Validate ``options`` for ``estimator`` or raise :class:`ConfigError`."""
-    from phalanx.scenario.loader import validate_mapping
-
-    return validate_mapping(model, options, f"estimator '{estimator}' options")
-
-
 class ExtendedKalmanFilter(Estimator):
     """The thesis EKF; ``run`` executes the whole stream in one compiled loop."""
 
@@ -107,7 +106,6 @@ class ExtendedKalmanFilter(Estimator):
 
     def __init__(self, setup: EstimatorSetup, capacity_nodes: int = 16) -> None:
         super().__init__(setup)
-        self.options = parse_options(self.options_model, setup.options, self.name)
         with_scale = setup.odometry_scale == "state"
         with_bias = self.options.gyro_bias_state and setup.has_gyro_bias
         # offsets inside one rover's motion block; scale_col/bias_col are rover 0's columns
@@ -411,3 +409,6 @@ def _pack(stream: EventStream, rover_size: int, motion_size: int, full: bool) ->
         "anc_var": np.array([a.sigma_m**2 for a in stream.anchorizations], dtype=float),
         "anc_xy": anc_xy,
     }
+
+
+__all__ = ["EkfOptions", "ExtendedKalmanFilter", "parse_options"]

@@ -60,10 +60,10 @@ from typing import Any, ClassVar
 import numpy as np
 from pydantic import Field
 
+from phalanx.core.config import StrictModel
 from phalanx.estimators.base import Estimate, Estimator, EstimatorOutput
 from phalanx.events import ROVER, EventStream, NodeAnchorized, NodeLaunched, NodePrior, Odometry
 from phalanx.events import Ranges as RangesEvent
-from phalanx.scenario.model import StrictModel
 from phalanx.types import BoolArray, FloatArray
 
 
@@ -322,16 +322,13 @@ class DelayedInitialization(Estimator):
     options_model: ClassVar[type[StrictModel]] = InitOptions
 
     def __init__(self, inner: Estimator, options: dict[str, Any] | None = None) -> None:
-        super().__init__(inner.setup)
-        from phalanx.estimators.ekf import parse_options
-
+        super().__init__(inner.setup, options or {})
         self.inner = inner
         self._history: list[Any] = []
         self._replaying = False
         self._replay_priors: dict[int, NodePrior] = {}
         self._track: dict[int, _Buffer] = {}
         self.n_replays = 0
-        self.options: InitOptions = parse_options(InitOptions, options or {}, "initialization")
         self.pending: dict[int, _Buffer] = {}
         self.initialized_at: dict[int, float] = {}
         self.init_fits: dict[int, MultilaterationFit] = {}

@@ -44,13 +44,13 @@ import numpy as np
 from numba import njit
 from pydantic import Field
 
+from phalanx.core.config import StrictModel
 from phalanx.estimators import _ekf_kernels as kern
 from phalanx.estimators._gaussian_sum import ModeSet, arc_modes, normalize_log_weights, ring_modes
 from phalanx.estimators.base import Estimate, Estimator, EstimatorSetup
 from phalanx.estimators.ekf import EkfOptions, ExtendedKalmanFilter, parse_options
 from phalanx.events import ROVER, NodeAnchorized, NodeLaunched, NodePrior, Odometry
 from phalanx.events import Ranges as RangesEvent
-from phalanx.scenario.model import StrictModel
 from phalanx.types import FloatArray
 
 _OWN_OPTIONS = (

@@ -60,6 +60,7 @@ import numpy as np
 from numba import njit
 from pydantic import Field
 
+from phalanx.core.config import StrictModel
 from phalanx.estimators._gaussian_sum import arc_modes, ring_modes
 from phalanx.estimators.base import Estimate, Estimator, EstimatorSetup
 from phalanx.estimators.ekf import parse_options
@@ -67,7 +68,6 @@ from phalanx.events import ROVER, NodeAnchorized, NodeLaunched, NodePrior, Odome
 from phalanx.events import Ranges as RangesEvent
 from phalanx.models.deployment import landing_jacobians, landing_point
 from phalanx.models.motion import motion_step
-from phalanx.scenario.model import StrictModel
 from phalanx.types import FloatArray
 
 _MIN_RANGE_M = 1e-9

@@ -32,11 +32,11 @@ from typing import ClassVar, Literal
 import numpy as np
 from pydantic import Field, model_validator
 
+from phalanx.core.config import StrictModel
 from phalanx.estimators.base import Estimator, EstimatorOutput
 from phalanx.estimators.ekf import EkfOptions, ExtendedKalmanFilter
 from phalanx.events import EventStream, NodeLaunched, Odometry
 from phalanx.events import Ranges as RangesEvent
-from phalanx.scenario.model import StrictModel
 from phalanx.types import FloatArray
 
 HEADING = 2

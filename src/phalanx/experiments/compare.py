@@ -192,12 +192,7 @@ def compare(
     for spec in specs:
         est_cfg = scenario.estimator.model_copy(update={"name": spec.name,
                                                         "options": spec.options})
-        cls = estimator_class(spec.name)
-        options_model = getattr(cls, "options_model", None)
-        if options_model is not None:
-            from phalanx.estimators.ekf import parse_options
-
-            parse_options(options_model, dict(est_cfg.options), spec.name)
+        estimator_class(spec.name).parse_options(dict(est_cfg.options))
     seqs = np.random.SeedSequence(seed).spawn(runs)
     per_run: list[list[tuple[RunMetrics, float]]] = []
     if workers <= 1:

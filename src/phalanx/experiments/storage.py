@@ -134,9 +134,7 @@ def code_fingerprint() -> str:
     The package version does not change with every edit; this does, so a study folder
     records which code computed its rows.
     """
-    import phalanx
-
-    root = Path(phalanx.__file__).parent
+    root = Path(__file__).resolve().parents[1]  # the phalanx package folder
     digest = hashlib.sha256()
     for source in sorted(root.rglob("*.py")):
         digest.update(source.relative_to(root).as_posix().encode())

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from phalanx._meta import finite_or_none
 from phalanx.io.atomic import write_figures, write_json
-from phalanx.simulation.run import SimulationResult, finite_or_none
+from phalanx.simulation.run import SimulationResult
 
 
 def write_summary(result: SimulationResult, path: Path) -> None:

@@ -35,20 +35,25 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Literal
+from typing import Any, Literal
 
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from phalanx.core.truth import GroundTruth
 from phalanx.events import EventStream, NodeLaunched
-from phalanx.models.noise import SECONDS_PER_HOUR, gyro_drift_radps, gyro_white_rad_per_sqrt_s
+from phalanx.models.noise import (
+    SECONDS_PER_HOUR,
+    NoiseConfig,
+    gyro_drift_radps,
+    gyro_white_rad_per_sqrt_s,
+)
 from phalanx.types import FloatArray
 
-if TYPE_CHECKING:
-    from phalanx.scenario.model import NoiseConfig
-    from phalanx.simulation.team import TeamTruth
-    from phalanx.simulation.truth import GroundTruth
+TeamTruth = Any
+"""A :class:`phalanx.simulation.team.TeamTruth`, read duck-typed (metrics sit beside the
+simulator in the layers and do not import it)."""
 
 
 @dataclass(frozen=True)

@@ -11,10 +11,17 @@ import numpy as np
 from phalanx.types import FloatArray
 
 
-def landing_point(pose: FloatArray, range_m: float, azimuth_rad: float) -> FloatArray:
-    """Landing point (2,) from a pose (at least 3 entries) and launch range/azimuth."""
-    bearing = pose[2] + azimuth_rad
-    return np.array([pose[0] + range_m * np.cos(bearing), pose[1] + range_m * np.sin(bearing)])
+def landing_point(
+    pose: FloatArray, range_m: FloatArray | float, azimuth_rad: FloatArray | float
+) -> FloatArray:
+    """Landing points (..., 2) from poses (..., >= 3) and launch ranges/azimuths
+    (broadcasting over the leading axes)."""
+    pose = np.asarray(pose, dtype=float)
+    bearing = pose[..., 2] + azimuth_rad
+    return np.stack(
+        [pose[..., 0] + range_m * np.cos(bearing), pose[..., 1] + range_m * np.sin(bearing)],
+        axis=-1,
+    )
 
 
 def landing_jacobians(
@@ -26,6 +33,25 @@ def landing_jacobians(
     jac_pose = np.array([[1.0, 0.0, -range_m * s], [0.0, 1.0, range_m * c]])
     jac_launch = np.array([[c, -range_m * s], [s, range_m * c]])
     return jac_pose, jac_launch
+
+
+def range_bearing(pose: FloatArray, point: FloatArray) -> FloatArray:
+    """The launch model read backwards: range and azimuth ``(rho, beta)`` (2,) of ``point``
+    (2,) seen from ``pose`` (3,), ``beta`` relative to the heading (not wrapped)."""
+    diff = np.asarray(point, dtype=float) - np.asarray(pose[:2], dtype=float)
+    return np.array([np.hypot(diff[0], diff[1]), np.arctan2(diff[1], diff[0]) - pose[2]])
+
+
+def range_bearing_jacobians(pose: FloatArray, point: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Jacobians of :func:`range_bearing`: (2, 3) w.r.t. the pose and (2, 2) w.r.t. the
+    point (rows: range, bearing)."""
+    diff = np.asarray(point, dtype=float) - np.asarray(pose[:2], dtype=float)
+    d = float(np.hypot(diff[0], diff[1]))
+    u = diff / d
+    g = np.array([-diff[1], diff[0]]) / d**2
+    jac_point = np.array([u, g])
+    jac_pose = np.array([[-u[0], -u[1], 0.0], [-g[0], -g[1], -1.0]])
+    return jac_pose, jac_point
 
 
 def launch_sigmas(

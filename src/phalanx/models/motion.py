@@ -132,3 +132,37 @@ def input_variances(
         on, (noise.q_heading_rad_per_sqrt_m**2 * v + noise.q_turn_rad_per_sqrt_rad**2 * w) / dt,
         0.0)
     return var_v, var_w
+
+
+def unicycle_step(
+    pose: FloatArray, distance_m: FloatArray | float, turn_rad: FloatArray | float
+) -> FloatArray:
+    """Poses (>= 3, ...) after moving ``distance_m`` along the heading they start with, then
+    turning by ``turn_rad`` (heading not wrapped); entries after the heading are kept.
+    The state runs along the first axis, so (4, P) particles step at once (broadcasting)."""
+    out = np.array(pose, dtype=float)
+    out[0] += distance_m * np.cos(pose[2])
+    out[1] += distance_m * np.sin(pose[2])
+    out[2] += turn_rad
+    return out
+
+
+def track_residual_jacobians(
+    pose_from: FloatArray, pose_to: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """The unicycle step as two constraints between consecutive poses (..., 3): the motion
+    along the starting heading ``u`` is the distance driven, across it zero,
+    ``e = [u . dp - dist, u_perp . dp]`` with ``dp = p_to - p_from``.
+
+    Returns (..., 2) residuals at ``dist = 0`` (``[u . dp, u_perp . dp]``), their Jacobians
+    (..., 2, 3) w.r.t. ``pose_from`` and (..., 2, 2) w.r.t. the position of ``pose_to``
+    (the derivative w.r.t. ``dist`` is ``[-1, 0]``).
+    """
+    pose_from = np.asarray(pose_from, dtype=float)
+    c, s = np.cos(pose_from[..., 2]), np.sin(pose_from[..., 2])
+    dp = np.asarray(pose_to, dtype=float)[..., :2] - pose_from[..., :2]
+    along = dp[..., 0] * c + dp[..., 1] * s
+    across = dp[..., 0] * -s + dp[..., 1] * c
+    jac_to = np.stack([np.stack([c, s], -1), np.stack([-s, c], -1)], -2)
+    jac_from = np.stack([np.stack([-c, -s, across], -1), np.stack([s, -c, -along], -1)], -2)
+    return np.stack([along, across], -1), jac_from, jac_to

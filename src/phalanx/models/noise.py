@@ -16,10 +16,30 @@ offered (``NoiseConfig.gyro_drift_model``). The true turn rate is ``w_true = w +
 from __future__ import annotations
 
 import math
-
-from phalanx.scenario.model import EstimatorConfig, NoiseConfig
+from typing import Literal, Protocol
 
 SECONDS_PER_HOUR = 3600.0
+
+
+class NoiseConfig(Protocol):
+    """The truth-side noise settings these functions read (a
+    :class:`phalanx.scenario.NoiseConfig` is one; the model layer does not import it)."""
+
+    gyro_drift_model: Literal["bias_walk", "heading_walk"]
+    gyro_drift_dph: float
+    gyro_arw_deg_per_sqrt_h: float
+    gyro_heading_walk_deg_per_sqrt_h: float
+    sigma_speed_mps: float
+    sigma_odometry_scale: float
+
+
+class EstimatorConfig(Protocol):
+    """The filter-side settings :func:`filter_sigmas` reads (a
+    :class:`phalanx.scenario.EstimatorConfig` is one)."""
+
+    sigma_speed_mps: float | None
+    sigma_turn_rate_radps: float | None
+    odometry_scale: Literal["state", "inflate"]
 
 
 def _deg_per_sqrt_h(value: float) -> float:

@@ -2,11 +2,29 @@
 
 from __future__ import annotations
 
+from typing import Any, Protocol
+
 import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
-from phalanx.experiments.compare import CompareResult
+
+class CompareResult(Protocol):
+    """What these figures read of a :class:`phalanx.experiments.compare.CompareResult`
+    (plots sit below experiments and do not import them)."""
+
+    scenario: Any
+    wall_time_s: dict[str, np.ndarray]
+
+    @property
+    def labels(self) -> list[str]: ...
+
+    @property
+    def runs(self) -> int: ...
+
+    def values(self, label: str, field: str) -> np.ndarray: ...
+
+    def summary(self) -> list[dict[str, Any]]: ...
 
 
 def plot_metric_boxes(ax: Axes, result: CompareResult, field: str, ylabel: str) -> None:

@@ -2,18 +2,18 @@
 
 from __future__ import annotations
 
-import re
 import tomllib
 from collections.abc import Mapping
 from importlib import resources
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TypeVar
 
+from phalanx.core.validation import format_validation_error, validate_mapping
 from phalanx.errors import ConfigError
 from phalanx.io.text import read_text_file
 
 if TYPE_CHECKING:  # pragma: no cover
-    from pydantic import BaseModel, ValidationError
+    from pydantic import BaseModel
 
     from phalanx.scenario.model import Scenario
 
@@ -22,57 +22,16 @@ M = TypeVar("M", bound="BaseModel")
 
 _BUILTIN_PACKAGE = "phalanx.scenarios"
 
-
-_UNION_TAG = re.compile(r"^(bool|int|float|str|list|dict|tuple|none|literal)(\[.*\])?$", re.I)
-
-
-def _one_per_union(items: list[Any]) -> list[Any]:
-    """Pydantic reports a value failing a union (``bool | int | float | str``) once per
-    member, the member's name last in the location; keep one, the most telling (a broken
-    constraint such as "finite number" over a mere type mismatch), at the field's location."""
-    groups: dict[tuple[Any, ...], list[Any]] = {}
-    for item in items:
-        loc = tuple(item["loc"])
-        tagged = bool(loc) and isinstance(loc[-1], str) and _UNION_TAG.match(loc[-1])
-        key = (loc[:-1], repr(item.get("input"))) if tagged else (loc, id(item))
-        groups.setdefault(key, []).append(item)
-    out = []
-    for (parent, _), group in groups.items():
-        if len(group) < 2:
-            out.extend(group)
-            continue
-        best = min(group, key=lambda i: i["type"].endswith(("_type", "_parsing")))
-        out.append({**best, "loc": parent})
-    return out
-
-
-def format_validation_error(error: ValidationError, source: str) -> str:
-    """One line per problem: ``source: field.path: message (got value)``."""
-    lines = []
-    for item in _one_per_union(error.errors()):
-        where = ".".join(str(p) for p in item["loc"]) or "(top level)"
-        msg = item["msg"].removeprefix("Value error, ")
-        if item["type"] == "extra_forbidden":
-            msg = "unknown key (check spelling; see the documented fields)"
-        elif item["type"] == "missing":
-            msg = "required field is missing"
-        got = item.get("input")
-        echo = item["type"] not in ("missing", "extra_forbidden") and not isinstance(got, Mapping)
-        shown = f" (got {got!r})" if echo else ""
-        if len(shown) > 80:
-            shown = shown[:77] + "...)"
-        lines.append(f"{source}: {where}: {msg}{shown}")
-    return "\n".join(lines)
-
-
-def validate_mapping(model: type[M], data: Mapping[str, Any], source: str) -> M:
-    """Validate ``data`` as ``model`` or raise :class:`ConfigError` naming ``source``."""
-    from pydantic import ValidationError
-
-    try:
-        return model.model_validate(dict(data))
-    except ValidationError as exc:
-        raise ConfigError(format_validation_error(exc, source)) from None
+__all__ = [  # format_validation_error and validate_mapping live in phalanx.core.validation
+    "builtin_scenario_names",
+    "check_estimator_options",
+    "default_scenario",
+    "format_validation_error",
+    "load_model",
+    "load_scenario",
+    "read_toml",
+    "validate_mapping",
+]
 
 
 MAX_CONFIG_BYTES = 10 * 1024**2

@@ -8,55 +8,20 @@ bias/scale, range noise, dropouts, outliers. Vectorized over the whole drive.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 
+from phalanx.core.truth import GroundTruth
 from phalanx.events import ROVER, Deployment, EventStream, NodeAnchorized, NodeLaunched, NodePrior
 from phalanx.models.deployment import landing_point, launch_sigmas
 from phalanx.models.motion import integrate_poses
 from phalanx.models.noise import SECONDS_PER_HOUR, gyro_drift_radps, gyro_white_rad_per_sqrt_s
+from phalanx.models.ranging import range_between
 from phalanx.scenario.model import Scenario
 from phalanx.scenario.plan import DrivePlan, launch_steps, launch_targets, plan_drive
-from phalanx.types import BoolArray, FloatArray, IntArray
+from phalanx.types import FloatArray, IntArray
 
-
-@dataclass(frozen=True)
-class GroundTruth:
-    """What really happened in one run (world frame, metres, radians, seconds).
-
-    Attributes
-    ----------
-    times_s : (K+1,) step times.
-    planned_poses : (K+1, 3) the commanded drive, which is also the dead-reckoned path.
-    rover_poses : (K+1, 3) true rover poses.
-    node_xy : (N, 2) true landing points, in scenario node order.
-    launch_steps : (N,) step of each launch.
-    anchor_steps : (N,) step of anchorization, -1 for nodes never anchorized.
-    odometry_scale : the per-run odometry scale ``s``.
-    gyro_bias_radps : (K,) gyro bias per step.
-    comm_range_m : communication range used.
-    """
-
-    times_s: FloatArray
-    planned_poses: FloatArray
-    rover_poses: FloatArray
-    node_xy: FloatArray
-    launch_steps: IntArray
-    anchor_steps: IntArray
-    odometry_scale: float
-    gyro_bias_radps: FloatArray
-    comm_range_m: float
-
-    @property
-    def anchorized(self) -> BoolArray:
-        """(N,) True for nodes that became anchors."""
-        return self.anchor_steps >= 0
-
-    def node_present(self) -> BoolArray:
-        """(K+1, N) True once each node has landed."""
-        steps = np.arange(self.times_s.shape[0])[:, None]
-        return steps >= self.launch_steps[None, :]
+__all__ = ["GroundTruth", "simulate_truth"]
 
 
 def _true_poses(
@@ -163,10 +128,8 @@ def _ranges(
     present[:, 1:] = range_steps[:, None] >= steps[node_of][None, :]
     # Nodes are static: node-node distances once, rover-node distances per step.
     dist = np.zeros((range_steps.shape[0], m, m))
-    dist[:, 1:, 1:] = np.hypot(*(nodes[:, None, :] - nodes[None, :, :]).transpose(2, 0, 1))
-    rover_node = np.hypot(
-        rover[:, None, 0] - nodes[None, :, 0], rover[:, None, 1] - nodes[None, :, 1]
-    )
+    dist[:, 1:, 1:] = range_between(nodes[:, None, :], nodes[None, :, :])
+    rover_node = range_between(rover[:, None, :], nodes[None, :, :])
     dist[:, 0, 1:] = rover_node
     dist[:, 1:, 0] = rover_node
     mask = present[:, :, None] & present[:, None, :] & (dist <= ranging.comm_range_m)

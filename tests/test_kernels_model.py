@@ -1,0 +1,134 @@
+"""The compiled EKF kernels inline the model for speed; these tests hold them to the model
+functions of :mod:`phalanx.models` on random states."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from phalanx.estimators import _ekf_kernels as kern
+from phalanx.models.angles import wrap_angle
+from phalanx.models.deployment import landing_jacobians, landing_point
+from phalanx.models.motion import motion_jacobians, motion_step
+from phalanx.models.ranging import calibrated_range_jacobian
+
+N_TRIALS = 25
+
+
+def _random_state(rng, sigma_scale, sigma_bias, calibration, n_nodes):
+    """A random state (x, P) in the EKF's layout: pose, scale, bias, calibration, nodes."""
+    scale_col = 3 if sigma_scale is not None else -1
+    bias_col = 3 + (scale_col >= 0) if sigma_bias is not None else -1
+    motion = 3 + (scale_col >= 0) + (bias_col >= 0)
+    cal = motion if calibration is not None else -1
+    rover_size = motion + (2 if calibration is not None else 0)
+    n = rover_size + 2 * n_nodes
+    cap = n + 4
+    x = np.zeros(cap)
+    x[:n] = rng.normal(0.0, 10.0, n)
+    x[2] = rng.uniform(-np.pi, np.pi)
+    if scale_col >= 0:
+        x[scale_col] = 1.0 + rng.normal(0.0, 0.05)
+    if bias_col >= 0:
+        x[bias_col] = rng.normal(0.0, 1e-3)
+    a = rng.normal(size=(n, n))
+    P = np.zeros((cap, cap))  # noqa: N806
+    P[:n, :n] = a @ a.T / n + 0.1 * np.eye(n)
+    return SimpleNamespace(x=x, P=P, n=n, scale_col=scale_col, bias_col=bias_col,
+                           calibration_col=cal, column=lambda j: rover_size + 2 * j,
+                           x_lin=np.empty(cap), p=np.empty(cap))
+
+
+@pytest.mark.parametrize("layout", [(None, None), (0.05, None), (0.05, 1e-3), (None, 1e-3)])
+def test_predict_kernel_is_the_motion_model(layout):
+    """``ekf_predict`` = ``motion_step`` and ``F P F^T + G Q G^T`` from ``motion_jacobians``
+    (the gyro bias entering as ``theta += dt b`` and walking)."""
+    rng = np.random.default_rng(1)
+    for _ in range(N_TRIALS):
+        st = _random_state(rng, *layout, None, 3)
+        n, sc, bc = st.n, st.scale_col, st.bias_col
+        v, w, dt = rng.uniform(0, 1), rng.normal(0, 0.1), rng.uniform(0.1, 2)
+        var_v, var_w, var_b = rng.uniform(1e-4, 1e-2, 3) * [1, 1, bc >= 0]
+        x0, p0 = st.x[:n].copy(), st.P[:n, :n].copy()
+        rover = x0[[0, 1, 2] + ([sc] if sc >= 0 else [])]
+        bias = x0[bc] if bc >= 0 else 0.0
+        expected = motion_step(rover, v, w + bias, dt)
+        jac_f, jac_g = motion_jacobians(rover, v, dt)
+        cols = [0, 1, 2] + ([sc] if sc >= 0 else [])
+        f = np.eye(n)
+        f[np.ix_(cols, cols)] = jac_f
+        g = np.zeros((n, 2))
+        g[cols] = jac_g
+        if bc >= 0:
+            f[2, bc] = dt
+        q = g @ np.diag([var_v, var_w]) @ g.T
+        if bc >= 0:
+            q[bc, bc] += var_b
+        kern.ekf_predict(st.x, st.P, n, 0, sc, bc, v, w, dt, var_v, var_w, var_b)
+        np.testing.assert_allclose(st.x[:2], expected[:2], rtol=0, atol=1e-12)
+        assert abs(wrap_angle(st.x[2] - expected[2])) < 1e-12
+        np.testing.assert_allclose(st.P[:n, :n], f @ p0 @ f.T + q, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("full", [True, False])
+def test_launch_kernel_is_the_landing_model(full):
+    """``ekf_add_launched`` = ``landing_point`` with ``P_new = G_x P G_x^T + J_l P_l J_l^T``
+    and cross-covariance ``G_x P`` (``landing_jacobians``); thesis eq. (37) without them."""
+    rng = np.random.default_rng(2)
+    for _ in range(N_TRIALS):
+        st = _random_state(rng, 0.05, None, None, 2)
+        n = st.n
+        x0, p0 = st.x[:n].copy(), st.P[:n, :n].copy()
+        rho, beta = rng.uniform(0, 40), rng.uniform(-np.pi, np.pi)
+        var_r, var_b = rng.uniform(0.1, 4), rng.uniform(1e-4, 1e-2)
+        n_new = kern.ekf_add_launched(st.x, st.P, n, 0, rho, beta, var_r, var_b, full)
+        jac_pose, jac_launch = landing_jacobians(x0[:3], rho, beta)
+        launch = jac_launch @ np.diag([var_r, var_b]) @ jac_launch.T
+        cross = jac_pose @ p0[:3, :] if full else np.zeros((2, n))
+        block = (cross[:, :3] @ jac_pose.T if full else p0[:2, :2]) + launch
+        assert n_new == n + 2
+        np.testing.assert_allclose(st.x[n:n_new], landing_point(x0[:3], rho, beta), atol=1e-12)
+        np.testing.assert_allclose(st.P[n:n_new, :n], cross, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(st.P[:n, n:n_new], cross.T, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(st.P[n:n_new, n:n_new], block, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("calibrated", [False, True])
+def test_range_kernel_is_the_stacked_update_of_the_range_model(calibrated):
+    """``ekf_update_group`` = the thesis' stacked Joseph update of one member's ranges with
+    ``H`` from the range model's Jacobian at the entry state, and the stack's NIS."""
+    rng = np.random.default_rng(3)
+    for _ in range(N_TRIALS):
+        st = _random_state(rng, 0.05, None, (0.5, 0.01) if calibrated else None, 4)
+        n, cal = st.n, st.calibration_col
+        if calibrated:
+            st.x[cal], st.x[cal + 1] = rng.normal(0, 0.3), rng.normal(0, 0.01)
+        others = np.array([0, 1, 3])
+        col_a = np.zeros(3, dtype=np.int64)
+        col_b = np.array([st.column(int(o)) for o in others], dtype=np.int64)
+        x0, p0 = st.x[:n].copy(), st.P[:n, :n].copy()
+        h = np.zeros((3, n))
+        pred = np.zeros(3)
+        for i, cb in enumerate(col_b):
+            b0, e0 = (x0[cal], x0[cal + 1]) if calibrated else (0.0, 0.0)
+            pred[i], jac = calibrated_range_jacobian(x0[0:2], x0[cb:cb + 2], b0, e0)
+            h[i, 0:2], h[i, cb:cb + 2] = jac[:2], jac[2:4]
+            if calibrated:
+                h[i, cal:cal + 2] = jac[4:]
+        var = 0.04
+        z = pred + rng.normal(0, 0.3, 3)
+        s = h @ p0 @ h.T + var * np.eye(3)
+        k = p0 @ h.T @ np.linalg.inv(s)
+        nu = z - pred
+        ikh = np.eye(n) - k @ h
+        nis, dof, used, rejected = kern.ekf_update_group(
+            st.x, st.P, n, col_a, col_b, z, var, np.inf, 0.0, 0.0, cal, st.x_lin, st.p)
+        assert (dof, used, rejected) == (3, 3, 0)
+        expected_x = x0 + k @ nu
+        expected_x[2] = wrap_angle(expected_x[2])
+        np.testing.assert_allclose(st.x[:n], expected_x, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(st.P[:n, :n], ikh @ p0 @ ikh.T + var * k @ k.T, rtol=1e-9,
+                                   atol=1e-9)
+        assert nis == pytest.approx(float(nu @ np.linalg.solve(s, nu)), rel=1e-9)
