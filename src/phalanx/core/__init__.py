@@ -5,10 +5,6 @@ this package (:mod:`phalanx.core.config`: the configuration base; :mod:`phalanx.
 what really happened in a run), :mod:`phalanx.events` (the stream) and :mod:`phalanx.models`
 (motion, launch, range and terrain with their Jacobians). None of them imports anything
 above it; ``tests/test_layers.py`` holds the whole package to the layer order of
-``docs/architecture.md``.
+``docs/architecture.md``. Nothing is imported here, so that the light parts
+(:mod:`phalanx.core.validation`) load without NumPy or pydantic.
 """
-
-from phalanx.core.config import StrictModel
-from phalanx.core.truth import GroundTruth
-
-__all__ = ["GroundTruth", "StrictModel"]
