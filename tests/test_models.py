@@ -228,10 +228,10 @@ def test_vectorized_model_functions_equal_the_scalar_ones():
     rng = np.random.default_rng(7)
     poses = rng.normal(0, 3, (6, 3))
     dist, turn = rng.uniform(0, 1, 6), rng.normal(0, 0.1, 6)
-    stacked = unicycle_step(poses, dist, turn)
+    stacked = unicycle_step(poses.T, dist, turn)
     for i in range(6):
-        np.testing.assert_array_equal(stacked[i], unicycle_step(poses[i], dist[i], turn[i]))
-        np.testing.assert_array_equal(landing_point(poses, dist, turn)[i],
+        np.testing.assert_array_equal(stacked[:, i], unicycle_step(poses[i], dist[i], turn[i]))
+        np.testing.assert_array_equal(landing_point(poses.T, dist, turn)[:, i],
                                       landing_point(poses[i], dist[i], turn[i]))
     u, _ = range_jacobian(poses[:, :2], np.zeros(2))
     np.testing.assert_allclose(np.linalg.norm(u, axis=1), 1.0)

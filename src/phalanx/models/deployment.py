@@ -14,14 +14,10 @@ from phalanx.types import FloatArray
 def landing_point(
     pose: FloatArray, range_m: FloatArray | float, azimuth_rad: FloatArray | float
 ) -> FloatArray:
-    """Landing points (..., 2) from poses (..., >= 3) and launch ranges/azimuths
-    (broadcasting over the leading axes)."""
-    pose = np.asarray(pose, dtype=float)
-    bearing = pose[..., 2] + azimuth_rad
-    return np.stack(
-        [pose[..., 0] + range_m * np.cos(bearing), pose[..., 1] + range_m * np.sin(bearing)],
-        axis=-1,
-    )
+    """Landing point (2, ...) from a pose (at least 3 entries along the first axis, e.g.
+    (3,) or (3, P) for P particles) and launch range/azimuth (broadcasting)."""
+    bearing = pose[2] + azimuth_rad
+    return np.array([pose[0] + range_m * np.cos(bearing), pose[1] + range_m * np.sin(bearing)])
 
 
 def landing_jacobians(
