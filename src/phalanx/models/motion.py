@@ -120,8 +120,8 @@ def input_variances(
     ``var_speed = sigma_speed^2 + [moving] q_distance^2 |v| / dt``,
     ``var_turn = sigma_turn^2 + [moving] (q_heading^2 |v| + q_turn^2 |w|) / dt``: the
     white sigmas run whether the rover moves or not (the turn-rate one is the gyro's: zero
-    for wheel odometry alone); the motion terms stop with the wheels. Over a step the pose error then
-    grows by ``dt^2 var``, i.e. ``q^2 d`` for the motion terms.
+    for wheel odometry alone); the motion terms stop with the wheels. Over a step the pose
+    error then grows by ``dt^2 var``, i.e. ``q^2 d`` for the motion terms.
     """
     v = np.abs(np.asarray(speed_mps, dtype=float))
     w = np.abs(np.asarray(turn_rate_radps, dtype=float))
