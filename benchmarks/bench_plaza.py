@@ -139,7 +139,8 @@ def scaling(recording, shares=(0.25, 0.5, 0.75, 1.0)) -> str:
     """isam2 (deployed, defaults) and GTSAM's example approach on the recording cut at
     ``shares``: CPU time (process time, robust to a loaded machine) and per range."""
     lines = ["| share of Plaza 2 | steps | ranges | isam2 CPU [s] | per range [us] | "
-             "GTSAM example CPU [s] | per range [us] | ratio |", "|---|---|---|---|---|---|---|---|"]
+             "GTSAM example CPU [s] | per range [us] | ratio |",
+             "|---|---|---|---|---|---|---|---|"]
     for share in shares:
         rec = cut(recording, share)
         t = time.process_time()
