@@ -83,6 +83,7 @@ from phalanx.estimators.base import Estimate, Estimator, EstimatorOutput, Estima
 from phalanx.estimators.ekf import parse_options
 from phalanx.events import ROVER, EventStream, NodeAnchorized, NodeLaunched, NodePrior, Odometry
 from phalanx.events import Ranges as RangesEvent
+from phalanx.models.angles import wrap_angle
 from phalanx.models.motion import motion_jacobians
 from phalanx.scenario.model import StrictModel
 from phalanx.types import FloatArray
@@ -159,10 +160,6 @@ CALIBRATION_KEY = gtsam.symbol("c", 0)
 """``[b, e]``: common range bias (m) and scale error, ``z = (1 + e) d + b``."""
 
 
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
-
-
 def _rot_t(theta: float) -> FloatArray:
     c, s = math.cos(theta), math.sin(theta)
     return np.array([[c, s], [-s, c]])
@@ -202,7 +199,7 @@ def odometry_error(
     rt = _rot_t(pose_a[2])
     b = rt @ (pose_b[:2] - pose_a[:2])
     e = np.array([b[0] - scale * seg_t[0], b[1] - scale * seg_t[1],
-                  _wrap(pose_b[2] - pose_a[2] - turn_scale * seg_phi - seg_dt_s * bias)])
+                  wrap_angle(pose_b[2] - pose_a[2] - turn_scale * seg_phi - seg_dt_s * bias)])
     h_a = np.array([[-1.0, 0.0, b[1]], [0.0, -1.0, -b[0]], [0.0, 0.0, -1.0]])
     h_b = np.zeros((3, 3))
     h_b[:2, :2] = rt @ _rot_t(pose_b[2]).T

@@ -51,6 +51,7 @@ from phalanx.estimators.base import Estimate, Estimator, EstimatorSetup
 from phalanx.estimators.ekf import EkfOptions, ExtendedKalmanFilter, parse_options
 from phalanx.events import ROVER, NodeAnchorized, NodeLaunched, NodePrior, Odometry
 from phalanx.events import Ranges as RangesEvent
+from phalanx.models.angles import wrap_angle
 from phalanx.types import FloatArray
 
 _OWN_OPTIONS = (
@@ -116,10 +117,6 @@ def _bank_split(X, P, h, n, src, rng_m, azimuths, var_r, var_az, full, X_out, P_
             P_out[r, :, :] = P[src[j]]
             kern.ekf_add_launched(X_out[r], P_out[r], n, 0, rng_m, azimuths[k], var_r, var_az,
                                   full)
-
-
-def _wrap(a: FloatArray) -> FloatArray:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 class MultiHypothesisEkf(Estimator):
@@ -244,10 +241,10 @@ class MultiHypothesisEkf(Estimator):
             w = w / total
             lead = members[0]
             dx = self.X[members, :n] - self.X[lead, :n]
-            dx[:, 2] = _wrap(dx[:, 2])
+            dx[:, 2] = wrap_angle(dx[:, 2])
             mean_dx = w @ dx
             X[g, :n] = self.X[lead, :n] + mean_dx
-            X[g, 2] = _wrap(X[g, 2])
+            X[g, 2] = wrap_angle(X[g, 2])
             spread = dx - mean_dx
             P[g, :n, :n] = np.einsum("h,hij->ij", w, self.P[members, :n, :n]) + (
                 spread.T * w) @ spread
@@ -386,10 +383,10 @@ class MultiHypothesisEkf(Estimator):
             return self.X[best, :stop].copy(), self.P[best, :stop, :stop].copy()
         w = self.weights()
         dx = self.X[:, :stop] - self.X[best, :stop]
-        dx[:, 2] = _wrap(dx[:, 2])
+        dx[:, 2] = wrap_angle(dx[:, 2])
         mean_dx = w @ dx
         mean = self.X[best, :stop] + mean_dx
-        mean[2] = _wrap(mean[2])
+        mean[2] = wrap_angle(mean[2])
         spread = dx - mean_dx
         cov = np.einsum("h,hij->ij", w, self.P[:, :stop, :stop]) + (spread.T * w) @ spread
         return mean, 0.5 * (cov + cov.T)

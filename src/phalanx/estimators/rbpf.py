@@ -66,6 +66,7 @@ from phalanx.estimators.base import Estimate, Estimator, EstimatorSetup
 from phalanx.estimators.ekf import parse_options
 from phalanx.events import ROVER, NodeAnchorized, NodeLaunched, NodePrior, Odometry
 from phalanx.events import Ranges as RangesEvent
+from phalanx.models.angles import wrap_angle
 from phalanx.models.deployment import landing_jacobians, landing_point
 from phalanx.models.motion import motion_step
 from phalanx.types import FloatArray
@@ -364,10 +365,6 @@ def low_variance_resample(weights: FloatArray, rng: np.random.Generator) -> np.n
     return np.searchsorted(cumulative, positions, side="right").astype(np.int64)
 
 
-def _wrap(a: FloatArray) -> FloatArray:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
-
-
 def _launch_cov(pose: FloatArray, range_m: float, azimuth_rad: float, var_range: float,
                 var_azimuth: float) -> FloatArray:
     """``J_l diag(var_range, var_azimuth) J_l^T`` as (xx, xy, yy) from the launch model."""
@@ -505,7 +502,7 @@ class RaoBlackwellizedParticleFilter(Estimator):
         speed = event.speed_mps + self.rng.normal(0.0, s.sigma_speed_mps, n)
         turn = event.turn_rate_radps + self.bias + self.rng.normal(0.0, sigma_w, n)
         moved = motion_step(self.pose.T, speed, turn, event.dt_s)
-        moved[2] = _wrap(moved[2])
+        moved[2] = wrap_angle(moved[2])
         self.pose = np.ascontiguousarray(moved.T)
         if self.options.gyro_bias_state:
             self.bias = self.bias + self.rng.normal(0.0, s.sigma_gyro_bias_walk_radps, n)
@@ -616,11 +613,11 @@ class RaoBlackwellizedParticleFilter(Estimator):
         w = self.weights()
         ref = self.pose[int(np.argmax(w)), :3]
         d = self.pose[:, :3] - ref
-        d[:, 2] = _wrap(d[:, 2])
+        d[:, 2] = wrap_angle(d[:, 2])
         mean_d = w @ d
         spread = d - mean_d
         mean = ref + mean_d
-        mean[2] = _wrap(mean[2])
+        mean[2] = wrap_angle(mean[2])
         cov = (spread.T * w) @ spread
         return mean, 0.5 * (cov + cov.T)
 

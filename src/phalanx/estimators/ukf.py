@@ -37,6 +37,7 @@ from phalanx.estimators.base import Estimator, EstimatorOutput
 from phalanx.estimators.ekf import EkfOptions, ExtendedKalmanFilter
 from phalanx.events import EventStream, NodeLaunched, Odometry
 from phalanx.events import Ranges as RangesEvent
+from phalanx.models.angles import wrap_angle
 from phalanx.types import FloatArray
 
 HEADING = 2
@@ -89,11 +90,6 @@ def matrix_sqrt(P: FloatArray) -> FloatArray:  # noqa: N803
         return vecs * np.sqrt(np.clip(vals, 0.0, None))
 
 
-def wrap(angle: FloatArray | float) -> FloatArray:
-    """Wrap to ``[-pi, pi)``."""
-    return (np.asarray(angle) + math.pi) % (2.0 * math.pi) - math.pi
-
-
 Headings = int | tuple[int, ...] | None
 """Heading column(s) of a state: one rover's, a team's (one per rover), or none."""
 
@@ -114,7 +110,7 @@ def state_residual(chi: FloatArray, mean: FloatArray, heading: Headings = HEADIN
     """``chi - mean`` (p, n) with heading differences wrapped."""
     res = chi - mean[None, :]
     for h in _columns(heading):
-        res[:, h] = wrap(res[:, h])
+        res[:, h] = wrap_angle(res[:, h])
     return res
 
 
@@ -251,7 +247,7 @@ class UnscentedKalmanFilter(ExtendedKalmanFilter):
         gain = np.linalg.solve(S_r, C.T).T
         self.x[:n] += gain @ nu
         for h in self.headings:
-            self.x[h] = float(wrap(self.x[h]))
+            self.x[h] = float(wrap_angle(self.x[h]))
         P = self.P[:n, :n] - gain @ S_r @ gain.T  # noqa: N806
         self.P[:n, :n] = 0.5 * (P + P.T)
         used = int(keep.sum())
