@@ -80,7 +80,6 @@ from pydantic import Field, model_validator
 
 from phalanx.errors import ConfigError, SolverError
 from phalanx.estimators.base import Estimate, Estimator, EstimatorOutput, EstimatorSetup
-from phalanx.estimators.ekf import parse_options
 from phalanx.events import ROVER, EventStream, NodeAnchorized, NodeLaunched, NodePrior, Odometry
 from phalanx.events import Ranges as RangesEvent
 from phalanx.models.angles import wrap_angle
@@ -360,7 +359,6 @@ class FactorGraphEstimator(Estimator):
 
     def __init__(self, setup: EstimatorSetup) -> None:
         super().__init__(setup)
-        self.options = parse_options(self.options_model, setup.options, self.name)
         o = self.options
         self.with_scale = setup.odometry_scale == "state"
         self.with_bias = o.gyro_bias_state and setup.has_gyro_bias

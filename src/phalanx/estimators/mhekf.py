@@ -48,7 +48,7 @@ from phalanx.core.config import StrictModel
 from phalanx.estimators import _ekf_kernels as kern
 from phalanx.estimators._gaussian_sum import ModeSet, arc_modes, normalize_log_weights, ring_modes
 from phalanx.estimators.base import Estimate, Estimator, EstimatorSetup
-from phalanx.estimators.ekf import EkfOptions, ExtendedKalmanFilter, parse_options
+from phalanx.estimators.ekf import EkfOptions, ExtendedKalmanFilter
 from phalanx.events import ROVER, NodeAnchorized, NodeLaunched, NodePrior, Odometry
 from phalanx.events import Ranges as RangesEvent
 from phalanx.models.angles import wrap_angle
@@ -131,7 +131,6 @@ class MultiHypothesisEkf(Estimator):
 
     def __init__(self, setup: EstimatorSetup, capacity_nodes: int = 16) -> None:
         super().__init__(setup)
-        self.options: MhekfOptions = parse_options(MhekfOptions, setup.options, self.name)
         ekf_options = {k: v for k, v in setup.options.items() if k not in _OWN_OPTIONS}
         # The EKF gives the layout (scale, bias, calibration columns), the initial state and
         # the extras; its own state is only ever a view of one hypothesis.

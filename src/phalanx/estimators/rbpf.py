@@ -63,7 +63,6 @@ from pydantic import Field
 from phalanx.core.config import StrictModel
 from phalanx.estimators._gaussian_sum import arc_modes, ring_modes
 from phalanx.estimators.base import Estimate, Estimator, EstimatorSetup
-from phalanx.estimators.ekf import parse_options
 from phalanx.events import ROVER, NodeAnchorized, NodeLaunched, NodePrior, Odometry
 from phalanx.events import Ranges as RangesEvent
 from phalanx.models.angles import wrap_angle
@@ -385,7 +384,6 @@ class RaoBlackwellizedParticleFilter(Estimator):
 
     def __init__(self, setup: EstimatorSetup, capacity_nodes: int = 16) -> None:
         super().__init__(setup)
-        self.options: RbpfOptions = parse_options(RbpfOptions, setup.options, self.name)
         self.rng = setup.generator()
         n = self.options.particles
         self.pose = np.zeros((n, 4))

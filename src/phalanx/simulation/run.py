@@ -9,7 +9,7 @@ import numpy as np
 
 from phalanx._meta import SeedLike, config_hash, finite_or_none, make_rng, package_version
 from phalanx.core.truth import GroundTruth
-from phalanx.errors import solver_errors
+from phalanx.errors import ConfigError, solver_errors
 from phalanx.estimators import (
     EstimatorOutput,
     EstimatorSetup,
@@ -120,6 +120,11 @@ def simulate(
         from phalanx.scenario import default_scenario
 
         scenario = default_scenario()
+    if scenario.rover is None:
+        raise ConfigError(
+            f"{scenario.name}: a team scenario ([[rovers]]): simulate it with "
+            "phalanx.simulation.team.simulate_team"
+        )
     name = estimator or scenario.estimator.name
     start = time.perf_counter()
     rng = make_rng(seed)

@@ -45,7 +45,7 @@ from phalanx.simulation.run import (
     make_rng,
     package_version,
 )
-from phalanx.simulation.truth import _true_poses
+from phalanx.simulation.truth import _true_poses, ranging_pairs
 from phalanx.types import BoolArray, FloatArray, IntArray
 
 
@@ -196,13 +196,7 @@ def _team_ranges(
     both = is_rover[:, None] & is_rover[None, :]
     reach = np.where(both, team.rover_comm_range_m, ranging.comm_range_m)
     mask = present[:, :, None] & present[:, None, :] & (dist <= reach)
-    idx = np.arange(m)
-    if ranging.pairs == "all":
-        mask &= idx[:, None] != idx[None, :]
-    elif ranging.pairs == "once":
-        mask &= idx[:, None] < idx[None, :]
-    else:
-        mask &= (is_rover[:, None] & ~is_rover[None, :]) | (both & (idx[:, None] < idx[None, :]))
+    mask &= ranging_pairs(ranging.pairs, m, n_rov)
     if not team.rover_to_rover:
         mask &= ~both
     s_idx, a_idx, b_idx = np.nonzero(mask)

@@ -108,6 +108,23 @@ def _member_order(steps: IntArray) -> IntArray:
     return np.concatenate([[ROVER], np.argsort(steps, kind="stable")]).astype(np.int64)
 
 
+def ranging_pairs(policy: str, n_members: int, n_rovers: int) -> np.ndarray:
+    """(m, m) bool: which ordered member pairs ``(a, b)`` range under the pairs ``policy``.
+
+    Members are ordered rovers first, then nodes. ``"all"``: every ordered pair of distinct
+    members; ``"once"``: each unordered pair once (``a < b``); ``"rover"``: rover to node, and
+    rover to rover once.
+    """
+    idx = np.arange(n_members)
+    if policy == "all":
+        return idx[:, None] != idx[None, :]
+    if policy == "once":
+        return idx[:, None] < idx[None, :]
+    is_rover = idx < n_rovers
+    both = is_rover[:, None] & is_rover[None, :]
+    return (is_rover[:, None] & ~is_rover[None, :]) | (both & (idx[:, None] < idx[None, :]))
+
+
 def _ranges(
     scenario: Scenario,
     rover_poses: FloatArray,
@@ -133,13 +150,7 @@ def _ranges(
     dist[:, 0, 1:] = rover_node
     dist[:, 1:, 0] = rover_node
     mask = present[:, :, None] & present[:, None, :] & (dist <= ranging.comm_range_m)
-    idx = np.arange(m)
-    if ranging.pairs == "all":
-        mask &= idx[:, None] != idx[None, :]
-    elif ranging.pairs == "once":
-        mask &= idx[:, None] < idx[None, :]
-    else:
-        mask &= (idx[:, None] == 0) & (idx[None, :] > 0)
+    mask &= ranging_pairs(ranging.pairs, m, n_rovers=1)
     radio_bias = rng.normal(0.0, noise.sigma_radio_bias_m, m)
     radio_scale = rng.normal(0.0, noise.sigma_radio_scale, m)
     s_idx, a_idx, b_idx = np.nonzero(mask)
