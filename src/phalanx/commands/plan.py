@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from phalanx.commands import argtypes
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -39,20 +41,22 @@ def register(sub: argparse._SubParsersAction) -> None:
         ),
     )
     sg.add_argument("scenario", help="scenario TOML file or built-in name")
-    sg.add_argument("--anchors", type=int, default=0, help="nodes to anchorize (default 0)")
-    sg.add_argument("--add-nodes", type=int, default=0, help="nodes to add (default 0)")
+    sg.add_argument("--anchors", type=argtypes.at_least(0), default=0,
+                    help="nodes to anchorize (default 0)")
+    sg.add_argument("--add-nodes", type=argtypes.at_least(0), default=0,
+                    help="nodes to add (default 0)")
     sg.add_argument("--drive", action="store_true", help="optimize the drive's waypoints")
     sg.add_argument("--move-targets", action="store_true",
                     help="with --drive, also move the launch targets")
-    sg.add_argument("--budget-m", type=float, default=None,
+    sg.add_argument("--budget-m", type=argtypes.non_negative_float, default=None,
                     help="longest drive (m); default: the current drive's length")
-    sg.add_argument("--rover-weight", type=float, default=0.0,
+    sg.add_argument("--rover-weight", type=argtypes.non_negative_float, default=0.0,
                     help="weight of the rover mean-square error in the objective (default 0)")
     sg.add_argument("--no-coverage", action="store_true",
                     help="do not require the rover to stay in range of a launched node")
-    sg.add_argument("--max-evals", type=int, default=120,
+    sg.add_argument("--max-evals", type=argtypes.at_least(1), default=120,
                     help="objective evaluations of the drive search (default 120)")
-    sg.add_argument("--verify-runs", type=int, default=0,
+    sg.add_argument("--verify-runs", type=argtypes.at_least(0, 1_000_000), default=0,
                     help="Monte Carlo runs before and after (same seeds) to check the "
                     "prediction (default 0: none)")
     _common(sg)
@@ -68,20 +72,23 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     sv.add_argument("scenario", nargs="?", default=None,
                     help="scenario TOML file or built-in name to open first (default: a menu)")
-    sv.add_argument("--port", type=int, default=8050, help="port (default 8050)")
+    sv.add_argument("--port", type=argtypes.at_least(1, 65535), default=8050,
+                    help="port (default 8050)")
     sv.add_argument("--host", default="127.0.0.1",
                     help="interface (default 127.0.0.1: this machine only)")
-    sv.add_argument("--out", type=Path, default=Path("out"),
+    sv.add_argument("--out", type=argtypes.out_folder, default=Path("out"),
                     help="the only folder the page writes to (default ./out)")
     sv.set_defaults(func=run_serve)
 
 
 def _common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--estimator", default=None, help="ekf or ukf (default: the scenario's)")
-    p.add_argument("--draws", type=int, default=4,
+    p.add_argument("--estimator", default=None, type=argtypes.name,
+                   help="ekf or ukf (default: the scenario's)")
+    p.add_argument("--draws", type=argtypes.at_least(1, 1000), default=4,
                    help="geometry draws the prediction averages over (default 4)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the draws (default 0)")
-    p.add_argument("--out", type=Path, default=Path("out"), help="output folder (default ./out)")
+    p.add_argument("--seed", type=argtypes.seed, default=0, help="seed of the draws (default 0)")
+    p.add_argument("--out", type=argtypes.out_folder, default=Path("out"),
+                   help="output folder (default ./out)")
 
 
 def print_prediction(pred) -> None:  # noqa: ANN001
