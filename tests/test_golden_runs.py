@@ -1,0 +1,30 @@
+"""Every built-in scenario and estimator gives the numbers it gave before the composition
+refactoring (tests/golden_runs.py, values written by the code of main at 066c284), to 1e-9.
+
+The costly estimators run on two scenarios in the suite and on all of them under
+``pytest -m heavy``, which also runs the uncoarsened built-in scenarios."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+import golden_runs as g
+
+WANT = json.loads(g.GOLDEN.read_text())
+SLOW = {"ukf", "ukf_linear", "ekf_batch", "isam2", "batch"}
+SUITE_SCENARIOS_FOR_SLOW = {"baseline", "team"}
+
+
+def _marks(case: str) -> list[pytest.MarkDecorator]:
+    tag, scenario, what = case.split("/")
+    heavy = tag == "full" or (what in SLOW and scenario not in SUITE_SCENARIOS_FOR_SLOW)
+    return [pytest.mark.heavy] if heavy else []
+
+
+@pytest.mark.parametrize(
+    "case", [pytest.param(c, marks=_marks(c), id=c) for c in sorted(WANT)])
+def test_same_numbers_as_before(case):
+    diffs = g.compare(g.run_case(case), WANT[case])
+    assert not diffs, "\n".join(diffs[:10])
