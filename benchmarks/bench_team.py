@@ -57,7 +57,7 @@ def team(repeat: int) -> None:
         truth, stream, told = simulate_team_truth(sc, np.random.default_rng(11))
         setup = team_setup(sc, truth, told)
         est = make_estimator("ekf", setup)
-        state = est.rover_size + 2 * len(stream.deployments)
+        state = est.layout.rover_size + 2 * len(stream.deployments)
         med, lo, hi = _timed(lambda s=setup, st=stream: make_estimator("ekf", s).run(st),
                              repeat)
         n = stream.range_m.shape[0]

@@ -8,9 +8,8 @@ from __future__ import annotations
 
 import json
 
-import pytest
-
 import golden_runs as g
+import pytest
 
 WANT = json.loads(g.GOLDEN.read_text())
 SLOW = {"ukf", "ukf_linear", "ekf_batch", "isam2", "batch"}

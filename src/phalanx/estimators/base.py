@@ -180,6 +180,25 @@ class EstimatorOutput:
         return self.team_pose[:, rover], self.team_cov[:, rover]
 
 
+@dataclass
+class RangeStats:
+    """What an estimator's range updates left: NIS and degrees of freedom of each group
+    used, and the ranges applied and refused."""
+
+    nis: list[float] = field(default_factory=list)
+    dof: list[int] = field(default_factory=list)
+    used: int = 0
+    rejected: int = 0
+
+    def record(self, nis: float, dof: int, used: int, rejected: int) -> None:
+        """One range group (its NIS counts only when ``dof > 0``)."""
+        if dof > 0:
+            self.nis.append(nis)
+            self.dof.append(dof)
+        self.used += used
+        self.rejected += rejected
+
+
 def parse_options(model: type[StrictModel], options: dict[str, Any], estimator: str) -> Any:
     """Validate ``options`` for ``estimator`` or raise :class:`~phalanx.errors.ConfigError`."""
     return validate_mapping(model, options, f"estimator '{estimator}' options")
@@ -210,10 +229,7 @@ class Estimator(ABC):
     def __init__(self, setup: EstimatorSetup, options: dict[str, Any] | None = None) -> None:
         self.setup = setup
         self.options: Any = self.parse_options(setup.options if options is None else options)
-        self._nis: list[float] = []
-        self._nis_dof: list[int] = []
-        self._used = 0
-        self._rejected = 0
+        self.stats = RangeStats()
 
     @classmethod
     def parse_options(cls, options: dict[str, Any]) -> Any:
@@ -277,11 +293,7 @@ class Estimator(ABC):
             raise TypeError(f"unknown event {event!r}")
 
     def _record_group(self, nis: float, dof: int, used: int, rejected: int) -> None:
-        if dof > 0:
-            self._nis.append(nis)
-            self._nis_dof.append(dof)
-        self._used += used
-        self._rejected += rejected
+        self.stats.record(nis, dof, used, rejected)
 
     def finalize(self) -> Estimate:
         """Called after the last event; a smoother optimises here. Default: :meth:`estimate`."""
@@ -316,10 +328,10 @@ class Estimator(ABC):
             rover_pose=np.ascontiguousarray(poses[:, 0]),
             rover_cov=np.ascontiguousarray(covs[:, 0]),
             final=self.finalize(),
-            nis=np.asarray(self._nis, dtype=float),
-            nis_dof=np.asarray(self._nis_dof, dtype=float),
-            n_ranges_used=self._used,
-            n_ranges_rejected=self._rejected,
+            nis=np.asarray(self.stats.nis, dtype=float),
+            nis_dof=np.asarray(self.stats.dof, dtype=float),
+            n_ranges_used=self.stats.used,
+            n_ranges_rejected=self.stats.rejected,
             extras=self.extras(),
             team_pose=poses if team > 1 else None,
             team_cov=covs if team > 1 else None,

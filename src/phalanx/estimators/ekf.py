@@ -50,6 +50,7 @@ from phalanx.estimators.base import (  # parse_options: re-exported from its old
     EstimatorSetup,
     parse_options,
 )
+from phalanx.estimators.state import GaussianState, StateLayout
 from phalanx.events import (
     ROVER,
     EventStream,
@@ -57,10 +58,8 @@ from phalanx.events import (
     NodeLaunched,
     NodePrior,
     Odometry,
-    member_rover,
 )
 from phalanx.events import Ranges as RangesEvent
-from phalanx.models.angles import wrap_angle
 from phalanx.types import FloatArray
 
 
@@ -95,7 +94,8 @@ class EkfOptions(StrictModel):
 
 
 class ExtendedKalmanFilter(Estimator):
-    """The thesis EKF; ``run`` executes the whole stream in one compiled loop."""
+    """The thesis EKF on a :class:`~phalanx.estimators.state.GaussianState`; ``run``
+    executes the whole stream in one compiled loop."""
 
     name: ClassVar[str] = "ekf"
     summary: ClassVar[str] = (
@@ -104,103 +104,32 @@ class ExtendedKalmanFilter(Estimator):
     options_model: ClassVar[type[StrictModel]] = EkfOptions
     supports_team: ClassVar[bool] = True
 
-    def __init__(self, setup: EstimatorSetup, capacity_nodes: int = 16) -> None:
-        super().__init__(setup)
-        with_scale = setup.odometry_scale == "state"
-        with_bias = self.options.gyro_bias_state and setup.has_gyro_bias
-        # offsets inside one rover's motion block; scale_col/bias_col are rover 0's columns
-        self.scale_col = 3 if with_scale else -1
-        self.bias_col = 3 + with_scale if with_bias else -1
-        with_turn = setup.sigma_turn_scale > 0.0
-        self.turn_col = 3 + with_scale + with_bias if with_turn else -1
-        self.motion_size = 3 + with_scale + with_bias + with_turn
-        self.n_rovers = setup.n_rovers
-        team = self.n_rovers * self.motion_size
-        self.calibration_col = team if self.options.calibrate_range else -1
-        self.rover_size = team + (2 if self.options.calibrate_range else 0)
-        self._allocate(self.rover_size + 2 * capacity_nodes)
-        self.n = self.rover_size
-        self.slots: dict[int, int] = {}
+    def __init__(self, setup: EstimatorSetup, capacity_nodes: int = 16,
+                 options: dict[str, Any] | None = None) -> None:
+        super().__init__(setup, options)
+        o = self.options
+        self.layout = StateLayout.for_setup(setup, o.gyro_bias_state, o.calibrate_range)
+        self.state = GaussianState(self.layout, setup, o.sigma_range_bias_m,
+                                   o.sigma_range_scale, capacity_nodes)
 
-    # --- state storage ------------------------------------------------------------
-    def rover_columns(self, rover: int) -> tuple[int, int, int]:
-        """Columns of rover ``rover``'s ``x`` (its block start), odometry scale and gyro bias
-        (-1 where not estimated)."""
-        base = rover * self.motion_size
-        return (base, base + self.scale_col if self.scale_col >= 0 else -1,
-                base + self.bias_col if self.bias_col >= 0 else -1)
-
-    def _allocate(self, capacity: int) -> None:
-        self.x = np.zeros(capacity)
-        self.P = np.zeros((capacity, capacity))
-        poses = self.setup.start_poses()
-        pose_cols = np.concatenate(
-            [np.arange(3) + self.rover_columns(r)[0] for r in range(self.n_rovers)])
-        self.x[pose_cols] = poses.ravel()
-        self.P[np.ix_(pose_cols, pose_cols)] = self.setup.initial_cov
-        for r in range(self.n_rovers):
-            _, scale_col, bias_col = self.rover_columns(r)
-            if scale_col >= 0:
-                self.x[scale_col] = 1.0
-                self.P[scale_col, scale_col] = self.setup.sigma_odometry_scale**2
-            if bias_col >= 0:
-                self.P[bias_col, bias_col] = self.setup.sigma_gyro_bias_radps**2
-            turn_col = self.turn_column(r)
-            if turn_col >= 0:
-                self.x[turn_col] = 1.0
-                self.P[turn_col, turn_col] = self.setup.sigma_turn_scale**2
-        if self.options.calibrate_range:
-            m = self.calibration_col
-            self.P[m, m] = self.options.sigma_range_bias_m**2
-            self.P[m + 1, m + 1] = self.options.sigma_range_scale**2
-        self._x_lin = np.empty(capacity)
-        self._p = np.empty(capacity)
-
-    def _ensure_room(self) -> None:
-        cap = self.x.shape[0]
-        if self.n + 2 <= cap:
-            return
-        x, P = self.x, self.P
-        self.x = np.zeros(2 * cap)
-        self.P = np.zeros((2 * cap, 2 * cap))
-        self.x[:cap] = x
-        self.P[:cap, :cap] = P
-        self._x_lin = np.empty(2 * cap)
-        self._p = np.empty(2 * cap)
-
-    def column(self, member: int) -> int:
-        """State column of a member's x coordinate; -1 when the node is not in the state."""
-        if member < 0:
-            rover = member_rover(member)
-            return self.rover_columns(rover)[0] if rover < self.n_rovers else -1
-        slot = self.slots.get(member)
-        return -1 if slot is None else self.rover_size + 2 * slot
-
-    @property
-    def _variances(self) -> tuple[float, float, float]:
-        """Rover 0's speed, turn-rate and gyro-bias-walk variances per step."""
-        return self.rover_variances(0)
-
-    def turn_column(self, rover: int) -> int:
-        """Column of rover ``rover``'s turn scale (-1 where not estimated)."""
-        return rover * self.motion_size + self.turn_col if self.turn_col >= 0 else -1
-
+    # --- noise ----------------------------------------------------------------------
     def step_variances(
         self, rover: int, speed_mps: Any, turn_rate_radps: Any, dt_s: Any
     ) -> FloatArray:
         """(..., 3) speed, turn-rate and gyro-bias-walk variances of odometry steps of
         rover ``rover``: its white sigmas plus the motion-scaled noise of the setup
         (:func:`phalanx.models.motion.input_variances`)."""
+        with_bias = self.layout.with_bias
         var_v, var_w = self.setup.input_variances(
-            speed_mps, turn_rate_radps, dt_s, self.bias_col >= 0, rover)
-        var_b = self.setup.sigma_gyro_bias_walk_radps**2 if self.bias_col >= 0 else 0.0
+            speed_mps, turn_rate_radps, dt_s, with_bias, rover)
+        var_b = self.setup.sigma_gyro_bias_walk_radps**2 if with_bias else 0.0
         return np.stack(np.broadcast_arrays(var_v, var_w, var_b), axis=-1)
 
     def rover_variances(self, rover: int) -> tuple[float, float, float]:
         """Speed, turn-rate and gyro-bias-walk variances per step of rover ``rover``."""
         setup = self.setup
         sigma_v, sigma_w = setup.odometry_sigmas(rover)
-        if self.bias_col >= 0:
+        if self.layout.with_bias:
             return (sigma_v**2, setup.sigma_gyro_white_radps**2,
                     setup.sigma_gyro_bias_walk_radps**2)
         return sigma_v**2, sigma_w**2, 0.0
@@ -209,133 +138,84 @@ class ExtendedKalmanFilter(Estimator):
     def predict(self, event: Odometry) -> None:
         var_v, var_w, var_b = self.step_variances(
             event.rover, event.speed_mps, event.turn_rate_radps, event.dt_s).tolist()
-        base, scale_col, bias_col = self.rover_columns(event.rover)
+        st, lay = self.state, self.layout
+        base, scale_col, bias_col = lay.rover_columns(event.rover)
         kern.ekf_predict(
-            self.x, self.P, self.n, base, scale_col, bias_col,
+            st.x, st.P, st.n, base, scale_col, bias_col,
             event.speed_mps, event.turn_rate_radps, event.dt_s, var_v, var_w, var_b,
-            self.turn_column(event.rover),
+            lay.turn_column(event.rover),
         )
-
-    def _new_slot(self, node: int) -> None:
-        if node in self.slots:
-            raise ValueError(f"node {node} deployed twice")
-        self._ensure_room()
-        self.slots[node] = len(self.slots)
 
     def add_launched_node(self, event: NodeLaunched) -> None:
-        self._new_slot(event.node)
-        self.n = kern.ekf_add_launched(
-            self.x, self.P, self.n, self.rover_columns(event.rover)[0], event.range_m,
-            event.azimuth_rad,
-            event.sigma_range_m**2, event.sigma_azimuth_rad**2,
-            self.setup.augmentation == "full",
-        )
+        add_launched_node(self.state, event, self.setup.augmentation == "full")
 
     def add_node_prior(self, event: NodePrior) -> None:
-        if event.position_m is None or event.covariance_m2 is None:
-            raise ConfigError(
-                f"the EKF needs a prior for node {event.node}; use an estimator that "
-                "initialises nodes from ranges"
-            )
-        self._new_slot(event.node)
-        c = event.covariance_m2
-        self.n = kern.ekf_add_prior(
-            self.x, self.P, self.n, event.position_m[0], event.position_m[1],
-            c[0, 0], c[0, 1], c[1, 1],
-        )
+        add_node_prior(self.state, event)
 
     def update_ranges(self, event: RangesEvent) -> None:
-        col_a = np.full(event.others.shape[0], self.column(event.member), dtype=np.int64)
-        col_b = np.array([self.column(int(o)) for o in event.others], dtype=np.int64)
+        st = self.state
+        col_a = np.full(event.others.shape[0], st.column(event.member), dtype=np.int64)
+        col_b = np.array([st.column(int(o)) for o in event.others], dtype=np.int64)
         z = np.asarray(event.range_m, dtype=float)
         o = self.options
         var = event.sigma_m**2
+        cap = st.capacity
+        x_lin, p = np.empty(cap), np.empty(cap)
         if o.iterations > 1:
-            cap = self.x.shape[0]
             nis, dof, used, rejected = kern.ekf_iterated_update_group(
-                self.x, self.P, self.n, col_a, col_b, z, var, o.gate, o.huber, o.tukey,
-                self.calibration_col, o.iterations, self._x_lin, self._p, np.empty(cap),
+                st.x, st.P, st.n, col_a, col_b, z, var, o.gate, o.huber, o.tukey,
+                self.layout.calibration_col, o.iterations, x_lin, p, np.empty(cap),
                 np.empty((cap, cap)),
             )
         else:
             nis, dof, used, rejected = kern.ekf_update_group(
-                self.x, self.P, self.n, col_a, col_b, z, var, o.gate, o.huber, o.tukey,
-                self.calibration_col, self._x_lin, self._p,
+                st.x, st.P, st.n, col_a, col_b, z, var, o.gate, o.huber, o.tukey,
+                self.layout.calibration_col, x_lin, p,
             )
         self._record_group(nis, dof, used, rejected)
 
     def anchorize(self, event: NodeAnchorized) -> None:
-        col = self.column(event.node)
-        if col < 0:
-            raise ValueError(f"node {event.node} anchorized before it was deployed")
-        kern.ekf_anchorize(
-            self.x, self.P, self.n, col, event.position_m[0], event.position_m[1],
-            event.sigma_m**2,
-        )
+        anchorize(self.state, event)
 
     def team_estimate(self) -> tuple[FloatArray, FloatArray]:
         """Every rover's pose (R, 3), heading wrapped, and covariance (R, 3, 3)."""
-        bases = [self.rover_columns(r)[0] for r in range(self.n_rovers)]
-        pose = np.array([self.x[b : b + 3] for b in bases])
-        pose[1:, 2] = wrap_angle(pose[1:, 2])  # an update wraps rover 0's heading only
-        return pose, np.array([self.P[b : b + 3, b : b + 3] for b in bases])
+        return self.state.team_estimate()
 
     def estimate(self) -> Estimate:
-        r, n = self.rover_size, self.n
-        ids = tuple(sorted(self.slots, key=self.slots.__getitem__))
-        return Estimate(
-            rover_pose=self.x[:3].copy(),
-            rover_cov=self.P[:3, :3].copy(),
-            node_ids=ids,
-            node_xy=self.x[r:n].reshape(-1, 2).copy(),
-            map_cov=self.P[r:n, r:n].copy(),
-        )
+        return self.state.estimate()
 
     def extras(self) -> dict[str, Any]:
-        out: dict[str, Any] = {}
-        for name, col in (("odometry_scale", self.scale_col), ("gyro_bias_radps", self.bias_col),
-                          ("turn_scale", self.turn_col)):
-            if col >= 0:
-                out[name] = float(self.x[col])
-                out[f"{name}_std"] = float(math.sqrt(max(self.P[col, col], 0.0)))
-        if self.options.calibrate_range:
-            m = self.calibration_col
-            out |= {
-                "range_bias_m": float(self.x[m]),
-                "range_bias_std_m": float(math.sqrt(max(self.P[m, m], 0.0))),
-                "range_scale_error": float(self.x[m + 1]),
-                "range_scale_error_std": float(math.sqrt(max(self.P[m + 1, m + 1], 0.0))),
-            }
-        return out
+        return self.state.extras()
 
     # --- the compiled whole-stream path ---------------------------------------------
     def run(self, stream: EventStream) -> EstimatorOutput:
         """Same result as the event-by-event loop, in one compiled call."""
-        if self.slots or self.n != self.rover_size or not self.options.compiled_run:
+        st, lay = self.state, self.layout
+        if st.slots or st.n != lay.rover_size or not self.options.compiled_run:
             return super().run(stream)
         self.check_team(stream)
-        packed = _pack(stream, self.rover_size, self.motion_size,
+        packed = _pack(stream, lay.rover_size, lay.motion_size,
                        self.setup.augmentation == "full")
-        self._allocate(self.rover_size + 2 * len(stream.deployments))
+        st.reset(len(stream.deployments))
         od = stream.odometry
         odo_var = np.zeros((od.shape[0], 3))
-        for r in range(self.n_rovers):
+        for r in range(lay.n_rovers):
             rows = stream.odometry_rover == r
             odo_var[rows] = self.step_variances(r, od[rows, 2], od[rows, 3], od[rows, 1])
         traj, traj_cov, nis, dof, n, used, rejected = kern.ekf_run(
-            self.x, self.P, self.n, self.motion_size, self.scale_col, self.bias_col,
-            self.turn_col, od, stream.odometry_rover, odo_var, self.n_rovers,
+            st.x, st.P, st.n, lay.motion_size, lay.scale_col, lay.bias_col,
+            lay.turn_col, od, stream.odometry_rover, odo_var, lay.n_rovers,
             packed["dep_step"], packed["dep_kind"], packed["dep_par"], packed["dep_rover"],
             packed["full"],
             packed["grp_step"], packed["grp_start"], packed["grp_stop"], packed["grp_var"],
             packed["col_a"], packed["col_b"], stream.range_m,
-            self.options.gate, self.options.huber, self.options.tukey, self.calibration_col,
+            self.options.gate, self.options.huber, self.options.tukey, lay.calibration_col,
             packed["anc_step"], packed["anc_col"], packed["anc_xy"], packed["anc_var"],
         )
-        self.n = int(n)
-        self.slots = {node: i for i, node in enumerate(stream.node_ids)}
+        st.n = int(n)
+        st.slots = {node: i for i, node in enumerate(stream.node_ids)}
         keep = dof > 0
-        team = self.n_rovers > 1
+        team = lay.n_rovers > 1
         return EstimatorOutput(
             times_s=stream.times_s,
             rover_pose=np.ascontiguousarray(traj[:, 0]),
@@ -349,6 +229,37 @@ class ExtendedKalmanFilter(Estimator):
             team_pose=traj if team else None,
             team_cov=traj_cov if team else None,
         )
+
+
+def add_launched_node(state: GaussianState, event: NodeLaunched, full: bool) -> None:
+    """A launched node enters ``state`` by the first-order launch augmentation (``full``:
+    with its cross-covariance; otherwise the thesis' eq. 37), the compiled kernel
+    ``ekf_add_launched`` (held to :func:`phalanx.models.deployment.landing_jacobians` by
+    tests/test_kernels_model.py)."""
+    state.new_slot(event.node)
+    state.n = kern.ekf_add_launched(
+        state.x, state.P, state.n, state.layout.rover_columns(event.rover)[0], event.range_m,
+        event.azimuth_rad, event.sigma_range_m**2, event.sigma_azimuth_rad**2, full)
+
+
+def add_node_prior(state: GaussianState, event: NodePrior) -> None:
+    """A node with an absolute prior enters ``state`` uncorrelated with the rest (the
+    linear handler every Kalman filter shares)."""
+    if event.position_m is None or event.covariance_m2 is None:
+        raise ConfigError(
+            f"the EKF needs a prior for node {event.node}; use an estimator that "
+            "initialises nodes from ranges"
+        )
+    state.new_slot(event.node)
+    state.augment(np.asarray(event.position_m, dtype=float), None, event.covariance_m2)
+
+
+def anchorize(state: GaussianState, event: NodeAnchorized) -> None:
+    """Replace a node's estimate in ``state`` by an anchor fix."""
+    col = state.column(event.node)
+    if col < 0:
+        raise ValueError(f"node {event.node} anchorized before it was deployed")
+    state.fix(col, np.asarray(event.position_m, dtype=float), event.sigma_m**2)
 
 
 def _column_lookup(
@@ -411,4 +322,5 @@ def _pack(stream: EventStream, rover_size: int, motion_size: int, full: bool) ->
     }
 
 
-__all__ = ["EkfOptions", "ExtendedKalmanFilter", "parse_options"]
+__all__ = ["EkfOptions", "ExtendedKalmanFilter", "add_launched_node", "add_node_prior",
+           "anchorize", "parse_options"]

@@ -83,7 +83,9 @@ from phalanx.estimators.base import Estimate, Estimator, EstimatorOutput, Estima
 from phalanx.events import ROVER, EventStream, NodeAnchorized, NodeLaunched, NodePrior, Odometry
 from phalanx.events import Ranges as RangesEvent
 from phalanx.models.angles import wrap_angle
+from phalanx.models.deployment import landing_point
 from phalanx.models.motion import motion_jacobians
+from phalanx.models.ranging import calibrated_range_jacobian
 from phalanx.scenario.model import StrictModel
 from phalanx.types import FloatArray
 
@@ -227,14 +229,10 @@ def calibrated_pose_range_error(
     ``o`` (2,), and its Jacobians (1, 3) w.r.t. the Pose2 tangent, (1, 2) w.r.t. the point,
     (1, 2) w.r.t. ``cal = [b, e]``."""
     r = _rot_t(pose[2]).T
-    q = pose[:2] + r @ offset
-    diff = q - point
-    d = float(np.hypot(*diff))
-    u = diff / d
-    g = 1.0 + cal[1]
-    e = np.array([g * d + cal[0] - z])
-    h_pose = g * np.concatenate([u @ r, [u @ r @ np.array([-offset[1], offset[0]])]])[None, :]
-    return e, h_pose, -g * u[None, :], np.array([[1.0, d]])
+    predicted, jac = calibrated_range_jacobian(pose[:2] + r @ offset, point, cal[0], cal[1])
+    jac_q = jac[:2] @ r  # through the antenna position q = t + R o
+    h_pose = np.concatenate([jac_q, [jac_q @ np.array([-offset[1], offset[0]])]])[None, :]
+    return np.array([predicted - z]), h_pose, jac[None, 2:4], jac[None, 4:]
 
 
 def calibrated_point_range_error(
@@ -242,12 +240,8 @@ def calibrated_point_range_error(
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
     """``(1 + e) ||a - b|| + b0 - z`` (1,) between two points and its Jacobians (1, 2),
     (1, 2), (1, 2) w.r.t. ``a``, ``b``, ``cal = [b0, e]``."""
-    diff = a - b
-    d = float(np.hypot(*diff))
-    u = diff / d
-    g = 1.0 + cal[1]
-    return (np.array([g * d + cal[0] - z]), g * u[None, :], -g * u[None, :],
-            np.array([[1.0, d]]))
+    predicted, jac = calibrated_range_jacobian(a, b, cal[0], cal[1])
+    return np.array([predicted - z]), jac[None, :2], jac[None, 2:4], jac[None, 4:]
 
 
 def _calibrated_range_factor(
@@ -520,7 +514,7 @@ class FactorGraphEstimator(Estimator):
         pose = self._current_pose()
         key = node_key(event.node)
         rho, beta = event.range_m, event.azimuth_rad
-        guess = pose.transformFrom(gtsam.Point2(rho * math.cos(beta), rho * math.sin(beta)))
+        guess = gtsam.Point2(*landing_point(_vec(pose), rho, beta))
         self.new_values.insert(key, guess)
         if event.range_m > 0.0:
             noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([
@@ -581,12 +575,11 @@ class FactorGraphEstimator(Estimator):
             if a == ROVER or b == ROVER:
                 node = b if a == ROVER else a
                 assert rover_pose is not None
-                p = self.point_value(node_key(node))
-                diff = np.array([rover_pose.x(), rover_pose.y()]) - p
-                d = float(np.hypot(*diff))
                 cal = self._calibration()
-                ok, nu2 = self._gate(float(z), (1.0 + cal[1]) * d + cal[0],
-                                     (1.0 + cal[1]) * diff / max(d, 1e-9),
+                predicted, jac = calibrated_range_jacobian(
+                    np.array([rover_pose.x(), rover_pose.y()]),
+                    self.point_value(node_key(node)), cal[0], cal[1])
+                ok, nu2 = self._gate(float(z), predicted, jac[:2],
                                      [self.kf_key, node_key(node)], var)
                 if not ok:
                     rejected += 1
@@ -646,15 +639,13 @@ class FactorGraphEstimator(Estimator):
                 m_eff = float(m)
             ka, kb = node_key(a), node_key(b)
             if self.options.gate_sigma is not None and self.online_gate:
-                diff = self.point_value(ka) - self.point_value(kb)
-                d = float(np.hypot(*diff))
                 cal = self._calibration()
-                ok, _ = self._gate(mean, (1.0 + cal[1]) * d + cal[0],
-                                   (1.0 + cal[1]) * diff / max(d, 1e-9), [ka, kb],
-                                   sigma**2 / m_eff)
+                predicted, jac = calibrated_range_jacobian(
+                    self.point_value(ka), self.point_value(kb), cal[0], cal[1])
+                ok, _ = self._gate(mean, predicted, jac[:2], [ka, kb], sigma**2 / m_eff)
                 if not ok:
-                    self._used -= m
-                    self._rejected += m
+                    self.stats.used -= m
+                    self.stats.rejected += m
                     continue
             noise = self._range_noise(sigma / math.sqrt(m_eff))
             if self.options.calibrate_range:
@@ -951,8 +942,8 @@ class BatchSmoother(FactorGraphEstimator):
                 self.graph = gtsam.NonlinearFactorGraph()
                 for f in self.factors:
                     self.graph.add(f)
-                self._rejected += n_drop
-                self._used -= n_drop
+                self.stats.rejected += n_drop
+                self.stats.used -= n_drop
                 result = self._lm(self.graph, result)
         self.result = result
         return result
@@ -997,8 +988,8 @@ class BatchSmoother(FactorGraphEstimator):
             rover_cov[~exact] = covs[idx[~exact]]
         return EstimatorOutput(
             times_s=out.times_s, rover_pose=rover_pose, rover_cov=rover_cov, final=out.final,
-            nis=out.nis, nis_dof=out.nis_dof, n_ranges_used=self._used,
-            n_ranges_rejected=self._rejected, extras=out.extras,
+            nis=out.nis, nis_dof=out.nis_dof, n_ranges_used=self.stats.used,
+            n_ranges_rejected=self.stats.rejected, extras=out.extras,
         )
 
 

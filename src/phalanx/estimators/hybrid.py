@@ -2,7 +2,8 @@
 re-optimization of the whole history fed back into the filter (``ekf_batch``).
 
 Online it is the thesis EKF (:class:`~phalanx.estimators.ekf.ExtendedKalmanFilter`, event by
-event). Beside it, every event also goes to a
+event), which the hybrid holds (with its :class:`~phalanx.estimators.state.GaussianState`)
+rather than derives from. Beside it, every event also goes to a
 :class:`~phalanx.estimators.factor_graph.BatchSmoother` (one pose per step), whose initial
 values are the EKF's own estimates: each step's pose is the EKF pose at the end of that
 step, and the nodes and odometry scale are the EKF's at the time of the re-optimization.
@@ -41,7 +42,8 @@ import gtsam
 import numpy as np
 from pydantic import Field
 
-from phalanx.estimators.base import Estimate, Estimator, EstimatorOutput, EstimatorSetup
+from phalanx.core.config import StrictModel
+from phalanx.estimators.base import Estimate, Estimator, EstimatorSetup
 from phalanx.estimators.ekf import EkfOptions, ExtendedKalmanFilter
 from phalanx.estimators.factor_graph import (
     CALIBRATION_KEY,
@@ -52,9 +54,8 @@ from phalanx.estimators.factor_graph import (
     node_key,
     pose_key,
 )
-from phalanx.events import EventStream, NodeAnchorized, NodeLaunched, NodePrior, Odometry
+from phalanx.events import NodeAnchorized, NodeLaunched, NodePrior, Odometry
 from phalanx.events import Ranges as RangesEvent
-from phalanx.scenario.model import StrictModel
 
 
 class HybridOptions(EkfOptions):
@@ -68,8 +69,9 @@ class HybridOptions(EkfOptions):
     smoother: dict[str, Any] = Field(default_factory=dict)
 
 
-class HybridEkfBatch(ExtendedKalmanFilter):
-    """EKF online + intermittent batch re-optimization fed back into the filter."""
+class HybridEkfBatch(Estimator):
+    """EKF online + intermittent batch re-optimization fed back into the filter; holds
+    both (:attr:`ekf`, :attr:`batch`) and feeds each event to both."""
 
     name: ClassVar[str] = "ekf_batch"
     summary: ClassVar[str] = (
@@ -79,10 +81,15 @@ class HybridEkfBatch(ExtendedKalmanFilter):
     supports_team: ClassVar[bool] = False
 
     def __init__(self, setup: EstimatorSetup, capacity_nodes: int = 16) -> None:
-        super().__init__(setup, capacity_nodes)
+        super().__init__(setup)
         o = self.options
+        self.ekf = ExtendedKalmanFilter(
+            setup, capacity_nodes, o.model_dump(include=set(EkfOptions.model_fields)))
+        self.stats = self.ekf.stats  # the EKF's innovations are the hybrid's
+        self.layout = self.ekf.layout
+        self.state = self.ekf.state
         smoother = dict(o.smoother) | {
-            "pose_every": 1, "keyframe_s": 0.0, "gyro_bias_state": self.bias_col >= 0,
+            "pose_every": 1, "keyframe_s": 0.0, "gyro_bias_state": self.layout.with_bias,
             "calibrate_range": o.calibrate_range, "sigma_range_bias_m": o.sigma_range_bias_m,
             "sigma_range_scale": o.sigma_range_scale}
         self.batch = BatchSmoother(replace(setup, options=smoother))
@@ -96,26 +103,29 @@ class HybridEkfBatch(ExtendedKalmanFilter):
     # --- both estimators see every event ------------------------------------------
     def predict(self, event: Odometry) -> None:
         self._end_of_step()
-        super().predict(event)
+        self.ekf.predict(event)
         self.batch.predict(event)
         self.step += 1
         self.t_s = event.t_s
 
     def add_launched_node(self, event: NodeLaunched) -> None:
-        super().add_launched_node(event)
+        self.ekf.add_launched_node(event)
         self.batch.add_launched_node(event)
 
     def add_node_prior(self, event: NodePrior) -> None:
-        super().add_node_prior(event)
+        self.ekf.add_node_prior(event)
         self.batch.add_node_prior(event)
 
     def update_ranges(self, event: RangesEvent) -> None:
-        super().update_ranges(event)
+        self.ekf.update_ranges(event)
         self.batch.update_ranges(event)
 
     def anchorize(self, event: NodeAnchorized) -> None:
-        super().anchorize(event)
+        self.ekf.anchorize(event)
         self.batch.anchorize(event)
+
+    def estimate(self) -> Estimate:
+        return self.state.estimate()
 
     # --- re-optimization ------------------------------------------------------------
     def _end_of_step(self) -> None:
@@ -126,7 +136,7 @@ class HybridEkfBatch(ExtendedKalmanFilter):
 
     def _seed_pose(self) -> None:
         key = pose_key(self.step)
-        pose = gtsam.Pose2(*self.x[:3])
+        pose = gtsam.Pose2(*self.state.x[:3])
         if self.step > self._optimized_upto:
             for vals in (self.batch.new_values, self.batch.values):
                 if vals.exists(key):
@@ -139,27 +149,29 @@ class HybridEkfBatch(ExtendedKalmanFilter):
             return False
         if o.period_s is not None and since >= o.period_s:
             return True
-        if o.burst_nis_per_dof is not None and len(self._nis) >= o.burst_window:
-            nis = np.sum(self._nis[-o.burst_window:])
-            dof = np.sum(self._nis_dof[-o.burst_window:])
+        stats = self.stats
+        if o.burst_nis_per_dof is not None and len(stats.nis) >= o.burst_window:
+            nis = np.sum(stats.nis[-o.burst_window:])
+            dof = np.sum(stats.dof[-o.burst_window:])
             return bool(dof > 0 and nis / dof > o.burst_nis_per_dof)
         return False
 
     def reoptimize(self) -> None:
         """Batch LM over the history from the EKF's estimates; feed the optimum back."""
-        b = self.batch
+        b, st = self.batch, self.state
+        x = st.x
         b._end_of_step()
-        ids = sorted(self.slots, key=self.slots.__getitem__)
+        ids = st.node_ids
         for node in ids:
-            c = self.column(node)
-            b.values.update(node_key(node), gtsam.Point2(self.x[c], self.x[c + 1]))
-        motion_cols = [c for c in (self.scale_col, self.bias_col, self.turn_col) if c >= 0]
+            c = st.column(node)
+            b.values.update(node_key(node), gtsam.Point2(x[c], x[c + 1]))
+        motion_cols = self.layout.motion_params()
         for key, col in zip(b.param_keys(), motion_cols, strict=True):
-            b.values.update(key, np.array([self.x[col]]))
+            b.values.update(key, np.array([x[col]]))
         cal = self.options.calibrate_range
-        m = self.motion_size
+        m = self.layout.calibration_col
         if cal:
-            b.values.update(CALIBRATION_KEY, self.x[m : m + 2].copy())
+            b.values.update(CALIBRATION_KEY, x[m : m + 2].copy())
         result = b.optimize()
         b.values = gtsam.Values(result)
         # the EKF's column order: pose, scale, gyro bias, turn scale, calibration, nodes
@@ -170,16 +182,16 @@ class HybridEkfBatch(ExtendedKalmanFilter):
         t = np.eye(joint.shape[0])
         t[:3, :3] = _body_to_world(pose.theta())
         cov = t @ joint @ t.T
-        n = self.n
-        self.x[:3] = (pose.x(), pose.y(), pose.theta())
+        mean = st.mean.copy()
+        mean[:3] = (pose.x(), pose.y(), pose.theta())
         for key, col in zip(b.param_keys(), motion_cols, strict=True):
-            self.x[col] = result.atVector(key)[0]
+            mean[col] = result.atVector(key)[0]
         if cal:
-            self.x[m : m + 2] = result.atVector(CALIBRATION_KEY)
+            mean[m : m + 2] = result.atVector(CALIBRATION_KEY)
         for node in ids:
-            c = self.column(node)
-            self.x[c : c + 2] = result.atPoint2(node_key(node))
-        self.P[:n, :n] = 0.5 * (cov + cov.T)
+            c = st.column(node)
+            mean[c : c + 2] = result.atPoint2(node_key(node))
+        st.assign(mean, 0.5 * (cov + cov.T))
         self.last_opt_s = self.t_s
         self._optimized_upto = self.step
         self.n_reoptimizations += 1
@@ -192,7 +204,7 @@ class HybridEkfBatch(ExtendedKalmanFilter):
         return self.estimate()
 
     def extras(self) -> dict[str, Any]:
-        out = super().extras()
+        out = self.state.extras()
         out["n_reoptimizations"] = self.n_reoptimizations
         out["reoptimization_times_s"] = np.array(self.reopt_times_s)
         if self.batch.result is not None:
@@ -201,7 +213,3 @@ class HybridEkfBatch(ExtendedKalmanFilter):
                 _vec(res.atPose2(pose_key(k))) for k in self.batch.keyframes
                 if res.exists(pose_key(k))])
         return out
-
-    def run(self, stream: EventStream) -> EstimatorOutput:
-        """Event by event (the base driver)."""
-        return Estimator.run(self, stream)

@@ -570,10 +570,10 @@ class DelayedInitialization(Estimator):
         still_buffered = sum(len(b.ranges) for b in self.pending.values())
         return replace(
             out,
-            nis=np.asarray(inner._nis, dtype=float),
-            nis_dof=np.asarray(inner._nis_dof, dtype=float),
-            n_ranges_used=inner._used + self._init_used,
-            n_ranges_rejected=inner._rejected + self._init_rejected + self._dropped
+            nis=np.asarray(inner.stats.nis, dtype=float),
+            nis_dof=np.asarray(inner.stats.dof, dtype=float),
+            n_ranges_used=inner.stats.used + self._init_used,
+            n_ranges_rejected=inner.stats.rejected + self._init_rejected + self._dropped
             + still_buffered,
             extras=self.extras(),
         )

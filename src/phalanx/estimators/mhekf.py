@@ -135,11 +135,11 @@ class MultiHypothesisEkf(Estimator):
         # The EKF gives the layout (scale, bias, calibration columns), the initial state and
         # the extras; its own state is only ever a view of one hypothesis.
         self.ekf = ExtendedKalmanFilter(replace(setup, options=ekf_options), capacity_nodes)
-        cap = self.ekf.x.shape[0]
-        self.X = self.ekf.x[None, :].copy()
-        self.P = self.ekf.P[None, :, :].copy()
+        cap = self.ekf.state.x.shape[0]
+        self.X = self.ekf.state.x[None, :].copy()
+        self.P = self.ekf.state.P[None, :, :].copy()
         self.logw = np.zeros(1)
-        self.n = self.ekf.rover_size
+        self.n = self.ekf.layout.rover_size
         self.slots: dict[int, int] = {}
         self.pending: dict[int, None] = {}
         self._x_lin = np.empty(cap)
@@ -184,7 +184,7 @@ class MultiHypothesisEkf(Estimator):
         if member == ROVER:
             return 0
         slot = self.slots.get(member)
-        return -1 if slot is None else self.ekf.rover_size + 2 * slot
+        return -1 if slot is None else self.ekf.layout.rover_size + 2 * slot
 
     def _keep(self, idx: np.ndarray) -> None:
         self.X = np.ascontiguousarray(self.X[idx])
@@ -202,7 +202,7 @@ class MultiHypothesisEkf(Estimator):
 
     def _position_blocks(self) -> np.ndarray:
         """Columns of the 2-D blocks compared when merging: rover xy, then every node."""
-        return np.array([0, *(self.ekf.rover_size + 2 * s for s in range(len(self.slots)))])
+        return np.array([0, *(self.ekf.layout.rover_size + 2 * s for s in range(len(self.slots)))])
 
     def _merge(self) -> None:
         """Absorb hypotheses close to a heavier one (moment matching)."""
@@ -285,8 +285,9 @@ class MultiHypothesisEkf(Estimator):
     def predict(self, event: Odometry) -> None:
         self._record_step()
         self._merge()
-        var_v, var_w, var_b = self.ekf._variances
-        _bank_predict(self.X, self.P, self.size, self.n, self.ekf.scale_col, self.ekf.bias_col,
+        var_v, var_w, var_b = self.ekf.rover_variances(0)
+        lay = self.ekf.layout
+        _bank_predict(self.X, self.P, self.size, self.n, lay.scale_col, lay.bias_col,
                       event.speed_mps, event.turn_rate_radps, event.dt_s, var_v, var_w, var_b)
 
     def add_launched_node(self, event: NodeLaunched) -> None:
@@ -333,10 +334,10 @@ class MultiHypothesisEkf(Estimator):
             keep[i] = False
             if ROVER in (event.member, other) and node in self.pending:
                 self._add_ring(node, float(event.range_m[i]), event.sigma_m**2)
-                self._used += 1
+                self.stats.used += 1
             else:
                 self.ranges_before_init += 1
-                self._rejected += 1
+                self.stats.rejected += 1
         return keep
 
     def update_ranges(self, event: RangesEvent) -> None:
@@ -352,7 +353,7 @@ class MultiHypothesisEkf(Estimator):
         o = self.ekf.options
         out = np.empty((self.size, 5))
         _bank_update(self.X, self.P, self.size, self.n, col_a, col_b, z, event.sigma_m**2,
-                     o.gate, o.huber, o.tukey, self.ekf.calibration_col,
+                     o.gate, o.huber, o.tukey, self.ekf.layout.calibration_col,
                      self.options.lik_nu2_cap, self._x_lin, self._p, out)
         best = int(np.argmax(self.logw))
         self._record_group(out[best, 0], int(out[best, 1]), int(out[best, 2]),
@@ -395,7 +396,7 @@ class MultiHypothesisEkf(Estimator):
         return mean, cov
 
     def estimate(self) -> Estimate:
-        r, n = self.ekf.rover_size, self.n
+        r, n = self.ekf.layout.rover_size, self.n
         mean, cov = self._moments(n)
         ids = tuple(sorted(self.slots, key=self.slots.__getitem__))
         return Estimate(
@@ -411,7 +412,7 @@ class MultiHypothesisEkf(Estimator):
 
     def extras(self) -> dict[str, Any]:
         best = int(np.argmax(self.logw))
-        self.ekf.x, self.ekf.P, self.ekf.n = self.X[best], self.P[best], self.n
+        self.ekf.state.x, self.ekf.state.P, self.ekf.n = self.X[best], self.P[best], self.n
         out = self.ekf.extras()
         steps = [*self._history, self._step_now()]
         out |= {

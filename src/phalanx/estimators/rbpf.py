@@ -567,10 +567,10 @@ class RaoBlackwellizedParticleFilter(Estimator):
             keep[i] = False
             if ROVER in ends:
                 self._add_ring(pending[0], float(event.range_m[i]), event.sigma_m**2)
-                self._used += 1
+                self.stats.used += 1
             else:
                 self.ranges_before_init += 1
-                self._rejected += 1
+                self.stats.rejected += 1
         return keep
 
     def update_ranges(self, event: RangesEvent) -> None:
@@ -583,7 +583,7 @@ class RaoBlackwellizedParticleFilter(Estimator):
         slot_a = self._slot_code(event.member)
         known = slots != _NO_NODE
         unknown = int((~known).sum()) if slot_a != _NO_NODE else others.shape[0]
-        self._rejected += unknown
+        self.stats.rejected += unknown
         if slot_a == _NO_NODE or not known.any():
             return
         o = self.options

@@ -1,8 +1,9 @@
 """Unscented Kalman filter with the EKF's state layout, options and bookkeeping.
 
-State (as :mod:`phalanx.estimators.ekf`): rover ``x, y, heading`` (+ odometry scale when
-``odometry_scale = "state"``), optional range calibration ``b, e``
-(:mod:`phalanx.estimators.calibration`), then two columns per node.
+State: a :class:`~phalanx.estimators.state.GaussianState` in the EKF's layout (each
+rover's ``x, y, heading``, odometry scale, gyro bias and turn scale where they are states,
+the range calibration ``b, e``, then two columns per node). The motion, landing and range
+functions are the model's (:mod:`phalanx.models`), applied to every sigma point at once.
 
 * Prediction: augmented-state unscented transform over ``[x; n_v, n_w(, n_b)]`` (the speed
   and turn-rate noise, and the gyro-bias walk with ``gyro_bias_state``), Merwe scaled sigma
@@ -18,7 +19,7 @@ State (as :mod:`phalanx.estimators.ekf`): rover ``x, y, heading`` (+ odometry sc
   Mahalanobis gating on ``nu_j^2 / S_jj`` and Huber/Tukey weights that inflate that
   range's noise (``R_jj / w_j``). The reported NIS is ``nu^T S^-1 nu`` of the used ranges
   before robust inflation.
-* Node priors and anchor fixes are linear and use the EKF's handlers.
+* Node priors and anchor fixes are linear: the handlers the EKF uses too.
 
 Options: every EKF option except ``iterations`` (must stay 1), plus ``alpha`` (0.5),
 ``beta`` (2.0), ``kappa`` (0.0) of the sigma points, and ``launch_augmentation``.
@@ -27,21 +28,22 @@ Options: every EKF option except ``iterations`` (must stay 1), plus ``alpha`` (0
 from __future__ import annotations
 
 import math
-from typing import ClassVar, Literal
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 from pydantic import Field, model_validator
 
 from phalanx.core.config import StrictModel
-from phalanx.estimators.base import Estimator, EstimatorOutput
-from phalanx.estimators.ekf import EkfOptions, ExtendedKalmanFilter
-from phalanx.events import EventStream, NodeLaunched, Odometry
+from phalanx.estimators.base import Estimate, Estimator, EstimatorSetup
+from phalanx.estimators.ekf import EkfOptions, add_launched_node, add_node_prior, anchorize
+from phalanx.estimators.state import HEADING, GaussianState, StateLayout
+from phalanx.events import NodeAnchorized, NodeLaunched, NodePrior, Odometry
 from phalanx.events import Ranges as RangesEvent
 from phalanx.models.angles import wrap_angle
+from phalanx.models.deployment import landing_point
+from phalanx.models.motion import unicycle_step
+from phalanx.models.ranging import calibrated_range, range_between
 from phalanx.types import FloatArray
-
-HEADING = 2
-"""State index of the rover heading (the only angle in the state)."""
 
 
 class UkfOptions(EkfOptions):
@@ -126,8 +128,9 @@ def robust_weights(nu2: FloatArray, huber_k: float, tukey_c: float) -> FloatArra
     return w
 
 
-class UnscentedKalmanFilter(ExtendedKalmanFilter):
-    """Augmented-state UKF; state storage, node priors and anchors shared with the EKF."""
+class UnscentedKalmanFilter(Estimator):
+    """Augmented-state UKF on a :class:`~phalanx.estimators.state.GaussianState` (the
+    EKF's layout; node priors and anchors are the linear handlers the EKF uses too)."""
 
     name: ClassVar[str] = "ukf"
     summary: ClassVar[str] = (
@@ -136,81 +139,97 @@ class UnscentedKalmanFilter(ExtendedKalmanFilter):
     options_model: ClassVar[type[StrictModel]] = UkfOptions
     supports_team: ClassVar[bool] = True
 
+    def __init__(self, setup: EstimatorSetup, capacity_nodes: int = 16) -> None:
+        super().__init__(setup)
+        o = self.options
+        self.layout = StateLayout.for_setup(setup, o.gyro_bias_state, o.calibrate_range)
+        self.state = GaussianState(self.layout, setup, o.sigma_range_bias_m,
+                                   o.sigma_range_scale, capacity_nodes)
+        self._sigma_cache: dict[int, MerweSigmaPoints] = {}
+
     @property
-    def headings(self) -> tuple[int, ...]:
-        """Heading column of every rover."""
-        return tuple(self.rover_columns(r)[0] + HEADING for r in range(self.n_rovers))
+    def _headings(self) -> Headings:
+        return HEADING if self.layout.n_rovers == 1 else self.layout.headings
 
     def _points(self, n: int) -> MerweSigmaPoints:
-        o = self.options
-        cache = self.__dict__.setdefault("_sigma_cache", {})
-        if n not in cache:
-            cache[n] = MerweSigmaPoints(n, o.alpha, o.beta, o.kappa)
-        return cache[n]
+        if n not in self._sigma_cache:
+            o = self.options
+            self._sigma_cache[n] = MerweSigmaPoints(n, o.alpha, o.beta, o.kappa)
+        return self._sigma_cache[n]
+
+    def _augmented_points(self, noise_var: list[float]) -> tuple[FloatArray, MerweSigmaPoints]:
+        """Sigma points of ``[x; noise]`` with independent zero-mean noise of these
+        variances."""
+        st, k = self.state, len(noise_var)
+        n = st.n
+        xa = np.concatenate([st.mean, np.zeros(k)])
+        Pa = np.zeros((n + k, n + k))  # noqa: N806
+        Pa[:n, :n] = st.cov
+        Pa[np.arange(n, n + k), np.arange(n, n + k)] = noise_var
+        sp = self._points(n + k)
+        return sp.points(xa, Pa), sp
 
     # --- handlers -----------------------------------------------------------------
     def predict(self, event: Odometry) -> None:
-        n = self.n
-        var_v, var_w, var_b = self.step_variances(
-            event.rover, event.speed_mps, event.turn_rate_radps, event.dt_s).tolist()
-        base, scale_col, bias_col = self.rover_columns(event.rover)
-        turn_col = self.turn_column(event.rover)
-        heading = base + HEADING
-        xa = np.concatenate([self.x[:n], [0.0, 0.0, 0.0]])
-        Pa = np.zeros((n + 3, n + 3))  # noqa: N806
-        Pa[:n, :n] = self.P[:n, :n]
-        Pa[n, n], Pa[n + 1, n + 1], Pa[n + 2, n + 2] = var_v, var_w, var_b
-        if var_b == 0.0:  # no bias state: two noise inputs
-            xa, Pa = xa[:-1], Pa[:-1, :-1]  # noqa: N806
-        sp = self._points(xa.shape[0])
-        chi = sp.points(xa, Pa)
+        lay = self.layout
+        n = self.state.n
+        var_v, var_w, var_b = self.step_variances(event)
+        base, scale_col, bias_col = lay.rover_columns(event.rover)
+        turn_col = lay.turn_column(event.rover)
+        # no bias state: two noise inputs
+        chi, sp = self._augmented_points([var_v, var_w] + ([var_b] if var_b > 0.0 else []))
+        rover = chi[:, base : base + 3].T
         scale = chi[:, scale_col] if scale_col >= 0 else 1.0
         bias = chi[:, bias_col] if bias_col >= 0 else 0.0
-        dist = event.dt_s * (event.speed_mps * scale + chi[:, n])
-        out = chi[:, :n].copy()
-        out[:, base] += dist * np.cos(chi[:, heading])
-        out[:, base + 1] += dist * np.sin(chi[:, heading])
         turn = chi[:, turn_col] if turn_col >= 0 else 1.0
-        out[:, heading] += event.dt_s * (turn * event.turn_rate_radps + bias + chi[:, n + 1])
+        dist = event.dt_s * (event.speed_mps * scale + chi[:, n])
+        heading_change = event.dt_s * (turn * event.turn_rate_radps + bias + chi[:, n + 1])
+        out = chi[:, :n].copy()
+        out[:, base : base + 3] = unicycle_step(rover, dist, heading_change).T
         if bias_col >= 0 and var_b > 0.0:
             out[:, bias_col] += chi[:, n + 2]
         self._set_from_points(out, sp)
 
+    def step_variances(self, event: Odometry) -> list[float]:
+        """Speed, turn-rate and gyro-bias-walk variances of this odometry step (the EKF's
+        noise model, :meth:`EstimatorSetup.input_variances`)."""
+        with_bias = self.layout.with_bias
+        var_v, var_w = self.setup.input_variances(
+            event.speed_mps, event.turn_rate_radps, event.dt_s, with_bias, event.rover)
+        var_b = self.setup.sigma_gyro_bias_walk_radps**2 if with_bias else 0.0
+        return [float(var_v), float(var_w), var_b]
+
     def _set_from_points(self, chi: FloatArray, sp: MerweSigmaPoints) -> None:
-        n = chi.shape[1]
-        heading = HEADING if self.n_rovers == 1 else self.headings
-        mean = state_mean(chi, sp.wm, heading)
-        res = state_residual(chi, mean, heading)
-        self.x[:n] = mean
-        self.P[:n, :n] = (res.T * sp.wc) @ res
+        mean = state_mean(chi, sp.wm, self._headings)
+        res = state_residual(chi, mean, self._headings)
+        self.state.assign(mean, (res.T * sp.wc) @ res)
 
     def add_launched_node(self, event: NodeLaunched) -> None:
         if self.options.launch_augmentation == "linear":
-            super().add_launched_node(event)
+            add_launched_node(self.state, event, self.setup.augmentation == "full")
             return
-        self._new_slot(event.node)
-        n = self.n
-        xa = np.concatenate([self.x[:n], [0.0, 0.0]])
-        Pa = np.zeros((n + 2, n + 2))  # noqa: N806
-        Pa[:n, :n] = self.P[:n, :n]
-        Pa[n, n], Pa[n + 1, n + 1] = event.sigma_range_m**2, event.sigma_azimuth_rad**2
-        sp = self._points(n + 2)
-        chi = sp.points(xa, Pa)
-        base = self.rover_columns(event.rover)[0]
-        rho = event.range_m + chi[:, n]
-        bearing = chi[:, base + HEADING] + event.azimuth_rad + chi[:, n + 1]
+        st = self.state
+        st.new_slot(event.node)
+        n = st.n
+        chi, sp = self._augmented_points([event.sigma_range_m**2, event.sigma_azimuth_rad**2])
+        base = self.layout.rover_columns(event.rover)[0]
         out = np.empty((chi.shape[0], n + 2))
         out[:, :n] = chi[:, :n]
-        out[:, n] = chi[:, base] + rho * np.cos(bearing)
-        out[:, n + 1] = chi[:, base + 1] + rho * np.sin(bearing)
+        out[:, n:] = landing_point(chi[:, base : base + 3].T, event.range_m + chi[:, n],
+                                   event.azimuth_rad + chi[:, n + 1]).T
         self._set_from_points(out, sp)
-        self.n = n + 2
+
+    def add_node_prior(self, event: NodePrior) -> None:
+        add_node_prior(self.state, event)
+
+    def anchorize(self, event: NodeAnchorized) -> None:
+        anchorize(self.state, event)
 
     def update_ranges(self, event: RangesEvent) -> None:
-        n = self.n
-        o = self.options
-        col_a = self.column(event.member)
-        cols_b = np.array([self.column(int(b)) for b in event.others], dtype=np.int64)
+        st, o = self.state, self.options
+        n = st.n
+        col_a = st.column(event.member)
+        cols_b = np.array([st.column(int(b)) for b in event.others], dtype=np.int64)
         z = np.asarray(event.range_m, dtype=float)
         ok = (cols_b >= 0) & (col_a >= 0)
         rejected = int((~ok).sum())
@@ -219,16 +238,15 @@ class UnscentedKalmanFilter(ExtendedKalmanFilter):
             return
         z, cols_b = z[ok], cols_b[ok]
         sp = self._points(n)
-        chi = sp.points(self.x[:n], self.P[:n, :n])
-        diff_x = chi[:, col_a, None] - chi[:, cols_b]
-        diff_y = chi[:, col_a + 1, None] - chi[:, cols_b + 1]
-        zs = np.hypot(diff_x, diff_y)
+        chi = sp.points(st.mean, st.cov)
+        zs = range_between(chi[:, None, col_a : col_a + 2],
+                           np.stack([chi[:, cols_b], chi[:, cols_b + 1]], axis=-1))
         if o.calibrate_range:
-            m = self.calibration_col
-            zs = (1.0 + chi[:, m + 1, None]) * zs + chi[:, m, None]
+            m = self.layout.calibration_col
+            zs = calibrated_range(zs, chi[:, m, None], chi[:, m + 1, None])
         z_mean = sp.wm @ zs
         dz = zs - z_mean
-        dx = state_residual(chi, self.x[:n], HEADING if self.n_rovers == 1 else self.headings)
+        dx = state_residual(chi, st.mean, self._headings)
         var_r = event.sigma_m**2
         S = (dz.T * sp.wc) @ dz + var_r * np.eye(z.shape[0])  # noqa: N806
         C = (dx.T * sp.wc) @ dz  # noqa: N806
@@ -244,18 +262,18 @@ class UnscentedKalmanFilter(ExtendedKalmanFilter):
         S, C, nu, w = S[np.ix_(keep, keep)], C[:, keep], nu[keep], w[keep]  # noqa: N806
         nis = float(nu @ np.linalg.solve(S, nu))
         S_r = S + np.diag(var_r * (1.0 / w - 1.0))  # noqa: N806
-        gain = np.linalg.solve(S_r, C.T).T
-        self.x[:n] += gain @ nu
-        for h in self.headings:
-            self.x[h] = float(wrap_angle(self.x[h]))
-        P = self.P[:n, :n] - gain @ S_r @ gain.T  # noqa: N806
-        self.P[:n, :n] = 0.5 * (P + P.T)
+        st.correct(np.linalg.solve(S_r, C.T).T, nu, S_r)
         used = int(keep.sum())
         self._record_group(nis, used, used, rejected)
 
-    def run(self, stream: EventStream) -> EstimatorOutput:
-        """Event by event (the base driver)."""
-        return Estimator.run(self, stream)
+    def team_estimate(self) -> tuple[FloatArray, FloatArray]:
+        return self.state.team_estimate()
+
+    def estimate(self) -> Estimate:
+        return self.state.estimate()
+
+    def extras(self) -> dict[str, Any]:
+        return self.state.extras()
 
 
 __all__ = ["MerweSigmaPoints", "UkfOptions", "UnscentedKalmanFilter"]

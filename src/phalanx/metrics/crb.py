@@ -43,12 +43,15 @@ import scipy.sparse.linalg as spla
 
 from phalanx.core.truth import GroundTruth
 from phalanx.events import EventStream, NodeLaunched
+from phalanx.models.deployment import range_bearing_jacobians
+from phalanx.models.motion import track_residual_jacobians
 from phalanx.models.noise import (
     SECONDS_PER_HOUR,
     NoiseConfig,
     gyro_drift_radps,
     gyro_white_rad_per_sqrt_s,
 )
+from phalanx.models.ranging import range_between, range_jacobian
 from phalanx.types import FloatArray
 
 TeamTruth = Any
@@ -178,9 +181,8 @@ def _motion_rows(rows: _Rows, t: _Track, noise: NoiseConfig, gyro_model: str,
     dt = t.odometry[:, 1]
     v = t.odometry[:, 2]
     poses = t.poses
-    th = poses[:-1, 2]
-    c, s_ = np.cos(th), np.sin(th)
-    dp = poses[1:, :2] - poses[:-1, :2]
+    # the unicycle step as along / across-track constraints (the model's Jacobians)
+    _, jac_from, jac_to = track_residual_jacobians(poses[:-1], poses[1:])
     if gyro_model == "true":
         sig_v = np.full(k_steps, noise.sigma_speed_mps) * dt
         sig_w = gyro_white_rad_per_sqrt_s(noise) * np.sqrt(dt)
@@ -193,19 +195,14 @@ def _motion_rows(rows: _Rows, t: _Track, noise: NoiseConfig, gyro_model: str,
     sig_w = np.maximum(sig_w, 1e-12)
     pcol = t.pcol
     # along-track
+    pose_cols = [pcol(k + 1, 0), pcol(k + 1, 1), pcol(k, 0), pcol(k, 1), pcol(k, 2)]
     rows.add(
-        [pcol(k + 1, 0), pcol(k + 1, 1), pcol(k, 0), pcol(k, 1), pcol(k, 2),
-         np.full(k_steps, t.col_s)],
-        [c, s_, -c, -s_, dp[:, 0] * -s_ + dp[:, 1] * c,
-         -dt * v if t.with_scale else np.zeros(k_steps)],
+        pose_cols + [np.full(k_steps, t.col_s)],
+        [*jac_to[:, 0].T, *jac_from[:, 0].T, -dt * v if t.with_scale else np.zeros(k_steps)],
         sig_v,
     )
     # across-track (exactly zero motion)
-    rows.add(
-        [pcol(k + 1, 0), pcol(k + 1, 1), pcol(k, 0), pcol(k, 1), pcol(k, 2)],
-        [-s_, c, s_, -c, -(dp[:, 0] * c + dp[:, 1] * s_)],
-        np.full(k_steps, lateral_sigma_m),
-    )
+    rows.add(pose_cols, [*jac_to[:, 1].T, *jac_from[:, 1].T], np.full(k_steps, lateral_sigma_m))
     # heading
     heading_cols = [pcol(k + 1, 2), pcol(k, 2)]
     heading_vals = [np.ones(k_steps), -np.ones(k_steps)]
@@ -280,21 +277,19 @@ def posterior_crb(
             continue
         t = tracks[dep.rover]
         own = t.own_step(np.array([step]))
-        diff = truth.node_xy[j] - t.poses[own[0], :2]
-        d = float(np.hypot(*diff))
+        d = float(range_between(truth.node_xy[j], t.poses[own[0], :2]))
         pk = [t.pcol(own, i) for i in range(3)]
         nj = [ncol(np.array([j]), i) for i in range(2)]
         if dep.range_m == 0.0 or d < 1e-9:
             for i in range(2):
                 rows.add([nj[i], pk[i]], [np.ones(1), -np.ones(1)], np.array([lateral_sigma_m]))
             continue
-        u = diff / d
-        rows.add([nj[0], nj[1], pk[0], pk[1]], [u[:1], u[1:], -u[:1], -u[1:]],
-                 np.array([max(dep.sigma_range_m, 1e-9)]))
-        g = np.array([-diff[1], diff[0]]) / d**2
-        rows.add([nj[0], nj[1], pk[0], pk[1], pk[2]],
-                 [g[:1], g[1:], -g[:1], -g[1:], -np.ones(1)],
-                 np.array([max(dep.sigma_azimuth_rad, 1e-9)]))
+        # the launch model read backwards: range and bearing of the landing from the pose
+        jac_pose, jac_point = range_bearing_jacobians(t.poses[own[0]], truth.node_xy[j])
+        for row, sigma in ((0, dep.sigma_range_m), (1, dep.sigma_azimuth_rad)):
+            rows.add(nj + pk, [jac_point[row, :1], jac_point[row, 1:],
+                               *(jac_pose[row, i : i + 1] for i in range(3))],
+                     np.array([max(sigma, 1e-9)]))
 
     # ranges: a rover member is its pose current at the range's step
     step_r = stream.range_step
@@ -312,9 +307,7 @@ def posterior_crb(
     if step_r.size:
         pos_a, ax, ay = member(stream.range_member)
         pos_b, bx, by = member(stream.range_other)
-        diff = pos_a - pos_b
-        dist = np.maximum(np.hypot(diff[:, 0], diff[:, 1]), 1e-9)
-        u = diff / dist[:, None]
+        u, _ = range_jacobian(pos_a, pos_b)
         rows.add([ax, ay, bx, by], [u[:, 0], u[:, 1], -u[:, 0], -u[:, 1]],
                  stream.range_sigmas())
     # anchor fixes

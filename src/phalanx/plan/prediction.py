@@ -260,8 +260,8 @@ def analyse_draw(
     C = np.zeros((cap, cap))  # noqa: N806
     P[:3, :3] = setup.initial_cov
     C[:3, :3] = setup.initial_cov
-    f_scale = 3 if ekf.scale_col >= 0 else -1
-    f_bias = 4 if ekf.bias_col >= 0 else -1
+    f_scale = 3 if ekf.layout.with_scale else -1
+    f_bias = 4 if ekf.layout.with_bias else -1
     if f_scale >= 0:
         P[3, 3] = setup.sigma_odometry_scale**2
     if f_bias >= 0:
@@ -269,7 +269,7 @@ def analyse_draw(
     C[3, 3] = noise.sigma_odometry_scale**2
     C[4, 4] = gyro_drift_radps(noise) ** 2
     white, _, walk = gyro_state_sigmas(noise, scenario.rover.dt_s)
-    f_var = np.array(ekf._variances)  # the filter's own per-step process variances
+    f_var = np.array(ekf.rover_variances(0))  # the filter's own per-step process variances
     t_var = np.array([noise.sigma_speed_mps**2, white**2, walk**2])
     r_step, r_a, r_b, r_var = _merged_ranges(stream, col_of, noise.sigma_range_m)
     anc_col = np.array([col_of[a.node] for a in stream.anchorizations], dtype=np.int64)
