@@ -43,7 +43,7 @@ def test_one_node_stationary_rover_matches_the_information_sum():
     """Launch prior sigma_rho along the line of sight, rho sigma_beta across; K ranges of
     sigma_r add K / sigma_r^2 of information along the line of sight only."""
     steps = 50
-    pred = predict(_stationary(steps), draws=0)
+    pred = predict(_stationary(steps), draws=0, second_order=False)
     rho, sig_rho, sig_beta, sig_r = 10.0, 1.0, math.radians(5.0), 0.2
     along = 1.0 / (1.0 / sig_rho**2 + steps / sig_r**2)
     across = (rho * sig_beta) ** 2
@@ -98,13 +98,16 @@ def test_prediction_matches_a_300_run_monte_carlo(name):
         assert p.median_m == pytest.approx(m.median_m, rel=0.12)
         assert p.p75_m == pytest.approx(m.p75_m, rel=0.12)
     if name == "baseline":
-        # The default filter carries the truth's gyro model: its own covariance is the true
-        # one. The thesis' white gyro model (gyro_bias_state = false) claims a covariance
-        # that misses the true one by more than the tolerance.
-        assert _own_over_true(pred) == pytest.approx(1.0, abs=0.02)
+        # The default filter carries the truth's gyro model: to first order its own
+        # covariance is the true one, and the second-order terms make the true error larger.
+        # The thesis' white gyro model (gyro_bias_state = false) claims a covariance that
+        # misses the true one by more than the tolerance.
+        linear = predict(scenario, draws=2, second_order=False)
+        assert _own_over_true(linear) == pytest.approx(1.0, abs=0.01)
+        assert _own_over_true(pred) < _own_over_true(linear) - 0.01
         white = scenario.model_copy(
             update={"estimator": EstimatorConfig(options={"gyro_bias_state": False})})
-        assert _own_over_true(predict(white, draws=8)) > 1.2
+        assert _own_over_true(predict(white, draws=2, second_order=False)) > 1.2
 
 
 def _own_over_true(pred) -> float:
@@ -126,3 +129,39 @@ def test_cli_predict_rejects_an_unmodelled_estimator(tmp_path, capsys):
     assert main(["plan", "predict", "baseline", "--estimator", "batch",
                  "--out", str(tmp_path)]) == 2
     assert "planner predicts" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("sigma_m", [0.3, 2.0, 8.0])
+def test_range_second_order_term_matches_sampling(sigma_m):
+    """Mean and variance of q = sqrt(d^2 + t^2) - d, t ~ N(0, sigma^2) across the line of
+    sight, against a million samples (what the analysis adds per range), and the small-error
+    limit t^2 / (2 d)."""
+    from phalanx.plan._kernels import _range_second_order
+
+    d0 = 6.0
+    cov = np.zeros((4, 4))
+    cov[1, 1] = 0.7 * sigma_m**2  # node a's y error and node b's: the line of sight is x
+    cov[3, 3] = 0.3 * sigma_m**2
+    got_mean, got_var = _range_second_order(cov, 0, 2, 1.0, 0.0, d0)
+    t = np.random.default_rng(0).normal(0.0, sigma_m, 1_000_000)
+    q = np.hypot(d0, t) - d0
+    assert got_mean == pytest.approx(q.mean(), rel=3e-3)
+    assert got_var == pytest.approx(q.var(), rel=2e-2)
+    if sigma_m < 1:
+        assert got_mean == pytest.approx(sigma_m**2 / (2 * d0), rel=0.02)
+    assert got_mean < sigma_m * math.sqrt(2 / math.pi)  # q <= |t|
+
+
+def test_second_order_terms_raise_long_launch_predictions_towards_the_monte_carlo():
+    """A study-generator plan (15-40 m launches) held out of the development plans: the
+    linearized analysis is low by about 40 % on the node median; with the EKF's
+    linearization error modelled it is within 20 % of 150 EKF runs."""
+    from phalanx.experiments import generators as gen
+
+    plan = gen.baseline({"n_nodes": 8}, np.random.default_rng(900))
+    mc = monte_carlo(plan, 150, seed=5000)
+    second = predict(plan, draws=8)
+    linear = predict(plan, draws=8, second_order=False)
+    assert linear.node_rmse.median_m < 0.75 * mc.node.median_m
+    assert second.node_rmse.median_m == pytest.approx(mc.node.median_m, rel=0.2)
+    assert second.rover_rmse.median_m == pytest.approx(mc.rover.median_m, rel=0.2)

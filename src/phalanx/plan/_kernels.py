@@ -16,9 +16,27 @@ equals the truth's, ``C == P``. The steps reuse the EKF's own compiled operation
 gain it did not produce, and the bookkeeping of past rover errors ("clones") for the rover
 RMSE, are new here.
 
+Second order (``second_order=True``, the default of :func:`phalanx.plan.predict`): the EKF
+linearizes at its own estimate, which is metres off right after a long launch. Expanding the
+range at the truth, ``h(x_hat) = h(x) + H e + q`` with ``q = sqrt(d^2 + t^2) - d`` (``t``
+the relative error across the line of sight, ``d`` the true distance; ``q ~ t^2 / (2 d)``,
+the range's Hessian ``(I - u u^T) / d``, for small ``t``), so the true error obeys
+``e+ = (I - k H) e - k q + k v``: the filter meets a range noise it does not know of, and a
+bias, since ``q >= 0``. For ``t`` Gaussian (its variance read off ``C`` at the update) the
+mean and variance of ``q`` come from Gauss-Hermite quadrature. The
+analysis adds ``Var q`` to the range variance of the ``C`` update (not of the filter's,
+which does not know it) and moves the error mean by ``-k E q``. The error along the line of
+sight is left out of ``q`` (it enters only at third order).
+The same expansion of the unicycle step (the heading and scale errors enter the position
+through ``s cos(theta)``) and of the launch (the azimuth noise shortens the mean landing by
+``rho (1 - exp(-sigma_beta^2 / 2))``) moves the mean. The mean is one more column of ``X``
+(it is propagated by the same linear maps). Neglected: the cross-covariance of ``e`` with
+``q`` (zero for a zero-mean error) and the gain's own dependence on the estimate.
+
 Clones: ``X`` (cap, 2S) is the cross-covariance of the live error with the rover position
 error at the S metric sample steps, ``Cl`` (2S, 2S) the covariance of those sampled errors,
 so the rover RMSE (an average over sample times) gets the right correlation over time.
+Column ``2S`` of ``X`` is the mean of the live error (zero to first order).
 """
 
 from __future__ import annotations
@@ -79,13 +97,58 @@ def _predict_clones(X, n_cl, xc, speed, dt):  # noqa: N803
 
 
 @njit(cache=True)
-def error_analysis(  # noqa: PLR0913
+def _motion_mean_drift(C, X, mc, xc, speed, dt):  # noqa: N803
+    """Second-order mean of the position error one unicycle step adds (before the step):
+    ``dt v (s_hat cos(theta_hat) - s cos(theta))`` expanded to second order in the heading
+    and scale errors, at the truth ``xc``."""
+    m2 = X[2, mc]
+    e_tt = C[2, 2] + m2 * m2
+    e_ts = C[2, 3] + m2 * X[3, mc]
+    c = math.cos(xc[2])
+    s = math.sin(xc[2])
+    a = dt * speed
+    return (a * (-xc[3] * c * 0.5 * e_tt - s * e_ts), a * (-xc[3] * s * 0.5 * e_tt + c * e_ts))
+
+
+_GH_NODES, _GH_WEIGHTS = np.polynomial.hermite_e.hermegauss(12)
+_GH_WEIGHTS = _GH_WEIGHTS / math.sqrt(2.0 * math.pi)  # expectations under N(0, 1)
+
+
+@njit(cache=True)
+def _range_second_order(C, ca, cb, ux, uy, d0):  # noqa: N803
+    """Mean and variance of ``q = sqrt(d^2 + t^2) - d``, the part of the range a linearization
+    at the truth misses when the relative error has ``t`` across the line of sight (``q ~
+    t^2 / (2 d)`` for small ``t``, ``q <= |t|`` always), for ``t ~ N(0, s2)`` with ``s2`` from
+    ``C``, by 12-point Gauss-Hermite quadrature.
+
+    The error's mean is left out of ``t`` on purpose: fed back, it makes the mean grow
+    without bound where ``t`` is comparable with ``d`` (there the analysis' gains along the
+    true line of sight are wrong, while the real EKF turns its own with its estimate)."""
+    vx = -uy
+    vy = ux
+    s2 = (vx * vx * (C[ca, ca] + C[cb, cb] - 2.0 * C[ca, cb])
+          + vy * vy * (C[ca + 1, ca + 1] + C[cb + 1, cb + 1] - 2.0 * C[ca + 1, cb + 1])
+          + vx * vy * (C[ca, ca + 1] + C[ca + 1, ca] + C[cb, cb + 1] + C[cb + 1, cb]
+                       - C[ca, cb + 1] - C[cb + 1, ca] - C[ca + 1, cb] - C[cb, ca + 1]))
+    sd = math.sqrt(max(s2, 0.0))
+    mean = 0.0
+    second = 0.0
+    for i in range(_GH_NODES.shape[0]):
+        t = sd * _GH_NODES[i]
+        q = t * t / (math.sqrt(d0 * d0 + t * t) + d0)  # sqrt(d^2 + t^2) - d without cancellation
+        mean += _GH_WEIGHTS[i] * q
+        second += _GH_WEIGHTS[i] * q * q
+    return mean, max(second - mean * mean, 0.0)
+
+
+@njit(cache=True)
+def error_analysis(  # noqa: PLR0913, PLR0912, PLR0915
     P, C, f_scale_col, f_bias_col, f_var, t_var, full,  # noqa: N803
     true_poses, true_scale, odometry,
     dep_step, dep_par, node_xy_slot,
     rng_step, rng_ca, rng_cb, rng_var,
     anc_step, anc_col, anc_var,
-    clone_steps,
+    clone_steps, second_order,
 ):
     """Run both covariances over the drive.
 
@@ -94,15 +157,19 @@ def error_analysis(  # noqa: PLR0913
     and of the truth; ``full``: the filter's augmentation; ``true_poses`` (K+1, 3), the
     linearization point; ``odometry`` (K, 4) the stream's odometry; ``dep_par`` (D, 4) launch
     target range, azimuth and their variances, ``node_xy_slot`` (D, 2) the true landing of
-    each slot; ranges as merged rows (state columns, variance); anchors as state columns.
-    Returns the true rover position covariance per step (K+1, 2, 2), the filter's (K+1, 2, 2)
-    and the clone covariance (2S, 2S); ``P`` and ``C`` hold the final matrices.
+    each slot; ranges as merged rows (state columns, variance); anchors as state columns;
+    ``second_order``: add the second-order terms (module docstring).
+    Returns the true rover position covariance per step (K+1, 2, 2), the filter's (K+1, 2, 2),
+    the clone covariance (2S, 2S), the clones' error mean (2S,) and the final error mean
+    (cap,); ``P`` and ``C`` hold the final matrices.
     """
     k_steps = odometry.shape[0]
     cap = P.shape[0]
     n_cl = 2 * clone_steps.shape[0]
-    X = np.zeros((cap, n_cl))  # noqa: N806
+    mc = n_cl  # the mean column of X
+    X = np.zeros((cap, n_cl + 1))  # noqa: N806
     Cl = np.zeros((n_cl, n_cl))  # noqa: N806
+    clone_mean = np.zeros(n_cl)
     true_cov = np.zeros((k_steps + 1, 2, 2))
     filt_cov = np.zeros((k_steps + 1, 2, 2))
     xf = np.zeros(cap)
@@ -123,7 +190,11 @@ def error_analysis(  # noqa: PLR0913
                 xx[2] = true_poses[step - 1, 2]
                 xx[3] = true_scale
                 xx[4] = 0.0
-            _predict_clones(X, n_cl, xc, o[2], o[1])
+            drift_x, drift_y = _motion_mean_drift(C, X, mc, xc, o[2], o[1])
+            _predict_clones(X, n_cl + 1, xc, o[2], o[1])
+            if second_order:
+                X[0, mc] += drift_x
+                X[1, mc] += drift_y
             ekf_predict(xf, P, n, 0, f_scale_col, f_bias_col, o[2], o[3], o[1],
                         f_var[0], f_var[1], f_var[2])
             ekf_predict(xc, C, n, 0, 3, 4, o[2], o[3], o[1], t_var[0], t_var[1], t_var[2])
@@ -134,9 +205,17 @@ def error_analysis(  # noqa: PLR0913
         while di < dep_step.shape[0] and dep_step[di] == step:
             q = dep_par[di]
             bearing = true_poses[step, 2] + q[1]
-            for i in range(n_cl):
+            for i in range(n_cl + 1):
                 X[n, i] = X[0, i] - q[0] * math.sin(bearing) * X[2, i]
                 X[n + 1, i] = X[1, i] + q[0] * math.cos(bearing) * X[2, i]
+            if second_order:  # exact Gaussian mean of the landing estimate's error
+                m2 = X[2, mc]
+                shrink_est = math.exp(-0.5 * C[2, 2])
+                shrink_true = math.exp(-0.5 * q[3])
+                X[n, mc] = X[0, mc] + q[0] * (math.cos(bearing + m2) * shrink_est
+                                              - math.cos(bearing) * shrink_true)
+                X[n + 1, mc] = X[1, mc] + q[0] * (math.sin(bearing + m2) * shrink_est
+                                                  - math.sin(bearing) * shrink_true)
             ekf_add_launched(xf, P, n, 0, q[0], q[1], q[2], q[3], full)
             n = ekf_add_launched(xc, C, n, 0, q[0], q[1], q[2], q[3], True)
             for xx in (xf, xc):
@@ -164,7 +243,13 @@ def error_analysis(  # noqa: PLR0913
                 continue
             for i in range(n):
                 k[i] = p[i] / s
-            _foreign_gain_update(C, X, n, n_cl, ca, cb, ux, uy, k, var)
+            q_mean = 0.0
+            q_var = 0.0
+            if second_order:
+                q_mean, q_var = _range_second_order(C, ca, cb, ux, uy, d0)
+            _foreign_gain_update(C, X, n, n_cl + 1, ca, cb, ux, uy, k, var + q_var)
+            for i in range(n):
+                X[i, mc] -= k[i] * q_mean
             joseph_scalar_update(xf, P, n, p, s, 0.0)
         while ai < anc_step.shape[0] and anc_step[ai] == step:
             col = anc_col[ai]
@@ -174,7 +259,7 @@ def error_analysis(  # noqa: PLR0913
             for xx in (xf, xc):
                 xx[col] = node_xy_slot[slot, 0]
                 xx[col + 1] = node_xy_slot[slot, 1]
-            for i in range(n_cl):
+            for i in range(n_cl + 1):
                 X[col, i] = 0.0
                 X[col + 1, i] = 0.0
             ai += 1
@@ -190,8 +275,9 @@ def error_analysis(  # noqa: PLR0913
                     Cl[j, b + i] = X[i, j]
                 for j in range(2):
                     Cl[b + i, b + j] = C[i, j]
+                clone_mean[b + i] = X[i, mc]
             for r in range(n):
                 X[r, b] = C[r, 0]
                 X[r, b + 1] = C[r, 1]
             qi += 1
-    return true_cov, filt_cov, Cl
+    return true_cov, filt_cov, Cl, clone_mean, X[:, mc].copy()

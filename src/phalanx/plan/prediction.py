@@ -81,8 +81,9 @@ class Prediction:
     ----------
     node_rmse, rover_rmse : predicted RMSE percentiles (``node_rmse`` None: no scored node).
     node_xy : (N, 2) planned landing points, scenario order.
-    node_cov : (N, 2, 2) predicted error covariance of each node's final estimate (m^2),
-        averaged over the geometry draws.
+    node_cov : (N, 2, 2) predicted second moment of each node's final error (m^2): its
+        covariance plus the outer product of its (second-order) mean, averaged over the
+        geometry draws.
     filter_node_cov : (N, 2, 2) what the filter itself claims (its covariance).
     scored : (N,) nodes in the node metric (not anchorized in the draws).
     rover_xy : (K+1, 2) planned drive; ``rover_var_m2`` (K+1,) predicted trace of the rover
@@ -205,11 +206,13 @@ def _merged_ranges(
 
 @dataclass(frozen=True)
 class _DrawResult:
-    node_err_cov: FloatArray  # (2N, 2N) scenario order
+    node_err_cov: FloatArray  # (2N, 2N) scenario order, covariance of the error
+    node_err_mean: FloatArray  # (2N,) its mean (second-order terms; zero without them)
     filter_node_cov: FloatArray  # (N, 2, 2)
     scored: BoolArray
-    rover_var: FloatArray  # (K+1,)
+    rover_var: FloatArray  # (K+1,) trace of the rover position error's covariance
     clone_cov: FloatArray  # (2S, 2S), empty without clones
+    clone_mean: FloatArray  # (2S,)
     sample_steps: np.ndarray  # (S,) the rover metric's sample steps
 
     def rover_rmse_samples(self, rng: np.random.Generator, n: int) -> FloatArray:
@@ -217,19 +220,22 @@ class _DrawResult:
         square is the exact one over all the metric's sample times (the clones may be a
         thinned subset of them)."""
         per = self.clone_cov.shape[0] // 2
-        samples = _rmse_samples(self.clone_cov, per, rng, n)
-        clone_ms = np.trace(self.clone_cov) / per
+        samples = _rmse_samples(self.clone_cov, self.clone_mean, per, rng, n)
+        clone_ms = (np.trace(self.clone_cov) + self.clone_mean @ self.clone_mean) / per
         exact_ms = self.mean_squares()[1]
         return samples * math.sqrt(exact_ms / clone_ms) if clone_ms > 0 else samples
 
     def mean_squares(self) -> tuple[float, float]:
         """Predicted mean over scored nodes of the squared final error and mean over the
         rover metric's sample times of the squared position error (m^2); NaN node value when
-        no node is scored."""
+        no node is scored. The rover's mean part is known at the clones only, so the clones'
+        mean square of the mean is added to the exact covariance part."""
         keep = np.flatnonzero(self.scored)
-        diag = np.diag(self.node_err_cov)
+        diag = np.diag(self.node_err_cov) + self.node_err_mean**2
         node = float((diag[2 * keep] + diag[2 * keep + 1]).mean()) if keep.size else math.nan
-        return node, float(self.rover_var[self.sample_steps].mean())
+        per = self.clone_mean.size // 2
+        bias_ms = float(self.clone_mean @ self.clone_mean) / per if per else 0.0
+        return node, float(self.rover_var[self.sample_steps].mean()) + bias_ms
 
 
 def analyse_draw(
@@ -238,10 +244,13 @@ def analyse_draw(
     stream: EventStream,
     estimator: str = "ekf",
     clones: bool = True,
+    second_order: bool = True,
 ) -> _DrawResult:
     """The mismatched-filter error analysis for one geometry draw; ``clones=False`` skips the
     rover-error correlation over time (what the rover RMSE percentiles need), about half the
-    work, for objectives that use only the mean-square errors."""
+    work, for objectives that use only the mean-square errors; ``second_order=False`` drops
+    the EKF's linearization-error terms (:mod:`phalanx.plan._kernels`): the analysis of the
+    linearized filter."""
     ekf = _filter_for(scenario, truth, estimator)
     setup = ekf.setup
     noise = scenario.noise
@@ -276,14 +285,14 @@ def analyse_draw(
     rover_sample_steps = sample_steps(stream.n_steps, scenario.metrics.rover_samples)
     stride = max(1, math.ceil(rover_sample_steps.size / MAX_CLONES))
     clone_steps = rover_sample_steps[::stride] if clones else rover_sample_steps[:0]
-    true_cov, _, clone_cov = error_analysis(
+    true_cov, _, clone_cov, clone_mean, mean = error_analysis(
         P, C, f_scale, f_bias, f_var, t_var, setup.augmentation == "full",
         truth.rover_poses, float(truth.odometry_scale), stream.odometry,
         np.asarray(stream.deployment_steps, dtype=np.int64), dep_par, node_slot_xy,
         r_step, r_a, r_b, r_var,
         np.asarray(stream.anchorization_steps, dtype=np.int64), anc_col,
         np.full(len(stream.anchorizations), noise.sigma_anchor_m**2),
-        clone_steps,
+        clone_steps, second_order,
     )
     n = scenario.n_nodes
     node_err = np.zeros((2 * n, 2 * n))
@@ -291,20 +300,26 @@ def analyse_draw(
     cols = np.array([[col_of[j], col_of[j] + 1] for j in range(n)], dtype=np.int64).ravel() \
         if n else np.zeros(0, np.int64)
     node_err[:] = C[np.ix_(cols, cols)]
+    node_mean = mean[cols]
     for j in range(n):
         c = col_of[j]
         filt[j] = P[c:c + 2, c:c + 2]
     rover_var = true_cov[:, 0, 0] + true_cov[:, 1, 1]
-    return _DrawResult(node_err, filt, ~truth.anchorized, rover_var, clone_cov,
-                       rover_sample_steps)
+    return _DrawResult(node_err, node_mean, filt, ~truth.anchorized, rover_var, clone_cov,
+                       clone_mean, rover_sample_steps)
 
 
-def _rmse_samples(cov: FloatArray, per: int, rng: np.random.Generator, n: int) -> FloatArray:
-    """RMSE samples of a Gaussian error vector with covariance ``cov`` averaged over ``per``
-    points: ``sqrt(sum_i lambda_i z_i^2 / per)`` (generalized chi)."""
-    lam = np.clip(np.linalg.eigvalsh(0.5 * (cov + cov.T)), 0.0, None)
-    z = rng.standard_normal((n, lam.size))
-    return np.sqrt((z * z) @ lam / per)
+def _rmse_samples(
+    cov: FloatArray, mean: FloatArray, per: int, rng: np.random.Generator, n: int
+) -> FloatArray:
+    """RMSE samples of a Gaussian error vector (covariance ``cov``, mean ``mean``) averaged
+    over ``per`` points: ``sqrt(sum_i (mu_i + sqrt(lambda_i) z_i)^2 / per)`` in the
+    eigenbasis (a generalized chi distribution, non-central where the mean is not zero)."""
+    lam, vecs = np.linalg.eigh(0.5 * (cov + cov.T))
+    lam = np.clip(lam, 0.0, None)
+    mu = vecs.T @ mean
+    e = mu + rng.standard_normal((n, lam.size)) * np.sqrt(lam)
+    return np.sqrt(np.einsum("ij,ij->i", e, e) / per)
 
 
 def predict(
@@ -313,6 +328,7 @@ def predict(
     draws: int = DEFAULT_DRAWS,
     seed: int = 0,
     samples: int = DEFAULT_SAMPLES,
+    second_order: bool = True,
 ) -> Prediction:
     """Predict rover and node RMSE percentiles, node ellipses and what dominates the error.
 
@@ -324,6 +340,9 @@ def predict(
         planned geometry only (drive as commanded, every node on its target).
     seed : seed of the geometry draws and of the RMSE sampling (the result is reproducible).
     samples : Gaussian samples per draw for the RMSE percentiles.
+    second_order : model the EKF's linearization error (the second-order terms of the range,
+        launch and motion models, :mod:`phalanx.plan._kernels`); False: the analysis of the
+        linearized filter (a lower bound of the EKF's error after long launches).
     """
     start = time.perf_counter()
     name = estimator or scenario.estimator.name
@@ -332,7 +351,8 @@ def predict(
     seeds = np.random.SeedSequence(seed).spawn(draws + 1)
     sampler = np.random.default_rng(seeds[-1])
     results = [
-        analyse_draw(scenario, *simulate_truth(geometry, np.random.default_rng(ss)), name)
+        analyse_draw(scenario, *simulate_truth(geometry, np.random.default_rng(ss)), name,
+                     second_order=second_order)
         for geometry, ss in _geometries(scenario, seeds[:-1])
     ]
     node_samples, rover_samples = [], []
@@ -342,10 +362,11 @@ def predict(
         if keep.size:
             cols = np.stack([2 * keep, 2 * keep + 1], axis=1).ravel()
             node_samples.append(_rmse_samples(res.node_err_cov[np.ix_(cols, cols)],
-                                              keep.size, sampler, samples))
+                                              res.node_err_mean[cols], keep.size, sampler,
+                                              samples))
         rover_samples.append(res.rover_rmse_samples(sampler, samples))
-    node_cov = np.mean([_blocks(r.node_err_cov) for r in results], axis=0) if n \
-        else np.zeros((0, 2, 2))
+    node_cov = np.mean([_blocks(r.node_err_cov, r.node_err_mean) for r in results], axis=0) \
+        if n else np.zeros((0, 2, 2))
     scored = np.mean([r.scored for r in results], axis=0) >= 0.5
     traces = np.trace(node_cov, axis1=1, axis2=2) * scored if n else np.zeros(0)
     share = traces / traces.sum() if traces.sum() > 0 else np.zeros(n)
@@ -375,12 +396,14 @@ def predict(
 
 
 def nominal_analysis(
-    scenario: Scenario, estimator: str | None = None, clones: bool = False
+    scenario: Scenario, estimator: str | None = None, clones: bool = False,
+    second_order: bool = True,
 ) -> _DrawResult:
     """The analysis on the planned geometry alone: deterministic, what optimizers compare."""
     geometry, ss = _geometries(scenario, [])[0]
     truth, stream = simulate_truth(geometry, np.random.default_rng(ss))
-    return analyse_draw(scenario, truth, stream, estimator or scenario.estimator.name, clones)
+    return analyse_draw(scenario, truth, stream, estimator or scenario.estimator.name, clones,
+                        second_order)
 
 
 def _geometries(
@@ -397,9 +420,12 @@ def _geometries(
     return [(exact, np.random.SeedSequence(0))]
 
 
-def _blocks(cov: FloatArray) -> FloatArray:
+def _blocks(cov: FloatArray, mean: FloatArray) -> FloatArray:
+    """(N, 2, 2) second moments of each node's error: its covariance block plus the outer
+    product of its mean."""
     n = cov.shape[0] // 2
-    return np.array([cov[2 * i:2 * i + 2, 2 * i:2 * i + 2] for i in range(n)])
+    return np.array([cov[2 * i:2 * i + 2, 2 * i:2 * i + 2]
+                     + np.outer(mean[2 * i:2 * i + 2], mean[2 * i:2 * i + 2]) for i in range(n)])
 
 
 def _worst_stretch(
