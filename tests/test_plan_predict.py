@@ -133,20 +133,19 @@ def test_cli_predict_rejects_an_unmodelled_estimator(tmp_path, capsys):
 
 @pytest.mark.parametrize("sigma_m", [0.3, 2.0, 8.0])
 def test_range_second_order_term_matches_sampling(sigma_m):
-    """Mean and variance of q = sqrt(d^2 + t^2) - d, t ~ N(0, sigma^2) across the line of
-    sight, against a million samples (what the analysis adds per range), and the small-error
-    limit t^2 / (2 d)."""
+    """Mean of q = sqrt(d^2 + t^2) - d, t ~ N(0, sigma^2) across the line of sight, against a
+    million samples (the bias the analysis adds per range), and the small-error limit
+    t^2 / (2 d)."""
     from phalanx.plan._kernels import _range_second_order
 
     d0 = 6.0
     cov = np.zeros((4, 4))
     cov[1, 1] = 0.7 * sigma_m**2  # node a's y error and node b's: the line of sight is x
     cov[3, 3] = 0.3 * sigma_m**2
-    got_mean, got_var = _range_second_order(cov, 0, 2, 1.0, 0.0, d0)
+    got_mean = _range_second_order(cov, 0, 2, 1.0, 0.0, d0)
     t = np.random.default_rng(0).normal(0.0, sigma_m, 1_000_000)
     q = np.hypot(d0, t) - d0
     assert got_mean == pytest.approx(q.mean(), rel=3e-3)
-    assert got_var == pytest.approx(q.var(), rel=2e-2)
     if sigma_m < 1:
         assert got_mean == pytest.approx(sigma_m**2 / (2 * d0), rel=0.02)
     assert got_mean < sigma_m * math.sqrt(2 / math.pi)  # q <= |t|

@@ -21,17 +21,22 @@ linearizes at its own estimate, which is metres off right after a long launch. E
 range at the truth, ``h(x_hat) = h(x) + H e + q`` with ``q = sqrt(d^2 + t^2) - d`` (``t``
 the relative error across the line of sight, ``d`` the true distance; ``q ~ t^2 / (2 d)``,
 the range's Hessian ``(I - u u^T) / d``, for small ``t``), so the true error obeys
-``e+ = (I - k H) e - k q + k v``: the filter meets a range noise it does not know of, and a
-bias, since ``q >= 0``. For ``t`` Gaussian (its variance read off ``C`` at the update) the
-mean and variance of ``q`` come from Gauss-Hermite quadrature. The
-analysis adds ``Var q`` to the range variance of the ``C`` update (not of the filter's,
-which does not know it) and moves the error mean by ``-k E q``. The error along the line of
-sight is left out of ``q`` (it enters only at third order).
-The same expansion of the unicycle step (the heading and scale errors enter the position
-through ``s cos(theta)``) and of the launch (the azimuth noise shortens the mean landing by
-``rho (1 - exp(-sigma_beta^2 / 2))``) moves the mean. The mean is one more column of ``X``
-(it is propagated by the same linear maps). Neglected: the cross-covariance of ``e`` with
-``q`` (zero for a zero-mean error) and the gain's own dependence on the estimate.
+``e+ = (I - k H) e - k q + k v``: since ``q >= 0`` the filter meets a *bias* it does not
+know of (the ranges are always longer than its linearization expects). The analysis moves
+the error mean by ``-k E q`` per range, ``E q`` for ``t ~ N(0, s2)`` (``s2`` read off ``C``
+at the update) by Gauss-Hermite quadrature. The same expansion of the unicycle step (the
+heading and scale errors enter the position through ``s cos(theta)``) and of the launch
+(the azimuth noise shortens the mean landing by ``rho (1 - exp(-sigma_beta^2 / 2))``) moves
+the mean. The mean is one more column of ``X`` (it is propagated by the same linear maps).
+
+Left out, and why: the spread of ``q`` about its mean (an unmodelled range noise of the
+true error). Its variance grows with ``s2^2 / d^2``, so fed back into ``C`` it grows ``C``
+faster than the gains shrink it wherever ``t`` approaches ``d`` (the analysis then diverged
+on study plans whose EKF does not; there the analysis' gains along the true line of sight
+are wrong, while the real EKF turns its own with its estimate). For the same reason the
+error's mean is not fed back into ``t``. Also neglected: the error along the line of sight
+in ``q`` (third order), the cross-covariance of ``e`` with ``q`` and the gain's own
+dependence on the estimate.
 
 Clones: ``X`` (cap, 2S) is the cross-covariance of the live error with the rover position
 error at the S metric sample steps, ``Cl`` (2S, 2S) the covariance of those sampled errors,
@@ -116,14 +121,10 @@ _GH_WEIGHTS = _GH_WEIGHTS / math.sqrt(2.0 * math.pi)  # expectations under N(0, 
 
 @njit(cache=True)
 def _range_second_order(C, ca, cb, ux, uy, d0):  # noqa: N803
-    """Mean and variance of ``q = sqrt(d^2 + t^2) - d``, the part of the range a linearization
-    at the truth misses when the relative error has ``t`` across the line of sight (``q ~
-    t^2 / (2 d)`` for small ``t``, ``q <= |t|`` always), for ``t ~ N(0, s2)`` with ``s2`` from
-    ``C``, by 12-point Gauss-Hermite quadrature.
-
-    The error's mean is left out of ``t`` on purpose: fed back, it makes the mean grow
-    without bound where ``t`` is comparable with ``d`` (there the analysis' gains along the
-    true line of sight are wrong, while the real EKF turns its own with its estimate)."""
+    """``E q``, ``q = sqrt(d^2 + t^2) - d``: the part of the range a linearization at the truth
+    misses when the relative error has ``t`` across the line of sight (``q ~ t^2 / (2 d)`` for
+    small ``t``, ``q <= |t|`` always), for ``t ~ N(0, s2)`` with ``s2`` from ``C``, by
+    12-point Gauss-Hermite quadrature."""
     vx = -uy
     vy = ux
     s2 = (vx * vx * (C[ca, ca] + C[cb, cb] - 2.0 * C[ca, cb])
@@ -132,13 +133,10 @@ def _range_second_order(C, ca, cb, ux, uy, d0):  # noqa: N803
                        - C[ca, cb + 1] - C[cb + 1, ca] - C[ca + 1, cb] - C[cb, ca + 1]))
     sd = math.sqrt(max(s2, 0.0))
     mean = 0.0
-    second = 0.0
     for i in range(_GH_NODES.shape[0]):
         t = sd * _GH_NODES[i]
-        q = t * t / (math.sqrt(d0 * d0 + t * t) + d0)  # sqrt(d^2 + t^2) - d without cancellation
-        mean += _GH_WEIGHTS[i] * q
-        second += _GH_WEIGHTS[i] * q * q
-    return mean, max(second - mean * mean, 0.0)
+        mean += _GH_WEIGHTS[i] * t * t / (math.sqrt(d0 * d0 + t * t) + d0)  # no cancellation
+    return mean
 
 
 @njit(cache=True)
@@ -243,11 +241,8 @@ def error_analysis(  # noqa: PLR0913, PLR0912, PLR0915
                 continue
             for i in range(n):
                 k[i] = p[i] / s
-            q_mean = 0.0
-            q_var = 0.0
-            if second_order:
-                q_mean, q_var = _range_second_order(C, ca, cb, ux, uy, d0)
-            _foreign_gain_update(C, X, n, n_cl + 1, ca, cb, ux, uy, k, var + q_var)
+            q_mean = _range_second_order(C, ca, cb, ux, uy, d0) if second_order else 0.0
+            _foreign_gain_update(C, X, n, n_cl + 1, ca, cb, ux, uy, k, var)
             for i in range(n):
                 X[i, mc] -= k[i] * q_mean
             joseph_scalar_update(xf, P, n, p, s, 0.0)

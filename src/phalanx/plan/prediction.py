@@ -47,6 +47,10 @@ NOISE_SIGMAS = (
 )
 """Every random effect of the truth model: zeroed, the simulator gives the planned geometry."""
 DEFAULT_SAMPLES = 4000
+NODE_PAIR_WINDOW_STEPS = 10
+"""Node-to-node ranges are merged over windows of this many steps (:func:`_merged_ranges`):
+against no merging it moved the default, baseline and collinear predictions by less than
+1 % and cut the time of a 50-node plan several fold (docs/planner.md)."""
 MAX_CLONES = 25
 """Rover errors at most this many of the metric's sample times are carried jointly (most of
 the work grows with this count); the error is smooth on that scale: thinning the 100
@@ -183,11 +187,21 @@ def _filter_for(scenario: Scenario, truth: GroundTruth, estimator: str) -> Exten
 
 
 def _merged_ranges(
-    stream: EventStream, col_of: dict[int, int], sigma_range_m: float
+    stream: EventStream, col_of: dict[int, int], sigma_range_m: float,
+    window_steps: int = NODE_PAIR_WINDOW_STEPS,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Ranges as rows (step, col_a, col_b, variance); repeats of a pair within a step become
-    one row with the variance divided by the count (exact for the linearized update: the
-    stacked update of identical rows equals one row with their mean)."""
+    """Ranges as rows (step, col_a, col_b, variance), sorted by step.
+
+    Repeats of a pair within a step become one row with the variance divided by the count
+    (exact for the linearized update: the stacked update of identical rows equals one row
+    with their mean). Ranges between two *nodes* are merged the same way over windows of
+    ``window_steps`` steps (never across a launch or an anchorization), applied at the last
+    step of the pair in the window: both nodes stand still, so the rows are identical, and
+    node-only information commutes with the rover's motion steps (marginalizing the old
+    rover pose does not touch it); what changes is only that the rover ranges inside the
+    window see that information up to ``window_steps - 1`` steps late. Node pairs are most
+    of the rows (96 % on the default plan), so this is most of the analysis' speed.
+    """
     lut = np.full(max(col_of, default=0) + 2, -1, dtype=np.int64)
     lut[0] = 0
     for node, col in col_of.items():
@@ -196,12 +210,23 @@ def _merged_ranges(
     cb = lut[stream.range_other + 1]
     keep = (ca >= 0) & (cb >= 0)
     lo, hi = np.minimum(ca, cb)[keep], np.maximum(ca, cb)[keep]
+    steps = stream.range_step[keep].astype(np.int64)
+    edges = np.unique(np.concatenate([
+        np.arange(0, stream.n_steps + 1, max(1, window_steps)),
+        np.asarray(stream.deployment_steps, dtype=np.int64),
+        np.asarray(stream.anchorization_steps, dtype=np.int64) + 1,
+    ]))
+    window = np.searchsorted(edges, steps, side="right") - 1
+    group = np.where(lo > 0, stream.n_steps + 1 + window, steps)  # rover rows: per step
     width = int(max(lut.max(), 1)) + 2
-    key = (stream.range_step[keep] * width + lo) * width + hi
-    uniq, counts = np.unique(key, return_counts=True)
-    step, rest = np.divmod(uniq, width * width)
+    key = (group * width + lo) * width + hi
+    uniq, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
+    last = np.zeros(uniq.size, dtype=np.int64)
+    np.maximum.at(last, inverse, steps)
+    rest = uniq % (width * width)
     a, b = np.divmod(rest, width)
-    return step, a, b, sigma_range_m**2 / counts
+    order = np.argsort(last, kind="stable")
+    return last[order], a[order], b[order], (sigma_range_m**2 / counts)[order]
 
 
 @dataclass(frozen=True)
