@@ -24,6 +24,10 @@ class GroundTruth:
     odometry_scale : the per-run odometry scale ``s``.
     gyro_bias_radps : (K,) gyro bias per step.
     comm_range_m : communication range used.
+    node_z_m : (N,) ground height at each landing point (m), or ``None`` on flat ground.
+    rover_z_m : (K+1,) ground height under the rover at each step (m), or ``None`` on flat
+        ground. Antennas sit ``antenna_height_m`` (the scenario's terrain section) above
+        these; the horizontal state (``node_xy``, ``rover_poses``) is the same either way.
     """
 
     times_s: FloatArray
@@ -35,6 +39,13 @@ class GroundTruth:
     odometry_scale: float
     gyro_bias_radps: FloatArray
     comm_range_m: float
+    node_z_m: FloatArray | None = None
+    rover_z_m: FloatArray | None = None
+
+    @property
+    def on_terrain(self) -> bool:
+        """Whether the run happened on terrain (heights present)."""
+        return self.node_z_m is not None
 
     @property
     def anchorized(self) -> BoolArray:

@@ -27,6 +27,7 @@ from phalanx.events import (
     Ranges,
 )
 from phalanx.models.motion import MotionNoise, input_variances
+from phalanx.models.terrain import Terrain
 from phalanx.types import FloatArray
 
 
@@ -60,6 +61,12 @@ class EstimatorSetup:
         carried as a state where it is positive (default 0: no state, ``k = 1``).
     motion_noise : odometry noise that scales with the motion and stops at a standstill
         (:class:`~phalanx.models.motion.MotionNoise`; default none: only the white sigmas).
+    terrain : the map of the ground (:class:`~phalanx.models.terrain.Terrain`), as a rover
+        with a map has it; ``None`` on flat ground. On terrain the odometry's speed is along
+        the ground (:func:`~phalanx.models.motion.ground_motion_step`) and ranges are 3-D
+        between antennas ``antenna_height_m`` above it. An estimator that ignores it runs
+        as on flat ground (it mismodels heights and slopes).
+    antenna_height_m : height of every antenna above the ground on terrain (m).
     """
 
     initial_pose: FloatArray
@@ -77,6 +84,8 @@ class EstimatorSetup:
     rover_sigmas: tuple[tuple[float, float], ...] = ()
     sigma_turn_scale: float = 0.0
     motion_noise: MotionNoise = field(default_factory=MotionNoise)
+    terrain: Terrain | None = None
+    antenna_height_m: float = 0.0
 
     def generator(self) -> np.random.Generator:
         """The generator to draw from (see ``rng``)."""

@@ -3,16 +3,22 @@
 Rover block of the state: ``[x_m, y_m, heading_rad]``, or ``[x_m, y_m, heading_rad, scale]``
 when the odometry scale is estimated. The motion over one step of ``dt_s`` is
 ``x += dt v s cos(theta)``, ``y += dt v s sin(theta)``, ``theta += dt w``, with ``s = 1``
-without the scale state.
+without the scale state. On terrain (:func:`ground_motion_step`) the odometry measures the
+distance along the ground and the horizontal step is that times ``cos(pitch)``.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from phalanx.types import BoolArray, FloatArray
+
+if TYPE_CHECKING:
+    from phalanx.models.terrain import Terrain
 
 
 def motion_step(
@@ -166,3 +172,91 @@ def track_residual_jacobians(
     jac_to = np.stack([np.stack([c, s], -1), np.stack([-s, c], -1)], -2)
     jac_from = np.stack([np.stack([-c, -s, across], -1), np.stack([s, -c, -along], -1)], -2)
     return np.stack([along, across], -1), jac_from, jac_to
+
+
+def ground_cos_pitch(
+    terrain: Terrain, xy: FloatArray, heading_rad: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """``cos(pitch)`` (...,) of a rover at ``xy`` (..., 2) heading ``heading_rad`` (...,) on
+    ``terrain``, with its derivatives w.r.t. ``xy`` (..., 2) and the heading (...,).
+
+    The pitch is the slope along the heading, ``tan(pitch) = grad h . u(heading)``, so
+    ``cos(pitch) = 1 / sqrt(1 + (grad h . u)^2)``: the horizontal share of a step along the
+    ground. Its derivative w.r.t. position uses the surface's second derivatives
+    (:meth:`~phalanx.models.terrain.Terrain.hessian`).
+    """
+    heading = np.asarray(heading_rad, dtype=float)
+    u = np.stack([np.cos(heading), np.sin(heading)], axis=-1)
+    u_perp = np.stack([-np.sin(heading), np.cos(heading)], axis=-1)
+    grad = terrain.gradient(xy)
+    slope = np.sum(grad * u, axis=-1)
+    cos_pitch = 1.0 / np.sqrt(1.0 + slope * slope)
+    dcos_dslope = -slope * cos_pitch**3
+    dslope_dxy = np.einsum("...ij,...j->...i", terrain.hessian(xy), u)
+    return (cos_pitch, dcos_dslope[..., None] * dslope_dxy,
+            dcos_dslope * np.sum(grad * u_perp, axis=-1))
+
+
+def ground_motion_step(
+    rover: FloatArray, speed_mps: float, turn_rate_radps: float, dt_s: float,
+    terrain: Terrain, turn_scale: float = 1.0,
+) -> FloatArray:
+    """:func:`motion_step` on terrain: the odometry's speed is along the ground, so the
+    horizontal step is ``dt v s cos(pitch)`` with the pitch along the heading at the start of
+    the step (:func:`ground_cos_pitch`); the heading moves as on flat ground. The rover block
+    stays horizontal, ``[x_m, y_m, heading_rad(, scale)]``."""
+    out = np.array(rover, dtype=float)
+    scale = out[3] if out.shape[0] == 4 else 1.0
+    cos_pitch, _, _ = ground_cos_pitch(terrain, out[:2], out[2])
+    dist = dt_s * speed_mps * scale * float(cos_pitch)
+    out[0] += dist * np.cos(rover[2])
+    out[1] += dist * np.sin(rover[2])
+    out[2] += dt_s * turn_scale * turn_rate_radps
+    return out
+
+
+def ground_motion_jacobians(
+    rover: FloatArray, speed_mps: float, dt_s: float, terrain: Terrain
+) -> tuple[FloatArray, FloatArray]:
+    """Jacobians of :func:`ground_motion_step`: ``F`` (r, r) w.r.t. the rover block and
+    ``G`` (r, 2) w.r.t. the additive (along-ground) speed and turn-rate noise."""
+    r = rover.shape[0]
+    scale = rover[3] if r == 4 else 1.0
+    c, s = np.cos(rover[2]), np.sin(rover[2])
+    cos_pitch, dcos_dxy, dcos_dheading = ground_cos_pitch(terrain, rover[:2], rover[2])
+    dist = dt_s * speed_mps * scale
+    jac_f = np.eye(r)
+    jac_f[0, :2] += dist * c * dcos_dxy
+    jac_f[1, :2] += dist * s * dcos_dxy
+    jac_f[0, 2] = dist * (c * dcos_dheading - s * cos_pitch)
+    jac_f[1, 2] = dist * (s * dcos_dheading + c * cos_pitch)
+    if r == 4:
+        jac_f[0, 3] = dt_s * speed_mps * cos_pitch * c
+        jac_f[1, 3] = dt_s * speed_mps * cos_pitch * s
+    jac_g = np.zeros((r, 2))
+    jac_g[0, 0] = dt_s * scale * cos_pitch * c
+    jac_g[1, 0] = dt_s * scale * cos_pitch * s
+    jac_g[2, 1] = dt_s
+    return jac_f, jac_g
+
+
+def integrate_ground_poses(
+    start_pose: FloatArray, speed_mps: FloatArray, turn_rate_radps: FloatArray,
+    dt_s: FloatArray, terrain: Terrain,
+) -> FloatArray:
+    """Poses (K+1, 3) of a rover driving on ``terrain`` with along-ground speeds (K,):
+    :func:`ground_motion_step` step after step (the headings do not depend on the terrain
+    and are integrated at once; the positions one step at a time, each step's pitch taken
+    where it starts)."""
+    headings = start_pose[2] + np.concatenate([[0.0], np.cumsum(dt_s * turn_rate_radps)])
+    dist = np.asarray(dt_s * speed_mps, dtype=float) * np.ones(len(headings) - 1)
+    xy = np.empty((headings.shape[0], 2))
+    xy[0] = start_pose[:2]
+    c, s = np.cos(headings[:-1]), np.sin(headings[:-1])
+    for k in range(dist.shape[0]):
+        grad = terrain.gradient(xy[k])
+        slope = grad[0] * c[k] + grad[1] * s[k]
+        step = dist[k] / math.sqrt(1.0 + slope * slope)
+        xy[k + 1, 0] = xy[k, 0] + step * c[k]
+        xy[k + 1, 1] = xy[k, 1] + step * s[k]
+    return np.column_stack([xy, headings])
