@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
@@ -10,6 +11,12 @@ import pytest
 from phalanx.scenario import NodePlan, RoverConfig, Scenario
 
 sys.path.insert(0, str(Path(__file__).parent))
+
+SHARED_DATA = Path(os.environ["PHALANX_DATA"]) if os.environ.get("PHALANX_DATA") else next(
+    (d / "shared" / "data" for d in Path(__file__).resolve().parents[1:4]
+     if (d / "shared" / "data").is_dir()), Path("shared") / "data")
+"""The shared data folder beside the checkout (a git worktree may sit one level deeper), or
+wherever ``PHALANX_DATA`` points; tests needing a file in it skip with the path they tried."""
 
 
 def small_scenario(**overrides) -> Scenario:

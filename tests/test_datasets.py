@@ -4,12 +4,11 @@ and estimator accuracy bounds on Plaza 2 (bounds set from measured values with m
 from __future__ import annotations
 
 import math
-import os
-from pathlib import Path
 
 import numpy as np
 import pytest
 import scipy.io
+from conftest import SHARED_DATA
 
 from phalanx.datasets import (
     dead_reckoning_mismatch_m,
@@ -23,11 +22,7 @@ from phalanx.estimators import available_estimators
 from phalanx.estimators.initialization import InitOptions, multilaterate
 from phalanx.events import ROVER
 
-# the shared data folder beside the checkout (a git worktree may sit one level deeper)
-# (or wherever PHALANX_DATA points)
-DATA = Path(os.environ["PHALANX_DATA"]) if os.environ.get("PHALANX_DATA") else next(
-    (d / "shared" / "data" for d in Path(__file__).resolve().parents[1:4]
-     if (d / "shared" / "data").is_dir()), Path("shared") / "data")
+DATA = SHARED_DATA
 PLAZA = DATA / "plaza2" / "Plaza2_.mat"
 needs_plaza = pytest.mark.skipif(
     not PLAZA.exists(),

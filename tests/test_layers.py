@@ -15,7 +15,8 @@ ROOT = Path(phalanx.__file__).parent
 LAYERS: list[tuple[str, ...]] = [
     ("phalanx.types", "phalanx.errors", "phalanx.version", "phalanx._meta", "phalanx._lazy",
      "phalanx.core.config", "phalanx.core.validation", "phalanx.io.text"),
-    ("phalanx.core", "phalanx.events", "phalanx.models", "phalanx.estimator_specs"),
+    ("phalanx.core", "phalanx.events", "phalanx.models", "phalanx.estimator_specs",
+     "phalanx.io.dem"),
     ("phalanx.scenario.model", "phalanx.scenario.plan", "phalanx.scenarios",
      "phalanx.estimators.base", "phalanx.estimators.state"),
     ("phalanx.scenario", "phalanx.estimators", "phalanx.metrics", "phalanx.simulation",

@@ -5,10 +5,10 @@ pyfg time base under iSAM2."""
 from __future__ import annotations
 
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import SHARED_DATA
 from scipy.stats import chi2
 
 from phalanx.datasets import load_cmu
@@ -21,8 +21,7 @@ from phalanx.datasets.recording import (
 from phalanx.estimators import estimator_class, make_estimator
 from phalanx.events import EventStream, Odometry
 
-DATA = next((d / "shared" / "data" for d in Path(__file__).resolve().parents[1:4]
-             if (d / "shared" / "data").is_dir()), Path("shared") / "data")
+DATA = SHARED_DATA
 PLAZA = DATA / "plaza2" / "Plaza2_.mat"
 needs_plaza = pytest.mark.skipif(
     not PLAZA.exists(), reason=f"Plaza 2 data not found at {PLAZA} (shared data folder absent)"

@@ -3,10 +3,14 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from phalanx.types import BoolArray, FloatArray, IntArray
+
+if TYPE_CHECKING:
+    from phalanx.models.terrain import Terrain
 
 
 @dataclass(frozen=True)
@@ -28,6 +32,8 @@ class GroundTruth:
     rover_z_m : (K+1,) ground height under the rover at each step (m), or ``None`` on flat
         ground. Antennas sit ``antenna_height_m`` (the scenario's terrain section) above
         these; the horizontal state (``node_xy``, ``rover_poses``) is the same either way.
+    terrain : the map the run happened on (:class:`~phalanx.models.terrain.Terrain`), or
+        ``None`` on flat ground.
     """
 
     times_s: FloatArray
@@ -41,6 +47,7 @@ class GroundTruth:
     comm_range_m: float
     node_z_m: FloatArray | None = None
     rover_z_m: FloatArray | None = None
+    terrain: Terrain | None = None
 
     @property
     def on_terrain(self) -> bool:

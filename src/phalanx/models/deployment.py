@@ -6,9 +6,21 @@ A node launched from rover pose ``(x, y, theta)`` toward range ``rho`` and azimu
 
 from __future__ import annotations
 
+import math
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from phalanx.types import FloatArray
+
+if TYPE_CHECKING:
+    from phalanx.models.terrain import Terrain
+
+LAUNCH_SAMPLES_PER_CELL = 4
+"""Profile samples per grid spacing when a launch is traced over the terrain."""
+BALLISTIC_REACH = 2.5
+"""A ballistic shot is traced out to this many times its level-ground range (its arc is then
+``1.5 rho tan(elevation)`` below the launch height: deeper than any pit of a scenario)."""
 
 
 def landing_point(
@@ -72,3 +84,59 @@ def sample_landing(
     rho = max(0.0, rng.normal(range_m, sigma_range_m))
     beta = rng.normal(azimuth_rad, sigma_azimuth_rad)
     return landing_point(pose, rho, beta)
+
+
+def terrain_landing_point(
+    position_xy: FloatArray, bearing_rad: float, range_m: float, terrain: Terrain,
+    mode: str = "along_ground", elevation_rad: float = math.pi / 4,
+) -> FloatArray:
+    """Horizontal landing point (2,) of a node launched from ``position_xy`` (2,) along the
+    world bearing ``bearing_rad`` with launch range ``range_m`` over ``terrain``.
+
+    ``mode``:
+
+    - ``"along_ground"``: the node lands ``range_m`` from the launch point measured along
+      the surface profile (the rover aims with its map, the range is a distance over the
+      ground); on level ground this is :func:`landing_point`.
+    - ``"ballistic"``: a drag-free shot at elevation ``elevation_rad`` whose level-ground
+      range is ``range_m`` (speed ``sqrt(g rho / sin 2a)``) from the ground at the launch
+      point; its arc ``z(s) = z0 + tan(a) s (1 - s/rho)`` (independent of ``g``) lands at
+      the first horizontal distance ``s`` where it meets the terrain: short uphill, long
+      downhill; on level ground at ``range_m``.
+
+    The profile is sampled at :data:`LAUNCH_SAMPLES_PER_CELL` points per grid spacing and
+    the crossing interpolated linearly between samples.
+    """
+    start = np.asarray(position_xy, dtype=float)[:2]
+    if range_m <= 0.0:
+        return start.copy()
+    u = np.array([math.cos(bearing_rad), math.sin(bearing_rad)])
+    step = min(min(terrain.spacing_m) / LAUNCH_SAMPLES_PER_CELL, range_m / 100.0)
+    reach = range_m if mode == "along_ground" else BALLISTIC_REACH * range_m
+    s = np.linspace(0.0, reach, max(2, math.ceil(reach / step) + 1))
+    ground = terrain.height(start[None, :] + s[:, None] * u[None, :])
+    if mode == "along_ground":
+        arc = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(s), np.diff(ground)))])
+        return start + float(np.interp(range_m, arc, s)) * u
+    if mode != "ballistic":
+        raise ValueError(f"launch mode '{mode}': expected 'along_ground' or 'ballistic'")
+    tan_a = math.tan(elevation_rad)
+    above = ground[0] + tan_a * s * (1.0 - s / range_m) - ground
+    hit = np.flatnonzero(above[1:] <= 0.0)
+    if hit.size == 0:
+        return start + reach * u
+    j = int(hit[0]) + 1
+    return start + _arc_crossing(s[j - 1], s[j], above[j - 1], ground[j] - ground[j - 1],
+                                 tan_a, range_m) * u
+
+
+def _arc_crossing(s0: float, s1: float, above0: float, rise_m: float, tan_a: float,
+                  range_m: float) -> float:
+    """Where the arc meets the ground in ``[s0, s1]``, the ground linear between the samples
+    (rising ``rise_m``) and the arc exactly quadratic: ``above(s0 + t) = above0 + (T (1 - 2
+    s0/rho) - k) t - (T/rho) t^2 = 0``, ``k`` the ground slope; the root in the interval."""
+    k = rise_m / (s1 - s0)
+    a, b = -tan_a / range_m, tan_a * (1.0 - 2.0 * s0 / range_m) - k
+    disc = math.sqrt(max(b * b - 4.0 * a * above0, 0.0))
+    t = (-b - disc) / (2.0 * a)  # a < 0: the larger root, where the arc comes down
+    return float(min(max(s0 + t, s0), s1))

@@ -9,7 +9,6 @@ distance along the ground and the horizontal step is that times ``cos(pitch)``.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -246,17 +245,13 @@ def integrate_ground_poses(
 ) -> FloatArray:
     """Poses (K+1, 3) of a rover driving on ``terrain`` with along-ground speeds (K,):
     :func:`ground_motion_step` step after step (the headings do not depend on the terrain
-    and are integrated at once; the positions one step at a time, each step's pitch taken
-    where it starts)."""
+    and are integrated at once; the positions one step at a time in a compiled loop, each
+    step's pitch taken where it starts; ``tests/test_terrain.py`` holds it to the step)."""
+    from phalanx.models._terrain_kernels import ground_positions_kernel  # numba: on use
+
     headings = start_pose[2] + np.concatenate([[0.0], np.cumsum(dt_s * turn_rate_radps)])
     dist = np.asarray(dt_s * speed_mps, dtype=float) * np.ones(len(headings) - 1)
-    xy = np.empty((headings.shape[0], 2))
-    xy[0] = start_pose[:2]
-    c, s = np.cos(headings[:-1]), np.sin(headings[:-1])
-    for k in range(dist.shape[0]):
-        grad = terrain.gradient(xy[k])
-        slope = grad[0] * c[k] + grad[1] * s[k]
-        step = dist[k] / math.sqrt(1.0 + slope * slope)
-        xy[k + 1, 0] = xy[k, 0] + step * c[k]
-        xy[k + 1, 1] = xy[k, 1] + step * s[k]
+    xy = ground_positions_kernel(
+        terrain.heights_m, *terrain.origin_xy_m, *terrain.spacing_m, float(start_pose[0]),
+        float(start_pose[1]), np.cos(headings[:-1]), np.sin(headings[:-1]), dist)
     return np.column_stack([xy, headings])

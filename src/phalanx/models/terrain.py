@@ -28,9 +28,6 @@ line), so a peak between two samples a quarter cell apart rises above the sample
 at most the height change over an eighth of a cell; ``tests/test_terrain.py`` holds the test
 to an 18 times denser brute-force sampling on random terrains."""
 
-_LOS_CHUNK_POINTS = 2_000_000
-"""Pairs are tested in chunks of at most this many sample points (memory: 16 B each)."""
-
 
 @dataclass(frozen=True)
 class Terrain:
@@ -144,30 +141,20 @@ class Terrain:
         """(N,) True where the straight segment from ``a_xyz`` to ``b_xyz`` (each (N, 3))
         stays above the ground by more than ``clearance_m`` everywhere between its ends.
 
-        The segment is sampled at :data:`LOS_SAMPLES_PER_CELL` points per grid spacing of
-        its horizontal track (the ends themselves are not tested: they are antennas, on or
-        above the ground). Every pair is sampled at the same fractions of its length, the
-        count set by the longest pair, so one call tests all pairs of a step at once.
+        Each segment is sampled evenly at :data:`LOS_SAMPLES_PER_CELL` points or more per
+        (smaller) grid spacing of its horizontal track, the ends excluded (they are
+        antennas, on or above the ground); a compiled loop over the pairs stops at a pair's
+        first blocked sample (:mod:`phalanx.models._terrain_kernels`).
         """
-        a = np.asarray(a_xyz, dtype=float).reshape(-1, 3)
-        b = np.asarray(b_xyz, dtype=float).reshape(-1, 3)
+        from phalanx.models._terrain_kernels import line_of_sight_kernel  # numba: on use
+
+        a = np.ascontiguousarray(np.asarray(a_xyz, dtype=float).reshape(-1, 3))
+        b = np.ascontiguousarray(np.asarray(b_xyz, dtype=float).reshape(-1, 3))
         if a.shape != b.shape:
             raise ValueError(f"line_of_sight: a {a.shape} and b {b.shape} differ")
-        n = a.shape[0]
-        out = np.ones(n, dtype=bool)
-        if n == 0:
-            return out
-        track = np.hypot(b[:, 0] - a[:, 0], b[:, 1] - a[:, 1])
-        step = min(self.spacing_m) / LOS_SAMPLES_PER_CELL
-        n_samples = max(1, int(math.ceil(float(track.max()) / step)) - 1)
-        t = np.arange(1, n_samples + 1) / (n_samples + 1)
-        chunk = max(1, _LOS_CHUNK_POINTS // n_samples)
-        for lo in range(0, n, chunk):
-            sl = slice(lo, min(n, lo + chunk))
-            pts = a[sl, None, :] + t[None, :, None] * (b[sl] - a[sl])[:, None, :]
-            ground = self.height(pts[..., :2])
-            out[sl] = np.all(pts[..., 2] - ground > clearance_m, axis=1)
-        return out
+        return line_of_sight_kernel(
+            self.heights_m, *self.origin_xy_m, *self.spacing_m, a, b,
+            LOS_SAMPLES_PER_CELL / min(self.spacing_m), float(clearance_m))
 
 
 def flat_terrain(extent_m: tuple[float, float, float, float], height_m: float = 0.0,

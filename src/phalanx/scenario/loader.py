@@ -73,7 +73,7 @@ def load_scenario(source: str | Path) -> Scenario:
 
     path = Path(source)
     if path.suffix == ".toml" or path.is_file():
-        return _checked(load_model(Scenario, path), str(path))
+        return _checked(load_model(Scenario, path), str(path), path.parent)
     name = str(source)
     if name not in builtin_scenario_names():
         raise ConfigError(
@@ -82,20 +82,36 @@ def load_scenario(source: str | Path) -> Scenario:
         )
     resource = resources.files(_BUILTIN_PACKAGE) / f"{name}.toml"
     with resources.as_file(resource) as real_path:
-        return _checked(load_model(Scenario, real_path), name)
+        return _checked(load_model(Scenario, real_path), name, Path(real_path).parent)
 
 
-def _checked(scenario: Scenario, source: str) -> Scenario:
+def _checked(scenario: Scenario, source: str, folder: Path) -> Scenario:
     """Checks that need more than the document: world launch targets within launcher reach
     (the planned drive), and the estimator's name and options (its options model)."""
     from phalanx.scenario.plan import launch_steps, launch_targets, plan_drive
 
+    scenario = _with_dem_path(scenario, source, folder)
     for r in range(scenario.n_rovers):
         solo = scenario.solo(r)
         plan = plan_drive(solo.rover)  # type: ignore[arg-type]
         launch_targets(solo, plan, launch_steps(solo, plan), source)
     check_estimator_options(scenario.estimator.name, scenario.estimator.options, source)
     return scenario
+
+
+def _with_dem_path(scenario: Scenario, source: str, folder: Path) -> Scenario:
+    """The scenario with a relative ``terrain.dem`` read from ``folder`` (the scenario
+    file's); a ConfigError naming ``source`` when the file is not there."""
+    terrain = scenario.terrain
+    if terrain is None or terrain.dem is None:
+        return scenario
+    path = Path(terrain.dem).expanduser()
+    if not path.is_absolute():
+        path = folder / path
+    if not path.is_file():
+        raise ConfigError(f"{source}: terrain.dem: no such elevation model file {path}")
+    return scenario.model_copy(
+        update={"terrain": terrain.model_copy(update={"dem": str(path.resolve())})})
 
 
 def check_estimator_options(name: str, options: Mapping[str, Any], source: str) -> None:

@@ -306,6 +306,123 @@ class TeamConfig(StrictModel):
     )
 
 
+class CraterParams(StrictModel):
+    """A bowl crater (:func:`phalanx.models.terrain.crater`); defaults: a small fresh crater
+    of the thesis' area scale (an 80 m wide bowl inside a 100 m x 100 m area), depth/diameter
+    0.1 and a rim a third of the depth, within the range of small simple lunar and Martian
+    craters (depth/diameter about 0.1-0.2)."""
+
+    centre_xy_m: tuple[float, float] = Field((0.0, 0.0), description="crater centre")
+    radius_m: float = Field(40.0, gt=0.0, le=MAX_COORDINATE_M, description="rim crest radius")
+    depth_m: float = Field(8.0, ge=0.0, le=1000.0, description="floor below the plain")
+    rim_height_m: float = Field(3.0, ge=0.0, le=1000.0, description="rim crest above the plain")
+    rim_falloff_m: float = Field(15.0, gt=0.0, le=MAX_COORDINATE_M,
+                                 description="e-folding length of the outer flank")
+    roughness_m: float = Field(0.2, ge=0.0, le=100.0, description="RMS of the added roughness")
+    roughness_length_m: float = Field(5.0, gt=0.0, le=1000.0,
+                                      description="correlation length of the roughness")
+
+
+class RidgeParams(StrictModel):
+    """A straight ridge with a Gaussian cross-section (:func:`phalanx.models.terrain.ridge`);
+    defaults: 6 m high, 10 m half-width (slopes up to about 20 degrees), across the
+    default drive's first leg."""
+
+    point_xy_m: tuple[float, float] = Field((50.0, 0.0), description="a point on the crest")
+    azimuth_deg: float = Field(90.0, ge=-MAX_ANGLE_DEG, le=MAX_ANGLE_DEG,
+                               description="crest direction from +x, counter-clockwise")
+    height_m: float = Field(6.0, ge=0.0, le=1000.0, description="crest height")
+    half_width_m: float = Field(10.0, gt=0.0, le=MAX_COORDINATE_M,
+                                description="std of the Gaussian cross-section")
+    roughness_m: float = Field(0.2, ge=0.0, le=100.0, description="RMS of the added roughness")
+    roughness_length_m: float = Field(5.0, gt=0.0, le=1000.0,
+                                      description="correlation length of the roughness")
+
+
+class RoughParams(StrictModel):
+    """Rolling rough ground (:func:`phalanx.models.terrain.rough`); defaults: 1.5 m RMS over
+    8 m (median slope about 10 degrees, near the Gale DEM's 6.7 degrees median and 18
+    degrees 95th percentile: see docs/terrain.md)."""
+
+    rms_height_m: float = Field(1.5, ge=0.0, le=100.0, description="RMS height")
+    correlation_length_m: float = Field(8.0, gt=0.0, le=1000.0,
+                                        description="correlation length (Gaussian kernel std)")
+
+
+class TerrainConfig(StrictModel):
+    """The ground the rover drives on (``[terrain]``); no section: flat ground.
+
+    Exactly one of ``dem`` (a GeoTIFF or ``.npy`` elevation model; a relative path is read
+    from the scenario file's folder) or ``kind`` (a seeded synthetic terrain, parameters in
+    ``[terrain.crater]`` / ``[terrain.ridge]`` / ``[terrain.rough]``). docs/terrain.md gives
+    the model and how each default was chosen.
+    """
+
+    dem: str | None = Field(None, description="elevation model file (.tif, .tiff, .npy)")
+    kind: Literal["crater", "ridge", "rough"] | None = Field(
+        None, description="built-in synthetic terrain")
+    resolution_m: float | None = Field(
+        None, gt=0.0, le=1000.0,
+        description="cell size: required for a .npy dem; synthetic terrains (default 1 m)")
+    origin_m: tuple[float, float] | None = Field(
+        None, description="map coordinates (CRS units in metres) of the scenario origin; "
+        "None: the centre of the dem")
+    assume_metres: bool = Field(
+        False, description="accept a GeoTIFF without a CRS or linear unit, its pixel sizes "
+        "taken as metres")
+    fill_nodata: bool = Field(
+        False, description="fill nodata pixels from their nearest valid one (default: refuse)")
+    extent_m: tuple[float, float, float, float] | None = Field(
+        None, description="synthetic terrain (x_min, x_max, y_min, y_max); None: the planned "
+        "drive's bounding box with margin_m around it")
+    margin_m: float = Field(
+        80.0, ge=0.0, le=MAX_COORDINATE_M,
+        description="assumption: synthetic map margin around the drive (launch reach 40 m "
+        "+ communication range 30 m + 10 m)")
+    seed: int | None = Field(
+        None, ge=0, description="synthetic terrain seed: the same map in every run; None: a "
+        "new map per run, drawn from the run's generator")
+    crater: CraterParams = CraterParams()
+    ridge: RidgeParams = RidgeParams()
+    rough: RoughParams = RoughParams()
+    antenna_height_m: float = Field(
+        0.5, ge=0.0, le=100.0,
+        description="assumption: every antenna's height above the ground (rover mast and "
+        "node alike)")
+    blocked: Literal["drop", "nlos"] = Field(
+        "drop", description="a link whose line of sight the ground blocks: 'drop' gives no "
+        "range; 'nlos' a range with a positive excess (nlos_bias_m + exponential tail)")
+    clearance_m: float = Field(
+        0.0, ge=0.0, le=100.0,
+        description="line of sight needs the ground this far below the segment")
+    nlos_bias_m: float = Field(
+        0.5, ge=0.0, le=100.0, description="assumption: fixed excess of an NLOS range")
+    nlos_tail_mean_m: float = Field(
+        1.0, ge=0.0, le=100.0,
+        description="assumption: mean of the exponential excess of an NLOS range on top")
+    launch: Literal["along_ground", "ballistic"] = Field(
+        "along_ground", description="'along_ground': the node lands the launch range along "
+        "the surface (the rover aims with its map); 'ballistic': a shot at "
+        "launch_elevation_deg that would fly the launch range on level ground, landing where "
+        "its arc meets the terrain")
+    launch_elevation_deg: float = Field(
+        45.0, gt=0.0, lt=90.0, description="ballistic launch elevation")
+
+    @model_validator(mode="after")
+    def _one_source(self) -> TerrainConfig:
+        if (self.dem is None) == (self.kind is None):
+            raise ValueError("give exactly one of 'dem' (an elevation model file) or 'kind' "
+                             "(a synthetic terrain)")
+        if self.dem is not None and self.dem.lower().endswith(".npy") and (
+                self.resolution_m is None):
+            raise ValueError("a .npy dem needs 'resolution_m' (metres per cell)")
+        if self.extent_m is not None:
+            x_min, x_max, y_min, y_max = self.extent_m
+            if not (x_max > x_min and y_max > y_min):
+                raise ValueError("'extent_m' is (x_min, x_max, y_min, y_max) with min < max")
+        return self
+
+
 class Scenario(StrictModel):
     """A whole simulation set-up. Load one with :func:`phalanx.scenario.load_scenario`."""
 
@@ -323,6 +440,8 @@ class Scenario(StrictModel):
     anchoring: AnchoringConfig = AnchoringConfig()
     estimator: EstimatorConfig = EstimatorConfig()
     metrics: MetricsConfig = MetricsConfig()
+    terrain: TerrainConfig | None = Field(
+        None, description="the ground ([terrain]); None: flat, today's code path")
 
     @model_validator(mode="after")
     def _waypoint_launches_exist(self) -> Scenario:
@@ -331,6 +450,9 @@ class Scenario(StrictModel):
         if self.rovers and self.nodes:
             raise ValueError("a team launches its nodes per rover: '[[rovers.nodes]]', not "
                              "'[[nodes]]'")
+        if self.terrain is not None and self.rovers:
+            raise ValueError("[terrain] is simulated for one rover; a team ([[rovers]]) on "
+                             "terrain is not supported yet")
         if len({r.dt_s for r in self.team_rovers}) > 1:
             raise ValueError("the rovers of a team share one dt_s")
         if self.rovers and sum(len(r.nodes) for r in self.rovers) > MAX_NODES:

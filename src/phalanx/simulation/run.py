@@ -47,8 +47,9 @@ def estimator_seed(rng: np.random.Generator) -> int:
 def estimator_setup(
     scenario: Scenario, truth: GroundTruth, seed: int | None = None
 ) -> EstimatorSetup:
-    """What the estimator is told: the exact start pose and the matched noise sigmas;
-    ``seed`` (:func:`estimator_seed`) seeds its generator (``None``: a fixed one)."""
+    """What the estimator is told: the exact start pose, the matched noise sigmas and, on
+    terrain, the map the run happened on (a rover with a perfect map); ``seed``
+    (:func:`estimator_seed`) seeds its generator (``None``: a fixed one)."""
     k = truth.times_s.shape[0] - 1
     sigma_v, sigma_w = filter_sigmas(
         scenario.noise, scenario.estimator, k, scenario.rover.dt_s, scenario.rover.speed_mps
@@ -68,6 +69,8 @@ def estimator_setup(
         sigma_gyro_bias_radps=gyro_bias,
         sigma_gyro_bias_walk_radps=gyro_walk,
         rng=None if seed is None else np.random.default_rng(seed),
+        terrain=truth.terrain,
+        antenna_height_m=0.0 if scenario.terrain is None else scenario.terrain.antenna_height_m,
     )
 
 

@@ -2,7 +2,13 @@
 
 Every random draw comes from the one ``numpy.random.Generator`` passed in, in a fixed order:
 odometry scale, speed noise, gyro bias and white noise, launch landings, anchor fixes, radio
-bias/scale, range noise, dropouts, outliers. Vectorized over the whole drive.
+bias/scale, range noise, dropouts, outliers (and on terrain, last, the NLOS excess; a
+synthetic terrain comes from a spawned child generator, not from this stream).
+Vectorized over the whole drive.
+
+On terrain (``[terrain]``, docs/terrain.md) the rover follows its planned horizontal path
+with along-ground odometry, nodes land on the surface, ranges are 3-D between antennas and
+the ground blocks links; without it every draw and number is the flat code path's.
 """
 
 from __future__ import annotations
@@ -13,25 +19,31 @@ import numpy as np
 
 from phalanx.core.truth import GroundTruth
 from phalanx.events import ROVER, Deployment, EventStream, NodeAnchorized, NodeLaunched, NodePrior
-from phalanx.models.deployment import landing_point, launch_sigmas
-from phalanx.models.motion import integrate_poses
+from phalanx.models.deployment import landing_point, launch_sigmas, terrain_landing_point
+from phalanx.models.motion import ground_cos_pitch, integrate_ground_poses, integrate_poses
 from phalanx.models.noise import SECONDS_PER_HOUR, gyro_drift_radps, gyro_white_rad_per_sqrt_s
 from phalanx.models.ranging import range_between
+from phalanx.models.terrain import Terrain
 from phalanx.scenario.model import Scenario
 from phalanx.scenario.plan import DrivePlan, launch_steps, launch_targets, plan_drive
-from phalanx.types import FloatArray, IntArray
+from phalanx.simulation.terrain import check_on_map, scenario_terrain
+from phalanx.types import BoolArray, FloatArray, IntArray
 
 __all__ = ["GroundTruth", "simulate_truth"]
 
 
 def _true_poses(
-    scenario: Scenario, plan: DrivePlan, rng: np.random.Generator
+    scenario: Scenario, plan: DrivePlan, rng: np.random.Generator,
+    terrain: Terrain | None = None, odometry_speed_mps: FloatArray | None = None,
 ) -> tuple[FloatArray, float, FloatArray]:
+    """True poses, odometry scale and gyro bias. On ``terrain`` the wheels turn at the
+    along-ground ``odometry_speed_mps`` and the rover moves by the terrain-aware step."""
     noise = scenario.noise
     k = plan.n_steps
     dt = plan.dt_s
+    commanded = plan.speed_mps if odometry_speed_mps is None else odometry_speed_mps
     scale = float(rng.normal(1.0, noise.sigma_odometry_scale))
-    speed = scale * plan.speed_mps + rng.normal(0.0, noise.sigma_speed_mps, k)
+    speed = scale * commanded + rng.normal(0.0, noise.sigma_speed_mps, k)
     # Both gyro readings draw the same numbers (the bias terms scaled by 0 under
     # heading_walk), so a seed gives the same launches and range noise under either.
     drift = gyro_drift_radps(noise)
@@ -40,6 +52,9 @@ def _true_poses(
     bias = initial_bias + np.cumsum(walk) - walk
     white = rng.normal(0.0, gyro_white_rad_per_sqrt_s(noise) / math.sqrt(dt), k)
     turn = plan.turn_rate_radps + bias + white
+    if terrain is not None:
+        return integrate_ground_poses(plan.poses[0], speed, turn, np.full(k, dt), terrain), \
+            scale, bias
     poses = integrate_poses(plan.poses[0], speed, turn, np.full(k, dt))
     return poses, scale, bias
 
@@ -51,6 +66,7 @@ def _landings(
     steps: IntArray,
     targets: FloatArray,
     rng: np.random.Generator,
+    terrain: Terrain | None = None,
 ) -> tuple[FloatArray, list[Deployment]]:
     noise = scenario.noise
     n = scenario.n_nodes
@@ -64,7 +80,14 @@ def _landings(
         )
         rho = max(0.0, rho_t + sigma_rho * std_normal[i, 0])
         beta = beta_t + sigma_beta * std_normal[i, 1]
-        node_xy[i] = landing_point(rover_poses[steps[i]], rho, beta)
+        pose = rover_poses[steps[i]]
+        if terrain is None:
+            node_xy[i] = landing_point(pose, rho, beta)
+        else:
+            config = scenario.terrain
+            node_xy[i] = terrain_landing_point(pose[:2], pose[2] + beta, rho, terrain,
+                                               config.launch,
+                                               math.radians(config.launch_elevation_deg))
         t = float(steps[i] * plan.dt_s)
         events.append(_deployment(scenario.nodes[i].blind, t, i, rho_t, beta_t, sigma_rho,
                                   sigma_beta))
@@ -125,22 +148,69 @@ def ranging_pairs(policy: str, n_members: int, n_rovers: int) -> np.ndarray:
     return (is_rover[:, None] & ~is_rover[None, :]) | (both & (idx[:, None] < idx[None, :]))
 
 
+def _antennas(
+    truth_xy: FloatArray, ground_z: FloatArray | None, lift_m: float
+) -> FloatArray:
+    """Antenna positions: the horizontal points (..., 2) on flat ground, or (..., 3) with
+    ``z`` = ground height + ``lift_m`` on terrain."""
+    if ground_z is None:
+        return truth_xy
+    return np.concatenate([truth_xy, (ground_z + lift_m)[..., None]], axis=-1)
+
+
+def _visible(
+    terrain: Terrain, rover: FloatArray, nodes: FloatArray, mask: BoolArray,
+    clearance_m: float,
+) -> BoolArray:
+    """(S, m, m) line of sight of the member pairs of each ranging step where ``mask``
+    (S, m, m) asks (member 0 the rover, ``j >= 1`` node row ``j - 1``): each rover-node
+    pair once per step, each node-node pair once (nodes are static)."""
+    n = nodes.shape[0]
+    seen = np.ones(mask.shape, dtype=bool)
+    ia, ib = np.triu_indices(n, 1)
+    pair = mask[:, 1:, 1:].any(axis=0)
+    wanted = pair[ia, ib] | pair[ib, ia]
+    static = np.ones((n, n), dtype=bool)
+    static[ia[wanted], ib[wanted]] = terrain.line_of_sight(nodes[ia[wanted]], nodes[ib[wanted]],
+                                                           clearance_m)
+    static &= static.T
+    seen[:, 1:, 1:] = static[None, :, :]
+    step, node = np.nonzero(mask[:, 0, 1:] | mask[:, 1:, 0])
+    rover_node = np.ones((mask.shape[0], n), dtype=bool)
+    rover_node[step, node] = terrain.line_of_sight(rover[step], nodes[node], clearance_m)
+    seen[:, 0, 1:] = rover_node
+    seen[:, 1:, 0] = rover_node
+    return seen
+
+
 def _ranges(
     scenario: Scenario,
     rover_poses: FloatArray,
     node_xy: FloatArray,
     steps: IntArray,
     rng: np.random.Generator,
+    terrain: Terrain | None = None,
+    heights: tuple[FloatArray, FloatArray] | None = None,
 ) -> tuple[IntArray, IntArray, IntArray, FloatArray]:
-    """All ranges of the run as columns (step, member, other, value), in stream order."""
+    """All ranges of the run as columns (step, member, other, value), in stream order.
+
+    On ``terrain`` (with the ground ``heights`` under the rover per step and under each
+    node) the ranges are 3-D between antennas ``antenna_height_m`` above the ground, and a
+    link whose line of sight the ground blocks is dropped or NLOS (``terrain.blocked``):
+    the NLOS excess ``nlos_bias_m + Exp(nlos_tail_mean_m)`` is drawn after every other draw.
+    """
     noise, ranging = scenario.noise, scenario.ranging
     members = _member_order(steps)
     m = members.shape[0]
     k_max = rover_poses.shape[0] - 1
     range_steps = np.arange(ranging.every_n_steps, k_max + 1, ranging.every_n_steps)
     node_of = members[1:]
-    nodes = node_xy[node_of]
-    rover = rover_poses[range_steps, :2]
+    config = scenario.terrain
+    lift = config.antenna_height_m if config is not None else 0.0
+    rover_z, node_z = heights if heights is not None else (None, None)
+    nodes = _antennas(node_xy[node_of], None if node_z is None else node_z[node_of], lift)
+    rover = _antennas(rover_poses[range_steps, :2],
+                      None if rover_z is None else rover_z[range_steps], lift)
     present = np.ones((range_steps.shape[0], m), dtype=bool)
     present[:, 1:] = range_steps[:, None] >= steps[node_of][None, :]
     # Nodes are static: node-node distances once, rover-node distances per step.
@@ -153,7 +223,16 @@ def _ranges(
     mask &= ranging_pairs(ranging.pairs, m, n_rovers=1)
     radio_bias = rng.normal(0.0, noise.sigma_radio_bias_m, m)
     radio_scale = rng.normal(0.0, noise.sigma_radio_scale, m)
+    blocked = None
+    if terrain is not None:
+        seen = _visible(terrain, rover, nodes, mask, config.clearance_m)
+        if config.blocked == "drop":
+            mask &= seen
+        else:
+            blocked = ~seen
     s_idx, a_idx, b_idx = np.nonzero(mask)
+    if blocked is not None:
+        blocked = blocked[s_idx, a_idx, b_idx]
     true_d = dist[s_idx, a_idx, b_idx]
     value = (
         true_d * (1.0 + radio_scale[a_idx] + radio_scale[b_idx])
@@ -167,6 +246,9 @@ def _ranges(
     if noise.range_outlier_probability > 0.0:
         hit = rng.random(true_d.shape[0]) < noise.range_outlier_probability
         value = value + hit * rng.exponential(noise.range_outlier_mean_m, true_d.shape[0])
+    if blocked is not None:
+        excess = config.nlos_bias_m + rng.exponential(config.nlos_tail_mean_m, true_d.shape[0])
+        value = value + blocked * excess
     return (
         range_steps[s_idx][keep].astype(np.int64),
         members[a_idx][keep],
@@ -195,11 +277,20 @@ def simulate_truth(
     dt = plan.dt_s
     steps = launch_steps(scenario, plan)
     targets = launch_targets(scenario, plan, steps)
-    rover_poses, scale, bias = _true_poses(scenario, plan, rng)
-    node_xy, launches = _landings(scenario, plan, rover_poses, steps, targets, rng)
+    terrain = scenario_terrain(scenario, rng)
+    odometry_speed = plan.speed_mps
+    if terrain is not None:
+        check_on_map(terrain, plan.poses[:, :2], "planned drive", scenario)
+        odometry_speed = ground_speed(plan, terrain)
+    rover_poses, scale, bias = _true_poses(scenario, plan, rng, terrain, odometry_speed)
+    node_xy, launches = _landings(scenario, plan, rover_poses, steps, targets, rng, terrain)
     anchor_steps = _anchor_steps(scenario, rover_poses, node_xy, steps, dt)
     anchor_noise = rng.normal(0.0, scenario.noise.sigma_anchor_m, (scenario.n_nodes, 2))
-    r_step, r_member, r_other, r_value = _ranges(scenario, rover_poses, node_xy, steps, rng)
+    heights = None
+    if terrain is not None:
+        heights = (terrain.height(rover_poses[:, :2]), terrain.height(node_xy))
+    r_step, r_member, r_other, r_value = _ranges(scenario, rover_poses, node_xy, steps, rng,
+                                                 terrain, heights)
 
     times = np.arange(plan.n_steps + 1) * dt
     launch_order = np.argsort(steps, kind="stable")
@@ -214,7 +305,7 @@ def simulate_truth(
         for i in anchor_order
     )
     odometry = np.column_stack(
-        [times[1:], np.full(plan.n_steps, dt), plan.speed_mps, plan.turn_rate_radps]
+        [times[1:], np.full(plan.n_steps, dt), odometry_speed, plan.turn_rate_radps]
     )
     stream = EventStream(
         odometry=odometry,
@@ -240,5 +331,17 @@ def simulate_truth(
         odometry_scale=scale,
         gyro_bias_radps=bias,
         comm_range_m=scenario.ranging.comm_range_m,
+        node_z_m=None if heights is None else heights[1],
+        rover_z_m=None if heights is None else heights[0],
+        terrain=terrain,
     )
     return truth, stream
+
+
+def ground_speed(plan: DrivePlan, terrain: Terrain) -> FloatArray:
+    """The along-ground odometry speeds (K,) that drive the planned horizontal path on
+    ``terrain``: each step's horizontal speed over ``cos(pitch)`` at its planned pose, so
+    that the terrain-aware step (:func:`~phalanx.models.motion.ground_motion_step`) of a
+    noise-free rover retraces the plan."""
+    cos_pitch, _, _ = ground_cos_pitch(terrain, plan.poses[:-1, :2], plan.poses[:-1, 2])
+    return plan.speed_mps / cos_pitch
