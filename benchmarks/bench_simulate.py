@@ -111,6 +111,51 @@ def main() -> None:
           f"{dense_us:.1f} us per range -> speed-up {dense_us / us_per_range:.0f}x |")
     print(f"| SPEC reference (NumPy EKF) per range | {SPEC_REFERENCE_US_PER_RANGE:.0f} us "
           f"-> speed-up {SPEC_REFERENCE_US_PER_RANGE / us_per_range:.0f}x |")
+    terrain_table(scenario, args.repeat)
+
+
+def terrain_table(scenario, repeat: int) -> None:
+    """The same scenario on terrain against itself flat, runs interleaved (same seeds, same
+    load): rough ground (a new map per run, drawn from the run's seed) and a crater (one
+    map), each with line-of-sight blocking; goal: within 2x of the flat run."""
+    from phalanx.scenario.model import TerrainConfig
+    from phalanx.simulation.run import simulate
+    from phalanx.simulation.truth import simulate_truth
+
+    centre = scenario.rover.waypoints_m[0] if scenario.rover.waypoints_m else (0.0, 0.0)
+    worlds = {
+        "flat": scenario,
+        "rough (new map per run)": scenario.model_copy(
+            update={"terrain": TerrainConfig(kind="rough")}),
+        "crater (one map)": scenario.model_copy(update={"terrain": TerrainConfig(
+            kind="crater", seed=1, crater={"centre_xy_m": (centre[0] / 2, centre[1] / 2)})}),
+    }
+    for world in worlds.values():
+        simulate(world, seed=0)  # compile the terrain kernels, read caches
+    total = {name: [] for name in worlds}
+    truth = {name: [] for name in worlds}
+    ranges = {name: [] for name in worlds}
+    for seed in range(repeat):
+        for name, world in worlds.items():
+            t0 = time.perf_counter()
+            _, stream = simulate_truth(world, np.random.default_rng(seed))
+            t1 = time.perf_counter()
+            simulate(world, seed=seed)
+            total[name].append(time.perf_counter() - t1)
+            truth[name].append(t1 - t0)
+            ranges[name].append(stream.range_m.size)
+    flat = statistics.median(total["flat"])
+    print()
+    print(f"terrain vs flat ({repeat} runs each, interleaved; median, "
+          "[25th-75th percentile] of simulate())")
+    print("| world | simulate() | ratio to flat | truth + measurements | ranges per run |")
+    print("|---|---|---|---|---|")
+    for name in worlds:
+        q1, q3 = np.percentile(total[name], [25, 75]) * 1e3
+        print(f"| {name} | {statistics.median(total[name]) * 1e3:.1f} ms [{q1:.1f}-{q3:.1f}] | "
+              f"{statistics.median(total[name]) / flat:.2f} | "
+              f"{statistics.median(truth[name]) * 1e3:.1f} ms | "
+              f"{statistics.mean(ranges[name]):.0f} |")
 
 
 if __name__ == "__main__":

@@ -76,9 +76,10 @@ def _crater_scenario(**terrain) -> object:
 def test_flat_scenarios_keep_mains_numbers():
     """No [terrain]: every built-in one-rover scenario draws main's exact truth and ranges,
     and the default EKF run gives main's errors (to 1e-9)."""
+    assert set(FLAT_REFERENCE) <= set(builtin_scenario_names())
     for name in builtin_scenario_names():
         scenario = load_scenario(name)
-        if scenario.rover is None:
+        if scenario.rover is None or scenario.terrain is not None:
             continue
         truth, stream = simulate_truth(scenario, np.random.default_rng(11))
         got = [truth.rover_poses.sum(), truth.node_xy.sum(), stream.range_m.sum(),
@@ -312,3 +313,21 @@ def test_terrain_section_errors(tmp_path, capsys):
     off = small_scenario(terrain=TerrainConfig(kind="rough", extent_m=(-10.0, 10.0, -10, 10)))
     with pytest.raises(ConfigError, match="planned drive leaves the map"):
         simulate_truth(off, np.random.default_rng(0))
+
+
+def test_terrain_figures_and_builtin_crater(tmp_path):
+    """`phalanx simulate crater` writes the map on its hillshade with the node links (some
+    blocked by the rim) and the elevation profile; the link counts match the stream."""
+    from phalanx.plots.figures import simulation_figures
+    from phalanx.simulation.terrain import link_visibility
+
+    scenario = load_scenario("crater")
+    result = simulate(scenario, 0)
+    links = link_visibility(result.truth, scenario.terrain)
+    assert (~links.node_seen).any() and links.node_seen.any()
+    assert links.rover_blocked.sum() > 0
+    figures = simulation_figures(result)
+    assert set(figures) == {"map", "error", "profile"}
+    assert figures["map"].axes[0].images, "the hillshade should lie under the map"
+    assert main(["simulate", "crater", "--out", str(tmp_path)]) == 0
+    assert (tmp_path / "profile.png").stat().st_size > 10_000

@@ -341,8 +341,8 @@ class RidgeParams(StrictModel):
 
 class RoughParams(StrictModel):
     """Rolling rough ground (:func:`phalanx.models.terrain.rough`); defaults: 1.5 m RMS over
-    8 m (median slope about 10 degrees, near the Gale DEM's 6.7 degrees median and 18
-    degrees 95th percentile: see docs/terrain.md)."""
+    8 m, chosen so that the slopes resemble the Gale crater DEM's (95th percentile 17-18.5
+    degrees over three seeds vs Gale's 17.9; median 8.5-9.4 vs 6.7: docs/terrain.md)."""
 
     rms_height_m: float = Field(1.5, ge=0.0, le=100.0, description="RMS height")
     correlation_length_m: float = Field(8.0, gt=0.0, le=1000.0,

@@ -3,15 +3,18 @@ synthetic kind (docs/terrain.md)."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
 
+from phalanx.core.truth import GroundTruth
 from phalanx.errors import ConfigError
 from phalanx.io.dem import read_dem
 from phalanx.models.terrain import SYNTHETIC, Terrain
-from phalanx.scenario.model import Scenario
+from phalanx.scenario.model import Scenario, TerrainConfig
 from phalanx.scenario.plan import plan_drive
+from phalanx.types import BoolArray, IntArray
 
 DEFAULT_SYNTHETIC_RESOLUTION_M = 1.0
 """Cell size of a synthetic terrain: the Gale DEM's 1 m, finer than the rover (~1-2 m)."""
@@ -63,3 +66,42 @@ def check_on_map(terrain: Terrain, xy: np.ndarray, what: str, scenario: Scenario
             f"({bad[0]:.1f}, {bad[1]:.1f}) m; expected inside x {x_min:.1f}..{x_max:.1f}, "
             f"y {y_min:.1f}..{y_max:.1f} m (the scenario frame; move terrain.origin_m or "
             "shorten the drive)")
+
+
+@dataclass(frozen=True)
+class LinkVisibility:
+    """Which links of a terrain run the ground blocks (for figures and reports).
+
+    Attributes
+    ----------
+    node_pairs : (L, 2) node index pairs ``i < j`` within communication range (3-D).
+    node_seen : (L,) their line of sight.
+    rover_in_range : (K+1,) landed nodes within communication range of the rover per step.
+    rover_blocked : (K+1,) of those, how many the ground blocks.
+    """
+
+    node_pairs: IntArray
+    node_seen: BoolArray
+    rover_in_range: IntArray
+    rover_blocked: IntArray
+
+
+def link_visibility(truth: GroundTruth, config: TerrainConfig) -> LinkVisibility:
+    """The blocked links of a run on terrain (``truth.terrain`` set), with the antennas and
+    clearance of ``config``."""
+    terrain = truth.terrain
+    if terrain is None or truth.node_z_m is None or truth.rover_z_m is None:
+        raise ValueError("link_visibility needs a run on terrain")
+    lift, comm = config.antenna_height_m, truth.comm_range_m
+    nodes = np.column_stack([truth.node_xy, truth.node_z_m + lift])
+    rover = np.column_stack([truth.rover_poses[:, :2], truth.rover_z_m + lift])
+    ia, ib = np.triu_indices(nodes.shape[0], 1)
+    near = np.linalg.norm(nodes[ia] - nodes[ib], axis=1) <= comm
+    pairs = np.column_stack([ia[near], ib[near]]).astype(np.int64)
+    node_seen = terrain.line_of_sight(nodes[pairs[:, 0]], nodes[pairs[:, 1]], config.clearance_m)
+    in_range = (np.linalg.norm(rover[:, None, :] - nodes[None, :, :], axis=2) <= comm) & (
+        truth.node_present())
+    step, node = np.nonzero(in_range)
+    seen = terrain.line_of_sight(rover[step], nodes[node], config.clearance_m)
+    blocked = np.bincount(step[~seen], minlength=rover.shape[0])
+    return LinkVisibility(pairs, node_seen, in_range.sum(axis=1), blocked)
