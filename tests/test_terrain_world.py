@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from conftest import SHARED_DATA, small_scenario
 
+from phalanx._meta import config_hash
 from phalanx.cli import main
 from phalanx.core.validation import validate_mapping
 from phalanx.errors import ConfigError, DataError
@@ -86,6 +87,7 @@ def test_flat_scenarios_keep_mains_numbers():
                stream.range_m.size, stream.odometry.sum()]
         np.testing.assert_allclose(got, FLAT_REFERENCE[name], rtol=1e-12, err_msg=name)
         assert truth.node_z_m is None and truth.rover_z_m is None and truth.terrain is None
+    assert config_hash(load_scenario("default")) == "c6aae810ebfe7dda"  # main's, unchanged
     metrics = simulate(load_scenario("default"), 5).metrics
     np.testing.assert_allclose([metrics.rover_rmse_m, metrics.node_rmse_m], DEFAULT_EKF_SEED5,
                                rtol=1e-9)

@@ -87,6 +87,7 @@ from phalanx.scenario.model import (
     NoiseConfig,
     RoverConfig,
     Scenario,
+    TerrainConfig,
 )
 from phalanx.types import FloatArray
 
@@ -260,6 +261,7 @@ def _build(
     launch_s: FloatArray,
     anchors: Sequence[int],
     noise: NoiseConfig | None = None,
+    terrain: TerrainConfig | str | None = None,
 ) -> Scenario:
     """The validated scenario: nodes sorted by launch distance (anchors given in that
     order), targets and waypoints rounded to the millimetre."""
@@ -280,6 +282,7 @@ def _build(
         rover=RoverConfig(waypoints_m=waypoints),
         nodes=nodes,
         noise=noise or NoiseConfig(),
+        terrain=terrain,
     )
 
 
@@ -428,7 +431,9 @@ def _noise(params: Mapping[str, Any], launch_noise: bool = True) -> NoiseConfig:
 def baseline(params: Mapping[str, Any], rng: np.random.Generator) -> Scenario:
     """Thesis §5.1/§5.2 placement: ``n_nodes`` off a drive, ``n_anchors``/``anchor_ratio``
     anchors. Optional: ``spacing_m`` [lo, hi], ``offset_m`` [lo, hi], ``area_m``,
-    ``range_margin_m``, ``dead_reckoning_length_m``. See the module docstring."""
+    ``range_margin_m``, ``dead_reckoning_length_m``, ``terrain`` (``"flat"`` default, or a
+    synthetic kind with its defaults, e.g. ``"rough"``: docs/terrain.md). See the module
+    docstring."""
     n = int(params.get("n_nodes", 10))
     n_anchors = _resolve_anchors(params, n)
     path, xy, launch = baseline_placement(
@@ -447,6 +452,7 @@ def baseline(params: Mapping[str, Any], rng: np.random.Generator) -> Scenario:
         xy,
         launch,
         anchor_indices(n, n_anchors),
+        terrain=params.get("terrain", "flat"),
     )
 
 
@@ -1039,3 +1045,52 @@ def team(params: Mapping[str, Any], rng: np.random.Generator) -> Scenario:
         drive = {k: v for k, v in rovers[0].items() if k != "nodes"}
         return Scenario(name="team", rover=RoverConfig(**drive), nodes=rovers[0]["nodes"])
     return Scenario.model_validate({"name": "team", "rovers": rovers, "team": team_cfg})
+
+
+# --------------------------------------------------------------------------------------
+# Terrain: deployment on a crater floor vs its rim
+# --------------------------------------------------------------------------------------
+
+CRATER_CENTRE_XY_M = (60.0, 0.0)
+CRATER_RADIUS_M = 35.0
+
+
+def crater_placement(
+    rng: np.random.Generator, n_nodes: int, placement: str, radius_m: float = CRATER_RADIUS_M
+) -> tuple[Polyline, FloatArray, FloatArray]:
+    """A straight 120 m drive across a crater centred 60 m ahead, ``n_nodes`` launch targets
+    spread evenly in angle around the centre (a random rotation, +-10 % angle jitter):
+    ``"floor"`` at 10-25 m from the centre, ``"rim"`` within 2 m inside the rim crest. Each
+    node is launched where the drive passes nearest its target."""
+    path = Polyline(np.array([[0.0, 0.0], [2.0 * CRATER_CENTRE_XY_M[0], 0.0]]))
+    if placement not in ("floor", "rim"):
+        raise ConfigError(f"placement = '{placement}': expected 'floor' or 'rim'")
+    spacing = 2.0 * math.pi / max(n_nodes, 1)
+    angle = rng.uniform(0.0, 2.0 * math.pi) + spacing * (
+        np.arange(n_nodes) + rng.uniform(-0.1, 0.1, n_nodes))
+    lo, hi = (10.0, 25.0) if placement == "floor" else (radius_m - 2.0, radius_m)
+    r = rng.uniform(lo, hi, n_nodes)
+    xy = np.array(CRATER_CENTRE_XY_M) + r[:, None] * np.column_stack(
+        [np.cos(angle), np.sin(angle)])
+    launch = np.clip(xy[:, 0], 0.0, path.length_m)
+    return path, xy, launch
+
+
+@register_generator("crater")
+def crater(params: Mapping[str, Any], rng: np.random.Generator) -> Scenario:
+    """Nodes on a crater's floor or rim (``placement``), ``n_nodes`` (default 8), ``n_anchors``
+    (default 0), on the synthetic crater (radius 35 m, 8 m deep, 3 m rim, centred on the
+    drive's midpoint; its roughness drawn per run) with line-of-sight blocking
+    (``blocked``: ``"drop"`` default or ``"nlos"``); ``antenna_height_m`` (default 0.5)."""
+    n = int(params.get("n_nodes", 8))
+    n_anchors = _resolve_anchors(params, n)
+    placement = str(params.get("placement", "floor"))
+    path, xy, launch = crater_placement(rng, n, placement)
+    terrain = TerrainConfig(
+        kind="crater", crater={"centre_xy_m": CRATER_CENTRE_XY_M, "radius_m": CRATER_RADIUS_M},
+        blocked=params.get("blocked", "drop"),
+        antenna_height_m=float(params.get("antenna_height_m", 0.5)))
+    return _build(
+        f"crater-{placement}-n{n}-a{n_anchors}",
+        f"{n} nodes on the crater {placement}, {n_anchors} anchors, a 120 m drive across it",
+        path, xy, launch, anchor_indices(n, n_anchors), terrain=terrain)

@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 from typing import Any, Literal
 
-from pydantic import Field, model_validator
+from pydantic import Field, field_validator, model_serializer, model_validator
 
 from phalanx.core.config import StrictModel
 
@@ -441,7 +441,25 @@ class Scenario(StrictModel):
     estimator: EstimatorConfig = EstimatorConfig()
     metrics: MetricsConfig = MetricsConfig()
     terrain: TerrainConfig | None = Field(
-        None, description="the ground ([terrain]); None: flat, today's code path")
+        None, description="the ground ([terrain]); None: flat, today's code path; a string "
+        "is a shorthand: 'flat' (None) or a synthetic kind with its defaults ('rough')")
+
+    @field_validator("terrain", mode="before")
+    @classmethod
+    def _terrain_shorthand(cls, value: Any) -> Any:
+        """``terrain = "flat"`` or ``terrain = "crater"``: a study can sweep the ground."""
+        if isinstance(value, str):
+            return None if value == "flat" else {"kind": value}
+        return value
+
+    @model_serializer(mode="wrap")
+    def _flat_dumps_as_before(self, handler: Any) -> Any:
+        """A flat scenario dumps (and hashes: ``config_hash``) exactly as before terrain
+        existed: no ``terrain`` key."""
+        data = handler(self)
+        if self.terrain is None and isinstance(data, dict):
+            data.pop("terrain", None)
+        return data
 
     @model_validator(mode="after")
     def _waypoint_launches_exist(self) -> Scenario:
