@@ -315,6 +315,9 @@ def test_terrain_section_errors(tmp_path, capsys):
     off = small_scenario(terrain=TerrainConfig(kind="rough", extent_m=(-10.0, 10.0, -10, 10)))
     with pytest.raises(ConfigError, match="planned drive leaves the map"):
         simulate_truth(off, np.random.default_rng(0))
+    fine = small_scenario(terrain=TerrainConfig(kind="rough", resolution_m=0.01))
+    with pytest.raises(ConfigError, match=r"terrain\.resolution_m: .* beyond the bound"):
+        simulate_truth(fine, np.random.default_rng(0))
 
 
 def test_terrain_figures_and_builtin_crater(tmp_path):

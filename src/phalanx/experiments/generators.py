@@ -1081,16 +1081,20 @@ def crater(params: Mapping[str, Any], rng: np.random.Generator) -> Scenario:
     """Nodes on a crater's floor or rim (``placement``), ``n_nodes`` (default 8), ``n_anchors``
     (default 0), on the synthetic crater (radius 35 m, 8 m deep, 3 m rim, centred on the
     drive's midpoint; its roughness drawn per run) with line-of-sight blocking
-    (``blocked``: ``"drop"`` default or ``"nlos"``); ``antenna_height_m`` (default 0.5)."""
+    (``blocked``: ``"drop"`` default or ``"nlos"``); ``antenna_height_m`` (default 0.5).
+    ``ground = "flat"`` puts the same placement on flat ground (the reference)."""
     n = int(params.get("n_nodes", 8))
     n_anchors = _resolve_anchors(params, n)
     placement = str(params.get("placement", "floor"))
     path, xy, launch = crater_placement(rng, n, placement)
-    terrain = TerrainConfig(
+    ground = str(params.get("ground", "crater"))
+    if ground not in ("crater", "flat"):
+        raise ConfigError(f"ground = '{ground}': expected 'crater' or 'flat'")
+    terrain = None if ground == "flat" else TerrainConfig(
         kind="crater", crater={"centre_xy_m": CRATER_CENTRE_XY_M, "radius_m": CRATER_RADIUS_M},
         blocked=params.get("blocked", "drop"),
         antenna_height_m=float(params.get("antenna_height_m", 0.5)))
     return _build(
-        f"crater-{placement}-n{n}-a{n_anchors}",
+        f"crater-{placement}-{ground}-n{n}-a{n_anchors}",
         f"{n} nodes on the crater {placement}, {n_anchors} anchors, a 120 m drive across it",
         path, xy, launch, anchor_indices(n, n_anchors), terrain=terrain)

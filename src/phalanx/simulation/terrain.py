@@ -10,7 +10,7 @@ import numpy as np
 
 from phalanx.core.truth import GroundTruth
 from phalanx.errors import ConfigError
-from phalanx.io.dem import read_dem
+from phalanx.io.dem import MAX_DEM_CELLS, read_dem
 from phalanx.models.terrain import SYNTHETIC, Terrain
 from phalanx.scenario.model import Scenario, TerrainConfig
 from phalanx.scenario.plan import plan_drive
@@ -36,6 +36,14 @@ def scenario_terrain(scenario: Scenario, rng: np.random.Generator) -> Terrain | 
     source = np.random.default_rng(config.seed) if config.seed is not None else rng.spawn(1)[0]
     extent = config.extent_m or drive_extent(scenario, config.margin_m)
     resolution = config.resolution_m or DEFAULT_SYNTHETIC_RESOLUTION_M
+    cells = ((extent[1] - extent[0]) / resolution + 1) * ((extent[3] - extent[2]) / resolution
+                                                          + 1)
+    if cells > MAX_DEM_CELLS:
+        raise ConfigError(
+            f"{scenario.name}: terrain.resolution_m: {resolution:g} m over "
+            f"{extent[1] - extent[0]:.0f} m x {extent[3] - extent[2]:.0f} m is {cells:.3g} "
+            f"cells, beyond the bound of {MAX_DEM_CELLS:,}; expected a coarser resolution "
+            "or a smaller extent_m")
     params = getattr(config, config.kind).model_dump()  # type: ignore[arg-type]
     return SYNTHETIC[config.kind](source, extent, resolution, **params)  # type: ignore[index]
 
