@@ -336,3 +336,24 @@ def test_terrain_figures_and_builtin_crater(tmp_path):
     assert figures["map"].axes[0].images, "the hillshade should lie under the map"
     assert main(["simulate", "crater", "--out", str(tmp_path)]) == 0
     assert (tmp_path / "profile.png").stat().st_size > 10_000
+
+
+def test_terrain_study_generators():
+    """The crater generator puts floor targets 10-25 m and rim targets within 2 m inside the
+    35 m rim from the crater centre, on the crater or (ground = 'flat') without it; the
+    baseline generator's terrain = 'flat' is the flat scenario itself."""
+    from phalanx.experiments.generators import CRATER_CENTRE_XY_M, baseline, crater
+
+    for placement, (lo, hi) in (("floor", (10.0, 25.0)), ("rim", (33.0, 35.0))):
+        s = crater({"placement": placement, "n_nodes": 8, "n_anchors": 2},
+                   np.random.default_rng(0))
+        r = np.linalg.norm(np.array([n.target_xy_m for n in s.nodes]) - CRATER_CENTRE_XY_M,
+                           axis=1)
+        assert ((r >= lo - 1e-3) & (r <= hi + 1e-3)).all() and s.terrain.kind == "crater"
+        flat = crater({"placement": placement, "n_nodes": 8, "n_anchors": 2, "ground": "flat"},
+                      np.random.default_rng(0))
+        assert flat.terrain is None and flat.nodes == s.nodes
+    plain = baseline({"n_nodes": 5}, np.random.default_rng(3))
+    assert baseline({"n_nodes": 5, "terrain": "flat"}, np.random.default_rng(3)) == plain
+    assert baseline({"n_nodes": 5, "terrain": "rough"},
+                    np.random.default_rng(3)).terrain.kind == "rough"
