@@ -132,3 +132,105 @@ def test_range_kernel_is_the_stacked_update_of_the_range_model(calibrated):
         np.testing.assert_allclose(st.P[:n, :n], ikh @ p0 @ ikh.T + var * k @ k.T, rtol=1e-9,
                                    atol=1e-9)
         assert nis == pytest.approx(float(nu @ np.linalg.solve(s, nu)), rel=1e-9)
+
+
+# --- 3-D: the terrain, the ground motion step and the lifted range model -------------------
+
+def _rough_terrain(seed=7):
+    from phalanx.models.terrain import rough
+
+    return rough(np.random.default_rng(seed), (-40.0, 40.0, -35.0, 45.0), 2.0, 2.0, 6.0)
+
+
+def test_terrain_kernel_is_the_terrain_model():
+    """``terrain_at`` = ``Terrain.height``, ``gradient`` and the twist of ``hessian``, inside
+    the grid and off it (where the edge value holds)."""
+    from phalanx.estimators.ekf import kernel_terrain
+
+    terrain = _rough_terrain()
+    grid, geo = kernel_terrain(terrain)
+    pts = np.random.default_rng(4).uniform(-50.0, 55.0, size=(400, 2))
+    got = np.array([kern.terrain_at(grid, geo, px, py) for px, py in pts])
+    np.testing.assert_allclose(got[:, 0], terrain.height(pts), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(got[:, 1:3], terrain.gradient(pts), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(got[:, 3], terrain.hessian(pts)[:, 0, 1], rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("with_scale", [False, True])
+def test_ground_predict_kernel_is_the_ground_motion_model(with_scale):
+    """``ekf_predict`` on terrain = ``ground_motion_step`` and ``F P F^T + G Q G^T`` from
+    ``ground_motion_jacobians`` (the pitch's derivatives w.r.t. position and heading)."""
+    from phalanx.estimators.ekf import kernel_terrain
+    from phalanx.models.motion import ground_motion_jacobians, ground_motion_step
+
+    terrain = _rough_terrain()
+    tgrid, tgeo = kernel_terrain(terrain)
+    rng = np.random.default_rng(5)
+    for _ in range(N_TRIALS):
+        st = _random_state(rng, 0.05 if with_scale else None, None, None, 3)
+        n, sc = st.n, st.scale_col
+        v, w, dt = rng.uniform(0, 1), rng.normal(0, 0.1), rng.uniform(0.1, 2)
+        var_v, var_w = rng.uniform(1e-4, 1e-2, 2)
+        x0, p0 = st.x[:n].copy(), st.P[:n, :n].copy()
+        cols = [0, 1, 2] + ([sc] if sc >= 0 else [])
+        expected = ground_motion_step(x0[cols], v, w, dt, terrain)
+        jac_f, jac_g = ground_motion_jacobians(x0[cols], v, dt, terrain)
+        f = np.eye(n)
+        f[np.ix_(cols, cols)] = jac_f
+        g = np.zeros((n, 2))
+        g[cols] = jac_g
+        q = g @ np.diag([var_v, var_w]) @ g.T
+        kern.ekf_predict(st.x, st.P, n, 0, sc, -1, v, w, dt, var_v, var_w, 0.0, -1,
+                         tgrid, tgeo)
+        np.testing.assert_allclose(st.x[:2], expected[:2], rtol=0, atol=1e-12)
+        assert abs(wrap_angle(st.x[2] - expected[2])) < 1e-12
+        np.testing.assert_allclose(st.P[:n, :n], f @ p0 @ f.T + q, rtol=1e-11, atol=1e-11)
+
+
+@pytest.mark.parametrize(("on_terrain", "calibrated"), [(True, False), (False, False),
+                                                       (True, True)])
+def test_range_kernel_3d_is_the_stacked_update_of_the_lifted_model(on_terrain, calibrated):
+    """``ekf_update_group`` with heights = the stacked Joseph update with ``H`` from
+    ``lifted_range_jacobian`` (terrain-gradient terms, known antenna offsets) at the entry
+    state, and the stack's NIS."""
+    from phalanx.estimators.ekf import kernel_terrain
+    from phalanx.models.ranging import lifted_range_jacobian
+
+    terrain = _rough_terrain() if on_terrain else None
+    extra = kernel_terrain(terrain)
+    rng = np.random.default_rng(6)
+    for _ in range(N_TRIALS):
+        st = _random_state(rng, 0.05, None, (0.5, 0.01) if calibrated else None, 4)
+        n, cal = st.n, st.calibration_col
+        if calibrated:
+            st.x[cal], st.x[cal + 1] = rng.normal(0, 0.3), rng.normal(0, 0.01)
+        b0, e0 = (st.x[cal], st.x[cal + 1]) if calibrated else (0.0, 0.0)
+        col_a = np.array([0, 0, st.column(2)], dtype=np.int64)
+        col_b = np.array([st.column(0), st.column(1), st.column(3)], dtype=np.int64)
+        dz_off = rng.normal(0.0, 3.0, 3)
+        x0, p0 = st.x[:n].copy(), st.P[:n, :n].copy()
+        h = np.zeros((3, n))
+        pred = np.zeros(3)
+        for i, (ca, cb) in enumerate(zip(col_a, col_b, strict=True)):
+            d, ja, jb = lifted_range_jacobian(x0[ca:ca + 2], x0[cb:cb + 2], dz_off[i], terrain)
+            pred[i] = (1.0 + e0) * d + b0
+            h[i, ca:ca + 2] += (1.0 + e0) * ja
+            h[i, cb:cb + 2] += (1.0 + e0) * jb
+            if calibrated:
+                h[i, cal:cal + 2] = [1.0, d]
+        var = 0.04
+        z = pred + rng.normal(0, 0.3, 3)
+        s = h @ p0 @ h.T + var * np.eye(3)
+        k = p0 @ h.T @ np.linalg.inv(s)
+        nu = z - pred
+        ikh = np.eye(n) - k @ h
+        nis, dof, used, rejected = kern.ekf_update_group(
+            st.x, st.P, n, col_a, col_b, z, var, np.inf, 0.0, 0.0, cal, st.x_lin, st.p,
+            dz_off, *extra)
+        assert (dof, used, rejected) == (3, 3, 0)
+        expected_x = x0 + k @ nu
+        expected_x[2] = wrap_angle(expected_x[2])
+        np.testing.assert_allclose(st.x[:n], expected_x, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(st.P[:n, :n], ikh @ p0 @ ikh.T + var * k @ k.T, rtol=1e-9,
+                                   atol=1e-9)
+        assert nis == pytest.approx(float(nu @ np.linalg.solve(s, nu)), rel=1e-9)

@@ -92,3 +92,29 @@ def test_chi2_interval_matches_simulation():
     means = rng.chisquare(3, size=(4000, 50)).mean(axis=1)
     inside = np.mean((means >= lo) & (means <= hi))
     assert 0.93 < inside < 0.97
+
+
+def test_3d_errors_add_the_height_error_and_flat_rows_are_unchanged():
+    """With heights, ``rover_rmse_3d_m^2 = rover_rmse_m^2 + dz^2`` for a constant height
+    error ``dz`` (same samples), likewise for the nodes; a flat run has no 3-D fields."""
+    from dataclasses import replace
+
+    from phalanx import simulate
+    from phalanx.metrics.run import compute_metrics
+    from phalanx.scenario import default_scenario
+
+    sc = default_scenario()
+    res = simulate(sc, seed=3)
+    assert "rover_rmse_3d_m" not in res.metrics.as_dict()
+    truth, out = res.truth, res.output
+    rng = np.random.default_rng(0)
+    truth3 = replace(truth, rover_z_m=rng.normal(0, 2, truth.rover_poses.shape[0]),
+                     node_z_m=rng.normal(0, 2, truth.node_xy.shape[0]))
+    z_nodes = truth3.node_z_m[np.array(out.final.node_ids)]
+    out3 = replace(out, rover_z_m=truth3.rover_z_m + 0.7,
+                   final=replace(out.final, node_z_m=z_nodes - 1.3))
+    m = compute_metrics(sc, truth3, out3)
+    assert m.rover_rmse_m == res.metrics.rover_rmse_m
+    assert m.rover_rmse_3d_m == pytest.approx(math.hypot(m.rover_rmse_m, 0.7), rel=1e-12)
+    assert m.node_rmse_3d_m == pytest.approx(math.hypot(m.node_rmse_m, 1.3), rel=1e-12)
+    assert {"rover_rmse_3d_m", "node_rmse_3d_m"} <= set(m.as_dict())

@@ -238,3 +238,41 @@ def test_vectorized_model_functions_equal_the_scalar_ones():
     u0, _ = range_jacobian(np.ones(2), np.ones(2))
     np.testing.assert_array_equal(u0, 0.0)
     np.testing.assert_allclose(range_between(poses[:, :2], 0.0), np.hypot(*poses[:, :2].T))
+
+
+def test_lifted_range_jacobian_is_the_central_difference_on_terrain():
+    """``lifted_range_jacobian`` (with the terrain-gradient terms and a known antenna offset)
+    equals central differences of ``lifted_range`` at random points of a rough terrain."""
+    from phalanx.models.numerical import numerical_jacobian
+    from phalanx.models.ranging import lifted_range, lifted_range_jacobian
+    from phalanx.models.terrain import rough
+
+    terrain = rough(np.random.default_rng(3), (-30.0, 30.0, -30.0, 30.0), 1.5, 2.0, 6.0)
+    rng = np.random.default_rng(4)
+    for _ in range(50):
+        a, b = rng.uniform(-28.0, 28.0, (2, 2))
+        dz = rng.normal(0.0, 2.0)
+        d, ja, jb = lifted_range_jacobian(a, b, dz, terrain)
+        assert d == pytest.approx(float(lifted_range(a, b, dz, terrain)), abs=1e-12)
+        num = numerical_jacobian(lambda p: lifted_range(p[:2], p[2:], dz, terrain),
+                                 np.concatenate([a, b]), step=1e-7)
+        np.testing.assert_allclose(np.concatenate([ja, jb]), num[0], atol=1e-6)
+
+
+def test_lifted_range_is_the_3d_distance_between_antennas():
+    """Without a terrain, the lifted range is the Euclidean 3-D distance of the members
+    lifted to their heights; with one, to the ground heights plus the offsets."""
+    from phalanx.models.ranging import MemberHeights, lifted_range, range_between
+    from phalanx.models.terrain import rough
+
+    rng = np.random.default_rng(5)
+    a, b = rng.normal(0, 10, (2, 7, 2))
+    za, zb = rng.normal(0, 3, (2, 7))
+    expected = range_between(np.column_stack([a, za]), np.column_stack([b, zb]))
+    np.testing.assert_allclose(lifted_range(a, b, za - zb), expected, atol=1e-12)
+    terrain = rough(rng, (-40.0, 40.0, -40.0, 40.0), 2.0, 2.0, 6.0)
+    lifted = range_between(terrain.surface_point(a, 1.5), terrain.surface_point(b, 0.5))
+    np.testing.assert_allclose(lifted_range(a, b, 1.0, terrain), lifted, atol=1e-12)
+    heights = MemberHeights(rover_m=np.array([0.0, 2.0]), node_m={4: 1.0}, default_node_m=-1.0)
+    np.testing.assert_allclose(heights.offsets([1, 1, 0], [-1, 4, 5], [4, 5, -1]),
+                               [1.0, 2.0, -1.0])

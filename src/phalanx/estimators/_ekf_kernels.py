@@ -29,9 +29,41 @@ _MIN_VARIANCE = 1e-12  # m^2: an innovation std below 1 micrometre carries no in
 
 
 @njit(cache=True)
+def terrain_at(grid, geo, px, py):
+    """Height, gradient and twist ``(h, dh/dx, dh/dy, d2h/dxdy)`` of the bilinear terrain at
+    ``(px, py)``: :class:`phalanx.models.terrain.Terrain`'s ``height``, ``gradient`` and
+    ``hessian`` inlined (held to them by ``tests/test_kernels_model.py``). ``grid``
+    (rows, cols) is ``Terrain.heights_m``, ``geo = (x0, y0, dx, dy)`` its origin and spacing.
+    Outside the grid the edge value holds (derivatives across the edge 0).
+    """
+    rows = grid.shape[0]
+    cols = grid.shape[1]
+    u = (px - geo[0]) / geo[2]
+    v = (py - geo[1]) / geo[3]
+    inside_u = 0.0 <= u <= cols - 1.0
+    inside_v = 0.0 <= v <= rows - 1.0
+    u = min(max(u, 0.0), cols - 1.0)
+    v = min(max(v, 0.0), rows - 1.0)
+    j = min(int(math.floor(u)), cols - 2)
+    i = min(int(math.floor(v)), rows - 2)
+    fu = u - j
+    fv = v - i
+    h00 = grid[i, j]
+    h01 = grid[i, j + 1]
+    h10 = grid[i + 1, j]
+    h11 = grid[i + 1, j + 1]
+    h = (h00 * (1.0 - fu) * (1.0 - fv) + h01 * fu * (1.0 - fv)
+         + h10 * (1.0 - fu) * fv + h11 * fu * fv)
+    gx = ((h01 - h00) * (1.0 - fv) + (h11 - h10) * fv) / geo[2] if inside_u else 0.0
+    gy = ((h10 - h00) * (1.0 - fu) + (h11 - h01) * fu) / geo[3] if inside_v else 0.0
+    twist = (h11 - h10 - h01 + h00) / (geo[2] * geo[3]) if inside_u and inside_v else 0.0
+    return h, gx, gy, twist
+
+
+@njit(cache=True)
 def ekf_predict(  # noqa: PLR0913
     x, P, n, base, scale_col, bias_col, speed, turn_rate, dt, var_speed, var_turn,  # noqa: N803
-    var_bias_walk, turn_col=-1,
+    var_bias_walk, turn_col=-1, tgrid=None, tgeo=None,
 ):
     """Unicycle step of the rover whose ``x, y, heading`` sit at ``base..base+2``, with
     ``P = F P F^T + G diag(var) G^T`` in O(n).
@@ -41,6 +73,11 @@ def ekf_predict(  # noqa: PLR0913
     ``var_bias_walk`` per step; ``turn_col``: column of its turn scale ``k`` (-1: none,
     ``k = 1``). The heading moves by ``dt (k w + b)``
     (:func:`phalanx.models.motion.motion_step`).
+
+    On terrain (``tgrid``, ``tgeo`` of :func:`terrain_at`; ``None``: flat, compiled without
+    it) the speed is along the ground and the horizontal step is ``cos(pitch)`` of it
+    (:func:`phalanx.models.motion.ground_motion_step` and ``ground_motion_jacobians``
+    inlined): ``F`` gains the pitch's derivatives w.r.t. position and heading.
     """
     i0 = base
     i1 = base + 1
@@ -58,18 +95,48 @@ def ekf_predict(  # noqa: PLR0913
     a1 = dt * speed * scale * c
     b0 = dt * speed * c
     b1 = dt * speed * s
+    cos_pitch = 1.0
+    e00 = e01 = e10 = e11 = 0.0
+    if tgrid is not None:
+        # ground_cos_pitch: tan(pitch) = grad h . u, its derivatives through the twist
+        _, gx, gy, twist = terrain_at(tgrid, tgeo, x[i0], x[i1])
+        slope = gx * c + gy * s
+        cos_pitch = 1.0 / math.sqrt(1.0 + slope * slope)
+        dcos = -slope * cos_pitch * cos_pitch * cos_pitch
+        dcos_dx = dcos * twist * s
+        dcos_dy = dcos * twist * c
+        dcos_dheading = dcos * (gy * c - gx * s)
+        dist = dt * speed * scale
+        a0 = dist * (c * dcos_dheading - s * cos_pitch)
+        a1 = dist * (s * dcos_dheading + c * cos_pitch)
+        b0 *= cos_pitch
+        b1 *= cos_pitch
+        e00 = dist * c * dcos_dx
+        e01 = dist * c * dcos_dy
+        e10 = dist * s * dcos_dx
+        e11 = dist * s * dcos_dy
     # F P: rows 0 and 1 read the old row 2, so row 2 (which reads the bias row) goes last.
     for j in range(n):
+        r0 = P[i0, j]
+        r1 = P[i1, j]
         P[i0, j] += a0 * P[i2, j] + (b0 * P[scale_col, j] if has_scale else 0.0)
         P[i1, j] += a1 * P[i2, j] + (b1 * P[scale_col, j] if has_scale else 0.0)
+        if tgrid is not None:
+            P[i0, j] += e00 * r0 + e01 * r1
+            P[i1, j] += e10 * r0 + e11 * r1
         if has_bias:
             P[i2, j] += dt * P[bias_col, j]
         if has_turn:
             P[i2, j] += dk * P[turn_col, j]
     # (F P) F^T: the same order over columns.
     for i in range(n):
+        c0 = P[i, i0]
+        c1 = P[i, i1]
         P[i, i0] += a0 * P[i, i2] + (b0 * P[i, scale_col] if has_scale else 0.0)
         P[i, i1] += a1 * P[i, i2] + (b1 * P[i, scale_col] if has_scale else 0.0)
+        if tgrid is not None:
+            P[i, i0] += e00 * c0 + e01 * c1
+            P[i, i1] += e10 * c0 + e11 * c1
         if has_bias:
             P[i, i2] += dt * P[i, bias_col]
         if has_turn:
@@ -82,6 +149,8 @@ def ekf_predict(  # noqa: PLR0913
     P[i0, i2] = P[i2, i0]
     P[i1, i2] = P[i2, i1]
     q = dt * dt * var_speed
+    if tgrid is not None:  # G's speed column is dt s cos(pitch) u
+        q *= (scale * cos_pitch) ** 2
     P[i0, i0] += q * c * c
     P[i0, i1] += q * c * s
     P[i1, i0] = P[i0, i1]
@@ -89,8 +158,8 @@ def ekf_predict(  # noqa: PLR0913
     P[i2, i2] += dt * dt * var_turn
     if has_bias:
         P[bias_col, bias_col] += var_bias_walk
-    x[i0] += dt * speed * scale * c
-    x[i1] += dt * speed * scale * s
+    x[i0] += dt * speed * scale * cos_pitch * c
+    x[i1] += dt * speed * scale * cos_pitch * s
     x[i2] = (x[i2] + dt * (turn_scale * turn_rate + bias) + math.pi) % (2.0 * math.pi) - math.pi
 
 
@@ -172,7 +241,8 @@ def ekf_anchorize(x, P, n, col, px, py, var):  # noqa: N803
 
 @njit(cache=True)
 def ekf_update_group(  # noqa: PLR0913
-    x, P, n, col_a, col_b, z, var_range, gate, huber_k, tukey_c, cal, x_lin, p  # noqa: N803
+    x, P, n, col_a, col_b, z, var_range, gate, huber_k, tukey_c, cal, x_lin, p,  # noqa: N803
+    dz_off=None, tgrid=None, tgeo=None,
 ):
     """One member's stacked ranges, linearized at the state on entry.
 
@@ -183,17 +253,25 @@ def ekf_update_group(  # noqa: PLR0913
     range calibration states ``b``, ``e`` (-1: none), for the model
     ``z = (1 + e) ||p_a - p_b|| + b`` (:mod:`phalanx.estimators.calibration`). Returns
     ``(nis, dof, used, rejected)``.
+
+    3-D (:func:`phalanx.models.ranging.lifted_range`): ``dz_off`` (m,) the known height
+    difference of each range's two antennas above the terrain (``None``: the flat 2-D model,
+    compiled without any of this); ``tgrid`` (rows, cols) and ``tgeo`` ``(x0, y0, res)`` the
+    terrain of :func:`terrain_at` (``None``: no terrain, heights are the offsets alone).
+    The state stays horizontal: antennas at ``z = h(x, y) + a``.
     """
     for i in range(n):
         x_lin[i] = x[i]
     return ekf_update_group_at(
-        x, P, n, col_a, col_b, z, var_range, gate, huber_k, tukey_c, cal, x_lin, p
+        x, P, n, col_a, col_b, z, var_range, gate, huber_k, tukey_c, cal, x_lin, p,
+        dz_off, tgrid, tgeo,
     )
 
 
 @njit(cache=True)
 def ekf_update_group_at(  # noqa: PLR0913
-    x, P, n, col_a, col_b, z, var_range, gate, huber_k, tukey_c, cal, x_lin, p  # noqa: N803
+    x, P, n, col_a, col_b, z, var_range, gate, huber_k, tukey_c, cal, x_lin, p,  # noqa: N803
+    dz_off=None, tgrid=None, tgeo=None,
 ):
     """:func:`ekf_update_group` linearized at a given ``x_lin`` (n,) instead of the entry state.
 
@@ -202,7 +280,8 @@ def ekf_update_group_at(  # noqa: PLR0913
     EKF.
     """
     nis, dof, used, rejected, _ = ekf_update_group_loglik_at(
-        x, P, n, col_a, col_b, z, var_range, gate, huber_k, tukey_c, cal, math.inf, x_lin, p
+        x, P, n, col_a, col_b, z, var_range, gate, huber_k, tukey_c, cal, math.inf, x_lin, p,
+        dz_off, tgrid, tgeo,
     )
     return nis, dof, used, rejected
 
@@ -230,7 +309,8 @@ def ekf_update_group_loglik(  # noqa: PLR0913
 
 @njit(cache=True)
 def ekf_update_group_loglik_at(  # noqa: PLR0913
-    x, P, n, col_a, col_b, z, var_range, gate, huber_k, tukey_c, cal, nu2_cap, x_lin, p  # noqa: N803
+    x, P, n, col_a, col_b, z, var_range, gate, huber_k, tukey_c, cal, nu2_cap, x_lin, p,  # noqa: N803
+    dz_off=None, tgrid=None, tgeo=None,
 ):
     """The one implementation behind :func:`ekf_update_group_at` and
     :func:`ekf_update_group_loglik`."""
@@ -250,26 +330,58 @@ def ekf_update_group_loglik_at(  # noqa: PLR0913
             continue
         dx = x_lin[ca] - x_lin[cb]
         dy = x_lin[ca + 1] - x_lin[cb + 1]
-        d0 = math.sqrt(dx * dx + dy * dy)
+        if dz_off is None:
+            d0 = math.sqrt(dx * dx + dy * dy)
+        else:
+            # lifted_range_jacobian inlined: dz = h(a) - h(b) + offset, gradient terms
+            dz = dz_off[k]
+            gax = gay = gbx = gby = 0.0
+            if tgrid is not None:
+                ha, gax, gay, _ = terrain_at(tgrid, tgeo, x_lin[ca], x_lin[ca + 1])
+                hb, gbx, gby, _ = terrain_at(tgrid, tgeo, x_lin[cb], x_lin[cb + 1])
+                dz += ha - hb
+            d0 = math.sqrt(dx * dx + dy * dy + dz * dz)
         if d0 < _MIN_RANGE_M:
             rejected += 1
             continue
-        ux = gain * dx / d0
-        uy = gain * dy / d0
-        predicted = (
-            gain * d0
-            + bias
-            + ux * ((x[ca] - x_lin[ca]) - (x[cb] - x_lin[cb]))
-            + uy * ((x[ca + 1] - x_lin[ca + 1]) - (x[cb + 1] - x_lin[cb + 1]))
-        )
+        if dz_off is None:  # the row is [u, -u]
+            ux = gain * dx / d0
+            uy = gain * dy / d0
+            vx = -ux
+            vy = -uy
+        else:  # moving a member uphill raises its antenna: the gradient terms
+            ux = gain * (dx + dz * gax) / d0
+            uy = gain * (dy + dz * gay) / d0
+            vx = -gain * (dx + dz * gbx) / d0
+            vy = -gain * (dy + dz * gby) / d0
+        if dz_off is None:
+            predicted = (
+                gain * d0
+                + bias
+                + ux * ((x[ca] - x_lin[ca]) - (x[cb] - x_lin[cb]))
+                + uy * ((x[ca + 1] - x_lin[ca + 1]) - (x[cb + 1] - x_lin[cb + 1]))
+            )
+        else:
+            predicted = (
+                gain * d0
+                + bias
+                + ux * (x[ca] - x_lin[ca]) + vx * (x[cb] - x_lin[cb])
+                + uy * (x[ca + 1] - x_lin[ca + 1]) + vy * (x[cb + 1] - x_lin[cb + 1])
+            )
         if calibrated:
             predicted += (x[cal] - x_lin[cal]) + d0 * (x[cal + 1] - x_lin[cal + 1])
         innovation = z[k] - predicted
         for i in range(n):  # P h^T from rows (P is symmetric): contiguous reads
-            p[i] = ux * (P[ca, i] - P[cb, i]) + uy * (P[ca + 1, i] - P[cb + 1, i])
+            if dz_off is None:
+                p[i] = ux * (P[ca, i] - P[cb, i]) + uy * (P[ca + 1, i] - P[cb + 1, i])
+            else:
+                p[i] = ux * P[ca, i] + vx * P[cb, i] + uy * P[ca + 1, i] + vy * P[cb + 1, i]
             if calibrated:
                 p[i] += P[cal, i] + d0 * P[cal + 1, i]
-        hph = ux * (p[ca] - p[cb]) + uy * (p[ca + 1] - p[cb + 1])
+        if dz_off is None:
+            hph = ux * (p[ca] - p[cb]) + uy * (p[ca + 1] - p[cb + 1])
+        else:
+            hph = ux * p[ca] + vx * p[cb] + uy * p[ca + 1] + vy * p[cb + 1]
         if calibrated:
             hph += p[cal] + d0 * p[cal + 1]
         s = hph + var_range
@@ -322,14 +434,15 @@ def joseph_scalar_update(x, P, n, p, s, innovation):  # noqa: N803
 @njit(cache=True)
 def ekf_iterated_update_group(  # noqa: PLR0913
     x, P, n, col_a, col_b, z, var_range, gate, huber_k, tukey_c, cal, iterations,  # noqa: N803
-    x_lin, p, x0, P0,  # noqa: N803
+    x_lin, p, x0, P0, dz_off=None, tgrid=None, tgeo=None,  # noqa: N803
 ):
     """Iterated EKF (Gauss-Newton) update of one member's stacked ranges.
 
     Iteration 1 is :func:`ekf_update_group`; each further one restarts from the prior
     ``(x, P)`` on entry, linearized at the previous iterate. ``x0`` (cap,) and ``P0``
-    (cap, cap) are scratch. Returns the NIS and dof of the first pass (the innovation at the
-    prior) and the used/rejected counts of the last.
+    (cap, cap) are scratch; ``dz_off``, ``tgrid``, ``tgeo`` as in :func:`ekf_update_group`.
+    Returns the NIS and dof of the first pass (the innovation at the prior) and the
+    used/rejected counts of the last.
     """
     for i in range(n):
         x0[i] = x[i]
@@ -337,7 +450,8 @@ def ekf_iterated_update_group(  # noqa: PLR0913
         for j in range(n):
             P0[i, j] = P[i, j]
     nis, dof, used, rejected = ekf_update_group_at(
-        x, P, n, col_a, col_b, z, var_range, gate, huber_k, tukey_c, cal, x_lin, p
+        x, P, n, col_a, col_b, z, var_range, gate, huber_k, tukey_c, cal, x_lin, p,
+        dz_off, tgrid, tgeo,
     )
     for _ in range(1, iterations):
         for i in range(n):
@@ -346,7 +460,8 @@ def ekf_iterated_update_group(  # noqa: PLR0913
             for j in range(n):
                 P[i, j] = P0[i, j]
         _, _, used, rejected = ekf_update_group_at(
-            x, P, n, col_a, col_b, z, var_range, gate, huber_k, tukey_c, cal, x_lin, p
+            x, P, n, col_a, col_b, z, var_range, gate, huber_k, tukey_c, cal, x_lin, p,
+            dz_off, tgrid, tgeo,
         )
     return nis, dof, used, rejected
 
@@ -357,7 +472,7 @@ def ekf_run(  # noqa: PLR0913
     n_rovers,
     dep_step, dep_kind, dep_par, dep_rover, full,
     grp_step, grp_start, grp_stop, grp_var, col_a, col_b, z, gate, huber_k, tukey_c, cal,
-    anc_step, anc_col, anc_xy, anc_var,
+    anc_step, anc_col, anc_xy, anc_var, dz_off=None, tgrid=None, tgeo=None,
 ):
     """A whole stream; see :mod:`phalanx.events` for the order within a step.
 
@@ -370,7 +485,8 @@ def ekf_run(  # noqa: PLR0913
     ``dep_par`` = (range, azimuth, var_range, var_azimuth, 0); 1: prior, ``dep_par`` =
     (x, y, cxx, cxy, cyy). Returns every rover's trajectory (K+1, R, 3), its covariance
     (K+1, R, 3, 3), per-group NIS and dof (G,), the final size ``n`` and the counts of
-    ranges used and rejected.
+    ranges used and rejected. ``dz_off`` (R,), ``tgrid``, ``tgeo``: the 3-D range model of
+    :func:`ekf_update_group` (``None``: flat).
     """
     k_steps = odometry.shape[0]
     traj = np.zeros((k_steps + 1, n_rovers, 3))
@@ -394,7 +510,7 @@ def ekf_run(  # noqa: PLR0913
                 x, P, n, base, base + scale_off if scale_off >= 0 else -1,
                 base + bias_off if bias_off >= 0 else -1, o[2], o[3], o[1],
                 odo_var[step - 1, 0], odo_var[step - 1, 1], odo_var[step - 1, 2],
-                base + turn_off if turn_off >= 0 else -1,
+                base + turn_off if turn_off >= 0 else -1, tgrid, tgeo,
             )
         while di < dep_step.shape[0] and dep_step[di] == step:
             q = dep_par[di]
@@ -408,10 +524,16 @@ def ekf_run(  # noqa: PLR0913
         while gi < n_groups and grp_step[gi] == step:
             lo = grp_start[gi]
             hi = grp_stop[gi]
-            g_nis, g_dof, g_used, g_rej = ekf_update_group(
-                x, P, n, col_a[lo:hi], col_b[lo:hi], z[lo:hi], grp_var[gi], gate, huber_k,
-                tukey_c, cal, x_lin, p,
-            )
+            if dz_off is None:
+                g_nis, g_dof, g_used, g_rej = ekf_update_group(
+                    x, P, n, col_a[lo:hi], col_b[lo:hi], z[lo:hi], grp_var[gi], gate, huber_k,
+                    tukey_c, cal, x_lin, p,
+                )
+            else:
+                g_nis, g_dof, g_used, g_rej = ekf_update_group(
+                    x, P, n, col_a[lo:hi], col_b[lo:hi], z[lo:hi], grp_var[gi], gate, huber_k,
+                    tukey_c, cal, x_lin, p, dz_off[lo:hi], tgrid, tgeo,
+                )
             nis[gi] = g_nis
             dof[gi] = g_dof
             used += g_used

@@ -10,7 +10,7 @@ step; an estimator may override it with a faster equivalent.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, ClassVar
 
 import numpy as np
@@ -27,6 +27,7 @@ from phalanx.events import (
     Ranges,
 )
 from phalanx.models.motion import MotionNoise, input_variances
+from phalanx.models.ranging import MemberHeights
 from phalanx.models.terrain import Terrain
 from phalanx.types import FloatArray
 
@@ -64,9 +65,14 @@ class EstimatorSetup:
     terrain : the map of the ground (:class:`~phalanx.models.terrain.Terrain`), as a rover
         with a map has it; ``None`` on flat ground. On terrain the odometry's speed is along
         the ground (:func:`~phalanx.models.motion.ground_motion_step`) and ranges are 3-D
-        between antennas ``antenna_height_m`` above it. An estimator that ignores it runs
-        as on flat ground (it mismodels heights and slopes).
+        between antennas ``antenna_height_m`` above it; the state stays horizontal and every
+        antenna sits at ``z = h(x, y) + a`` (:func:`phalanx.models.ranging.lifted_range`).
+        An estimator without the 3-D model refuses it (``supports_3d``).
     antenna_height_m : height of every antenna above the ground on terrain (m).
+    heights : the members' known heights when they differ (one antenna height cancels in
+        every range): above the terrain, or, without a terrain, above ``z = 0`` (a 3-D
+        recording: the vehicle's height per step, the beacons' surveyed heights). ``None``
+        without a terrain: the flat 2-D model, on today's code path.
     """
 
     initial_pose: FloatArray
@@ -86,6 +92,19 @@ class EstimatorSetup:
     motion_noise: MotionNoise = field(default_factory=MotionNoise)
     terrain: Terrain | None = None
     antenna_height_m: float = 0.0
+    heights: MemberHeights | None = None
+
+    @property
+    def lifted(self) -> bool:
+        """True when ranges are 3-D (a terrain or known heights): the lifted range model."""
+        return self.terrain is not None or self.heights is not None
+
+    def range_offsets(self, steps: Any, members: Any, others: Any) -> FloatArray:
+        """(R,) known height differences of the antennas of each range above the terrain
+        (``dz_offset_m`` of :func:`phalanx.models.ranging.lifted_range`)."""
+        if self.heights is None:
+            return np.zeros(np.shape(members))
+        return self.heights.offsets(steps, members, others)
 
     def generator(self) -> np.random.Generator:
         """The generator to draw from (see ``rng``)."""
@@ -128,13 +147,15 @@ class EstimatorSetup:
 @dataclass(frozen=True)
 class Estimate:
     """A snapshot: rover pose (3,) and covariance (3, 3); nodes in deployment order with
-    positions (n, 2) and their joint covariance (2n, 2n)."""
+    positions (n, 2) and their joint covariance (2n, 2n); in 3-D the nodes' estimated
+    ground heights ``node_z_m`` (n,) (``None``: flat)."""
 
     rover_pose: FloatArray
     rover_cov: FloatArray
     node_ids: tuple[int, ...]
     node_xy: FloatArray
     map_cov: FloatArray
+    node_z_m: FloatArray | None = None
 
     def node_cov(self, index: int) -> FloatArray:
         """(2, 2) marginal covariance of the node at ``index`` in deployment order."""
@@ -161,6 +182,8 @@ class EstimatorOutput:
     extras : estimator-specific values (e.g. estimated odometry scale).
     team_pose, team_cov : (K+1, R, 3) and (K+1, R, 3, 3) every rover of a team after each
         step (``None`` for a single rover: :attr:`rover_pose` is rover 0).
+    rover_z_m : (K+1,) the rover's estimated ground height after each step in 3-D
+        (``None``: flat); see :func:`with_heights`.
     """
 
     times_s: FloatArray
@@ -174,6 +197,7 @@ class EstimatorOutput:
     extras: dict[str, Any] = field(default_factory=dict)
     team_pose: FloatArray | None = None
     team_cov: FloatArray | None = None
+    rover_z_m: FloatArray | None = None
 
     @property
     def n_rovers(self) -> int:
@@ -208,6 +232,26 @@ class RangeStats:
         self.rejected += rejected
 
 
+def with_heights(output: EstimatorOutput, setup: EstimatorSetup) -> EstimatorOutput:
+    """``output`` with its 3-D estimate: the rover's and the nodes' ground heights from the
+    map at their estimated horizontal positions (``z = h(x, y)``), or, without a map, the
+    known heights of :attr:`EstimatorSetup.heights` (a 3-D recording's). Unchanged when
+    flat."""
+    if not setup.lifted:
+        return output
+    final = output.final
+    if setup.terrain is not None:
+        rover_z = np.asarray(setup.terrain.height(output.rover_pose[:, :2]), dtype=float)
+        node_z = np.asarray(setup.terrain.height(final.node_xy.reshape(-1, 2)), dtype=float)
+    else:
+        assert setup.heights is not None
+        steps = np.arange(output.rover_pose.shape[0])
+        rover_z = setup.heights.of(np.full(steps.shape, -1), steps)
+        node_z = setup.heights.of(np.array(final.node_ids, dtype=np.int64),
+                                  np.zeros(len(final.node_ids), dtype=np.int64))
+    return replace(output, rover_z_m=rover_z, final=replace(final, node_z_m=node_z))
+
+
 def parse_options(model: type[StrictModel], options: dict[str, Any], estimator: str) -> Any:
     """Validate ``options`` for ``estimator`` or raise :class:`~phalanx.errors.ConfigError`."""
     return validate_mapping(model, options, f"estimator '{estimator}' options")
@@ -233,12 +277,22 @@ class Estimator(ABC):
     :class:`~phalanx.estimators.initialization.DelayedInitialization`."""
     supports_team: ClassVar[bool] = False
     """True when the estimator handles a stream of several rovers jointly."""
+    supports_3d: ClassVar[bool] = False
+    """True when the estimator implements the 3-D range model (a terrain or known heights in
+    the setup: :attr:`EstimatorSetup.lifted`); the others refuse such a setup."""
     options_model: ClassVar[type[StrictModel]] = NoOptions
 
     def __init__(self, setup: EstimatorSetup, options: dict[str, Any] | None = None) -> None:
         self.setup = setup
         self.options: Any = self.parse_options(setup.options if options is None else options)
+        if setup.lifted and not self.supports_3d:
+            from phalanx.errors import ConfigError
+
+            raise ConfigError(f"estimator '{self.name}' has no 3-D range model; on terrain or a "
+                              "3-D recording use one that has (ekf, ukf)")
         self.stats = RangeStats()
+        self.steps_seen = 0
+        """Odometry steps processed so far (the step of the next ranges)."""
 
     @classmethod
     def parse_options(cls, options: dict[str, Any]) -> Any:
@@ -290,6 +344,7 @@ class Estimator(ABC):
         """Dispatch one event to its handler."""
         if isinstance(event, Odometry):
             self.predict(event)
+            self.steps_seen += 1
         elif isinstance(event, Ranges):
             self.update_ranges(event)
         elif isinstance(event, NodeLaunched):
@@ -332,7 +387,7 @@ class Estimator(ABC):
                 step += 1
             self.process(event)
         poses[step], covs[step] = self.team_estimate()
-        return EstimatorOutput(
+        return with_heights(EstimatorOutput(
             times_s=stream.times_s,
             rover_pose=np.ascontiguousarray(poses[:, 0]),
             rover_cov=np.ascontiguousarray(covs[:, 0]),
@@ -344,4 +399,4 @@ class Estimator(ABC):
             extras=self.extras(),
             team_pose=poses if team > 1 else None,
             team_cov=covs if team > 1 else None,
-        )
+        ), self.setup)

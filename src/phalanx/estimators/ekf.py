@@ -49,6 +49,7 @@ from phalanx.estimators.base import (  # parse_options: re-exported from its old
     EstimatorOutput,
     EstimatorSetup,
     parse_options,
+    with_heights,
 )
 from phalanx.estimators.state import GaussianState, StateLayout
 from phalanx.events import (
@@ -60,6 +61,7 @@ from phalanx.events import (
     Odometry,
 )
 from phalanx.events import Ranges as RangesEvent
+from phalanx.models.terrain import Terrain
 from phalanx.types import FloatArray
 
 
@@ -103,6 +105,7 @@ class ExtendedKalmanFilter(Estimator):
     )
     options_model: ClassVar[type[StrictModel]] = EkfOptions
     supports_team: ClassVar[bool] = True
+    supports_3d: ClassVar[bool] = True
 
     def __init__(self, setup: EstimatorSetup, capacity_nodes: int = 16,
                  options: dict[str, Any] | None = None) -> None:
@@ -111,6 +114,7 @@ class ExtendedKalmanFilter(Estimator):
         self.layout = StateLayout.for_setup(setup, o.gyro_bias_state, o.calibrate_range)
         self.state = GaussianState(self.layout, setup, o.sigma_range_bias_m,
                                    o.sigma_range_scale, capacity_nodes)
+        self._terrain = kernel_terrain(setup.terrain)
 
     # --- noise ----------------------------------------------------------------------
     def step_variances(
@@ -143,7 +147,7 @@ class ExtendedKalmanFilter(Estimator):
         kern.ekf_predict(
             st.x, st.P, st.n, base, scale_col, bias_col,
             event.speed_mps, event.turn_rate_radps, event.dt_s, var_v, var_w, var_b,
-            lay.turn_column(event.rover),
+            lay.turn_column(event.rover), *self._terrain,
         )
 
     def add_launched_node(self, event: NodeLaunched) -> None:
@@ -161,18 +165,29 @@ class ExtendedKalmanFilter(Estimator):
         var = event.sigma_m**2
         cap = st.capacity
         x_lin, p = np.empty(cap), np.empty(cap)
+        lifted = self._lifted_args(np.full(z.shape, self.steps_seen),
+                                   np.full(z.shape, event.member), event.others)
         if o.iterations > 1:
             nis, dof, used, rejected = kern.ekf_iterated_update_group(
                 st.x, st.P, st.n, col_a, col_b, z, var, o.gate, o.huber, o.tukey,
                 self.layout.calibration_col, o.iterations, x_lin, p, np.empty(cap),
-                np.empty((cap, cap)),
+                np.empty((cap, cap)), *lifted,
             )
         else:
             nis, dof, used, rejected = kern.ekf_update_group(
                 st.x, st.P, st.n, col_a, col_b, z, var, o.gate, o.huber, o.tukey,
-                self.layout.calibration_col, x_lin, p,
+                self.layout.calibration_col, x_lin, p, *lifted,
             )
         self._record_group(nis, dof, used, rejected)
+
+    def _lifted_args(self, steps: Any, members: Any, others: Any) -> tuple[Any, ...]:
+        """The kernels' trailing 3-D arguments ``(dz_off, tgrid, tgeo)`` for these ranges
+        (none when flat, so that the flat model compiles and runs as before)."""
+        if not self.setup.lifted:
+            return ()
+        dz_off = np.ascontiguousarray(self.setup.range_offsets(steps, members, others),
+                                      dtype=float)
+        return (dz_off, *self._terrain)
 
     def anchorize(self, event: NodeAnchorized) -> None:
         anchorize(self.state, event)
@@ -211,12 +226,13 @@ class ExtendedKalmanFilter(Estimator):
             packed["col_a"], packed["col_b"], stream.range_m,
             self.options.gate, self.options.huber, self.options.tukey, lay.calibration_col,
             packed["anc_step"], packed["anc_col"], packed["anc_xy"], packed["anc_var"],
+            *self._lifted_args(stream.range_step, stream.range_member, stream.range_other),
         )
         st.n = int(n)
         st.slots = {node: i for i, node in enumerate(stream.node_ids)}
         keep = dof > 0
         team = lay.n_rovers > 1
-        return EstimatorOutput(
+        return with_heights(EstimatorOutput(
             times_s=stream.times_s,
             rover_pose=np.ascontiguousarray(traj[:, 0]),
             rover_cov=np.ascontiguousarray(traj_cov[:, 0]),
@@ -228,7 +244,16 @@ class ExtendedKalmanFilter(Estimator):
             extras=self.extras(),
             team_pose=traj if team else None,
             team_cov=traj_cov if team else None,
-        )
+        ), self.setup)
+
+
+def kernel_terrain(terrain: Terrain | None) -> tuple[FloatArray, ...]:
+    """The terrain as the kernels' ``(tgrid, tgeo)`` (:func:`~phalanx.estimators.
+    _ekf_kernels.terrain_at`); ``()`` without one."""
+    if terrain is None:
+        return ()
+    return (np.ascontiguousarray(terrain.heights_m, dtype=float),
+            np.array([*terrain.origin_xy_m, *terrain.spacing_m], dtype=float))
 
 
 def add_launched_node(state: GaussianState, event: NodeLaunched, full: bool) -> None:

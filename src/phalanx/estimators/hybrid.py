@@ -79,6 +79,7 @@ class HybridEkfBatch(Estimator):
     )
     options_model: ClassVar[type[StrictModel]] = HybridOptions
     supports_team: ClassVar[bool] = False
+    supports_3d: ClassVar[bool] = False  # its batch smoother is 2-D
 
     def __init__(self, setup: EstimatorSetup, capacity_nodes: int = 16) -> None:
         super().__init__(setup)

@@ -41,8 +41,8 @@ from phalanx.events import NodeAnchorized, NodeLaunched, NodePrior, Odometry
 from phalanx.events import Ranges as RangesEvent
 from phalanx.models.angles import wrap_angle
 from phalanx.models.deployment import landing_point
-from phalanx.models.motion import unicycle_step
-from phalanx.models.ranging import calibrated_range, range_between
+from phalanx.models.motion import ground_cos_pitch, unicycle_step
+from phalanx.models.ranging import calibrated_range, lifted_range, range_between
 from phalanx.types import FloatArray
 
 
@@ -138,6 +138,7 @@ class UnscentedKalmanFilter(Estimator):
     )
     options_model: ClassVar[type[StrictModel]] = UkfOptions
     supports_team: ClassVar[bool] = True
+    supports_3d: ClassVar[bool] = True
 
     def __init__(self, setup: EstimatorSetup, capacity_nodes: int = 16) -> None:
         super().__init__(setup)
@@ -183,6 +184,8 @@ class UnscentedKalmanFilter(Estimator):
         bias = chi[:, bias_col] if bias_col >= 0 else 0.0
         turn = chi[:, turn_col] if turn_col >= 0 else 1.0
         dist = event.dt_s * (event.speed_mps * scale + chi[:, n])
+        if self.setup.terrain is not None:  # along the ground: its horizontal share
+            dist = dist * ground_cos_pitch(self.setup.terrain, rover[:2].T, rover[2])[0]
         heading_change = event.dt_s * (turn * event.turn_rate_radps + bias + chi[:, n + 1])
         out = chi[:, :n].copy()
         out[:, base : base + 3] = unicycle_step(rover, dist, heading_change).T
@@ -239,8 +242,14 @@ class UnscentedKalmanFilter(Estimator):
         z, cols_b = z[ok], cols_b[ok]
         sp = self._points(n)
         chi = sp.points(st.mean, st.cov)
-        zs = range_between(chi[:, None, col_a : col_a + 2],
-                           np.stack([chi[:, cols_b], chi[:, cols_b + 1]], axis=-1))
+        xy_b = np.stack([chi[:, cols_b], chi[:, cols_b + 1]], axis=-1)
+        if self.setup.lifted:  # the 3-D model at every sigma point (S, m)
+            dz_off = self.setup.range_offsets(np.full(z.shape, self.steps_seen),
+                                              np.full(z.shape, event.member),
+                                              np.asarray(event.others)[ok])
+            zs = lifted_range(chi[:, None, col_a : col_a + 2], xy_b, dz_off, self.setup.terrain)
+        else:
+            zs = range_between(chi[:, None, col_a : col_a + 2], xy_b)
         if o.calibrate_range:
             m = self.layout.calibration_col
             zs = calibrated_range(zs, chi[:, m, None], chi[:, m + 1, None])

@@ -16,7 +16,7 @@ def sample_steps(n_steps: int, n_samples: int) -> IntArray:
 def rover_rmse(true_xy: FloatArray, est_xy: FloatArray, n_samples: int = 100) -> float:
     """RMSE (m) of rover position over ``n_samples`` evenly spaced times.
 
-    ``true_xy``, ``est_xy``: (K+1, 2) positions at every step.
+    ``true_xy``, ``est_xy``: (K+1, 2) positions at every step (or (K+1, 3) in 3-D).
     """
     idx = sample_steps(true_xy.shape[0] - 1, n_samples)
     err = np.linalg.norm(true_xy[idx] - est_xy[idx], axis=1)

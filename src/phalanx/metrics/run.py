@@ -25,6 +25,11 @@ class RunMetrics:
 
     NaN marks a metric that does not apply (node RMSE with no non-anchor node, collinearity
     with fewer than two nodes).
+
+    On terrain (truth with heights) the position errors above are horizontal, and
+    ``rover_rmse_3d_m`` / ``node_rmse_3d_m`` add the error of the estimated heights (the
+    map's height at the estimated position, or a height state): the same samples and nodes.
+    ``None`` when flat (and then absent from :meth:`as_dict`, so flat rows are unchanged).
     """
 
     rover_rmse_m: float
@@ -43,19 +48,42 @@ class RunMetrics:
     collinearity: float
     mean_momentary_collinearity: float
     n_articulation_points: int
+    rover_rmse_3d_m: float | None = None
+    node_rmse_3d_m: float | None = None
 
     def as_dict(self) -> dict[str, float | int]:
-        return asdict(self)
+        return {k: v for k, v in asdict(self).items() if v is not None}
 
 
 def _node_estimates(truth: GroundTruth, output: EstimatorOutput) -> tuple[FloatArray, FloatArray]:
-    """Estimated node positions (N, 2) in scenario order and the joint covariance of all."""
+    """Estimated node positions (N, 2) in scenario order (NaN for nodes never estimated) and
+    the scenario indices of the estimated nodes in deployment order."""
     n = truth.node_xy.shape[0]
     est = np.full((n, 2), np.nan)
     order = np.array(output.final.node_ids, dtype=np.int64)
     if order.size:
         est[order] = output.final.node_xy
     return est, order
+
+
+def _errors_3d(
+    scenario: Scenario, truth: GroundTruth, output: EstimatorOutput, est_nodes: FloatArray,
+    order: FloatArray,
+) -> tuple[float | None, float | None]:
+    """Rover and node RMSE in 3-D (:class:`RunMetrics`), ``None`` when truth or estimate is
+    flat."""
+    node_z = output.final.node_z_m
+    if truth.rover_z_m is None or truth.node_z_m is None or output.rover_z_m is None \
+            or node_z is None:
+        return None, None
+    true_rover = np.column_stack([truth.rover_poses[:, :2], truth.rover_z_m])
+    est_rover = np.column_stack([output.rover_pose[:, :2], output.rover_z_m])
+    est_z = np.full(truth.node_xy.shape[0], np.nan)
+    if order.size:
+        est_z[order] = node_z
+    return (rover_rmse(true_rover, est_rover, scenario.metrics.rover_samples),
+            node_rmse(np.column_stack([truth.node_xy, truth.node_z_m]),
+                      np.column_stack([est_nodes, est_z]), truth.anchorized))
 
 
 def compute_metrics(
@@ -80,6 +108,7 @@ def compute_metrics(
         map_dof = int(cols.size)
     n_nodes = truth.node_xy.shape[0]
     final_nodes = truth.node_xy
+    rover_3d, node_3d = _errors_3d(scenario, truth, output, est_nodes, order)
     return RunMetrics(
         rover_rmse_m=rover_rmse(truth.rover_poses[:, :2], output.rover_pose[:, :2], samples),
         node_rmse_m=node_rmse(truth.node_xy, est_nodes, truth.anchorized),
@@ -105,4 +134,6 @@ def compute_metrics(
         n_articulation_points=len(articulation_points(final_nodes, truth.comm_range_m))
         if n_nodes >= 3
         else 0,
+        rover_rmse_3d_m=rover_3d,
+        node_rmse_3d_m=node_3d,
     )
