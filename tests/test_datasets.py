@@ -153,9 +153,10 @@ def test_pyfg_round_trip(small_run, tmp_path):
 @pytest.mark.parametrize(
     ("line", "message", "line_no"),
     [
-        ("VERTEX_SE3:QUAT 0 A2 0 0 0 0 0 0 1", "3-D poses", 4),
-        ("VERTEX_XYZ L9 1 2 3", "3-D landmarks", 4),
-        ("EDGE_SE3:QUAT 0 A0 A1 1 0 0 0 0 0 1", "3-D relative", 4),
+        ("VERTEX_SE3:QUAT 0 A2 0 0 0 0 0 0 1", "3-D record in a 2-D file", 4),
+        ("VERTEX_XYZ L9 1 2 3", "3-D record in a 2-D file", 4),
+        ("EDGE_SE3:QUAT 0 A0 A1 1 0 0 0 0 0 1", "3-D record in a 2-D file", 4),
+        ("EDGE_SE3_XYZ 1.0 A1 L0 1 2 3 1 0 0 1 0 1", "pose-landmark measurements", 4),
         ("EDGE_SE2 1.0 A0 B1 1 0 0 1 0 0 1 0 1", "not between consecutive poses of one", 4),
         ("EDGE_SE2 1.0 A0 A1 1 0 0 1 0 0 1 0 1", "second odometry edge", 5),
         ("EDGE_SE2 1.0 A1 A0 1 0 0 1 0 0 1 0 1", "not between consecutive", 4),

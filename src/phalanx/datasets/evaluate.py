@@ -117,7 +117,8 @@ def real_data_setup(
     the same uncertainty, independent between rovers.
 
     A recording that states its odometry covariances (pyfg edges) is taken at its word:
-    its white sigmas, without the motion-scaled defaults and the turn-scale state.
+    its white sigmas, without the motion-scaled defaults and the turn-scale state. A 3-D
+    recording gives its heights (:meth:`Recording.member_heights`): 3-D ranges.
     """
     noise = noise or RealDataNoise()
     dt = float(np.median(recording.odometry[:, 1]))
@@ -138,6 +139,7 @@ def real_data_setup(
         options=dict(options or {}),
         rng=None if seed is None else np.random.default_rng(seed),
         motion_noise=MotionNoise() if stated else noise.motion,
+        heights=recording.member_heights(),
     )
 
 
@@ -321,6 +323,10 @@ def evaluate_recording(
             f"{recording.source}: deployed mode needs surveyed beacon positions, which this "
             "recording lacks; use --mode unknown"
         )
+    if mode == "unknown" and recording.is_3d:
+        raise ConfigError(
+            f"{recording.source}: a 3-D recording in unknown mode: the beacon "
+            "initialisation from ranges is 2-D; use --mode deployed (surveyed beacons)")
     user = dict(options or {})
     rng = np.random.default_rng(seed)
     used = recording

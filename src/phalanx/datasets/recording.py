@@ -31,6 +31,7 @@ import numpy as np
 
 from phalanx.events import ROVER, EventStream, NodePrior, rover_member
 from phalanx.models.motion import integrate_poses
+from phalanx.models.ranging import MemberHeights
 from phalanx.types import FloatArray, IntArray
 
 Mode = Literal["deployed", "unknown"]
@@ -67,6 +68,12 @@ class Recording:
         its own steps (a team recording's ground truth; ``true_poses`` is then ``None``).
     range_steps_given : (R,) the step of each range when the loader knows it exactly (a team
         recording: the later of the two poses' steps); ``None``: from the range times.
+    beacon_z_m : (N,) the beacons' surveyed heights in a 3-D recording (``None``: 2-D).
+    true_z_m : (K+1,) the vehicle's true height at the steps (3-D; ``None``: 2-D).
+    rover_z_m : (K+1,) the vehicle's height as it knows it at the steps (3-D: its 3-D
+        odometry integrated from the start pose, as :mod:`phalanx.io.pyfg` reads it); the
+        estimators take it and the beacon heights as known
+        (:class:`~phalanx.models.ranging.MemberHeights`) and the ranges as 3-D.
     """
 
     name: str
@@ -91,6 +98,21 @@ class Recording:
     start_poses: FloatArray | None = None
     team_true_poses: FloatArray | None = None
     range_steps_given: IntArray | None = None
+    beacon_z_m: FloatArray | None = None
+    true_z_m: FloatArray | None = None
+    rover_z_m: FloatArray | None = None
+
+    @property
+    def is_3d(self) -> bool:
+        """True for a 3-D recording (heights of the vehicle and the beacons)."""
+        return self.rover_z_m is not None
+
+    def member_heights(self) -> MemberHeights | None:
+        """The known heights of a 3-D recording for the range model (``None``: 2-D)."""
+        if self.rover_z_m is None or self.beacon_z_m is None:
+            return None
+        return MemberHeights(rover_m=self.rover_z_m, node_m={
+            int(b): float(z) for b, z in zip(self.beacon_ids, self.beacon_z_m, strict=True)})
 
     @property
     def n_rovers(self) -> int:

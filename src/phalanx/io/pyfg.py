@@ -70,16 +70,17 @@ if TYPE_CHECKING:
 
 _NAME = re.compile(r"^([A-Z])(\d{1,9})$")
 _UNSUPPORTED = {
-    "VERTEX_SE3:QUAT": "3-D poses are not supported",
-    "VERTEX_SE3:QUAT:PRIOR": "3-D poses are not supported",
-    "VERTEX_XYZ": "3-D landmarks are not supported",
-    "VERTEX_XYZ:PRIOR": "3-D landmarks are not supported",
-    "EDGE_SE3:QUAT": "3-D relative poses are not supported",
     "EDGE_SE3_XYZ": "3-D pose-landmark measurements are not supported",
     "EDGE_SE2_XY": "relative pose-to-landmark measurements are not supported",
 }
 _FIELDS = {"VERTEX_SE2": 6, "VERTEX_XY": 4, "EDGE_SE2": 13, "EDGE_RANGE": 6,
-           "VERTEX_SE2:PRIOR": 12, "VERTEX_XY:PRIOR": 8}
+           "VERTEX_SE2:PRIOR": 12, "VERTEX_XY:PRIOR": 8,
+           "VERTEX_SE3:QUAT": 10, "VERTEX_XYZ": 5, "EDGE_SE3:QUAT": 32,
+           "VERTEX_SE3:QUAT:PRIOR": 31, "VERTEX_XYZ:PRIOR": 12}
+_DIMENSION = {"VERTEX_SE2": 2, "VERTEX_XY": 2, "EDGE_SE2": 2, "VERTEX_SE2:PRIOR": 2,
+              "VERTEX_XY:PRIOR": 2, "VERTEX_SE3:QUAT": 3, "VERTEX_XYZ": 3,
+              "EDGE_SE3:QUAT": 3, "VERTEX_SE3:QUAT:PRIOR": 3, "VERTEX_XYZ:PRIOR": 3}
+"""Records of one dimension; ``EDGE_RANGE`` belongs to both. A file is 2-D or 3-D."""
 
 
 def _name(path: Path, line_no: int, token: str) -> tuple[str, int]:
@@ -101,6 +102,73 @@ def _floats(path: Path, line_no: int, tokens: list[str]) -> list[float]:
     return values
 
 
+def _rotation(path: Path, line_no: int, quat: list[float]) -> FloatArray:
+    """Rotation matrix (3, 3), body to world, of the quaternion ``qx qy qz qw`` (unit within
+    1e-3: a file's rounding; normalized)."""
+    norm = math.sqrt(sum(q * q for q in quat))
+    if abs(norm - 1.0) > 1e-3:
+        raise DataError(f"{path}:{line_no}: quaternion qx qy qz qw = {' '.join(map(str, quat))}"
+                        f" is not a unit quaternion (norm {norm:.6g})")
+    x, y, z, w = (q / norm for q in quat)
+    return np.array([
+        [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - z * w), 2.0 * (x * z + y * w)],
+        [2.0 * (x * y + z * w), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - x * w)],
+        [2.0 * (x * z - y * w), 2.0 * (y * z + x * w), 1.0 - 2.0 * (x * x + y * y)],
+    ])
+
+
+def _quaternion(rot: FloatArray) -> tuple[float, float, float, float]:
+    """``qx qy qz qw`` (``qw >= 0``) of a rotation matrix (3, 3)."""
+    from scipy.spatial.transform import Rotation
+
+    qx, qy, qz, qw = Rotation.from_matrix(rot).as_quat()
+    sign = 1.0 if qw >= 0.0 else -1.0
+    return float(sign * qx), float(sign * qy), float(sign * qz), float(sign * qw)
+
+
+def _yaw(rot: FloatArray) -> float:
+    """Heading (rad) of an attitude (3, 3): the body x axis' azimuth (Z-Y-X yaw)."""
+    return math.atan2(rot[1, 0], rot[0, 0])
+
+
+def _attitude(yaw_rad: float, pitch_rad: float) -> FloatArray:
+    """Body-to-world rotation (3, 3) of a vehicle heading ``yaw_rad`` with its nose
+    ``pitch_rad`` up (no roll): body x along ``(cos p cos y, cos p sin y, sin p)``."""
+    cy, sy, cp, sp = math.cos(yaw_rad), math.sin(yaw_rad), math.cos(pitch_rad), \
+        math.sin(pitch_rad)
+    return np.array([[cy * cp, -sy, -cy * sp], [sy * cp, cy, -sy * sp], [sp, 0.0, cp]])
+
+
+def _planar_edges(robot: _Robot) -> dict[int, float]:
+    """A 3-D robot's odometry as the planar edges the estimators take, and its heights.
+
+    The chain of ``EDGE_SE3:QUAT`` records is integrated from the first pose (the vehicle's
+    own dead reckoning, attitude included: roll and pitch come from its odometry or IMU);
+    each step's world displacement, seen from the heading it starts with, is the planar
+    edge ``dx, dy`` and the change of heading its ``dtheta``; the integrated height of each
+    pose is what the vehicle knows of its height (returned by pose index). Stops at the
+    first missing edge (reported by :func:`_robot_track`).
+    """
+    idx = sorted(robot.poses)
+    rot = robot.rotations[idx[0]]
+    z = robot.z[idx[0]]
+    heights = {idx[0]: z}
+    for k in idx[1:]:
+        if k not in robot.edges_3d:
+            break
+        t_rel, r_rel, var_fwd, var_yaw, t = robot.edges_3d[k]
+        yaw0 = _yaw(rot)
+        dp = rot @ t_rel
+        rot = rot @ r_rel
+        c, s = math.cos(yaw0), math.sin(yaw0)
+        dtheta = (_yaw(rot) - yaw0 + math.pi) % (2.0 * math.pi) - math.pi
+        robot.edges[k] = (c * dp[0] + s * dp[1], -s * dp[0] + c * dp[1], dtheta, var_fwd,
+                          var_yaw, t)
+        z += float(dp[2])
+        heights[k] = z
+    return heights
+
+
 @dataclass
 class _Robot:
     """What the file says about one robot: poses by index and the odometry edge into each."""
@@ -109,6 +177,29 @@ class _Robot:
     poses: dict[int, tuple[float, float, float, float]] = field(default_factory=dict)
     edges: dict[int, tuple[float, float, float, float, float, float]] = field(
         default_factory=dict)
+    z: dict[int, float] = field(default_factory=dict)
+    """3-D: each pose's height (the ``poses`` hold ``t, x, y, yaw``)."""
+    rotations: dict[int, FloatArray] = field(default_factory=dict)
+    """3-D: each pose's attitude (3, 3), body to world."""
+    edges_3d: dict[int, tuple[FloatArray, FloatArray, float, float, float]] = field(
+        default_factory=dict)
+    """3-D: the edge into each pose: translation (3,) in the frame of the pose before,
+    relative rotation (3, 3), variances of the forward translation and of the yaw, time."""
+
+
+def _odometry_edge(path: Path, line_no: int, tok: list[str], robots: dict[str, _Robot],
+                   robot_of: Any) -> tuple[_Robot, int]:
+    """The robot and pose index an odometry record (``EDGE_SE2``, ``EDGE_SE3:QUAT``) leads
+    into; refuses loop closures and a second edge into one pose."""
+    la, ia = _name(path, line_no, tok[2])
+    lb, ib = _name(path, line_no, tok[3])
+    if la != lb or ib != ia + 1:
+        raise DataError(f"{path}:{line_no}: {tok[0]} {tok[2]} -> {tok[3]} is not between "
+                        "consecutive poses of one robot (loop closures are not supported)")
+    robot = robot_of(la)
+    if ib in robot.edges or ib in robot.edges_3d:
+        raise DataError(f"{path}:{line_no}: a second odometry edge into {tok[3]}")
+    return robot, ib
 
 
 def _steps_from_times(pose_times: FloatArray) -> tuple[IntArray, IntArray]:
@@ -154,7 +245,7 @@ def _robot_track(path: Path, robot: _Robot, label: str, notes: list[str]) -> dic
     and heading (K_r, 2); poses that repeat a time merge into one step."""
     idx = np.array(sorted(robot.poses))
     if idx.size < 2:
-        raise DataError(f"{path}: one VERTEX_SE2 record of robot {robot.letter}; a recording "
+        raise DataError(f"{path}: one pose record of robot {robot.letter}; a recording "
                         "needs at least two poses (and the odometry between them)")
     if np.any(np.diff(idx) != 1):
         raise DataError(f"{path}: poses of robot {robot.letter} must be numbered "
@@ -188,6 +279,7 @@ def _robot_track(path: Path, robot: _Robot, label: str, notes: list[str]) -> dic
         notes.append(f"{label}odometry edges have lateral components up to {lateral:.3g} m "
                      "(converted to the unicycle step, see phalanx.io.pyfg)")
     return {"first": int(idx[0]), "step_of_pose": step_of_pose, "times": times,
+            "pose_index": idx[last_pose],
             "poses": table[:, 1:4].copy(), "odometry": odometry, "var": e[:, 3:5], "dt": dt}
 
 
@@ -212,6 +304,8 @@ def read_pyfg(path: str | Path, sigma_range_m: float | None = None) -> Recording
     text = read_text_file(path, "pyfg file", DataError)
     robots: dict[str, _Robot] = {}
     landmarks: dict[int, tuple[float, float]] = {}
+    landmark_z: dict[int, float] = {}
+    dimension = 0
     ranges: list[tuple[float, str, int, str, int, float, float, int]] = []
     notes: list[str] = []
 
@@ -228,9 +322,14 @@ def read_pyfg(path: str | Path, sigma_range_m: float | None = None) -> Recording
             raise DataError(f"{path}:{line_no}: {kind}: {_UNSUPPORTED[kind]}")
         if kind not in _FIELDS:
             raise DataError(f"{path}:{line_no}: unknown record type '{kind}'")
+        dim = _DIMENSION.get(kind, dimension)
+        if dimension and dim != dimension:
+            raise DataError(f"{path}:{line_no}: {kind} is a {dim}-D record in a {dimension}-D "
+                            "file (a pyfg file is 2-D or 3-D throughout)")
+        dimension = dim
         if kind.endswith(":PRIOR"):
             # accepted and ignored; checked for shape only
-            if kind == "VERTEX_SE2:PRIOR":
+            if kind in ("VERTEX_SE2:PRIOR", "VERTEX_SE3:QUAT:PRIOR"):
                 letter, idx = _name(path, line_no, tok[2])
                 poses = robot_of(letter).poses
                 if idx != 0 and not (poses and idx == min(poses)):
@@ -257,22 +356,44 @@ def read_pyfg(path: str | Path, sigma_range_m: float | None = None) -> Recording
                                 "start with L")
             x, y = _floats(path, line_no, tok[2:4])
             landmarks[idx] = (x, y)
+        elif kind == "VERTEX_SE3:QUAT":
+            letter, idx = _name(path, line_no, tok[2])
+            if letter == "L":
+                raise DataError(f"{path}:{line_no}: pose named {tok[2]}: L is for landmarks")
+            t, x, y, z, *quat = _floats(path, line_no, [tok[1], *tok[3:10]])
+            rot = _rotation(path, line_no, quat)
+            robot = robot_of(letter)
+            if idx in robot.poses:
+                raise DataError(f"{path}:{line_no}: pose {tok[2]} given twice")
+            robot.poses[idx] = (t, x, y, _yaw(rot))
+            robot.z[idx] = z
+            robot.rotations[idx] = rot
+        elif kind == "VERTEX_XYZ":
+            letter, idx = _name(path, line_no, tok[1])
+            if letter != "L":
+                raise DataError(f"{path}:{line_no}: landmark named {tok[1]}: landmark names "
+                                "start with L")
+            x, y, z = _floats(path, line_no, tok[2:5])
+            landmarks[idx] = (x, y)
+            landmark_z[idx] = z
         elif kind == "EDGE_SE2":
-            la, ia = _name(path, line_no, tok[2])
-            lb, ib = _name(path, line_no, tok[3])
-            if la != lb or ib != ia + 1:
-                raise DataError(f"{path}:{line_no}: EDGE_SE2 {tok[2]} -> {tok[3]} is not "
-                                "between consecutive poses of one robot (loop closures are "
-                                "not supported)")
+            robot, ib = _odometry_edge(path, line_no, tok, robots, robot_of)
             vals = _floats(path, line_no, tok[4:13])
             dx, dy, dth, c11, _, _, c22, _, c33 = vals
             if min(c11, c22, c33) < 0:
                 raise DataError(f"{path}:{line_no}: EDGE_SE2 variances c11, c22 and c33 must "
                                 "not be negative")
-            edges = robot_of(la).edges
-            if ib in edges:
-                raise DataError(f"{path}:{line_no}: a second odometry edge into {tok[3]}")
-            edges[ib] = (dx, dy, dth, c11, c33, _floats(path, line_no, tok[1:2])[0])
+            robot.edges[ib] = (dx, dy, dth, c11, c33, _floats(path, line_no, tok[1:2])[0])
+        elif kind == "EDGE_SE3:QUAT":
+            robot, ib = _odometry_edge(path, line_no, tok, robots, robot_of)
+            t, *vals = _floats(path, line_no, [tok[1], *tok[4:32]])
+            cov = vals[7:]  # upper triangle, row by row: x y z, then the rotation
+            diagonal = [cov[i] for i in (0, 6, 11, 15, 18, 20)]
+            if min(diagonal) < 0:
+                raise DataError(f"{path}:{line_no}: EDGE_SE3:QUAT variances (the diagonal of "
+                                "its 6x6 covariance) must not be negative")
+            robot.edges_3d[ib] = (np.array(vals[:3]), _rotation(path, line_no, vals[3:7]),
+                                  cov[0], cov[20], t)
         else:  # EDGE_RANGE
             la, ia = _name(path, line_no, tok[2])
             lb, ib = _name(path, line_no, tok[3])
@@ -285,10 +406,14 @@ def read_pyfg(path: str | Path, sigma_range_m: float | None = None) -> Recording
             ranges.append((t, la, ia, lb, ib, r, var, line_no))
 
     if not any(rb.poses for rb in robots.values()):
-        raise DataError(f"{path}: no VERTEX_SE2 record (a pyfg recording needs the robot's "
-                        "poses)")
+        raise DataError(f"{path}: no pose record (VERTEX_SE2 or VERTEX_SE3:QUAT: a pyfg "
+                        "recording needs the robot's poses)")
     letters = sorted(robots)
     team = len(letters) > 1
+    if dimension == 3 and team:
+        raise DataError(f"{path}: a 3-D recording of {len(letters)} robots "
+                        f"({', '.join(letters)}): 3-D is supported for one robot")
+    known_z = _planar_edges(robots[letters[0]]) if dimension == 3 else {}
     tracks = [_robot_track(path, robots[a], f"robot {a}: " if team else "", notes)
               for a in letters]
     # the team's steps: every robot's own steps merged by time (stable: robot order on ties)
@@ -319,12 +444,12 @@ def read_pyfg(path: str | Path, sigma_range_m: float | None = None) -> Recording
             if letter == "L":
                 if i not in landmarks:
                     raise DataError(f"{path}:{line_no}: range to landmark L{i}, which has no "
-                                    "VERTEX_XY record")
+                                    "VERTEX_XY / VERTEX_XYZ record")
                 ends.append(i)
                 continue
             if letter not in rank or i not in robots[letter].poses:
                 raise DataError(f"{path}:{line_no}: range from pose {letter}{i}, which has "
-                                "no VERTEX_SE2 record")
+                                "no pose record")
             rover = rank[letter]
             ends.append(rover_member(rover))
             own = tracks[rover]["step_of_pose"][i - tracks[rover]["first"]]
@@ -374,7 +499,19 @@ def read_pyfg(path: str | Path, sigma_range_m: float | None = None) -> Recording
         start_poses=start_poses,
         team_true_poses=held,
         range_steps_given=r_steps[by_step],
+        **(_heights_3d(robots[letters[0]], tracks[0], known_z, beacon_ids, landmark_z)
+           if dimension == 3 else {}),
     )
+
+
+def _heights_3d(robot: _Robot, track: dict[str, Any], known_z: dict[int, float],
+                beacon_ids: IntArray, landmark_z: dict[int, float]) -> dict[str, FloatArray]:
+    """The :class:`Recording` height fields of a one-robot 3-D file: true and known
+    (integrated) heights at the steps, the beacons' surveyed heights."""
+    poses = [int(k) for k in track["pose_index"]]
+    return {"true_z_m": np.array([robot.z[k] for k in poses]),
+            "rover_z_m": np.array([known_z[k] for k in poses]),
+            "beacon_z_m": np.array([landmark_z[int(b)] for b in beacon_ids], dtype=float)}
 
 
 def _fmt(x: float) -> str:
@@ -407,35 +544,17 @@ def _tracks(result: Any, robot: str) -> list[tuple[str, IntArray, FloatArray, fl
              setup.sigma_turn_rate_radps)]
 
 
-def write_pyfg(result: SimulationResult | TeamSimulationResult, path: str | Path,
-               robot: str = "A") -> Path:
-    """Write a phalanx simulation (truth and measurements) as a pyfg file.
-
-    Parameters
-    ----------
-    result : from :func:`phalanx.simulate`, or a team's from
-        :func:`phalanx.simulation.team.simulate_team` (robots ``A, B, ...``, ranges between
-        rovers as pose-pose ``EDGE_RANGE``).
-    path : output file (written atomically).
-    robot : the (first) robot's letter (not ``L``).
-
-    Returns
-    -------
-    The path written.
-    """
-    if not (len(robot) == 1 and robot.isupper() and robot != "L"):
-        raise DataError(f"robot letter must be one capital letter other than L, got '{robot}'")
-    stream = result.stream
-    times = stream.times_s
-    tracks = _tracks(result, robot)
+def _lines_2d(result: Any, tracks: list[tuple[str, IntArray, FloatArray, float, float]]
+              ) -> list[str]:
+    """The vertex and odometry records of a flat simulation (``VERTEX_SE2``, ``EDGE_SE2``)."""
+    stream, times = result.stream, result.stream.times_s
     lines: list[str] = []
     for letter, steps, poses, _, _ in tracks:
         for k in range(poses.shape[0]):
             x, y, th = poses[k]
             lines.append(f"VERTEX_SE2 {_fmt(times[steps[k]])} {letter}{k} {_fmt(x)} {_fmt(y)} "
                          f"{_fmt(th)}")
-    node_ids = sorted(stream.node_ids)
-    for node in node_ids:
+    for node in sorted(stream.node_ids):
         x, y = result.truth.node_xy[node]
         lines.append(f"VERTEX_XY L{node} {_fmt(x)} {_fmt(y)}")
     for letter, steps, poses, sigma_v, sigma_w in tracks:
@@ -448,6 +567,78 @@ def write_pyfg(result: SimulationResult | TeamSimulationResult, path: str | Path
                 f"EDGE_SE2 {_fmt(t)} {letter}{k - 1} {letter}{k} {_fmt(v * dt)} 0.0 "
                 f"{_fmt(w * dt)} " + " ".join(_fmt(c) for c in cov)
             )
+    return lines
+
+
+def _upper_triangle(diagonal: list[float]) -> list[float]:
+    """The upper triangle, row by row, of the diagonal matrix with ``diagonal``."""
+    n = len(diagonal)
+    return [diagonal[i] if i == j else 0.0 for i in range(n) for j in range(i, n)]
+
+
+def _lines_3d(result: Any, track: tuple[str, IntArray, FloatArray, float, float]
+              ) -> list[str]:
+    """The vertex and odometry records of one rover on terrain (``VERTEX_SE3:QUAT``,
+    ``VERTEX_XYZ``, ``EDGE_SE3:QUAT``): the antennas' true positions (the ground height plus
+    the antenna height, so that every range is the distance between its two vertices), the
+    rover's attitude from its heading and the slope along it (no roll), and per step the
+    odometry's distance along the body's x axis (along the ground) with the relative
+    rotation of the turn and the change of pitch, as an IMU-aided odometry reports it."""
+    from phalanx.simulation.run import estimator_setup
+
+    setup = estimator_setup(result.scenario, result.truth)
+    truth, stream, times = result.truth, result.stream, result.stream.times_s
+    if setup.terrain is None:
+        raise DataError("3-D pyfg export needs the run's terrain (the scenario's [terrain])")
+    letter, steps, poses, sigma_v, sigma_w = track
+    antenna = setup.antenna_height_m
+    u = np.column_stack([np.cos(poses[:, 2]), np.sin(poses[:, 2])])
+    pitch = np.arctan(np.sum(setup.terrain.gradient(poses[:, :2]) * u, axis=1))
+    lines: list[str] = []
+    for k in range(poses.shape[0]):
+        x, y, th = poses[k]
+        quat = " ".join(_fmt(q) for q in _quaternion(_attitude(th, pitch[k])))
+        lines.append(f"VERTEX_SE3:QUAT {_fmt(times[steps[k]])} {letter}{k} {_fmt(x)} {_fmt(y)} "
+                     f"{_fmt(truth.rover_z_m[k] + antenna)} {quat}")
+    for node in sorted(stream.node_ids):
+        x, y = truth.node_xy[node]
+        lines.append(f"VERTEX_XYZ L{node} {_fmt(x)} {_fmt(y)} "
+                     f"{_fmt(truth.node_z_m[node] + antenna)}")
+    for k in range(1, poses.shape[0]):
+        t, dt, v, w = stream.odometry[steps[k] - 1]
+        rel = _attitude(0.0, pitch[k - 1]).T @ _attitude(w * dt, pitch[k])
+        quat = " ".join(_fmt(q) for q in _quaternion(rel))
+        cov = _upper_triangle([(sigma_v * dt) ** 2] * 3 + [(sigma_w * dt) ** 2] * 3)
+        lines.append(f"EDGE_SE3:QUAT {_fmt(t)} {letter}{k - 1} {letter}{k} {_fmt(v * dt)} 0.0 "
+                     f"0.0 {quat} " + " ".join(_fmt(c) for c in cov))
+    return lines
+
+
+def write_pyfg(result: SimulationResult | TeamSimulationResult, path: str | Path,
+               robot: str = "A") -> Path:
+    """Write a phalanx simulation (truth and measurements) as a pyfg file.
+
+    Parameters
+    ----------
+    result : from :func:`phalanx.simulate`, or a team's from
+        :func:`phalanx.simulation.team.simulate_team` (robots ``A, B, ...``, ranges between
+        rovers as pose-pose ``EDGE_RANGE``). A run on terrain is written in 3-D
+        (``VERTEX_SE3:QUAT``, ``VERTEX_XYZ``, ``EDGE_SE3:QUAT``; one rover).
+    path : output file (written atomically).
+    robot : the (first) robot's letter (not ``L``).
+
+    Returns
+    -------
+    The path written.
+    """
+    if not (len(robot) == 1 and robot.isupper() and robot != "L"):
+        raise DataError(f"robot letter must be one capital letter other than L, got '{robot}'")
+    stream = result.stream
+    tracks = _tracks(result, robot)
+    if result.truth.rover_z_m is not None:
+        lines = _lines_3d(result, tracks[0])
+    else:
+        lines = _lines_2d(result, tracks)
 
     def name(member: int, step: int) -> str:
         if member >= 0:
