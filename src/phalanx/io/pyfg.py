@@ -635,7 +635,7 @@ def write_pyfg(result: SimulationResult | TeamSimulationResult, path: str | Path
         raise DataError(f"robot letter must be one capital letter other than L, got '{robot}'")
     stream = result.stream
     tracks = _tracks(result, robot)
-    if result.truth.rover_z_m is not None:
+    if getattr(result.truth, "rover_z_m", None) is not None:  # a team has no heights yet
         lines = _lines_3d(result, tracks[0])
     else:
         lines = _lines_2d(result, tracks)
