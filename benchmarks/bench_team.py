@@ -5,6 +5,7 @@ default scenario (the reference for "keeps its speed": run this script once with
 on the same machine, and compare ``default_ekf_us_per_range``).
 
     python benchmarks/bench_team.py [--repeat 5] [--single-only] [--crb-runs 150]
+        [--smoother-poses 2500 --smoother-estimators ekf,isam2,batch --smoother-rovers 1,2,4]
 
 Every figure is the median of ``--repeat`` timed runs after one warm-up run (numba
 compilation excluded), with the min-max spread.
@@ -66,6 +67,57 @@ def team(repeat: int) -> None:
               f"{1e3 * med:7.1f} ({1e3 * lo:.1f}-{1e3 * hi:.1f})  {1e6 * med / n:8.3f}")
 
 
+def long_team(n_rovers: int, poses: int, n_nodes: int = 12):
+    """``n_rovers`` rovers, each ``poses`` steps (1 s, 0.2 m/s) back and forth along its own
+    east-west lane of the team study's 60 m x 40 m area, sharing ``n_nodes`` nodes launched
+    along the first leg (node 0 an anchor), ranging each other within 30 m."""
+    from phalanx.scenario.model import Scenario
+
+    length, width, speed = 60.0, 40.0, 0.2
+    legs = max(1, round(poses * speed / length))
+    share = [n_nodes // n_rovers + (r < n_nodes % n_rovers) for r in range(n_rovers)]
+    rovers, node = [], 0
+    for r in range(n_rovers):
+        y = width * (r + 0.5) / n_rovers
+        nodes = []
+        for j in range(share[r]):
+            nodes.append({"launch_at_distance_m": length * (j + 0.5) / share[r],
+                          "range_m": 10.0, "azimuth_deg": 90.0 if j % 2 else -90.0,
+                          "anchor": node == 0})
+            node += 1
+        rovers.append({"start_xy_m": (0.0, y), "speed_mps": speed, "dt_s": 1.0,
+                       "waypoints_m": [(length if i % 2 == 0 else 0.0, y) for i in range(legs)],
+                       "nodes": nodes})
+    return Scenario.model_validate({"name": f"long_team_{n_rovers}x{poses}", "rovers": rovers})
+
+
+def smoothers(poses: int, estimators: tuple[str, ...], team_sizes: tuple[int, ...]) -> None:
+    """One timed run each (the smoothers compile nothing; ``--repeat`` does not apply) of
+    the joint estimators on :func:`long_team`, with the pooled rover and the node RMSE."""
+    from phalanx.estimators import make_estimator
+    from phalanx.simulation.team import simulate_team_truth, team_metrics, team_setup
+
+    print(f"joint smoothers, {poses} poses per rover")
+    print("estimator  rovers  steps  ranges  rover-rover  run_s   us/range  rover_rmse  "
+          "node_rmse")
+    for n_rovers in team_sizes:
+        sc = long_team(n_rovers, poses)
+        truth, stream, told = simulate_team_truth(sc, np.random.default_rng(5))
+        setup = team_setup(sc, truth, told)
+        n = stream.range_m.shape[0]
+        rr = int(np.sum((stream.range_member < 0) & (stream.range_other < 0)))
+        for name in estimators:
+            if name == "ekf":
+                make_estimator(name, setup).run(stream)  # compile
+            start = time.perf_counter()
+            out = make_estimator(name, setup).run(stream)
+            wall = time.perf_counter() - start
+            m = team_metrics(truth, out)
+            print(f"{name:<9}  {n_rovers:>6}  {stream.n_steps:>5}  {n:>6}  {rr:>11}  "
+                  f"{wall:6.1f}  {1e6 * wall / n:8.1f}  {m.pooled_rover_rmse_m:10.3f}  "
+                  f"{m.node_rmse_m:9.3f}", flush=True)
+
+
 def crb(runs: int) -> None:
     """A 4-rover team (8 nodes, the test scenario of tests/test_team.py): RMS over ``runs``
     seeds of the joint EKF's node RMSE against the RMS of its posterior CRB."""
@@ -95,6 +147,11 @@ def main() -> None:
     ap.add_argument("--single-only", action="store_true")
     ap.add_argument("--crb-runs", type=int, default=0,
                     help="also the 4-rover node RMSE against its CRB over this many seeds")
+    ap.add_argument("--smoother-poses", type=int, default=0,
+                    help="also the joint isam2/batch (and ekf) on 1-4 rovers of this many "
+                         "poses each (the issue's figure: 2500)")
+    ap.add_argument("--smoother-estimators", default="ekf,isam2,batch")
+    ap.add_argument("--smoother-rovers", default="1,2,4")
     args = ap.parse_args()
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"load average {os.getloadavg()[0]:.1f}")
@@ -103,6 +160,9 @@ def main() -> None:
         team(args.repeat)
     if args.crb_runs:
         crb(args.crb_runs)
+    if args.smoother_poses:
+        smoothers(args.smoother_poses, tuple(args.smoother_estimators.split(",")),
+                  tuple(int(r) for r in args.smoother_rovers.split(",")))
 
 
 if __name__ == "__main__":

@@ -139,30 +139,33 @@ def _tiers_head(path: Path, out: Path, poses: int, rename: dict[str, str]) -> Pa
     return out
 
 
-def _joint_ekf(rec):
+def _joint(rec, estimator="ekf"):
     from phalanx.datasets.evaluate import real_data_setup
 
     setup = real_data_setup(rec, odometry_scale="inflate")
     assert setup.n_rovers == 4 and setup.initial_cov.shape == (12, 12)
-    return make_estimator("ekf", setup).run(to_stream(rec, "deployed",
-                                                      rng=np.random.default_rng(0)))
+    return make_estimator(estimator, setup).run(to_stream(rec, "deployed",
+                                                          rng=np.random.default_rng(0)))
 
 
 @needs_tiers
-def test_swapping_rovers_changes_only_labels(tmp_path):
+@pytest.mark.parametrize(("estimator", "atol"), [("ekf", 1e-9), ("isam2", 1e-6)])
+def test_swapping_rovers_changes_only_labels(tmp_path, estimator, atol):
     """Robots A and C swapped in the file: every rover's estimate and the map are the same,
-    under the swapped labels (to rounding: simultaneous steps run in another order)."""
+    under the swapped labels (to rounding: simultaneous steps run in another order; the
+    joint iSAM2 to its solver's rounding: another elimination order)."""
     from phalanx.io.pyfg import read_pyfg
 
-    a = read_pyfg(_tiers_head(TIERS, tmp_path / "a.pyfg", 400, {}))
-    b = read_pyfg(_tiers_head(TIERS, tmp_path / "b.pyfg", 400, {"A": "C", "C": "A"}))
-    out_a, out_b = _joint_ekf(a), _joint_ekf(b)
+    poses = 400 if estimator == "ekf" else 300
+    a = read_pyfg(_tiers_head(TIERS, tmp_path / "a.pyfg", poses, {}))
+    b = read_pyfg(_tiers_head(TIERS, tmp_path / "b.pyfg", poses, {"A": "C", "C": "A"}))
+    out_a, out_b = _joint(a, estimator), _joint(b, estimator)
     perm = [2, 1, 0, 3]
     for r in range(4):
         np.testing.assert_allclose(
             out_a.team_pose[a.rover_steps(r), r],
-            out_b.team_pose[b.rover_steps(perm[r]), perm[r]], atol=1e-9)
-    np.testing.assert_allclose(out_a.final.node_xy, out_b.final.node_xy, atol=1e-9)
+            out_b.team_pose[b.rover_steps(perm[r]), perm[r]], atol=atol)
+    np.testing.assert_allclose(out_a.final.node_xy, out_b.final.node_xy, atol=atol)
     assert rover_member(2) == -3
 
 

@@ -197,7 +197,7 @@ def evaluate_team(
         raise ConfigError(f"odometry_noise: expected stated or matched, got '{odometry_noise}'")
     if not estimator_class(estimator).supports_team:
         raise ConfigError(f"estimator '{estimator}' handles one rover; a team recording needs "
-                          "a team estimator (ekf, ukf)")
+                          "a team estimator (ekf, ukf, isam2, batch)")
     if np.isnan(recording.beacon_xy).any():
         raise ConfigError(f"{recording.source}: a team runs in deployed mode, which needs the "
                           "surveyed position of every beacon")

@@ -61,6 +61,19 @@ each odometry factor's heading sigma is floored at ``min_step_heading_sigma_rad`
 per step) to stay well conditioned. An indeterminate system still left ends in a
 :class:`~phalanx.errors.SolverError` naming the variable (exit code 2 in the CLI).
 
+A team (``EstimatorSetup.initial_pose`` (R, 3)) is one graph: every rover has its own
+keyframe chain and odometry parameters (keys ``pose_key(k, r)``, ...: rover ``r``'s
+variables are indexed ``k + r 2^40``, so rover 0's keys are the single rover's), one start
+prior each (the start covariance must be block-diagonal), the nodes are shared, any rover
+launches, and a rover-to-rover range is :func:`pose_pose_range_error` between the two
+rovers' last keyframes through their dead-reckoned segments (calibrated as every range
+with ``calibrate_range``). iSAM2 reports every rover online with its own covariance; the
+smoothed team paths are ``extras["smoothed_team_pose"]`` (K+1, R, 3); the batch reports
+them as ``team_pose`` / ``team_cov``.
+
+The batch runs Levenberg-Marquardt from Python (:func:`levenberg_marquardt`): GTSAM's own
+optimizer copies every variable for each call of a Python factor.
+
 Output: ``rover_pose`` of ``isam2`` is the online (filtered) estimate after each step with
 its marginal covariance; the smoothed trajectory is in ``extras["smoothed_rover_pose"]``.
 ``batch`` has no online estimate: its ``rover_pose`` is the smoothed trajectory. ``final``
@@ -80,14 +93,21 @@ from pydantic import Field, model_validator
 
 from phalanx.errors import ConfigError, SolverError
 from phalanx.estimators.base import Estimate, Estimator, EstimatorOutput, EstimatorSetup
-from phalanx.events import ROVER, EventStream, NodeAnchorized, NodeLaunched, NodePrior, Odometry
+from phalanx.events import (
+    EventStream,
+    NodeAnchorized,
+    NodeLaunched,
+    NodePrior,
+    Odometry,
+    member_rover,
+)
 from phalanx.events import Ranges as RangesEvent
 from phalanx.models.angles import wrap_angle
 from phalanx.models.deployment import landing_point
 from phalanx.models.motion import motion_jacobians
 from phalanx.models.ranging import calibrated_range_jacobian
 from phalanx.scenario.model import StrictModel
-from phalanx.types import FloatArray
+from phalanx.types import FloatArray, IntArray
 
 _MIN_SIGMA = 1e-6
 _DEFAULT_K = {"huber": 1.345, "tukey": 4.685}
@@ -137,24 +157,30 @@ class FactorGraphOptions(StrictModel):
         return self.robust, k
 
 
-def pose_key(k: int) -> int:
-    return gtsam.symbol("x", k)
+_ROVER_STRIDE = 1 << 40
+"""Rover ``r``'s variables are indexed ``step + r * _ROVER_STRIDE`` (rover 0: the step
+itself), so one letter per variable type keeps one relinearization threshold per type."""
+
+
+def pose_key(k: int, rover: int = 0) -> int:
+    """Key of rover ``rover``'s pose at (team) step ``k``."""
+    return gtsam.symbol("x", k + rover * _ROVER_STRIDE)
 
 
 def node_key(node: int) -> int:
     return gtsam.symbol("l", node)
 
 
-def bias_key(k: int) -> int:
-    return gtsam.symbol("b", k)
+def bias_key(k: int, rover: int = 0) -> int:
+    return gtsam.symbol("b", k + rover * _ROVER_STRIDE)
 
 
-def scale_key(k: int) -> int:
-    return gtsam.symbol("s", k)
+def scale_key(k: int, rover: int = 0) -> int:
+    return gtsam.symbol("s", k + rover * _ROVER_STRIDE)
 
 
-def turn_key(k: int) -> int:
-    return gtsam.symbol("k", k)
+def turn_key(k: int, rover: int = 0) -> int:
+    return gtsam.symbol("k", k + rover * _ROVER_STRIDE)
 
 
 CALIBRATION_KEY = gtsam.symbol("c", 0)
@@ -242,6 +268,49 @@ def calibrated_point_range_error(
     (1, 2), (1, 2) w.r.t. ``a``, ``b``, ``cal = [b0, e]``."""
     predicted, jac = calibrated_range_jacobian(a, b, cal[0], cal[1])
     return np.array([predicted - z]), jac[None, :2], jac[None, 2:4], jac[None, 4:]
+
+
+def _body_point_jacobian(pose: FloatArray, offset: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """The world point ``t + R o`` (2,) of the body offset ``o`` of ``pose`` and its Jacobian
+    (2, 3) w.r.t. GTSAM's Pose2 tangent (retract ``p * Expmap(delta)``)."""
+    r = _rot_t(pose[2]).T
+    return pose[:2] + r @ offset, np.column_stack([r, r @ np.array([-offset[1], offset[0]])])
+
+
+def pose_pose_range_error(
+    pose_a: FloatArray, offset_a: FloatArray, pose_b: FloatArray, offset_b: FloatArray,
+    cal: FloatArray, z: float,
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """Rover-to-rover range residual: the calibrated range
+    (:func:`~phalanx.models.ranging.calibrated_range_jacobian`, ``cal = [b, e]``) between the
+    points ``t + R o`` of two keyframe poses (3,) through their body offsets (2,) (the
+    dead reckoning since each keyframe), minus ``z``; and its Jacobians (1, 3), (1, 3)
+    w.r.t. the Pose2 tangents and (1, 2) w.r.t. ``cal``."""
+    q_a, j_a = _body_point_jacobian(pose_a, offset_a)
+    q_b, j_b = _body_point_jacobian(pose_b, offset_b)
+    predicted, jac = calibrated_range_jacobian(q_a, q_b, float(cal[0]), float(cal[1]))
+    return (np.array([predicted - z]), (jac[:2] @ j_a)[None, :], (jac[2:4] @ j_b)[None, :],
+            jac[4:][None, :])
+
+
+def _pose_pose_range_factor(
+    noise: Any, keys: list[int], z: float, offset_a: FloatArray, offset_b: FloatArray
+) -> gtsam.CustomFactor:
+    """Keys ``[pose_a, pose_b]`` or ``[pose_a, pose_b, c0]`` (range calibration)."""
+
+    def error(this: gtsam.CustomFactor, values: gtsam.Values, jac: list | None) -> FloatArray:
+        ks = this.keys()
+        cal = values.atVector(ks[2]) if len(ks) == 3 else np.zeros(2)
+        e, h_a, h_b, h_c = pose_pose_range_error(
+            _vec(values.atPose2(ks[0])), offset_a, _vec(values.atPose2(ks[1])), offset_b,
+            cal, z)
+        if jac is not None:
+            jac[0], jac[1] = h_a, h_b
+            if len(ks) == 3:
+                jac[2] = h_c
+        return e
+
+    return gtsam.CustomFactor(noise, keys, error)
 
 
 def _calibrated_range_factor(
@@ -343,11 +412,51 @@ class _Segment:
         return gtsam.Pose2(self.t[0], self.t[1], self.phi)
 
 
+def _start_priors(setup: EstimatorSetup) -> list[tuple[FloatArray, FloatArray]]:
+    """Each rover's start pose (3,) and its world-frame covariance (3, 3).
+
+    The smoothers put one prior on each rover's first pose, so a team's joint start
+    covariance must be block-diagonal (as the simulator's ``start = "prior"`` makes it)."""
+    poses = setup.start_poses()
+    cov = np.asarray(setup.initial_cov, dtype=float)
+    if poses.shape[0] == 1:
+        return [(poses[0], cov[:3, :3])]
+    blocks = [cov[3 * r:3 * r + 3, 3 * r:3 * r + 3] for r in range(poses.shape[0])]
+    off = cov.copy()
+    for r in range(poses.shape[0]):
+        off[3 * r:3 * r + 3, 3 * r:3 * r + 3] = 0.0
+    if np.any(off != 0.0):
+        raise ConfigError("the smoothers take an independent start prior per rover: the "
+                          "team's start covariance must be block-diagonal")
+    return list(zip(poses, blocks, strict=True))
+
+
+@dataclass
+class _Chain:
+    """One rover's keyframe chain: its last keyframe, the keyframe steps and the dead
+    reckoning since the last one."""
+
+    rover: int
+    kf_step: int = 0
+    keyframes: list[int] = field(default_factory=lambda: [0])
+    segment: _Segment = field(default_factory=_Segment)
+
+    @property
+    def kf_key(self) -> int:
+        return pose_key(self.kf_step, self.rover)
+
+
 class FactorGraphEstimator(Estimator):
-    """Builds the factor graph from events; subclasses decide when and how to solve."""
+    """Builds the factor graph from events; subclasses decide when and how to solve.
+
+    A team is one graph: a keyframe chain per rover (:class:`_Chain`, keys
+    :func:`pose_key` ``(k, rover)``), the shared nodes, and rover-to-rover range factors
+    (:func:`pose_pose_range_error`) between the rovers' chains. One rover is the team of
+    one (the same keys and factors as before teams)."""
 
     name: ClassVar[str] = "factor_graph"
     options_model: ClassVar[type[StrictModel]] = FactorGraphOptions
+    supports_team: ClassVar[bool] = True
     online_gate: ClassVar[bool] = True
     """Gate each range when it arrives (iSAM2); the batch gates after optimizing instead."""
 
@@ -357,9 +466,7 @@ class FactorGraphEstimator(Estimator):
         self.with_scale = setup.odometry_scale == "state"
         self.with_bias = o.gyro_bias_state and setup.has_gyro_bias
         self.step = 0
-        self.kf_step = 0
-        self.keyframes: list[int] = [0]
-        self.segment = _Segment()
+        self.chains = [_Chain(r) for r in range(setup.n_rovers)]
         self.nodes: list[int] = []
         self.pair_buffer: dict[tuple[int, int], list[float]] = {}
         self.new_factors = gtsam.NonlinearFactorGraph()
@@ -368,13 +475,6 @@ class FactorGraphEstimator(Estimator):
         self._kernel, self._range_k = o.kernel
         self.range_log: list[tuple[Any, float, int]] = []
         """Every range factor added, with its sigma and the ranges it stands for."""
-        pose0 = setup.start_poses()[0]  # a team of one may come as (1, 3)
-        cov_w = np.asarray(setup.initial_cov, dtype=float)[:3, :3]
-        t = _body_to_world(pose0[2]).T
-        cov_b = t @ cov_w @ t.T + _MIN_SIGMA**2 * np.eye(3)
-        self._add(gtsam.PriorFactorPose2(
-            pose_key(0), gtsam.Pose2(*pose0), gtsam.noiseModel.Gaussian.Covariance(cov_b)))
-        self.new_values.insert(pose_key(0), gtsam.Pose2(*pose0))
         # the odometry parameters, one variable per keyframe each (a chain, so that the cost
         # of an update does not grow with the run): name, key, prior mean and std
         self.params: list[tuple[str, Any, float, float]] = []
@@ -385,15 +485,38 @@ class FactorGraphEstimator(Estimator):
             self.params.append(("bias", bias_key, 0.0, max(setup.sigma_gyro_bias_radps, 1e-12)))
         if setup.sigma_turn_scale > 0.0:
             self.params.append(("turn", turn_key, 1.0, setup.sigma_turn_scale))
-        for _, key, mean, sigma in self.params:
-            self._add(gtsam.PriorFactorVector(
-                key(0), np.array([mean]), gtsam.noiseModel.Isotropic.Sigma(1, sigma)))
-            self.new_values.insert(key(0), np.array([mean]))
+        for rover, (pose0, cov_w) in enumerate(_start_priors(setup)):
+            t = _body_to_world(pose0[2]).T
+            cov_b = t @ cov_w @ t.T + _MIN_SIGMA**2 * np.eye(3)
+            self._add(gtsam.PriorFactorPose2(pose_key(0, rover), gtsam.Pose2(*pose0),
+                                             gtsam.noiseModel.Gaussian.Covariance(cov_b)))
+            self.new_values.insert(pose_key(0, rover), gtsam.Pose2(*pose0))
+            for _, key, mean, sigma in self.params:
+                self._add(gtsam.PriorFactorVector(
+                    key(0, rover), np.array([mean]), gtsam.noiseModel.Isotropic.Sigma(1, sigma)))
+                self.new_values.insert(key(0, rover), np.array([mean]))
         if o.calibrate_range:
             self._add(gtsam.PriorFactorVector(
                 CALIBRATION_KEY, np.zeros(2), gtsam.noiseModel.Diagonal.Sigmas(
                     np.array([o.sigma_range_bias_m, o.sigma_range_scale]))))
             self.new_values.insert(CALIBRATION_KEY, np.zeros(2))
+
+    # --- rover 0's chain under the names of the single-rover smoother ----------------
+    @property
+    def kf_step(self) -> int:
+        return self.chains[0].kf_step
+
+    @property
+    def keyframes(self) -> list[int]:
+        return self.chains[0].keyframes
+
+    @property
+    def segment(self) -> _Segment:
+        return self.chains[0].segment
+
+    @property
+    def kf_key(self) -> int:
+        return self.chains[0].kf_key
 
     # --- what subclasses provide ----------------------------------------------------
     def pose_value(self, key: int) -> gtsam.Pose2:
@@ -408,24 +531,28 @@ class FactorGraphEstimator(Estimator):
         """Current estimate of entry ``index`` of a vector variable (scale, bias, calibration)."""
         raise NotImplementedError
 
-    def param_value(self, name: str, values: gtsam.Values | None = None) -> float:
-        """Current estimate of an odometry parameter at the last keyframe (``"scale"``,
-        ``"bias"``, ``"turn"``; 1, 0, 1 where it is not a variable), from ``values`` or the
-        solver."""
+    def param_value(self, name: str, values: gtsam.Values | None = None, rover: int = 0
+                    ) -> float:
+        """Current estimate of an odometry parameter of rover ``rover`` at its last keyframe
+        (``"scale"``, ``"bias"``, ``"turn"``; 1, 0, 1 where it is not a variable), from
+        ``values`` or the solver."""
         for pname, key, _, _ in self.params:
             if pname == name:
+                k = key(self.chains[rover].kf_step, rover)
                 if values is not None:
-                    return float(values.atVector(key(self.kf_step))[0])
-                return self.vector_value(key(self.kf_step))
+                    return float(values.atVector(k)[0])
+                return self.vector_value(k)
         return 0.0 if name == "bias" else 1.0
 
-    def scale_value(self) -> float:
-        """Current odometry-scale estimate (1 without the scale variable)."""
-        return self.param_value("scale")
+    def scale_value(self, rover: int = 0) -> float:
+        """Current odometry-scale estimate of rover ``rover`` (1 without the scale variable)."""
+        return self.param_value("scale", rover=rover)
 
-    def param_keys(self) -> list[int]:
-        """Keys of the last keyframe's odometry parameters, in the EKF's column order."""
-        return [key(self.kf_step) for _, key, _, _ in self.params]
+    def param_keys(self, rover: int = 0) -> list[int]:
+        """Keys of rover ``rover``'s last keyframe's odometry parameters, in the EKF's column
+        order."""
+        chain = self.chains[rover]
+        return [key(chain.kf_step, rover) for _, key, _, _ in self.params]
 
     def marginal_xy(self, key: int) -> FloatArray | None:
         """(2, 2) world-frame position marginal of a variable; ``None``: no gating."""
@@ -445,58 +572,60 @@ class FactorGraphEstimator(Estimator):
                 gtsam.noiseModel.mEstimator.Tukey.Create(self._range_k), base)
         return base
 
-    @property
-    def kf_key(self) -> int:
-        return pose_key(self.kf_step)
-
-    def _segment_offset(self, values: gtsam.Values | None = None) -> gtsam.Pose2:
-        """The segment since the last keyframe under the current odometry parameters."""
-        seg = self.segment
-        s = self.param_value("scale", values)
-        turn = self.param_value("turn", values) * seg.phi + seg.dt_s * self.param_value(
-            "bias", values)
+    def _segment_offset(self, values: gtsam.Values | None = None, rover: int = 0
+                        ) -> gtsam.Pose2:
+        """Rover ``rover``'s segment since its last keyframe under the current odometry
+        parameters."""
+        seg = self.chains[rover].segment
+        s = self.param_value("scale", values, rover)
+        turn = self.param_value("turn", values, rover) * seg.phi + seg.dt_s * self.param_value(
+            "bias", values, rover)
         return gtsam.Pose2(s * seg.t[0], s * seg.t[1], turn)
 
-    def _current_pose(self) -> gtsam.Pose2:
-        """Estimate of the rover now: last keyframe composed with the scaled segment."""
-        return self.pose_value(self.kf_key).compose(self._segment_offset())
+    def _current_pose(self, rover: int = 0) -> gtsam.Pose2:
+        """Estimate of rover ``rover`` now: its last keyframe composed with the scaled
+        segment."""
+        return self.pose_value(self.chains[rover].kf_key).compose(
+            self._segment_offset(rover=rover))
 
-    def _new_keyframe(self) -> None:
-        seg = self.segment
+    def _new_keyframe(self, rover: int = 0) -> None:
+        chain = self.chains[rover]
+        seg = chain.segment
         if seg.steps == 0:
             return
-        guess = self._current_pose()
-        key = pose_key(self.step)
+        guess = self._current_pose(rover)
+        key = pose_key(self.step, rover)
         self.new_values.insert(key, guess)
-        keys = [self.kf_key, key, *self.param_keys()]
+        keys = [chain.kf_key, key, *self.param_keys(rover)]
         for name, pkey, _, _ in self.params:
-            self.new_values.insert(pkey(self.step), np.array([self.param_value(name)]))
+            self.new_values.insert(pkey(self.step, rover),
+                                   np.array([self.param_value(name, rover=rover)]))
             if name == "bias":
                 walk = max(self.setup.sigma_gyro_bias_walk_radps * math.sqrt(seg.steps), 1e-12)
             else:
                 walk = self.options.parameter_walk_per_sqrt_s * math.sqrt(max(seg.dt_s, 1e-9))
             self._add(gtsam.BetweenFactorVector(
-                pkey(self.kf_step), pkey(self.step), np.array([0.0]),
+                pkey(chain.kf_step, rover), pkey(self.step, rover), np.array([0.0]),
                 gtsam.noiseModel.Isotropic.Sigma(1, walk)))
         noise = gtsam.noiseModel.Gaussian.Covariance(seg.cov)
         self._add(_odometry_factor(noise, keys, seg.t.copy(), seg.phi, seg.dt_s,
                                    tuple(name for name, _, _, _ in self.params)))
-        self.kf_step = self.step
-        self.keyframes.append(self.step)
-        self.segment = _Segment()
+        chain.kf_step = self.step
+        chain.keyframes.append(self.step)
+        chain.segment = _Segment()
 
     def predict(self, event: Odometry) -> None:
         self._end_of_step()
         self.step += 1
         var_v, var_w = self.setup.input_variances(
-            event.speed_mps, event.turn_rate_radps, event.dt_s, self.with_bias)
+            event.speed_mps, event.turn_rate_radps, event.dt_s, self.with_bias, event.rover)
         # a floor keeps the factor full rank at a standstill (no heading noise there)
         floor = (self.options.min_step_heading_sigma_rad / event.dt_s) ** 2
-        self.segment.advance(event, float(var_v), max(float(var_w), floor),
-                             self.options.lateral_sigma_m**2)
-        seg = self.segment
+        seg = self.chains[event.rover].segment
+        seg.advance(event, float(var_v), max(float(var_w), floor),
+                    self.options.lateral_sigma_m**2)
         if seg.steps >= self.options.pose_every and seg.dt_s >= self.options.keyframe_s - 1e-9:
-            self._new_keyframe()
+            self._new_keyframe(event.rover)
         if self.step % self.options.node_range_window == 0:
             self._flush_pairs()
 
@@ -510,8 +639,9 @@ class FactorGraphEstimator(Estimator):
 
     def add_launched_node(self, event: NodeLaunched) -> None:
         self._check_new_node(event.node)
-        self._new_keyframe()
-        pose = self._current_pose()
+        self._new_keyframe(event.rover)
+        pose = self._current_pose(event.rover)
+        launch_key = self.chains[event.rover].kf_key
         key = node_key(event.node)
         rho, beta = event.range_m, event.azimuth_rad
         guess = gtsam.Point2(*landing_point(_vec(pose), rho, beta))
@@ -520,10 +650,10 @@ class FactorGraphEstimator(Estimator):
             noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([
                 max(event.sigma_azimuth_rad, _MIN_SIGMA), max(event.sigma_range_m, _MIN_SIGMA)]))
             self._add(gtsam.BearingRangeFactor2D(
-                self.kf_key, key, gtsam.Rot2(event.azimuth_rad), event.range_m, noise))
+                launch_key, key, gtsam.Rot2(event.azimuth_rad), event.range_m, noise))
         else:
             noise = gtsam.noiseModel.Isotropic.Sigma(2, self.options.drop_sigma_m)
-            self._add(_offset_factor(noise, self.kf_key, key, np.zeros(2)))
+            self._add(_offset_factor(noise, launch_key, key, np.zeros(2)))
 
     def add_node_prior(self, event: NodePrior) -> None:
         if event.position_m is None or event.covariance_m2 is None:
@@ -560,39 +690,56 @@ class FactorGraphEstimator(Estimator):
         return nu2 <= gate**2, nu2
 
     def update_ranges(self, event: RangesEvent) -> None:
-        members = [event.member, *(int(o) for o in event.others)]
-        rover_idx = [i for i, m in enumerate(members) if m == ROVER]
         used = rejected = dof = 0
         nis = 0.0
         var = event.sigma_m**2
         self._sigma_range = event.sigma_m
-        rover_pose = self._current_pose() if rover_idx else None
+        where: dict[int, tuple[FloatArray, int]] = {}
         for other, z in zip(event.others, event.range_m, strict=True):
             a, b = event.member, int(other)
-            if (a != ROVER and a not in self.nodes) or (b != ROVER and b not in self.nodes):
+            if not (self._known(a) and self._known(b)):
                 rejected += 1
                 continue
-            if a == ROVER or b == ROVER:
-                node = b if a == ROVER else a
-                assert rover_pose is not None
-                cal = self._calibration()
-                predicted, jac = calibrated_range_jacobian(
-                    np.array([rover_pose.x(), rover_pose.y()]),
-                    self.point_value(node_key(node)), cal[0], cal[1])
-                ok, nu2 = self._gate(float(z), predicted, jac[:2],
-                                     [self.kf_key, node_key(node)], var)
-                if not ok:
-                    rejected += 1
-                    continue
-                self._add_rover_range(node, float(z), event.sigma_m)
-            else:
+            if a >= 0 and b >= 0:
                 self.pair_buffer.setdefault((min(a, b), max(a, b)), []).append(float(z))
-                nu2 = math.nan
+                used += 1
+                continue
+            if a >= 0:  # a node's range to a rover: the rover first, as the rover's own
+                a, b = b, a
+            (p_a, key_a), (p_b, key_b) = self._member_at(a, where), self._member_at(b, where)
+            cal = self._calibration()
+            predicted, jac = calibrated_range_jacobian(p_a, p_b, cal[0], cal[1])
+            ok, nu2 = self._gate(float(z), predicted, jac[:2], [key_a, key_b], var)
+            if not ok:
+                rejected += 1
+                continue
+            if b >= 0:
+                self._add_rover_range(b, float(z), event.sigma_m, member_rover(a))
+            else:
+                self._add_rover_rover_range(member_rover(a), member_rover(b), float(z),
+                                            event.sigma_m)
             used += 1
             if not math.isnan(nu2):
                 nis += nu2
                 dof += 1
         self._record_group(nis, dof, used, rejected)
+
+    def _known(self, member: int) -> bool:
+        """Whether a range member is in the graph (a rover of the team, a deployed node)."""
+        return member_rover(member) < len(self.chains) if member < 0 else member in self.nodes
+
+    def _member_at(self, member: int, cache: dict[int, tuple[FloatArray, int]]
+                   ) -> tuple[FloatArray, int]:
+        """Current position (2,) of a range member and the key whose marginal gates it (a
+        rover's last keyframe), cached in ``cache`` for one range group."""
+        if member not in cache:
+            if member < 0:
+                rover = member_rover(member)
+                pose = self._current_pose(rover)
+                cache[member] = np.array([pose.x(), pose.y()]), self.chains[rover].kf_key
+            else:
+                cache[member] = self.point_value(node_key(member)), node_key(member)
+        return cache[member]
 
     def _add_range(self, factor: Any, sigma_m: float, count: int) -> None:
         self._add(factor)
@@ -605,17 +752,36 @@ class FactorGraphEstimator(Estimator):
         return np.array([self.vector_value(CALIBRATION_KEY, 0),
                          self.vector_value(CALIBRATION_KEY, 1)])
 
-    def _add_rover_range(self, node: int, z: float, sigma_m: float) -> None:
+    def _segment_translation(self, rover: int) -> FloatArray:
+        """Rover ``rover``'s position offset (2,) from its last keyframe, in that keyframe's
+        frame, under the current odometry scale."""
+        seg = self.chains[rover].segment
+        return seg.t * self.scale_value(rover) if seg.steps else np.zeros(2)
+
+    def _add_rover_range(self, node: int, z: float, sigma_m: float, rover: int = 0) -> None:
         noise = self._range_noise(sigma_m)
-        keys = [self.kf_key, node_key(node)]
+        chain = self.chains[rover]
+        keys = [chain.kf_key, node_key(node)]
         if self.options.calibrate_range:
-            offset = self.segment.t * self.scale_value() if self.segment.steps else np.zeros(2)
-            factor = _calibrated_range_factor(noise, keys + [CALIBRATION_KEY], z, offset)
-        elif self.segment.steps == 0:
+            factor = _calibrated_range_factor(noise, keys + [CALIBRATION_KEY], z,
+                                              self._segment_translation(rover))
+        elif chain.segment.steps == 0:
             factor = gtsam.RangeFactor2D(*keys, z, noise)
         else:
-            factor = gtsam.RangeFactorWithTransform2D(*keys, z, noise, self.segment.pose())
+            factor = gtsam.RangeFactorWithTransform2D(*keys, z, noise, chain.segment.pose())
         self._add_range(factor, sigma_m, 1)
+
+    def _add_rover_rover_range(self, rover_a: int, rover_b: int, z: float, sigma_m: float
+                               ) -> None:
+        """A range between two rovers' current poses: their keyframes through their
+        segments (:func:`pose_pose_range_error`), calibrated as every range when
+        ``calibrate_range``."""
+        keys = [self.chains[rover_a].kf_key, self.chains[rover_b].kf_key]
+        if self.options.calibrate_range:
+            keys.append(CALIBRATION_KEY)
+        self._add_range(_pose_pose_range_factor(
+            self._range_noise(sigma_m), keys, z, self._segment_translation(rover_a),
+            self._segment_translation(rover_b)), sigma_m, 1)
 
     def _flush_pairs(self) -> None:
         sigma = self._sigma_range
@@ -678,6 +844,38 @@ class FactorGraphEstimator(Estimator):
             pose = pose.compose(self._segment_offset(values))
         return _vec(pose)
 
+    def team_estimate(self) -> tuple[FloatArray, FloatArray]:
+        """Every rover's current pose (R, 3) and covariance (R, 3, 3)."""
+        now = [self.rover_estimate(r) for r in range(len(self.chains))]
+        return np.array([p for p, _ in now]), np.array([c for _, c in now])
+
+    def smoothed_path(self, values: gtsam.Values, online: FloatArray, rover: int,
+                      moves: FloatArray) -> tuple[FloatArray, IntArray]:
+        """Rover ``rover``'s smoothed pose after every step (K+1, 3) from the solution
+        ``values``, and the index of each step's keyframe in its chain (K+1,).
+
+        ``online`` (K+1, 3) is the rover's online path, ``moves`` (K,) whether each step
+        moves the rover. A step at which the rover has not moved since its keyframe takes the
+        keyframe's pose; one between keyframes (``pose_every > 1``, ``keyframe_s``) its
+        online pose shifted by its keyframe's change."""
+        steps = np.array(self.chains[rover].keyframes)
+        poses = np.array([_vec(values.atPose2(pose_key(k, rover))) for k in steps])
+        own = np.concatenate([[0], np.cumsum(moves)])
+        idx = np.searchsorted(steps, np.arange(own.size), side="right") - 1
+        exact = own[steps[idx]] == own
+        path = online.copy()
+        path[exact] = poses[idx[exact]]
+        kf = idx[~exact]
+        path[~exact, :2] += poses[kf, :2] - online[steps[kf], :2]
+        return path, idx
+
+    def _smoothed_team(self, values: gtsam.Values, stream: EventStream, online: FloatArray
+                       ) -> FloatArray:
+        """Every rover's smoothed path (K+1, R, 3) (:meth:`smoothed_path`)."""
+        return np.stack([self.smoothed_path(values, online[:, r], r,
+                                            stream.odometry_rover == r)[0]
+                         for r in range(len(self.chains))], axis=1)
+
     def _extras_from(self, values: gtsam.Values) -> dict[str, Any]:
         out: dict[str, Any] = {"keyframe_steps": np.array(self.keyframes, dtype=np.int64)}
         out["smoothed_rover_pose"] = np.array(
@@ -685,6 +883,9 @@ class FactorGraphEstimator(Estimator):
         names = {"scale": "odometry_scale", "bias": "gyro_bias_radps", "turn": "turn_scale"}
         for name, _, _, _ in self.params:
             out[names[name]] = self.param_value(name, values)
+            if len(self.chains) > 1:
+                out[f"{names[name]}_per_rover"] = np.array(
+                    [self.param_value(name, values, r) for r in range(len(self.chains))])
         if self.options.calibrate_range:
             cal = values.atVector(CALIBRATION_KEY)
             out["range_bias_m"], out["range_scale_error"] = float(cal[0]), float(cal[1])
@@ -724,8 +925,13 @@ class Isam2Smoother(FactorGraphEstimator):
         self.isam = gtsam.ISAM2(params)
         self._marginal_cache: dict[int, FloatArray] = {}
         self._vector_cache: dict[int, FloatArray] = {}
+        self._value_cache: dict[int, Any] = {}
+        """Poses and points of the last solution asked for (each a partial
+        back-substitution in iSAM2): a team asks for every rover's keyframe each step."""
         self._pending_ranges = 0
-        self._rover_cov: FloatArray | None = None
+        self._rover_cov: list[FloatArray | None] = [None] * len(self.chains)
+        """Per rover: the joint covariance of its pose now and its odometry parameters,
+        propagated since the last solve (``None``: take it from the solver)."""
         self._flush()
 
     def _thresholds(self) -> Any:
@@ -770,23 +976,28 @@ class Isam2Smoother(FactorGraphEstimator):
         self.new_values = gtsam.Values()
         self._marginal_cache = {}
         self._vector_cache = {}
+        self._value_cache = {}
         self._pending_ranges = 0
-        self._rover_cov = None
+        self._rover_cov = [None] * len(self.chains)
 
     def predict(self, event: Odometry) -> None:
-        if self._rover_cov is not None:
+        if self._rover_cov[event.rover] is not None:
             self._propagate(event)
         super().predict(event)
 
     def _propagate(self, event: Odometry) -> None:
         """One motion step of the joint covariance of the rover pose (world frame) and the
-        odometry parameters, as the EKF predicts it (:mod:`phalanx.models.motion`)."""
-        pose = _vec(self._current_pose())
+        odometry parameters of the moving rover, as the EKF predicts it
+        (:mod:`phalanx.models.motion`)."""
+        rover = event.rover
+        cov = self._rover_cov[rover]
+        assert cov is not None
+        pose = _vec(self._current_pose(rover))
         var_v, var_w = self.setup.input_variances(
-            event.speed_mps, event.turn_rate_radps, event.dt_s, self.with_bias)
-        scale = self.scale_value()
+            event.speed_mps, event.turn_rate_radps, event.dt_s, self.with_bias, rover)
+        scale = self.scale_value(rover)
         pose_f, pose_g = motion_jacobians(np.append(pose, scale), event.speed_mps, event.dt_s)
-        n = self._rover_cov.shape[0]
+        n = cov.shape[0]
         jac_f = np.eye(n)
         jac_f[:3, :3] = pose_f[:3, :3]
         jac_g = np.zeros((n, 2))
@@ -802,7 +1013,7 @@ class Isam2Smoother(FactorGraphEstimator):
                 q[3 + i, 3 + i] = self.setup.sigma_gyro_bias_walk_radps**2
             else:
                 jac_f[2, 3 + i] = event.dt_s * event.turn_rate_radps
-        self._rover_cov = (jac_f @ self._rover_cov @ jac_f.T
+        self._rover_cov[rover] = (jac_f @ cov @ jac_f.T
                            + jac_g @ np.diag([float(var_v), float(var_w)]) @ jac_g.T + q)
 
     def _in_solver(self, key: int) -> bool:
@@ -811,12 +1022,16 @@ class Isam2Smoother(FactorGraphEstimator):
     def pose_value(self, key: int) -> gtsam.Pose2:
         if self.new_values.exists(key):
             return self.new_values.atPose2(key)
-        return self.isam.calculateEstimatePose2(key)
+        if key not in self._value_cache:
+            self._value_cache[key] = self.isam.calculateEstimatePose2(key)
+        return self._value_cache[key]
 
     def point_value(self, key: int) -> FloatArray:
         if self.new_values.exists(key):
             return np.asarray(self.new_values.atPoint2(key))
-        return np.asarray(self.isam.calculateEstimatePoint2(key))
+        if key not in self._value_cache:
+            self._value_cache[key] = np.asarray(self.isam.calculateEstimatePoint2(key))
+        return self._value_cache[key]
 
     def vector_value(self, key: int, index: int = 0) -> float:
         if self.new_values.exists(key):
@@ -826,8 +1041,10 @@ class Isam2Smoother(FactorGraphEstimator):
         return float(self._vector_cache[key][index])
 
     def marginal_xy(self, key: int) -> FloatArray | None:
-        if key == self.kf_key and not self._in_solver(key):
-            return self.rover_estimate()[1][:2, :2]
+        if not self._in_solver(key):
+            for chain in self.chains:
+                if key == chain.kf_key:
+                    return self.rover_estimate(chain.rover)[1][:2, :2]
         if not self._in_solver(key):
             return None
         if key not in self._marginal_cache:
@@ -837,29 +1054,31 @@ class Isam2Smoother(FactorGraphEstimator):
             self._marginal_cache[key] = cov[:2, :2]
         return self._marginal_cache[key]
 
-    def rover_estimate(self) -> tuple[FloatArray, FloatArray]:
+    def rover_estimate(self, rover: int = 0) -> tuple[FloatArray, FloatArray]:
         self._end_of_step()
-        pose = _vec(self._current_pose())
-        if self._rover_cov is None:
-            self._rover_cov = self._solved_rover_cov()
-        return pose, self._rover_cov[:3, :3].copy()
+        pose = _vec(self._current_pose(rover))
+        cov = self._rover_cov[rover]
+        if cov is None:
+            cov = self._rover_cov[rover] = self._solved_rover_cov(rover)
+        return pose, cov[:3, :3].copy()
 
-    def _solved_rover_cov(self) -> FloatArray:
-        """Joint covariance of the rover now (world frame) and the odometry parameters from
-        the solver (the last keyframe must be in it): the keyframe's marginal composed with
-        the segment since."""
-        if not self._in_solver(self.kf_key):
+    def _solved_rover_cov(self, rover: int = 0) -> FloatArray:
+        """Joint covariance of rover ``rover`` now (world frame) and its odometry parameters
+        from the solver (its last keyframe must be in it): the keyframe's marginal composed
+        with the segment since."""
+        chain = self.chains[rover]
+        if not self._in_solver(chain.kf_key):
             self._flush()
-        kf = self.isam.calculateEstimatePose2(self.kf_key)
-        keys = [self.kf_key, *self.param_keys()]
+        kf = self.isam.calculateEstimatePose2(chain.kf_key)
+        keys = [chain.kf_key, *self.param_keys(rover)]
         joint = self.isam.jointMarginalCovariance(keys).fullMatrix()
         t = np.eye(joint.shape[0])
         t[:3, :3] = _body_to_world(kf.theta())
         cov = t @ joint @ t.T
-        if self.segment.steps:
+        seg = chain.segment
+        if seg.steps:
             # first order: the segment offset rotates with the keyframe heading
-            seg = self.segment
-            off = _rot_t(kf.theta()).T @ (self.scale_value() * seg.t)
+            off = _rot_t(kf.theta()).T @ (self.scale_value(rover) * seg.t)
             j = np.eye(cov.shape[0])
             j[0, 2], j[1, 2] = -off[1], off[0]
             cov = j @ cov @ j.T
@@ -878,6 +1097,15 @@ class Isam2Smoother(FactorGraphEstimator):
     def extras(self) -> dict[str, Any]:
         self._flush()
         return self._extras_from(self.isam.calculateEstimate())
+
+    def run(self, stream: EventStream) -> EstimatorOutput:
+        """The base driver; a team's smoothed paths go to ``extras["smoothed_team_pose"]``
+        (K+1, R, 3)."""
+        out = super().run(stream)
+        if out.team_pose is not None:
+            out.extras["smoothed_team_pose"] = self._smoothed_team(
+                self.isam.calculateEstimate(), stream, out.team_pose)
+        return out
 
 
 class BatchSmoother(FactorGraphEstimator):
@@ -920,8 +1148,8 @@ class BatchSmoother(FactorGraphEstimator):
             return float(self.new_values.atVector(key)[index])
         return float(self.values.atVector(key)[index])
 
-    def rover_estimate(self) -> tuple[FloatArray, FloatArray]:
-        return _vec(self._current_pose()), np.full((3, 3), np.nan)
+    def rover_estimate(self, rover: int = 0) -> tuple[FloatArray, FloatArray]:
+        return _vec(self._current_pose(rover)), np.full((3, 3), np.nan)
 
     def _add(self, factor: Any) -> None:
         super()._add(factor)
@@ -949,9 +1177,7 @@ class BatchSmoother(FactorGraphEstimator):
         return result
 
     def _lm(self, graph: gtsam.NonlinearFactorGraph, init: gtsam.Values) -> gtsam.Values:
-        params = gtsam.LevenbergMarquardtParams()
-        params.setMaxIterations(self.options.max_iterations)
-        return gtsam.LevenbergMarquardtOptimizer(graph, init, params).optimize()
+        return levenberg_marquardt(graph, init, self.options.max_iterations)
 
     def finalize(self) -> Estimate:
         result = self.optimize()
@@ -969,28 +1195,78 @@ class BatchSmoother(FactorGraphEstimator):
         return self._extras_from(self.result)
 
     def run(self, stream: EventStream) -> EstimatorOutput:
-        """The base driver, then the smoothed trajectory and marginals as ``rover_pose``."""
+        """The base driver, then the smoothed trajectories and marginals as ``rover_pose``
+        (and ``team_pose`` / ``team_cov`` for a team)."""
         out = super().run(stream)
         assert self.result is not None
-        steps = np.array(self.keyframes)
-        poses = np.array([_vec(self.result.atPose2(pose_key(k))) for k in steps])
-        covs = np.array([_pose_cov_world(self._marginals.marginalCovariance(pose_key(k)),
-                                         self.result.atPose2(pose_key(k))) for k in steps])
-        k_all = np.arange(stream.n_steps + 1)
-        idx = np.searchsorted(steps, k_all, side="right") - 1
-        rover_pose, rover_cov = out.rover_pose.copy(), out.rover_cov.copy()
-        exact = steps[idx] == k_all
-        rover_pose[exact], rover_cov[exact] = poses[idx[exact]], covs[idx[exact]]
-        # between keyframes (pose_every > 1): shift the online path by its keyframe's change
-        if not exact.all():
-            kf = idx[~exact]
-            rover_pose[~exact, :2] += poses[kf, :2] - out.rover_pose[steps[kf], :2]
-            rover_cov[~exact] = covs[idx[~exact]]
+        online = out.team_pose if out.team_pose is not None else out.rover_pose[:, None]
+        paths, covs = [], []
+        for r, chain in enumerate(self.chains):
+            path, idx = self.smoothed_path(self.result, online[:, r], r,
+                                           stream.odometry_rover == r)
+            keys = [pose_key(k, r) for k in chain.keyframes]
+            kf_covs = np.array([_pose_cov_world(self._marginals.marginalCovariance(key),
+                                                self.result.atPose2(key)) for key in keys])
+            paths.append(path)
+            covs.append(kf_covs[idx])
+        team = len(self.chains) > 1
         return EstimatorOutput(
-            times_s=out.times_s, rover_pose=rover_pose, rover_cov=rover_cov, final=out.final,
+            times_s=out.times_s, rover_pose=paths[0], rover_cov=covs[0], final=out.final,
             nis=out.nis, nis_dof=out.nis_dof, n_ranges_used=self.stats.used,
             n_ranges_rejected=self.stats.rejected, extras=out.extras,
+            team_pose=np.stack(paths, axis=1) if team else None,
+            team_cov=np.stack(covs, axis=1) if team else None,
         )
+
+
+_LM_LAMBDA_INITIAL, _LM_LAMBDA_FACTOR, _LM_LAMBDA_MAX = 1e-5, 10.0, 1e5
+_LM_RELATIVE_TOL = _LM_ABSOLUTE_TOL = 1e-5
+
+
+def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, init: gtsam.Values,
+                        max_iterations: int) -> gtsam.Values:
+    """Levenberg-Marquardt on ``graph`` from ``init``, driven from Python with GTSAM's
+    linearization and sparse elimination, under the defaults of GTSAM's optimizer (initial
+    damping 1e-5 times the identity, factor 10, up to 1e5; stop when the error falls by
+    less than 1e-5 relative or absolute).
+
+    Why not ``gtsam.LevenbergMarquardtOptimizer``: inside GTSAM's optimizer every call of a
+    Python ``CustomFactor`` (the odometry and rover-to-rover factors) copies the whole
+    ``Values`` to hand it to Python, so one iteration costs (custom factors) x (variables):
+    22 s for a two-rover run of 2,259 steps against 0.5 s here. Values the optimizer holds
+    in Python are handed over without a copy."""
+    values = init
+    error = graph.error(values)
+    lam = _LM_LAMBDA_INITIAL
+    dims = values.dims()
+    for _ in range(max_iterations):
+        linear = graph.linearize(values)
+        while True:
+            delta = _damped(linear, dims, lam).optimize()
+            trial = values.retract(delta)
+            trial_error = graph.error(trial)
+            if trial_error < error:
+                break
+            lam *= _LM_LAMBDA_FACTOR
+            if lam > _LM_LAMBDA_MAX:
+                return values
+        decrease = error - trial_error
+        values, lam = trial, lam / _LM_LAMBDA_FACTOR
+        error = trial_error
+        if decrease <= _LM_ABSOLUTE_TOL or decrease <= _LM_RELATIVE_TOL * (error + decrease):
+            break
+    return values
+
+
+def _damped(linear: gtsam.GaussianFactorGraph, dims: dict[int, int], lam: float
+            ) -> gtsam.GaussianFactorGraph:
+    """``linear`` with the damping ``lam ||delta||^2`` (one unit prior per variable)."""
+    damped = linear.clone()
+    sigma = 1.0 / math.sqrt(lam)
+    for key, dim in dims.items():
+        damped.add(gtsam.JacobianFactor(key, np.eye(dim), np.zeros(dim),
+                                        gtsam.noiseModel.Isotropic.Sigma(dim, sigma)))
+    return damped
 
 
 def marginals_of(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values) -> Any:

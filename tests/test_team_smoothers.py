@@ -1,0 +1,134 @@
+"""The joint team smoothers (``isam2``, ``batch``): one factor graph for every rover, the
+shared nodes and the rover-to-rover ranges. The rover-to-rover range factor against central
+differences; a passive second rover changes nothing; the joint smoothers track a simulated
+team as the joint EKF does; rover order on TIERS changes nothing but labels."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+pytest.importorskip("gtsam", reason="the smoothers need the optional extra phalanx[gtsam]")
+
+from test_team import (  # noqa: E402
+    _single_run,
+    _team_scenario,
+    _with_passive_rover,
+)
+
+from phalanx.estimators import make_estimator  # noqa: E402
+from phalanx.estimators.factor_graph import pose_pose_range_error  # noqa: E402
+from phalanx.models.numerical import numerical_jacobian  # noqa: E402
+from phalanx.simulation.team import simulate_team  # noqa: E402
+
+
+def _retract(pose: np.ndarray, delta: np.ndarray) -> np.ndarray:
+    """GTSAM's Pose2 retraction ``p * Expmap(delta)`` (body-frame tangent)."""
+    import gtsam
+
+    p = gtsam.Pose2(*pose).compose(gtsam.Pose2.Expmap(delta))
+    return np.array([p.x(), p.y(), p.theta()])
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_rover_to_rover_range_factor_matches_central_differences(seed):
+    """Residual and Jacobians (both Pose2 tangents, the calibration) of the range between
+    two rovers' points through their dead-reckoned offsets."""
+    rng = np.random.default_rng(seed)
+    pose_a = np.array([*rng.normal(0.0, 10.0, 2), rng.uniform(-np.pi, np.pi)])
+    pose_b = np.array([*rng.normal(0.0, 10.0, 2), rng.uniform(-np.pi, np.pi)])
+    off_a, off_b = rng.normal(0.0, 2.0, 2), rng.normal(0.0, 2.0, 2)
+    cal = np.array([rng.normal(0.0, 0.3), rng.normal(0.0, 0.02)])
+    z = 7.5
+    e, h_a, h_b, h_c = pose_pose_range_error(pose_a, off_a, pose_b, off_b, cal, z)
+    world_a = pose_a[:2] + np.array([[np.cos(pose_a[2]), -np.sin(pose_a[2])],
+                                     [np.sin(pose_a[2]), np.cos(pose_a[2])]]) @ off_a
+    world_b = pose_b[:2] + np.array([[np.cos(pose_b[2]), -np.sin(pose_b[2])],
+                                     [np.sin(pose_b[2]), np.cos(pose_b[2])]]) @ off_b
+    assert e[0] == pytest.approx((1 + cal[1]) * np.linalg.norm(world_a - world_b) + cal[0] - z)
+
+    def res(pa, pb, c):
+        return pose_pose_range_error(pa, off_a, pb, off_b, c, z)[0]
+
+    np.testing.assert_allclose(
+        h_a, numerical_jacobian(lambda d: res(_retract(pose_a, d), pose_b, cal), np.zeros(3)),
+        atol=1e-7)
+    np.testing.assert_allclose(
+        h_b, numerical_jacobian(lambda d: res(pose_a, _retract(pose_b, d), cal), np.zeros(3)),
+        atol=1e-7)
+    np.testing.assert_allclose(h_c, numerical_jacobian(lambda c: res(pose_a, pose_b, c), cal),
+                               atol=1e-7)
+
+
+@pytest.mark.parametrize("name", ["isam2", "batch"])
+def test_passive_second_rover_changes_nothing(name):
+    """A second rover that never moves and never ranges is a separate part of the graph:
+    the first rover's path, the map and its covariance are those of the rover alone (to the
+    solver's rounding: another elimination order), the second stays at its start."""
+    from phalanx.simulation.team import simulate_team_truth, team_setup
+
+    sc = _team_scenario(1, legs_m=40.0)
+    truth, stream, told = simulate_team_truth(sc, np.random.default_rng(5))
+    setup = replace(team_setup(sc, truth, told), options={"pose_every": 3})
+    two = replace(setup, initial_pose=np.array([setup.start_poses()[0], [5.0, 5.0, 1.0]]),
+                  initial_cov=np.zeros((6, 6)))
+    ref = make_estimator(name, setup).run(stream)
+    team = make_estimator(name, two).run(_with_passive_rover(stream))
+    np.testing.assert_allclose(team.rover_pose, ref.rover_pose, atol=1e-7)
+    np.testing.assert_allclose(team.team_pose[:, 0], ref.rover_pose, atol=1e-7)
+    np.testing.assert_allclose(team.team_cov[:, 0], ref.rover_cov, atol=1e-8)
+    np.testing.assert_allclose(team.final.node_xy, ref.final.node_xy, atol=1e-7)
+    np.testing.assert_allclose(team.final.map_cov, ref.final.map_cov, atol=1e-8)
+    np.testing.assert_allclose(team.team_pose[:, 1], np.tile([5.0, 5.0, 1.0], (
+        stream.n_steps + 1, 1)), atol=1e-5)
+    assert team.n_ranges_used == ref.n_ranges_used > 100
+
+
+def test_joint_smoothers_track_the_team_as_the_joint_ekf():
+    """Over 12 seeded runs of a three-rover team ranging each other, the joint ``isam2``
+    (online) and ``batch`` (smoothed) paths and maps are as accurate as the joint EKF's
+    (median within 25 %, the smoothed batch paths better), every rover-to-rover range is
+    used, and the online iSAM2 covariance is consistent (mean final-pose NEES per rover
+    below 3 x its 3 dof: the EKF's linearization, not a tuned bound)."""
+    from phalanx.metrics.consistency import nees, pose_error
+
+    sc = _team_scenario(3, legs_m=20.0)
+    runs = 12
+    rover, node, final_nees = {}, {}, []
+    for name in ("ekf", "isam2", "batch"):
+        rover[name], node[name] = [], []
+        for seed in range(runs):
+            res = simulate_team(sc, seed=seed, estimator=name)
+            rover[name].append(res.metrics.pooled_rover_rmse_m)
+            node[name].append(res.metrics.node_rmse_m)
+            assert res.output.n_ranges_used == res.stream.range_m.shape[0]
+            if name == "isam2":
+                assert res.output.extras["smoothed_team_pose"].shape == res.output.team_pose.shape
+                for r in range(3):
+                    pose, cov = res.output.rover_track(r)
+                    final_nees.append(nees(pose_error(res.truth.rover_poses(r)[-1], pose[-1]),
+                                           cov[-1]))
+    ekf_rover, ekf_node = np.median(rover["ekf"]), np.median(node["ekf"])
+    for name in ("isam2", "batch"):
+        assert np.median(rover[name]) < 1.25 * ekf_rover, (name, rover)
+        assert np.median(node[name]) < 1.25 * ekf_node, (name, node)
+    assert np.median(rover["batch"]) < ekf_rover
+    assert np.mean(final_nees) < 9.0
+
+
+def test_start_cross_covariance_is_refused():
+    """The smoothers put one prior on each rover's start: a joint start covariance with
+    cross terms is a clear error, not a silently dropped correlation."""
+    from phalanx.errors import ConfigError
+    from phalanx.simulation.run import estimator_setup
+
+    run = _single_run()
+    setup = estimator_setup(run.scenario, run.truth)
+    cov = np.eye(6) * 0.1
+    cov[0, 3] = cov[3, 0] = 0.05
+    team = replace(setup, initial_pose=np.array([setup.initial_pose, [5.0, 5.0, 1.0]]),
+                   initial_cov=cov)
+    with pytest.raises(ConfigError, match="block-diagonal"):
+        make_estimator("isam2", team)
