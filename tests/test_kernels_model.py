@@ -234,3 +234,21 @@ def test_range_kernel_3d_is_the_stacked_update_of_the_lifted_model(on_terrain, c
         np.testing.assert_allclose(st.P[:n, :n], ikh @ p0 @ ikh.T + var * k @ k.T, rtol=1e-9,
                                    atol=1e-9)
         assert nis == pytest.approx(float(nu @ np.linalg.solve(s, nu)), rel=1e-9)
+
+
+def test_ground_reach_kernel_is_the_along_ground_landing():
+    """``ground_reach`` = the horizontal distance to ``terrain_landing_point`` (along the
+    ground) on a rough terrain, for random starts, bearings and ranges."""
+    from phalanx.estimators.ekf import kernel_terrain
+    from phalanx.models.deployment import LAUNCH_SAMPLES_PER_CELL, terrain_landing_point
+
+    terrain = _rough_terrain()
+    grid, geo = kernel_terrain(terrain)
+    rng = np.random.default_rng(8)
+    for _ in range(40):
+        start = rng.uniform(-30.0, 30.0, 2)
+        bearing, rho = rng.uniform(-np.pi, np.pi), rng.uniform(0.5, 40.0)
+        land = terrain_landing_point(start, bearing, rho, terrain)
+        got = kern.ground_reach(grid, geo, start[0], start[1], bearing, rho,
+                                float(LAUNCH_SAMPLES_PER_CELL))
+        assert got == pytest.approx(float(np.hypot(*(land - start))), abs=1e-9)

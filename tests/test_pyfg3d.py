@@ -151,3 +151,37 @@ def test_attitude_quaternion_round_trip():
         r = _attitude(yaw, pitch)
         np.testing.assert_allclose(_rotation("x", 0, list(_quaternion(r))), r, atol=1e-12)
         assert _yaw(r) == pytest.approx(yaw)
+
+
+def test_terrain_run_exports_as_3d_pyfg_and_reads_back(tmp_path):
+    """A terrain simulation written with ``write_pyfg`` is a 3-D file: its vertices are the
+    antennas' true positions (every range the distance between its two vertices, up to the
+    range noise), the heights read back, and the EKF on it (known heights, 3-D ranges) finds
+    the path better than its dead reckoning."""
+    from conftest import small_scenario
+
+    from phalanx import simulate
+    from phalanx.datasets.evaluate import evaluate_recording
+    from phalanx.io.pyfg import write_pyfg
+    from phalanx.scenario.model import TerrainConfig
+
+    sc = small_scenario(terrain=TerrainConfig(kind="rough", seed=2, antenna_height_m=0.5))
+    res = simulate(sc, seed=3)
+    out = write_pyfg(res, tmp_path / "terrain.pyfg")
+    text = out.read_text()
+    assert "VERTEX_SE3:QUAT" in text and "VERTEX_XY " not in text
+    rec = read_pyfg(out)
+    truth = res.truth
+    np.testing.assert_allclose(rec.true_z_m, truth.rover_z_m + 0.5, atol=1e-12)
+    ids = rec.beacon_ids
+    np.testing.assert_allclose(rec.beacon_z_m, truth.node_z_m[ids] + 0.5, atol=1e-12)
+    rover = rec.range_from < 0  # rover-node ranges (node-node ones between two vertices too)
+    steps = rec.range_steps()[rover]
+    a = np.column_stack([rec.true_poses[steps, :2], rec.true_z_m[steps]])
+    slot = {int(b): i for i, b in enumerate(ids)}
+    j = np.array([slot[int(b)] for b in rec.range_to[rover]])
+    b = np.column_stack([rec.beacon_xy[j], rec.beacon_z_m[j]])
+    resid = rec.range_m[rover] - np.linalg.norm(a - b, axis=1)
+    assert np.std(resid) < 2 * sc.noise.sigma_range_m
+    ev = evaluate_recording(rec, "ekf", seed=0)
+    assert ev.path_rmse_m < ev.dead_reckoning_rmse_m

@@ -61,6 +61,34 @@ def terrain_at(grid, geo, px, py):
 
 
 @njit(cache=True)
+def ground_reach(grid, geo, px, py, bearing, range_m, samples_per_cell):
+    """Horizontal reach (m) of a launch ``range_m`` along the ground from ``(px, py)`` toward
+    ``bearing``: :func:`phalanx.models.deployment.terrain_landing_point` (``along_ground``)
+    inlined, with its sampling (``samples_per_cell`` per grid spacing, at least 100 over the
+    range) and its linear interpolation of the arc length; held to it by
+    ``tests/test_kernels_model.py``."""
+    if range_m <= 0.0:
+        return 0.0
+    c = math.cos(bearing)
+    s = math.sin(bearing)
+    step = min(min(geo[2], geo[3]) / samples_per_cell, range_m / 100.0)
+    n = max(2, int(math.ceil(range_m / step)) + 1)
+    ds = range_m / (n - 1)
+    arc = 0.0
+    h_prev = terrain_at(grid, geo, px, py)[0]
+    for k in range(1, n):
+        sk = k * ds if k < n - 1 else range_m
+        h = terrain_at(grid, geo, px + sk * c, py + sk * s)[0]
+        s_prev = (k - 1) * ds
+        seg = math.hypot(sk - s_prev, h - h_prev)
+        if arc + seg >= range_m:
+            return s_prev + (range_m - arc) / seg * (sk - s_prev) if seg > 0.0 else s_prev
+        arc += seg
+        h_prev = h
+    return range_m
+
+
+@njit(cache=True)
 def ekf_predict(  # noqa: PLR0913
     x, P, n, base, scale_col, bias_col, speed, turn_rate, dt, var_speed, var_turn,  # noqa: N803
     var_bias_walk, turn_col=-1, tgrid=None, tgeo=None,
@@ -473,6 +501,7 @@ def ekf_run(  # noqa: PLR0913
     dep_step, dep_kind, dep_par, dep_rover, full,
     grp_step, grp_start, grp_stop, grp_var, col_a, col_b, z, gate, huber_k, tukey_c, cal,
     anc_step, anc_col, anc_xy, anc_var, dz_off=None, tgrid=None, tgeo=None,
+    launch_samples=4.0,
 ):
     """A whole stream; see :mod:`phalanx.events` for the order within a step.
 
@@ -486,7 +515,8 @@ def ekf_run(  # noqa: PLR0913
     (x, y, cxx, cxy, cyy). Returns every rover's trajectory (K+1, R, 3), its covariance
     (K+1, R, 3, 3), per-group NIS and dof (G,), the final size ``n`` and the counts of
     ranges used and rejected. ``dz_off`` (R,), ``tgrid``, ``tgeo``: the 3-D range model of
-    :func:`ekf_update_group` (``None``: flat).
+    :func:`ekf_update_group` (``None``: flat), the ground motion of :func:`ekf_predict`
+    and launches along the ground (:func:`ground_reach`, ``launch_samples`` per cell).
     """
     k_steps = odometry.shape[0]
     traj = np.zeros((k_steps + 1, n_rovers, 3))
@@ -515,9 +545,15 @@ def ekf_run(  # noqa: PLR0913
         while di < dep_step.shape[0] and dep_step[di] == step:
             q = dep_par[di]
             if dep_kind[di] == 0:
-                n = ekf_add_launched(
-                    x, P, n, dep_rover[di] * motion_size, q[0], q[1], q[2], q[3], full
-                )
+                base = dep_rover[di] * motion_size
+                reach = q[0]
+                var_reach = q[2]
+                if tgrid is not None and reach > 0.0:
+                    # on terrain: the launch lands its range along the ground (the map)
+                    reach = ground_reach(tgrid, tgeo, x[base], x[base + 1],
+                                         x[base + 2] + q[1], q[0], launch_samples)
+                    var_reach = q[2] * (reach / q[0]) ** 2
+                n = ekf_add_launched(x, P, n, base, reach, q[1], var_reach, q[3], full)
             else:
                 n = ekf_add_prior(x, P, n, q[0], q[1], q[2], q[3], q[4])
             di += 1

@@ -9,6 +9,8 @@ step; an estimator may override it with a faster equivalent.
 
 from __future__ import annotations
 
+import math
+
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field, replace
 from typing import Any, ClassVar
@@ -26,6 +28,7 @@ from phalanx.events import (
     Odometry,
     Ranges,
 )
+from phalanx.models.deployment import terrain_landing_point
 from phalanx.models.motion import MotionNoise, input_variances
 from phalanx.models.ranging import MemberHeights
 from phalanx.models.terrain import Terrain
@@ -69,6 +72,9 @@ class EstimatorSetup:
         antenna sits at ``z = h(x, y) + a`` (:func:`phalanx.models.ranging.lifted_range`).
         An estimator without the 3-D model refuses it (``supports_3d``).
     antenna_height_m : height of every antenna above the ground on terrain (m).
+    launch_mode, launch_elevation_rad : how a launched node reaches the ground on terrain
+        (:func:`phalanx.models.deployment.terrain_landing_point`): ``"along_ground"`` (the
+        launch range along the surface) or ``"ballistic"`` at that elevation.
     heights : the members' known heights when they differ (one antenna height cancels in
         every range): above the terrain, or, without a terrain, above ``z = 0`` (a 3-D
         recording: the vehicle's height per step, the beacons' surveyed heights). ``None``
@@ -92,7 +98,19 @@ class EstimatorSetup:
     motion_noise: MotionNoise = field(default_factory=MotionNoise)
     terrain: Terrain | None = None
     antenna_height_m: float = 0.0
+    launch_mode: str = "along_ground"
+    launch_elevation_rad: float = math.pi / 4
     heights: MemberHeights | None = None
+
+    def launch_reach_m(self, pose: FloatArray, range_m: float, azimuth_rad: float) -> float:
+        """Horizontal distance (m) from ``pose`` (3,) to where a node launched toward
+        ``range_m``, ``azimuth_rad`` lands on the terrain (``range_m`` when flat)."""
+        if self.terrain is None or range_m <= 0.0:
+            return range_m
+        xy = np.asarray(pose[:2], dtype=float)
+        land = terrain_landing_point(xy, float(pose[2]) + azimuth_rad, range_m, self.terrain,
+                                     self.launch_mode, self.launch_elevation_rad)
+        return float(np.hypot(*(land - xy)))
 
     @property
     def lifted(self) -> bool:

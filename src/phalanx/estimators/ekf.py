@@ -35,6 +35,7 @@ drives the compiled kernels event by event.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from typing import Any, ClassVar
 
 import numpy as np
@@ -61,6 +62,7 @@ from phalanx.events import (
     Odometry,
 )
 from phalanx.events import Ranges as RangesEvent
+from phalanx.models.deployment import LAUNCH_SAMPLES_PER_CELL
 from phalanx.models.terrain import Terrain
 from phalanx.types import FloatArray
 
@@ -151,7 +153,8 @@ class ExtendedKalmanFilter(Estimator):
         )
 
     def add_launched_node(self, event: NodeLaunched) -> None:
-        add_launched_node(self.state, event, self.setup.augmentation == "full")
+        add_launched_node(self.state, terrain_launch(self.setup, self.state, event),
+                          self.setup.augmentation == "full")
 
     def add_node_prior(self, event: NodePrior) -> None:
         add_node_prior(self.state, event)
@@ -206,7 +209,8 @@ class ExtendedKalmanFilter(Estimator):
     def run(self, stream: EventStream) -> EstimatorOutput:
         """Same result as the event-by-event loop, in one compiled call."""
         st, lay = self.state, self.layout
-        if st.slots or st.n != lay.rover_size or not self.options.compiled_run:
+        ballistic = self.setup.terrain is not None and self.setup.launch_mode != "along_ground"
+        if st.slots or st.n != lay.rover_size or not self.options.compiled_run or ballistic:
             return super().run(stream)
         self.check_team(stream)
         packed = _pack(stream, lay.rover_size, lay.motion_size,
@@ -227,6 +231,7 @@ class ExtendedKalmanFilter(Estimator):
             self.options.gate, self.options.huber, self.options.tukey, lay.calibration_col,
             packed["anc_step"], packed["anc_col"], packed["anc_xy"], packed["anc_var"],
             *self._lifted_args(stream.range_step, stream.range_member, stream.range_other),
+            launch_samples=float(LAUNCH_SAMPLES_PER_CELL),
         )
         st.n = int(n)
         st.slots = {node: i for i, node in enumerate(stream.node_ids)}
@@ -254,6 +259,21 @@ def kernel_terrain(terrain: Terrain | None) -> tuple[FloatArray, ...]:
         return ()
     return (np.ascontiguousarray(terrain.heights_m, dtype=float),
             np.array([*terrain.origin_xy_m, *terrain.spacing_m], dtype=float))
+
+
+def terrain_launch(setup: EstimatorSetup, state: GaussianState, event: NodeLaunched
+                   ) -> NodeLaunched:
+    """``event`` as the level-ground launch model sees it on terrain: its range replaced by
+    the horizontal reach on the map from the estimated pose
+    (:meth:`EstimatorSetup.launch_reach_m`), the range sigma scaled alike (the reach's
+    derivative w.r.t. the pose is neglected: the map's slope changes slowly over the pose's
+    uncertainty). Unchanged when flat."""
+    if setup.terrain is None or event.range_m <= 0.0:
+        return event
+    base = state.layout.rover_columns(event.rover)[0]
+    reach = setup.launch_reach_m(state.x[base:base + 3], event.range_m, event.azimuth_rad)
+    return replace(event, range_m=reach,
+                   sigma_range_m=event.sigma_range_m * reach / event.range_m)
 
 
 def add_launched_node(state: GaussianState, event: NodeLaunched, full: bool) -> None:
@@ -348,4 +368,4 @@ def _pack(stream: EventStream, rover_size: int, motion_size: int, full: bool) ->
 
 
 __all__ = ["EkfOptions", "ExtendedKalmanFilter", "add_launched_node", "add_node_prior",
-           "anchorize", "parse_options"]
+           "anchorize", "kernel_terrain", "parse_options", "terrain_launch"]

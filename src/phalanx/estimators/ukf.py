@@ -35,7 +35,13 @@ from pydantic import Field, model_validator
 
 from phalanx.core.config import StrictModel
 from phalanx.estimators.base import Estimate, Estimator, EstimatorSetup
-from phalanx.estimators.ekf import EkfOptions, add_launched_node, add_node_prior, anchorize
+from phalanx.estimators.ekf import (
+    EkfOptions,
+    add_launched_node,
+    add_node_prior,
+    anchorize,
+    terrain_launch,
+)
 from phalanx.estimators.state import HEADING, GaussianState, StateLayout
 from phalanx.events import NodeAnchorized, NodeLaunched, NodePrior, Odometry
 from phalanx.events import Ranges as RangesEvent
@@ -208,6 +214,7 @@ class UnscentedKalmanFilter(Estimator):
         self.state.assign(mean, (res.T * sp.wc) @ res)
 
     def add_launched_node(self, event: NodeLaunched) -> None:
+        event = terrain_launch(self.setup, self.state, event)
         if self.options.launch_augmentation == "linear":
             add_launched_node(self.state, event, self.setup.augmentation == "full")
             return

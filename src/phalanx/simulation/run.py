@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -71,6 +72,9 @@ def estimator_setup(
         rng=None if seed is None else np.random.default_rng(seed),
         terrain=truth.terrain,
         antenna_height_m=0.0 if scenario.terrain is None else scenario.terrain.antenna_height_m,
+        **({} if scenario.terrain is None else {
+            "launch_mode": scenario.terrain.launch,
+            "launch_elevation_rad": math.radians(scenario.terrain.launch_elevation_deg)}),
     )
 
 
