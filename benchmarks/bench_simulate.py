@@ -112,6 +112,47 @@ def main() -> None:
     print(f"| SPEC reference (NumPy EKF) per range | {SPEC_REFERENCE_US_PER_RANGE:.0f} us "
           f"-> speed-up {SPEC_REFERENCE_US_PER_RANGE / us_per_range:.0f}x |")
     terrain_table(scenario, args.repeat)
+    ekf_3d_table(scenario, args.repeat)
+
+
+def ekf_3d_table(scenario, repeat: int) -> None:
+    """The 3-D EKF (terrain map: heights and slopes at every range, ground motion step,
+    launches along the ground) against the 2-D EKF per scalar range, interleaved in one
+    run: on the same flat stream with a level map (the model's own cost, same ranges) and
+    on rough terrain (its own stream). Goal: within 2x of the 2-D EKF per range."""
+    from dataclasses import replace
+
+    from phalanx.estimators.ekf import ExtendedKalmanFilter
+    from phalanx.models.terrain import flat_terrain
+    from phalanx.scenario.model import TerrainConfig
+    from phalanx.simulation.run import estimator_setup
+    from phalanx.simulation.truth import simulate_truth
+
+    rough = scenario.model_copy(update={"terrain": TerrainConfig(kind="rough", seed=1)})
+    level = flat_terrain((-500.0, 500.0, -500.0, 500.0))
+    rows = {"2-D EKF, flat stream": [], "3-D EKF, same flat stream, level map": [],
+            "3-D EKF, rough terrain stream": []}
+    for seed in range(repeat + 1):  # the first pass compiles
+        truth, stream = simulate_truth(scenario, np.random.default_rng(seed))
+        setup = estimator_setup(scenario, truth)
+        t_truth, t_stream = simulate_truth(rough, np.random.default_rng(seed))
+        cases = [(setup, stream), (replace(setup, terrain=level), stream),
+                 (estimator_setup(rough, t_truth), t_stream)]
+        for (name, times), (case_setup, case_stream) in zip(rows.items(), cases, strict=True):
+            t0 = time.perf_counter()
+            ExtendedKalmanFilter(case_setup).run(case_stream)
+            if seed > 0:
+                times.append((time.perf_counter() - t0) / case_stream.range_m.size * 1e6)
+    flat = statistics.median(rows["2-D EKF, flat stream"])
+    print()
+    print(f"3-D vs 2-D EKF per scalar range ({repeat} runs each, interleaved; median, "
+          "[25th-75th percentile])")
+    print("| EKF | per scalar range | ratio to 2-D |")
+    print("|---|---|---|")
+    for name, times in rows.items():
+        q1, q3 = np.percentile(times, [25, 75])
+        print(f"| {name} | {statistics.median(times):.3f} us [{q1:.3f}-{q3:.3f}] | "
+              f"{statistics.median(times) / flat:.2f} |")
 
 
 def terrain_table(scenario, repeat: int) -> None:

@@ -275,7 +275,7 @@ def _robot_track(path: Path, robot: _Robot, label: str, notes: list[str]) -> dic
     dist = np.sign(e[:, 0]) * np.hypot(e[:, 0], e[:, 1])
     odometry = np.column_stack([times[1:], dt, dist / dt, e[:, 2] / dt])
     lateral = float(np.max(np.abs(e[:, 1]))) if e.shape[0] else 0.0
-    if lateral > 0:
+    if lateral > 1e-9:  # below: the rounding of a 3-D file's integrated chain
         notes.append(f"{label}odometry edges have lateral components up to {lateral:.3g} m "
                      "(converted to the unicycle step, see phalanx.io.pyfg)")
     return {"first": int(idx[0]), "step_of_pose": step_of_pose, "times": times,
@@ -401,8 +401,10 @@ def read_pyfg(path: str | Path, sigma_range_m: float | None = None) -> Recording
                 raise DataError(f"{path}:{line_no}: a range between two poses of one robot "
                                 f"({tok[2]}, {tok[3]}) is not supported")
             t, r, var = _floats(path, line_no, [tok[1], tok[4], tok[5]])
-            if not (r > 0 and var > 0):
-                raise DataError(f"{path}:{line_no}: range and variance must be positive")
+            # a noisy range of two members side by side (a node dropped at the rover) can
+            # read below zero; only its variance must be positive
+            if not var > 0:
+                raise DataError(f"{path}:{line_no}: EDGE_RANGE variance must be positive")
             ranges.append((t, la, ia, lb, ib, r, var, line_no))
 
     if not any(rb.poses for rb in robots.values()):
