@@ -138,7 +138,7 @@ def ekf_3d_table(scenario, repeat: int) -> None:
         t_truth, t_stream = simulate_truth(rough, np.random.default_rng(seed))
         cases = [(setup, stream), (replace(setup, terrain=level), stream),
                  (estimator_setup(rough, t_truth), t_stream)]
-        for (name, times), (case_setup, case_stream) in zip(rows.items(), cases, strict=True):
+        for times, (case_setup, case_stream) in zip(rows.values(), cases, strict=True):
             t0 = time.perf_counter()
             ExtendedKalmanFilter(case_setup).run(case_stream)
             if seed > 0:

@@ -254,7 +254,7 @@ def test_lifted_range_jacobian_is_the_central_difference_on_terrain():
         dz = rng.normal(0.0, 2.0)
         d, ja, jb = lifted_range_jacobian(a, b, dz, terrain)
         assert d == pytest.approx(float(lifted_range(a, b, dz, terrain)), abs=1e-12)
-        num = numerical_jacobian(lambda p: lifted_range(p[:2], p[2:], dz, terrain),
+        num = numerical_jacobian(lambda p, dz=dz: lifted_range(p[:2], p[2:], dz, terrain),
                                  np.concatenate([a, b]), step=1e-7)
         np.testing.assert_allclose(np.concatenate([ja, jb]), num[0], atol=1e-6)
 

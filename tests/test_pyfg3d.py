@@ -11,6 +11,7 @@ import pytest
 from phalanx.errors import DataError
 from phalanx.io.pyfg import _attitude, _quaternion, read_pyfg
 
+
 def _n(value) -> str:
     return repr(float(value))
 

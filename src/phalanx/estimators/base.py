@@ -10,7 +10,6 @@ step; an estimator may override it with a faster equivalent.
 from __future__ import annotations
 
 import math
-
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field, replace
 from typing import Any, ClassVar
