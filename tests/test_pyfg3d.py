@@ -186,3 +186,14 @@ def test_terrain_run_exports_as_3d_pyfg_and_reads_back(tmp_path):
     assert np.std(resid) < 2 * sc.noise.sigma_range_m
     ev = evaluate_recording(rec, "ekf", seed=0)
     assert ev.path_rmse_m < ev.dead_reckoning_rmse_m
+
+
+def test_evaluate_reports_the_3d_path_error_of_a_3d_recording(tmp_path):
+    """The 3-D path RMSE adds the known height's error: equal to the horizontal one when the
+    integrated height is exact (noise-free edges), and in the summary only for 3-D files."""
+    from phalanx.datasets.evaluate import evaluate_recording
+
+    f, _ = _file(tmp_path, noise=0.02)
+    res = evaluate_recording(read_pyfg(f), "ekf", seed=1, robust=False, sigma_prior_m=0.1)
+    assert res.path_rmse_3d_m == pytest.approx(res.path_rmse_m, abs=1e-8)
+    assert "path_rmse_3d_m" in res.summary()

@@ -133,7 +133,9 @@ def run_evaluate(args: argparse.Namespace) -> int:
               f"({per_beacon})")
     else:
         print(f"beacon RMSE     {num(result.beacon_rmse_m)} m   ({per_beacon})")
-    print(f"path RMSE       {num(result.path_rmse_m)} m")
+    print(f"path RMSE       {num(result.path_rmse_m)} m"
+          + (f"   (3-D, with the integrated height: {num(result.path_rmse_3d_m)} m)"
+             if result.recording.is_3d else ""))
     print(f"aligned         beacon {num(result.aligned_beacon_rmse_m)} m, path "
           f"{num(result.aligned_path_rmse_m)} m after the best rigid fit of the path to GT "
           f"(rotation {num(math.degrees(result.alignment_rotation_rad), '+.2f')} deg)")

@@ -200,6 +200,9 @@ class EvaluationResult:
     n_ranges, n_ranges_used, n_ranges_rejected : ranges in the stream, applied, refused.
     wall_time_s : estimator run time; ``time_per_range_us`` the same per range in the stream.
     options : the estimator options used.
+    path_rmse_3d_m : a 3-D recording's path RMSE with the height error (the vehicle's known,
+        integrated height against the true one); NaN for a 2-D recording. The other errors
+        are horizontal.
     """
 
     recording: Recording
@@ -226,6 +229,7 @@ class EvaluationResult:
     wall_time_s: float
     time_per_range_us: float
     options: dict[str, Any] = field(default_factory=dict)
+    path_rmse_3d_m: float = math.nan
 
     def summary(self) -> dict[str, Any]:
         """Flat values for printing and JSON (NaN as None)."""
@@ -241,6 +245,7 @@ class EvaluationResult:
             "beacon_rmse_m": clean(self.beacon_rmse_m),
             "path_rmse_m": clean(self.path_rmse_m),
             "dead_reckoning_rmse_m": clean(self.dead_reckoning_rmse_m),
+            **({"path_rmse_3d_m": clean(self.path_rmse_3d_m)} if self.recording.is_3d else {}),
             "aligned_beacon_rmse_m": clean(self.aligned_beacon_rmse_m),
             "aligned_path_rmse_m": clean(self.aligned_path_rmse_m),
             "alignment_rotation_deg": clean(math.degrees(self.alignment_rotation_rad)),
@@ -387,6 +392,9 @@ def evaluate_recording(
         aligned_path = _rmse(np.linalg.norm(moved - recording.true_poses[:, :2], axis=1))
         aligned_beacon = _rmse(np.linalg.norm(xy @ rot.T + shift - recording.beacon_xy, axis=1))
         rotation = float(math.atan2(rot[1, 0], rot[0, 0]))
+    path_3d = math.nan
+    if recording.true_z_m is not None and output.rover_z_m is not None:
+        path_3d = _rmse(np.hypot(path_err, output.rover_z_m - recording.true_z_m))
     n_ranges = int(stream.range_m.shape[0])
     return EvaluationResult(
         recording=recording,
@@ -413,4 +421,5 @@ def evaluate_recording(
         wall_time_s=wall,
         time_per_range_us=1e6 * wall / max(n_ranges, 1),
         options=opts,
+        path_rmse_3d_m=path_3d,
     )
