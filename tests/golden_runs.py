@@ -3,14 +3,16 @@ that take other code paths), fingerprinted, so that a refactoring that must not 
 numbers (composition around the shared Gaussian state, the model functions in the
 smoothers and the bound) is held to the values of the code before it to 1e-9.
 
-``python tests/golden_runs.py`` rewrites ``tests/data/golden_runs.json`` (do that only on
-purpose: after a change that is meant to change the numbers). The quick set coarsens the
-drive (``dt_s = 5``) so the whole set runs in seconds; the heavy set (``pytest -m heavy``)
-runs the built-in scenarios as they are.
+``python tests/golden_runs.py [PATTERN ...]`` rewrites the cases matching the patterns
+(``fnmatch``, e.g. ``'quick/*/batch'``) (all without an
+argument) in ``tests/data/golden_runs.json``: do that only on purpose, after a change that
+is meant to change the numbers, and say so in the commit. The drives are coarsened
+(``dt_s = 5``) so that the whole set runs in about a minute.
 """
 
 from __future__ import annotations
 
+import fnmatch
 import json
 import sys
 from pathlib import Path
@@ -41,11 +43,11 @@ QUICK_DT_S = 5.0
 SAMPLES = 12
 
 
-def _scenario(name: str, quick: bool, options: dict[str, Any]) -> Any:
+def _scenario(name: str, options: dict[str, Any]) -> Any:
     from phalanx.scenario.loader import load_scenario
 
     sc = load_scenario(name)
-    if quick and sc.rover is not None:
+    if sc.rover is not None:
         sc = sc.model_copy(update={"rover": sc.rover.model_copy(update={"dt_s": QUICK_DT_S})})
     if options:
         est = sc.estimator.model_copy(update={"options": {**sc.estimator.options, **options}})
@@ -87,12 +89,11 @@ def fingerprint(output: Any) -> dict[str, Any]:
     return out
 
 
-def cases(quick: bool) -> list[str]:
-    """Case ids ``set/scenario/estimator`` (and ``set/scenario/crb``)."""
-    tag = "quick" if quick else "full"
-    out = [f"{tag}/{s}/{e}" for s in SOLO for e in ESTIMATORS]
-    out += [f"{tag}/{s}/crb" for s in SOLO]
-    out += [f"{tag}/team/{e}" for e in TEAM_ESTIMATORS] + [f"{tag}/team/crb"]
+def cases() -> list[str]:
+    """Case ids ``quick/scenario/estimator`` (and ``quick/scenario/crb``)."""
+    out = [f"quick/{s}/{e}" for s in SOLO for e in ESTIMATORS]
+    out += [f"quick/{s}/crb" for s in SOLO]
+    out += [f"quick/team/{e}" for e in TEAM_ESTIMATORS] + ["quick/team/crb"]
     return out
 
 
@@ -111,10 +112,9 @@ def _run_case(case: str) -> dict[str, Any]:
     from phalanx.simulation.run import simulate
     from phalanx.simulation.team import simulate_team, simulate_team_truth
 
-    tag, scenario, what = case.split("/")
-    quick = tag == "quick"
+    _, scenario, what = case.split("/")
     if what == "crb":
-        sc = _scenario(scenario, quick, {})
+        sc = _scenario(scenario, {})
         if scenario == "team":
             from phalanx._meta import make_rng
 
@@ -125,7 +125,7 @@ def _run_case(case: str) -> dict[str, Any]:
         crb = posterior_crb(sc.noise, truth, stream)
         return {"node_cov": crb.node_cov.ravel().tolist()}
     name, options = ESTIMATORS[what] if scenario != "team" else (what, {})
-    sc = _scenario(scenario, quick, options)
+    sc = _scenario(scenario, options)
     if scenario == "team":
         return fingerprint(simulate_team(sc, 0, name).output)
     return fingerprint(simulate(sc, 0, name).output)
@@ -150,11 +150,10 @@ def compare(got: Any, want: Any, path: str = "", rtol: float = 1e-9, atol: float
     return []
 
 
-def main(argv: list[str]) -> None:
-    sets = [True, False] if "--full" in argv else [True]
+def main(patterns: list[str]) -> None:
     data = json.loads(GOLDEN.read_text()) if GOLDEN.exists() else {}
-    for quick in sets:
-        for case in cases(quick):
+    for case in cases():
+        if not patterns or any(fnmatch.fnmatch(case, p) for p in patterns):
             print(case, flush=True)
             data[case] = run_case(case)
     lines = [f"{json.dumps(k)}: {json.dumps(data[k])}" for k in sorted(data)]

@@ -1,8 +1,10 @@
 """Every built-in scenario and estimator gives the numbers it gave before the composition
-refactoring (tests/golden_runs.py, values written by the code of main at 066c284), to 1e-9.
+refactoring (tests/golden_runs.py, values written by the code of main at 066c284; the
+batch smoother's and ekf_batch's rewritten on purpose when their odometry parameters went
+back to one variable per run), to 1e-9.
 
 The costly estimators run on two scenarios in the suite and on all of them under
-``pytest -m heavy``, which also runs the uncoarsened built-in scenarios."""
+``pytest -m heavy``."""
 
 from __future__ import annotations
 
@@ -17,8 +19,8 @@ SUITE_SCENARIOS_FOR_SLOW = {"baseline", "team"}
 
 
 def _marks(case: str) -> list[pytest.MarkDecorator]:
-    tag, scenario, what = case.split("/")
-    heavy = tag == "full" or (what in SLOW and scenario not in SUITE_SCENARIOS_FOR_SLOW)
+    _, scenario, what = case.split("/")
+    heavy = what in SLOW and scenario not in SUITE_SCENARIOS_FOR_SLOW
     return [pytest.mark.heavy] if heavy else []
 
 

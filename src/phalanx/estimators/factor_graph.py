@@ -136,6 +136,7 @@ class FactorGraphOptions(StrictModel):
     relinearize_position_m: float = Field(1.0, gt=0.0)
     update_ranges: int = Field(10, ge=1)
     parameter_walk_per_sqrt_s: float = Field(3e-4, gt=0.0)
+    odometry_parameters: Literal["auto", "chain", "shared"] = "auto"
     min_step_heading_sigma_rad: float = Field(1e-4, gt=0.0)
     max_iterations: int = Field(100, ge=1)
 
@@ -459,6 +460,11 @@ class FactorGraphEstimator(Estimator):
     supports_team: ClassVar[bool] = True
     online_gate: ClassVar[bool] = True
     """Gate each range when it arrives (iSAM2); the batch gates after optimizing instead."""
+    chain_by_default: ClassVar[bool] = True
+    """``odometry_parameters = "auto"``: the scale and the turn scale as a chain of one
+    variable per keyframe (iSAM2: an update's cost then does not grow with the run) or one
+    variable for the whole run (the batch: a chain would double its variables and slow
+    every LM iteration; the gyro bias, a random walk, is a chain in both)."""
 
     def __init__(self, setup: EstimatorSetup) -> None:
         super().__init__(setup)
@@ -495,6 +501,9 @@ class FactorGraphEstimator(Estimator):
                 self._add(gtsam.PriorFactorVector(
                     key(0, rover), np.array([mean]), gtsam.noiseModel.Isotropic.Sigma(1, sigma)))
                 self.new_values.insert(key(0, rover), np.array([mean]))
+        chain = o.odometry_parameters
+        self.chain_parameters = (self.chain_by_default if chain == "auto"
+                                 else chain == "chain")
         if o.calibrate_range:
             self._add(gtsam.PriorFactorVector(
                 CALIBRATION_KEY, np.zeros(2), gtsam.noiseModel.Diagonal.Sigmas(
@@ -538,11 +547,15 @@ class FactorGraphEstimator(Estimator):
         ``values`` or the solver."""
         for pname, key, _, _ in self.params:
             if pname == name:
-                k = key(self.chains[rover].kf_step, rover)
+                k = key(self._param_step(pname, rover), rover)
                 if values is not None:
                     return float(values.atVector(k)[0])
                 return self.vector_value(k)
         return 0.0 if name == "bias" else 1.0
+
+    def _param_step(self, name: str, rover: int = 0) -> int:
+        """Keyframe index of rover ``rover``'s current variable of parameter ``name``."""
+        return self.chains[rover].kf_step if self.chain_parameters or name == "bias" else 0
 
     def scale_value(self, rover: int = 0) -> float:
         """Current odometry-scale estimate of rover ``rover`` (1 without the scale variable)."""
@@ -551,8 +564,7 @@ class FactorGraphEstimator(Estimator):
     def param_keys(self, rover: int = 0) -> list[int]:
         """Keys of rover ``rover``'s last keyframe's odometry parameters, in the EKF's column
         order."""
-        chain = self.chains[rover]
-        return [key(chain.kf_step, rover) for _, key, _, _ in self.params]
+        return [key(self._param_step(name, rover), rover) for name, key, _, _ in self.params]
 
     def marginal_xy(self, key: int) -> FloatArray | None:
         """(2, 2) world-frame position marginal of a variable; ``None``: no gating."""
@@ -598,6 +610,8 @@ class FactorGraphEstimator(Estimator):
         self.new_values.insert(key, guess)
         keys = [chain.kf_key, key, *self.param_keys(rover)]
         for name, pkey, _, _ in self.params:
+            if not (self.chain_parameters or name == "bias"):
+                continue  # one variable for the run
             self.new_values.insert(pkey(self.step, rover),
                                    np.array([self.param_value(name, rover=rover)]))
             if name == "bias":
@@ -1116,6 +1130,7 @@ class BatchSmoother(FactorGraphEstimator):
         "GTSAM batch Levenberg-Marquardt smoother over the whole history (offline)"
     )
     online_gate: ClassVar[bool] = False
+    chain_by_default: ClassVar[bool] = False
     online_estimate: ClassVar[bool] = False
     """No rover estimate until the end: nothing to place unknown nodes from."""
 

@@ -18,6 +18,10 @@ A re-optimization runs
 * and once more at :meth:`finalize` (``final_batch``, default true), so the final map is the
   smoothed one.
 
+A re-optimization whose marginal covariance GTSAM refuses (a nearly indeterminate system,
+e.g. a straight drive beside collinear nodes) feeds nothing back: the filter goes on as it
+is (``extras["n_failed_reoptimizations"]``).
+
 What is fed back (exactly): the batch optimum of the current rover pose ``x, y, heading``,
 the odometry scale, the gyro bias and the range calibration ``b, e`` (when they are states)
 and every node position replace the EKF's mean, and
@@ -98,6 +102,7 @@ class HybridEkfBatch(Estimator):
         self.t_s = 0.0
         self.last_opt_s = 0.0
         self.n_reoptimizations = 0
+        self.n_failed_reoptimizations = 0
         self.reopt_times_s: list[float] = []
         self._optimized_upto = -1
 
@@ -178,7 +183,16 @@ class HybridEkfBatch(Estimator):
         # the EKF's column order: pose, scale, gyro bias, turn scale, calibration, nodes
         keys = ([b.kf_key] + b.param_keys() + ([CALIBRATION_KEY] if cal else [])
                 + [node_key(n) for n in ids])
-        joint = marginals_of(b.graph, result).jointMarginalCovariance(keys).fullMatrix()
+        try:
+            joint = marginals_of(b.graph, result).jointMarginalCovariance(keys).fullMatrix()
+        except RuntimeError as exc:  # GTSAM refuses a nearly indeterminate system
+            if "Indeterminate" not in str(exc):
+                raise
+            # no covariance to feed back: the filter goes on as it is, and waits a
+            # min_interval_s before the next try
+            self.n_failed_reoptimizations += 1
+            self.last_opt_s = self.t_s
+            return
         pose = result.atPose2(b.kf_key)
         t = np.eye(joint.shape[0])
         t[:3, :3] = _body_to_world(pose.theta())
@@ -207,6 +221,7 @@ class HybridEkfBatch(Estimator):
     def extras(self) -> dict[str, Any]:
         out = self.state.extras()
         out["n_reoptimizations"] = self.n_reoptimizations
+        out["n_failed_reoptimizations"] = self.n_failed_reoptimizations
         out["reoptimization_times_s"] = np.array(self.reopt_times_s)
         if self.batch.result is not None:
             res = self.batch.result

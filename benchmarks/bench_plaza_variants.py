@@ -1,0 +1,80 @@
+"""Plaza 2 variants (phalanx.datasets.variants): the same defaults on recordings derived
+from Plaza 2 that differ where held-out recordings differ (issue 10): a 45 s initial
+standstill (as the held-out recording has; Plaza 2: about 17 s), a dropped beacon (each of
+the four in turn), a start 60 s and 120 s into the drive.
+
+For every variant, estimator and mode: beacon and path RMSE against RTK ground truth, dead
+reckoning's path RMSE, the rotation of the best rigid alignment, and the share of steps
+whose position error lies inside the estimator's own 3-sigma ellipse.
+
+Usage::
+
+    python benchmarks/bench_plaza_variants.py                      # ekf, ukf, isam2
+    python benchmarks/bench_plaza_variants.py --estimators ekf     # a subset
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import time
+
+import numpy as np
+from bench_plaza import PLAZA
+from scipy.stats import chi2
+
+from phalanx.datasets import load_cmu
+from phalanx.datasets.evaluate import evaluate_recording
+from phalanx.datasets.variants import drop_beacon, later_start, longer_standstill
+
+
+def variants(recording) -> dict[str, object]:
+    """Name -> recording: the original and its variants."""
+    out: dict[str, object] = {"plaza2": recording,
+                              "standstill 45 s": longer_standstill(recording, 28.0)}
+    for b in recording.beacon_ids:
+        out[f"without beacon {b}"] = drop_beacon(recording, int(b))
+    for start in (60.0, 120.0):
+        out[f"start at {start:g} s"] = later_start(recording, start)
+    return out
+
+
+def inside_3sigma(recording, output) -> float:
+    """Share of steps whose position error is inside the estimator's own 3-sigma ellipse."""
+    err = output.rover_pose[:, :2] - recording.true_poses[:, :2]
+    ok = np.isfinite(err).all(axis=1)
+    nees = np.einsum("ki,kij,kj->k", err[ok], np.linalg.inv(output.rover_cov[ok, :2, :2]),
+                     err[ok])
+    return float(np.mean(nees < chi2.ppf(0.9973, 2)))
+
+
+def row(name: str, rec, estimator: str, mode: str) -> str:
+    t0 = time.process_time()
+    res = evaluate_recording(rec, estimator, mode)
+    cpu = time.process_time() - t0
+    return (f"| {name} | {estimator} | {mode} | {res.beacon_rmse_m:.2f} | {res.path_rmse_m:.2f}"
+            f" | {res.dead_reckoning_rmse_m:.2f} | "
+            f"{math.degrees(res.alignment_rotation_rad):+.1f} | "
+            f"{inside_3sigma(rec, res.output):.0%} | {cpu:.1f} |")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--estimators", nargs="*", default=["ekf", "ukf", "isam2"])
+    parser.add_argument("--modes", nargs="*", default=["deployed", "unknown"])
+    args = parser.parse_args()
+    recording = load_cmu(PLAZA)
+    print(f"load average {os.getloadavg()[0]:.1f} at the start")
+    print("| variant | estimator | mode | beacon RMSE [m] | path RMSE [m] | dead reckoning "
+          "[m] | rotation [deg] | inside own 3 sigma | CPU [s] |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for name, rec in variants(recording).items():
+        for mode in args.modes:
+            for estimator in args.estimators:
+                print(row(name, rec, estimator, mode), flush=True)
+    print(f"load average {os.getloadavg()[0]:.1f} at the end")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,82 @@
+"""Variants of Plaza 2 (a longer standstill, a dropped beacon, a later start) built by
+phalanx.datasets.variants, and the EKF's figures on them held near their measured values
+(benchmarks/bench_plaza_variants.py measures every estimator on every variant)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from test_real_data import PLAZA, needs_plaza
+
+from phalanx.datasets import load_cmu
+from phalanx.datasets.evaluate import evaluate_recording
+from phalanx.datasets.variants import drop_beacon, later_start, longer_standstill
+from phalanx.errors import ConfigError
+
+pytestmark = needs_plaza
+
+
+@pytest.fixture(scope="module")
+def plaza():
+    return load_cmu(PLAZA)
+
+
+def test_longer_standstill_inserts_still_records(plaza):
+    rec = longer_standstill(plaza, 28.0)
+    extra = rec.n_steps - plaza.n_steps
+    shift = rec.times_s[extra] - plaza.times_s[0]
+    assert 28.0 <= shift < 28.0 + 0.2
+    still = rec.odometry[:extra]
+    assert np.abs(still[:, 2]).max() <= 0.02  # below the standstill speed of the loader
+    np.testing.assert_allclose(rec.times_s[extra + 1:], plaza.times_s[1:] + shift)
+    np.testing.assert_array_equal(rec.true_poses[:extra + 1], np.repeat(plaza.true_poses[:1],
+                                                                         extra + 1, axis=0))
+    moved = plaza.range_t_s > plaza.times_s[0]
+    np.testing.assert_allclose(rec.range_t_s[moved], plaza.range_t_s[moved] + shift)
+    # every range still attaches to the same odometry record it did
+    np.testing.assert_array_equal(rec.range_steps()[moved] - extra, plaza.range_steps()[moved])
+
+
+def test_drop_beacon_removes_its_ranges(plaza):
+    b = int(plaza.beacon_ids[0])
+    rec = drop_beacon(plaza, b)
+    assert b not in rec.beacon_ids and len(rec.beacon_ids) == len(plaza.beacon_ids) - 1
+    assert not ((rec.range_from == b) | (rec.range_to == b)).any()
+    assert rec.n_ranges == plaza.n_ranges - int(((plaza.range_from == b)
+                                                 | (plaza.range_to == b)).sum())
+    with pytest.raises(ConfigError, match="no beacon 99"):
+        drop_beacon(plaza, 99)
+
+
+def test_later_start_starts_at_the_truth(plaza):
+    rec = later_start(plaza, 60.0)
+    k = plaza.n_steps - rec.n_steps
+    np.testing.assert_array_equal(rec.start_pose, plaza.true_poses[k])
+    assert rec.times_s[0] >= plaza.times_s[0] + 60.0
+    assert (rec.range_t_s > rec.times_s[0]).all()
+    with pytest.raises(ConfigError, match="outside the recording"):
+        later_start(plaza, 1e6)
+
+
+# measured on 2026-12-15 (benchmarks/bench_plaza_variants.py --estimators ekf), bounds about
+# 10 % above: beacon RMSE, path RMSE [m]
+EKF_MEASURED = {
+    ("standstill", "deployed"): (0.82, 0.79),
+    ("standstill", "unknown"): (0.24, 0.61),
+    ("without beacon 0", "deployed"): (0.32, 0.48),
+    ("without beacon 0", "unknown"): (3.81, 3.03),  # rotated 5 deg: issue 10, open
+    ("start at 120 s", "deployed"): (0.73, 0.87),
+    ("start at 120 s", "unknown"): (2.01, 1.97),  # rotated 3 deg: issue 10, open
+}
+
+
+@pytest.mark.parametrize("variant, mode", list(EKF_MEASURED))
+def test_ekf_on_variants_near_measured(plaza, variant, mode):
+    rec = {"standstill": lambda: longer_standstill(plaza, 28.0),
+           "without beacon 0": lambda: drop_beacon(plaza, 0),
+           "start at 120 s": lambda: later_start(plaza, 120.0)}[variant]()
+    res = evaluate_recording(rec, "ekf", mode)
+    beacon, path = EKF_MEASURED[(variant, mode)]
+    assert res.beacon_rmse_m <= 1.1 * beacon + 0.02
+    assert res.path_rmse_m <= 1.1 * path + 0.02
+    assert res.path_rmse_m < res.dead_reckoning_rmse_m
