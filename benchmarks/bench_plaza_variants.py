@@ -11,6 +11,7 @@ Usage::
 
     python benchmarks/bench_plaza_variants.py                      # ekf, ukf, isam2
     python benchmarks/bench_plaza_variants.py --estimators ekf     # a subset
+    python benchmarks/bench_plaza_variants.py --time-based         # the pre-0eb121c noise
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from bench_plaza import PLAZA
 from scipy.stats import chi2
 
 from phalanx.datasets import load_cmu
-from phalanx.datasets.evaluate import evaluate_recording
+from phalanx.datasets.evaluate import RealDataNoise, evaluate_recording
 from phalanx.datasets.variants import drop_beacon, later_start, longer_standstill
 
 
@@ -49,9 +50,9 @@ def inside_3sigma(recording, output) -> float:
     return float(np.mean(nees < chi2.ppf(0.9973, 2)))
 
 
-def row(name: str, rec, estimator: str, mode: str) -> str:
+def row(name: str, rec, estimator: str, mode: str, noise: RealDataNoise | None) -> str:
     t0 = time.process_time()
-    res = evaluate_recording(rec, estimator, mode)
+    res = evaluate_recording(rec, estimator, mode, noise=noise)
     cpu = time.process_time() - t0
     return (f"| {name} | {estimator} | {mode} | {res.beacon_rmse_m:.2f} | {res.path_rmse_m:.2f}"
             f" | {res.dead_reckoning_rmse_m:.2f} | "
@@ -63,7 +64,11 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--estimators", nargs="*", default=["ekf", "ukf", "isam2"])
     parser.add_argument("--modes", nargs="*", default=["deployed", "unknown"])
+    parser.add_argument("--time-based", action="store_true",
+                        help="the time-based odometry noise used before the motion-scaled "
+                        "model (RealDataNoise.time_based) instead of the defaults")
     args = parser.parse_args()
+    noise = RealDataNoise.time_based() if args.time_based else None
     recording = load_cmu(PLAZA)
     print(f"load average {os.getloadavg()[0]:.1f} at the start")
     print("| variant | estimator | mode | beacon RMSE [m] | path RMSE [m] | dead reckoning "
@@ -72,7 +77,7 @@ def main() -> None:
     for name, rec in variants(recording).items():
         for mode in args.modes:
             for estimator in args.estimators:
-                print(row(name, rec, estimator, mode), flush=True)
+                print(row(name, rec, estimator, mode, noise), flush=True)
     print(f"load average {os.getloadavg()[0]:.1f} at the end")
 
 

@@ -63,6 +63,10 @@ class RealDataNoise:
     q_turn_rad_per_sqrt_rad : heading random walk per angle turned, 0.02 rad/sqrt(rad):
         2.9 deg after a full turn, 0.8 % (skid-steer slip while turning).
     q_speed_white_m_per_sqrt_s : white speed noise density, 0.005 m/sqrt(s) (a floor).
+    q_heading_white_rad_per_sqrt_s : white heading (turn-rate) noise density, default 0
+        (wheel odometry has no heading error at a standstill; a gyro would). The time-based
+        model phalanx used before the motion-scaled one is
+        :meth:`time_based` (``bench_plaza_variants.py --time-based`` compares them).
     standstill_speed_mps, standstill_turn_rate_radps : odometry below both is a standstill,
         5 cm/s and 0.02 rad/s (1.1 deg/s): encoder noise floors well below any driving speed.
     sigma_odometry_scale : prior std of the odometry scale state (SPEC.md: 5 %).
@@ -76,6 +80,7 @@ class RealDataNoise:
     q_heading_rad_per_sqrt_m: float = 0.003
     q_turn_rad_per_sqrt_rad: float = 0.02
     q_speed_white_m_per_sqrt_s: float = 0.005
+    q_heading_white_rad_per_sqrt_s: float = 0.0
     standstill_speed_mps: float = 0.05
     standstill_turn_rate_radps: float = 0.02
     sigma_odometry_scale: float = 0.05
@@ -91,7 +96,17 @@ class RealDataNoise:
             q_heading_rad_per_sqrt_m=factor * self.q_heading_rad_per_sqrt_m,
             q_turn_rad_per_sqrt_rad=factor * self.q_turn_rad_per_sqrt_rad,
             q_speed_white_m_per_sqrt_s=factor * self.q_speed_white_m_per_sqrt_s,
+            q_heading_white_rad_per_sqrt_s=factor * self.q_heading_white_rad_per_sqrt_s,
         )
+
+    @classmethod
+    def time_based(cls) -> RealDataNoise:
+        """The model before the motion-scaled one (until commit 0eb121c): white speed and
+        heading noise of 0.03 m/sqrt(s) and 0.015 rad/sqrt(s) whether the rover moves or
+        not, no turn-scale state. Kept for comparison, not as a default."""
+        return cls(q_distance_m_per_sqrt_m=0.0, q_heading_rad_per_sqrt_m=0.0,
+                   q_turn_rad_per_sqrt_rad=0.0, q_speed_white_m_per_sqrt_s=0.03,
+                   q_heading_white_rad_per_sqrt_s=0.015, sigma_turn_scale=0.0)
 
     @property
     def motion(self) -> MotionNoise:
@@ -132,7 +147,8 @@ def real_data_setup(
         initial_cov=np.kron(np.eye(recording.n_rovers), cov) if team else cov,
         sigma_speed_mps=recording.sigma_speed_mps if stated
         else noise.q_speed_white_m_per_sqrt_s / math.sqrt(dt),
-        sigma_turn_rate_radps=recording.sigma_turn_rate_radps if stated else 0.0,
+        sigma_turn_rate_radps=recording.sigma_turn_rate_radps if stated
+        else noise.q_heading_white_rad_per_sqrt_s / math.sqrt(dt),
         sigma_odometry_scale=noise.sigma_odometry_scale,
         sigma_turn_scale=0.0 if stated else noise.sigma_turn_scale,
         odometry_scale=odometry_scale,
