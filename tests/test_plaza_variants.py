@@ -80,3 +80,17 @@ def test_ekf_on_variants_near_measured(plaza, variant, mode):
     assert res.beacon_rmse_m <= 1.1 * beacon + 0.02
     assert res.path_rmse_m <= 1.1 * path + 0.02
     assert res.path_rmse_m < res.dead_reckoning_rmse_m
+
+
+def test_time_based_noise_is_the_model_before_0eb121c(plaza):
+    """``RealDataNoise.time_based()`` is white speed and heading noise, no motion scaling,
+    no turn scale; with it the EKF gives the deployed figure it gave before (0.41 m)."""
+    from phalanx.datasets.evaluate import RealDataNoise, real_data_setup
+
+    setup = real_data_setup(plaza, RealDataNoise.time_based())
+    dt = float(np.median(plaza.odometry[:, 1]))
+    assert setup.sigma_speed_mps == pytest.approx(0.03 / np.sqrt(dt))
+    assert setup.sigma_turn_rate_radps == pytest.approx(0.015 / np.sqrt(dt))
+    assert setup.sigma_turn_scale == 0.0 and setup.motion_noise.q_heading_rad_per_sqrt_m == 0.0
+    res = evaluate_recording(plaza, "ekf", "deployed", noise=RealDataNoise.time_based())
+    assert res.beacon_rmse_m == pytest.approx(0.41, abs=0.02)
