@@ -1243,7 +1243,8 @@ def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, init: gtsam.Values,
     """Levenberg-Marquardt on ``graph`` from ``init``, driven from Python with GTSAM's
     linearization and sparse elimination, under the defaults of GTSAM's optimizer (initial
     damping 1e-5 times the identity, factor 10, up to 1e5; stop when the error falls by
-    less than 1e-5 relative or absolute).
+    less than 1e-5 relative or absolute; a damped system the elimination refuses as
+    indeterminate is a failed trial: more damping).
 
     Why not ``gtsam.LevenbergMarquardtOptimizer``: inside GTSAM's optimizer every call of a
     Python ``CustomFactor`` (the odometry and rover-to-rover factors) copies the whole
@@ -1257,9 +1258,15 @@ def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, init: gtsam.Values,
     for _ in range(max_iterations):
         linear = graph.linearize(values)
         while True:
-            delta = _damped(linear, dims, lam).optimize()
-            trial = values.retract(delta)
-            trial_error = graph.error(trial)
+            try:
+                delta = _damped(linear, dims, lam).optimize()
+            except RuntimeError as exc:  # as GTSAM's optimizer: a trial the elimination
+                if "Indeterminate" not in str(exc):  # refuses is a failed trial
+                    raise
+                trial_error = math.inf
+            else:
+                trial = values.retract(delta)
+                trial_error = graph.error(trial)
             if trial_error < error:
                 break
             lam *= _LM_LAMBDA_FACTOR
