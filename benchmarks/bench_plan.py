@@ -50,19 +50,30 @@ from phalanx.plan.verify import monte_carlo
 from phalanx.scenario import NodePlan, RoverConfig, Scenario
 
 
-def accuracy_plans() -> list[Scenario]:
+PLAN_SETS = {"dev": (0, 2020), "heldout": (1000, 7)}
+"""Seed offset of the generators' placements and the trajectory placement seed of each
+plan set: ``dev`` are the plans the prediction was developed on, ``heldout`` the same
+generators with other seeds (never looked at while changing the model)."""
+
+
+def accuracy_plans(plan_set: str = "dev") -> list[Scenario]:
     """52 plans: 12 baseline, 12 anchorization, 12 collinear, 16 trajectory."""
+    off, placement_seed = PLAN_SETS[plan_set]
     plans = []
     for i, n in enumerate([3, 5, 8, 10, 12, 15] * 2):
-        plans.append(gen.baseline({"n_nodes": n}, np.random.default_rng(100 + i)))
+        plans.append(gen.baseline({"n_nodes": n}, np.random.default_rng(off + 100 + i)))
     for i, (n, a) in enumerate([(n, a) for n in (5, 8, 10, 15) for a in (1, 2, 3)]):
-        plans.append(gen.baseline({"n_nodes": n, "n_anchors": a}, np.random.default_rng(200 + i)))
+        plans.append(gen.baseline({"n_nodes": n, "n_anchors": a},
+                                  np.random.default_rng(off + 200 + i)))
     for i, (c, path) in enumerate([(c, p) for c in ("0.0-0.3", "0.3-0.6", "0.6-0.9", "1.0")
                                    for p in ("side", "through", "zigzag")]):
-        plans.append(gen.collinear({"c_group": c, "path": path}, np.random.default_rng(300 + i)))
+        plans.append(gen.collinear({"c_group": c, "path": path},
+                                   np.random.default_rng(off + 300 + i)))
     for p in range(4):
         for s in gen.STRATEGIES:
-            plans.append(gen.trajectory({"placement": p, "strategy": s}, np.random.default_rng(0)))
+            plans.append(gen.trajectory({"placement": p, "strategy": s,
+                                         "placement_seed": placement_seed},
+                                        np.random.default_rng(0)))
     return plans
 
 
@@ -70,10 +81,17 @@ def _rel(a: float, b: float) -> float:
     return (a - b) / b if b else math.nan
 
 
-def run_accuracy(runs: int, out: Path, limit: int | None = None) -> None:
-    rows = []
+def run_accuracy(runs: int, out: Path, limit: int | None = None, plan_set: str = "dev",
+                 resume: bool = False, first: int = 0) -> None:
+    path = out / "plan_accuracy.csv"
+    rows = _read(path) if resume and path.is_file() else []
     start = time.perf_counter()
-    for i, plan in enumerate(accuracy_plans()[:limit]):
+    plans = accuracy_plans(plan_set)[first:limit]
+    if [r["plan"] for r in rows] != [p.name for p in plans[:len(rows)]]:
+        raise SystemExit(f"{path}: not a partial run of these plans; remove it or drop --resume")
+    for i, plan in enumerate(plans):
+        if i < len(rows):
+            continue  # done in an earlier (resumed) invocation
         pred = predict(plan)
         mc = monte_carlo(plan, runs, seed=0)
         boot = np.random.default_rng(i)
@@ -99,7 +117,7 @@ def run_accuracy(runs: int, out: Path, limit: int | None = None) -> None:
               f"p75 {row.get('node_p75_rel', math.nan):+.3f}  rover median "
               f"{row['rover_median_rel']:+.3f} p75 {row['rover_p75_rel']:+.3f}  MC map NEES/dof "
               f"{row['mc_map_nees_per_dof_median']:.2f}", flush=True)
-        _write(out / "plan_accuracy.csv", rows)  # after every plan: partial results count
+        _write(path, rows)  # after every plan: partial results count, --resume goes on
     _summary_accuracy(rows, runs, time.perf_counter() - start)
     _scatter(rows, out / "plan_accuracy.png", runs)
 
@@ -143,17 +161,23 @@ def _scatter(rows: list[dict], path: Path, runs: int) -> None:
     fig.savefig(path, dpi=120)
 
 
-def suggest_plans() -> list[Scenario]:
-    plans = [gen.trajectory({"placement": p, "strategy": "greedy"}, np.random.default_rng(0))
+def suggest_plans(plan_set: str = "dev") -> list[Scenario]:
+    off, placement_seed = PLAN_SETS[plan_set]
+    plans = [gen.trajectory({"placement": p, "strategy": "greedy",
+                             "placement_seed": placement_seed}, np.random.default_rng(0))
              for p in range(10)]
-    plans += [gen.baseline({"n_nodes": 10, "n_anchors": 2}, np.random.default_rng(500 + i))
+    plans += [gen.baseline({"n_nodes": 10, "n_anchors": 2}, np.random.default_rng(off + 500 + i))
               for i in range(10)]
     return plans
 
 
-def run_suggest(runs: int, out: Path, limit: int | None = None) -> None:
-    rows = []
-    for i, plan in enumerate(suggest_plans()[:limit]):
+def run_suggest(runs: int, out: Path, limit: int | None = None, plan_set: str = "dev",
+                resume: bool = False) -> None:
+    path = out / "plan_suggest.csv"
+    rows = _read(path) if resume and path.is_file() else []
+    for i, plan in enumerate(suggest_plans(plan_set)[:limit]):
+        if i < len(rows):
+            continue  # done in an earlier (resumed) invocation
         plan = with_world_targets(plan)
         k = sum(n.anchor for n in plan.nodes)
         bare = with_anchors(plan.model_copy(update={"nodes": [
@@ -169,7 +193,9 @@ def run_suggest(runs: int, out: Path, limit: int | None = None) -> None:
             best = None
             for s in gen.STRATEGIES:
                 drv = gen.trajectory({"placement": int(plan.name.split("-p")[1].split("-")[0]),
-                                      "strategy": s}, np.random.default_rng(0))
+                                      "strategy": s,
+                                      "placement_seed": PLAN_SETS[plan_set][1]},
+                                     np.random.default_rng(0))
                 mc = monte_carlo(drv, runs, seed=0)
                 if best is None or mc.node.median_m < best[0].node.median_m:
                     best = (mc, s)
@@ -180,30 +206,55 @@ def run_suggest(runs: int, out: Path, limit: int | None = None) -> None:
         suggest_s = time.perf_counter() - start
         variants["suggest"] = sug.scenario
         row = {"plan": plan.name, "anchors": k, "suggest_s": suggest_s}
+        per_run = {}
         for name, sc in variants.items():
             mc = monte_carlo(sc, runs, seed=0)
+            per_run[name] = mc.node_rmse_m
             row[f"{name}_median_m"] = mc.node.median_m
             row[f"{name}_p95_m"] = mc.node.p95_m
         if plan.name.startswith("trajectory"):
+            per_run["strategy"] = best_strategy[0].node_rmse_m
             row["strategy_median_m"] = best_strategy[0].node.median_m
             row["strategy_p95_m"] = best_strategy[0].node.p95_m
             row["strategy"] = best_strategy[1]
-        heur = [row[f"{h}_median_m"] for h in ("every_kth", "random", "farthest", "strategy")
-                if f"{h}_median_m" in row]
-        row["best_heuristic_median_m"] = min(heur)
-        row["cut_vs_best_heuristic"] = 1 - row["suggest_median_m"] / min(heur)
+        heur = {h: row[f"{h}_median_m"] for h in ("every_kth", "random", "farthest", "strategy")
+                if f"{h}_median_m" in row}
+        best_name = min(heur, key=heur.get)
+        row["best_heuristic"] = best_name
+        row["best_heuristic_median_m"] = heur[best_name]
+        row["cut_vs_best_heuristic"] = 1 - row["suggest_median_m"] / heur[best_name]
+        row["cut_lo"], row["cut_hi"] = _paired_cut_interval(per_run["suggest"],
+                                                            per_run[best_name], i)
+        row["suggest_better_runs"] = float(np.nanmean(per_run["suggest"] < per_run[best_name]))
         rows.append(row)
-        print(f"{i + 1:3d} {plan.name:36s} best heuristic {min(heur):.3f} m  exhaustive "
+        print(f"{i + 1:3d} {plan.name:36s} best heuristic {heur[best_name]:.3f} m ({best_name}) "
+              f"exhaustive "
               f"{row['exhaustive_median_m']:.3f} m  suggest {row['suggest_median_m']:.3f} m  "
-              f"cut {row['cut_vs_best_heuristic']:+.0%}  ({suggest_s:.1f} s)", flush=True)
-        _write(out / "plan_suggest.csv", rows)
+              f"cut {row['cut_vs_best_heuristic']:+.0%} [{row['cut_lo']:+.0%}, "
+              f"{row['cut_hi']:+.0%}]  ({suggest_s:.1f} s)", flush=True)
+        _write(path, rows)
     _summary_suggest(rows, runs)
+
+
+def _paired_cut_interval(after: np.ndarray, before: np.ndarray, seed: int) -> tuple[float, float]:
+    """95 % bootstrap interval of ``1 - median(after) / median(before)``, resampling the seeds
+    (the two arrays are runs with the same seeds, so they are resampled together)."""
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, after.size, (1000, after.size))
+    cuts = 1 - np.nanmedian(after[idx], axis=1) / np.nanmedian(before[idx], axis=1)
+    lo, hi = np.percentile(cuts, [2.5, 97.5])
+    return float(lo), float(hi)
 
 
 def _summary_suggest(rows: list[dict], runs: int) -> None:
     cuts = np.array([r["cut_vs_best_heuristic"] for r in rows])
+    q25, q75 = np.percentile(cuts, [25, 75])
     print(f"\n{len(rows)} plans, {runs} runs: median cut vs best heuristic {np.median(cuts):+.0%}"
-          f", >= 30 % on {np.mean(cuts >= 0.30):.0%}, worse on {np.mean(cuts < 0):.0%}")
+          f" (quartiles {q25:+.0%} .. {q75:+.0%}), >= 30 % on {np.mean(cuts >= 0.30):.0%}, "
+          f"better on {np.mean(cuts > 0):.0%}, worse on {np.mean(cuts < 0):.0%}")
+    if all("cut_lo" in r for r in rows):
+        print(f"paired 95 % interval above 0 on {np.mean([r['cut_lo'] > 0 for r in rows]):.0%}"
+              f" of plans, below 0 on {np.mean([r['cut_hi'] < 0 for r in rows]):.0%}")
     for h in ("every_kth", "random", "farthest", "strategy", "exhaustive", "suggest"):
         vals = [r[f"{h}_median_m"] for r in rows if f"{h}_median_m" in r]
         p95 = [r[f"{h}_p95_m"] for r in rows if f"{h}_p95_m" in r]
@@ -286,12 +337,18 @@ def main() -> None:
     parser.add_argument("--runs", type=int, default=200, help="Monte Carlo runs per plan")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/out"))
     parser.add_argument("--plans", type=int, default=None, help="only the first N plans (smoke)")
+    parser.add_argument("--first", type=int, default=0,
+                        help="accuracy: start at this plan (split a run over processes)")
+    parser.add_argument("--set", choices=sorted(PLAN_SETS), default="dev", dest="plan_set",
+                        help="plan set: dev (developed on) or heldout (other seeds)")
+    parser.add_argument("--resume", action="store_true",
+                        help="go on after the plans already in the output CSV")
     args = parser.parse_args()
     print(f"machine: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f} at start")
     if args.what == "accuracy":
-        run_accuracy(args.runs, args.out, args.plans)
+        run_accuracy(args.runs, args.out, args.plans, args.plan_set, args.resume, args.first)
     elif args.what == "suggest":
-        run_suggest(args.runs, args.out, args.plans)
+        run_suggest(args.runs, args.out, args.plans, args.plan_set, args.resume)
     elif args.what == "report":
         run_report(args.runs, args.out)
     else:

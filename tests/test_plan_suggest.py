@@ -13,6 +13,7 @@ from phalanx.cli import main
 from phalanx.plan.suggest import (
     Objective,
     every_kth_anchors,
+    farthest_point_anchors,
     exhaustive_anchors,
     greedy_anchors,
     suggest,
@@ -95,15 +96,15 @@ def test_toml_round_trip_is_the_same_scenario(tmp_path):
 
 @pytest.mark.parametrize(("name", "k"), [("baseline", 1), ("baseline", 2), ("baseline", 3),
                                          ("articulation", 2)])
-def test_greedy_anchors_equal_exhaustive_and_beat_every_kth(name, k):
+def test_greedy_anchors_equal_exhaustive_and_beat_the_heuristics(name, k):
     scenario = with_world_targets(load_scenario(name))
     objective = Objective()
     greedy, g_val = greedy_anchors(scenario, k, objective, exhaustive_limit=0)
     best, b_val = exhaustive_anchors(scenario, k, objective)
     assert sorted(greedy) == sorted(best)
     assert g_val == pytest.approx(b_val)
-    spread = objective(with_anchors(scenario, set(every_kth_anchors(scenario, k))))
-    assert g_val <= spread + 1e-12
+    for heuristic in (every_kth_anchors(scenario, k), farthest_point_anchors(scenario, k)):
+        assert g_val <= objective(with_anchors(scenario, set(heuristic))) + 1e-12
 
 
 def test_lazy_greedy_saves_evaluations():

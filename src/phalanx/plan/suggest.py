@@ -182,8 +182,10 @@ def greedy_anchors(
     are at most ``exhaustive_limit`` of them, else lazy greedy followed (``swaps``) by
     one-for-one exchanges while one improves (greedy alone can miss a pair that works only
     together: on the built-in baseline it picks the far node first and then its neighbour,
-    the optimum is the far node and one on the other side). Returns the new anchors and the
-    objective with them."""
+    the optimum is the far node and one on the other side). The exchanges start from the
+    best of the greedy pick and the farthest-point and every-k-th heuristics, so the result
+    is never worse than those on the objective. Returns the new anchors and the objective
+    with them."""
     free = [i for i, n in enumerate(scenario.nodes) if not n.anchor]
     if k < 0 or k > len(free):
         raise ConfigError(f"--anchors {k}: the plan has {len(free)} nodes that are not anchors")
@@ -214,7 +216,14 @@ def greedy_anchors(
         del bound[best_i]
         if progress:
             progress("anchors", (r + 1) / k)
-    return _swapped(scenario, chosen, current, free, objective) if swaps else (chosen, current)
+    if not swaps:
+        return chosen, current
+    for heuristic in (farthest_point_anchors(scenario, k), every_kth_anchors(scenario, k)):
+        if set(heuristic) <= set(free) and len(set(heuristic)) == k:
+            val = objective(with_anchors(scenario, set(heuristic)))
+            if val < current:
+                chosen, current = list(heuristic), val
+    return _swapped(scenario, chosen, current, free, objective)
 
 
 def _swapped(
