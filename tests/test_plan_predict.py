@@ -142,7 +142,8 @@ def test_range_second_order_term_matches_sampling(sigma_m):
     cov = np.zeros((4, 4))
     cov[1, 1] = 0.7 * sigma_m**2  # node a's y error and node b's: the line of sight is x
     cov[3, 3] = 0.3 * sigma_m**2
-    got_mean = _range_second_order(cov, 0, 2, 1.0, 0.0, d0)
+    got_mean, share_a = _range_second_order(cov, 0, 2, 1.0, 0.0, d0)
+    assert share_a == pytest.approx(0.7)
     t = np.random.default_rng(0).normal(0.0, sigma_m, 1_000_000)
     q = np.hypot(d0, t) - d0
     assert got_mean == pytest.approx(q.mean(), rel=3e-3)

@@ -102,13 +102,12 @@ def _predict_clones(X, n_cl, xc, speed, dt):  # noqa: N803
 
 
 @njit(cache=True)
-def _motion_mean_drift(C, X, mc, xc, speed, dt):  # noqa: N803
+def _motion_mean_drift(C, m2, m3, xc, speed, dt):  # noqa: N803
     """Second-order mean of the position error one unicycle step adds (before the step):
     ``dt v (s_hat cos(theta_hat) - s cos(theta))`` expanded to second order in the heading
-    and scale errors, at the truth ``xc``."""
-    m2 = X[2, mc]
+    and scale errors (means ``m2``, ``m3``), at the truth ``xc``."""
     e_tt = C[2, 2] + m2 * m2
-    e_ts = C[2, 3] + m2 * X[3, mc]
+    e_ts = C[2, 3] + m2 * m3
     c = math.cos(xc[2])
     s = math.sin(xc[2])
     a = dt * speed
@@ -124,19 +123,28 @@ def _range_second_order(C, ca, cb, ux, uy, d0):  # noqa: N803
     """``E q``, ``q = sqrt(d^2 + t^2) - d``: the part of the range a linearization at the truth
     misses when the relative error has ``t`` across the line of sight (``q ~ t^2 / (2 d)`` for
     small ``t``, ``q <= |t|`` always), for ``t ~ N(0, s2)`` with ``s2`` from ``C``, by
-    12-point Gauss-Hermite quadrature."""
+    12-point Gauss-Hermite quadrature; and end ``a``'s share of ``s2`` (its own across
+    variance over the sum of both ends'), which attributes the bias to the error sources."""
     vx = -uy
     vy = ux
-    s2 = (vx * vx * (C[ca, ca] + C[cb, cb] - 2.0 * C[ca, cb])
-          + vy * vy * (C[ca + 1, ca + 1] + C[cb + 1, cb + 1] - 2.0 * C[ca + 1, cb + 1])
-          + vx * vy * (C[ca, ca + 1] + C[ca + 1, ca] + C[cb, cb + 1] + C[cb + 1, cb]
-                       - C[ca, cb + 1] - C[cb + 1, ca] - C[ca + 1, cb] - C[cb, ca + 1]))
+    own_a = vx * vx * C[ca, ca] + vy * vy * C[ca + 1, ca + 1] + 2.0 * vx * vy * C[ca, ca + 1]
+    own_b = vx * vx * C[cb, cb] + vy * vy * C[cb + 1, cb + 1] + 2.0 * vx * vy * C[cb, cb + 1]
+    cross = vx * vx * C[ca, cb] + vy * vy * C[ca + 1, cb + 1] + vx * vy * (
+        C[ca, cb + 1] + C[ca + 1, cb])
+    s2 = own_a + own_b - 2.0 * cross
+    share_a = own_a / (own_a + own_b) if own_a + own_b > 0.0 else 0.5
     sd = math.sqrt(max(s2, 0.0))
     mean = 0.0
     for i in range(_GH_NODES.shape[0]):
         t = sd * _GH_NODES[i]
         mean += _GH_WEIGHTS[i] * t * t / (math.sqrt(d0 * d0 + t * t) + d0)  # no cancellation
-    return mean
+    return mean, share_a
+
+
+@njit(cache=True)
+def _source(col):
+    """Error source of a range end: 0 the rover (columns 0, 1), 1 + i node slot i."""
+    return 0 if col < POSE_SCALE_BIAS else 1 + (col - POSE_SCALE_BIAS) // 2
 
 
 @njit(cache=True)
@@ -158,16 +166,18 @@ def error_analysis(  # noqa: PLR0913, PLR0912, PLR0915
     each slot; ranges as merged rows (state columns, variance); anchors as state columns;
     ``second_order``: add the second-order terms (module docstring).
     Returns the true rover position covariance per step (K+1, 2, 2), the filter's (K+1, 2, 2),
-    the clone covariance (2S, 2S), the clones' error mean (2S,) and the final error mean
-    (cap,); ``P`` and ``C`` hold the final matrices.
+    the clone covariance (2S, 2S), the clones' error mean by source (2S, 1 + D) and the final
+    error mean by source (cap, 1 + D); ``P`` and ``C`` hold the final matrices.
     """
     k_steps = odometry.shape[0]
     cap = P.shape[0]
     n_cl = 2 * clone_steps.shape[0]
-    mc = n_cl  # the mean column of X
-    X = np.zeros((cap, n_cl + 1))  # noqa: N806
+    mc = n_cl  # X[:, mc + j]: the error mean from source j (0 the rover, 1 + i node slot i)
+    n_src = 1 + dep_step.shape[0]
+    n_x = n_cl + n_src
+    X = np.zeros((cap, n_x))  # noqa: N806
     Cl = np.zeros((n_cl, n_cl))  # noqa: N806
-    clone_mean = np.zeros(n_cl)
+    clone_mean = np.zeros((n_cl, n_src))
     true_cov = np.zeros((k_steps + 1, 2, 2))
     filt_cov = np.zeros((k_steps + 1, 2, 2))
     xf = np.zeros(cap)
@@ -188,8 +198,9 @@ def error_analysis(  # noqa: PLR0913, PLR0912, PLR0915
                 xx[2] = true_poses[step - 1, 2]
                 xx[3] = true_scale
                 xx[4] = 0.0
-            drift_x, drift_y = _motion_mean_drift(C, X, mc, xc, o[2], o[1])
-            _predict_clones(X, n_cl + 1, xc, o[2], o[1])
+            drift_x, drift_y = _motion_mean_drift(C, X[2, mc:].sum(), X[3, mc:].sum(), xc,
+                                                  o[2], o[1])
+            _predict_clones(X, n_x, xc, o[2], o[1])
             if second_order:
                 X[0, mc] += drift_x
                 X[1, mc] += drift_y
@@ -203,17 +214,19 @@ def error_analysis(  # noqa: PLR0913, PLR0912, PLR0915
         while di < dep_step.shape[0] and dep_step[di] == step:
             q = dep_par[di]
             bearing = true_poses[step, 2] + q[1]
-            for i in range(n_cl + 1):
+            for i in range(n_x):
                 X[n, i] = X[0, i] - q[0] * math.sin(bearing) * X[2, i]
                 X[n + 1, i] = X[1, i] + q[0] * math.cos(bearing) * X[2, i]
-            if second_order:  # exact Gaussian mean of the landing estimate's error
-                m2 = X[2, mc]
+            if second_order:  # exact Gaussian mean of the landing estimate's error, less
+                m2 = X[2, mc:].sum()  # its linear part, from this node's own launch
                 shrink_est = math.exp(-0.5 * C[2, 2])
                 shrink_true = math.exp(-0.5 * q[3])
-                X[n, mc] = X[0, mc] + q[0] * (math.cos(bearing + m2) * shrink_est
-                                              - math.cos(bearing) * shrink_true)
-                X[n + 1, mc] = X[1, mc] + q[0] * (math.sin(bearing + m2) * shrink_est
-                                                  - math.sin(bearing) * shrink_true)
+                X[n, mc + 1 + di] += q[0] * (math.cos(bearing + m2) * shrink_est
+                                             - math.cos(bearing) * shrink_true
+                                             + math.sin(bearing) * m2)
+                X[n + 1, mc + 1 + di] += q[0] * (math.sin(bearing + m2) * shrink_est
+                                                 - math.sin(bearing) * shrink_true
+                                                 - math.cos(bearing) * m2)
             ekf_add_launched(xf, P, n, 0, q[0], q[1], q[2], q[3], full)
             n = ekf_add_launched(xc, C, n, 0, q[0], q[1], q[2], q[3], True)
             for xx in (xf, xc):
@@ -241,10 +254,14 @@ def error_analysis(  # noqa: PLR0913, PLR0912, PLR0915
                 continue
             for i in range(n):
                 k[i] = p[i] / s
-            q_mean = _range_second_order(C, ca, cb, ux, uy, d0) if second_order else 0.0
-            _foreign_gain_update(C, X, n, n_cl + 1, ca, cb, ux, uy, k, var)
+            q_mean, share_a = _range_second_order(C, ca, cb, ux, uy, d0) if second_order \
+                else (0.0, 0.0)
+            _foreign_gain_update(C, X, n, n_x, ca, cb, ux, uy, k, var)
+            src_a = mc + _source(ca)
+            src_b = mc + _source(cb)
             for i in range(n):
-                X[i, mc] -= k[i] * q_mean
+                X[i, src_a] -= k[i] * q_mean * share_a
+                X[i, src_b] -= k[i] * q_mean * (1.0 - share_a)
             joseph_scalar_update(xf, P, n, p, s, 0.0)
         while ai < anc_step.shape[0] and anc_step[ai] == step:
             col = anc_col[ai]
@@ -254,7 +271,7 @@ def error_analysis(  # noqa: PLR0913, PLR0912, PLR0915
             for xx in (xf, xc):
                 xx[col] = node_xy_slot[slot, 0]
                 xx[col + 1] = node_xy_slot[slot, 1]
-            for i in range(n_cl + 1):
+            for i in range(n_x):
                 X[col, i] = 0.0
                 X[col + 1, i] = 0.0
             ai += 1
@@ -270,9 +287,10 @@ def error_analysis(  # noqa: PLR0913, PLR0912, PLR0915
                     Cl[j, b + i] = X[i, j]
                 for j in range(2):
                     Cl[b + i, b + j] = C[i, j]
-                clone_mean[b + i] = X[i, mc]
+                for j in range(n_src):
+                    clone_mean[b + i, j] = X[i, mc + j]
             for r in range(n):
                 X[r, b] = C[r, 0]
                 X[r, b + 1] = C[r, 1]
             qi += 1
-    return true_cov, filt_cov, Cl, clone_mean, X[:, mc].copy()
+    return true_cov, filt_cov, Cl, clone_mean, X[:, mc:].copy()

@@ -86,7 +86,7 @@ class Prediction:
     node_rmse, rover_rmse : predicted RMSE percentiles (``node_rmse`` None: no scored node).
     node_xy : (N, 2) planned landing points, scenario order.
     node_cov : (N, 2, 2) predicted second moment of each node's final error (m^2): its
-        covariance plus the outer product of its (second-order) mean, averaged over the
+        covariance plus the second moment of its (second-order) bias, averaged over the
         geometry draws.
     filter_node_cov : (N, 2, 2) what the filter itself claims (its covariance).
     scored : (N,) nodes in the node metric (not anchorized in the draws).
@@ -232,12 +232,12 @@ def _merged_ranges(
 @dataclass(frozen=True)
 class _DrawResult:
     node_err_cov: FloatArray  # (2N, 2N) scenario order, covariance of the error
-    node_err_mean: FloatArray  # (2N,) its mean (second-order terms; zero without them)
+    node_err_bias: FloatArray  # (2N, B) its mean by error source (second-order terms)
     filter_node_cov: FloatArray  # (N, 2, 2)
     scored: BoolArray
     rover_var: FloatArray  # (K+1,) trace of the rover position error's covariance
     clone_cov: FloatArray  # (2S, 2S), empty without clones
-    clone_mean: FloatArray  # (2S,)
+    clone_bias: FloatArray  # (2S, B)
     sample_steps: np.ndarray  # (S,) the rover metric's sample steps
 
     def rover_rmse_samples(self, rng: np.random.Generator, n: int) -> FloatArray:
@@ -245,21 +245,21 @@ class _DrawResult:
         square is the exact one over all the metric's sample times (the clones may be a
         thinned subset of them)."""
         per = self.clone_cov.shape[0] // 2
-        samples = _rmse_samples(self.clone_cov, self.clone_mean, per, rng, n)
-        clone_ms = (np.trace(self.clone_cov) + self.clone_mean @ self.clone_mean) / per
+        samples = _rmse_samples(self.clone_cov, self.clone_bias, per, rng, n)
+        clone_ms = (np.trace(self.clone_cov) + np.trace(_bias_moment(self.clone_bias))) / per
         exact_ms = self.mean_squares()[1]
         return samples * math.sqrt(exact_ms / clone_ms) if clone_ms > 0 else samples
 
     def mean_squares(self) -> tuple[float, float]:
         """Predicted mean over scored nodes of the squared final error and mean over the
         rover metric's sample times of the squared position error (m^2); NaN node value when
-        no node is scored. The rover's mean part is known at the clones only, so the clones'
-        mean square of the mean is added to the exact covariance part."""
+        no node is scored. The rover's bias is known at the clones only, so the clones'
+        mean square of the bias is added to the exact covariance part."""
         keep = np.flatnonzero(self.scored)
-        diag = np.diag(self.node_err_cov) + self.node_err_mean**2
+        diag = np.diag(self.node_err_cov) + np.diag(_bias_moment(self.node_err_bias))
         node = float((diag[2 * keep] + diag[2 * keep + 1]).mean()) if keep.size else math.nan
-        per = self.clone_mean.size // 2
-        bias_ms = float(self.clone_mean @ self.clone_mean) / per if per else 0.0
+        per = self.clone_bias.shape[0] // 2
+        bias_ms = float(np.trace(_bias_moment(self.clone_bias))) / per if per else 0.0
         return node, float(self.rover_var[self.sample_steps].mean()) + bias_ms
 
 
@@ -325,25 +325,39 @@ def analyse_draw(
     cols = np.array([[col_of[j], col_of[j] + 1] for j in range(n)], dtype=np.int64).ravel() \
         if n else np.zeros(0, np.int64)
     node_err[:] = C[np.ix_(cols, cols)]
-    node_mean = mean[cols]
+    node_bias = mean[cols]
     for j in range(n):
         c = col_of[j]
         filt[j] = P[c:c + 2, c:c + 2]
     rover_var = true_cov[:, 0, 0] + true_cov[:, 1, 1]
-    return _DrawResult(node_err, node_mean, filt, ~truth.anchorized, rover_var, clone_cov,
+    return _DrawResult(node_err, node_bias, filt, ~truth.anchorized, rover_var, clone_cov,
                        clone_mean, rover_sample_steps)
 
 
+def _bias_moment(bias: FloatArray) -> FloatArray:
+    """Second moment ``E (B c)(B c)^T = (B 1)(B 1)^T + B B^T`` of the bias ``B c`` (``B``
+    (M, S) by source, ``c`` (S,) i.i.d. Exp(1) source factors, :func:`_rmse_samples`)."""
+    total = bias.sum(axis=1)
+    return np.outer(total, total) + bias @ bias.T
+
+
 def _rmse_samples(
-    cov: FloatArray, mean: FloatArray, per: int, rng: np.random.Generator, n: int
+    cov: FloatArray, bias: FloatArray, per: int, rng: np.random.Generator, n: int
 ) -> FloatArray:
-    """RMSE samples of a Gaussian error vector (covariance ``cov``, mean ``mean``) averaged
-    over ``per`` points: ``sqrt(sum_i (mu_i + sqrt(lambda_i) z_i)^2 / per)`` in the
-    eigenbasis (a generalized chi distribution, non-central where the mean is not zero)."""
+    """RMSE samples, averaged over ``per`` points, of an error vector ``B c + w``: ``w``
+    Gaussian with covariance ``cov`` (sampled in its eigenbasis), ``B c`` the second-order
+    bias, ``B`` (M, S) by error source (the rover and each node's launch) and ``c`` (S,) one
+    factor per source and sample.
+
+    Why the factors: a source's bias comes from ``q ~ t^2 / (2 d)`` terms, so in a run it
+    scales with the squared size of that source's own error, a 2-D Gaussian (a node's launch
+    error, the rover's position error); over its mean that is chi-square with 2 dof over 2,
+    i.e. Exp(1), independent between sources. Its mean is 1, so the mean bias is ``B 1``;
+    its spread is what makes the runs with large launch errors the long tail."""
     lam, vecs = np.linalg.eigh(0.5 * (cov + cov.T))
     lam = np.clip(lam, 0.0, None)
-    mu = vecs.T @ mean
-    e = mu + rng.standard_normal((n, lam.size)) * np.sqrt(lam)
+    factors = rng.exponential(1.0, (n, bias.shape[1]))
+    e = factors @ (bias.T @ vecs) + rng.standard_normal((n, lam.size)) * np.sqrt(lam)
     return np.sqrt(np.einsum("ij,ij->i", e, e) / per)
 
 
@@ -387,10 +401,10 @@ def predict(
         if keep.size:
             cols = np.stack([2 * keep, 2 * keep + 1], axis=1).ravel()
             node_samples.append(_rmse_samples(res.node_err_cov[np.ix_(cols, cols)],
-                                              res.node_err_mean[cols], keep.size, sampler,
+                                              res.node_err_bias[cols], keep.size, sampler,
                                               samples))
         rover_samples.append(res.rover_rmse_samples(sampler, samples))
-    node_cov = np.mean([_blocks(r.node_err_cov, r.node_err_mean) for r in results], axis=0) \
+    node_cov = np.mean([_blocks(r.node_err_cov, r.node_err_bias) for r in results], axis=0) \
         if n else np.zeros((0, 2, 2))
     scored = np.mean([r.scored for r in results], axis=0) >= 0.5
     traces = np.trace(node_cov, axis1=1, axis2=2) * scored if n else np.zeros(0)
@@ -445,12 +459,12 @@ def _geometries(
     return [(exact, np.random.SeedSequence(0))]
 
 
-def _blocks(cov: FloatArray, mean: FloatArray) -> FloatArray:
-    """(N, 2, 2) second moments of each node's error: its covariance block plus the outer
-    product of its mean."""
+def _blocks(cov: FloatArray, bias: FloatArray) -> FloatArray:
+    """(N, 2, 2) second moments of each node's error: its covariance block plus the second
+    moment of its bias."""
     n = cov.shape[0] // 2
-    return np.array([cov[2 * i:2 * i + 2, 2 * i:2 * i + 2]
-                     + np.outer(mean[2 * i:2 * i + 2], mean[2 * i:2 * i + 2]) for i in range(n)])
+    moment = cov + _bias_moment(bias)
+    return np.array([moment[2 * i:2 * i + 2, 2 * i:2 * i + 2] for i in range(n)])
 
 
 def _worst_stretch(
