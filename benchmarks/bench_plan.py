@@ -13,9 +13,9 @@ choice, random, farthest point), the best thesis §5.5 trajectory strategy (traj
 the exhaustive optimum of the predicted objective, and ``phalanx.plan.suggest`` (2 anchors +
 drive with 60 evaluations, budget = the plan's own drive length). Writes ``plan_suggest.csv``.
 
-``timing``: seconds per predict and per suggest (2 anchors, drive with 40 evaluations) for 5,
-15 and 50 nodes, against the time of one Monte Carlo run of the same plan (the reference:
-what a prediction replaces), best of 3.
+``timing``: seconds (wall and CPU) per predict and per suggest (2 anchors, drive with 40
+evaluations) for 5, 15 and 50 nodes, against the time of one Monte Carlo run of the same plan
+(the reference: what a prediction replaces), best of 3.
 
     python benchmarks/bench_plan.py accuracy [--runs 200] [--out benchmarks/out]
     python benchmarks/bench_plan.py suggest [--runs 200]
@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from phalanx.experiments import generators as gen
+from phalanx.experiments.findings import wilson_interval
 from phalanx.plan import predict, suggest
 from phalanx.plan.suggest import (
     Objective,
@@ -133,7 +134,12 @@ def _summary_accuracy(rows: list[dict], runs: int, wall_s: float) -> None:
             se = np.array([r[f"{key}_mc_se_rel"] for r in subset if f"{key}_rel" in r])
             if not rel.size:
                 continue
-            print(f"{key:13s} within 10 %: {np.mean(np.abs(rel) <= 0.10):5.0%} of {rel.size}  "
+            shares = []
+            for tol in (0.10, 0.20):
+                hits = int(np.sum(np.abs(rel) <= tol))
+                lo, hi = wilson_interval(hits, rel.size)
+                shares.append(f"within {tol:.0%}: {hits / rel.size:4.0%} [{lo:.0%}, {hi:.0%}]")
+            print(f"{key:13s} {'  '.join(shares)} of {rel.size}  "
                   f"median |error| {np.median(np.abs(rel)):.3f}  bias {np.median(rel):+.3f}  "
                   f"worst {rel[np.argmax(np.abs(rel))]:+.3f}  (MC's own std error: median "
                   f"{np.median(se):.3f})")
@@ -301,13 +307,15 @@ def run_timing() -> None:
     predict(load_scenario("baseline"))  # compile
     for label, plan in (("5 nodes", ladder(5)), ("15 nodes (default)", load_scenario("default")),
                         ("50 nodes", ladder(50))):
-        t_pred = min(_timed(lambda p=plan: predict(p)) for _ in range(3))
-        t_mc = min(_timed(lambda p=plan: simulate(p, seed=0)) for _ in range(3))
+        t_pred = min((_timed(lambda p=plan: predict(p)) for _ in range(3)), key=lambda t: t[1])
+        t_mc = min((_timed(lambda p=plan: simulate(p, seed=0)) for _ in range(3)),
+                   key=lambda t: t[1])
         t_sug = _timed(lambda p=plan: suggest(p, anchors=2, drive=True, max_evals=40))
         steps = plan_steps(plan)
-        print(f"{label:20s} {steps:5d} steps  predict {t_pred:6.2f} s  suggest(2 anchors + "
-              f"drive, 40 evals) {t_sug:6.1f} s  one MC run {t_mc:6.3f} s "
-              f"(1000 runs {1000 * t_mc:6.0f} s)")
+        print(f"{label:20s} {steps:5d} steps  predict {t_pred[0]:6.2f} s (CPU {t_pred[1]:6.2f} s)"
+              f"  suggest(2 anchors + drive, 40 evals) {t_sug[0]:6.1f} s (CPU {t_sug[1]:6.1f} s)"
+              f"  one MC run {t_mc[0]:6.3f} s (CPU {t_mc[1]:6.3f} s, 1000 runs "
+              f"{1000 * t_mc[1]:6.0f} s CPU)", flush=True)
 
 
 def plan_steps(plan: Scenario) -> int:
@@ -316,10 +324,12 @@ def plan_steps(plan: Scenario) -> int:
     return plan_drive(plan.rover).n_steps
 
 
-def _timed(fn) -> float:
-    start = time.perf_counter()
+def _timed(fn) -> tuple[float, float]:
+    """Wall and CPU seconds of one call (the CPU time is what a shared machine's load does
+    not inflate)."""
+    start, cpu = time.perf_counter(), time.process_time()
     fn()
-    return time.perf_counter() - start
+    return time.perf_counter() - start, time.process_time() - cpu
 
 
 def _write(path: Path, rows: list[dict]) -> None:

@@ -165,3 +165,21 @@ def test_second_order_terms_raise_long_launch_predictions_towards_the_monte_carl
     assert linear.node_rmse.median_m < 0.75 * mc.node.median_m
     assert second.node_rmse.median_m == pytest.approx(mc.node.median_m, rel=0.2)
     assert second.rover_rmse.median_m == pytest.approx(mc.rover.median_m, rel=0.2)
+
+
+def test_prediction_on_terrain_loses_the_links_the_ground_blocks():
+    """The built-in crater: its rim blocks floor-to-plain links (terrain.blocked = "drop"),
+    so the analysis, which takes the ranges from the simulator, gets fewer of them and
+    predicts a larger node error than on the same plan on flat ground."""
+    from phalanx.plan.prediction import _geometries
+    from phalanx.simulation.truth import simulate_truth
+
+    crater = load_scenario("crater")
+    flat = crater.model_copy(update={"terrain": None})
+    counts = []
+    for plan in (crater, flat):
+        geometry, ss = _geometries(plan, [])[0]
+        counts.append(simulate_truth(geometry, np.random.default_rng(ss))[1].range_step.size)
+    assert counts[0] < 0.9 * counts[1]
+    on_terrain, on_flat = predict(crater, draws=0), predict(flat, draws=0)
+    assert on_terrain.node_rmse.median_m > 1.2 * on_flat.node_rmse.median_m

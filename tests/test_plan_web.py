@@ -173,3 +173,26 @@ def test_page_in_a_real_browser(server, browser, tmp_path):
     print(f"edit-to-answer in the browser: {[round(x) for x in latencies]} ms")
     assert browser.save_screenshot(str(tmp_path / "planner.png"))
     assert (tmp_path / "planner.png").stat().st_size > 20_000
+
+
+def test_terrain_endpoint_gives_the_map_or_nothing(tmp_path):
+    """The page draws the scenario's ground: a PNG with its extent on terrain, nothing on
+    flat ground."""
+    import base64
+
+    from phalanx.plan.web.app import scenario_payload
+    from phalanx.scenario import load_scenario
+
+    client = TestClient(create_app(tmp_path))
+    crater = client.post("/api/terrain", json={
+        "scenario": scenario_payload(load_scenario("crater"))["scenario"]}).json()["terrain"]
+    png = base64.b64decode(crater["png"].split(",", 1)[1])
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
+    x0, x1, y0, y1 = crater["extent_m"]
+    assert x1 - x0 > 100 and y1 - y0 > 100
+    lo, hi = crater["height_range_m"]
+    assert hi - lo > 5.0  # an 8 m deep crater with a 3 m rim
+    flat = client.post("/api/terrain", json={
+        "scenario": scenario_payload(load_scenario("baseline"))["scenario"]}).json()
+    assert flat == {"terrain": None}
+    assert client.post("/api/terrain", json={"scenario": {"nodes": 3}}).status_code == 422

@@ -472,21 +472,42 @@ def suggest(
         raise ConfigError("the current plan breaks its own constraints: " + "; ".join(problems))
     log = [f"budget {budget:.1f} m, coverage {'kept' if coverage else 'not required'}"]
     value_before = objective(plan)
-    drive_start = None
-    if drive:
-        plan, drive_start = optimize_drive(plan, objective, budget, coverage, seed, max_evals,
-                                           move_targets, progress)
-        log.append(f"drive: from '{drive_start}', objective {objective(plan):.4f} m, "
-                   f"length {drive_polyline(plan).length_m:.1f} m")
-    added: list[int] = []
-    if add_nodes:
-        plan, added = greedy_nodes(plan, add_nodes, objective, coverage, budget, progress)
-        log.append(f"nodes: added {added}, objective {objective(plan):.4f} m")
-    chosen: list[int] = []
-    if anchors:
-        chosen, val = greedy_anchors(plan, anchors, objective, progress=progress)
-        plan = with_anchors(plan, set(chosen))
-        log.append(f"anchors: {sorted(chosen)}, objective {val:.4f} m")
+    base = plan
+
+    def stages(use_drive: bool) -> tuple[Scenario, list[int], list[int], str | None, list[str]]:
+        """Drive (with the anchors the current drive would get in place, so that the drive
+        is searched for the plan it will serve), then nodes, then anchors chosen afresh."""
+        out, notes, start_name = base, [], None
+        if use_drive:
+            pre = greedy_anchors(out, anchors, objective)[0] if anchors else []
+            moved, start_name = optimize_drive(with_anchors(out, set(pre)), objective, budget,
+                                               coverage, seed, max_evals, move_targets,
+                                               progress)
+            out = moved.model_copy(update={"nodes": [  # the anchors are chosen afresh below
+                n.model_copy(update={"anchor": base.nodes[i].anchor})
+                for i, n in enumerate(moved.nodes)]})
+            notes.append(f"drive: from '{start_name}', objective {objective(out):.4f} m "
+                         f"without anchors, length {drive_polyline(out).length_m:.1f} m")
+        new_nodes: list[int] = []
+        if add_nodes:
+            out, new_nodes = greedy_nodes(out, add_nodes, objective, coverage, budget, progress)
+            notes.append(f"nodes: added {new_nodes}, objective {objective(out):.4f} m")
+        picked: list[int] = []
+        if anchors:
+            picked, val = greedy_anchors(out, anchors, objective, progress=progress)
+            out = with_anchors(out, set(picked))
+            notes.append(f"anchors: {sorted(picked)}, objective {val:.4f} m")
+        return out, picked, new_nodes, start_name, notes
+
+    plan, chosen, added, drive_start, notes = stages(False)
+    if drive:  # keep the drive change only if the whole plan is better for it
+        moved = stages(True)
+        if objective(moved[0]) < objective(plan):
+            plan, chosen, added, drive_start, notes = moved
+        else:
+            notes = [*moved[4], "drive change rejected: the current drive with its own "
+                     "nodes and anchors is better", *notes]
+    log += notes
     plan = plan.model_copy(update={"name": f"{scenario.name}-suggested",
                                    "description": f"suggested by phalanx plan suggest from "
                                                   f"'{scenario.name}'"})

@@ -92,6 +92,43 @@ def scenario_payload(scenario: Scenario) -> dict[str, Any]:
             "comm_range_m": scenario.ranging.comm_range_m}
 
 
+def terrain_payload(scenario: Scenario, seed: int = 0) -> dict[str, Any]:
+    """The ground the page draws under the plan: ``{"terrain": None}`` on flat ground, else
+    the hillshade with contours as a PNG data URL and its extent (m). A synthetic terrain
+    without a fixed seed is the one of the prediction's first geometry draw."""
+    import base64
+    import io
+
+    import numpy as np
+    from matplotlib.figure import Figure
+
+    from phalanx.plots.terrain import plot_terrain
+    from phalanx.simulation.terrain import scenario_terrain
+
+    rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(1)[0])
+    terrain = scenario_terrain(scenario, rng)
+    if terrain is None:
+        return {"terrain": None}
+    x_min, x_max, y_min, y_max = terrain.extent_m
+    dx, dy = terrain.spacing_m
+    extent = [x_min - dx / 2, x_max + dx / 2, y_min - dy / 2, y_max + dy / 2]
+    width_in = 8.0
+    fig = Figure(figsize=(width_in, width_in * (extent[3] - extent[2]) / (extent[1] - extent[0])))
+    ax = fig.add_axes((0.0, 0.0, 1.0, 1.0))
+    plot_terrain(ax, terrain)
+    ax.set_xlim(extent[0], extent[1])
+    ax.set_ylim(extent[2], extent[3])
+    ax.set_axis_off()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=100)
+    heights = terrain.heights_m
+    return {"terrain": {
+        "png": "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode(),
+        "extent_m": [float(v) for v in extent],
+        "height_range_m": [float(heights.min()), float(heights.max())],
+    }}
+
+
 def _checked(scenario: Scenario, source: str) -> Scenario:
     """The checks a scenario file gets on loading that need the planned drive (launch
     targets within the launcher's reach): :class:`ConfigError` naming ``source``."""
@@ -181,6 +218,10 @@ def create_app(out_dir: Path, initial: Scenario | None = None) -> Any:
         _checked(req.scenario, "plan")
         pred = predict(req.scenario, draws=req.draws, seed=req.seed)
         return {**pred.as_dict(), "server_s": time.perf_counter() - start}
+
+    @app.post("/api/terrain")
+    def terrain_image(req: PredictRequest) -> dict[str, Any]:
+        return terrain_payload(req.scenario, req.seed)
 
     @app.post("/api/toml")
     def to_toml(req: PredictRequest) -> PlainTextResponse:

@@ -88,6 +88,12 @@ function draw() {
   const v = state.view;
   svg.setAttribute("viewBox", `${v.x0} ${-(v.y0 + v.h)} ${v.w} ${v.h}`);
   svg.innerHTML = "";
+  if (state.terrain) {  // north up: the image's top row is the map's largest y
+    const [tx0, tx1, ty0, ty1] = state.terrain.extent_m;
+    const img = el("image", { x: tx0, y: -ty1, width: tx1 - tx0, height: ty1 - ty0,
+                              preserveAspectRatio: "none", class: "terrain" }, svg);
+    img.setAttribute("href", state.terrain.png);
+  }
   const g = el("g", { transform: "scale(1,-1)" }, svg);
   const ns = { "vector-effect": "non-scaling-stroke" };
   for (let x = Math.ceil(v.x0 / 10) * 10; x < v.x0 + v.w; x += 10)
@@ -192,6 +198,17 @@ async function load(payload) {
   state.scenario = payload.scenario;
   state.comm = payload.comm_range_m;
   state.prediction = null;
+  state.terrain = null;
+  $("terrain-legend").hidden = true;
+  try {
+    const t = await api("/api/terrain", { scenario: state.scenario, draws: 0, seed: 0 });
+    state.terrain = t.terrain;
+    if (t.terrain) {
+      const [lo, hi] = t.terrain.height_range_m;
+      $("terrain-legend").hidden = false;
+      $("terrain-legend").textContent = `terrain: hillshade and contours, heights ${lo.toFixed(1)} to ${hi.toFixed(1)} m; links the ground blocks give no ranges`;
+    }
+  } catch (e) { setStatus(e.message); }
   $("budget").value = Math.ceil(pathLength());
   fitView();
   edited();
