@@ -50,7 +50,6 @@ from phalanx.plan.suggest import (
 from phalanx.plan.verify import monte_carlo
 from phalanx.scenario import NodePlan, RoverConfig, Scenario
 
-
 PLAN_SETS = {"dev": (0, 2020), "heldout": (1000, 7)}
 """Seed offset of the generators' placements and the trajectory placement seed of each
 plan set: ``dev`` are the plans the prediction was developed on, ``heldout`` the same

@@ -13,8 +13,8 @@ from phalanx.cli import main
 from phalanx.plan.suggest import (
     Objective,
     every_kth_anchors,
-    farthest_point_anchors,
     exhaustive_anchors,
+    farthest_point_anchors,
     greedy_anchors,
     suggest,
     with_anchors,

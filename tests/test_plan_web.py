@@ -196,3 +196,20 @@ def test_terrain_endpoint_gives_the_map_or_nothing(tmp_path):
         "scenario": scenario_payload(load_scenario("baseline"))["scenario"]}).json()
     assert flat == {"terrain": None}
     assert client.post("/api/terrain", json={"scenario": {"nodes": 3}}).status_code == 422
+
+
+def test_page_draws_the_terrain_under_the_plan(server, browser, tmp_path):
+    """On the built-in crater the map shows the hillshade under the drive and the legend
+    names the terrain; a flat plan shows neither."""
+    from selenium.webdriver.common.by import By
+
+    browser.get(f"{server}/?scenario=crater&draws=1")
+    _wait(browser, "return window.phalanxPlan && window.phalanxPlan.predictions >= 1")
+    _wait(browser, "return document.querySelector('#map image.terrain') !== null")
+    legend = browser.find_element(By.ID, "terrain-legend")
+    assert legend.is_displayed() and "terrain" in legend.text and " m" in legend.text
+    browser.save_screenshot(str(tmp_path / "planner_terrain.png"))
+    browser.get(f"{server}/?scenario=baseline&draws=1")
+    _wait(browser, "return window.phalanxPlan && window.phalanxPlan.predictions >= 1")
+    assert browser.execute_script("return document.querySelector('#map image.terrain')") is None
+    assert not browser.find_element(By.ID, "terrain-legend").is_displayed()

@@ -56,10 +56,11 @@ function nearestOnPath(p) {  // path length of the closest point of the drive to
 }
 function pathLength() { const c = cumulative(vertices()); return c[c.length - 1]; }
 const launchPose = (node) => pointAt(node.launch_at_distance_m || 0);
+const nodeXY = (node) => node.target_xy_m || launchPose(node);  // a drop lands where it is dropped
 
 // --- view --------------------------------------------------------------------------------
 function fitView() {
-  const pts = [...vertices(), ...state.scenario.nodes.map((n) => n.target_xy_m)];
+  const pts = [...vertices(), ...state.scenario.nodes.map(nodeXY)];
   let [x0, y0, x1, y1] = [Infinity, Infinity, -Infinity, -Infinity];
   for (const [x, y] of pts) { x0 = Math.min(x0, x); y0 = Math.min(y0, y); x1 = Math.max(x1, x); y1 = Math.max(y1, y); }
   const m = 20;
@@ -107,7 +108,7 @@ function draw() {
     el("text", { x: v.x0 + 0.5, y: -y, "font-size": fs }, svg).textContent = `${y} m`;
   const nodes = state.scenario.nodes;
   for (const n of nodes)
-    el("circle", { class: "comm", cx: n.target_xy_m[0], cy: n.target_xy_m[1], r: state.comm, "stroke-width": 1, ...ns }, g);
+    el("circle", { class: "comm", cx: nodeXY(n)[0], cy: nodeXY(n)[1], r: state.comm, "stroke-width": 1, ...ns }, g);
   el("polyline", { class: "drive", points: vertices().map((p) => p.join(",")).join(" "), "stroke-width": 2, ...ns }, g);
   const s0 = state.scenario.rover.start_xy_m, r = fs * 0.5;
   el("rect", { x: s0[0] - r, y: s0[1] - r, width: 2 * r, height: 2 * r, fill: "#444" }, g);
@@ -116,16 +117,16 @@ function draw() {
   const pred = state.prediction;
   nodes.forEach((n, i) => {
     const lp = launchPose(n);
-    el("line", { class: "launch", x1: lp[0], y1: lp[1], x2: n.target_xy_m[0], y2: n.target_xy_m[1], "stroke-width": 1, ...ns }, g);
+    el("line", { class: "launch", x1: lp[0], y1: lp[1], x2: nodeXY(n)[0], y2: nodeXY(n)[1], "stroke-width": 1, ...ns }, g);
     if (pred && pred.nodes[i]) {
       const [a, b, ang] = pred.nodes[i].ellipse95_m;
       el("ellipse", { class: "ellipse", cx: 0, cy: 0, rx: Math.max(a * scale, 1e-3), ry: Math.max(b * scale, 1e-3),
-        transform: `translate(${n.target_xy_m[0]},${n.target_xy_m[1]}) rotate(${ang})`, "stroke-width": 1.2, ...ns }, g);
+        transform: `translate(${nodeXY(n)[0]},${nodeXY(n)[1]}) rotate(${ang})`, "stroke-width": 1.2, ...ns }, g);
     }
   });
   if (state.drag && state.drag.kind === "node") {
     const n = nodes[state.drag.index], lp = launchPose(n);
-    const over = Math.hypot(n.target_xy_m[0] - lp[0], n.target_xy_m[1] - lp[1]) > LAUNCH_LIMIT_M;
+    const over = Math.hypot(nodeXY(n)[0] - lp[0], nodeXY(n)[1] - lp[1]) > LAUNCH_LIMIT_M;
     el("circle", { class: over ? "limit over" : "limit", cx: lp[0], cy: lp[1], r: LAUNCH_LIMIT_M, "stroke-width": 1.5, ...ns }, g);
   }
   if (state.mode === "node" && state.hover) {
@@ -133,7 +134,7 @@ function draw() {
     el("circle", { class: near.d > LAUNCH_LIMIT_M ? "limit over" : "limit", cx: lp[0], cy: lp[1], r: LAUNCH_LIMIT_M, "stroke-width": 1.5, ...ns }, g);
   }
   nodes.forEach((n, i) => {
-    const [x, y] = n.target_xy_m, h = fs * 0.9;
+    const [x, y] = nodeXY(n), h = fs * 0.9;
     el("path", { class: n.anchor ? "node anchor" : "node", d: `M${x},${y + h * 0.66} L${x - h * 0.6},${y - h * 0.4} L${x + h * 0.6},${y - h * 0.4} Z`,
       "data-kind": "node", "data-index": i, "stroke-width": 1.3, ...ns }, g);
     el("text", { x: x + h * 0.7, y: -(y + h * 0.5), "font-size": fs * 0.9 }, svg).textContent = String(i);
