@@ -309,7 +309,10 @@ def run_timing() -> None:
         t_pred = min((_timed(lambda p=plan: predict(p)) for _ in range(3)), key=lambda t: t[1])
         t_mc = min((_timed(lambda p=plan: simulate(p, seed=0)) for _ in range(3)),
                    key=lambda t: t[1])
-        t_sug = _timed(lambda p=plan: suggest(p, anchors=2, drive=True, max_evals=40))
+        # 50 nodes: every objective evaluation is a 50-node analysis and the anchor search
+        # makes hundreds; not within one benchmark piece on the shared machine
+        t_sug = _timed(lambda p=plan: suggest(p, anchors=2, drive=True, max_evals=40)) \
+            if plan.n_nodes <= 15 else (math.nan, math.nan)
         steps = plan_steps(plan)
         print(f"{label:20s} {steps:5d} steps  predict {t_pred[0]:6.2f} s (CPU {t_pred[1]:6.2f} s)"
               f"  suggest(2 anchors + drive, 40 evals) {t_sug[0]:6.1f} s (CPU {t_sug[1]:6.1f} s)"
