@@ -253,13 +253,15 @@ def test_multilateration_reports_flip_ambiguity():
 # --- accuracy on Plaza 2 ---------------------------------------------------------------------
 # Measured (seed 0, defaults of phalanx.datasets.evaluate: motion-scaled odometry noise and a
 # turn-scale state; beacon / path RMSE in m): deployed EKF 0.77 / 0.75, UKF 0.80 / 0.76,
-# iSAM2 0.85 / 0.79; unknown EKF 0.24 / 0.60, UKF 2.36 / 1.81, iSAM2 0.22 / 0.59. Bounds: the
-# measurement plus about 25 % (0.1 m at least), so that a regression fails.
-DEPLOYED_BOUNDS = {"ekf": (0.95, 0.9), "ukf": (1.0, 0.95), "isam2": (1.05, 1.0)}
+# iSAM2 0.85 / 0.79, batch 1.12 / 1.18 (2 s CPU since its LM runs from Python and its scale
+# is one variable again); unknown EKF 0.24 / 0.60, UKF 2.36 / 1.81, iSAM2 0.22 / 0.59.
+# Bounds: the measurement plus about 20-25 % (0.1 m at least), so that a regression fails.
+DEPLOYED_BOUNDS = {"ekf": (0.95, 0.9), "ukf": (1.0, 0.95), "isam2": (1.05, 1.0),
+                   "batch": (1.35, 1.4)}
 UNKNOWN_BOUNDS = {"ekf": (0.35, 0.75), "ukf": (2.9, 2.2), "isam2": (0.32, 0.72)}
 UNKNOWN_OPTIONS: dict[str, dict] = {}
 DEPLOYED_OPTIONS: dict[str, dict] = {}
-SLOW = {"batch", "ekf_batch"}  # minutes on Plaza 2: benchmarks/bench_plaza.py covers them
+SLOW = {"ekf_batch"}  # 19 s CPU on Plaza 2: benchmarks/bench_smoother_parameters.py
 
 
 @needs_plaza
@@ -267,7 +269,8 @@ SLOW = {"batch", "ekf_batch"}  # minutes on Plaza 2: benchmarks/bench_plaza.py c
 def test_plaza_deployed_bounds(plaza, name):
     """Every estimator's beacon and path RMSE in deployed mode stay below its bound."""
     if name in SLOW:
-        pytest.skip(f"{name} takes minutes on Plaza 2 (see benchmarks/bench_plaza.py)")
+        pytest.skip(f"{name} takes about 20 s CPU on Plaza 2, beyond the suite's budget "
+                    "(benchmarks/bench_smoother_parameters.py --full-hybrid measures it)")
     if name not in DEPLOYED_BOUNDS:
         pytest.skip(f"no bound measured for {name} yet")
     result = evaluate_recording(plaza, name, "deployed", sigma_prior_m=1.0, seed=0,
