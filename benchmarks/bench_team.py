@@ -93,13 +93,14 @@ def long_team(n_rovers: int, poses: int, n_nodes: int = 12):
 
 def smoothers(poses: int, estimators: tuple[str, ...], team_sizes: tuple[int, ...]) -> None:
     """One timed run each (the smoothers compile nothing; ``--repeat`` does not apply) of
-    the joint estimators on :func:`long_team`, with the pooled rover and the node RMSE."""
+    the joint estimators on :func:`long_team`: wall and CPU time (the CPU time is the
+    figure to compare on a shared machine), the pooled rover and the node RMSE."""
     from phalanx.estimators import make_estimator
     from phalanx.simulation.team import simulate_team_truth, team_metrics, team_setup
 
     print(f"joint smoothers, {poses} poses per rover")
-    print("estimator  rovers  steps  ranges  rover-rover  run_s   us/range  rover_rmse  "
-          "node_rmse")
+    print("estimator  rovers  steps  ranges  rover-rover  wall_s   cpu_s  cpu_us/range  "
+          "rover_rmse  node_rmse")
     for n_rovers in team_sizes:
         sc = long_team(n_rovers, poses)
         truth, stream, told = simulate_team_truth(sc, np.random.default_rng(5))
@@ -109,13 +110,13 @@ def smoothers(poses: int, estimators: tuple[str, ...], team_sizes: tuple[int, ..
         for name in estimators:
             if name == "ekf":
                 make_estimator(name, setup).run(stream)  # compile
-            start = time.perf_counter()
+            start, cpu = time.perf_counter(), time.process_time()
             out = make_estimator(name, setup).run(stream)
-            wall = time.perf_counter() - start
+            wall, cpu = time.perf_counter() - start, time.process_time() - cpu
             m = team_metrics(truth, out)
             print(f"{name:<9}  {n_rovers:>6}  {stream.n_steps:>5}  {n:>6}  {rr:>11}  "
-                  f"{wall:6.1f}  {1e6 * wall / n:8.1f}  {m.pooled_rover_rmse_m:10.3f}  "
-                  f"{m.node_rmse_m:9.3f}", flush=True)
+                  f"{wall:6.1f}  {cpu:6.1f}  {1e6 * cpu / n:8.1f}  "
+                  f"{m.pooled_rover_rmse_m:10.3f}  {m.node_rmse_m:9.3f}", flush=True)
 
 
 def crb(runs: int) -> None:

@@ -385,3 +385,41 @@ def test_team_crb_passive_rover_and_four_rover_efficiency():
         bound2.append(posterior_crb(sc.noise, res.truth, res.stream).node_rmse_bound_m**2)
     ratio = math.sqrt(np.mean(err2) / np.mean(bound2))
     assert 0.95 < ratio < 1.2, ratio
+
+
+def test_rover_alone_on_its_own_data_and_the_team_beats_it():
+    """``rover_alone``: a team of one alone is the run itself (bit-identical); a rover of a
+    three-rover team alone keeps only its own odometry, nodes and ranges; over 12 seeded
+    runs every rover's median path RMSE in the joint EKF is below its median alone (the
+    shared nodes and the rover-to-rover ranges help)."""
+    from phalanx.simulation.run import make_rng
+    from phalanx.simulation.team import (
+        alone_rover_rmse,
+        rover_alone,
+        simulate_team_truth,
+        team_metrics,
+        team_setup,
+    )
+
+    sc1 = _team_scenario(1)
+    truth, stream, told = simulate_team_truth(sc1, make_rng(3))
+    setup = team_setup(sc1, truth, told)
+    alone, one = rover_alone(stream, setup, 0)
+    ref, got = make_estimator("ekf", setup).run(stream), make_estimator("ekf", one).run(alone)
+    np.testing.assert_array_equal(got.rover_pose, ref.rover_pose)
+    np.testing.assert_array_equal(got.final.map_cov, ref.final.map_cov)
+
+    sc = _team_scenario(3, legs_m=20.0)
+    joint, solo = [], []
+    for seed in range(12):
+        truth, stream, told = simulate_team_truth(sc, make_rng(seed))
+        setup = team_setup(sc, truth, told)
+        alone, one = rover_alone(stream, setup, 2)
+        own = {int(n) for n in np.flatnonzero(truth.node_rover == 2)}
+        assert alone.n_steps == truth.rover_steps[2].shape[0] - 1 and alone.n_rovers == 1
+        assert set(alone.node_ids) == own
+        members = np.concatenate([alone.range_member, alone.range_other])
+        assert set(members[members >= 0].tolist()) <= own and members.min() == -1
+        joint.append(team_metrics(truth, make_estimator("ekf", setup).run(stream)).rover_rmse_m)
+        solo.append(alone_rover_rmse(truth, stream, setup, "ekf"))
+    assert np.all(np.median(joint, axis=0) < np.median(solo, axis=0)), (joint, solo)

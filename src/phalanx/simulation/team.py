@@ -27,12 +27,13 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 
 from phalanx.errors import solver_errors
 from phalanx.estimators import EstimatorOutput, EstimatorSetup, make_estimator
-from phalanx.events import EventStream, NodeAnchorized, NodeLaunched, rover_member
+from phalanx.events import ROVER, EventStream, NodeAnchorized, NodeLaunched, rover_member
 from phalanx.metrics.consistency import nees, pose_error
 from phalanx.models.deployment import landing_point, launch_sigmas
 from phalanx.models.noise import filter_sigmas, gyro_state_sigmas
@@ -343,6 +344,66 @@ def team_setup(scenario: Scenario, truth: TeamTruth, told_start: FloatArray) -> 
         options=dict(est.options), sigma_gyro_white_radps=white, sigma_gyro_bias_radps=bias,
         sigma_gyro_bias_walk_radps=walk, rover_sigmas=tuple(sigmas),
     )
+
+
+def rover_alone(stream: EventStream, setup: EstimatorSetup, rover: int
+                ) -> tuple[EventStream, EstimatorSetup]:
+    """Rover ``rover`` of a team on its own data only, as a one-rover run: its odometry, the
+    nodes it launched, its ranges to them and theirs among each other, the anchor fixes it
+    made of them; its own start and covariance block, its own odometry sigmas. Steps are
+    its own (step ``j`` is its ``j``-th pose, ``TeamTruth.rover_steps[rover][j]`` in the
+    team); a range at a team step between two of its own steps belongs to the earlier."""
+    steps = stream.rover_steps(rover)
+    member = rover_member(rover)
+    mine = {d.node for d in stream.deployments
+            if isinstance(d, NodeLaunched) and d.rover == rover}
+
+    def own_step(team_step: Any) -> Any:
+        return np.searchsorted(steps, team_step, side="right") - 1
+
+    def kept(members: IntArray) -> BoolArray:
+        return (members == member) | np.isin(members, list(mine))
+
+    keep = kept(stream.range_member) & kept(stream.range_other)
+    deps = [(d, k) for d, k in zip(stream.deployments, stream.deployment_steps, strict=True)
+            if d.node in mine]
+    anchors = [(a, k) for a, k in zip(stream.anchorizations, stream.anchorization_steps,
+                                      strict=True) if a.node in mine and a.rover == rover]
+    alone = EventStream(
+        odometry=stream.odometry[stream.odometry_rover == rover], t0_s=stream.t0_s,
+        range_step=own_step(stream.range_step[keep]).astype(np.int64),
+        range_member=np.where(stream.range_member[keep] == member, ROVER,
+                              stream.range_member[keep]),
+        range_other=np.where(stream.range_other[keep] == member, ROVER,
+                             stream.range_other[keep]),
+        range_t_s=stream.range_t_s[keep], range_m=stream.range_m[keep],
+        sigma_range_m=stream.sigma_range_m,
+        deployments=tuple(replace(d, rover=0) for d, _ in deps),
+        deployment_steps=tuple(int(own_step(k)) for _, k in deps),
+        anchorizations=tuple(replace(a, rover=0) for a, _ in anchors),
+        anchorization_steps=tuple(int(own_step(k)) for _, k in anchors),
+        range_sigma_m=None if stream.range_sigma_m is None else stream.range_sigma_m[keep],
+    )
+    cols = slice(3 * rover, 3 * rover + 3)
+    sigma_v, sigma_w = setup.odometry_sigmas(rover)
+    one = replace(setup, initial_pose=setup.start_poses()[rover].copy(),
+                  initial_cov=np.asarray(setup.initial_cov, dtype=float)[cols, cols].copy(),
+                  sigma_speed_mps=sigma_v, sigma_turn_rate_radps=sigma_w, rover_sigmas=())
+    return alone, one
+
+
+def alone_rover_rmse(truth: TeamTruth, stream: EventStream, setup: EstimatorSetup,
+                     estimator: str) -> tuple[float, ...]:
+    """Each rover's path RMSE (m) over its own poses when it runs alone
+    (:func:`rover_alone`), for comparison with the joint estimate."""
+    out = []
+    for r in range(truth.n_rovers):
+        alone, one = rover_alone(stream, setup, r)
+        with solver_errors(f"estimator '{estimator}' on rover {r} alone"):
+            pose = make_estimator(estimator, one).run(alone).rover_pose
+        true = truth.team_poses[truth.rover_steps[r], r]
+        out.append(_rmse(np.linalg.norm(pose[:, :2] - true[:, :2], axis=1)))
+    return tuple(out)
 
 
 def _rmse(err: FloatArray) -> float:
