@@ -111,6 +111,18 @@ class EstimatorSetup:
                                      self.launch_mode, self.launch_elevation_rad)
         return float(np.hypot(*(land - xy)))
 
+    def ground_launch(self, pose: FloatArray, event: NodeLaunched) -> NodeLaunched:
+        """``event`` as the level-ground launch model sees it from ``pose`` (3,) on terrain:
+        its range replaced by the horizontal reach on the map (:meth:`launch_reach_m`), the
+        range sigma scaled alike (the reach's derivative w.r.t. the pose is neglected: the
+        map's slope changes slowly over the pose's uncertainty). Unchanged when flat or a
+        drop."""
+        if self.terrain is None or event.range_m <= 0.0:
+            return event
+        reach = self.launch_reach_m(pose, event.range_m, event.azimuth_rad)
+        return replace(event, range_m=reach,
+                       sigma_range_m=event.sigma_range_m * reach / event.range_m)
+
     @property
     def lifted(self) -> bool:
         """True when ranges are 3-D (a terrain or known heights): the lifted range model."""

@@ -35,7 +35,6 @@ drives the compiled kernels event by event.
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 from typing import Any, ClassVar
 
 import numpy as np
@@ -263,17 +262,10 @@ def kernel_terrain(terrain: Terrain | None) -> tuple[FloatArray, ...]:
 
 def terrain_launch(setup: EstimatorSetup, state: GaussianState, event: NodeLaunched
                    ) -> NodeLaunched:
-    """``event`` as the level-ground launch model sees it on terrain: its range replaced by
-    the horizontal reach on the map from the estimated pose
-    (:meth:`EstimatorSetup.launch_reach_m`), the range sigma scaled alike (the reach's
-    derivative w.r.t. the pose is neglected: the map's slope changes slowly over the pose's
-    uncertainty). Unchanged when flat."""
-    if setup.terrain is None or event.range_m <= 0.0:
-        return event
+    """``event`` as the level-ground launch model sees it on terrain from the estimated pose
+    (:meth:`EstimatorSetup.ground_launch`). Unchanged when flat."""
     base = state.layout.rover_columns(event.rover)[0]
-    reach = setup.launch_reach_m(state.x[base:base + 3], event.range_m, event.azimuth_rad)
-    return replace(event, range_m=reach,
-                   sigma_range_m=event.sigma_range_m * reach / event.range_m)
+    return setup.ground_launch(state.x[base:base + 3], event)
 
 
 def add_launched_node(state: GaussianState, event: NodeLaunched, full: bool) -> None:

@@ -92,7 +92,13 @@ import numpy as np
 from pydantic import Field, model_validator
 
 from phalanx.errors import ConfigError, SolverError
-from phalanx.estimators.base import Estimate, Estimator, EstimatorOutput, EstimatorSetup
+from phalanx.estimators.base import (
+    Estimate,
+    Estimator,
+    EstimatorOutput,
+    EstimatorSetup,
+    with_heights,
+)
 from phalanx.events import (
     EventStream,
     NodeAnchorized,
@@ -104,8 +110,19 @@ from phalanx.events import (
 from phalanx.events import Ranges as RangesEvent
 from phalanx.models.angles import wrap_angle
 from phalanx.models.deployment import landing_point
-from phalanx.models.motion import motion_jacobians
-from phalanx.models.ranging import calibrated_range_jacobian
+from phalanx.models.motion import (
+    ground_cos_pitch,
+    ground_motion_jacobians,
+    ground_motion_step,
+    motion_jacobians,
+)
+from phalanx.models.ranging import (
+    HeightField,
+    calibrated_range,
+    calibrated_range_jacobian,
+    lifted_range_jacobian,
+)
+from phalanx.models.terrain import Terrain
 from phalanx.scenario.model import StrictModel
 from phalanx.types import FloatArray, IntArray
 
@@ -238,6 +255,48 @@ def odometry_error(
     return e, h_a, h_b, h_s, h_bias, h_turn
 
 
+def ground_odometry_error(
+    pose_a: FloatArray,
+    pose_b: FloatArray,
+    steps: tuple[Odometry, ...],
+    terrain: Terrain,
+    scale: float = 1.0,
+    bias: float = 0.0,
+    turn_scale: float = 1.0,
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+    """:func:`odometry_error` on terrain: the segment's along-ground steps integrated from
+    ``pose_a`` with the ground motion step (:func:`~phalanx.models.motion.ground_motion_step`:
+    horizontal step = along-ground step x cos(pitch) where each step starts, so the
+    segment's translation depends on where ``pose_a`` lies on the map), heading
+    ``+ dt (k w + b)`` per step; ``e = [R_a^T (t_b - t_end); wrap(theta_b - theta_end)]``
+    (on level ground :func:`odometry_error`'s residual). Returns the residual and Jacobians
+    of :func:`odometry_error`, chained through
+    :func:`~phalanx.models.motion.ground_motion_jacobians` step by step."""
+    rover = np.array([*pose_a, scale], dtype=float)
+    # d[x, y, theta, s] / d[x_a, y_a, theta_a (world), s, b, k]
+    jac = np.zeros((4, 6))
+    jac[:4, :4] = np.eye(4)
+    for o in steps:
+        jac_f, _ = ground_motion_jacobians(rover, o.speed_mps, o.dt_s, terrain)
+        rover = ground_motion_step(rover, o.speed_mps, o.turn_rate_radps, o.dt_s, terrain,
+                                   turn_scale)
+        rover[2] += o.dt_s * bias
+        jac = jac_f @ jac
+        jac[2, 4] += o.dt_s
+        jac[2, 5] += o.dt_s * o.turn_rate_radps
+    rt = _rot_t(pose_a[2])
+    b = rt @ (pose_b[:2] - rover[:2])
+    e = np.array([b[0], b[1], wrap_angle(pose_b[2] - rover[2])])
+    d_end = -np.vstack([rt @ jac[:2], jac[2:3]])  # de / d[pose_a (world), s, b, k]
+    d_end[0, 2] += b[1]  # R_a^T turning with theta_a
+    d_end[1, 2] -= b[0]
+    h_b = np.zeros((3, 3))
+    h_b[:2, :2] = rt @ _rot_t(pose_b[2]).T
+    h_b[2, 2] = 1.0
+    return (e, d_end[:, :3] @ _body_to_world(pose_a[2]), h_b, d_end[:, 3:4], d_end[:, 4:5],
+            d_end[:, 5:6])
+
+
 def offset_error(
     pose: FloatArray, point: FloatArray, offset: FloatArray
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
@@ -269,6 +328,56 @@ def calibrated_point_range_error(
     (1, 2), (1, 2) w.r.t. ``a``, ``b``, ``cal = [b0, e]``."""
     predicted, jac = calibrated_range_jacobian(a, b, cal[0], cal[1])
     return np.array([predicted - z]), jac[None, :2], jac[None, 2:4], jac[None, 4:]
+
+
+def lifted_range_error(
+    q_a: FloatArray, j_a: FloatArray, q_b: FloatArray, j_b: FloatArray, cal: FloatArray,
+    dz_offset_m: float, terrain: HeightField | None, z: float,
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """3-D range residual between two antennas known by their horizontal positions
+    ``q_a``, ``q_b`` (2,): the calibrated (``cal = [b, e]``) lifted range
+    (:func:`~phalanx.models.ranging.lifted_range_jacobian`: heights from the map plus the
+    known offset ``dz_offset_m``) minus ``z``. ``j_a`` (2, n_a), ``j_b`` (2, n_b) are the
+    positions' Jacobians w.r.t. their variables (a node: the identity; a pose:
+    :func:`_body_point_jacobian`). Returns the residual (1,) and its Jacobians (1, n_a),
+    (1, n_b) and (1, 2) w.r.t. ``cal``."""
+    d, g_a, g_b = lifted_range_jacobian(q_a, q_b, dz_offset_m, terrain)
+    gain = 1.0 + float(cal[1])
+    predicted = float(calibrated_range(float(d), float(cal[0]), float(cal[1])))
+    return (np.array([predicted - z]), (gain * g_a @ j_a)[None, :],
+            (gain * g_b @ j_b)[None, :], np.array([[1.0, float(d)]]))
+
+
+def _member_xy(values: gtsam.Values, key: int, offset: FloatArray | None
+               ) -> tuple[FloatArray, FloatArray]:
+    """A range member's antenna position (2,) and its Jacobian w.r.t. its variable: a node
+    (``offset`` None) or a keyframe pose through the body offset since it."""
+    if offset is None:
+        return np.asarray(values.atPoint2(key), dtype=float), np.eye(2)
+    return _body_point_jacobian(_vec(values.atPose2(key)), offset)
+
+
+def _lifted_range_factor(
+    noise: Any, keys: list[int], z: float, offsets: tuple[FloatArray | None, FloatArray | None],
+    dz_offset_m: float, terrain: HeightField | None,
+) -> gtsam.CustomFactor:
+    """A 3-D range (:func:`lifted_range_error`) between the members of keys ``[a, b]`` or
+    ``[a, b, c0]`` (range calibration); ``offsets``: each member's body offset if it is a
+    keyframe pose, ``None`` if it is a node."""
+
+    def error(this: gtsam.CustomFactor, values: gtsam.Values, jac: list | None) -> FloatArray:
+        ks = this.keys()
+        cal = values.atVector(ks[2]) if len(ks) == 3 else np.zeros(2)
+        q_a, j_a = _member_xy(values, ks[0], offsets[0])
+        q_b, j_b = _member_xy(values, ks[1], offsets[1])
+        e, h_a, h_b, h_c = lifted_range_error(q_a, j_a, q_b, j_b, cal, dz_offset_m, terrain, z)
+        if jac is not None:
+            jac[0], jac[1] = h_a, h_b
+            if len(ks) == 3:
+                jac[2] = h_c
+        return e
+
+    return gtsam.CustomFactor(noise, keys, error)
 
 
 def _body_point_jacobian(pose: FloatArray, offset: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -348,19 +457,25 @@ def _body_to_world(theta: float) -> FloatArray:
 
 def _odometry_factor(
     noise: Any, keys: list[int], seg_t: FloatArray, seg_phi: float, seg_dt_s: float,
-    params: tuple[str, ...],
+    params: tuple[str, ...], ground: tuple[tuple[Odometry, ...], Terrain] | None = None,
 ) -> gtsam.CustomFactor:
     """Keys: ``x_a, x_b`` then one per name in ``params`` (``"scale"``, ``"bias"``,
-    ``"turn"``, in that order: the keyframe's odometry parameters)."""
+    ``"turn"``, in that order: the keyframe's odometry parameters). On terrain ``ground``
+    is the segment's steps and the map (:func:`ground_odometry_error`)."""
 
     def error(this: gtsam.CustomFactor, values: gtsam.Values, jac: list | None) -> FloatArray:
         ks = this.keys()
         pa = _vec(values.atPose2(ks[0]))
         pb = _vec(values.atPose2(ks[1]))
         par = {name: float(values.atVector(ks[2 + i])[0]) for i, name in enumerate(params)}
-        e, h_a, h_b, h_s, h_bias, h_turn = odometry_error(
-            pa, pb, par.get("scale", 1.0), seg_t, seg_phi, par.get("bias", 0.0), seg_dt_s,
-            par.get("turn", 1.0))
+        if ground is None:
+            e, h_a, h_b, h_s, h_bias, h_turn = odometry_error(
+                pa, pb, par.get("scale", 1.0), seg_t, seg_phi, par.get("bias", 0.0), seg_dt_s,
+                par.get("turn", 1.0))
+        else:
+            e, h_a, h_b, h_s, h_bias, h_turn = ground_odometry_error(
+                pa, pb, *ground, par.get("scale", 1.0), par.get("bias", 0.0),
+                par.get("turn", 1.0))
         if jac is not None:
             jac[0] = h_a
             jac[1] = h_b
@@ -394,9 +509,19 @@ class _Segment:
     cov: FloatArray = field(default_factory=lambda: np.zeros((3, 3)))
     steps: int = 0
     dt_s: float = 0.0
+    odometry: list[Odometry] = field(default_factory=list)
+    """The segment's steps (on terrain, where :func:`ground_odometry_error` integrates them
+    again from the keyframe at every linearization)."""
 
-    def advance(self, o: Odometry, var_v: float, var_w: float, var_lat: float) -> None:
+    def advance(self, o: Odometry, var_v: float, var_w: float, var_lat: float,
+                cos_pitch: float | None = None) -> None:
+        """One step; on terrain ``cos_pitch`` is the horizontal share of the along-ground
+        step at the current estimate (:func:`~phalanx.models.motion.ground_cos_pitch`)."""
         dist = o.dt_s * o.speed_mps
+        if cos_pitch is not None:  # the horizontal share of the step and of its noise
+            dist *= cos_pitch
+            var_v *= cos_pitch**2
+            self.odometry.append(o)
         c, s = math.cos(self.phi), math.sin(self.phi)
         f = np.eye(3)
         f[0, 2], f[1, 2] = -dist * s, dist * c
@@ -458,6 +583,7 @@ class FactorGraphEstimator(Estimator):
     name: ClassVar[str] = "factor_graph"
     options_model: ClassVar[type[StrictModel]] = FactorGraphOptions
     supports_team: ClassVar[bool] = True
+    supports_3d: ClassVar[bool] = True
     online_gate: ClassVar[bool] = True
     """Gate each range when it arrives (iSAM2); the batch gates after optimizing instead."""
     chain_by_default: ClassVar[bool] = True
@@ -471,6 +597,8 @@ class FactorGraphEstimator(Estimator):
         o = self.options
         self.with_scale = setup.odometry_scale == "state"
         self.with_bias = o.gyro_bias_state and setup.has_gyro_bias
+        self.terrain = setup.terrain
+        """The map on terrain (ground odometry, 3-D ranges, launches along the ground)."""
         self.step = 0
         self.chains = [_Chain(r) for r in range(setup.n_rovers)]
         self.nodes: list[int] = []
@@ -622,8 +750,9 @@ class FactorGraphEstimator(Estimator):
                 pkey(chain.kf_step, rover), pkey(self.step, rover), np.array([0.0]),
                 gtsam.noiseModel.Isotropic.Sigma(1, walk)))
         noise = gtsam.noiseModel.Gaussian.Covariance(seg.cov)
+        ground = None if self.terrain is None else (tuple(seg.odometry), self.terrain)
         self._add(_odometry_factor(noise, keys, seg.t.copy(), seg.phi, seg.dt_s,
-                                   tuple(name for name, _, _, _ in self.params)))
+                                   tuple(name for name, _, _, _ in self.params), ground))
         chain.kf_step = self.step
         chain.keyframes.append(self.step)
         chain.segment = _Segment()
@@ -636,8 +765,12 @@ class FactorGraphEstimator(Estimator):
         # a floor keeps the factor full rank at a standstill (no heading noise there)
         floor = (self.options.min_step_heading_sigma_rad / event.dt_s) ** 2
         seg = self.chains[event.rover].segment
+        cos_pitch = None
+        if self.terrain is not None:  # the step's horizontal share where the rover is now
+            now = _vec(self._current_pose(event.rover))
+            cos_pitch = float(ground_cos_pitch(self.terrain, now[:2], now[2])[0])
         seg.advance(event, float(var_v), max(float(var_w), floor),
-                    self.options.lateral_sigma_m**2)
+                    self.options.lateral_sigma_m**2, cos_pitch)
         if seg.steps >= self.options.pose_every and seg.dt_s >= self.options.keyframe_s - 1e-9:
             self._new_keyframe(event.rover)
         if self.step % self.options.node_range_window == 0:
@@ -657,6 +790,7 @@ class FactorGraphEstimator(Estimator):
         pose = self._current_pose(event.rover)
         launch_key = self.chains[event.rover].kf_key
         key = node_key(event.node)
+        event = self.setup.ground_launch(_vec(pose), event)
         rho, beta = event.range_m, event.azimuth_rad
         guess = gtsam.Point2(*landing_point(_vec(pose), rho, beta))
         self.new_values.insert(key, guess)
@@ -689,14 +823,15 @@ class FactorGraphEstimator(Estimator):
             node_key(event.node), gtsam.Point2(*event.position_m),
             gtsam.noiseModel.Isotropic.Sigma(2, max(event.sigma_m, _MIN_SIGMA))))
 
-    def _gate(self, z: float, predicted: float, u: FloatArray, keys: list[int],
+    def _gate(self, z: float, predicted: float, us: list[FloatArray], keys: list[int],
               var: float) -> tuple[bool, float]:
-        """(accept, squared normalized residual) under ``gate_sigma`` (always accept if off)."""
+        """(accept, squared normalized residual) under ``gate_sigma`` (always accept if off);
+        ``us``: the range's gradient (2,) w.r.t. each member's position."""
         gate = self.options.gate_sigma
         if gate is None or not self.online_gate:
             return True, math.nan
         s = var
-        for key in keys:
+        for key, u in zip(keys, us, strict=True):
             cov = self.marginal_xy(key)
             if cov is not None:
                 s += float(u @ cov @ u)
@@ -721,22 +856,43 @@ class FactorGraphEstimator(Estimator):
             if a >= 0:  # a node's range to a rover: the rover first, as the rover's own
                 a, b = b, a
             (p_a, key_a), (p_b, key_b) = self._member_at(a, where), self._member_at(b, where)
-            cal = self._calibration()
-            predicted, jac = calibrated_range_jacobian(p_a, p_b, cal[0], cal[1])
-            ok, nu2 = self._gate(float(z), predicted, jac[:2], [key_a, key_b], var)
+            dz_off = self._dz_offset(a, b)
+            predicted, us = self._predicted_range(p_a, p_b, dz_off)
+            ok, nu2 = self._gate(float(z), predicted, us, [key_a, key_b], var)
             if not ok:
                 rejected += 1
                 continue
             if b >= 0:
-                self._add_rover_range(b, float(z), event.sigma_m, member_rover(a))
+                self._add_rover_range(b, float(z), event.sigma_m, member_rover(a), dz_off)
             else:
                 self._add_rover_rover_range(member_rover(a), member_rover(b), float(z),
-                                            event.sigma_m)
+                                            event.sigma_m, dz_off)
             used += 1
             if not math.isnan(nu2):
                 nis += nu2
                 dof += 1
         self._record_group(nis, dof, used, rejected)
+
+    def _dz_offset(self, a: int, b: int) -> float:
+        """Known height difference (m) of the antennas of members ``a``, ``b`` above the
+        terrain now (:meth:`EstimatorSetup.range_offsets`; 0 when flat)."""
+        if not self.setup.lifted:
+            return 0.0
+        return float(self.setup.range_offsets(
+            np.array([self.steps_seen]), np.array([a]), np.array([b]))[0])
+
+    def _predicted_range(self, p_a: FloatArray, p_b: FloatArray, dz_off: float
+                         ) -> tuple[float, list[FloatArray]]:
+        """Predicted (calibrated) range between members at ``p_a``, ``p_b`` (2,) and its
+        gradients (2,) w.r.t. each position: the flat model, or on terrain / in 3-D the
+        lifted one (:func:`lifted_range_error`)."""
+        cal = self._calibration()
+        if not self.setup.lifted:
+            predicted, jac = calibrated_range_jacobian(p_a, p_b, cal[0], cal[1])
+            return predicted, [jac[:2], jac[:2]]
+        e, h_a, h_b, _ = lifted_range_error(p_a, np.eye(2), p_b, np.eye(2), cal, dz_off,
+                                            self.terrain, 0.0)
+        return float(e[0]), [h_a[0], h_b[0]]
 
     def _known(self, member: int) -> bool:
         """Whether a range member is in the graph (a rover of the team, a deployed node)."""
@@ -772,10 +928,15 @@ class FactorGraphEstimator(Estimator):
         seg = self.chains[rover].segment
         return seg.t * self.scale_value(rover) if seg.steps else np.zeros(2)
 
-    def _add_rover_range(self, node: int, z: float, sigma_m: float, rover: int = 0) -> None:
+    def _add_rover_range(self, node: int, z: float, sigma_m: float, rover: int = 0,
+                         dz_off: float = 0.0) -> None:
         noise = self._range_noise(sigma_m)
         chain = self.chains[rover]
         keys = [chain.kf_key, node_key(node)]
+        if self.setup.lifted:
+            self._add_range(self._lifted_factor(
+                noise, keys, z, (self._segment_translation(rover), None), dz_off), sigma_m, 1)
+            return
         if self.options.calibrate_range:
             factor = _calibrated_range_factor(noise, keys + [CALIBRATION_KEY], z,
                                               self._segment_translation(rover))
@@ -785,12 +946,27 @@ class FactorGraphEstimator(Estimator):
             factor = gtsam.RangeFactorWithTransform2D(*keys, z, noise, chain.segment.pose())
         self._add_range(factor, sigma_m, 1)
 
-    def _add_rover_rover_range(self, rover_a: int, rover_b: int, z: float, sigma_m: float
-                               ) -> None:
+    def _lifted_factor(self, noise: Any, keys: list[int], z: float,
+                       offsets: tuple[FloatArray | None, FloatArray | None], dz_off: float
+                       ) -> gtsam.CustomFactor:
+        """The 3-D range factor (:func:`lifted_range_error`) between the members of
+        ``keys``, calibrated when ``calibrate_range``."""
+        if self.options.calibrate_range:
+            keys = [*keys, CALIBRATION_KEY]
+        return _lifted_range_factor(noise, keys, z, offsets, dz_off, self.terrain)
+
+    def _add_rover_rover_range(self, rover_a: int, rover_b: int, z: float, sigma_m: float,
+                               dz_off: float = 0.0) -> None:
         """A range between two rovers' current poses: their keyframes through their
-        segments (:func:`pose_pose_range_error`), calibrated as every range when
-        ``calibrate_range``."""
+        segments (:func:`pose_pose_range_error`, on terrain :func:`lifted_range_error`),
+        calibrated as every range when ``calibrate_range``."""
         keys = [self.chains[rover_a].kf_key, self.chains[rover_b].kf_key]
+        if self.setup.lifted:
+            self._add_range(self._lifted_factor(
+                self._range_noise(sigma_m), keys, z, (self._segment_translation(rover_a),
+                                                      self._segment_translation(rover_b)),
+                dz_off), sigma_m, 1)
+            return
         if self.options.calibrate_range:
             keys.append(CALIBRATION_KEY)
         self._add_range(_pose_pose_range_factor(
@@ -818,17 +994,19 @@ class FactorGraphEstimator(Estimator):
                 mean = float(np.mean(zs))
                 m_eff = float(m)
             ka, kb = node_key(a), node_key(b)
+            dz_off = self._dz_offset(a, b)
             if self.options.gate_sigma is not None and self.online_gate:
-                cal = self._calibration()
-                predicted, jac = calibrated_range_jacobian(
-                    self.point_value(ka), self.point_value(kb), cal[0], cal[1])
-                ok, _ = self._gate(mean, predicted, jac[:2], [ka, kb], sigma**2 / m_eff)
+                predicted, us = self._predicted_range(self.point_value(ka),
+                                                      self.point_value(kb), dz_off)
+                ok, _ = self._gate(mean, predicted, us, [ka, kb], sigma**2 / m_eff)
                 if not ok:
                     self.stats.used -= m
                     self.stats.rejected += m
                     continue
             noise = self._range_noise(sigma / math.sqrt(m_eff))
-            if self.options.calibrate_range:
+            if self.setup.lifted:
+                factor = self._lifted_factor(noise, [ka, kb], mean, (None, None), dz_off)
+            elif self.options.calibrate_range:
                 factor = _calibrated_range_factor(noise, [ka, kb, CALIBRATION_KEY], mean, None)
             else:
                 factor = gtsam.RangeFactor2(ka, kb, mean, noise)
@@ -1010,7 +1188,12 @@ class Isam2Smoother(FactorGraphEstimator):
         var_v, var_w = self.setup.input_variances(
             event.speed_mps, event.turn_rate_radps, event.dt_s, self.with_bias, rover)
         scale = self.scale_value(rover)
-        pose_f, pose_g = motion_jacobians(np.append(pose, scale), event.speed_mps, event.dt_s)
+        if self.terrain is None:
+            pose_f, pose_g = motion_jacobians(np.append(pose, scale), event.speed_mps,
+                                              event.dt_s)
+        else:
+            pose_f, pose_g = ground_motion_jacobians(np.append(pose, scale), event.speed_mps,
+                                                     event.dt_s, self.terrain)
         n = cov.shape[0]
         jac_f = np.eye(n)
         jac_f[:3, :3] = pose_f[:3, :3]
@@ -1225,13 +1408,13 @@ class BatchSmoother(FactorGraphEstimator):
             paths.append(path)
             covs.append(kf_covs[idx])
         team = len(self.chains) > 1
-        return EstimatorOutput(
+        return with_heights(EstimatorOutput(
             times_s=out.times_s, rover_pose=paths[0], rover_cov=covs[0], final=out.final,
             nis=out.nis, nis_dof=out.nis_dof, n_ranges_used=self.stats.used,
             n_ranges_rejected=self.stats.rejected, extras=out.extras,
             team_pose=np.stack(paths, axis=1) if team else None,
             team_cov=np.stack(covs, axis=1) if team else None,
-        )
+        ), self.setup)
 
 
 _LM_LAMBDA_INITIAL, _LM_LAMBDA_FACTOR, _LM_LAMBDA_MAX = 1e-5, 10.0, 1e5
