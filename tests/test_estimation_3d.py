@@ -81,7 +81,7 @@ def test_estimators_without_the_3d_model_refuse_terrain():
     sc = _rough()
     truth, _ = simulate_truth(sc, np.random.default_rng(0))
     setup = estimator_setup(sc, truth)
-    for name in ("ekf_batch", "mhekf", "rbpf"):
+    for name in ("mhekf", "rbpf"):
         with pytest.raises(ConfigError, match="no 3-D range model"):
             estimator_class(name)(setup)
 

@@ -23,7 +23,7 @@ from phalanx.events import Odometry
 from phalanx.models.terrain import rough
 from phalanx.scenario import EstimatorConfig
 from phalanx.scenario.model import NodePlan, NoiseConfig, RoverConfig, TerrainConfig
-from phalanx.simulation.run import estimator_setup
+from phalanx.simulation.run import estimator_setup, simulate
 from phalanx.simulation.truth import simulate_truth
 
 TERRAIN = rough(np.random.default_rng(1), (-20.0, 40.0, -20.0, 40.0))
@@ -110,9 +110,11 @@ def _short(**overrides):
     # iSAM2 relinearizes only past its thresholds: tight ones let it converge
     ("isam2", {"relinearize_position_m": 1e-3, "relinearize_threshold": 1e-3,
                "relinearize_skip": 1}, 1e-4),
+    # the EKF online, the batch at the end (opt-in: the event-by-event EKF is the cost)
+    pytest.param("ekf_batch", {}, 1e-4, marks=pytest.mark.heavy),
 ])
 def test_noise_free_terrain_run_recovers_the_truth(estimator, options, atol):
-    """Exact data on rough terrain (3 m of relief along the drive), the smoother assuming
+    """Exact data on rough terrain (1.8 m of relief along the drive), the smoother assuming
     noise (5 cm ranges, 1 cm/s speed, launches 5 cm / 0.01 rad: GTSAM refuses the 1e-6
     sigmas of zero noise as indeterminate): the final map, the path and the heights from
     the map equal the truth."""
@@ -130,3 +132,23 @@ def test_noise_free_terrain_run_recovers_the_truth(estimator, options, atol):
     steps = out.extras.get("keyframe_steps", np.arange(truth.rover_poses.shape[0]))
     np.testing.assert_allclose(path, truth.rover_poses[steps], atol=atol)
     assert out.rover_z_m is not None and np.ptp(truth.rover_z_m) > 1.0
+
+
+SEEDS = 20
+
+
+@pytest.mark.heavy
+def test_smoothers_node_error_on_terrain_is_no_worse_than_the_ekf():
+    """Noisy runs on rough terrain, seeds 0-19 (the default noise): the mean final node
+    RMSE of each smoother is within 10 % of the EKF's on the same seeds (opt-in: about
+    3 minutes under load, the batch is the cost).
+
+    Measured (load ~12 on 2 cores): EKF 0.089 m (std 0.052), isam2 0.083 m (0.054), batch
+    0.078 m (0.052); the smoothers beat the EKF on 12 (isam2) and 14 (batch) of the 20
+    seeds."""
+    sc = _short()
+    rmse = {name: [simulate(sc, seed=seed, estimator=name).metrics.node_rmse_m
+                   for seed in range(SEEDS)] for name in ("ekf", "isam2", "batch")}
+    ekf = np.mean(rmse["ekf"])
+    for name in ("isam2", "batch"):
+        assert np.mean(rmse[name]) <= 1.10 * ekf, (name, np.mean(rmse[name]), ekf)

@@ -83,7 +83,7 @@ class HybridEkfBatch(Estimator):
     )
     options_model: ClassVar[type[StrictModel]] = HybridOptions
     supports_team: ClassVar[bool] = False
-    supports_3d: ClassVar[bool] = False  # its batch smoother is 2-D
+    supports_3d: ClassVar[bool] = True  # the EKF and the batch both have the 3-D model
 
     def __init__(self, setup: EstimatorSetup, capacity_nodes: int = 16) -> None:
         super().__init__(setup)
