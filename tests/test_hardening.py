@@ -128,6 +128,8 @@ def test_unreadable_permissions_name_the_file(tmp_path, capsys):
     (["plan", "serve", "--port", "0"], "--port"),
     (["simulate", "--no-such-option"], "unrecognized"),
     (["no-such-command"], "invalid choice"),
+    (["simulate", "baseline", "--bogus", "\r"], "--bogus \\r"),  # a control character stays escaped
+    (["simulate", "a\rb\x1b[2K"], "a\\rb\\x1b[2K"),
 ])
 def test_bad_arguments_are_one_line_errors(capsys, argv, expected):
     rc, _, err = run_cli(argv, capsys)

@@ -230,6 +230,7 @@ def study_documents(draw: Any) -> tuple[dict[str, Any], bool]:
         if where == "sweep":
             doc["sweep"][key] = values
         else:
+            values = values[:1]  # one value as an argument: only it can make the file invalid
             doc["generator"]["args"][key] = values[0]
         invalid |= "wibble" in key or any(isinstance(v, float) and not math.isfinite(v)
                                           for v in values)
@@ -290,8 +291,9 @@ def corrupted_tables(draw: Any) -> tuple[dict[str, Any], bool]:
     invalid = True
     if kind == "nan":
         arr = arr.copy()
-        arr[draw(st.integers(0, arr.shape[0] - 1)), draw(st.integers(0, arr.shape[1] - 1))] = (
-            draw(NON_FINITE))
+        column = draw(st.integers(0, arr.shape[1] - 1))
+        arr[draw(st.integers(0, arr.shape[0] - 1)), column] = draw(NON_FINITE)
+        invalid = not (name == "GT" and column == 3)  # a missing GT heading is allowed (cmu.py)
     elif kind == "rows":
         arr = arr[: draw(st.integers(0, 1))]
     elif kind == "transpose":

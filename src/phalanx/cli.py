@@ -27,12 +27,19 @@ _COMMAND_MODULES = [
 ]
 
 
+def printable(text: str, keep_newlines: bool = False) -> str:
+    """``text`` with control characters escaped (``\\r``, ``\\x1b``), so that an argument
+    or a file's content echoed in an error cannot split or rewrite the error line."""
+    return "".join(c if c.isprintable() or (keep_newlines and c == "\n")
+                   else c.encode("unicode_escape").decode("ascii") for c in text)
+
+
 class OneLineParser(argparse.ArgumentParser):
     """Argument errors as one line, ``phalanx CMD: error: ...``, exit code 2; no usage
     block (``phalanx CMD --help`` shows it). Sub-command parsers are of this class too."""
 
     def error(self, message: str) -> NoReturn:
-        self.exit(2, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
+        self.exit(2, f"{self.prog}: error: {printable(message)} (see '{self.prog} --help')\n")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -69,7 +76,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return int(args.func(args) or 0)
     except PhalanxError as exc:
-        print(f"phalanx: error: {exc}", file=sys.stderr)
+        print(f"phalanx: error: {printable(str(exc), keep_newlines=True)}", file=sys.stderr)
         return 2
     except OSError as exc:  # the environment, not the input: a full disk, a vanished folder
         where = f"{exc.filename}: " if exc.filename else ""
