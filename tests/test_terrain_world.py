@@ -339,12 +339,12 @@ def test_terrain_figures_and_builtin_crater(tmp_path):
 
 
 def test_terrain_study_generators():
-    """The crater generator puts floor targets 10-25 m and rim targets within 2 m inside the
-    35 m rim from the crater centre, on the crater or (ground = 'flat') without it; the
+    """The crater generator puts floor targets 5-18 m and rim targets within 2 m inside the
+    28 m rim from the crater centre, on the crater or (ground = 'flat') without it; the
     baseline generator's terrain = 'flat' is the flat scenario itself."""
     from phalanx.experiments.generators import CRATER_CENTRE_XY_M, baseline, crater
 
-    for placement, (lo, hi) in (("floor", (10.0, 25.0)), ("rim", (33.0, 35.0))):
+    for placement, (lo, hi) in (("floor", (5.0, 18.0)), ("rim", (26.0, 28.0))):
         s = crater({"placement": placement, "n_nodes": 8, "n_anchors": 2},
                    np.random.default_rng(0))
         r = np.linalg.norm(np.array([n.target_xy_m for n in s.nodes]) - CRATER_CENTRE_XY_M,

@@ -1018,3 +1018,123 @@ def team_findings(table: pa.Table) -> list[Finding]:
         ev.append(f"{_num(n)} rovers: {_med(vals):.3f} m (nodes {_med(node):.3f} m)")
     out.append(Finding(statement, ok, "medians: " + "; ".join(ev) + "."))
     return out
+
+
+# --------------------------------------------------------------------------------------
+# Terrain (issue 8): the thesis questions re-asked on rough ground and on a crater
+# --------------------------------------------------------------------------------------
+
+
+def _paired_ratio(rows: Rows, metric: str, num: dict[str, Any], den: dict[str, Any]
+                  ) -> tuple[float, tuple[float, float], int]:
+    """Ratio of medians of ``metric`` between two configurations that share their run
+    seeds (``placement_keys``), its paired bootstrap interval and the pair count."""
+    a, b = _paired(rows.by_run(metric, **num), rows.by_run(metric, **den))
+    if not _enough(a, b):
+        return float("nan"), (float("nan"), float("nan")), a.size
+    ratio = float(np.median(a) / np.median(b))
+    return ratio, bootstrap_interval(lambda x, y: np.median(x) / np.median(y), a, b,
+                                     paired=True), a.size
+
+
+def _ratio_text(label: str, ratio: float, ci: tuple[float, float]) -> str:
+    return f"{label} {_fmt(ratio)} {_ci(ci)}"
+
+
+@register_findings("terrain_rough")
+def terrain_rough_findings(table: pa.Table) -> list[Finding]:
+    """Rough ground against flat on the same placements and noise (paired)."""
+    rows = Rows(table)
+    if not (rows.has("terrain") and rows.has("n_nodes") and rows.has("n_anchors")):
+        return [_undecided("terrain_rough findings", "needs swept terrain, n_nodes, n_anchors")]
+    worse = (
+        "Rough ground (1.5 m RMS, Gale-like slopes; line-of-sight blocking) raises the errors "
+        "of the 2-D EKF, which takes the 3-D ranges and the along-ground odometry as "
+        "horizontal, over the same placements and noise on flat ground. Criterion: in every "
+        "configuration the paired ratio rough/flat of the median node RMSE and of the median "
+        "rover RMSE has its 95 % interval above 1."
+    )
+    anchors = (
+        "On rough ground two anchors cut both errors sharply, as the thesis finds on flat "
+        "ground (§5.2). Criterion: at every node count the medians with 2 anchors are at "
+        "most half of those with 0 anchors (rover and node RMSE)."
+    )
+    parts, ok = [], True
+    lost = []
+    for n in _values(rows, "n_nodes"):
+        for a in _values(rows, "n_anchors"):
+            where = {"n_nodes": n, "n_anchors": a}
+            texts = []
+            for metric, short in (("node_rmse_m", "node"), ("rover_rmse_m", "rover")):
+                r, ci, _ = _paired_ratio(rows, metric, {"terrain": "rough", **where},
+                                         {"terrain": "flat", **where})
+                ok &= bool(np.isfinite(ci[0]) and ci[0] > 1.0)
+                texts.append(_ratio_text(short, r, ci))
+            r, ci, _ = _paired_ratio(rows, "n_ranges_used", {"terrain": "rough", **where},
+                                     {"terrain": "flat", **where})
+            lost.append(f"N={_num(n)}/A={_num(a)}: {_fmt(r)} {_ci(ci)}")
+            parts.append(f"N={_num(n)}, A={_num(a)}: " + ", ".join(texts))
+    evidence = ("rough/flat ratios of medians (paired, 95 % bootstrap): " + "; ".join(parts)
+                + ". Ranges used rough/flat: " + "; ".join(lost) + ".")
+    findings = [Finding(worse, ok, evidence)]
+    cut, text = True, []
+    for n in _values(rows, "n_nodes"):
+        for metric, short in (("node_rmse_m", "node"), ("rover_rmse_m", "rover")):
+            zero = rows.select(metric, terrain="rough", n_nodes=n, n_anchors=0)
+            two = rows.select(metric, terrain="rough", n_nodes=n, n_anchors=2)
+            if not _enough(zero, two):
+                return findings + [_undecided(anchors, _shortfall(rows, "n_anchors", [0, 2]))]
+            cut &= _med(two) <= 0.5 * _med(zero)
+            text.append(f"N={_num(n)} {short}: 0 anchors {_fmt(_med(zero))} "
+                        f"{_ci(median_interval(zero))}, 2 anchors {_fmt(_med(two))} "
+                        f"{_ci(median_interval(two))}")
+    findings.append(Finding(anchors, cut, "medians on rough ground (m): " + "; ".join(text)))
+    return findings
+
+
+@register_findings("terrain_crater")
+def terrain_crater_findings(table: pa.Table) -> list[Finding]:
+    """Crater floor against rim deployment, each against the same placement on flat ground."""
+    rows = Rows(table)
+    if not (rows.has("placement") and rows.has("ground") and rows.has("n_anchors")):
+        return [_undecided("terrain_crater findings", "needs swept placement, ground, n_anchors")]
+    blocking = (
+        "The crater's rim blocks links: fewer ranges get through than for the same placement "
+        "on flat ground. Criterion: for both placements and anchor counts the paired ratio "
+        "crater/flat of the median number of ranges used has its 95 % interval below 1."
+    )
+    rim = (
+        "Nodes on the rim are localized better than nodes on the floor of the crater (the rim "
+        "sees the floor and the plain). Criterion: at both anchor counts the median node RMSE "
+        "on the rim is below that on the floor, their ratio's 95 % interval below 1."
+    )
+    ok_block, ok_rim, text_block, text_rim = True, True, [], []
+    for a in _values(rows, "n_anchors"):
+        for p in ("floor", "rim"):
+            r, ci, _ = _paired_ratio(rows, "n_ranges_used", {"ground": "crater", "placement": p,
+                                                             "n_anchors": a},
+                                     {"ground": "flat", "placement": p, "n_anchors": a})
+            ok_block &= bool(np.isfinite(ci[1]) and ci[1] < 1.0)
+            cost, cost_ci, _ = _paired_ratio(rows, "node_rmse_m",
+                                             {"ground": "crater", "placement": p, "n_anchors": a},
+                                             {"ground": "flat", "placement": p, "n_anchors": a})
+            text_block.append(f"{p}, A={_num(a)}: ranges {_fmt(r)} {_ci(ci)}, node RMSE "
+                              f"{_fmt(cost)} {_ci(cost_ci)}")
+        floor = rows.select("node_rmse_m", ground="crater", placement="floor", n_anchors=a)
+        on_rim = rows.select("node_rmse_m", ground="crater", placement="rim", n_anchors=a)
+        if not _enough(floor, on_rim):
+            return [_undecided(blocking, _shortfall(rows, "n_anchors", [a]))]
+        ratio = _med(on_rim) / _med(floor)
+        ci = bootstrap_interval(lambda x, y: np.median(x) / np.median(y), on_rim, floor)
+        ok_rim &= bool(np.isfinite(ci[1]) and ci[1] < 1.0)
+        flat_floor = rows.select("node_rmse_m", ground="flat", placement="floor", n_anchors=a)
+        flat_rim = rows.select("node_rmse_m", ground="flat", placement="rim", n_anchors=a)
+        text_rim.append(f"A={_num(a)}: floor {_fmt(_med(floor))} {_ci(median_interval(floor))}, "
+                        f"rim {_fmt(_med(on_rim))} {_ci(median_interval(on_rim))}, rim/floor "
+                        f"{_fmt(ratio)} {_ci(ci)}; the same placements flat: floor "
+                        f"{_fmt(_med(flat_floor))}, rim {_fmt(_med(flat_rim))}")
+    return [
+        Finding(blocking, ok_block, "crater/flat, paired (95 % bootstrap): "
+                + "; ".join(text_block) + "."),
+        Finding(rim, ok_rim, "median node RMSE on the crater (m): " + "; ".join(text_rim) + "."),
+    ]

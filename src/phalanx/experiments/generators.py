@@ -1052,7 +1052,9 @@ def team(params: Mapping[str, Any], rng: np.random.Generator) -> Scenario:
 # --------------------------------------------------------------------------------------
 
 CRATER_CENTRE_XY_M = (60.0, 0.0)
-CRATER_RADIUS_M = 35.0
+CRATER_RADIUS_M = 28.0
+"""Rim crest radius of the study crater: every rim target lies within the 30 m communication
+range of the straight drive through its centre."""
 
 
 def crater_placement(
@@ -1060,7 +1062,7 @@ def crater_placement(
 ) -> tuple[Polyline, FloatArray, FloatArray]:
     """A straight 120 m drive across a crater centred 60 m ahead, ``n_nodes`` launch targets
     spread evenly in angle around the centre (a random rotation, +-10 % angle jitter):
-    ``"floor"`` at 10-25 m from the centre, ``"rim"`` within 2 m inside the rim crest. Each
+    ``"floor"`` at 5-18 m from the centre, ``"rim"`` within 2 m inside the rim crest. Each
     node is launched where the drive passes nearest its target."""
     path = Polyline(np.array([[0.0, 0.0], [2.0 * CRATER_CENTRE_XY_M[0], 0.0]]))
     if placement not in ("floor", "rim"):
@@ -1068,7 +1070,7 @@ def crater_placement(
     spacing = 2.0 * math.pi / max(n_nodes, 1)
     angle = rng.uniform(0.0, 2.0 * math.pi) + spacing * (
         np.arange(n_nodes) + rng.uniform(-0.1, 0.1, n_nodes))
-    lo, hi = (10.0, 25.0) if placement == "floor" else (radius_m - 2.0, radius_m)
+    lo, hi = (5.0, 18.0) if placement == "floor" else (radius_m - 2.0, radius_m)
     r = rng.uniform(lo, hi, n_nodes)
     xy = np.array(CRATER_CENTRE_XY_M) + r[:, None] * np.column_stack(
         [np.cos(angle), np.sin(angle)])
@@ -1079,7 +1081,7 @@ def crater_placement(
 @register_generator("crater")
 def crater(params: Mapping[str, Any], rng: np.random.Generator) -> Scenario:
     """Nodes on a crater's floor or rim (``placement``), ``n_nodes`` (default 8), ``n_anchors``
-    (default 0), on the synthetic crater (radius 35 m, 8 m deep, 3 m rim, centred on the
+    (default 0), on the synthetic crater (rim radius 28 m, 8 m deep, 3 m rim, centred on the
     drive's midpoint; its roughness drawn per run) with line-of-sight blocking
     (``blocked``: ``"drop"`` default or ``"nlos"``); ``antenna_height_m`` (default 0.5).
     ``ground = "flat"`` puts the same placement on flat ground (the reference)."""
