@@ -357,3 +357,61 @@ def test_terrain_study_generators():
     assert baseline({"n_nodes": 5, "terrain": "flat"}, np.random.default_rng(3)) == plain
     assert baseline({"n_nodes": 5, "terrain": "rough"},
                     np.random.default_rng(3)).terrain.kind == "rough"
+
+
+def _study_table(keys: dict[str, list], values, runs: int = 40):
+    """A results table: one configuration per combination of ``keys``, ``runs`` runs each
+    with run indices 0.. (paired across configurations); ``values(config, base)`` gives
+    the (node, rover, ranges) columns from a shared per-run base draw."""
+    import itertools
+
+    import pyarrow as pa
+
+    base = np.random.default_rng(0).uniform(0.5, 1.5, runs)
+    cols: dict[str, list] = {"estimator": [], "run_index": [], "node_rmse_m": [],
+                             "rover_rmse_m": [], "n_ranges_used": []}
+    cols.update({f"param_{k}": [] for k in keys})
+    for combo in itertools.product(*keys.values()):
+        config = dict(zip(keys, combo, strict=True))
+        node, rover, ranges = values(config, base)
+        for k, v in config.items():
+            cols[f"param_{k}"] += [v] * runs
+        cols["estimator"] += ["ekf"] * runs
+        cols["run_index"] += list(range(runs))
+        cols["node_rmse_m"] += list(node)
+        cols["rover_rmse_m"] += list(rover)
+        cols["n_ranges_used"] += list(ranges)
+    return pa.table(cols)
+
+
+def test_terrain_findings_on_known_answers():
+    """Rough = 2x flat (paired) and anchors that halve: both findings hold; rough equal to
+    flat and anchors that do nothing: both fail. Crater: fewer ranges and a better rim hold;
+    the reverse fails."""
+    from phalanx.experiments.findings import terrain_crater_findings, terrain_rough_findings
+
+    keys = {"terrain": ["flat", "rough"], "n_nodes": [5, 15], "n_anchors": [0, 2]}
+
+    def rough(factor, cut):
+        def values(c, base):
+            scale = (factor if c["terrain"] == "rough" else 1.0) * (cut if c["n_anchors"] else 1)
+            return base * scale, base * scale, 1000 * base
+        return values
+
+    assert [f.reproduced for f in terrain_rough_findings(_study_table(keys, rough(2.0, 0.4)))] \
+        == [True, True]
+    assert [f.reproduced for f in terrain_rough_findings(_study_table(keys, rough(1.0, 1.0)))] \
+        == [False, False]
+    keys = {"placement": ["floor", "rim"], "ground": ["crater", "flat"], "n_anchors": [0, 2]}
+
+    def crater(rim_factor, range_factor):
+        def values(c, base):
+            node = base * (rim_factor if c["placement"] == "rim" else 1.0)
+            ranges = 1000 * base * (range_factor if c["ground"] == "crater" else 1.0)
+            return node, base, ranges
+        return values
+
+    assert [f.reproduced for f in terrain_crater_findings(_study_table(keys, crater(0.5, 0.8)))] \
+        == [True, True]
+    assert [f.reproduced for f in terrain_crater_findings(_study_table(keys, crater(2.0, 1.0)))] \
+        == [False, False]
