@@ -1,12 +1,17 @@
 """The terrain model: heights and gradients (bilinear, vs finite differences), line of sight
-(analytic cases and a brute-force check on random terrains), synthetic generators, and the
-terrain-aware motion step with its Jacobians."""
+(analytic cases, a brute-force check on random terrains, monotone in antenna height),
+synthetic generators, the terrain-aware motion step with its Jacobians, and any [terrain]
+table validating or failing with one clear error (Hypothesis)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
+from phalanx.core.validation import validate_mapping
+from phalanx.errors import ConfigError
 from phalanx.models.motion import (
     ground_motion_jacobians,
     ground_motion_step,
@@ -16,6 +21,7 @@ from phalanx.models.motion import (
 )
 from phalanx.models.numerical import numerical_jacobian
 from phalanx.models.terrain import Terrain, crater, flat_terrain, ridge, rough
+from phalanx.scenario.model import Scenario
 
 EXTENT = (-50.0, 50.0, -40.0, 40.0)
 
@@ -189,3 +195,42 @@ def test_integrate_ground_poses_is_the_step_repeated():
     for k in range(30):
         pose = ground_motion_step(pose, speed[k], turn[k], 1.0, t)
         np.testing.assert_allclose(poses[k + 1], pose, atol=1e-12)
+
+
+_ANY = st.one_of(st.none(), st.booleans(), st.integers(-5, 5), st.floats(allow_nan=True),
+                 st.text(max_size=6), st.lists(st.floats(-100, 100), max_size=5))
+_FIELDS = ["dem", "kind", "resolution_m", "origin_m", "extent_m", "seed", "antenna_height_m",
+           "blocked", "clearance_m", "nlos_bias_m", "nlos_tail_mean_m", "launch",
+           "launch_elevation_deg", "margin_m", "crater", "bogus"]
+
+
+@settings(max_examples=60, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.too_slow])
+@given(st.dictionaries(st.sampled_from(_FIELDS), _ANY, max_size=4),
+       st.sampled_from(["crater", "ridge", "rough", None]))
+def test_any_terrain_table_validates_or_is_one_clear_error(table, kind):
+    """Whatever a [terrain] table holds, the scenario validates or raises one ConfigError
+    whose every line names the file and a terrain field."""
+    if kind is not None:
+        table.setdefault("kind", kind)
+    doc = {"rover": {"waypoints_m": [[10.0, 0.0]]}, "terrain": table}
+    try:
+        validate_mapping(Scenario, doc, "s.toml")
+    except ConfigError as exc:
+        lines = str(exc).splitlines()
+        assert lines and all(line.startswith("s.toml") and "terrain" in line for line in lines)
+
+
+@settings(max_examples=40, deadline=None, derandomize=True)
+@given(st.integers(0, 2**31 - 1), st.floats(0.01, 5.0))
+def test_raising_both_antennas_never_blocks_a_visible_link(seed, lift_m):
+    """Line of sight is monotone in antenna height: lifting both ends of every segment by
+    the same amount keeps each visible pair visible (the same samples, each higher)."""
+    rng = np.random.default_rng(seed)
+    t = rough(rng, (-20.0, 20.0, -20.0, 20.0), 1.0, rms_height_m=2.0, correlation_length_m=3.0)
+    xy = rng.uniform(-19.0, 19.0, (50, 2, 2))
+    z = t.height(xy) + rng.uniform(0.0, 2.0, (50, 2))
+    a, b = np.column_stack([xy[:, 0], z[:, 0]]), np.column_stack([xy[:, 1], z[:, 1]])
+    seen = t.line_of_sight(a, b)
+    lifted = t.line_of_sight(a + [0.0, 0.0, lift_m], b + [0.0, 0.0, lift_m])
+    assert not (seen & ~lifted).any()
