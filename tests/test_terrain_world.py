@@ -184,9 +184,8 @@ def test_synthetic_terrain_seeding():
     np.testing.assert_array_equal(f4.terrain.heights_m, f5.terrain.heights_m)
 
 
-def test_terrain_run_with_the_2d_ekf_runs():
-    """The 2-D EKF on a terrain run (it mismodels heights until the 3-D estimators land):
-    it runs and stays within metres."""
+def test_terrain_run_with_the_ekf_runs():
+    """The default EKF on a terrain run runs and stays within metres."""
     result = simulate(_crater_scenario(), 2)
     assert np.isfinite(result.metrics.rover_rmse_m) and result.metrics.rover_rmse_m < 10.0
 

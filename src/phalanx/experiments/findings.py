@@ -1049,8 +1049,7 @@ def terrain_rough_findings(table: pa.Table) -> list[Finding]:
         return [_undecided("terrain_rough findings", "needs swept terrain, n_nodes, n_anchors")]
     worse = (
         "Rough ground (1.5 m RMS, Gale-like slopes; line-of-sight blocking) raises the errors "
-        "of the 2-D EKF, which takes the 3-D ranges and the along-ground odometry as "
-        "horizontal, over the same placements and noise on flat ground. Criterion: in every "
+        "over the same placements and noise on flat ground. Criterion: in every "
         "configuration the paired ratio rough/flat of the median node RMSE and of the median "
         "rover RMSE has its 95 % interval above 1."
     )
