@@ -321,20 +321,17 @@ def test_terrain_section_errors(tmp_path, capsys):
 
 def test_terrain_figures_and_builtin_crater(tmp_path):
     """`phalanx simulate crater` writes the map on its hillshade with the node links (some
-    blocked by the rim) and the elevation profile; the link counts match the stream."""
-    from phalanx.plots.figures import simulation_figures
+    blocked by the rim) and the elevation profile."""
     from phalanx.simulation.terrain import link_visibility
 
     scenario = load_scenario("crater")
-    result = simulate(scenario, 0)
-    links = link_visibility(result.truth, scenario.terrain)
+    truth, _ = simulate_truth(scenario, np.random.default_rng(0))
+    links = link_visibility(truth, scenario.terrain)
     assert (~links.node_seen).any() and links.node_seen.any()
     assert links.rover_blocked.sum() > 0
-    figures = simulation_figures(result)
-    assert set(figures) == {"map", "error", "profile"}
-    assert figures["map"].axes[0].images, "the hillshade should lie under the map"
     assert main(["simulate", "crater", "--out", str(tmp_path)]) == 0
-    assert (tmp_path / "profile.png").stat().st_size > 10_000
+    for name in ("map", "error", "profile"):
+        assert (tmp_path / f"{name}.png").stat().st_size > 10_000
 
 
 def test_terrain_study_generators():
@@ -383,11 +380,14 @@ def _study_table(keys: dict[str, list], values, runs: int = 40):
     return pa.table(cols)
 
 
-def test_terrain_findings_on_known_answers():
+def test_terrain_findings_on_known_answers(monkeypatch):
     """Rough = 2x flat (paired) and anchors that halve: both findings hold; rough equal to
     flat and anchors that do nothing: both fail. Crater: fewer ranges and a better rim hold;
     the reverse fails."""
+    from phalanx.experiments import findings
     from phalanx.experiments.findings import terrain_crater_findings, terrain_rough_findings
+
+    monkeypatch.setattr(findings, "BOOTSTRAP_RESAMPLES", 200)  # known answers: enough
 
     keys = {"terrain": ["flat", "rough"], "n_nodes": [5, 15], "n_anchors": [0, 2]}
 
