@@ -85,7 +85,6 @@ def test_terrain_range_factor_jacobians_match_central_differences():
                                                 np.zeros(3)), atol=1e-7)
     np.testing.assert_allclose(h_node, _central(lambda p: err(POSE_A, p, cal), node), atol=1e-7)
     np.testing.assert_allclose(h_cal, _central(lambda c: err(POSE_A, node, c), cal), atol=1e-7)
-    assert abs(h_node[0] @ [1.0, 0.0] - h_node[0, 0]) < 1e-12
 
 
 NOISE_FREE = NoiseConfig(

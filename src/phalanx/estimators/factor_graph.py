@@ -71,6 +71,14 @@ with ``calibrate_range``). iSAM2 reports every rover online with its own covaria
 smoothed team paths are ``extras["smoothed_team_pose"]`` (K+1, R, 3); the batch reports
 them as ``team_pose`` / ``team_cov``.
 
+On terrain (``EstimatorSetup.terrain``; or known heights, a 3-D recording) the variables
+stay ``Pose2`` / ``Point2`` with every antenna at ``z = h(x, y) + a`` from the map: the
+odometry factor integrates its segment's along-ground steps from the keyframe with the
+ground motion step (:func:`ground_odometry_error`), every range factor is the 3-D range
+with the terrain-gradient terms (:func:`lifted_range_error`), and a launch's range is its
+horizontal reach on the map from the launch pose estimate
+(:meth:`~phalanx.estimators.base.EstimatorSetup.ground_launch`).
+
 The batch runs Levenberg-Marquardt from Python (:func:`levenberg_marquardt`): GTSAM's own
 optimizer copies every variable for each call of a Python factor.
 
@@ -1487,5 +1495,7 @@ __all__ = [
     "FactorGraphOptions",
     "Isam2Smoother",
     "odometry_error",
+    "ground_odometry_error",
+    "lifted_range_error",
     "offset_error",
 ]
