@@ -373,12 +373,23 @@ def _lifted_range_factor(
     ``[a, b, c0]`` (range calibration); ``offsets``: each member's body offset if it is a
     keyframe pose, ``None`` if it is a node."""
 
+    def residual(values: gtsam.Values, ks: list[int], cal: FloatArray) -> tuple:
+        q_a, j_a = _member_xy(values, ks[0], offsets[0])
+        q_b, j_b = _member_xy(values, ks[1], offsets[1])
+        return lifted_range_error(q_a, j_a, q_b, j_b, cal, dz_offset_m, terrain, z)
+
+    return _two_member_factor(noise, keys, residual)
+
+
+def _two_member_factor(noise: Any, keys: list[int], residual: Any) -> gtsam.CustomFactor:
+    """A range factor on keys ``[a, b]`` or ``[a, b, c0]`` (range calibration; zeros
+    without): ``residual(values, keys, cal)`` gives the residual (1,) and its Jacobians
+    w.r.t. ``a``, ``b`` and ``cal``."""
+
     def error(this: gtsam.CustomFactor, values: gtsam.Values, jac: list | None) -> FloatArray:
         ks = this.keys()
         cal = values.atVector(ks[2]) if len(ks) == 3 else np.zeros(2)
-        q_a, j_a = _member_xy(values, ks[0], offsets[0])
-        q_b, j_b = _member_xy(values, ks[1], offsets[1])
-        e, h_a, h_b, h_c = lifted_range_error(q_a, j_a, q_b, j_b, cal, dz_offset_m, terrain, z)
+        e, h_a, h_b, h_c = residual(values, ks, cal)
         if jac is not None:
             jac[0], jac[1] = h_a, h_b
             if len(ks) == 3:
@@ -416,19 +427,11 @@ def _pose_pose_range_factor(
 ) -> gtsam.CustomFactor:
     """Keys ``[pose_a, pose_b]`` or ``[pose_a, pose_b, c0]`` (range calibration)."""
 
-    def error(this: gtsam.CustomFactor, values: gtsam.Values, jac: list | None) -> FloatArray:
-        ks = this.keys()
-        cal = values.atVector(ks[2]) if len(ks) == 3 else np.zeros(2)
-        e, h_a, h_b, h_c = pose_pose_range_error(
-            _vec(values.atPose2(ks[0])), offset_a, _vec(values.atPose2(ks[1])), offset_b,
-            cal, z)
-        if jac is not None:
-            jac[0], jac[1] = h_a, h_b
-            if len(ks) == 3:
-                jac[2] = h_c
-        return e
+    def residual(values: gtsam.Values, ks: list[int], cal: FloatArray) -> tuple:
+        return pose_pose_range_error(_vec(values.atPose2(ks[0])), offset_a,
+                                     _vec(values.atPose2(ks[1])), offset_b, cal, z)
 
-    return gtsam.CustomFactor(noise, keys, error)
+    return _two_member_factor(noise, keys, residual)
 
 
 def _calibrated_range_factor(
