@@ -483,3 +483,12 @@ def test_a_team_is_held_to_the_node_bound_in_total(tmp_path, capsys):
     rc, _, err = run_cli(["simulate", path, "--no-plots", "--out", tmp_path / "o"], capsys)
     assert_clean_error(rc, err)
     assert "120 nodes, beyond the bound of 100" in err
+
+
+def test_an_offline_smoother_with_blind_drops_is_a_clear_error(tmp_path, capsys):
+    # batch has no rover estimate before the end: placing a blind drop from it crashed
+    rc, _, err = run_cli(["simulate", "flip", "--estimator", "batch", "--no-plots",
+                          "--out", str(tmp_path / "out")], capsys)
+    assert_clean_error(rc, err)
+    assert "blind drops" in err and "isam2" in err
+    assert not (tmp_path / "out").exists()

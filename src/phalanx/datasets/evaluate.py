@@ -357,7 +357,7 @@ def evaluate_recording(
             used = remove_turn_rate_bias(recording, bias)
     stream = to_stream(used, mode, sigma_prior_m, rng)
     cls = estimator_class(estimator)
-    if mode == "unknown" and not getattr(cls, "online_estimate", True):
+    if mode == "unknown" and not cls.online_estimate:
         raise ConfigError(
             f"estimator '{estimator}' in unknown mode: an offline smoother has no rover "
             "estimate before the end to place the beacons from; use an online estimator "

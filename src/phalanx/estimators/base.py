@@ -306,6 +306,9 @@ class Estimator(ABC):
     :class:`~phalanx.estimators.initialization.DelayedInitialization`."""
     supports_team: ClassVar[bool] = False
     """True when the estimator handles a stream of several rovers jointly."""
+    online_estimate: ClassVar[bool] = True
+    """False for an offline smoother: no rover estimate before the end of the stream (it
+    cannot place blind drops or unknown beacons from the rover's path as it goes)."""
     supports_3d: ClassVar[bool] = False
     """True when the estimator implements the 3-D range model (a terrain or known heights in
     the setup: :attr:`EstimatorSetup.lifted`); the others refuse such a setup."""
