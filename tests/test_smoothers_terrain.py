@@ -142,8 +142,9 @@ def test_smoothers_node_error_on_terrain_is_no_worse_than_the_ekf():
     RMSE of each smoother is within 10 % of the EKF's on the same seeds (opt-in: about
     3 minutes under load, the batch is the cost).
 
-    Measured (load ~12 on 2 cores): EKF 0.089 m (std 0.052), isam2 0.083 m (0.054), batch
-    0.078 m (0.052); the smoothers beat the EKF on 12 (isam2) and 14 (batch) of the 20
+    Measured (main e483643, load ~4 on 2 cores, 2 s EKF / 13 s isam2 / 39 s batch for the
+    20 runs): EKF 0.089 m (std 0.052), isam2 0.083 m (0.054), batch 0.077 m (0.052); the
+    smoothers beat the EKF on 12 (isam2) and 14 (batch) of the 20
     seeds."""
     sc = _short()
     rmse = {name: [simulate(sc, seed=seed, estimator=name).metrics.node_rmse_m
