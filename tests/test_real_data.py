@@ -31,6 +31,8 @@ STANDSTILL_STEPS = 160  # Plaza 2 stands still for its first ~17 s (168 odometry
 
 @pytest.fixture(scope="module")
 def plaza():
+    if not PLAZA.exists():
+        pytest.skip(f"Plaza 2 data not found at {PLAZA} (shared data folder absent)")
     return load_cmu(PLAZA)
 
 
@@ -44,8 +46,6 @@ def _heading_variance(name: str, setup, odometry: np.ndarray) -> np.ndarray:
 def test_simulated_standstill_keeps_the_heading_covariance(plaza, name):
     """Zero odometry (a rover that stands) under the real-data model: the heading
     covariance stays at its start value to rounding; once the rover drives it grows."""
-    if not PLAZA.exists():
-        pytest.skip(f"Plaza 2 data not found at {PLAZA} (its setup is used)")
     setup = real_data_setup(plaza, odometry_scale="inflate")
     k = 100
     still = np.column_stack([0.1 * np.arange(1, k + 1), np.full(k, 0.1), np.zeros(k),
