@@ -55,6 +55,7 @@ def simulation_figures(result: SimulationResult) -> dict[str, Figure]:
         xy = np.vstack([truth.rover_poses[:, :2], truth.node_xy])
         ax.set_xlim(max(x_min, xy[:, 0].min() - pad), min(x_max, xy[:, 0].max() + pad))
         ax.set_ylim(max(y_min, xy[:, 1].min() - pad), min(y_max, xy[:, 1].max() + pad))
+        ax.set_aspect("equal", adjustable="box")  # the limits are fixed: shape the box instead
 
     err_fig = Figure(figsize=(8.0, 3.6), layout="constrained")
     ax2 = err_fig.add_subplot()
