@@ -24,40 +24,10 @@ import math
 import numpy as np
 from numba import njit
 
+from phalanx.models._terrain_kernels import terrain_at  # the one compiled terrain lookup
+
 _MIN_RANGE_M = 1e-9
 _MIN_VARIANCE = 1e-12  # m^2: an innovation std below 1 micrometre carries no information
-
-
-@njit(cache=True)
-def terrain_at(grid, geo, px, py):
-    """Height, gradient and twist ``(h, dh/dx, dh/dy, d2h/dxdy)`` of the bilinear terrain at
-    ``(px, py)``: :class:`phalanx.models.terrain.Terrain`'s ``height``, ``gradient`` and
-    ``hessian`` inlined (held to them by ``tests/test_kernels_model.py``). ``grid``
-    (rows, cols) is ``Terrain.heights_m``, ``geo = (x0, y0, dx, dy)`` its origin and spacing.
-    Outside the grid the edge value holds (derivatives across the edge 0).
-    """
-    rows = grid.shape[0]
-    cols = grid.shape[1]
-    u = (px - geo[0]) / geo[2]
-    v = (py - geo[1]) / geo[3]
-    inside_u = 0.0 <= u <= cols - 1.0
-    inside_v = 0.0 <= v <= rows - 1.0
-    u = min(max(u, 0.0), cols - 1.0)
-    v = min(max(v, 0.0), rows - 1.0)
-    j = min(int(math.floor(u)), cols - 2)
-    i = min(int(math.floor(v)), rows - 2)
-    fu = u - j
-    fv = v - i
-    h00 = grid[i, j]
-    h01 = grid[i, j + 1]
-    h10 = grid[i + 1, j]
-    h11 = grid[i + 1, j + 1]
-    h = (h00 * (1.0 - fu) * (1.0 - fv) + h01 * fu * (1.0 - fv)
-         + h10 * (1.0 - fu) * fv + h11 * fu * fv)
-    gx = ((h01 - h00) * (1.0 - fv) + (h11 - h10) * fv) / geo[2] if inside_u else 0.0
-    gy = ((h10 - h00) * (1.0 - fu) + (h11 - h01) * fu) / geo[3] if inside_v else 0.0
-    twist = (h11 - h10 - h01 + h00) / (geo[2] * geo[3]) if inside_u and inside_v else 0.0
-    return h, gx, gy, twist
 
 
 @njit(cache=True)
