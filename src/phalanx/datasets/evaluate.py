@@ -357,11 +357,6 @@ def evaluate_recording(
             used = remove_turn_rate_bias(recording, bias)
     stream = to_stream(used, mode, sigma_prior_m, rng)
     cls = estimator_class(estimator)
-    if mode == "unknown" and not cls.online_estimate:
-        raise ConfigError(
-            f"estimator '{estimator}' in unknown mode: an offline smoother has no rover "
-            "estimate before the end to place the beacons from; use an online estimator "
-            f"(ekf, ukf, isam2) in unknown mode, or '{estimator}' in deployed mode")
     if odometry_scale is None:
         odometry_scale = "inflate" if mode == "unknown" else "state"
     est_seed = int(rng.integers(0, 2**63 - 1))  # after the prior noise: changes no other draw

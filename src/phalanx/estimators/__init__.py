@@ -170,13 +170,6 @@ def make_estimator_for(
     est = cls(setup)
     if cls.initializes_nodes or not has_unknown_nodes(stream):
         return est
-    if not cls.online_estimate:
-        from phalanx.errors import ConfigError
-
-        raise ConfigError(
-            f"estimator '{name}' with blind drops (nodes without a prior): an offline "
-            "smoother has no rover estimate before the end to place them from; use an online "
-            "estimator (ekf, ukf, isam2, rbpf, mhekf)")
     from phalanx.estimators.initialization import DelayedInitialization
 
     return DelayedInitialization(est, init_options)

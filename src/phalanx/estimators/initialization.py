@@ -61,6 +61,7 @@ import numpy as np
 from pydantic import Field
 
 from phalanx.core.config import StrictModel
+from phalanx.errors import ConfigError
 from phalanx.estimators.base import Estimate, Estimator, EstimatorOutput
 from phalanx.events import ROVER, EventStream, NodeAnchorized, NodeLaunched, NodePrior, Odometry
 from phalanx.events import Ranges as RangesEvent
@@ -322,6 +323,11 @@ class DelayedInitialization(Estimator):
     options_model: ClassVar[type[StrictModel]] = InitOptions
 
     def __init__(self, inner: Estimator, options: dict[str, Any] | None = None) -> None:
+        if not inner.online_estimate:
+            raise ConfigError(
+                f"estimator '{inner.name}' cannot place nodes without a prior (blind drops, "
+                "unknown beacons): an offline smoother has no rover estimate before the end "
+                "to place them from; use an online estimator (ekf, ukf, isam2, rbpf, mhekf)")
         super().__init__(inner.setup, options or {})
         self.inner = inner
         self._history: list[Any] = []
