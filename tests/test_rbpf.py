@@ -11,10 +11,18 @@ import numpy as np
 import pytest
 
 from phalanx.estimators import make_estimator, make_estimator_for
-from phalanx.estimators.rbpf import _mode_update, low_variance_resample
+from phalanx.estimators.rbpf import (
+    _loglik,
+    _mode_update,
+    _noise_size,
+    _predict_step,
+    low_variance_resample,
+)
 from phalanx.experiments.runner import run_study
 from phalanx.experiments.storage import NONDETERMINISTIC_COLUMNS, read_results
 from phalanx.experiments.study import validate_study
+from phalanx.models.angles import wrap_angle
+from phalanx.models.motion import motion_step
 from phalanx.models.ranging import range_between, range_jacobian
 from phalanx.scenario import NodePlan, RoverConfig, Scenario, load_scenario
 from phalanx.simulation.run import estimator_seed, estimator_setup
@@ -112,7 +120,8 @@ def test_mode_update_is_the_range_model():
         z, var, extra = float(range_between(node, rover) + 0.3), 0.04, 0.5
         mu = node.reshape(1, 1, 1, 2).copy()
         cov = np.array([c[0, 0], c[0, 1], c[1, 1]]).reshape(1, 1, 1, 3)
-        ll, nu2 = _mode_update(mu, cov, 0, 0, 0, rover[0], rover[1], extra, z, var, 1e9)
+        nu2, s_out = _mode_update(mu, cov, 0, 0, 0, rover[0], rover[1], extra, z, var, 1e9)
+        ll = _loglik(nu2, s_out, 1e9)
         u, _ = range_jacobian(node, rover)
         s = u @ c @ u + extra + var
         nu = z - range_between(node, rover)
@@ -121,7 +130,7 @@ def test_mode_update_is_the_range_model():
         post = c - np.outer(k, k) * s
         np.testing.assert_allclose(cov[0, 0, 0], [post[0, 0], post[0, 1], post[1, 1]],
                                    atol=1e-12)
-        assert math.isclose(nu2, nu**2 / s, rel_tol=1e-12)
+        assert math.isclose(nu2, nu**2 / s, rel_tol=1e-12) and math.isclose(s_out, s)
         assert math.isclose(ll, -0.5 * (nu**2 / s + math.log(2 * math.pi * s)), rel_tol=1e-12)
 
 
@@ -149,6 +158,65 @@ def test_identical_across_workers_and_resume(tmp_path):
     assert ref.num_rows == 4
     assert read_results(tmp_path / "two", drop=NONDETERMINISTIC_COLUMNS).equals(ref)
     assert read_results(tmp_path / "resumed", drop=NONDETERMINISTIC_COLUMNS).equals(ref)
+
+
+def test_particle_move_is_the_motion_model():
+    """The compiled particle step moves each particle by ``motion_step`` with its sampled
+    inputs (speed + sd_v z_v, turn + bias + sd_w z_w) and walks the bias by sd_b z_b; no
+    resampling while the ESS is high."""
+    rng = np.random.default_rng(8)
+    n = 5
+    pose = np.column_stack([rng.normal(0, 10, (n, 2)), rng.uniform(-np.pi, np.pi, n),
+                            rng.normal(1.0, 0.05, n)])
+    bias = rng.normal(0.0, 1e-3, n)
+    noise = rng.standard_normal(_noise_size(n, True))
+    v, w, dt, sd = 0.3, -0.05, 0.5, (0.02, 0.01, 1e-4)
+    start, start_bias = pose.copy(), bias.copy()
+    mu, cov, mlogw = np.zeros((n, 1, 1, 2)), np.zeros((n, 1, 1, 3)), np.zeros((n, 1, 1))
+    logw = np.full(n, -math.log(n))
+    _, _, resampled = _predict_step(pose, bias, mu, cov, mlogw, logw, 1, noise, v, w, dt,
+                                    *sd, 0.5, 0.0, True)
+    assert not resampled
+    for i in range(n):
+        want = motion_step(start[i], v + sd[0] * noise[i], w + start_bias[i] + sd[1] * noise[n + i],
+                           dt)
+        np.testing.assert_allclose(pose[i, :2], want[:2], rtol=0, atol=1e-12)
+        assert abs(wrap_angle(pose[i, 2] - want[2])) < 1e-12 and pose[i, 3] == start[i, 3]
+        assert bias[i] == pytest.approx(start_bias[i] + sd[2] * noise[3 * n + i], abs=1e-15)
+
+
+@pytest.mark.parametrize("case", ["flip", "blind_unknown"])
+def test_compiled_run_is_the_event_loop(case):
+    """The compiled whole-stream run gives the event-by-event loop's numbers (the same
+    kernels, the same noise draws): rings from a launch range (flip) and from the first
+    rover range of unknown nodes (ranges to them refused until then)."""
+    from phalanx.estimators.base import Estimator
+    from phalanx.experiments.generators import ambiguity
+
+    sc = (load_scenario("flip") if case == "flip"
+          else ambiguity({"case": case, "n_nodes": 3, "n_blind": 2}, np.random.default_rng(4)))
+    _, stream, setup = seeded(sc, 2)
+    def fresh():  # the same seed for both: a setup's generator is consumed by its estimator
+        return replace(setup, options={"particles": 32}, rng=np.random.default_rng(7))
+
+    fast = make_estimator_for("rbpf", fresh(), stream).run(stream)
+    slow = Estimator.run(make_estimator_for("rbpf", fresh(), stream), stream)
+    # to rounding: the compiled loop inlines the kernels, so its floating-point contractions
+    # may differ by an ulp from the kernels called one by one
+    def same(x, y):
+        np.testing.assert_allclose(x, y, rtol=1e-9, atol=1e-12)
+
+    same(fast.rover_pose, slow.rover_pose)
+    same(fast.rover_cov, slow.rover_cov)
+    same(fast.final.node_xy, slow.final.node_xy)
+    same(fast.final.map_cov, slow.final.map_cov)
+    same(fast.nis, slow.nis)
+    np.testing.assert_array_equal(fast.nis_dof, slow.nis_dof)
+    assert (fast.n_ranges_used, fast.n_ranges_rejected) == (slow.n_ranges_used,
+                                                            slow.n_ranges_rejected)
+    for key in ("ess", "node_modes"):
+        same(fast.extras[key], slow.extras[key])
+    assert fast.extras["resamples"] == slow.extras["resamples"] > 0
 
 
 def test_bad_particle_count_is_a_clear_error():

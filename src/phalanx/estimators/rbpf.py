@@ -10,9 +10,10 @@ the nodes are independent Gaussians (FastSLAM's factorisation), so a range from 
 updates one node of one particle in O(1) (a 2-D scalar Kalman update) and weighs the
 particle by its innovation likelihood.
 
-Prediction samples the odometry noise per particle (``sigma_speed``, ``sigma_turn_rate``,
-the bias random walk) and moves every particle with the unicycle model
-(:func:`phalanx.models.motion.motion_step`, vectorized over particles). Launches place each
+Prediction samples the odometry noise per particle (the setup's input variances, as the
+EKF's, and the bias random walk) and moves every particle with the unicycle model
+(:func:`phalanx.models.motion.motion_step`, inlined in the compiled step; a test holds it to
+the model). Launches place each
 particle's node by the launch model (:func:`phalanx.models.deployment.landing_point` and
 :func:`~phalanx.models.deployment.landing_jacobians`) from that particle's pose, so a node
 moves with its particle's path, never the other way round.
@@ -34,10 +35,19 @@ price of O(1) per range, documented as slightly overconfident); with one multi-m
 that end's modes are updated against the other's mixture mean and covariance; with both
 multi-modal the range is refused and counted.
 
-Resampling: low-variance (systematic) resampling with one uniform draw from the run's
-generator whenever the effective sample size ``1 / sum w^2`` falls below
-``resample_ess * particles``; the resampled particles' odometry scales get a small jitter
-(``scale_jitter``) so the scale does not collapse to one value (regularised PF).
+Resampling: low-variance (systematic) resampling whenever the effective sample size
+``1 / sum w^2`` falls below ``resample_ess * particles``; the resampled particles' odometry
+scales get a small jitter (``scale_jitter``) so the scale does not collapse to one value
+(regularised PF). Randomness: every odometry step draws one fixed block of standard normals
+from the run's generator (speed, turn, jitter, bias walk per particle, and one whose normal
+CDF is the resampling uniform), so the draws do not depend on when it resamples.
+
+Speed: :meth:`RaoBlackwellizedParticleFilter.run` executes the steps between deployments,
+anchorizations and ring initialisations in one compiled loop (the noise drawn in blocks of
+steps: the same numbers as step by step), and the handlers of the event-by-event path call
+the same kernels; a test holds the two to each other. With every node a single Gaussian a
+range costs O(1) per particle (no mode bookkeeping; one logarithm per particle and range
+group).
 
 Likelihoods are capped per range (``lik_nu2_cap``, squared normalized innovation) so a
 single outlier cannot wipe out the particles near the truth, and a range beyond the cap
@@ -62,16 +72,17 @@ from pydantic import Field
 
 from phalanx.core.config import StrictModel
 from phalanx.estimators._gaussian_sum import arc_modes, ring_modes
-from phalanx.estimators.base import Estimate, Estimator, EstimatorSetup
-from phalanx.events import ROVER, NodeAnchorized, NodeLaunched, NodePrior, Odometry
+from phalanx.estimators.base import Estimate, Estimator, EstimatorOutput, EstimatorSetup
+from phalanx.events import ROVER, EventStream, NodeAnchorized, NodeLaunched, NodePrior, Odometry
 from phalanx.events import Ranges as RangesEvent
-from phalanx.models.angles import wrap_angle
 from phalanx.models.deployment import landing_jacobians, landing_point
-from phalanx.models.motion import motion_step
 from phalanx.types import FloatArray
 
 _MIN_RANGE_M = 1e-9
 _NO_NODE = -2  # slot code of a member that is not (yet) in the map
+_PENDING = -3  # slot code of a node waiting for its ring (its first rover range)
+# why the compiled loop returned: the end, a step for Python, more noise, shrink the modes
+_STOP_END, _STOP_PYTHON, _STOP_NOISE, _STOP_SHRINK = 0, 1, 2, 3
 
 
 class RbpfOptions(StrictModel):
@@ -98,8 +109,9 @@ class RbpfOptions(StrictModel):
 def _mode_update(mu, cov, i, j, m, px, py, extra, z, var, nu2_cap, move=True):  # noqa: PLR0913
     """Scalar range update of mode ``(i, j, m)`` (mean ``mu[i, j, m]``, covariance entries
     ``(xx, xy, yy)``) against a point with extra variance ``extra`` along the line of sight;
-    returns (loglik, nu2), or (nan, nan) when the two coincide. ``move = False``: only the
-    likelihood, the mode stays."""
+    returns (nu2, S): the squared normalized innovation and its variance, or (nan, nan)
+    when the two coincide (:func:`_loglik` makes the likelihood). ``move = False``: the
+    mode stays."""
     dx = mu[i, j, m, 0] - px
     dy = mu[i, j, m, 1] - py
     d = math.sqrt(dx * dx + dy * dy)
@@ -114,15 +126,24 @@ def _mode_update(mu, cov, i, j, m, px, py, extra, z, var, nu2_cap, move=True):  
     p1 = cxy * ux + cyy * uy
     s = ux * p0 + uy * p1 + extra + var
     nu = z - d
-    nu2 = nu * nu / s
+    inv = 1.0 / s
+    nu2 = nu * nu * inv
     if not move or nu2 > nu2_cap:  # beyond the cap the range is an outlier: no update
-        return -0.5 * (min(nu2, nu2_cap) + math.log(2.0 * math.pi * s)), nu2
-    mu[i, j, m, 0] += p0 / s * nu
-    mu[i, j, m, 1] += p1 / s * nu
-    cov[i, j, m, 0] = cxx - p0 * p0 / s
-    cov[i, j, m, 1] = cxy - p0 * p1 / s
-    cov[i, j, m, 2] = cyy - p1 * p1 / s
-    return -0.5 * (min(nu2, nu2_cap) + math.log(2.0 * math.pi * s)), nu2
+        return nu2, s
+    gain = nu * inv
+    mu[i, j, m, 0] += p0 * gain
+    mu[i, j, m, 1] += p1 * gain
+    cov[i, j, m, 0] = cxx - p0 * p0 * inv
+    cov[i, j, m, 1] = cxy - p0 * p1 * inv
+    cov[i, j, m, 2] = cyy - p1 * p1 * inv
+    return nu2, s
+
+
+@njit(cache=True)
+def _loglik(nu2, s, nu2_cap):
+    """Gaussian log-likelihood of an innovation of variance ``s`` with squared normalized
+    value ``nu2``, capped at ``nu2_cap`` (a single outlier cannot wipe out a particle)."""
+    return -0.5 * (min(nu2, nu2_cap) + math.log(2.0 * math.pi * s))
 
 
 @njit(cache=True)
@@ -180,20 +201,18 @@ def _update_modes(mu, cov, mlogw, i, j, px, py, extra, z, var, nu2_cap, move=Tru
     """Update every active mode of node ``j`` of particle ``i`` and reweight them; returns
     the node's log-likelihood and the weighted nu2 (nan when no mode could be updated)."""
     n_modes = mlogw.shape[2]
-    if n_modes == 1:
-        return _mode_update(mu, cov, i, j, 0, px, py, extra, z, var, nu2_cap, move)
     best = -math.inf
     nu2_sum = 0.0
     ok = False
     for m in range(n_modes):
         if mlogw[i, j, m] == -math.inf:
             continue
-        ll, nu2 = _mode_update(mu, cov, i, j, m, px, py, extra, z, var, nu2_cap, move)
-        if math.isnan(ll):
+        nu2, s = _mode_update(mu, cov, i, j, m, px, py, extra, z, var, nu2_cap, move)
+        if math.isnan(s):
             continue
         ok = True
         nu2_sum += math.exp(mlogw[i, j, m]) * nu2
-        mlogw[i, j, m] += ll
+        mlogw[i, j, m] += _loglik(nu2, s, nu2_cap)
         best = max(best, mlogw[i, j, m])
     if not ok:
         return math.nan, math.nan
@@ -264,8 +283,9 @@ def _node_node(mu, cov, mlogw, i, a, b, z, var, nu2_cap, move):  # noqa: PLR0913
     single_a = _active(mlogw, i, a) == 1
     single_b = _active(mlogw, i, b) == 1
     if single_a and single_b:
-        return _joint_update(mu, cov, i, a, _first_active(mlogw, i, a), b,
-                             _first_active(mlogw, i, b), z, var, nu2_cap, move)
+        nu2, s = _joint_update(mu, cov, i, a, _first_active(mlogw, i, a), b,
+                               _first_active(mlogw, i, b), z, var, nu2_cap, move)
+        return _loglik(nu2, s, nu2_cap), nu2
     if not (single_a or single_b):
         return math.nan, math.nan
     multi, point = (a, b) if single_b else (b, a)
@@ -283,7 +303,8 @@ def _node_node(mu, cov, mlogw, i, a, b, z, var, nu2_cap, move):  # noqa: PLR0913
 @njit(cache=True)
 def _joint_update(mu, cov, i, a, ma, b, mb, z, var, nu2_cap, move):  # noqa: PLR0913
     """Node-node range with both ends single Gaussians: both updated by one innovation
-    (their induced cross-covariance dropped); ``move = False``: the likelihood only."""
+    (their induced cross-covariance dropped); ``move = False``: they stay. Returns
+    (nu2, S) as :func:`_mode_update`."""
     dx = mu[i, a, ma, 0] - mu[i, b, mb, 0]
     dy = mu[i, a, ma, 1] - mu[i, b, mb, 1]
     d = math.sqrt(dx * dx + dy * dy)
@@ -297,71 +318,251 @@ def _joint_update(mu, cov, i, a, ma, b, mb, z, var, nu2_cap, move):  # noqa: PLR
     pb1 = cov[i, b, mb, 1] * ux + cov[i, b, mb, 2] * uy
     s = ux * (pa0 + pb0) + uy * (pa1 + pb1) + var
     nu = z - d
-    nu2 = nu * nu / s
-    loglik = -0.5 * (min(nu2, nu2_cap) + math.log(2.0 * math.pi * s))
+    inv = 1.0 / s
+    nu2 = nu * nu * inv
     if not move or nu2 > nu2_cap:
-        return loglik, nu2
-    mu[i, a, ma, 0] += pa0 / s * nu
-    mu[i, a, ma, 1] += pa1 / s * nu
-    mu[i, b, mb, 0] -= pb0 / s * nu
-    mu[i, b, mb, 1] -= pb1 / s * nu
-    cov[i, a, ma, 0] -= pa0 * pa0 / s
-    cov[i, a, ma, 1] -= pa0 * pa1 / s
-    cov[i, a, ma, 2] -= pa1 * pa1 / s
-    cov[i, b, mb, 0] -= pb0 * pb0 / s
-    cov[i, b, mb, 1] -= pb0 * pb1 / s
-    cov[i, b, mb, 2] -= pb1 * pb1 / s
-    return loglik, nu2
+        return nu2, s
+    gain = nu * inv
+    mu[i, a, ma, 0] += pa0 * gain
+    mu[i, a, ma, 1] += pa1 * gain
+    mu[i, b, mb, 0] -= pb0 * gain
+    mu[i, b, mb, 1] -= pb1 * gain
+    cov[i, a, ma, 0] -= pa0 * pa0 * inv
+    cov[i, a, ma, 1] -= pa0 * pa1 * inv
+    cov[i, a, ma, 2] -= pa1 * pa1 * inv
+    cov[i, b, mb, 0] -= pb0 * pb0 * inv
+    cov[i, b, mb, 1] -= pb0 * pb1 * inv
+    cov[i, b, mb, 2] -= pb1 * pb1 * inv
+    return nu2, s
 
 
 @njit(cache=True)
 def _update_group(  # noqa: PLR0913
-    pose, mu, cov, mlogw, logw, slot_a, slots_b, z, var, nu2_cap, log_prune, log_collapse,
-    merge_chi2, move_nodes,
+    pose, mu, cov, mlogw, logw, slot_a, slots_b, z, lo, hi, var, nu2_cap, log_prune,
+    log_collapse, merge_chi2, move_nodes,
 ):
-    """One member's stacked ranges for every particle. Slots: -1 rover, >= 0 node slot
-    (``_NO_NODE`` ranges are not passed in); ``move_nodes``: node-node ranges update the
-    nodes (else they only weigh). Returns (weighted NIS, used, rejected)."""
+    """One member's stacked ranges ``lo:hi`` of ``slots_b``/``z`` for every particle.
+    Slots: -1 rover, >= 0 node slot, ``_NO_NODE`` (not in the map: refused and counted);
+    ``move_nodes``: node-node ranges update the nodes (else they only weigh). The log
+    weights end shifted to a maximum of 0. Returns (weighted NIS, used, rejected)."""
+    if slot_a == _NO_NODE:
+        return 0.0, 0, hi - lo
+    unknown = 0
+    for k in range(lo, hi):
+        unknown += slots_b[k] == _NO_NODE
+    single = mlogw.shape[2] == 1  # every node one Gaussian: no mode bookkeeping
     used = 0
     rejected = 0
     nis = 0.0
     w_sum = 0.0
     for i in range(pose.shape[0]):
-        w_i = math.exp(logw[i])
-        for k in range(z.shape[0]):
+        loglik = 0.0  # the group's log-likelihood: capped nu2 and log(2 pi S) summed as
+        s_prod = 1.0  # one product (a log per particle and group, not per range)
+        nis_i = 0.0
+        for k in range(lo, hi):
             a = slot_a
             b = slots_b[k]
-            if a == -1 or b == -1:
-                ll, nu2 = _update_modes(mu, cov, mlogw, i, b if a == -1 else a, pose[i, 0],
-                                        pose[i, 1], 0.0, z[k], var, nu2_cap)
-            else:
-                ll, nu2 = _node_node(mu, cov, mlogw, i, a, b, z[k], var, nu2_cap, move_nodes)
-            if math.isnan(ll):
-                rejected += i == 0
+            if b == _NO_NODE:
                 continue
+            if single:
+                if a == -1 or b == -1:
+                    nu2, s = _mode_update(mu, cov, i, b if a == -1 else a, 0, pose[i, 0],
+                                          pose[i, 1], 0.0, z[k], var, nu2_cap)
+                else:
+                    nu2, s = _joint_update(mu, cov, i, a, 0, b, 0, z[k], var, nu2_cap,
+                                           move_nodes)
+                if math.isnan(s):
+                    rejected += i == 0
+                    continue
+                loglik -= 0.5 * min(nu2, nu2_cap)
+                s_prod *= 2.0 * math.pi * s
+                if not 1e-150 < s_prod < 1e150:
+                    loglik -= 0.5 * math.log(s_prod)
+                    s_prod = 1.0
+            else:
+                if a == -1 or b == -1:
+                    ll, nu2 = _update_modes(mu, cov, mlogw, i, b if a == -1 else a,
+                                            pose[i, 0], pose[i, 1], 0.0, z[k], var, nu2_cap)
+                else:
+                    ll, nu2 = _node_node(mu, cov, mlogw, i, a, b, z[k], var, nu2_cap,
+                                         move_nodes)
+                if math.isnan(ll):
+                    rejected += i == 0
+                    continue
+                loglik += ll
             used += i == 0
-            logw[i] += ll
-            nis += w_i * nu2
+            nis_i += nu2
+        w_i = math.exp(logw[i])
+        logw[i] += loglik - 0.5 * math.log(s_prod)
+        nis += w_i * nis_i
         w_sum += w_i
-        if mlogw.shape[2] > 1:
-            for k in range(z.shape[0]):
+        if not single:
+            for k in range(lo, hi):
+                if slots_b[k] == _NO_NODE:
+                    continue
                 if slot_a >= 0:
                     _prune_modes(mu, cov, mlogw, i, slot_a, log_prune, log_collapse,
                                  merge_chi2)
                 if slots_b[k] >= 0:
                     _prune_modes(mu, cov, mlogw, i, slots_b[k], log_prune, log_collapse,
                                  merge_chi2)
-    return nis / max(w_sum, 1e-300), used, rejected
+    top = logw.max()
+    for i in range(pose.shape[0]):
+        logw[i] -= top
+    return nis / max(w_sum, 1e-300), used, rejected + unknown
+
+
+@njit(cache=True)
+def _normalized(logw):
+    w = np.exp(logw - logw.max())
+    return w / w.sum()
+
+
+@njit(cache=True)
+def _systematic(w, u):
+    """Low-variance resampling indices (N,) of normalized weights ``w`` from one uniform
+    ``u`` in [0, 1): particle ``i`` is kept ``floor(N w_i)`` or ``ceil(N w_i)`` times."""
+    n = w.shape[0]
+    positions = (u + np.arange(n)) / n
+    cumulative = np.cumsum(w)
+    cumulative[-1] = 1.0
+    return np.searchsorted(cumulative, positions, side="right")
+
+
+@njit(cache=True)
+def _predict_step(  # noqa: PLR0913
+    pose, bias, mu, cov, mlogw, logw, n_slots, noise, v, w, dt, sd_v, sd_w, sd_walk,
+    resample_ess, jitter, with_bias,
+):
+    """One odometry step of every particle: low-variance resampling first when the ESS
+    fell below ``resample_ess * N`` (the resampled scales jittered by ``jitter``), then the
+    unicycle move (:func:`phalanx.models.motion.motion_step`, inlined; a test holds it to
+    the model) with the sampled input noise. ``noise`` is the step's standard normals
+    (:func:`_noise_size`): speed, turn, jitter, [bias walk] rows of N, then one more for
+    the resampling uniform (``Phi(z)``). Returns (ESS, mean node modes) before resampling
+    and whether it resampled."""
+    n = pose.shape[0]
+    wts = _normalized(logw)
+    ess = 1.0 / np.sum(wts * wts)
+    modes = 0.0
+    for i in range(n):
+        count = 0
+        for j in range(n_slots):
+            for m in range(mlogw.shape[2]):
+                count += mlogw[i, j, m] > -math.inf
+        modes += wts[i] * count
+    resampled = ess < resample_ess * n
+    if resampled:
+        u = 0.5 * math.erfc(-noise[noise.shape[0] - 1] / math.sqrt(2.0))
+        idx = _systematic(wts, min(u, np.nextafter(1.0, 0.0)))
+        pose[:] = pose[idx]
+        bias[:] = bias[idx]
+        mu[:] = mu[idx]
+        cov[:] = cov[idx]
+        mlogw[:] = mlogw[idx]
+        logw[:] = -math.log(n)
+        if jitter > 0.0:
+            for i in range(n):
+                pose[i, 3] += jitter * noise[2 * n + i]
+    for i in range(n):
+        speed = v + sd_v * noise[i]
+        turn = w + bias[i] + sd_w * noise[n + i]
+        dist = dt * speed * pose[i, 3]
+        heading = pose[i, 2]
+        pose[i, 0] += dist * math.cos(heading)
+        pose[i, 1] += dist * math.sin(heading)
+        pose[i, 2] = (heading + dt * turn + math.pi) % (2.0 * math.pi) - math.pi
+        if with_bias:
+            bias[i] += sd_walk * noise[3 * n + i]
+    return ess, modes, resampled
+
+
+@njit(cache=True)
+def _rover_moments(pose, logw, mean, cov):
+    """Weighted mean (3,) and covariance (3, 3) of the particles' poses, the heading
+    averaged around the best particle's (written into ``mean``, ``cov``)."""
+    wts = _normalized(logw)
+    ref = np.argmax(wts)
+    d = pose[:, :3] - pose[ref, :3]
+    for i in range(d.shape[0]):
+        d[i, 2] = (d[i, 2] + math.pi) % (2.0 * math.pi) - math.pi
+    md = wts @ d
+    for c in range(3):
+        mean[c] = pose[ref, c] + md[c]
+    mean[2] = (mean[2] + math.pi) % (2.0 * math.pi) - math.pi
+    e = d - md
+    for r in range(3):
+        for c in range(r, 3):
+            acc = 0.0
+            for i in range(d.shape[0]):
+                acc += wts[i] * e[i, r] * e[i, c]
+            cov[r, c] = acc
+            cov[c, r] = acc
+
+
+@njit(cache=True)
+def _run_steps(  # noqa: PLR0913
+    k, g, special, odo, sd, noise, noise_step0, grp_step, grp_start, grp_stop, grp_var,
+    code_a, code_b, z, pose, bias, mu, cov, mlogw, logw, n_slots, params, flags,
+    out_pose, out_cov, out_hist, out_nis, out_dof, counts,
+):
+    """The compiled whole-stream loop from step ``k``, range group ``g``: per step the
+    prediction (:func:`_predict_step`) and the step's range groups (:func:`_update_group`),
+    then the rover moments into ``out_pose[k]``, ``out_cov[k]``. Stops before a step that
+    Python must run (``special[k]``: deployments, anchorizations; or a range to a node
+    waiting for its ring, code ``_PENDING``), when the noise block (rows from step
+    ``noise_step0``) runs out, or after a step that left every node with one mode while
+    mode slots are allocated (Python shrinks them). Returns (next step, next group, why it
+    stopped: ``_STOP_*``)."""
+    n_steps = odo.shape[0]
+    resample_ess, jitter, nu2_cap, log_prune, log_collapse, merge_chi2 = params
+    with_bias, move_nodes = flags[0], flags[1]
+    while k <= n_steps:
+        if special[k]:
+            return k, g, _STOP_PYTHON
+        h = g
+        while h < grp_step.shape[0] and grp_step[h] == k:
+            for r in range(grp_start[h], grp_stop[h]):
+                if code_a[r] == _PENDING or code_b[r] == _PENDING:
+                    return k, g, _STOP_PYTHON
+            h += 1
+        if k > 0:
+            row = k - noise_step0
+            if row >= noise.shape[0]:
+                return k, g, _STOP_NOISE
+            ess, modes, resampled = _predict_step(
+                pose, bias, mu, cov, mlogw, logw, n_slots, noise[row], odo[k - 1, 2],
+                odo[k - 1, 3], odo[k - 1, 1], sd[k - 1, 0], sd[k - 1, 1], sd[k - 1, 2],
+                resample_ess, jitter, with_bias)
+            out_hist[k - 1, 0] = ess
+            out_hist[k - 1, 1] = modes
+            counts[2] += resampled
+        while g < h:
+            lo, hi = grp_start[g], grp_stop[g]
+            nis, used, rejected = _update_group(
+                pose, mu, cov, mlogw, logw, code_a[lo], code_b, z, lo, hi, grp_var[g],
+                nu2_cap, log_prune, log_collapse, merge_chi2, move_nodes)
+            out_nis[g] = nis
+            out_dof[g] = used
+            counts[0] += used
+            counts[1] += rejected
+            g += 1
+        _rover_moments(pose, logw, out_pose[k], out_cov[k])
+        k += 1
+        if mlogw.shape[2] > 1 and not np.isfinite(mlogw[:, :, 1:]).any():
+            return k, g, _STOP_SHRINK
+    return k, g, _STOP_END
 
 
 def low_variance_resample(weights: FloatArray, rng: np.random.Generator) -> np.ndarray:
     """Systematic (low-variance) resampling: indices (N,) of the particles kept, from one
     uniform draw; a particle of weight ``w`` is kept ``floor(N w)`` or ``ceil(N w)`` times."""
-    n = weights.shape[0]
-    positions = (rng.random() + np.arange(n)) / n
-    cumulative = np.cumsum(weights)
-    cumulative[-1] = 1.0
-    return np.searchsorted(cumulative, positions, side="right").astype(np.int64)
+    return _systematic(np.asarray(weights, dtype=float), rng.random()).astype(np.int64)
+
+
+def _noise_size(particles: int, with_bias: bool) -> int:
+    """Standard normals one odometry step draws (see :func:`_predict_step`)."""
+    return (4 if with_bias else 3) * particles + 1
 
 
 def _launch_cov(pose: FloatArray, range_m: float, azimuth_rad: float, var_range: float,
@@ -489,45 +690,41 @@ class RaoBlackwellizedParticleFilter(Estimator):
                         ring.var_azimuth_rad2, relative=False)
 
     # --- handlers -----------------------------------------------------------------------
+    def _step_sigmas(self, speed_mps: Any, turn_rate_radps: Any, dt_s: Any) -> FloatArray:
+        """(..., 3) speed, turn-rate and gyro-bias-walk noise stds of odometry steps (the
+        setup's input variances, :meth:`EstimatorSetup.input_variances`, as the EKF's)."""
+        gyro = self.options.gyro_bias_state
+        var_v, var_w = self.setup.input_variances(speed_mps, turn_rate_radps, dt_s, gyro)
+        walk = self.setup.sigma_gyro_bias_walk_radps if gyro else 0.0
+        return np.stack(np.broadcast_arrays(np.sqrt(var_v), np.sqrt(var_w), walk), axis=-1)
+
+    def _draw_noise(self, steps: int) -> FloatArray:
+        """(steps, size) the standard normals of the next ``steps`` odometry steps: one
+        block of :func:`_noise_size` per step, so drawing a block of steps at once (the
+        compiled run) and step by step (:meth:`predict`) give the same numbers."""
+        size = _noise_size(self.n_particles, self.options.gyro_bias_state)
+        return self.rng.standard_normal((steps, size))
+
+    def _predict_with(self, event: Odometry, noise: FloatArray) -> tuple[float, float]:
+        o = self.options
+        sd_v, sd_w, sd_b = self._step_sigmas(event.speed_mps, event.turn_rate_radps,
+                                             event.dt_s).tolist()
+        ess, modes, resampled = _predict_step(
+            self.pose, self.bias, self.mu, self.cov, self.mlogw, self.logw, len(self.slots),
+            noise, event.speed_mps, event.turn_rate_radps, event.dt_s, sd_v, sd_w, sd_b,
+            o.resample_ess, o.scale_jitter if self.with_scale else 0.0, o.gyro_bias_state)
+        self.resamples += int(resampled)
+        return float(ess), float(modes)
+
     def predict(self, event: Odometry) -> None:
-        self._resample_if_needed()
-        s = self.setup
-        n = self.n_particles
-        if self.options.gyro_bias_state:
-            sigma_w = s.sigma_gyro_white_radps
-        else:
-            sigma_w = s.sigma_turn_rate_radps
-        speed = event.speed_mps + self.rng.normal(0.0, s.sigma_speed_mps, n)
-        turn = event.turn_rate_radps + self.bias + self.rng.normal(0.0, sigma_w, n)
-        moved = motion_step(self.pose.T, speed, turn, event.dt_s)
-        moved[2] = wrap_angle(moved[2])
-        self.pose = np.ascontiguousarray(moved.T)
-        if self.options.gyro_bias_state:
-            self.bias = self.bias + self.rng.normal(0.0, s.sigma_gyro_bias_walk_radps, n)
+        self._history.append(self._predict_with(event, self._draw_noise(1)[0]))
 
-    def _resample_if_needed(self) -> None:
-        w = self.weights()
-        ess = float(1.0 / np.sum(w**2))
-        self._history.append((ess, self._mean_modes(w)))
-        if ess >= self.options.resample_ess * self.n_particles:
-            return
-        idx = low_variance_resample(w, self.rng)
-        self.pose = self.pose[idx]
-        self.bias = self.bias[idx]
-        self.mu = self.mu[idx]
-        self.cov = self.cov[idx]
-        self.mlogw = self.mlogw[idx]
-        self.logw = np.full(self.n_particles, -math.log(self.n_particles))
-        if self.with_scale and self.options.scale_jitter > 0.0:
-            self.pose[:, 3] += self.rng.normal(0.0, self.options.scale_jitter, self.n_particles)
-        self.resamples += 1
-
-    def _mean_modes(self, w: FloatArray) -> float:
+    def _mean_modes(self) -> float:
         k = len(self.slots)
         if k == 0:
             return 0.0
         counts = np.isfinite(self.mlogw[:, :k, :]).sum(axis=(1, 2))
-        return float(w @ counts)
+        return float(self.weights() @ counts)
 
     def add_launched_node(self, event: NodeLaunched) -> None:
         o = self.options
@@ -580,19 +777,13 @@ class RaoBlackwellizedParticleFilter(Estimator):
             keep = self._initialize_pending(event)
             others, z = others[keep], z[keep]
         slots = np.array([self._slot_code(int(o)) for o in others], dtype=np.int64)
-        slot_a = self._slot_code(event.member)
-        known = slots != _NO_NODE
-        unknown = int((~known).sum()) if slot_a != _NO_NODE else others.shape[0]
-        self.stats.rejected += unknown
-        if slot_a == _NO_NODE or not known.any():
-            return
         o = self.options
         nis, used, rejected = _update_group(
-            self.pose, self.mu, self.cov, self.mlogw, self.logw, slot_a, slots[known],
-            z[known], event.sigma_m**2, o.lik_nu2_cap, math.log(o.mode_prune_ratio),
-            math.log(o.collapse_weight), o.mode_merge_chi2, o.node_node == "update",
+            self.pose, self.mu, self.cov, self.mlogw, self.logw, self._slot_code(event.member),
+            slots, z, 0, z.shape[0], event.sigma_m**2, o.lik_nu2_cap,
+            math.log(o.mode_prune_ratio), math.log(o.collapse_weight), o.mode_merge_chi2,
+            o.node_node == "update",
         )
-        self.logw -= self.logw.max()
         self._record_group(float(nis), int(used), int(used), int(rejected))
         self._shrink_modes()
 
@@ -606,18 +797,114 @@ class RaoBlackwellizedParticleFilter(Estimator):
         var = event.sigma_m**2
         self._set_single(slot, np.asarray(event.position_m, float), np.array([var, 0.0, var]))
 
+    # --- the compiled whole-stream path ---------------------------------------------
+    def _codes(self, members: np.ndarray, low: int) -> np.ndarray:
+        """Slot codes (R,) of stream members (ids offset by ``low``): -1 rover, the slot,
+        ``_PENDING`` or ``_NO_NODE``."""
+        lut = np.full(int(members.max(initial=ROVER)) - low + 2, _NO_NODE, dtype=np.int64)
+        lut[ROVER - low] = -1
+        for node, slot in self.slots.items():
+            if node - low < lut.shape[0]:
+                lut[node - low] = slot
+        for node in self.pending:
+            if node - low < lut.shape[0]:
+                lut[node - low] = _PENDING
+        return lut[members - low]
+
+    def run(self, stream: EventStream) -> EstimatorOutput:
+        """Same result as the event-by-event loop (one kernel per step and range group,
+        the same noise draws), with the steps between deployments, anchorizations and
+        ring initialisations in one compiled call (:func:`_run_steps`)."""
+        if self.steps_seen or self.slots or self.pending:
+            return super().run(stream)
+        self.check_team(stream)
+        k_steps, od = stream.n_steps, stream.odometry
+        sd = self._step_sigmas(od[:, 2], od[:, 3], od[:, 1]).reshape(k_steps, 3)
+        starts, stops = stream.range_groups()
+        grp_step = stream.range_step[starts]
+        grp_var = stream.range_sigmas()[starts] ** 2
+        special = np.zeros(k_steps + 1, dtype=bool)
+        special[list(stream.deployment_steps)] = True
+        special[list(stream.anchorization_steps)] = True
+        members = np.concatenate([stream.range_member, stream.range_other, [ROVER]])
+        low = int(members.min())
+        n_ranges = stream.range_m.shape[0]
+        out_pose, out_cov = np.zeros((k_steps + 1, 3)), np.zeros((k_steps + 1, 3, 3))
+        hist = np.zeros((k_steps + 1, 2))
+        nis, dof = np.zeros(starts.shape[0]), np.zeros(starts.shape[0])
+        counts = np.zeros(3, dtype=np.int64)
+        o = self.options
+        params = np.array([o.resample_ess, o.scale_jitter if self.with_scale else 0.0,
+                           o.lik_nu2_cap, math.log(o.mode_prune_ratio),
+                           math.log(o.collapse_weight), o.mode_merge_chi2])
+        flags = np.array([o.gyro_bias_state, o.node_node == "update"])
+        block = max(1, 2**21 // _noise_size(self.n_particles, o.gyro_bias_state))
+        noise, noise_step0 = self._draw_noise(0), 1
+        k = g = 0
+        while k <= k_steps:
+            if k > 0 and k - noise_step0 >= noise.shape[0]:
+                noise, noise_step0 = self._draw_noise(min(block, k_steps - k + 1)), k
+            codes = self._codes(members[: 2 * n_ranges], low)
+            k, g, why = _run_steps(
+                k, g, special, od, sd, noise, noise_step0, grp_step, starts, stops, grp_var,
+                codes[:n_ranges], codes[n_ranges:], stream.range_m, self.pose, self.bias,
+                self.mu, self.cov, self.mlogw, self.logw, len(self.slots), params, flags,
+                out_pose, out_cov, hist, nis, dof, counts)
+            self._shrink_modes()
+            if why == _STOP_PYTHON:
+                g = self._python_step(stream, k, g, noise[k - noise_step0] if k else None,
+                                      hist, nis, dof)
+                self.rover_estimate_into(out_pose[k], out_cov[k])
+                k += 1
+        self.steps_seen = k_steps
+        self.stats.used += int(counts[0])
+        self.stats.rejected += int(counts[1])
+        self.resamples += int(counts[2])
+        keep = dof > 0
+        self.stats.nis, self.stats.dof = nis[keep].tolist(), dof[keep].astype(int).tolist()
+        self._history = [tuple(r) for r in hist[:k_steps].tolist()]
+        return EstimatorOutput(
+            times_s=stream.times_s, rover_pose=out_pose, rover_cov=out_cov,
+            final=self.finalize(), nis=nis[keep], nis_dof=dof[keep],
+            n_ranges_used=self.stats.used, n_ranges_rejected=self.stats.rejected,
+            extras=self.extras())
+
+    def _python_step(self, stream: EventStream, k: int, g: int, noise: FloatArray | None,
+                     hist: FloatArray, nis: FloatArray, dof: FloatArray) -> int:
+        """Step ``k`` through the event handlers (the same kernels); returns the next
+        range group. Its NIS go to ``nis``/``dof`` at their group index."""
+        if noise is not None:
+            t, dt, v, w = stream.odometry[k - 1]
+            hist[k - 1] = self._predict_with(Odometry(float(t), float(dt), float(v), float(w)),
+                                             noise)
+        for dep, step in zip(stream.deployments, stream.deployment_steps, strict=True):
+            if step == k:
+                self.process(dep)
+        starts, stops = stream.range_groups()
+        sigmas = stream.range_sigmas()
+        while g < starts.shape[0] and stream.range_step[starts[g]] == k:
+            lo, hi = starts[g], stops[g]
+            before = len(self.stats.nis)
+            self.update_ranges(RangesEvent(
+                float(stream.range_t_s[lo]), int(stream.range_member[lo]),
+                stream.range_other[lo:hi], stream.range_m[lo:hi], float(sigmas[lo])))
+            if len(self.stats.nis) > before:
+                nis[g], dof[g] = self.stats.nis.pop(), self.stats.dof.pop()
+            g += 1
+        for anc, step in zip(stream.anchorizations, stream.anchorization_steps, strict=True):
+            if step == k:
+                self.process(anc)
+        return g
+
+    def rover_estimate_into(self, mean: FloatArray, cov: FloatArray) -> None:
+        """:meth:`rover_estimate` written into ``mean`` (3,) and ``cov`` (3, 3)."""
+        _rover_moments(self.pose, self.logw, mean, cov)
+
     # --- output -------------------------------------------------------------------------
     def rover_estimate(self) -> tuple[FloatArray, FloatArray]:
-        w = self.weights()
-        ref = self.pose[int(np.argmax(w)), :3]
-        d = self.pose[:, :3] - ref
-        d[:, 2] = wrap_angle(d[:, 2])
-        mean_d = w @ d
-        spread = d - mean_d
-        mean = ref + mean_d
-        mean[2] = wrap_angle(mean[2])
-        cov = (spread.T * w) @ spread
-        return mean, 0.5 * (cov + cov.T)
+        mean, cov = np.empty(3), np.empty((3, 3))
+        self.rover_estimate_into(mean, cov)
+        return mean, cov
 
     def _node_moments(self) -> tuple[FloatArray, FloatArray]:
         """Per particle and node: mixture mean (N, k, 2) and covariance (N, k, 2, 2)."""
@@ -650,7 +937,7 @@ class RaoBlackwellizedParticleFilter(Estimator):
 
     def extras(self) -> dict[str, Any]:
         w = self.weights()
-        steps = [*self._history, (self.ess(), self._mean_modes(w))]
+        steps = [*self._history, (self.ess(), self._mean_modes())]
         out: dict[str, Any] = {
             "particles": np.full(len(steps), self.n_particles, dtype=np.int64),
             "ess": np.array([s[0] for s in steps]),
