@@ -251,14 +251,20 @@ def test_multilateration_reports_flip_ambiguity():
 
 
 # --- accuracy on Plaza 2 ---------------------------------------------------------------------
-# Measured (seed 0, defaults of phalanx.datasets.evaluate: motion-scaled odometry noise and a
-# turn-scale state; beacon / path RMSE in m): deployed EKF 0.77 / 0.75, UKF 0.80 / 0.76,
-# iSAM2 0.85 / 0.79, batch 1.12 / 1.18 (2 s CPU since its LM runs from Python and its scale
-# is one variable again); unknown EKF 0.24 / 0.60, UKF 2.36 / 1.81, iSAM2 0.22 / 0.59.
-# Bounds: the measurement plus about 20-25 % (0.1 m at least), so that a regression fails.
-DEPLOYED_BOUNDS = {"ekf": (0.95, 0.9), "ukf": (1.0, 0.95), "isam2": (1.05, 1.0),
-                   "batch": (1.35, 1.4)}
-UNKNOWN_BOUNDS = {"ekf": (0.35, 0.75), "ukf": (2.9, 2.2), "isam2": (0.32, 0.72)}
+# Measured 2026-12-15 (seed 0, defaults of phalanx.datasets.evaluate: motion-scaled odometry
+# noise, a turn-scale state, the range sigma from Plaza 2's own standstill (0.44 m), unknown
+# mode with the frame pinned at the start pose; beacon / path RMSE in m): deployed EKF
+# 0.61 / 0.67, ekf_thesis 0.61 / 0.67, UKF 0.63 / 0.68, iSAM2 0.85 / 0.76, batch 0.95 / 1.06;
+# unknown EKF 0.27 / 0.52, ekf_thesis 0.27 / 0.52, UKF 0.71 / 0.71, iSAM2 0.18 / 0.55.
+# Bounds: the measurement plus about 12 % and 0.04 m, so that a regression fails.
+DEPLOYED_BOUNDS = {"ekf": (0.72, 0.79), "ekf_thesis": (0.72, 0.79), "ukf": (0.75, 0.8),
+                   "isam2": (0.99, 0.89), "batch": (1.1, 1.23)}
+UNKNOWN_BOUNDS = {"ekf": (0.34, 0.62), "ekf_thesis": (0.34, 0.62), "ukf": (0.84, 0.84),
+                  "isam2": (0.24, 0.66)}
+NO_BOUND = {"mhekf": "mhekf on Plaza 2: 2.1 / 9.2 m deployed, 43 / 11 m unknown (46 s CPU); "
+            "issue 11's estimator, no bound until it works on real data",
+            "rbpf": "rbpf on Plaza 2: 5.4 / 12.0 m deployed, 5.9 / 11.3 m unknown; issue 11's "
+            "estimator, no bound until it works on real data"}
 UNKNOWN_OPTIONS: dict[str, dict] = {}
 DEPLOYED_OPTIONS: dict[str, dict] = {}
 SLOW = {"ekf_batch"}  # 19 s CPU on Plaza 2: benchmarks/bench_smoother_parameters.py
@@ -271,8 +277,8 @@ def test_plaza_deployed_bounds(plaza, name):
     if name in SLOW:
         pytest.skip(f"{name} takes about 20 s CPU on Plaza 2, beyond the suite's budget "
                     "(benchmarks/bench_smoother_parameters.py --full-hybrid measures it)")
-    if name not in DEPLOYED_BOUNDS:
-        pytest.skip(f"no bound measured for {name} yet")
+    if name in NO_BOUND:
+        pytest.skip(NO_BOUND[name])
     result = evaluate_recording(plaza, name, "deployed", sigma_prior_m=1.0, seed=0,
                                 options=DEPLOYED_OPTIONS.get(name))
     beacon_max, path_max = DEPLOYED_BOUNDS[name]
@@ -291,9 +297,9 @@ def test_plaza_unknown_bounds(plaza, name):
     beacon_max, path_max = UNKNOWN_BOUNDS[name]
     assert result.beacon_rmse_m < beacon_max
     assert result.path_rmse_m < path_max
-    # the shape is much better than the absolute error: most of it is a rigid rotation that
-    # only the start pose could fix (measured aligned beacon RMSE: EKF 0.30 m, UKF 0.38 m)
-    assert result.aligned_beacon_rmse_m < 0.8
+    # with the frame pinned at the start pose the solution is hardly rotated (measured:
+    # EKF -0.4 deg, UKF -0.8 deg, iSAM2 -0.3 deg)
+    assert abs(math.degrees(result.alignment_rotation_rad)) < 1.2
     assert abs(result.output.extras["range_scale_error"] - 0.07) < 0.02
 
 

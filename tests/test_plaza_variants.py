@@ -58,25 +58,29 @@ def test_later_start_starts_at_the_truth(plaza):
         later_start(plaza, 1e6)
 
 
-# measured on 2026-12-15 (benchmarks/bench_plaza_variants.py --estimators ekf), bounds about
-# 10 % above: beacon RMSE, path RMSE [m]
-EKF_MEASURED = {
-    ("standstill", "deployed"): (0.82, 0.79),
-    ("standstill", "unknown"): (0.24, 0.61),
-    ("without beacon 0", "deployed"): (0.32, 0.48),
-    ("without beacon 0", "unknown"): (3.81, 3.03),  # rotated 5 deg: issue 10, open
-    ("start at 120 s", "deployed"): (0.73, 0.87),
-    ("start at 120 s", "unknown"): (2.01, 1.97),  # rotated 3 deg: issue 10, open
+# measured on 2026-12-15 (benchmarks/bench_plaza_variants.py; range sigma from the
+# recording's standstill, unknown mode pinned at the start pose, a turn-rate bias state where
+# no standstill calibrates it), bounds about 10 % above: beacon RMSE, path RMSE [m]
+MEASURED = {
+    ("ekf", "standstill", "deployed"): (0.66, 0.72),
+    ("ekf", "standstill", "unknown"): (0.41, 0.61),
+    ("ekf", "without beacon 0", "deployed"): (0.38, 0.45),
+    ("ekf", "without beacon 0", "unknown"): (0.25, 0.57),
+    ("ekf", "start at 120 s", "deployed"): (0.70, 0.91),
+    ("ekf", "start at 120 s", "unknown"): (0.51, 0.83),
+    ("ukf", "standstill", "unknown"): (0.80, 0.78),
+    ("ukf", "without beacon 0", "unknown"): (1.00, 0.96),
+    ("ukf", "start at 120 s", "unknown"): (0.59, 0.90),
 }
 
 
-@pytest.mark.parametrize("variant, mode", list(EKF_MEASURED))
-def test_ekf_on_variants_near_measured(plaza, variant, mode):
+@pytest.mark.parametrize("estimator, variant, mode", list(MEASURED))
+def test_filters_on_variants_near_measured(plaza, estimator, variant, mode):
     rec = {"standstill": lambda: longer_standstill(plaza, 28.0),
            "without beacon 0": lambda: drop_beacon(plaza, 0),
            "start at 120 s": lambda: later_start(plaza, 120.0)}[variant]()
-    res = evaluate_recording(rec, "ekf", mode)
-    beacon, path = EKF_MEASURED[(variant, mode)]
+    res = evaluate_recording(rec, estimator, mode)
+    beacon, path = MEASURED[(estimator, variant, mode)]
     assert res.beacon_rmse_m <= 1.1 * beacon + 0.02
     assert res.path_rmse_m <= 1.1 * path + 0.02
     assert res.path_rmse_m < res.dead_reckoning_rmse_m
@@ -84,7 +88,8 @@ def test_ekf_on_variants_near_measured(plaza, variant, mode):
 
 def test_time_based_noise_is_the_model_before_0eb121c(plaza):
     """``RealDataNoise.time_based()`` is white speed and heading noise, no motion scaling,
-    no turn scale; with it the EKF gives the deployed figure it gave before (0.41 m)."""
+    no turn scale; with it (and the loader's range sigma of then, 0.3 m) the EKF gives the
+    deployed figure it gave before (0.41 m)."""
     from phalanx.datasets.evaluate import RealDataNoise, real_data_setup
 
     setup = real_data_setup(plaza, RealDataNoise.time_based())
@@ -92,5 +97,6 @@ def test_time_based_noise_is_the_model_before_0eb121c(plaza):
     assert setup.sigma_speed_mps == pytest.approx(0.03 / np.sqrt(dt))
     assert setup.sigma_turn_rate_radps == pytest.approx(0.015 / np.sqrt(dt))
     assert setup.sigma_turn_scale == 0.0 and setup.motion_noise.q_heading_rad_per_sqrt_m == 0.0
-    res = evaluate_recording(plaza, "ekf", "deployed", noise=RealDataNoise.time_based())
+    res = evaluate_recording(plaza, "ekf", "deployed", noise=RealDataNoise.time_based(),
+                             sigma_range_m=0.3)
     assert res.beacon_rmse_m == pytest.approx(0.41, abs=0.02)

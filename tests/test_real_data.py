@@ -69,21 +69,30 @@ def test_real_standstill_keeps_the_heading_covariance(plaza, name):
     np.testing.assert_allclose(var, var[0], rtol=1e-6)
 
 
-# Measured: the EKF's position error on Plaza 2 in unknown mode lies inside its own 3-sigma
-# ellipse (chi-square 2 dof, 99.73 %) at 92 % of the steps; the test requires 85 %.
-NEES_SHARE_REQUIRED = 0.85
+# Measured 2026-12-15: the position error on Plaza 2 in unknown mode lies inside the
+# estimator's own 3-sigma ellipse (chi-square 2 dof, 99.73 %) at 99 % of the steps for the
+# EKF, the UKF and iSAM2 (before the range sigma came from the standstill and the frame was
+# pinned at the start: EKF 92 %, UKF 58 %); the test requires 97 %.
+NEES_SHARE_REQUIRED = 0.97
 
 
 @needs_plaza
-def test_ekf_unknown_mode_error_inside_its_own_three_sigma(plaza):
-    """Honest uncertainty on real data: the EKF's rover position error against RTK ground
-    truth stays inside its own 3-sigma ellipse for most of the drive."""
-    res = evaluate_recording(plaza, "ekf", "unknown")
+@pytest.mark.parametrize("name", ["ekf", "ukf", "isam2"])
+def test_unknown_mode_error_inside_its_own_three_sigma(plaza, name):
+    """Honest uncertainty on real data: the rover position error against RTK ground truth
+    stays inside the estimator's own 3-sigma ellipse for most of the drive; the median NIS
+    of single ranges against the chi-square(1) median (0.455) stays near its measured value
+    (EKF 1.76, UKF 1.52, iSAM2 0.68: ranges while driving are noisier than at the standstill
+    the range sigma is taken from, docs/datasets.md)."""
+    res = evaluate_recording(plaza, name, "unknown")
     err = res.output.rover_pose[:, :2] - plaza.true_poses[:, :2]
     cov = res.output.rover_cov[:, :2, :2]
     nees = np.einsum("ki,kij,kj->k", err, np.linalg.inv(cov), err)
     share = float(np.mean(nees < chi2.ppf(0.9973, 2)))
     assert share >= NEES_SHARE_REQUIRED, f"inside 3 sigma at {share:.1%} of the steps"
+    single = res.output.nis[res.output.nis_dof == 1]
+    ratio = float(np.median(single)) / chi2.median(1)
+    assert ratio < 2.0, f"median NIS {ratio:.2f} x the chi-square median"
 
 
 @needs_plaza

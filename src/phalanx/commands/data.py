@@ -125,6 +125,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
     print(f"estimator       {result.estimator}   mode {result.mode}"
           + (f"   sigma prior {args.sigma_prior} m, seed {args.seed}"
              if result.mode == "deployed" else ""))
+    print(f"range sigma     {num(result.sigma_range_m, '.3f')} m   ({result.sigma_range_source})")
     missing = [b for b, xy in zip(result.beacon_ids, result.beacon_xy, strict=True)
                if np.isnan(xy).any()]
     if missing:

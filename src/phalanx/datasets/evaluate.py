@@ -21,6 +21,7 @@ from phalanx.datasets.recording import (
     Mode,
     Recording,
     remove_turn_rate_bias,
+    standstill_range_spread,
     standstill_turn_rate_bias,
     to_stream,
 )
@@ -74,6 +75,10 @@ class RealDataNoise:
         drives misjudge turns by a few per cent: track width, tyre slip).
     sigma_start_xy_m, sigma_start_heading_rad : start pose uncertainty (the ground truth's
         first fix, RTK grade: 0.05 m; heading from it: 2 deg).
+    sigma_turn_rate_bias_rad_s : prior std of a turn-rate bias state, carried only where the
+        recording has no initial standstill to measure the bias on
+        (:func:`~phalanx.datasets.recording.standstill_turn_rate_bias`): 0.01 rad/s
+        (0.6 deg/s), the order of an uncalibrated yaw-rate bias; a constant (no walk).
     """
 
     q_distance_m_per_sqrt_m: float = 0.03
@@ -87,6 +92,7 @@ class RealDataNoise:
     sigma_turn_scale: float = 0.03
     sigma_start_xy_m: float = 0.05
     sigma_start_heading_rad: float = math.radians(2.0)
+    sigma_turn_rate_bias_rad_s: float = 0.01
 
     def scaled(self, factor: float) -> RealDataNoise:
         """The same defaults with every odometry noise density times ``factor``."""
@@ -109,6 +115,12 @@ class RealDataNoise:
                    q_heading_white_rad_per_sqrt_s=0.015, sigma_turn_scale=0.0)
 
     @property
+    def start_cov(self) -> FloatArray:
+        """(3, 3) start pose covariance."""
+        return np.diag([self.sigma_start_xy_m**2, self.sigma_start_xy_m**2,
+                        self.sigma_start_heading_rad**2])
+
+    @property
     def motion(self) -> MotionNoise:
         """The motion-scaled part as the model's :class:`MotionNoise`."""
         return MotionNoise(
@@ -120,16 +132,85 @@ class RealDataNoise:
         )
 
 
+FRAME_PIN_STD = 1e-6
+"""Start-pose std (m and rad) of an estimation whose frame is pinned at the start pose
+(unknown mode, :func:`with_start_uncertainty`): zero in principle, this keeps the
+covariance positive definite."""
+
+
+def range_sigma(recording: Recording) -> tuple[float, str]:
+    """The range std the estimators are told on ``recording`` and where it comes from.
+
+    A file that states its range noise (a pyfg variance) is taken at its word; otherwise
+    the spread of the ranges while the rover stands still
+    (:func:`~phalanx.datasets.recording.standstill_range_spread`), which needs neither
+    ground truth nor an estimator; without a standstill with ranges, the loader's assumed
+    value. No ground truth is used.
+    """
+    if recording.sigma_range_stated:
+        return recording.sigma_range_m, "stated by the file"
+    spread = standstill_range_spread(recording)
+    if math.isfinite(spread.sigma_m):
+        return spread.sigma_m, (f"spread of {spread.n_ranges} ranges at a standstill "
+                                f"({spread.n_groups} radio pairs and stretches)")
+    return recording.sigma_range_m, "the loader's assumption (no standstill with ranges)"
+
+
+def with_start_uncertainty(
+    output: EstimatorOutput, start_pose: FloatArray, start_cov: FloatArray
+) -> EstimatorOutput:
+    """``output`` of an estimation with the frame pinned at ``start_pose`` (3,), with the
+    start pose's uncertainty ``start_cov`` (3, 3) composed into every covariance.
+
+    Without beacon priors only the start pose fixes the frame: ranges and odometry do not
+    change when the whole solution moves rigidly. So the posterior factors exactly into the
+    start pose's prior and the solution's shape given the start pose; estimating the shape
+    with the start pose fixed keeps a linearised filter from gaining information about the
+    rigid rotation that no range carries (the EKF-SLAM inconsistency along unobservable
+    directions; Huang, Mourikis and Roumeliotis, 2008), and the start pose's uncertainty is
+    added afterwards to first order: a point ``p`` moves by ``d + dtheta J (p - p0)`` when
+    the start pose moves by ``(d, dtheta)`` (``J`` the 90-degree rotation), the heading by
+    ``dtheta``.
+    """
+
+    def lever(xy: FloatArray) -> FloatArray:
+        """(..., 2, 3) Jacobian of world positions ``xy`` (..., 2) on the start pose."""
+        rel = xy - start_pose[:2]
+        g = np.zeros((*xy.shape[:-1], 2, 3))
+        g[..., 0, 0] = g[..., 1, 1] = 1.0
+        g[..., 0, 2] = -rel[..., 1]
+        g[..., 1, 2] = rel[..., 0]
+        return g
+
+    def pose_cov(pose: FloatArray, cov: FloatArray) -> FloatArray:
+        g = np.zeros((*pose.shape[:-1], 3, 3))
+        g[..., :2, :] = lever(pose[..., :2])
+        g[..., 2, 2] = 1.0
+        return cov + g @ start_cov @ np.swapaxes(g, -1, -2)
+
+    final = output.final
+    g_map = lever(final.node_xy).reshape(-1, 3)  # (2n, 3)
+    final = replace(final, rover_cov=pose_cov(final.rover_pose, final.rover_cov),
+                    map_cov=final.map_cov + g_map @ start_cov @ g_map.T)
+    return replace(output, rover_cov=pose_cov(output.rover_pose, output.rover_cov),
+                   final=final)
+
+
 def real_data_setup(
     recording: Recording,
     noise: RealDataNoise | None = None,
     options: dict[str, Any] | None = None,
     odometry_scale: str = "state",
     seed: int | None = None,
+    pin_start: bool = False,
+    bias_state: bool = False,
 ) -> EstimatorSetup:
     """The :class:`EstimatorSetup` for ``recording`` with the documented defaults; ``seed``
     seeds the estimator's generator. A team recording gives every rover its start pose with
-    the same uncertainty, independent between rovers.
+    the same uncertainty, independent between rovers. ``pin_start``: the start pose's std
+    is :data:`FRAME_PIN_STD` (the frame pinned there, see :func:`with_start_uncertainty`).
+    ``bias_state``: the turn-rate bias is a state with prior std
+    ``noise.sigma_turn_rate_bias_rad_s`` (no standstill calibrated it).
 
     A recording that states its odometry covariances (pyfg edges) is taken at its word:
     its white sigmas, without the motion-scaled defaults and the turn-scale state. A 3-D
@@ -137,9 +218,7 @@ def real_data_setup(
     """
     noise = noise or RealDataNoise()
     dt = float(np.median(recording.odometry[:, 1]))
-    cov = np.diag(
-        [noise.sigma_start_xy_m**2, noise.sigma_start_xy_m**2, noise.sigma_start_heading_rad**2]
-    )
+    cov = FRAME_PIN_STD**2 * np.eye(3) if pin_start else noise.start_cov
     team = recording.start_poses is not None
     stated = recording.sigma_speed_mps is not None and recording.sigma_turn_rate_radps is not None
     return EstimatorSetup(
@@ -151,6 +230,7 @@ def real_data_setup(
         else noise.q_heading_white_rad_per_sqrt_s / math.sqrt(dt),
         sigma_odometry_scale=noise.sigma_odometry_scale,
         sigma_turn_scale=0.0 if stated else noise.sigma_turn_scale,
+        sigma_gyro_bias_radps=noise.sigma_turn_rate_bias_rad_s if bias_state else 0.0,
         odometry_scale=odometry_scale,
         options=dict(options or {}),
         rng=None if seed is None else np.random.default_rng(seed),
@@ -169,7 +249,7 @@ def _accepted_options(name: str, wanted: dict[str, Any]) -> dict[str, Any]:
 def _construct(
     cls: type, name: str, recording: Recording, noise: RealDataNoise | None,
     user: dict[str, Any], robust: bool, odometry_scale: str = "state",
-    seed: int | None = None,
+    seed: int | None = None, pin_start: bool = False, bias_state: bool = False,
 ) -> tuple[Any, dict[str, Any]]:
     """Build the estimator with the user's options plus the real-data defaults it accepts.
 
@@ -187,7 +267,8 @@ def _construct(
     for extra in tries:
         opts = extra | user
         try:
-            return cls(real_data_setup(recording, noise, opts, odometry_scale, seed)), opts
+            return cls(real_data_setup(recording, noise, opts, odometry_scale, seed,
+                                       pin_start, bias_state)), opts
         except ConfigError as exc:
             last = exc
             if not extra:
@@ -219,6 +300,8 @@ class EvaluationResult:
     path_rmse_3d_m : a 3-D recording's path RMSE with the height error (the vehicle's known,
         integrated height against the true one); NaN for a 2-D recording. The other errors
         are horizontal.
+    sigma_range_m, sigma_range_source : the range std the estimator was told and where it
+        came from (:func:`range_sigma`).
     """
 
     recording: Recording
@@ -246,6 +329,8 @@ class EvaluationResult:
     time_per_range_us: float
     options: dict[str, Any] = field(default_factory=dict)
     path_rmse_3d_m: float = math.nan
+    sigma_range_m: float = math.nan
+    sigma_range_source: str = ""
 
     def summary(self) -> dict[str, Any]:
         """Flat values for printing and JSON (NaN as None)."""
@@ -272,6 +357,8 @@ class EvaluationResult:
             "n_ranges_rejected": self.n_ranges_rejected,
             "wall_time_s": self.wall_time_s,
             "time_per_range_us": self.time_per_range_us,
+            "sigma_range_m": clean(self.sigma_range_m),
+            "sigma_range_source": self.sigma_range_source,
             "options": self.options,
             "extras": {k: clean(v) for k, v in self.output.extras.items()
                        if isinstance(v, (int, float, str))},
@@ -307,6 +394,7 @@ def evaluate_recording(
     init_options: dict[str, Any] | None = None,
     standstill_bias: bool = True,
     odometry_scale: str | None = None,
+    sigma_range_m: float | None = None,
 ) -> EvaluationResult:
     """Run ``estimator`` on ``recording`` and score it.
 
@@ -326,12 +414,20 @@ def evaluate_recording(
     init_options : options of the initialisation wrapper (unknown mode).
     standstill_bias : remove the turn-rate bias seen during the initial standstill
         (:func:`~phalanx.datasets.recording.standstill_turn_rate_bias`) from the odometry
-        the estimator gets; the dead-reckoning reference stays the raw odometry.
+        the estimator gets, and tell the estimators the range noise the recording shows
+        (:func:`range_sigma`); the dead-reckoning reference stays the raw odometry. Off:
+        the raw odometry and the loader's range sigma.
     odometry_scale : ``"state"`` (estimate the odometry scale) or ``"inflate"`` (trust the
         odometry's scale). Default: ``"state"`` in deployed mode, where the beacon priors fix
         the metric scale, and ``"inflate"`` in unknown mode, where nothing but the odometry
         does: with the range scale calibrated as well, the two scales would be
         indistinguishable and the map's scale would drift between them.
+    sigma_range_m : the range std to tell the estimators; default :func:`range_sigma` (with
+        ``standstill_bias``) or the loader's value (without).
+
+    In ``unknown`` mode (one rover) the estimation runs with the frame pinned at the start
+    pose and the start pose's uncertainty is composed into the reported covariances
+    afterwards (:func:`with_start_uncertainty`).
 
     Returns
     -------
@@ -351,17 +447,26 @@ def evaluate_recording(
     user = dict(options or {})
     rng = np.random.default_rng(seed)
     used = recording
-    if standstill_bias:
-        bias = standstill_turn_rate_bias(recording.odometry)
-        if not math.isnan(bias):
-            used = remove_turn_rate_bias(recording, bias)
+    bias = standstill_turn_rate_bias(recording.odometry) if standstill_bias else math.nan
+    if not math.isnan(bias):
+        used = remove_turn_rate_bias(recording, bias)
+    if sigma_range_m is not None:
+        sigma_r, sigma_source = sigma_range_m, "given"
+    elif standstill_bias:
+        sigma_r, sigma_source = range_sigma(recording)
+    else:
+        sigma_r, sigma_source = recording.sigma_range_m, "the loader's"
+    used = replace(used, sigma_range_m=sigma_r)
     stream = to_stream(used, mode, sigma_prior_m, rng)
     cls = estimator_class(estimator)
     if odometry_scale is None:
         odometry_scale = "inflate" if mode == "unknown" else "state"
     est_seed = int(rng.integers(0, 2**63 - 1))  # after the prior noise: changes no other draw
+    pin = mode == "unknown" and recording.n_rovers == 1
+    # no standstill to measure the turn-rate bias on: estimate it (a state where supported)
+    bias_state = standstill_bias and math.isnan(bias) and recording.sigma_speed_mps is None
     inner, opts = _construct(cls, estimator, used, noise, user, robust, odometry_scale,
-                             est_seed)
+                             est_seed, pin, bias_state)
     start = time.perf_counter()
     if mode == "unknown" and not cls.initializes_nodes:
         from phalanx.estimators.initialization import DelayedInitialization
@@ -372,6 +477,9 @@ def evaluate_recording(
     with solver_errors(f"{recording.source}: estimator '{estimator}'"):
         output = est.run(stream)
     wall = time.perf_counter() - start
+    if pin:
+        output = with_start_uncertainty(output, recording.start_pose,
+                                        (noise or RealDataNoise()).start_cov)
 
     ids = tuple(int(b) for b in recording.beacon_ids)
     final = output.final
@@ -433,4 +541,6 @@ def evaluate_recording(
         time_per_range_us=1e6 * wall / max(n_ranges, 1),
         options=opts,
         path_rmse_3d_m=path_3d,
+        sigma_range_m=sigma_r,
+        sigma_range_source=sigma_source,
     )

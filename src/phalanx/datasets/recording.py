@@ -57,6 +57,9 @@ class Recording:
     range_t_s, range_m : (R,) time and value of each range, sorted by time.
     range_from, range_to : (R,) members of each range (``ROVER`` = -1 or a beacon id).
     sigma_range_m : range standard deviation the estimators are told by default.
+    sigma_range_stated : True when the file states ``sigma_range_m`` (a pyfg range variance);
+        False when it is the loader's assumption, which the evaluation replaces by the
+        spread the recording shows at a standstill (:func:`standstill_range_sigma`).
     dead_reckoning_file : (K+1, 3) the dead-reckoned path stored in the file, if any.
     sigma_speed_mps, sigma_turn_rate_radps : odometry noise the file states (pyfg edge
         covariances); ``None`` lets the evaluation use its documented defaults.
@@ -89,6 +92,7 @@ class Recording:
     range_to: IntArray
     range_m: FloatArray
     sigma_range_m: float = 0.3
+    sigma_range_stated: bool = False
     dead_reckoning_file: FloatArray | None = None
     sigma_speed_mps: float | None = None
     sigma_turn_rate_radps: float | None = None
@@ -196,6 +200,77 @@ def standstill_turn_rate_bias(
     if dt.sum() < min_duration_s:
         return math.nan
     return float(np.sum(odometry[:k, 3] * dt) / dt.sum())
+
+
+STANDSTILL_RANGE_GROUP_MIN = 5
+"""Fewest ranges of one pair in one standstill stretch that count towards the spread."""
+
+STANDSTILL_RANGES_MIN = 20
+"""Fewest standstill ranges in all that give a range-noise estimate."""
+
+
+@dataclass(frozen=True)
+class StandstillRangeSpread:
+    """The range noise a recording shows while its rover stands still.
+
+    Attributes
+    ----------
+    sigma_m : robust pooled standard deviation (m): 1.4826 x the median absolute deviation
+        of each range from the median of its group (one pair of radios in one standstill
+        stretch), corrected for the fitted medians (``sqrt(n / (n - groups))``); NaN when
+        fewer than :data:`STANDSTILL_RANGES_MIN` ranges qualify.
+    n_ranges, n_groups : ranges and groups it rests on.
+    """
+
+    sigma_m: float
+    n_ranges: int
+    n_groups: int
+
+
+def standstill_range_spread(
+    recording: Recording,
+    speed_threshold_mps: float = STANDSTILL_SPEED_MPS,
+    min_group: int = STANDSTILL_RANGE_GROUP_MIN,
+    min_ranges: int = STANDSTILL_RANGES_MIN,
+) -> StandstillRangeSpread:
+    """Range noise from the recording itself: while the odometry says the rover stands
+    still, the true distance to a static beacon does not change, so the spread of the
+    ranges of one pair is the radios' noise (no ground truth, no estimator involved).
+
+    A range counts when the odometry step it attaches to (and, for a range at step 0, the
+    first step) is below ``speed_threshold_mps``; ranges between two beacons count always.
+    Groups are (standstill stretch, pair); groups with fewer than ``min_group`` ranges are
+    left out. Robust (median absolute deviation), so that non-line-of-sight outliers do not
+    inflate it. One-rover recordings only (a team: NaN).
+    """
+    none = StandstillRangeSpread(math.nan, 0, 0)
+    if recording.n_rovers != 1 or recording.n_steps == 0 or recording.n_ranges == 0:
+        return none
+    still_row = np.abs(recording.odometry[:, 2]) <= speed_threshold_mps
+    # stretch id of each step: steps 0..K, step k moved by odometry row k-1
+    still_step = np.concatenate([[still_row[0]], still_row])
+    stretch = np.cumsum(~still_step)
+    steps = recording.range_steps()
+    rover_end = (recording.range_from == ROVER) | (recording.range_to == ROVER)
+    ok = (steps >= 0) & (~rover_end | still_step[np.maximum(steps, 0)])
+    if not ok.any():
+        return none
+    key = np.stack([np.where(rover_end, stretch[np.maximum(steps, 0)], -1),
+                    recording.range_from, recording.range_to], axis=1)[ok]
+    z = recording.range_m[ok]
+    _, group, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    group = group.ravel()
+    big = counts[group] >= min_group
+    if big.sum() < min_ranges:
+        return none
+    z, group = z[big], group[big]
+    medians = np.zeros(counts.shape[0])
+    for g in np.unique(group):
+        medians[g] = np.median(z[group == g])
+    dev = z - medians[group]
+    n, n_groups = int(dev.size), int(np.unique(group).size)
+    sigma = 1.4826 * float(np.median(np.abs(dev))) * math.sqrt(n / (n - n_groups))
+    return StandstillRangeSpread(sigma, n, n_groups)
 
 
 def remove_turn_rate_bias(recording: Recording, bias_radps: float) -> Recording:

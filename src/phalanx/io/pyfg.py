@@ -493,6 +493,7 @@ def read_pyfg(path: str | Path, sigma_range_m: float | None = None) -> Recording
         range_to=np.array(r_to, dtype=np.int64)[by_step],
         range_m=np.array(r_val, dtype=float)[by_step],
         sigma_range_m=sig_r,
+        sigma_range_stated=bool(r_var) or sigma_range_m is not None,
         sigma_speed_mps=sig_v,
         sigma_turn_rate_radps=sig_w,
         notes=tuple(notes),

@@ -1,0 +1,98 @@
+"""Honest real-data uncertainty: the range noise taken from a recording's own standstill, and
+unknown mode's frame pinned at the start pose with the start pose's uncertainty composed
+into the reported covariances afterwards (known answers on synthetic recordings)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from phalanx.datasets.evaluate import range_sigma, with_start_uncertainty
+from phalanx.datasets.recording import Recording, standstill_range_spread
+from phalanx.estimators.base import Estimate, EstimatorOutput
+from phalanx.events import ROVER
+
+
+def _recording(rng: np.random.Generator, sigma_m: float, still_steps: int,
+               moving_steps: int = 50) -> Recording:
+    """A rover standing still for ``still_steps`` 0.1 s records at the origin, then driving
+    at 1 m/s along x; two beacons, one range to each every record, noise ``sigma_m``."""
+    k = still_steps + moving_steps
+    dt = 0.1
+    speed = np.r_[np.zeros(still_steps), np.ones(moving_steps)]
+    t = dt * np.arange(k + 1)
+    x = np.r_[0.0, np.cumsum(speed * dt)]
+    odometry = np.column_stack([t[1:], np.full(k, dt), speed, np.zeros(k)])
+    beacons = np.array([[10.0, 5.0], [-4.0, 12.0]])
+    r_t = np.repeat(t[1:] - 0.05, 2)
+    r_to = np.tile([0, 1], k)
+    true = np.linalg.norm(beacons[r_to] - np.column_stack([np.repeat(x[1:], 2),
+                                                            np.zeros(2 * k)]), axis=1)
+    return Recording(
+        name="synthetic", source="synthetic", times_s=t, odometry=odometry,
+        start_pose=np.zeros(3), true_poses=None, beacon_ids=np.array([0, 1]),
+        beacon_xy=beacons, range_t_s=r_t, range_from=np.full(2 * k, ROVER),
+        range_to=r_to, range_m=true + rng.normal(0.0, sigma_m, 2 * k), sigma_range_m=0.3)
+
+
+@pytest.mark.parametrize("sigma_m", [0.1, 0.45, 1.0])
+def test_standstill_spread_recovers_the_range_noise(sigma_m):
+    """Over 20 seeds the standstill estimate's median is within 5 % of the true noise and
+    every estimate within 25 % (2 x 100 ranges per seed); the moving part is not used."""
+    est = [standstill_range_spread(_recording(np.random.default_rng(s), sigma_m, 100))
+           for s in range(20)]
+    ratio = np.array([e.sigma_m for e in est]) / sigma_m
+    assert all(e.n_ranges == 200 and e.n_groups == 2 for e in est)
+    assert abs(np.median(ratio) - 1.0) < 0.05
+    assert np.all(np.abs(ratio - 1.0) < 0.25)
+
+
+def test_standstill_spread_needs_a_standstill_and_ignores_outliers():
+    rng = np.random.default_rng(1)
+    assert math.isnan(standstill_range_spread(_recording(rng, 0.3, 0)).sigma_m)
+    assert math.isnan(standstill_range_spread(_recording(rng, 0.3, 8)).sigma_m)  # 16 < 20
+    rec = _recording(rng, 0.3, 100)
+    z = rec.range_m.copy()
+    z[:200:10] += 15.0  # 10 % non-line-of-sight outliers at the standstill
+    spread = standstill_range_spread(replace(rec, range_m=z)).sigma_m
+    assert 0.3 <= spread < 0.4  # a plain standard deviation would be about 4.5 m
+
+
+def test_range_sigma_order_stated_then_standstill_then_loader():
+    rec = _recording(np.random.default_rng(2), 0.5, 100)
+    sigma, source = range_sigma(rec)
+    assert abs(sigma - 0.5) < 0.1 and "standstill" in source
+    assert range_sigma(replace(rec, sigma_range_stated=True)) == (0.3, "stated by the file")
+    moving = _recording(np.random.default_rng(2), 0.5, 0)
+    assert range_sigma(moving)[0] == 0.3 and "assumption" in range_sigma(moving)[1]
+
+
+def test_start_uncertainty_composes_lever_arm_and_heading():
+    """A point 10 m east of the start gains the start's position variance plus
+    (10 m x heading sigma)^2 across the line of sight; the heading gains the start's; the
+    two beacons' covariance is correlated by the common rotation."""
+    start = np.array([1.0, 2.0, 0.3])
+    s_xy, s_th = 0.05, math.radians(2.0)
+    start_cov = np.diag([s_xy**2, s_xy**2, s_th**2])
+    pose = np.array([[11.0, 2.0, 0.0], [1.0, 2.0, 0.0]])
+    cov = np.repeat(np.diag([0.01, 0.01, 1e-4])[None], 2, axis=0)
+    nodes = np.array([[11.0, 2.0], [1.0, -8.0]])
+    final = Estimate(pose[0], cov[0], (0, 1), nodes, 0.04 * np.eye(4))
+    out = EstimatorOutput(times_s=np.zeros(2), rover_pose=pose, rover_cov=cov, final=final,
+                          nis=np.zeros(0), nis_dof=np.zeros(0), n_ranges_used=0,
+                          n_ranges_rejected=0, extras={})
+    got = with_start_uncertainty(out, start, start_cov)
+    lever = 10.0 * s_th
+    np.testing.assert_allclose(got.rover_cov[0], np.array(
+        [[0.01 + s_xy**2, 0.0, 0.0],
+         [0.0, 0.01 + s_xy**2 + lever**2, 10.0 * s_th**2],
+         [0.0, 10.0 * s_th**2, 1e-4 + s_th**2]]), atol=1e-15)
+    np.testing.assert_allclose(got.rover_cov[1], cov[1] + start_cov, atol=1e-15)
+    m = got.final.map_cov
+    np.testing.assert_allclose(np.diag(m), 0.04 + s_xy**2 + np.array([0, lever**2, lever**2, 0]))
+    # beacon 0 moves north (+y) and beacon 1 east (+x) under the same rotation
+    assert m[1, 2] == pytest.approx(s_xy**0 * 10.0 * 10.0 * s_th**2)
+    assert np.all(np.linalg.eigvalsh(m) > 0.0)
