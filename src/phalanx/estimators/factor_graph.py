@@ -434,6 +434,23 @@ def _pose_pose_range_factor(
     return _two_member_factor(noise, keys, residual)
 
 
+def _builtin_pose_pose_range_factor(
+    noise: Any, keys: list[int], z: float, offset_a: FloatArray, offset_b: FloatArray
+) -> Any:
+    """:func:`pose_pose_range_error` without calibration as GTSAM's own C++ factor, for a
+    pair of which at most one member has moved since its keyframe (the usual case: a
+    keyframe at every step of 0.5 s or more): ``RangeFactorPose2`` between the keyframes,
+    or ``RangeFactorWithTransformPose2`` through the moved member's body offset (GTSAM puts
+    the transform on the first key). A Python factor costs a call into Python at every
+    linearization; these cost none."""
+    if np.any(offset_b):
+        keys, offset_a = [keys[1], keys[0]], offset_b
+    if not np.any(offset_a):
+        return gtsam.RangeFactorPose2(keys[0], keys[1], z, noise)
+    return gtsam.RangeFactorWithTransformPose2(keys[0], keys[1], z, noise,
+                                               gtsam.Pose2(offset_a[0], offset_a[1], 0.0))
+
+
 def _calibrated_range_factor(
     noise: Any, keys: list[int], z: float, offset: FloatArray | None
 ) -> gtsam.CustomFactor:
@@ -978,11 +995,15 @@ class FactorGraphEstimator(Estimator):
                                                       self._segment_translation(rover_b)),
                 dz_off), sigma_m, 1)
             return
+        noise = self._range_noise(sigma_m)
+        offsets = (self._segment_translation(rover_a), self._segment_translation(rover_b))
         if self.options.calibrate_range:
             keys.append(CALIBRATION_KEY)
-        self._add_range(_pose_pose_range_factor(
-            self._range_noise(sigma_m), keys, z, self._segment_translation(rover_a),
-            self._segment_translation(rover_b)), sigma_m, 1)
+        elif not (np.any(offsets[0]) and np.any(offsets[1])):
+            self._add_range(_builtin_pose_pose_range_factor(noise, keys, z, *offsets), sigma_m,
+                            1)
+            return
+        self._add_range(_pose_pose_range_factor(noise, keys, z, *offsets), sigma_m, 1)
 
     def _flush_pairs(self) -> None:
         sigma = self._sigma_range
@@ -1126,6 +1147,11 @@ class Isam2Smoother(FactorGraphEstimator):
         params.setRelinearizeThreshold(self._thresholds())
         params.relinearizeSkip = self.options.relinearize_skip
         self.isam = gtsam.ISAM2(params)
+        self._theta = self.isam.getLinearizationPoint()
+        """A Python handle on iSAM2's own linearization point (a reference, not a copy).
+        pybind11 hands a C++ object it already knows to Python as that object; without the
+        handle every call of a Python factor (:class:`gtsam.CustomFactor`) from inside
+        iSAM2 copies every variable first, and an update's cost grows with the run."""
         self._marginal_cache: dict[int, FloatArray] = {}
         self._vector_cache: dict[int, FloatArray] = {}
         self._value_cache: dict[int, Any] = {}
