@@ -19,7 +19,7 @@ evaluations) for 5, 15 and 50 nodes, against the time of one Monte Carlo run of 
 
     python benchmarks/bench_plan.py accuracy [--runs 200] [--out benchmarks/out]
     python benchmarks/bench_plan.py suggest [--runs 200]
-    python benchmarks/bench_plan.py timing
+    python benchmarks/bench_plan.py timing [--sizes 5,15,50]
     python benchmarks/bench_plan.py report [--runs N]   # summaries + plot from the CSVs
 """
 
@@ -298,26 +298,31 @@ def ladder(n_nodes: int) -> Scenario:
     return scenario.model_copy(update={"nodes": nodes})
 
 
-def run_timing() -> None:
+TIMING_PLANS = ("5", "15", "50")
+"""Plan sizes of the timing table: ladders of 5 and 50 nodes, the built-in default (15)."""
+
+
+def run_timing(sizes: tuple[str, ...] = TIMING_PLANS) -> None:
     from phalanx.scenario import load_scenario
     from phalanx.simulation.run import simulate
 
     print(f"machine: {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}")
     predict(load_scenario("baseline"))  # compile
-    for label, plan in (("5 nodes", ladder(5)), ("15 nodes (default)", load_scenario("default")),
-                        ("50 nodes", ladder(50))):
+    plans = {"5": ("5 nodes", ladder(5)), "15": ("15 nodes (default)", load_scenario("default")),
+             "50": ("50 nodes", ladder(50))}
+    for label, plan in (plans[s] for s in sizes):
         t_pred = min((_timed(lambda p=plan: predict(p)) for _ in range(3)), key=lambda t: t[1])
         t_mc = min((_timed(lambda p=plan: simulate(p, seed=0)) for _ in range(3)),
                    key=lambda t: t[1])
-        # 50 nodes: every objective evaluation is a 50-node analysis and the anchor search
-        # makes hundreds; not within one benchmark piece on the shared machine
-        t_sug = _timed(lambda p=plan: suggest(p, anchors=2, drive=True, max_evals=40)) \
-            if plan.n_nodes <= 15 else (math.nan, math.nan)
+        evaluations: list[int] = []
+        t_sug = _timed(lambda p=plan, out=evaluations: out.append(
+            suggest(p, anchors=2, drive=True, max_evals=40).evaluations))
         steps = plan_steps(plan)
         print(f"{label:20s} {steps:5d} steps  predict {t_pred[0]:6.2f} s (CPU {t_pred[1]:6.2f} s)"
-              f"  suggest(2 anchors + drive, 40 evals) {t_sug[0]:6.1f} s (CPU {t_sug[1]:6.1f} s)"
+              f"  suggest(2 anchors + drive, 40 evals) {t_sug[0]:6.1f} s (CPU {t_sug[1]:6.1f} s,"
+              f" {evaluations[0]} objective evaluations)"
               f"  one MC run {t_mc[0]:6.3f} s (CPU {t_mc[1]:6.3f} s, 1000 runs "
-              f"{1000 * t_mc[1]:6.0f} s CPU)", flush=True)
+              f"{1000 * t_mc[1]:6.0f} s CPU)  load {os.getloadavg()[0]:.1f}", flush=True)
 
 
 def plan_steps(plan: Scenario) -> int:
@@ -353,6 +358,8 @@ def main() -> None:
                         help="accuracy: start at this plan (split a run over processes)")
     parser.add_argument("--set", choices=sorted(PLAN_SETS), default="dev", dest="plan_set",
                         help="plan set: dev (developed on) or heldout (other seeds)")
+    parser.add_argument("--sizes", default=",".join(TIMING_PLANS),
+                        help="timing: plan sizes, comma separated (of 5,15,50)")
     parser.add_argument("--resume", action="store_true",
                         help="go on after the plans already in the output CSV")
     args = parser.parse_args()
@@ -364,7 +371,7 @@ def main() -> None:
     elif args.what == "report":
         run_report(args.runs, args.out)
     else:
-        run_timing()
+        run_timing(tuple(args.sizes.split(",")))
 
 
 if __name__ == "__main__":

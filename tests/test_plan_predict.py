@@ -183,3 +183,76 @@ def test_prediction_on_terrain_loses_the_links_the_ground_blocks():
     assert counts[0] < 0.9 * counts[1]
     on_terrain, on_flat = predict(crater, draws=0), predict(flat, draws=0)
     assert on_terrain.node_rmse.median_m > 1.2 * on_flat.node_rmse.median_m
+
+
+@pytest.mark.parametrize("blocked", ["drop", "nlos"])
+def test_prediction_on_rough_terrain_matches_a_monte_carlo(blocked):
+    """The built-in baseline on rough ground (one seeded map): the analysis ranges in 3-D
+    between antennas and, with ``blocked = "nlos"``, carries the NLOS excess (bias
+    ``nlos_bias_m + nlos_tail_mean_m`` and the tail's variance) of the links the ground
+    blocks. Against 150 EKF runs: within 15 % (the MC's own standard error is about 5 %);
+    an analysis without the excess is 15x low on the NLOS plan."""
+    from phalanx.scenario.model import TerrainConfig
+
+    base = load_scenario("baseline")
+    plan = base.model_copy(update={"terrain": TerrainConfig(kind="rough", seed=3,
+                                                            blocked=blocked)})
+    pred, mc = predict(plan), monte_carlo(plan, 150, seed=0)
+    for p, m in ((pred.node_rmse, mc.node), (pred.rover_rmse, mc.rover)):
+        assert p.median_m == pytest.approx(m.median_m, rel=0.15)
+        assert p.p75_m == pytest.approx(m.p75_m, rel=0.15)
+
+
+def test_range_rows_are_the_range_model_at_the_truth():
+    """Flat: every row is ``[u, -u]`` with ``u`` the unit vector from end b to end a, at the
+    true distance; on terrain the rows are the 3-D model's Jacobian (ranging.
+    lifted_range_jacobian), so they differ from the horizontal ones by the slope terms."""
+    from phalanx.models.ranging import lifted_range_jacobian
+    from phalanx.plan.prediction import (
+        POSE_SCALE_BIAS,
+        _filter_for,
+        _merged_ranges,
+        _range_geometry,
+    )
+    from phalanx.scenario.model import TerrainConfig
+    from phalanx.simulation.truth import simulate_truth
+
+    base = load_scenario("baseline")
+    for terrain in (None, TerrainConfig(kind="rough", seed=3, blocked="nlos")):
+        plan = base.model_copy(update={"terrain": terrain})
+        truth, stream = simulate_truth(plan, np.random.default_rng(4))
+        setup = _filter_for(plan, truth, "ekf").setup
+        col_of = {dep.node: POSE_SCALE_BIAS + 2 * i for i, dep in enumerate(stream.deployments)}
+        _, _, _, _, sample, ends = _merged_ranges(stream, col_of)
+        h, d, nlos = _range_geometry(plan, truth, stream, setup, sample, ends)
+
+        steps = stream.range_step[sample]
+        a, b = (np.array([truth.rover_poses[k, :2] if m < 0 else truth.node_xy[m]
+                          for m, k in zip(end, steps, strict=True)]) for end in ends.T)
+        if terrain is None:
+            u = (a - b) / np.linalg.norm(a - b, axis=1)[:, None]
+            np.testing.assert_allclose(h, np.hstack([u, -u]), atol=1e-12)
+            np.testing.assert_allclose(d, np.linalg.norm(a - b, axis=1), rtol=1e-12)
+            assert not nlos.any()
+        else:
+            d3, ja, jb = lifted_range_jacobian(a, b, 0.0, setup.terrain)
+            np.testing.assert_allclose(h, np.hstack([ja, jb]), atol=1e-12)
+            np.testing.assert_allclose(d, d3, rtol=1e-12)
+            assert np.abs(h[:, :2] + h[:, 2:]).max() > 0.05  # slopes matter
+            assert 0 < nlos.sum() < nlos.size
+
+
+def test_kernel_motion_rows_equal_the_motion_model():
+    """The analysis' compiled copy of the flat unicycle Jacobian is the model's."""
+    from phalanx.models.motion import motion_jacobians
+    from phalanx.plan._kernels import flat_motion_rows
+
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        rover = np.array([*rng.normal(0, 30, 2), rng.uniform(-np.pi, np.pi),
+                          1 + rng.normal(0, 0.05)])
+        speed, dt = rng.uniform(0, 0.5), rng.uniform(0.1, 2.0)
+        rows = flat_motion_rows(np.concatenate([rover, [0.0]]), speed, dt)
+        jac_f, _ = motion_jacobians(rover, speed, dt)
+        np.testing.assert_allclose(rows[:, :4], jac_f[:2], atol=1e-14)
+        assert rows[0, 4] == dt  # the heading row's bias entry

@@ -38,6 +38,12 @@ error's mean is not fed back into ``t``. Also neglected: the error along the lin
 in ``q`` (third order), the cross-covariance of ``e`` with ``q`` and the gain's own
 dependence on the estimate.
 
+Terrain: the range rows come precomputed (the 3-D range model's Jacobian at the truth,
+:func:`phalanx.models.ranging.lifted_range_jacobian`, and the true 3-D distance), the motion
+step gets the map (``ekf_predict``'s ground step for both matrices, the truth's
+ground-motion rows for the clones), and an NLOS row's excess adds its variance to the truth's
+noise and its mean, pushed through the gain, to one more bias source (the last).
+
 Clones: ``X`` (cap, 2S) is the cross-covariance of the live error with the rover position
 error at the S metric sample steps, ``Cl`` (2S, 2S) the covariance of those sampled errors,
 so the rover RMSE (an average over sample times) gets the right correlation over time.
@@ -63,13 +69,14 @@ _MIN_VARIANCE = 1e-12
 
 
 @njit(cache=True)
-def _foreign_gain_update(C, X, n, n_cl, ca, cb, ux, uy, k, var):  # noqa: N803
+def _foreign_gain_update(C, X, n, n_cl, ca, cb, h, k, var):  # noqa: N803
     """``C <- (I - k h) C (I - k h)^T + k var k^T`` and ``X <- (I - k h) X`` for a range row
-    ``h`` (``+u`` at columns ``ca``, ``-u`` at ``cb``) and a gain ``k`` from another matrix."""
+    ``h`` (``h[0:2]`` at columns ``ca``, ``h[2:4]`` at ``cb``) and a gain ``k`` from another
+    matrix."""
     c = np.empty(n)
     for i in range(n):
-        c[i] = ux * (C[ca, i] - C[cb, i]) + uy * (C[ca + 1, i] - C[cb + 1, i])
-    hch = ux * (c[ca] - c[cb]) + uy * (c[ca + 1] - c[cb + 1])
+        c[i] = h[0] * C[ca, i] + h[1] * C[ca + 1, i] + h[2] * C[cb, i] + h[3] * C[cb + 1, i]
+    hch = h[0] * c[ca] + h[1] * c[ca + 1] + h[2] * c[cb] + h[3] * c[cb + 1]
     s = hch + var
     for i in range(n):
         ki = k[i]
@@ -79,7 +86,8 @@ def _foreign_gain_update(C, X, n, n_cl, ca, cb, ux, uy, k, var):  # noqa: N803
     if n_cl:
         hx = np.empty(n_cl)
         for q in range(n_cl):
-            hx[q] = ux * (X[ca, q] - X[cb, q]) + uy * (X[ca + 1, q] - X[cb + 1, q])
+            hx[q] = (h[0] * X[ca, q] + h[1] * X[ca + 1, q] + h[2] * X[cb, q]
+                     + h[3] * X[cb + 1, q])
         for i in range(n):
             if k[i] != 0.0:
                 for q in range(n_cl):
@@ -87,18 +95,17 @@ def _foreign_gain_update(C, X, n, n_cl, ca, cb, ux, uy, k, var):  # noqa: N803
 
 
 @njit(cache=True)
-def _predict_clones(X, n_cl, xc, speed, dt):  # noqa: N803
-    """``X <- F X`` with the truth Jacobian at ``xc`` (before ``xc`` is moved)."""
-    c = math.cos(xc[2])
-    s = math.sin(xc[2])
-    a0 = -dt * speed * xc[3] * s
-    a1 = dt * speed * xc[3] * c
-    b0 = dt * speed * c
-    b1 = dt * speed * s
+def _predict_clones(X, n_cl, f_rows):  # noqa: N803
+    """``X <- F X``: ``f_rows`` (2, 5) the position rows of the truth's motion Jacobian
+    (columns x, y, heading, scale, bias), the heading row is ``[0, 0, 1, 0, dt]``."""
     for q in range(n_cl):
-        X[0, q] += a0 * X[2, q] + b0 * X[3, q]
-        X[1, q] += a1 * X[2, q] + b1 * X[3, q]
-        X[2, q] += dt * X[4, q]
+        x0 = X[0, q]
+        x1 = X[1, q]
+        X[0, q] = f_rows[0, 0] * x0 + f_rows[0, 1] * x1 + f_rows[0, 2] * X[2, q] + \
+            f_rows[0, 3] * X[3, q]
+        X[1, q] = f_rows[1, 0] * x0 + f_rows[1, 1] * x1 + f_rows[1, 2] * X[2, q] + \
+            f_rows[1, 3] * X[3, q]
+        X[2, q] += f_rows[0, 4] * X[4, q]
 
 
 @njit(cache=True)
@@ -148,32 +155,59 @@ def _source(col):
 
 
 @njit(cache=True)
+def flat_motion_rows(xc, speed, dt):  # noqa: N803
+    """The position rows (2, 5) of the flat unicycle's Jacobian at the truth ``xc`` (x, y,
+    heading, scale) over the columns x, y, heading, scale, bias, and in ``[0, 4]`` the heading
+    row's bias entry ``dt`` (:func:`phalanx.models.motion.motion_jacobians`; a test holds
+    this copy to it)."""
+    rows = np.zeros((2, 5))
+    c = math.cos(xc[2])
+    s = math.sin(xc[2])
+    rows[0, 0] = 1.0
+    rows[1, 1] = 1.0
+    rows[0, 2] = -dt * speed * xc[3] * s
+    rows[1, 2] = dt * speed * xc[3] * c
+    rows[0, 3] = dt * speed * c
+    rows[1, 3] = dt * speed * s
+    rows[0, 4] = dt
+    return rows
+
+
+@njit(cache=True)
 def error_analysis(  # noqa: PLR0913, PLR0912, PLR0915
     P, C, f_scale_col, f_bias_col, f_var, t_var, full,  # noqa: N803
-    true_poses, true_scale, odometry,
+    true_poses, true_scale, odometry, motion_rows,
     dep_step, dep_par, node_xy_slot,
-    rng_step, rng_ca, rng_cb, rng_var,
+    rng_step, rng_ca, rng_cb, rng_h, rng_d, rng_var, rng_var_true, rng_excess,
     anc_step, anc_col, anc_var,
-    clone_steps, second_order,
+    clone_steps, second_order, tgrid=None, tgeo=None,
 ):
     """Run both covariances over the drive.
 
     ``P``, ``C``: (cap, cap) initial covariances (zeros beyond the rover block);
     ``f_var``, ``t_var``: (3,) speed, turn-rate and bias-walk variances per step of the filter
     and of the truth; ``full``: the filter's augmentation; ``true_poses`` (K+1, 3), the
-    linearization point; ``odometry`` (K, 4) the stream's odometry; ``dep_par`` (D, 4) launch
-    target range, azimuth and their variances, ``node_xy_slot`` (D, 2) the true landing of
-    each slot; ranges as merged rows (state columns, variance); anchors as state columns;
-    ``second_order``: add the second-order terms (module docstring).
+    linearization point; ``odometry`` (K, 4) the stream's odometry; ``motion_rows`` (K, 2, 5)
+    the truth's motion Jacobian rows per step on terrain (:func:`flat_motion_rows`; empty:
+    flat); ``dep_par`` (D, 4) launch target range, azimuth and their variances,
+    ``node_xy_slot`` (D, 2) the true landing of each slot; ranges as merged rows: state
+    columns, the range's Jacobian at the truth ``rng_h`` (R, 4) (w.r.t. end ``a``'s x, y, then
+    end ``b``'s; 3-D on terrain), its true distance ``rng_d`` (R,), the filter's variance
+    ``rng_var``, the truth's ``rng_var_true`` and mean excess ``rng_excess`` (an NLOS range's
+    positive bias, :mod:`phalanx.simulation.truth`); anchors as state columns;
+    ``second_order``: add the second-order terms (module docstring); ``tgrid``, ``tgeo``:
+    the terrain of the motion step (:func:`~phalanx.estimators._ekf_kernels.ekf_predict`).
     Returns the true rover position covariance per step (K+1, 2, 2), the filter's (K+1, 2, 2),
-    the clone covariance (2S, 2S), the clones' error mean by source (2S, 1 + D) and the final
-    error mean by source (cap, 1 + D); ``P`` and ``C`` hold the final matrices.
+    the clone covariance (2S, 2S), the clones' error mean by source (2S, 2 + D) and the final
+    error mean by source (cap, 2 + D): source 0 the rover, 1 + i node slot i, the last the
+    NLOS excess (a fixed bias, not a second-order one).
     """
     k_steps = odometry.shape[0]
     cap = P.shape[0]
     n_cl = 2 * clone_steps.shape[0]
-    mc = n_cl  # X[:, mc + j]: the error mean from source j (0 the rover, 1 + i node slot i)
-    n_src = 1 + dep_step.shape[0]
+    mc = n_cl  # X[:, mc + j]: the error mean from source j
+    n_src = 2 + dep_step.shape[0]
+    src_nlos = mc + n_src - 1
     n_x = n_cl + n_src
     X = np.zeros((cap, n_x))  # noqa: N806
     Cl = np.zeros((n_cl, n_cl))  # noqa: N806
@@ -200,13 +234,16 @@ def error_analysis(  # noqa: PLR0913, PLR0912, PLR0915
                 xx[4] = 0.0
             drift_x, drift_y = _motion_mean_drift(C, X[2, mc:].sum(), X[3, mc:].sum(), xc,
                                                   o[2], o[1])
-            _predict_clones(X, n_x, xc, o[2], o[1])
+            rows = motion_rows[step - 1] if motion_rows.shape[0] else \
+                flat_motion_rows(xc, o[2], o[1])
+            _predict_clones(X, n_x, rows)
             if second_order:
                 X[0, mc] += drift_x
                 X[1, mc] += drift_y
             ekf_predict(xf, P, n, 0, f_scale_col, f_bias_col, o[2], o[3], o[1],
-                        f_var[0], f_var[1], f_var[2])
-            ekf_predict(xc, C, n, 0, 3, 4, o[2], o[3], o[1], t_var[0], t_var[1], t_var[2])
+                        f_var[0], f_var[1], f_var[2], -1, tgrid, tgeo)
+            ekf_predict(xc, C, n, 0, 3, 4, o[2], o[3], o[1], t_var[0], t_var[1], t_var[2],
+                        -1, tgrid, tgeo)
         for xx in (xf, xc):
             xx[0] = true_poses[step, 0]
             xx[1] = true_poses[step, 1]
@@ -236,32 +273,35 @@ def error_analysis(  # noqa: PLR0913, PLR0912, PLR0915
         while ri < rng_step.shape[0] and rng_step[ri] == step:
             ca = rng_ca[ri]
             cb = rng_cb[ri]
+            h = rng_h[ri]
+            d0 = rng_d[ri]
             var = rng_var[ri]
+            var_true = rng_var_true[ri]
+            excess = rng_excess[ri]
             ri += 1
-            if ca >= n or cb >= n:
+            if ca >= n or cb >= n or d0 < 1e-9:
                 continue
-            dx = xc[ca] - xc[cb]
-            dy = xc[ca + 1] - xc[cb + 1]
-            d0 = math.sqrt(dx * dx + dy * dy)
-            if d0 < 1e-9:
-                continue
-            ux = dx / d0
-            uy = dy / d0
             for i in range(n):
-                p[i] = ux * (P[ca, i] - P[cb, i]) + uy * (P[ca + 1, i] - P[cb + 1, i])
-            s = ux * (p[ca] - p[cb]) + uy * (p[ca + 1] - p[cb + 1]) + var
+                p[i] = h[0] * P[ca, i] + h[1] * P[ca + 1, i] + h[2] * P[cb, i] + \
+                    h[3] * P[cb + 1, i]
+            s = h[0] * p[ca] + h[1] * p[ca + 1] + h[2] * p[cb] + h[3] * p[cb + 1] + var
             if s <= _MIN_VARIANCE:
                 continue
             for i in range(n):
                 k[i] = p[i] / s
-            q_mean, share_a = _range_second_order(C, ca, cb, ux, uy, d0) if second_order \
-                else (0.0, 0.0)
-            _foreign_gain_update(C, X, n, n_x, ca, cb, ux, uy, k, var)
+            q_mean, share_a = 0.0, 0.0
+            if second_order:  # across the horizontal line of sight (h[0:2] lies along it)
+                norm = math.sqrt(h[0] * h[0] + h[1] * h[1])
+                if norm > 0.0:
+                    q_mean, share_a = _range_second_order(C, ca, cb, h[0] / norm,
+                                                          h[1] / norm, d0)
+            _foreign_gain_update(C, X, n, n_x, ca, cb, h, k, var_true)
             src_a = mc + _source(ca)
             src_b = mc + _source(cb)
             for i in range(n):
                 X[i, src_a] -= k[i] * q_mean * share_a
                 X[i, src_b] -= k[i] * q_mean * (1.0 - share_a)
+                X[i, src_nlos] += k[i] * excess  # a longer range pushes the estimates apart
             joseph_scalar_update(xf, P, n, p, s, 0.0)
         while ai < anc_step.shape[0] and anc_step[ai] == step:
             col = anc_col[ai]

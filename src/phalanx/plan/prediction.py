@@ -20,11 +20,15 @@ from typing import Any
 import numpy as np
 
 from phalanx.errors import ConfigError
-from phalanx.estimators.ekf import EkfOptions, ExtendedKalmanFilter
+from phalanx.estimators.base import EstimatorSetup
+from phalanx.estimators.ekf import EkfOptions, ExtendedKalmanFilter, kernel_terrain
 from phalanx.events import EventStream, NodeLaunched
 from phalanx.metrics.errors import sample_steps
 from phalanx.models.deployment import landing_point, launch_sigmas
+from phalanx.models.motion import ground_motion_jacobians
 from phalanx.models.noise import gyro_drift_radps, gyro_state_sigmas
+from phalanx.models.ranging import lifted_range_jacobian
+from phalanx.models.terrain import Terrain
 from phalanx.plan._kernels import POSE_SCALE_BIAS, error_analysis
 from phalanx.scenario.model import NoiseConfig, Scenario
 from phalanx.scenario.plan import launch_steps, launch_targets, plan_drive
@@ -187,10 +191,11 @@ def _filter_for(scenario: Scenario, truth: GroundTruth, estimator: str) -> Exten
 
 
 def _merged_ranges(
-    stream: EventStream, col_of: dict[int, int], sigma_range_m: float,
-    window_steps: int = NODE_PAIR_WINDOW_STEPS,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Ranges as rows (step, col_a, col_b, variance), sorted by step.
+    stream: EventStream, col_of: dict[int, int], window_steps: int = NODE_PAIR_WINDOW_STEPS,
+) -> tuple[np.ndarray, ...]:
+    """Ranges as rows (step, col_a, col_b, count, one range of the row, its ends' members),
+    sorted by step: the stream's index of one of the row's ranges (its step gives the row's
+    geometry) and (R, 2) the members at columns ``col_a`` and ``col_b``.
 
     Repeats of a pair within a step become one row with the variance divided by the count
     (exact for the linearized update: the stacked update of identical rows equals one row
@@ -223,10 +228,66 @@ def _merged_ranges(
     uniq, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
     last = np.zeros(uniq.size, dtype=np.int64)
     np.maximum.at(last, inverse, steps)
+    sample = np.zeros(uniq.size, dtype=np.int64)
+    sample[inverse] = np.flatnonzero(keep)  # any range of the row (all share its geometry)
+    swapped = ca[sample] > cb[sample]
+    ends = np.column_stack([stream.range_member[sample], stream.range_other[sample]])
+    ends[swapped] = ends[swapped][:, ::-1]
     rest = uniq % (width * width)
     a, b = np.divmod(rest, width)
     order = np.argsort(last, kind="stable")
-    return last[order], a[order], b[order], (sigma_range_m**2 / counts)[order]
+    return last[order], a[order], b[order], counts[order], sample[order], ends[order]
+
+
+def _range_geometry(
+    scenario: Scenario, truth: GroundTruth, stream: EventStream, setup: EstimatorSetup,
+    ranges: np.ndarray, ends: np.ndarray,
+) -> tuple[FloatArray, FloatArray, BoolArray]:
+    """The true geometry of range rows (``ranges`` indexes the stream's ranges, ``ends``
+    (R, 2) the members at each row's ends ``a`` and ``b``): the Jacobian (R, 4) of the range
+    model at the truth w.r.t. end ``a``'s and end ``b``'s horizontal position, the true
+    distance (R,),
+    and which rows are NLOS (R,) (the ground blocks them and ``terrain.blocked = "nlos"``).
+    Flat: the 2-D ``[u, -u]``; on terrain the 3-D range between antennas
+    (:func:`phalanx.models.ranging.lifted_range_jacobian`, the model the EKF ranges with)."""
+    steps = stream.range_step[ranges]
+    end_a, end_b = ends[:, 0], ends[:, 1]
+
+    def place(member: np.ndarray) -> tuple[FloatArray, FloatArray | None]:
+        node = np.maximum(member, 0)
+        xy = np.where((member < 0)[:, None], truth.rover_poses[steps, :2], truth.node_xy[node])
+        if truth.rover_z_m is None or truth.node_z_m is None:
+            return xy, None
+        z = np.where(member < 0, truth.rover_z_m[steps], truth.node_z_m[node])
+        return xy, z + setup.antenna_height_m
+
+    (xy_a, z_a), (xy_b, z_b) = place(end_a), place(end_b)
+    offsets = setup.range_offsets(steps, end_a, end_b) if setup.lifted else 0.0
+    d, jac_a, jac_b = lifted_range_jacobian(xy_a, xy_b, offsets, setup.terrain)
+    nlos = np.zeros(d.shape, dtype=bool)
+    config = scenario.terrain
+    if setup.terrain is not None and config is not None and config.blocked == "nlos" \
+            and z_a is not None and z_b is not None:
+        nlos = ~setup.terrain.line_of_sight(np.column_stack([xy_a, z_a]),
+                                            np.column_stack([xy_b, z_b]), config.clearance_m)
+    return np.ascontiguousarray(np.hstack([jac_a, jac_b])), d, nlos
+
+
+def _motion_rows(truth: GroundTruth, stream: EventStream, terrain: Terrain | None
+                 ) -> FloatArray:
+    """(K, 2, 5) position rows of the truth's motion Jacobian on terrain
+    (:func:`phalanx.models.motion.ground_motion_jacobians` at each true pose), empty when
+    flat (the kernel's :func:`~phalanx.plan._kernels.flat_motion_rows` then)."""
+    if terrain is None:
+        return np.zeros((0, 2, 5))
+    rows = np.zeros((stream.n_steps, 2, 5))
+    for k in range(stream.n_steps):
+        rover = np.array([*truth.rover_poses[k], float(truth.odometry_scale)])
+        jac_f, _ = ground_motion_jacobians(rover, stream.odometry[k, 2], stream.odometry[k, 1],
+                                           terrain)
+        rows[k, :, :4] = jac_f[:2]
+        rows[k, 0, 4] = stream.odometry[k, 1]
+    return rows
 
 
 @dataclass(frozen=True)
@@ -286,6 +347,8 @@ def analyse_draw(
     for i, dep in enumerate(deps):
         if not isinstance(dep, NodeLaunched):
             raise ConfigError(f"node {dep.node}: the planner models launched nodes only")
+        # on terrain: the launch as the EKF's level-ground model sees it (from the truth)
+        dep = setup.ground_launch(truth.rover_poses[stream.deployment_steps[i]], dep)  # noqa: PLW2901
         sig_rho, sig_beta = launch_sigmas(dep.range_m, noise.sigma_launch_range_fraction,
                                           math.radians(noise.sigma_launch_azimuth_deg))
         dep_par[i] = (dep.range_m, dep.azimuth_rad, sig_rho**2, sig_beta**2)
@@ -305,7 +368,14 @@ def analyse_draw(
     white, _, walk = gyro_state_sigmas(noise, scenario.rover.dt_s)
     f_var = np.array(ekf.rover_variances(0))  # the filter's own per-step process variances
     t_var = np.array([noise.sigma_speed_mps**2, white**2, walk**2])
-    r_step, r_a, r_b, r_var = _merged_ranges(stream, col_of, noise.sigma_range_m)
+    r_step, r_a, r_b, r_count, r_sample, r_ends = _merged_ranges(stream, col_of)
+    r_h, r_d, r_nlos = _range_geometry(scenario, truth, stream, setup, r_sample, r_ends)
+    r_var = noise.sigma_range_m**2 / r_count
+    r_var_true, r_excess = r_var, np.zeros_like(r_var)
+    if r_nlos.any():  # the NLOS excess bias + Exp(tail): its mean, and its variance as noise
+        config = scenario.terrain
+        r_var_true = r_var + r_nlos * config.nlos_tail_mean_m**2 / r_count
+        r_excess = r_nlos * (config.nlos_bias_m + config.nlos_tail_mean_m)
     anc_col = np.array([col_of[a.node] for a in stream.anchorizations], dtype=np.int64)
     rover_sample_steps = sample_steps(stream.n_steps, scenario.metrics.rover_samples)
     stride = max(1, math.ceil(rover_sample_steps.size / MAX_CLONES))
@@ -313,11 +383,12 @@ def analyse_draw(
     true_cov, _, clone_cov, clone_mean, mean = error_analysis(
         P, C, f_scale, f_bias, f_var, t_var, setup.augmentation == "full",
         truth.rover_poses, float(truth.odometry_scale), stream.odometry,
+        _motion_rows(truth, stream, setup.terrain),
         np.asarray(stream.deployment_steps, dtype=np.int64), dep_par, node_slot_xy,
-        r_step, r_a, r_b, r_var,
+        r_step, r_a, r_b, r_h, r_d, r_var, r_var_true, r_excess,
         np.asarray(stream.anchorization_steps, dtype=np.int64), anc_col,
         np.full(len(stream.anchorizations), noise.sigma_anchor_m**2),
-        clone_steps, second_order,
+        clone_steps, second_order, *kernel_terrain(setup.terrain),
     )
     n = scenario.n_nodes
     node_err = np.zeros((2 * n, 2 * n))
@@ -335,28 +406,33 @@ def analyse_draw(
 
 
 def _bias_moment(bias: FloatArray) -> FloatArray:
-    """Second moment ``E (B c)(B c)^T = (B 1)(B 1)^T + B B^T`` of the bias ``B c`` (``B``
-    (M, S) by source, ``c`` (S,) i.i.d. Exp(1) source factors, :func:`_rmse_samples`)."""
+    """Second moment ``E (B c)(B c)^T = (B 1)(B 1)^T + B' B'^T`` of the bias ``B c`` (``B``
+    (M, S) by source, ``c`` (S,) the source factors of :func:`_rmse_samples`: i.i.d. Exp(1)
+    for the second-order sources, 1 for the last, the NLOS excess; ``B'`` without it)."""
     total = bias.sum(axis=1)
-    return np.outer(total, total) + bias @ bias.T
+    second = bias[:, :-1]
+    return np.outer(total, total) + second @ second.T
 
 
 def _rmse_samples(
     cov: FloatArray, bias: FloatArray, per: int, rng: np.random.Generator, n: int
 ) -> FloatArray:
     """RMSE samples, averaged over ``per`` points, of an error vector ``B c + w``: ``w``
-    Gaussian with covariance ``cov`` (sampled in its eigenbasis), ``B c`` the second-order
-    bias, ``B`` (M, S) by error source (the rover and each node's launch) and ``c`` (S,) one
-    factor per source and sample.
+    Gaussian with covariance ``cov`` (sampled in its eigenbasis), ``B c`` the bias, ``B``
+    (M, S) by error source (the rover, each node's launch, the NLOS excess last) and ``c``
+    (S,) one factor per source and sample.
 
-    Why the factors: a source's bias comes from ``q ~ t^2 / (2 d)`` terms, so in a run it
-    scales with the squared size of that source's own error, a 2-D Gaussian (a node's launch
-    error, the rover's position error); over its mean that is chi-square with 2 dof over 2,
-    i.e. Exp(1), independent between sources. Its mean is 1, so the mean bias is ``B 1``;
-    its spread is what makes the runs with large launch errors the long tail."""
+    Why the factors: a second-order source's bias comes from ``q ~ t^2 / (2 d)`` terms, so
+    in a run it scales with the squared size of that source's own error, a 2-D Gaussian (a
+    node's launch error, the rover's position error); over its mean that is chi-square with
+    2 dof over 2, i.e. Exp(1), independent between sources. Its mean is 1, so the mean bias
+    is ``B 1``; its spread is what makes the runs with large launch errors the long tail.
+    The NLOS excess is a sum over many ranges of independent draws: its mean is its bias in
+    every run (factor 1), its spread is in ``cov``."""
     lam, vecs = np.linalg.eigh(0.5 * (cov + cov.T))
     lam = np.clip(lam, 0.0, None)
-    factors = rng.exponential(1.0, (n, bias.shape[1]))
+    factors = np.ones((n, bias.shape[1]))
+    factors[:, :-1] = rng.exponential(1.0, (n, bias.shape[1] - 1))
     e = factors @ (bias.T @ vecs) + rng.standard_normal((n, lam.size)) * np.sqrt(lam)
     return np.sqrt(np.einsum("ij,ij->i", e, e) / per)
 
