@@ -375,3 +375,23 @@ def test_cmu_conventions_detected_on_a_synthetic_recording(small_run, tmp_path, 
     assert np.max(np.linalg.norm(replay[:, :2] - poses[:, :2], axis=1)) < 1e-6
     assert set(rec.beacon_ids.tolist()) == set(ids.tolist())
     assert np.all(rec.range_from == ROVER)
+
+
+CORA = PLAZA.parent / "plaza2_cora.pyfg"
+# Measured 2026-12-15 on the pyfg version of Plaza 2, unknown mode (its stated odometry
+# covariances; at its standstill the gyro's own turn-rate noise; beacon / path RMSE in m):
+# EKF 2.84 / 1.95 (5.89 / 4.34 with the stated heading noise running at the standstill),
+# UKF 1.79 / 1.14, iSAM2 1.02 / 0.95. Bounds about 12 % above.
+PYFG_UNKNOWN_BOUNDS = {"ekf": (3.2, 2.2), "ukf": (2.0, 1.3), "isam2": (1.15, 1.07)}
+
+
+@pytest.mark.skipif(not CORA.exists(), reason=f"{CORA} not found (shared data absent)")
+@pytest.mark.parametrize("name", sorted(PYFG_UNKNOWN_BOUNDS))
+def test_plaza_pyfg_unknown_bounds(name):
+    from phalanx.io.pyfg import read_pyfg
+
+    result = evaluate_recording(read_pyfg(CORA), name, "unknown")
+    beacon_max, path_max = PYFG_UNKNOWN_BOUNDS[name]
+    assert result.sigma_range_source == "stated by the file"
+    assert result.beacon_rmse_m < beacon_max
+    assert result.path_rmse_m < path_max

@@ -96,3 +96,34 @@ def test_start_uncertainty_composes_lever_arm_and_heading():
     # beacon 0 moves north (+y) and beacon 1 east (+x) under the same rotation
     assert m[1, 2] == pytest.approx(s_xy**0 * 10.0 * 10.0 * s_th**2)
     assert np.all(np.linalg.eigvalsh(m) > 0.0)
+
+
+def test_standstill_turn_rate_noise_is_the_gyro_white_noise():
+    """A turn rate of bias 0.007 rad/s plus white noise of density 3e-4 rad/sqrt(s) at 10 Hz
+    for 20 s, then driving: the density comes back within 15 %, the bias does not enter."""
+    from phalanx.datasets.recording import standstill_turn_rate_noise
+
+    rng = np.random.default_rng(3)
+    dt, density = 0.1, 3e-4
+    k_still, k_drive = 200, 100
+    w = -0.007 + rng.normal(0.0, density / math.sqrt(dt), k_still + k_drive)
+    speed = np.r_[np.zeros(k_still), np.ones(k_drive)]
+    odometry = np.column_stack([dt * np.arange(1, k_still + k_drive + 1),
+                                np.full(k_still + k_drive, dt), speed, w])
+    assert standstill_turn_rate_noise(odometry) == pytest.approx(density, rel=0.15)
+    assert math.isnan(standstill_turn_rate_noise(odometry[k_still:]))  # no standstill
+
+
+def test_stated_heading_noise_gives_way_to_the_gyro_at_a_standstill():
+    """With ``q_turn_still_rad_per_sqrt_s`` the white turn-rate variance is replaced at a
+    standstill only; without it the white sigma runs at a standstill too."""
+    from phalanx.models.motion import MotionNoise, input_variances
+
+    speed = np.array([0.0, 1.0, 0.0])
+    turn = np.array([0.001, 0.0, 0.5])  # still, driving, turning in place
+    base = MotionNoise(standstill_speed_mps=0.05, standstill_turn_rate_radps=0.02)
+    _, var_w = input_variances(speed, turn, 0.1, 0.2, 0.1, base)
+    np.testing.assert_allclose(var_w, 0.01)
+    _, var_w = input_variances(speed, turn, 0.1, 0.2, 0.1,
+                               replace(base, q_turn_still_rad_per_sqrt_s=3e-4))
+    np.testing.assert_allclose(var_w, [9e-8 / 0.1, 0.01, 0.01])

@@ -23,6 +23,7 @@ from phalanx.datasets.recording import (
     remove_turn_rate_bias,
     standstill_range_spread,
     standstill_turn_rate_bias,
+    standstill_turn_rate_noise,
     to_stream,
 )
 from phalanx.errors import ConfigError, DataError, solver_errors
@@ -64,10 +65,13 @@ class RealDataNoise:
     q_turn_rad_per_sqrt_rad : heading random walk per angle turned, 0.02 rad/sqrt(rad):
         2.9 deg after a full turn, 0.8 % (skid-steer slip while turning).
     q_speed_white_m_per_sqrt_s : white speed noise density, 0.005 m/sqrt(s) (a floor).
-    q_heading_white_rad_per_sqrt_s : white heading (turn-rate) noise density, default 0
-        (wheel odometry has no heading error at a standstill; a gyro would). The time-based
-        model phalanx used before the motion-scaled one is
-        :meth:`time_based` (``bench_plaza_variants.py --time-based`` compares them).
+    q_heading_white_rad_per_sqrt_s : white heading (turn-rate) noise density; default
+        ``None``: the spread of the turn rates the recording reports during its initial
+        standstill (:func:`~phalanx.datasets.recording.standstill_turn_rate_noise`: a heading
+        sensor with a noisy rate at a standstill is a gyro, and that is its white noise;
+        Plaza 2: 0.00027 rad/sqrt(s)), 0 without a standstill (wheel odometry has no heading
+        error while it stands). The time-based model phalanx used before the motion-scaled
+        one is :meth:`time_based` (``bench_plaza_variants.py --time-based`` compares them).
     standstill_speed_mps, standstill_turn_rate_radps : odometry below both is a standstill,
         5 cm/s and 0.02 rad/s (1.1 deg/s): encoder noise floors well below any driving speed.
     sigma_odometry_scale : prior std of the odometry scale state (SPEC.md: 5 %).
@@ -85,7 +89,7 @@ class RealDataNoise:
     q_heading_rad_per_sqrt_m: float = 0.003
     q_turn_rad_per_sqrt_rad: float = 0.02
     q_speed_white_m_per_sqrt_s: float = 0.005
-    q_heading_white_rad_per_sqrt_s: float = 0.0
+    q_heading_white_rad_per_sqrt_s: float | None = None
     standstill_speed_mps: float = 0.05
     standstill_turn_rate_radps: float = 0.02
     sigma_odometry_scale: float = 0.05
@@ -102,7 +106,8 @@ class RealDataNoise:
             q_heading_rad_per_sqrt_m=factor * self.q_heading_rad_per_sqrt_m,
             q_turn_rad_per_sqrt_rad=factor * self.q_turn_rad_per_sqrt_rad,
             q_speed_white_m_per_sqrt_s=factor * self.q_speed_white_m_per_sqrt_s,
-            q_heading_white_rad_per_sqrt_s=factor * self.q_heading_white_rad_per_sqrt_s,
+            q_heading_white_rad_per_sqrt_s=None if self.q_heading_white_rad_per_sqrt_s is None
+            else factor * self.q_heading_white_rad_per_sqrt_s,
         )
 
     @classmethod
@@ -221,20 +226,30 @@ def real_data_setup(
     cov = FRAME_PIN_STD**2 * np.eye(3) if pin_start else noise.start_cov
     team = recording.start_poses is not None
     stated = recording.sigma_speed_mps is not None and recording.sigma_turn_rate_radps is not None
+    gyro = (math.nan if recording.n_rovers > 1
+            else standstill_turn_rate_noise(recording.odometry))
+    white_w = noise.q_heading_white_rad_per_sqrt_s
+    if white_w is None:
+        white_w = 0.0 if math.isnan(gyro) else gyro
+    # a stated per-step heading noise is a driving figure: at a standstill the gyro's own
+    still = (replace(MotionNoise(), standstill_speed_mps=noise.standstill_speed_mps,
+                     standstill_turn_rate_radps=noise.standstill_turn_rate_radps,
+                     q_turn_still_rad_per_sqrt_s=gyro)
+             if not math.isnan(gyro) else MotionNoise())
     return EstimatorSetup(
         initial_pose=(recording.start_poses if team else recording.start_pose).copy(),
         initial_cov=np.kron(np.eye(recording.n_rovers), cov) if team else cov,
         sigma_speed_mps=recording.sigma_speed_mps if stated
         else noise.q_speed_white_m_per_sqrt_s / math.sqrt(dt),
         sigma_turn_rate_radps=recording.sigma_turn_rate_radps if stated
-        else noise.q_heading_white_rad_per_sqrt_s / math.sqrt(dt),
+        else white_w / math.sqrt(dt),
         sigma_odometry_scale=noise.sigma_odometry_scale,
         sigma_turn_scale=0.0 if stated else noise.sigma_turn_scale,
         sigma_gyro_bias_radps=noise.sigma_turn_rate_bias_rad_s if bias_state else 0.0,
         odometry_scale=odometry_scale,
         options=dict(options or {}),
         rng=None if seed is None else np.random.default_rng(seed),
-        motion_noise=MotionNoise() if stated else noise.motion,
+        motion_noise=still if stated else noise.motion,
         heights=recording.member_heights(),
     )
 

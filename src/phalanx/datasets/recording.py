@@ -194,12 +194,37 @@ def standstill_turn_rate_bias(
     ----------
     odometry : (K, 4) ``t_s, dt_s, speed_mps, turn_rate_radps``.
     """
+    k = _initial_standstill(odometry, speed_threshold_mps, min_duration_s)
+    if k == 0:
+        return math.nan
+    dt = odometry[:k, 1]
+    return float(np.sum(odometry[:k, 3] * dt) / dt.sum())
+
+
+def _initial_standstill(odometry: FloatArray, speed_threshold_mps: float,
+                        min_duration_s: float) -> int:
+    """Odometry rows of the initial standstill (0 when shorter than ``min_duration_s``)."""
     moving = np.abs(odometry[:, 2]) > speed_threshold_mps
     k = int(np.argmax(moving)) if moving.any() else odometry.shape[0]
-    dt = odometry[:k, 1]
-    if dt.sum() < min_duration_s:
+    return k if odometry[:k, 1].sum() >= min_duration_s else 0
+
+
+def standstill_turn_rate_noise(
+    odometry: FloatArray,
+    speed_threshold_mps: float = STANDSTILL_SPEED_MPS,
+    min_duration_s: float = STANDSTILL_MIN_S,
+) -> float:
+    """White turn-rate noise density (rad/sqrt(s)) seen during the initial standstill: the
+    standard deviation of the reported turn rates about their mean (the bias,
+    :func:`standstill_turn_rate_bias`) times the square root of the median period. A heading
+    sensor that reports a noisy rate while the robot stands still is a gyro, and this is
+    its white noise (angle random walk), from the data alone. NaN without a standstill of
+    ``min_duration_s``.
+    """
+    k = _initial_standstill(odometry, speed_threshold_mps, min_duration_s)
+    if k < 2:
         return math.nan
-    return float(np.sum(odometry[:k, 3] * dt) / dt.sum())
+    return float(np.std(odometry[:k, 3], ddof=1) * math.sqrt(np.median(odometry[:k, 1])))
 
 
 STANDSTILL_RANGE_GROUP_MIN = 5

@@ -96,6 +96,10 @@ class MotionNoise:
     q_turn_rad_per_sqrt_rad : heading random walk per radian turned (rad/sqrt(rad)).
     standstill_speed_mps, standstill_turn_rate_radps : odometry at or below both is a
         standstill. Zeros (the default) make only an exact zero reading a standstill.
+    q_turn_still_rad_per_sqrt_s : turn-rate noise density at a standstill in place of the
+        white turn-rate sigma (a recording whose stated per-step heading noise is a driving
+        figure, while its standstill shows the gyro's own); ``None`` (default): the white
+        sigma runs at a standstill too.
     """
 
     q_distance_m_per_sqrt_m: float = 0.0
@@ -103,6 +107,7 @@ class MotionNoise:
     q_turn_rad_per_sqrt_rad: float = 0.0
     standstill_speed_mps: float = 0.0
     standstill_turn_rate_radps: float = 0.0
+    q_turn_still_rad_per_sqrt_s: float | None = None
 
 
 def moving(speed_mps: FloatArray, turn_rate_radps: FloatArray, noise: MotionNoise) -> BoolArray:
@@ -125,8 +130,10 @@ def input_variances(
     ``var_speed = sigma_speed^2 + [moving] q_distance^2 |v| / dt``,
     ``var_turn = sigma_turn^2 + [moving] (q_heading^2 |v| + q_turn^2 |w|) / dt``: the
     white sigmas run whether the rover moves or not (the turn-rate one is the gyro's: zero
-    for wheel odometry alone); the motion terms stop with the wheels. Over a step the pose
-    error then grows by ``dt^2 var``, i.e. ``q^2 d`` for the motion terms.
+    for wheel odometry alone), except that ``noise.q_turn_still_rad_per_sqrt_s``, where set,
+    replaces the turn-rate one at a standstill (``var_turn = q_still^2 / dt``); the motion
+    terms stop with the wheels. Over a step the pose error then grows by ``dt^2 var``, i.e.
+    ``q^2 d`` for the motion terms.
     """
     v = np.abs(np.asarray(speed_mps, dtype=float))
     w = np.abs(np.asarray(turn_rate_radps, dtype=float))
@@ -136,6 +143,8 @@ def input_variances(
     var_w = sigma_turn_rate_radps**2 + np.where(
         on, (noise.q_heading_rad_per_sqrt_m**2 * v + noise.q_turn_rad_per_sqrt_rad**2 * w) / dt,
         0.0)
+    if noise.q_turn_still_rad_per_sqrt_s is not None:
+        var_w = np.where(on, var_w, noise.q_turn_still_rad_per_sqrt_s**2 / dt)
     return var_v, var_w
 
 
