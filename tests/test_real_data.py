@@ -12,10 +12,16 @@ from conftest import SHARED_DATA
 from scipy.stats import chi2
 
 from phalanx.datasets import load_cmu
-from phalanx.datasets.evaluate import _construct, evaluate_recording, real_data_setup
+from phalanx.datasets.evaluate import (
+    RealDataNoise,
+    _construct,
+    evaluate_recording,
+    real_data_setup,
+)
 from phalanx.datasets.recording import (
     remove_turn_rate_bias,
     standstill_turn_rate_bias,
+    standstill_turn_rate_noise,
     to_stream,
 )
 from phalanx.estimators import estimator_class, make_estimator
@@ -45,13 +51,23 @@ def _heading_variance(name: str, setup, odometry: np.ndarray) -> np.ndarray:
 @pytest.mark.parametrize("name", ["ekf", "ukf", "isam2"])
 def test_simulated_standstill_keeps_the_heading_covariance(plaza, name):
     """Zero odometry (a rover that stands) under the real-data model: the heading
-    covariance stays at its start value to rounding; once the rover drives it grows."""
-    setup = real_data_setup(plaza, odometry_scale="inflate")
+    covariance grows only by the gyro's white noise measured at Plaza 2's standstill
+    (``q^2 t``; with none, it stays at its start value to rounding); once the rover drives
+    it grows by far more."""
     k = 100
     still = np.column_stack([0.1 * np.arange(1, k + 1), np.full(k, 0.1), np.zeros(k),
                              np.zeros(k)])
-    var = _heading_variance(name, setup, still)
+    none = real_data_setup(plaza, RealDataNoise(q_heading_white_rad_per_sqrt_s=0.0),
+                           odometry_scale="inflate")
+    var = _heading_variance(name, none, still)
     np.testing.assert_allclose(var, var[0], rtol=1e-9)
+    setup = real_data_setup(plaza, odometry_scale="inflate")
+    # a white sigma is a density over the recording's median period: per step q^2 dt^2 / dt_m
+    q = standstill_turn_rate_noise(plaza.odometry)
+    dt_m = float(np.median(plaza.odometry[:, 1]))
+    var = _heading_variance(name, setup, still)
+    np.testing.assert_allclose(var - var[0], q**2 * 0.01 / dt_m * np.arange(k + 1),
+                               rtol=1e-6, atol=1e-15)
     drive = still.copy()
     drive[:, 2], drive[:, 3] = 2.0, 0.2
     assert _heading_variance(name, setup, drive)[-1] > 1.5 * var[0]
@@ -61,10 +77,12 @@ def test_simulated_standstill_keeps_the_heading_covariance(plaza, name):
 @pytest.mark.parametrize("name", ["ekf", "ukf", "isam2"])
 def test_real_standstill_keeps_the_heading_covariance(plaza, name):
     """Plaza 2's own first 16 s (odometry jitter of up to 2 cm/s, the turn-rate bias
-    removed): no heading random walk. The only growth left is the turn-scale state times
-    the residual turn the odometry still reports (below 1e-6 relative)."""
+    removed): no heading random walk beyond the gyro's (here left out: tested above). The
+    only growth left is the turn-scale state times the residual turn the odometry still
+    reports (below 1e-6 relative)."""
     used = remove_turn_rate_bias(plaza, standstill_turn_rate_bias(plaza.odometry))
-    setup = real_data_setup(used, odometry_scale="inflate")
+    setup = real_data_setup(used, RealDataNoise(q_heading_white_rad_per_sqrt_s=0.0),
+                            odometry_scale="inflate")
     var = _heading_variance(name, setup, used.odometry[:STANDSTILL_STEPS])
     np.testing.assert_allclose(var, var[0], rtol=1e-6)
 
