@@ -47,12 +47,15 @@ FILTER_MODELS: dict[str, tuple[str, dict[str, Any]]] = {
         {"augmentation": "thesis", "odometry_scale": "inflate",
          "options": {"gyro_bias_state": False}},
     ),
+    "ekf_fej": ("ekf", {"options": {"first_estimate_jacobians": True}}),
 }
 """Named filter models: an estimator run with a fixed model of what it cannot know.
 ``ekf_thesis`` is the thesis' filter model (launch covariance of eq. 37, white speed noise
 inflated to cover the per-run odometry scale, white turn-rate noise matched to the heading
 variance at the end of the drive instead of the gyro bias state), kept by name for the
-comparison studies (``filter_model``, ``gyro_reading``)."""
+comparison studies (``filter_model``, ``gyro_reading``). ``ekf_fej``: the EKF with
+first-estimate Jacobians for node-node ranges (EKF option ``first_estimate_jacobians``),
+the filter of the built-in ``crater`` scenario (docs/terrain.md "EKF divergence")."""
 
 
 def register(name: str, target: str) -> None:

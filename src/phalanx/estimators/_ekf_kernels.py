@@ -240,7 +240,7 @@ def ekf_anchorize(x, P, n, col, px, py, var):  # noqa: N803
 @njit(cache=True)
 def ekf_update_group(  # noqa: PLR0913
     x, P, n, col_a, col_b, z, var_range, gate, huber_k, tukey_c, cal, x_lin, p,  # noqa: N803
-    dz_off=None, tgrid=None, tgeo=None,
+    dz_off=None, tgrid=None, tgeo=None, x_first=None, first_col=0,
 ):
     """One member's stacked ranges, linearized at the state on entry.
 
@@ -257,19 +257,28 @@ def ekf_update_group(  # noqa: PLR0913
     compiled without any of this); ``tgrid`` (rows, cols) and ``tgeo`` ``(x0, y0, res)`` the
     terrain of :func:`terrain_at` (``None``: no terrain, heights are the offsets alone).
     The state stays horizontal: antennas at ``z = h(x, y) + a``.
+
+    First-estimate Jacobians (``x_first`` (cap,), ``None``: off): a range between two
+    nodes (both columns ``>= first_col``) takes its Jacobian row at the nodes' first
+    estimates ``x_first`` (:func:`_pair_row`) and its predicted value at the current state.
+    Two static nodes observe only their separation; relinearized at estimates that move
+    (through the rover's ranges) the row turns, and repeated ranges of the pair then add
+    information across the separation that the pair never measured: the filter grows
+    overconfident and can diverge (docs/terrain.md "EKF divergence"). A fixed row keeps
+    that pair's information along one direction (Huang, Mourikis & Roumeliotis 2008).
     """
     for i in range(n):
         x_lin[i] = x[i]
     return ekf_update_group_at(
         x, P, n, col_a, col_b, z, var_range, gate, huber_k, tukey_c, cal, x_lin, p,
-        dz_off, tgrid, tgeo,
+        dz_off, tgrid, tgeo, x_first, first_col,
     )
 
 
 @njit(cache=True)
 def ekf_update_group_at(  # noqa: PLR0913
     x, P, n, col_a, col_b, z, var_range, gate, huber_k, tukey_c, cal, x_lin, p,  # noqa: N803
-    dz_off=None, tgrid=None, tgeo=None,
+    dz_off=None, tgrid=None, tgeo=None, x_first=None, first_col=0,
 ):
     """:func:`ekf_update_group` linearized at a given ``x_lin`` (n,) instead of the entry state.
 
@@ -279,7 +288,7 @@ def ekf_update_group_at(  # noqa: PLR0913
     """
     nis, dof, used, rejected, _ = ekf_update_group_loglik_at(
         x, P, n, col_a, col_b, z, var_range, gate, huber_k, tukey_c, cal, math.inf, x_lin, p,
-        dz_off, tgrid, tgeo,
+        dz_off, tgrid, tgeo, x_first, first_col,
     )
     return nis, dof, used, rejected
 
@@ -308,7 +317,7 @@ def ekf_update_group_loglik(  # noqa: PLR0913
 @njit(cache=True)
 def ekf_update_group_loglik_at(  # noqa: PLR0913
     x, P, n, col_a, col_b, z, var_range, gate, huber_k, tukey_c, cal, nu2_cap, x_lin, p,  # noqa: N803
-    dz_off=None, tgrid=None, tgeo=None,
+    dz_off=None, tgrid=None, tgeo=None, x_first=None, first_col=0,
 ):
     """The one implementation behind :func:`ekf_update_group_at` and
     :func:`ekf_update_group_loglik`."""
@@ -352,6 +361,10 @@ def ekf_update_group_loglik_at(  # noqa: PLR0913
             uy = gain * (dy + dz * gay) / d0
             vx = -gain * (dx + dz * gbx) / d0
             vy = -gain * (dy + dz * gby) / d0
+        if x_first is not None and ca >= first_col and cb >= first_col:
+            ux, uy, vx, vy = _pair_row(
+                x_first[ca], x_first[ca + 1], x_first[cb], x_first[cb + 1],
+                0.0 if dz_off is None else dz_off[k], tgrid, tgeo, gain)
         if dz_off is None:
             predicted = (
                 gain * d0
@@ -409,6 +422,27 @@ def ekf_update_group_loglik_at(  # noqa: PLR0913
 
 
 @njit(cache=True)
+def _pair_row(xa, ya, xb, yb, dz_off, tgrid, tgeo, gain):
+    """The range row ``(ux, uy, vx, vy)`` (w.r.t. member a's and member b's ``x, y``) of
+    :func:`phalanx.models.ranging.lifted_range_jacobian` at the given positions, times
+    ``gain``; ``dz_off`` the antennas' known height difference (0 flat), ``tgrid``
+    ``None`` without a terrain (then ``v = -u``). Zero where the members coincide."""
+    dx = xa - xb
+    dy = ya - yb
+    dz = dz_off
+    gax = gay = gbx = gby = 0.0
+    if tgrid is not None:
+        ha, gax, gay, _ = terrain_at(tgrid, tgeo, xa, ya)
+        hb, gbx, gby, _ = terrain_at(tgrid, tgeo, xb, yb)
+        dz += ha - hb
+    d = math.sqrt(dx * dx + dy * dy + dz * dz)
+    if d < _MIN_RANGE_M:
+        return 0.0, 0.0, 0.0, 0.0
+    return (gain * (dx + dz * gax) / d, gain * (dy + dz * gay) / d,
+            -gain * (dx + dz * gbx) / d, -gain * (dy + dz * gby) / d)
+
+
+@njit(cache=True)
 def joseph_scalar_update(x, P, n, p, s, innovation):  # noqa: N803
     """Apply one scalar measurement: ``x += k y`` and the Joseph form
     ``P <- (I - k h) P (I - k h)^T + k r k^T`` with ``p = P h^T``, ``s = h P h^T + r``,
@@ -432,13 +466,14 @@ def joseph_scalar_update(x, P, n, p, s, innovation):  # noqa: N803
 @njit(cache=True)
 def ekf_iterated_update_group(  # noqa: PLR0913
     x, P, n, col_a, col_b, z, var_range, gate, huber_k, tukey_c, cal, iterations,  # noqa: N803
-    x_lin, p, x0, P0, dz_off=None, tgrid=None, tgeo=None,  # noqa: N803
+    x_lin, p, x0, P0, dz_off=None, tgrid=None, tgeo=None, x_first=None, first_col=0,  # noqa: N803
 ):
     """Iterated EKF (Gauss-Newton) update of one member's stacked ranges.
 
     Iteration 1 is :func:`ekf_update_group`; each further one restarts from the prior
     ``(x, P)`` on entry, linearized at the previous iterate. ``x0`` (cap,) and ``P0``
-    (cap, cap) are scratch; ``dz_off``, ``tgrid``, ``tgeo`` as in :func:`ekf_update_group`.
+    (cap, cap) are scratch; ``dz_off``, ``tgrid``, ``tgeo``, ``x_first``, ``first_col`` as
+    in :func:`ekf_update_group`.
     Returns the NIS and dof of the first pass (the innovation at the prior) and the
     used/rejected counts of the last.
     """
@@ -449,7 +484,7 @@ def ekf_iterated_update_group(  # noqa: PLR0913
             P0[i, j] = P[i, j]
     nis, dof, used, rejected = ekf_update_group_at(
         x, P, n, col_a, col_b, z, var_range, gate, huber_k, tukey_c, cal, x_lin, p,
-        dz_off, tgrid, tgeo,
+        dz_off, tgrid, tgeo, x_first, first_col,
     )
     for _ in range(1, iterations):
         for i in range(n):
@@ -459,7 +494,7 @@ def ekf_iterated_update_group(  # noqa: PLR0913
                 P[i, j] = P0[i, j]
         _, _, used, rejected = ekf_update_group_at(
             x, P, n, col_a, col_b, z, var_range, gate, huber_k, tukey_c, cal, x_lin, p,
-            dz_off, tgrid, tgeo,
+            dz_off, tgrid, tgeo, x_first, first_col,
         )
     return nis, dof, used, rejected
 
@@ -471,7 +506,7 @@ def ekf_run(  # noqa: PLR0913
     dep_step, dep_kind, dep_par, dep_rover, full,
     grp_step, grp_start, grp_stop, grp_var, col_a, col_b, z, gate, huber_k, tukey_c, cal,
     anc_step, anc_col, anc_xy, anc_var, dz_off=None, tgrid=None, tgeo=None,
-    launch_samples=4.0,
+    launch_samples=4.0, x_first=None, first_col=0,
 ):
     """A whole stream; see :mod:`phalanx.events` for the order within a step.
 
@@ -487,6 +522,9 @@ def ekf_run(  # noqa: PLR0913
     ranges used and rejected. ``dz_off`` (R,), ``tgrid``, ``tgeo``: the 3-D range model of
     :func:`ekf_update_group` (``None``: flat), the ground motion of :func:`ekf_predict`
     and launches along the ground (:func:`ground_reach`, ``launch_samples`` per cell).
+    ``x_first`` (cap,), ``first_col``: first-estimate Jacobians of node-node ranges
+    (:func:`ekf_update_group`; ``None``: off); a node's first estimate is its mean when it
+    enters the state, reset by an anchor fix.
     """
     k_steps = odometry.shape[0]
     traj = np.zeros((k_steps + 1, n_rovers, 3))
@@ -526,6 +564,9 @@ def ekf_run(  # noqa: PLR0913
                 n = ekf_add_launched(x, P, n, base, reach, q[1], var_reach, q[3], full)
             else:
                 n = ekf_add_prior(x, P, n, q[0], q[1], q[2], q[3], q[4])
+            if x_first is not None:
+                x_first[n - 2] = x[n - 2]
+                x_first[n - 1] = x[n - 1]
             di += 1
         while gi < n_groups and grp_step[gi] == step:
             lo = grp_start[gi]
@@ -533,12 +574,12 @@ def ekf_run(  # noqa: PLR0913
             if dz_off is None:
                 g_nis, g_dof, g_used, g_rej = ekf_update_group(
                     x, P, n, col_a[lo:hi], col_b[lo:hi], z[lo:hi], grp_var[gi], gate, huber_k,
-                    tukey_c, cal, x_lin, p,
+                    tukey_c, cal, x_lin, p, None, None, None, x_first, first_col,
                 )
             else:
                 g_nis, g_dof, g_used, g_rej = ekf_update_group(
                     x, P, n, col_a[lo:hi], col_b[lo:hi], z[lo:hi], grp_var[gi], gate, huber_k,
-                    tukey_c, cal, x_lin, p, dz_off[lo:hi], tgrid, tgeo,
+                    tukey_c, cal, x_lin, p, dz_off[lo:hi], tgrid, tgeo, x_first, first_col,
                 )
             nis[gi] = g_nis
             dof[gi] = g_dof
@@ -547,6 +588,9 @@ def ekf_run(  # noqa: PLR0913
             gi += 1
         while ai < anc_step.shape[0] and anc_step[ai] == step:
             ekf_anchorize(x, P, n, anc_col[ai], anc_xy[ai, 0], anc_xy[ai, 1], anc_var[ai])
+            if x_first is not None:
+                x_first[anc_col[ai]] = anc_xy[ai, 0]
+                x_first[anc_col[ai] + 1] = anc_xy[ai, 1]
             ai += 1
         for r in range(n_rovers):
             base = r * motion_size

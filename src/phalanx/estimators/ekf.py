@@ -23,6 +23,15 @@ Options (``EstimatorSetup.options``):
     bias conservatively.
 ``iterations`` (int, default 1)
     Gauss-Newton iterations of each member's stacked update (iterated EKF); 1 = plain EKF.
+``first_estimate_jacobians`` (bool, default false)
+    linearize every node-node range at the two nodes' first estimates (their means when
+    they entered the state; an anchor fix resets a node's), the predicted range still at
+    the current state: first-estimate Jacobians (FEJ, Huang, Mourikis & Roumeliotis 2008)
+    for the static pairs. Relinearized at moving estimates, repeated ranges of a static
+    pair add information across the pair's separation that it never measured, and the
+    filter grows overconfident; on the built-in ``crater`` scenario this made a quarter of
+    the runs diverge, flat or on terrain (docs/terrain.md "EKF divergence"). Off by
+    default: the thesis EKF, and every number measured with it.
 ``calibrate_range`` (bool, default false)
     estimate a common range bias and scale error as two extra states
     (:mod:`phalanx.estimators.calibration`), priors ``sigma_range_bias_m`` (default 0.5 m)
@@ -75,6 +84,7 @@ class EkfOptions(StrictModel):
     iterations: int = Field(1, ge=1, le=50)
     calibrate_range: bool = False
     gyro_bias_state: bool = True
+    first_estimate_jacobians: bool = False
     sigma_range_bias_m: float = Field(0.5, gt=0.0)
     sigma_range_scale: float = Field(0.01, gt=0.0)
 
@@ -116,6 +126,8 @@ class ExtendedKalmanFilter(Estimator):
         self.state = GaussianState(self.layout, setup, o.sigma_range_bias_m,
                                    o.sigma_range_scale, capacity_nodes)
         self._terrain = kernel_terrain(setup.terrain)
+        self._first: FloatArray | None = (
+            np.zeros(self.state.capacity) if o.first_estimate_jacobians else None)
 
     # --- noise ----------------------------------------------------------------------
     def step_variances(
@@ -154,9 +166,28 @@ class ExtendedKalmanFilter(Estimator):
     def add_launched_node(self, event: NodeLaunched) -> None:
         add_launched_node(self.state, terrain_launch(self.setup, self.state, event),
                           self.setup.augmentation == "full")
+        self._remember_first(event.node)
 
     def add_node_prior(self, event: NodePrior) -> None:
         add_node_prior(self.state, event)
+        self._remember_first(event.node)
+
+    def _remember_first(self, node: int) -> None:
+        """Keep ``node``'s current mean as its first estimate (first-estimate Jacobians)."""
+        if self._first is None:
+            return
+        st = self.state
+        if self._first.shape[0] < st.capacity:  # the state's arrays grew
+            self._first = np.concatenate([self._first,
+                                          np.zeros(st.capacity - self._first.shape[0])])
+        col = st.column(node)
+        self._first[col:col + 2] = st.x[col:col + 2]
+
+    def _first_args(self) -> tuple[Any, ...]:
+        """The kernels' trailing ``(x_first, first_col)``; ``()`` when off."""
+        if self._first is None:
+            return ()
+        return (self._first, self.layout.rover_size)
 
     def update_ranges(self, event: RangesEvent) -> None:
         st = self.state
@@ -169,6 +200,9 @@ class ExtendedKalmanFilter(Estimator):
         x_lin, p = np.empty(cap), np.empty(cap)
         lifted = self._lifted_args(np.full(z.shape, self.steps_seen),
                                    np.full(z.shape, event.member), event.others)
+        first = self._first_args()
+        if first:  # the trailing arguments are positional: pad the flat case's
+            lifted = (lifted or (None, None, None)) + first
         if o.iterations > 1:
             nis, dof, used, rejected = kern.ekf_iterated_update_group(
                 st.x, st.P, st.n, col_a, col_b, z, var, o.gate, o.huber, o.tukey,
@@ -193,6 +227,7 @@ class ExtendedKalmanFilter(Estimator):
 
     def anchorize(self, event: NodeAnchorized) -> None:
         anchorize(self.state, event)
+        self._remember_first(event.node)
 
     def team_estimate(self) -> tuple[FloatArray, FloatArray]:
         """Every rover's pose (R, 3), heading wrapped, and covariance (R, 3, 3)."""
@@ -215,6 +250,8 @@ class ExtendedKalmanFilter(Estimator):
         packed = _pack(stream, lay.rover_size, lay.motion_size,
                        self.setup.augmentation == "full")
         st.reset(len(stream.deployments))
+        if self._first is not None:
+            self._first = np.zeros(st.capacity)
         od = stream.odometry
         odo_var = np.zeros((od.shape[0], 3))
         for r in range(lay.n_rovers):
@@ -231,6 +268,8 @@ class ExtendedKalmanFilter(Estimator):
             packed["anc_step"], packed["anc_col"], packed["anc_xy"], packed["anc_var"],
             *self._lifted_args(stream.range_step, stream.range_member, stream.range_other),
             launch_samples=float(LAUNCH_SAMPLES_PER_CELL),
+            **({} if self._first is None else {
+                "x_first": self._first, "first_col": lay.rover_size}),
         )
         st.n = int(n)
         st.slots = {node: i for i, node in enumerate(stream.node_ids)}

@@ -64,6 +64,8 @@ class UkfOptions(EkfOptions):
     def _no_iterations(self) -> UkfOptions:
         if self.iterations != 1:
             raise ValueError("'iterations' applies to the EKF only")
+        if self.first_estimate_jacobians:  # no Jacobians: the sigma points relinearize
+            raise ValueError("'first_estimate_jacobians' applies to the EKF only")
         return self
 
 

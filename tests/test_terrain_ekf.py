@@ -1,0 +1,165 @@
+"""The EKF on the built-in crater: why it diverged and the first-estimate Jacobians that stop
+it (EKF option ``first_estimate_jacobians``, filter model ``ekf_fej``; docs/terrain.md "EKF
+divergence").
+
+Cause, measured on 300 seeds of the crater scenario (``tests`` below, heavy marker): two
+static nodes observe only their separation, yet the EKF relinearizes their ranges at
+estimates that the rover's ranges keep moving, so repeated ranges of the pair add
+information across the separation; the map and then the rover grow overconfident. It is
+not the terrain: the same scenario without its terrain diverges as often.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from phalanx.estimators import _ekf_kernels as kern
+from phalanx.estimators.base import Estimator
+from phalanx.estimators.ekf import kernel_terrain
+from phalanx.metrics.consistency import chi2_mean_interval, nees, pose_error
+from phalanx.metrics.errors import sample_steps
+from phalanx.models.ranging import lifted_range_jacobian
+from phalanx.scenario import load_scenario
+from phalanx.simulation.run import simulate
+
+DIVERGING_SEEDS = (0, 2, 3, 14)
+"""Crater seeds where the plain EKF diverged (rover RMSE 2.3-3.3 m, time-averaged rover
+NEES 136-408, measured on main e76a78c)."""
+
+
+def _crater(estimator: str = "ekf_fej", flat: bool = False):
+    sc = load_scenario("crater")
+    sc = sc.model_copy(update={"estimator": sc.estimator.model_copy(update={"name": estimator})})
+    return sc.model_copy(update={"terrain": None}) if flat else sc
+
+
+def _rough():
+    from phalanx.models.terrain import rough
+
+    return rough(np.random.default_rng(3), (-40.0, 40.0, -40.0, 40.0), 1.0, 2.0, 6.0)
+
+
+@pytest.mark.parametrize("on_terrain", [True, False])
+def test_pair_row_kernel_is_the_lifted_range_jacobian(on_terrain):
+    """``_pair_row`` (the first-estimate row) = ``lifted_range_jacobian`` at the given
+    positions, with the terrain-gradient terms and the antennas' known offset, times the
+    range scale."""
+    terrain = _rough() if on_terrain else None
+    extra = kernel_terrain(terrain) or (None, None)
+    rng = np.random.default_rng(4)
+    for _ in range(40):
+        a, b = rng.uniform(-30, 30, 2), rng.uniform(-30, 30, 2)
+        dz, gain = (rng.normal(0, 2.0) if on_terrain else 0.0), 1.0 + rng.normal(0, 0.01)
+        _, ja, jb = lifted_range_jacobian(a, b, dz, terrain)
+        got = kern._pair_row(a[0], a[1], b[0], b[1], dz, *extra, gain)
+        np.testing.assert_allclose(got, gain * np.r_[ja[0], ja[1], jb[0], jb[1]], rtol=1e-12,
+                                   atol=1e-12)
+
+
+def _static_pair_tangential_variance(first: bool) -> tuple[float, float]:
+    """Two nodes (columns 3 and 5, after a 3-column rover) with an isotropic prior take 40
+    ranges of their separation; before each, node b's mean is moved 0.3 m across the
+    separation (as the rover's ranges move it through the correlations). Returns the
+    variance of the separation across its first direction before and after."""
+    x = np.zeros(9)
+    x[3:5], x[5:7] = (0.0, 0.0), (20.0, 0.0)
+    P = np.zeros((9, 9))  # noqa: N806
+    P[:7, :7] = np.diag([0.1, 0.1, 0.01, 4.0, 4.0, 4.0, 4.0])
+    g = np.zeros(7)
+    g[[4, 6]] = (1.0, -1.0)  # y_a - y_b: across the first separation (along x)
+    before = float(g @ P[:7, :7] @ g)
+    x_first = x.copy()
+    args = (None, None, None, x_first, 3) if first else ()
+    rng = np.random.default_rng(5)
+    for _ in range(40):
+        x[6] += 0.3
+        z = np.array([20.0 + rng.normal(0.0, 0.2)])
+        kern.ekf_update_group(x, P, 7, np.array([3]), np.array([5]), z, 0.04, np.inf, 0.0, 0.0,
+                              -1, np.empty(9), np.empty(9), *args)
+    return before, float(g @ P[:7, :7] @ g)
+
+
+def test_first_estimate_jacobians_keep_a_static_pair_information_along_its_separation():
+    """With first-estimate Jacobians the pair's ranges leave the variance across its
+    separation as it was (to rounding); relinearized at the moving means they shrink it by
+    more than half though no range measured it: the overconfidence behind the divergence."""
+    before, after = _static_pair_tangential_variance(first=True)
+    assert after == pytest.approx(before, rel=1e-12)
+    before, after = _static_pair_tangential_variance(first=False)
+    assert after < 0.5 * before
+
+
+def test_fej_stops_the_crater_divergence():
+    """At the crater seeds where the plain EKF diverged, ``ekf_fej`` (the scenario's
+    filter) tracks the rover within its covariance; the plain EKF on the same runs still
+    diverges (the cause, reproduced)."""
+    fej, plain = _crater("ekf_fej"), _crater("ekf")
+    for seed in DIVERGING_SEEDS:
+        good = simulate(fej, seed=seed).metrics
+        assert good.rover_rmse_m < 0.6, seed
+        assert good.rover_nees_mean < 8.0, seed
+        bad = simulate(plain, seed=seed).metrics
+        assert bad.rover_rmse_m > 2.0, seed
+        assert bad.rover_nees_mean > 100.0, seed
+
+
+@pytest.mark.parametrize("flat", [False, True])
+def test_compiled_fej_run_is_the_event_loop(flat):
+    """The whole-stream compiled loop with first-estimate Jacobians (first estimates kept at
+    launches and anchor fixes inside the kernel) = the event-by-event handlers."""
+    from phalanx.estimators import make_estimator_for, resolve_filter_model
+    from phalanx.simulation.run import estimator_setup
+    from phalanx.simulation.truth import simulate_truth
+
+    sc = _crater(flat=flat)
+    truth, stream = simulate_truth(sc, np.random.default_rng(0))
+    base, config = resolve_filter_model("ekf_fej", sc.estimator)
+    setup = estimator_setup(sc.model_copy(update={"estimator": config}), truth, 1)
+    compiled = make_estimator_for(base, setup, stream).run(stream)
+    stepped = Estimator.run(make_estimator_for(base, setup, stream), stream)
+    np.testing.assert_allclose(compiled.rover_pose, stepped.rover_pose, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(compiled.final.map_cov, stepped.final.map_cov, rtol=0,
+                               atol=1e-9)
+
+
+def test_fej_is_refused_where_there_are_no_jacobians():
+    """The UKF and the multi-hypothesis bank take the EKF's options but not this one."""
+    from pydantic import ValidationError
+
+    from phalanx.estimators.mhekf import MhekfOptions
+    from phalanx.estimators.ukf import UkfOptions
+
+    for model in (UkfOptions, MhekfOptions):
+        with pytest.raises(ValidationError, match="first_estimate_jacobians|False"):
+            model(first_estimate_jacobians=True)
+
+
+def _rover_nees(scenario, runs: int) -> tuple[float, float, int]:
+    """Mean final and time-averaged rover NEES (3 dof) over seeds ``0..runs-1``, and the
+    number of runs whose time-averaged NEES exceeds 20 (diverged)."""
+    final, averaged = [], []
+    for seed in range(runs):
+        res = simulate(scenario, seed=seed)
+        truth, out = res.truth, res.output
+        idx = sample_steps(truth.times_s.shape[0] - 1, scenario.metrics.rover_samples)[1:]
+        step_nees = nees(pose_error(truth.rover_poses[idx], out.rover_pose[idx]),
+                         out.rover_cov[idx])
+        final.append(float(step_nees[-1]))
+        averaged.append(float(np.mean(step_nees)))
+    return float(np.mean(final)), float(np.mean(averaged)), int(np.sum(np.array(averaged) > 20))
+
+
+@pytest.mark.heavy
+@pytest.mark.parametrize("flat", [False, True])
+def test_fej_rover_nees_on_the_crater_inside_chi_square_bounds(flat):
+    """300 seeded crater runs (about 25 s each way): ``ekf_fej``'s time-averaged rover NEES
+    inside the 95 % chi-square interval of its mean, no run diverged; the plain EKF
+    diverged in more than a tenth of the same runs (63/300 on terrain, 47/300 flat)."""
+    runs = 300
+    lo, hi = chi2_mean_interval(3, runs)
+    _, averaged, diverged = _rover_nees(_crater("ekf_fej", flat), runs)
+    assert lo <= averaged <= hi
+    assert diverged == 0
+    _, _, diverged_plain = _rover_nees(_crater("ekf", flat), runs)
+    assert diverged_plain > runs // 10
