@@ -36,10 +36,12 @@ from phalanx.simulation.run import estimator_setup
 from phalanx.simulation.truth import GroundTruth, simulate_truth
 from phalanx.types import BoolArray, FloatArray
 
-PREDICTABLE_ESTIMATORS = ("ekf", "ukf", "ekf_thesis")
+PREDICTABLE_ESTIMATORS = ("ekf", "ukf", "ekf_thesis", "ekf_fej")
 """Filters the analysis models: the UKF has the EKF's model, so to first order its error;
 ``ekf_thesis`` is the EKF with the thesis' filter model (white gyro and speed noise, eq. 37
-launch covariance), the mismatched case."""
+launch covariance), the mismatched case; ``ekf_fej`` (first-estimate Jacobians) is the
+EKF's analysis exactly, the analysis being linearized at the true geometry, where first and
+current estimates coincide."""
 
 CHI2_2DOF_95 = 5.991464547107979  # 95 % quantile of chi-square with 2 dof
 DEFAULT_DRAWS = 4
