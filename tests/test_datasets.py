@@ -257,10 +257,12 @@ def test_multilateration_reports_flip_ambiguity():
 # 0.61 / 0.67, ekf_thesis 0.61 / 0.67, UKF 0.63 / 0.68, iSAM2 0.85 / 0.76, batch 0.95 / 1.06;
 # unknown EKF 0.27 / 0.52, ekf_thesis 0.27 / 0.52, UKF 0.71 / 0.71, iSAM2 0.18 / 0.55.
 # Bounds: the measurement plus about 12 % and 0.04 m, so that a regression fails.
+# ekf_fej = ekf on Plaza 2 (0.61 / 0.67, 0.27 / 0.52: its beacons do not range each other,
+# so no range is a node-node one).
 DEPLOYED_BOUNDS = {"ekf": (0.72, 0.79), "ekf_thesis": (0.72, 0.79), "ukf": (0.75, 0.8),
-                   "isam2": (0.99, 0.89), "batch": (1.1, 1.23)}
+                   "isam2": (0.99, 0.89), "batch": (1.1, 1.23), "ekf_fej": (0.72, 0.79)}
 UNKNOWN_BOUNDS = {"ekf": (0.34, 0.62), "ekf_thesis": (0.34, 0.62), "ukf": (0.84, 0.84),
-                  "isam2": (0.24, 0.66)}
+                  "isam2": (0.24, 0.66), "ekf_fej": (0.34, 0.62)}
 NO_BOUND = {"mhekf": "mhekf on Plaza 2: 2.1 / 9.2 m deployed, 43 / 11 m unknown (46 s CPU); "
             "issue 11's estimator, no bound until it works on real data",
             "rbpf": "rbpf on Plaza 2: 5.4 / 12.0 m deployed, 5.9 / 11.3 m unknown; issue 11's "
