@@ -251,4 +251,42 @@ def test_ground_reach_kernel_is_the_along_ground_landing():
         land = terrain_landing_point(start, bearing, rho, terrain)
         got = kern.ground_reach(grid, geo, start[0], start[1], bearing, rho,
                                 float(LAUNCH_SAMPLES_PER_CELL))
-        assert got == pytest.approx(float(np.hypot(*(land - start))), abs=1e-9)
+        assert got[0] == pytest.approx(float(np.hypot(*(land - start))), abs=1e-9)
+
+
+def test_ground_launch_kernels_are_the_landing_jacobians():
+    """``ground_reach``'s derivatives and ``ekf_add_launched_ground`` = the landing point
+    and ``G_x P G_x^T + J_l P_l J_l^T`` (with the cross-covariance ``G_x P``; thesis mode:
+    the position block, no cross terms) from ``terrain_landing_jacobians`` on a rough
+    terrain, for random states, launches and both augmentations."""
+    from phalanx.estimators.ekf import kernel_terrain
+    from phalanx.models.deployment import LAUNCH_SAMPLES_PER_CELL, terrain_landing_jacobians
+
+    terrain = _rough_terrain()
+    grid, geo = kernel_terrain(terrain)
+    rng = np.random.default_rng(9)
+    for trial in range(N_TRIALS):
+        full = bool(trial % 2)
+        st = _random_state(rng, 0.05, None, None, 2)
+        n = st.n
+        st.x[:2] = rng.uniform(-20.0, 20.0, 2)
+        rho, beta = rng.uniform(2.0, 30.0), rng.uniform(-np.pi, np.pi)
+        var_r, var_b = (0.1 * rho) ** 2, np.radians(5.0) ** 2
+        x0, p0 = st.x[:n].copy(), st.P[:n, :n].copy()
+        land, j_pos, j_bearing, j_range = terrain_landing_jacobians(
+            x0[:2], x0[2] + beta, rho, terrain)
+        reach, *d_reach = kern.ground_reach(grid, geo, x0[0], x0[1], x0[2] + beta, rho,
+                                            float(LAUNCH_SAMPLES_PER_CELL))
+        assert kern.ekf_add_launched_ground(st.x, st.P, n, 0, reach, beta, *d_reach, var_r,
+                                            var_b, full) == n + 2
+        g = np.zeros((2, n))
+        g[:, :2], g[:, 2] = j_pos, j_bearing
+        jac_l = np.column_stack([j_range, j_bearing])
+        launch = jac_l @ np.diag([var_r, var_b]) @ jac_l.T
+        np.testing.assert_allclose(st.x[n:n + 2], land, rtol=0, atol=1e-9)
+        block = g @ p0 @ g.T if full else p0[:2, :2]
+        np.testing.assert_allclose(st.P[n:n + 2, n:n + 2], block + launch, rtol=1e-9,
+                                   atol=1e-9)
+        cross = g @ p0 if full else np.zeros((2, n))
+        np.testing.assert_allclose(st.P[n:n + 2, :n], cross, rtol=1e-9, atol=1e-9)
+        np.testing.assert_array_equal(st.P[:n, n:n + 2], st.P[n:n + 2, :n].T)

@@ -57,6 +57,48 @@ def test_pair_row_kernel_is_the_lifted_range_jacobian(on_terrain):
                                    atol=1e-12)
 
 
+@pytest.mark.parametrize("terrain_kind", ["rough", "level"])
+def test_landing_jacobians_are_the_central_differences(terrain_kind):
+    """``terrain_landing_jacobians`` (along the ground) = central differences of
+    ``terrain_landing_point`` w.r.t. the launch position, the bearing and the range on a
+    rough terrain (ranges 26-45 m, where the profile's sample count stays fixed under the
+    difference step; the bilinear surface's gradient jumps at cell edges), and
+    ``landing_jacobians`` on level ground."""
+    from phalanx.models.deployment import (
+        landing_jacobians,
+        terrain_landing_jacobians,
+        terrain_landing_point,
+    )
+    from phalanx.models.terrain import Terrain
+
+    terrain = _rough() if terrain_kind == "rough" else Terrain(
+        np.full((81, 81), 3.0), (-40.0, -40.0), (1.0, 1.0))
+    rng = np.random.default_rng(12)
+    eps = 1e-7  # small: a larger step moves some of the 100-180 samples across a cell edge
+    for _ in range(25):
+        p, bearing = rng.uniform(-10.0, 10.0, 2), rng.uniform(-np.pi, np.pi)
+        rho = rng.uniform(26.0, 45.0) if terrain_kind == "rough" else rng.uniform(1.0, 30.0)
+        land, j_pos, j_bearing, j_range = terrain_landing_jacobians(p, bearing, rho, terrain)
+
+        def at(dp=(0.0, 0.0), db=0.0, dr=0.0, p=p, bearing=bearing, rho=rho):
+            return terrain_landing_point(p + np.asarray(dp), bearing + db, rho + dr, terrain)
+
+        np.testing.assert_allclose(land, at(), rtol=0, atol=1e-9)
+        num_pos = np.column_stack([(at(dp=eps * e) - at(dp=-eps * e)) / (2 * eps)
+                                   for e in np.eye(2)])
+        np.testing.assert_allclose(j_pos, num_pos, rtol=0, atol=1e-6)
+        np.testing.assert_allclose(j_bearing, (at(db=eps) - at(db=-eps)) / (2 * eps),
+                                   rtol=0, atol=1e-5)
+        np.testing.assert_allclose(j_range, (at(dr=eps) - at(dr=-eps)) / (2 * eps),
+                                   rtol=0, atol=1e-6)
+        if terrain_kind == "level":
+            pose = np.array([*p, bearing])
+            jac_pose, jac_launch = landing_jacobians(pose, rho, 0.0)
+            np.testing.assert_allclose(j_pos, jac_pose[:, :2], atol=1e-12)
+            np.testing.assert_allclose(j_bearing, jac_pose[:, 2], atol=1e-9)
+            np.testing.assert_allclose(j_range, jac_launch[:, 0], atol=1e-12)
+
+
 def _static_pair_tangential_variance(first: bool) -> tuple[float, float]:
     """Two nodes (columns 3 and 5, after a 3-column rover) with an isotropic prior take 40
     ranges of their separation; before each, node b's mean is moved 0.3 m across the

@@ -33,29 +33,55 @@ _MIN_VARIANCE = 1e-12  # m^2: an innovation std below 1 micrometre carries no in
 @njit(cache=True)
 def ground_reach(grid, geo, px, py, bearing, range_m, samples_per_cell):
     """Horizontal reach (m) of a launch ``range_m`` along the ground from ``(px, py)`` toward
-    ``bearing``: :func:`phalanx.models.deployment.terrain_landing_point` (``along_ground``)
-    inlined, with its sampling (``samples_per_cell`` per grid spacing, at least 100 over the
-    range) and its linear interpolation of the arc length; held to it by
-    ``tests/test_kernels_model.py``."""
+    ``bearing`` and its derivatives w.r.t. ``px``, ``py``, ``bearing`` and ``range_m``:
+    :func:`phalanx.models.deployment.terrain_landing_point` (``along_ground``) and
+    ``terrain_landing_jacobians`` inlined, with their sampling (``samples_per_cell`` per
+    grid spacing, at least 100 over the range) and the linear interpolation of the arc
+    length; held to them by ``tests/test_kernels_model.py``. Returns ``(reach, d_px, d_py,
+    d_bearing, d_range)``."""
     if range_m <= 0.0:
-        return 0.0
+        return 0.0, 0.0, 0.0, 0.0, 1.0
     c = math.cos(bearing)
     s = math.sin(bearing)
     step = min(min(geo[2], geo[3]) / samples_per_cell, range_m / 100.0)
     n = max(2, int(math.ceil(range_m / step)) + 1)
     ds = range_m / (n - 1)
+    d_ds = 1.0 / (n - 1)
     arc = 0.0
-    h_prev = terrain_at(grid, geo, px, py)[0]
+    d_arc = np.zeros(4)  # d arc / d (px, py, bearing, range)
+    h_prev, gx, gy, _ = terrain_at(grid, geo, px, py)
+    dh_prev = np.array([gx, gy, 0.0, 0.0])
+    dh = np.empty(4)
+    d_seg = np.empty(4)
     for k in range(1, n):
         sk = k * ds if k < n - 1 else range_m
-        h = terrain_at(grid, geo, px + sk * c, py + sk * s)[0]
+        h, gx, gy, _ = terrain_at(grid, geo, px + sk * c, py + sk * s)
+        dh[0] = gx
+        dh[1] = gy
+        dh[2] = k * ds * (gy * c - gx * s)
+        dh[3] = (gx * c + gy * s) * k * d_ds
         s_prev = (k - 1) * ds
-        seg = math.hypot(sk - s_prev, h - h_prev)
+        rise = h - h_prev
+        seg = math.hypot(sk - s_prev, rise)
+        for i in range(4):
+            d_seg[i] = rise * (dh[i] - dh_prev[i]) / seg if seg > 0.0 else 0.0
+        d_seg[3] += ds * d_ds / seg if seg > 0.0 else 0.0
         if arc + seg >= range_m:
-            return s_prev + (range_m - arc) / seg * (sk - s_prev) if seg > 0.0 else s_prev
+            if seg <= 0.0:
+                return s_prev, 0.0, 0.0, 0.0, (k - 1) * d_ds
+            t = (range_m - arc) / seg
+            out = np.empty(4)
+            for i in range(4):
+                d_t = ((1.0 if i == 3 else 0.0) - d_arc[i] - t * d_seg[i]) / seg
+                out[i] = ds * d_t
+            out[3] += (k - 1) * d_ds + t * d_ds
+            return s_prev + t * (sk - s_prev), out[0], out[1], out[2], out[3]
         arc += seg
+        for i in range(4):
+            d_arc[i] += d_seg[i]
+            dh_prev[i] = dh[i]
         h_prev = h
-    return range_m
+    return range_m, 0.0, 0.0, 0.0, 1.0
 
 
 @njit(cache=True)
@@ -190,6 +216,60 @@ def ekf_add_launched(x, P, n, base, range_m, azimuth, var_range, var_azimuth, fu
         a00 = P[n, i0] + g0 * P[n, i2]
         a01 = P[n, i1] + g1 * P[n, i2]
         a11 = P[n + 1, i1] + g1 * P[n + 1, i2]
+    else:
+        for j in range(n):
+            P[n, j] = 0.0
+            P[n + 1, j] = 0.0
+            P[j, n] = 0.0
+            P[j, n + 1] = 0.0
+        a00 = P[i0, i0]
+        a01 = P[i0, i1]
+        a11 = P[i1, i1]
+    P[n, n] = a00 + l00
+    P[n, n + 1] = a01 + l01
+    P[n + 1, n] = a01 + l01
+    P[n + 1, n + 1] = a11 + l11
+    return n + 2
+
+
+@njit(cache=True)
+def ekf_add_launched_ground(  # noqa: PLR0913
+    x, P, n, base, reach, azimuth, d_px, d_py, d_bearing, d_range, var_range, var_azimuth,  # noqa: N803
+    full,
+):
+    """:func:`ekf_add_launched` on terrain: the node lands ``reach`` (:func:`ground_reach`,
+    with its derivatives ``d_*`` w.r.t. the rover's ``x``, ``y``, the bearing and the launch
+    range) from the rover along ``heading + azimuth``. ``G_x`` (2, 3) and ``J_l`` (2, 2) are
+    the analytic Jacobians of the landing point
+    (:func:`phalanx.models.deployment.terrain_landing_jacobians`); ``full`` as there
+    (otherwise the rover's position block plus ``J_l P_l J_l^T``). Returns ``n + 2``."""
+    i0 = base
+    i1 = base + 1
+    i2 = base + 2
+    bc = math.cos(x[i2] + azimuth)
+    bs = math.sin(x[i2] + azimuth)
+    # G_x rows over (x, y, heading); the heading enters through the bearing
+    g00 = 1.0 + bc * d_px
+    g01 = bc * d_py
+    g02 = -reach * bs + bc * d_bearing
+    g10 = bs * d_px
+    g11 = 1.0 + bs * d_py
+    g12 = reach * bc + bs * d_bearing
+    # J_l columns over (range, azimuth): the azimuth column is G_x's heading column
+    l00 = g02 * g02 * var_azimuth + bc * bc * d_range * d_range * var_range
+    l01 = g02 * g12 * var_azimuth + bc * bs * d_range * d_range * var_range
+    l11 = g12 * g12 * var_azimuth + bs * bs * d_range * d_range * var_range
+    x[n] = x[i0] + reach * bc
+    x[n + 1] = x[i1] + reach * bs
+    if full:
+        for j in range(n):
+            P[n, j] = g00 * P[i0, j] + g01 * P[i1, j] + g02 * P[i2, j]
+            P[n + 1, j] = g10 * P[i0, j] + g11 * P[i1, j] + g12 * P[i2, j]
+            P[j, n] = P[n, j]
+            P[j, n + 1] = P[n + 1, j]
+        a00 = g00 * P[n, i0] + g01 * P[n, i1] + g02 * P[n, i2]
+        a01 = g10 * P[n, i0] + g11 * P[n, i1] + g12 * P[n, i2]
+        a11 = g10 * P[n + 1, i0] + g11 * P[n + 1, i1] + g12 * P[n + 1, i2]
     else:
         for j in range(n):
             P[n, j] = 0.0
@@ -554,14 +634,15 @@ def ekf_run(  # noqa: PLR0913
             q = dep_par[di]
             if dep_kind[di] == 0:
                 base = dep_rover[di] * motion_size
-                reach = q[0]
-                var_reach = q[2]
-                if tgrid is not None and reach > 0.0:
+                if tgrid is not None and q[0] > 0.0:
                     # on terrain: the launch lands its range along the ground (the map)
-                    reach = ground_reach(tgrid, tgeo, x[base], x[base + 1],
-                                         x[base + 2] + q[1], q[0], launch_samples)
-                    var_reach = q[2] * (reach / q[0]) ** 2
-                n = ekf_add_launched(x, P, n, base, reach, q[1], var_reach, q[3], full)
+                    reach, d_px, d_py, d_b, d_r = ground_reach(
+                        tgrid, tgeo, x[base], x[base + 1], x[base + 2] + q[1], q[0],
+                        launch_samples)
+                    n = ekf_add_launched_ground(x, P, n, base, reach, q[1], d_px, d_py, d_b,
+                                                d_r, q[2], q[3], full)
+                else:
+                    n = ekf_add_launched(x, P, n, base, q[0], q[1], q[2], q[3], full)
             else:
                 n = ekf_add_prior(x, P, n, q[0], q[1], q[2], q[3], q[4])
             if x_first is not None:

@@ -164,8 +164,11 @@ class ExtendedKalmanFilter(Estimator):
         )
 
     def add_launched_node(self, event: NodeLaunched) -> None:
-        add_launched_node(self.state, terrain_launch(self.setup, self.state, event),
-                          self.setup.augmentation == "full")
+        full = self.setup.augmentation == "full"
+        if self._terrain and self.setup.launch_mode == "along_ground" and event.range_m > 0.0:
+            add_ground_launched_node(self.state, event, self._terrain, full)
+        else:
+            add_launched_node(self.state, terrain_launch(self.setup, self.state, event), full)
         self._remember_first(event.node)
 
     def add_node_prior(self, event: NodePrior) -> None:
@@ -318,6 +321,25 @@ def add_launched_node(state: GaussianState, event: NodeLaunched, full: bool) -> 
         event.azimuth_rad, event.sigma_range_m**2, event.sigma_azimuth_rad**2, full)
 
 
+def add_ground_launched_node(state: GaussianState, event: NodeLaunched,
+                             terrain: tuple[FloatArray, ...], full: bool) -> None:
+    """A node launched along the ground of ``terrain`` (:func:`kernel_terrain`) enters
+    ``state`` by the launch augmentation with the analytic Jacobians of the landing over the
+    map (:func:`~phalanx.estimators._ekf_kernels.ground_reach` and
+    ``ekf_add_launched_ground``, held to
+    :func:`phalanx.models.deployment.terrain_landing_jacobians` by
+    tests/test_kernels_model.py): the same kernels as the compiled whole-stream loop."""
+    state.new_slot(event.node)
+    base = state.layout.rover_columns(event.rover)[0]
+    x = state.x
+    reach, d_px, d_py, d_bearing, d_range = kern.ground_reach(
+        *terrain, x[base], x[base + 1], x[base + 2] + event.azimuth_rad, event.range_m,
+        float(LAUNCH_SAMPLES_PER_CELL))
+    state.n = kern.ekf_add_launched_ground(
+        x, state.P, state.n, base, reach, event.azimuth_rad, d_px, d_py, d_bearing, d_range,
+        event.sigma_range_m**2, event.sigma_azimuth_rad**2, full)
+
+
 def add_node_prior(state: GaussianState, event: NodePrior) -> None:
     """A node with an absolute prior enters ``state`` uncorrelated with the rest (the
     linear handler every Kalman filter shares)."""
@@ -398,5 +420,6 @@ def _pack(stream: EventStream, rover_size: int, motion_size: int, full: bool) ->
     }
 
 
-__all__ = ["EkfOptions", "ExtendedKalmanFilter", "add_launched_node", "add_node_prior",
+__all__ = ["EkfOptions", "ExtendedKalmanFilter", "add_ground_launched_node",
+           "add_launched_node", "add_node_prior",
            "anchorize", "kernel_terrain", "parse_options", "terrain_launch"]

@@ -111,9 +111,8 @@ def terrain_landing_point(
     if range_m <= 0.0:
         return start.copy()
     u = np.array([math.cos(bearing_rad), math.sin(bearing_rad)])
-    step = min(min(terrain.spacing_m) / LAUNCH_SAMPLES_PER_CELL, range_m / 100.0)
     reach = range_m if mode == "along_ground" else BALLISTIC_REACH * range_m
-    s = np.linspace(0.0, reach, max(2, math.ceil(reach / step) + 1))
+    s = np.linspace(0.0, reach, _profile_samples(range_m, reach, terrain))
     ground = terrain.height(start[None, :] + s[:, None] * u[None, :])
     if mode == "along_ground":
         arc = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(s), np.diff(ground)))])
@@ -128,6 +127,55 @@ def terrain_landing_point(
     j = int(hit[0]) + 1
     return start + _arc_crossing(s[j - 1], s[j], above[j - 1], ground[j] - ground[j - 1],
                                  tan_a, range_m) * u
+
+
+def terrain_landing_jacobians(
+    position_xy: FloatArray, bearing_rad: float, range_m: float, terrain: Terrain,
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """:func:`terrain_landing_point` (``along_ground``) and its analytic Jacobians.
+
+    Returns the landing point ``L`` (2,), ``dL/d position_xy`` (2, 2), ``dL/d bearing_rad``
+    (2,) and ``dL/d range_m`` (2,), exact for the sampled profile of
+    :func:`terrain_landing_point`: with ``h_i`` the ground at the samples ``s_i = i rho /
+    (n - 1)`` and ``g_i`` its gradient there, ``dh_i/dp = g_i``, ``dh_i/d bearing = s_i g_i .
+    u_perp``, ``dh_i/d rho = (s_i / rho) g_i . u``; the arc length is the sum of
+    ``hypot(ds, h_i - h_(i-1))`` and the reach ``s*`` interpolates it linearly in the segment
+    where it passes ``rho``; ``L = p + s* u``. On level ground ``dL/dp = I``, ``dL/d
+    bearing = rho u_perp``, ``dL/d rho = u``: :func:`landing_jacobians`. Where the bilinear
+    surface has a kink (a cell edge under a sample) it is the one-sided derivative.
+    """
+    start = np.asarray(position_xy, dtype=float)[:2]
+    u = np.array([math.cos(bearing_rad), math.sin(bearing_rad)])
+    u_perp = np.array([-u[1], u[0]])
+    if range_m <= 0.0:
+        return start.copy(), np.eye(2), np.zeros(2), u
+    n = _profile_samples(range_m, range_m, terrain)
+    s = np.linspace(0.0, range_m, n)
+    pts = start[None, :] + s[:, None] * u[None, :]
+    ground, grad = terrain.height(pts), terrain.gradient(pts)
+    # derivatives of every sample's height w.r.t. (px, py, bearing, rho): (n, 4)
+    d_ground = np.column_stack([grad, s * (grad @ u_perp), (grad @ u) * s / range_m])
+    ds = range_m / (n - 1)
+    d_ds = np.array([0.0, 0.0, 0.0, 1.0 / (n - 1)])
+    rise = np.diff(ground)
+    seg = np.hypot(ds, rise)
+    d_seg = (ds * d_ds[None, :] + rise[:, None] * np.diff(d_ground, axis=0)) / seg[:, None]
+    arc = np.concatenate([[0.0], np.cumsum(seg)])
+    j = min(max(int(np.searchsorted(arc, range_m)), 1), n - 1)  # arc[j-1] < rho <= arc[j]
+    t = (range_m - arc[j - 1]) / seg[j - 1]
+    d_t = (np.array([0.0, 0.0, 0.0, 1.0]) - d_seg[: j - 1].sum(axis=0)
+           - t * d_seg[j - 1]) / seg[j - 1]
+    reach = s[j - 1] + t * ds
+    d_reach = np.array([0.0, 0.0, 0.0, s[j - 1] / range_m]) + ds * d_t + t * d_ds
+    return (start + reach * u, np.eye(2) + np.outer(u, d_reach[:2]),
+            reach * u_perp + d_reach[2] * u, d_reach[3] * u)
+
+
+def _profile_samples(range_m: float, reach_m: float, terrain: Terrain) -> int:
+    """Samples of a launch profile out to ``reach_m``: :data:`LAUNCH_SAMPLES_PER_CELL` per
+    grid spacing, at least 100 over ``range_m``."""
+    step = min(min(terrain.spacing_m) / LAUNCH_SAMPLES_PER_CELL, range_m / 100.0)
+    return max(2, math.ceil(reach_m / step) + 1)
 
 
 def _arc_crossing(s0: float, s1: float, above0: float, rise_m: float, tan_a: float,
