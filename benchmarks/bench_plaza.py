@@ -33,6 +33,7 @@ import numpy as np
 
 from phalanx.datasets import load_cmu
 from phalanx.datasets.evaluate import evaluate_recording
+from phalanx.errors import ConfigError
 from phalanx.estimators import available_estimators
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -47,8 +48,6 @@ OPTIONS: dict[str, dict[str, object]] = {
 }
 SLOW = {"ekf_batch"}
 UNKNOWN_SKIP = {
-    "batch": "not run: an offline smoother has no online rover estimate to place beacons "
-             "with (measured: 150 s, beacons not placed)",
     "ekf_batch": "not run (slow: one replay per beacon; --slow-unknown)",
 }
 
@@ -156,11 +155,13 @@ def scaling(recording, shares=(0.25, 0.5, 0.75, 1.0)) -> str:
 
 
 def consistency(recording, names=("ekf", "ukf", "isam2")) -> str:
-    """Real-data NEES (rover position vs RTK ground truth, 2 dof) and NIS per dof."""
+    """Real-data NEES (rover position vs RTK ground truth, 2 dof) and NIS: per dof, and the
+    median over single ranges against the chi-square(1) median (robust to NLOS ranges)."""
     from scipy.stats import chi2
 
-    lines = ["| estimator | mode | mean NEES (2 dof) | inside 3 sigma | NIS per dof |",
-             "|---|---|---|---|---|"]
+    lines = ["| estimator | mode | mean NEES (2 dof) | inside 3 sigma | NIS per dof | "
+             "median NIS / chi2(1) median |",
+             "|---|---|---|---|---|---|"]
     for mode in ("deployed", "unknown"):
         for name in names:
             res = evaluate_recording(recording, name, mode)
@@ -169,7 +170,10 @@ def consistency(recording, names=("ekf", "ukf", "isam2")) -> str:
             nees = np.einsum("ki,kij,kj->k", err, np.linalg.inv(out.rover_cov[:, :2, :2]), err)
             inside = float(np.mean(nees < chi2.ppf(0.9973, 2)))
             nis = float(out.nis.sum() / max(out.nis_dof.sum(), 1))
-            lines.append(f"| {name} | {mode} | {np.mean(nees):.2f} | {inside:.0%} | {nis:.2f} |")
+            single = out.nis[out.nis_dof == 1]
+            med = float(np.median(single)) / chi2.median(1) if single.size else math.nan
+            lines.append(f"| {name} | {mode} | {np.mean(nees):.2f} | {inside:.0%} | {nis:.2f} "
+                         f"| {med:.2f} |")
     return "\n".join(lines)
 
 
@@ -181,12 +185,16 @@ def run_one(
     result = None
     reps = 1 if name in SLOW else repeat
     kw = {"robust": False, "standstill_bias": False} if plain else {}
+    start = time.perf_counter()
     try:
         if name not in SLOW:  # warm-up: JIT compilation, imports
             evaluate_recording(recording, name, mode, options=opts, **kw)
         for _ in range(reps):
             result = evaluate_recording(recording, name, mode, options=opts, **kw)
             times.append(result.wall_time_s)
+    except ConfigError as exc:  # a documented refusal: say how fast and why
+        return {"estimator": name, "mode": mode,
+                "error": f"refused after {time.perf_counter() - start:.2f} s: {exc}"[:200]}
     except Exception as exc:  # report, do not hide, an estimator that fails on real data
         return {"estimator": name, "mode": mode, "error": f"{type(exc).__name__}: {exc}"[:160]}
     assert result is not None
@@ -239,7 +247,8 @@ def table(rows: list[dict[str, object]], ref: dict[str, float]) -> str:
     ]
     for r in rows:
         if "error" in r:
-            what = r["error"] if str(r["error"]).startswith("not run") else f"fails: {r['error']}"
+            what = (r["error"] if str(r["error"]).startswith(("not run", "refused"))
+                    else f"fails: {r['error']}")
             out.append(f"| {r['estimator']} | {r['mode']} | {what} | | | | | | |")
             continue
         out.append(
@@ -333,7 +342,8 @@ Dead reckoning from the raw odometry has a path RMSE of 31.6 m on this file (a t
 bias of -0.0070 rad/s, visible while the robot stands still for its first 17 s). All runs
 but the "plain" ones use the real-data defaults of `phalanx.datasets.evaluate`
 (docs/datasets.md): the standstill turn-rate bias removed, process noise from the
-documented wheel-odometry random walks, range sigma 0.3 m, Huber k = 2 and a 5-sigma gate
+documented wheel-odometry random walks, the range sigma from the recording's own standstill
+(0.44 m, docs/datasets.md), Huber k = 2 and a 5-sigma gate
 where the estimator accepts them, and the common range scale and bias as states (priors
 10 %, 1 m) where it accepts that. Plaza 2's ranges
 are about 7 % long (the calibrated filters find +0.067 to +0.071): estimators without range
@@ -350,25 +360,10 @@ about 46 s in) and replays the history
 with the beacons present; the odometry fixes the metric scale (no odometry scale state).
 The path RMSE includes the first 46 s before any beacon is placed, as output at the time.
 "aligned" applies the rigid transform that best fits the estimated path to the ground truth
-(ATE-style) to path and beacons: in unknown mode only the start pose and the odometry fix the
-orientation, and most of the filters' absolute error is a rotation of the whole solution by
-2 to 3 degrees; their shape (aligned beacon RMSE) is as good as in deployed mode.
-
-Sensitivity (unknown mode, the one setting an unknown-mode user meets: the weak prior that
-the replay gives a freshly fitted beacon, `replay_prior_std_m`, default 5 m chosen before
-this measurement): beacon / path RMSE
-
-| replay_prior_std_m | 2 | 3 | 5 | 7 | 10 |
-|---|---|---|---|---|---|
-| UKF | 1.01 / 1.27 | 0.74 / 1.10 | 1.48 / 1.60 | 2.44 / 2.31 | 2.14 / 2.13 |
-| EKF | 2.96 / 2.60 | 2.29 / 2.13 | 1.69 / 1.41 | 7.08 / 5.77 | 4.86 / 4.04 |
-
-For the filters the spread is the orientation: it varies by several degrees with small
-changes (also with the heading random walk), because in a filter the orientation is settled
-during the first minute, while the beacons are still weakly known and the heading random
-walk lets the whole solution turn; the odometry heading also keeps a 1.5 % turn-scale error
-that nothing here models. The iSAM2 smoother, which relinearises over the whole history with
-the range calibration, does not show that rotation.
+(ATE-style) to path and beacons. In unknown mode only the start pose fixes the frame; the
+estimation runs with the start pose fixed and its uncertainty is composed into the
+covariances afterwards (docs/datasets.md, "The frame in unknown mode"), which keeps the
+filters from turning the whole solution (before: 2 to 5 degrees).
 
 The GTSAM example itself reaches 5.6 m beacon and 3.7 m path RMSE here (the issue quotes
 roughly 4-5 m and 3 m; its random landmark start is replaced by the first-range start
@@ -393,8 +388,7 @@ def goal_note(rows: list[dict[str, object]]) -> str:
         f"tuned to the file) is {'met' if met else 'not met'}. The defaults used are the "
         "documented generic ones of docs/datasets.md (that range calibration and the "
         "standstill bias removal are on at all was decided after checking this file against "
-        "its ground truth); the filters reach the goal only at an initialisation setting "
-        "picked after seeing the results (sensitivity table), shown rather than adopted."
+        "its ground truth); the held-out-style variants below check them off this file."
     )
 
 

@@ -1,7 +1,7 @@
 """Plaza 2 variants (phalanx.datasets.variants): the same defaults on recordings derived
 from Plaza 2 that differ where held-out recordings differ (issue 10): a 45 s initial
 standstill (as the held-out recording has; Plaza 2: about 17 s), a dropped beacon (each of
-the four in turn), a start 60 s and 120 s into the drive.
+the four in turn), starts 30 to 200 s into the drive (``STARTS_S``).
 
 For every variant, estimator and mode: beacon and path RMSE against RTK ground truth, dead
 reckoning's path RMSE, the rotation of the best rigid alignment, and the share of steps
@@ -30,13 +30,17 @@ from phalanx.datasets.evaluate import RealDataNoise, evaluate_recording
 from phalanx.datasets.variants import drop_beacon, later_start, longer_standstill
 
 
+STARTS_S = (30.0, 45.0, 60.0, 90.0, 120.0, 150.0, 200.0)
+"""Later starts: in the middle of the drive, no standstill to calibrate anything from."""
+
+
 def variants(recording) -> dict[str, object]:
     """Name -> recording: the original and its variants."""
     out: dict[str, object] = {"plaza2": recording,
                               "standstill 45 s": longer_standstill(recording, 28.0)}
     for b in recording.beacon_ids:
         out[f"without beacon {b}"] = drop_beacon(recording, int(b))
-    for start in (60.0, 120.0):
+    for start in STARTS_S:
         out[f"start at {start:g} s"] = later_start(recording, start)
     return out
 

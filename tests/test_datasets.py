@@ -263,10 +263,10 @@ DEPLOYED_BOUNDS = {"ekf": (0.72, 0.79), "ekf_thesis": (0.72, 0.79), "ukf": (0.75
                    "isam2": (0.99, 0.89), "batch": (1.1, 1.23), "ekf_fej": (0.72, 0.79)}
 UNKNOWN_BOUNDS = {"ekf": (0.34, 0.62), "ekf_thesis": (0.34, 0.62), "ukf": (0.84, 0.84),
                   "isam2": (0.24, 0.66), "ekf_fej": (0.34, 0.62)}
-NO_BOUND = {"mhekf": "mhekf on Plaza 2: 2.1 / 9.2 m deployed, 43 / 11 m unknown (46 s CPU); "
-            "issue 11's estimator, no bound until it works on real data",
-            "rbpf": "rbpf on Plaza 2: 5.4 / 12.0 m deployed, 5.9 / 11.3 m unknown; issue 11's "
-            "estimator, no bound until it works on real data"}
+NO_BOUND = {name: f"{name}: issue 11's estimator, changing on main (2026-12-15 on Plaza 2: "
+            f"{figures}; benchmarks/bench_plaza.py); no bound until it works on real data"
+            for name, figures in (("mhekf", "2.0 / 8.1 m deployed"),
+                                  ("rbpf", "2.9 / 2.5 m deployed"))}
 UNKNOWN_OPTIONS: dict[str, dict] = {}
 DEPLOYED_OPTIONS: dict[str, dict] = {}
 SLOW = {"ekf_batch"}  # 19 s CPU on Plaza 2: benchmarks/bench_smoother_parameters.py

@@ -59,18 +59,19 @@ def test_later_start_starts_at_the_truth(plaza):
 
 
 # measured on 2026-12-15 (benchmarks/bench_plaza_variants.py; range sigma from the
-# recording's standstill, unknown mode pinned at the start pose, a turn-rate bias state where
-# no standstill calibrates it), bounds about 10 % above: beacon RMSE, path RMSE [m]
+# recording's standstill or the CMU radios' 0.44 m, unknown mode pinned at the start pose, a
+# turn-rate bias state where no standstill calibrates it), bounds about 10 % above: beacon
+# RMSE, path RMSE [m]
 MEASURED = {
     ("ekf", "standstill", "deployed"): (0.66, 0.72),
     ("ekf", "standstill", "unknown"): (0.41, 0.61),
     ("ekf", "without beacon 0", "deployed"): (0.38, 0.45),
     ("ekf", "without beacon 0", "unknown"): (0.25, 0.57),
-    ("ekf", "start at 120 s", "deployed"): (0.70, 0.91),
-    ("ekf", "start at 120 s", "unknown"): (0.51, 0.83),
+    ("ekf", "start at 120 s", "deployed"): (0.70, 0.88),
+    ("ekf", "start at 120 s", "unknown"): (0.60, 0.89),
     ("ukf", "standstill", "unknown"): (0.80, 0.78),
     ("ukf", "without beacon 0", "unknown"): (1.00, 0.96),
-    ("ukf", "start at 120 s", "unknown"): (0.59, 0.90),
+    ("ukf", "start at 120 s", "unknown"): (0.57, 0.74),
 }
 
 

@@ -67,7 +67,7 @@ def test_range_sigma_order_stated_then_standstill_then_loader():
     assert abs(sigma - 0.5) < 0.1 and "standstill" in source
     assert range_sigma(replace(rec, sigma_range_stated=True)) == (0.3, "stated by the file")
     moving = _recording(np.random.default_rng(2), 0.5, 0)
-    assert range_sigma(moving)[0] == 0.3 and "assumption" in range_sigma(moving)[1]
+    assert range_sigma(moving)[0] == 0.3 and "loader" in range_sigma(moving)[1]
 
 
 def test_start_uncertainty_composes_lever_arm_and_heading():

@@ -55,8 +55,12 @@ from phalanx.io.text import read_text_file
 from phalanx.models.angles import wrap_angle
 from phalanx.types import FloatArray, IntArray
 
-DEFAULT_SIGMA_RANGE_M = 0.3
-"""Range std assumed for these UWB radios (documented default, not fitted to a file)."""
+DEFAULT_SIGMA_RANGE_M = 0.44
+"""Range std of these UWB radios where a recording shows none itself: the spread of Plaza 2's
+ranges during its 17 s standstill (85 ranges to 4 beacons, robust;
+:func:`~phalanx.datasets.recording.standstill_range_spread`), a property of the radios
+measured without ground truth. A recording with its own standstill uses its own
+(:func:`phalanx.datasets.evaluate.range_sigma`). Before: an assumed 0.3 m."""
 
 HEADING_AGREEMENT_RAD = math.radians(20.0)
 """A heading convention is accepted when its median difference to travel is below this."""

@@ -149,8 +149,8 @@ def range_sigma(recording: Recording) -> tuple[float, str]:
     A file that states its range noise (a pyfg variance) is taken at its word; otherwise
     the spread of the ranges while the rover stands still
     (:func:`~phalanx.datasets.recording.standstill_range_spread`), which needs neither
-    ground truth nor an estimator; without a standstill with ranges, the loader's assumed
-    value. No ground truth is used.
+    ground truth nor an estimator; without a standstill with ranges, the loader's value
+    for its radios. No ground truth is used.
     """
     if recording.sigma_range_stated:
         return recording.sigma_range_m, "stated by the file"
@@ -158,7 +158,8 @@ def range_sigma(recording: Recording) -> tuple[float, str]:
     if math.isfinite(spread.sigma_m):
         return spread.sigma_m, (f"spread of {spread.n_ranges} ranges at a standstill "
                                 f"({spread.n_groups} radio pairs and stretches)")
-    return recording.sigma_range_m, "the loader's assumption (no standstill with ranges)"
+    return recording.sigma_range_m, ("the loader's value for its radios (no standstill with "
+                                     "ranges)")
 
 
 def with_start_uncertainty(
