@@ -191,6 +191,43 @@ def test_evaluate_tiers_joint_beats_dead_reckoning_and_alone(tmp_path, capsys):
     assert summary["beacon_rmse_m"] < 0.05
 
 
+@needs_tiers
+def test_range_scale_pinned_without_two_surveyed_beacons(tiers):
+    """The range scale needs a length reference besides the odometry: with TIERS' single
+    landmark the real-data range calibration keeps only the bias (the scale pinned), with
+    two surveyed beacons it estimates both, and a user's own ``sigma_range_scale`` wins."""
+    from phalanx.datasets.team import PINNED_RANGE_SCALE, _scale_reference
+
+    pinned = _scale_reference(tiers, "isam2", {}, robust=True)
+    assert pinned == {"sigma_range_scale": PINNED_RANGE_SCALE}
+    assert _scale_reference(tiers, "isam2", {"sigma_range_scale": 0.05}, True) == {
+        "sigma_range_scale": 0.05}
+    assert _scale_reference(tiers, "ekf", {}, robust=False) == {}
+    two = replace(tiers, beacon_ids=np.array([0, 1]),
+                  beacon_xy=np.vstack([tiers.beacon_xy, [[3.0, 4.0]]]))
+    assert _scale_reference(two, "ekf", {}, robust=True) == {}
+    unsurveyed = replace(two, beacon_xy=np.array([tiers.beacon_xy[0], [np.nan, np.nan]]))
+    assert _scale_reference(unsurveyed, "ekf", {}, robust=True) == pinned
+
+
+@needs_tiers
+def test_unknown_mode_team_places_the_landmark_from_every_rover(tiers):
+    """Unknown mode on a team: the landmark, of no given position, is multilaterated from
+    the ranges of all four robots against each robot's own estimate and placed within 5 cm
+    of its survey, and then every range is used; no robot alone, whose own positions spread
+    too little (TIERS' arena is a few metres across), ever places it."""
+    from phalanx.datasets import evaluate_recording
+    from phalanx.datasets.recording import rover_alone
+    from phalanx.datasets.team import evaluate_team
+
+    init = {"min_spread_m": 1.5}
+    ev = evaluate_team(tiers, "ekf", mode="unknown", alone=False, init_options=init)
+    assert ev.mode == "unknown" and ev.beacon_error_m[0] < 0.05
+    assert ev.n_ranges_used == 7789 and list(ev.output.extras["initialized_at_s"]) == [0]
+    alone = evaluate_recording(rover_alone(tiers, 3), "ekf", "unknown", init_options=init)
+    assert np.isnan(alone.beacon_error_m[0]) and not alone.output.extras["initialized_at_s"]
+
+
 # --- simulated teams -------------------------------------------------------------------------
 def _team_scenario(rovers: int = 2, noise=None, team=None, nodes_per_rover: int = 2,
                    legs_m: float = 30.0):

@@ -155,20 +155,27 @@ def run_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _beacon_covs(result: Any) -> Any:
+    """(N, 2, 2) final covariance of each beacon in recording order (NaN: never placed)."""
+    import numpy as np
+
+    final = result.output.final
+    slot = {node: i for i, node in enumerate(final.node_ids)}
+    covs = final.node_covs()
+    return np.array([covs[slot[b]] if b in slot else np.full((2, 2), np.nan)
+                     for b in result.beacon_ids]).reshape(-1, 2, 2)
+
+
 def _evaluate_team(args: argparse.Namespace, recording: Recording) -> int:
     """``phalanx evaluate`` on a team recording: the joint estimate, per robot."""
     from phalanx.datasets.team import evaluate_team
     from phalanx.io.atomic import write_figures, write_json
 
-    if args.mode != "deployed":
-        from phalanx.errors import ConfigError
-
-        raise ConfigError("--mode: a team recording runs in deployed mode only (the joint "
-                          "initialisation of unknown beacons is not built)")
     result = evaluate_team(
         recording, args.estimator, sigma_prior_m=args.sigma_prior, seed=args.seed,
         options=_parse_options(args.option), robust=not args.plain,
-        odometry_noise=args.odometry_noise, alone=not args.no_alone,
+        odometry_noise=args.odometry_noise, alone=not args.no_alone, mode=args.mode,
+        init_options=_parse_options(args.init_option),
     )
     out: Path = args.out
     written = [out / "summary.json"]
@@ -183,14 +190,15 @@ def _evaluate_team(args: argparse.Namespace, recording: Recording) -> int:
             result.output.team_pose, [recording.rover_steps(r) for r in rovers],
             [recording.rover_true_poses(r) for r in rovers],
             [recording.rover_dead_reckoning(r) for r in rovers], recording.beacon_xy,
-            result.beacon_xy, result.output.final.node_covs()))
+            result.beacon_xy, _beacon_covs(result)))
     print(f"recording       {recording.name}  (team of {recording.n_rovers}: "
           f"{', '.join(recording.robots)}; {recording.n_steps} odometry steps, "
           f"{recording.n_ranges} ranges, {len(recording.beacon_ids)} landmarks)")
     for note in recording.notes:
         print(f"  note          {note}")
-    print(f"estimator       joint {result.estimator}   mode deployed   sigma prior "
-          f"{args.sigma_prior} m, seed {args.seed}   odometry noise {args.odometry_noise} "
+    prior = f"   sigma prior {args.sigma_prior} m" if args.mode == "deployed" else ""
+    print(f"estimator       joint {result.estimator}   mode {args.mode}{prior}, seed "
+          f"{args.seed}   odometry noise {args.odometry_noise} "
           f"(factor {result.noise_factor:g})")
     print("robot  poses   path RMSE   dead reckoning   alone")
     for r in result.rovers:

@@ -15,6 +15,18 @@ applied to the joint run and to every rover alone in the same way. Converted fil
 state one placeholder covariance for every edge (TIERS: 1 cm and 0.29 deg per step, whereas
 the dead reckoning drifts ten times less), and a filter that trusts such a figure lets the
 ranges pull its paths around.
+
+Range scale. The real-data defaults (:data:`~phalanx.datasets.evaluate.REAL_DATA_OPTIONS`)
+estimate a common range bias and scale error. The scale needs a length that neither the
+ranges nor the odometry measure: the distance between surveyed beacons. Without two of
+them, scaling every range and every rover's odometry scale by one factor satisfies every
+measurement alike (only the start poses hold against it), so the estimated range scale and
+the odometry scales drift together: on TIERS (one landmark) the smoother settled at a range
+scale error of +1.7 % and odometry scales 1-2 % short, and robot D's path went above its
+dead reckoning. With fewer than :data:`SCALE_REFERENCE_BEACONS` surveyed beacons the range
+scale is therefore pinned (prior std :data:`PINNED_RANGE_SCALE`) and only the bias is
+estimated, in the joint run and in every rover alone, unless the options set
+``sigma_range_scale`` themselves.
 """
 
 from __future__ import annotations
@@ -32,11 +44,24 @@ from phalanx.datasets.evaluate import (
     _rmse,
     evaluate_recording,
 )
-from phalanx.datasets.recording import Recording, remove_standstill_biases, rover_alone, to_stream
+from phalanx.datasets.recording import (
+    Mode,
+    Recording,
+    remove_standstill_biases,
+    rover_alone,
+    to_stream,
+)
 from phalanx.errors import ConfigError, DataError, solver_errors
 from phalanx.estimators import EstimatorOutput, estimator_class
+from phalanx.estimators.initialization import DelayedInitialization
 from phalanx.events import EventStream
 from phalanx.types import FloatArray
+
+SCALE_REFERENCE_BEACONS: Final[int] = 2
+"""Surveyed beacons a team recording needs for the range scale error to be estimated."""
+PINNED_RANGE_SCALE: Final[float] = 1e-4
+"""Prior std of the range scale error without that reference (0.01 %: pinned against the
+1-2 % at stake, and still a well-conditioned variable for every estimator)."""
 
 NoiseChoice = Literal["stated", "matched"]
 NOISE_FACTORS: Final[tuple[float, ...]] = tuple(2.0**-k for k in range(8))
@@ -145,16 +170,34 @@ def _closest_to_one(nis: list[float]) -> int:
     return int(np.argmin(score))
 
 
+def _scale_reference(recording: Recording, estimator: str, user: dict[str, Any],
+                     robust: bool, mode: Mode = "deployed") -> dict[str, Any]:
+    """The user's options, with the range scale pinned when the estimator is given fewer
+    than :data:`SCALE_REFERENCE_BEACONS` surveyed beacons (module doc; none in unknown mode)
+    and takes the real-data range calibration."""
+    surveyed = 0 if mode == "unknown" else int(np.sum(~np.isnan(recording.beacon_xy).any(
+        axis=1)))
+    fields = estimator_class(estimator).options_model.model_fields
+    if (robust and surveyed < SCALE_REFERENCE_BEACONS and "sigma_range_scale" in fields
+            and "sigma_range_scale" not in user):
+        return {**user, "sigma_range_scale": PINNED_RANGE_SCALE}
+    return user
+
+
 def _joint_run(
     recording: Recording, estimator: str, sigma_prior_m: float, seed: int,
     user: dict[str, Any], noise: RealDataNoise | None, robust: bool, odometry_scale: str,
-    factor: float,
+    factor: float, mode: Mode = "deployed", init_options: dict[str, Any] | None = None,
 ) -> tuple[EstimatorOutput, dict[str, Any], float, EventStream]:
     rng = np.random.default_rng(seed)
-    stream = to_stream(recording, "deployed", sigma_prior_m, rng)
+    stream = to_stream(recording, mode, sigma_prior_m, rng)
     rec, nz = scaled_noise(recording, noise, factor)
-    est, opts = _construct(estimator_class(estimator), estimator, rec, nz, user, robust,
-                           odometry_scale, int(rng.integers(0, 2**63 - 1)))
+    cls = estimator_class(estimator)
+    est, opts = _construct(cls, estimator, rec, nz, user, robust, odometry_scale,
+                           int(rng.integers(0, 2**63 - 1)))
+    if mode == "unknown" and not cls.initializes_nodes:
+        # every rover's ranges, against its own current estimate, place a beacon
+        est = DelayedInitialization(est, init_options)
     start = time.perf_counter()
     with solver_errors(f"{recording.source}: estimator '{estimator}'"):
         output = est.run(stream)
@@ -164,15 +207,16 @@ def _joint_run(
 def _alone(
     recording: Recording, rover: int, estimator: str, sigma_prior_m: float, seed: int,
     options: dict[str, Any], noise: RealDataNoise | None, robust: bool, odometry_scale: str,
-    factors: tuple[float, ...],
+    factors: tuple[float, ...], mode: Mode = "deployed",
+    init_options: dict[str, Any] | None = None,
 ) -> tuple[float, float]:
     """Path RMSE and noise factor of rover ``rover`` alone (the factor its NIS picks)."""
     runs = []
     for f in factors:
         rec, nz = scaled_noise(rover_alone(recording, rover), noise, f)
-        runs.append(evaluate_recording(rec, estimator, "deployed", sigma_prior_m, seed,
-                                       options, nz, robust, standstill_bias=robust,
-                                       odometry_scale=odometry_scale))
+        runs.append(evaluate_recording(rec, estimator, mode, sigma_prior_m, seed,
+                                       options, nz, robust, init_options,
+                                       standstill_bias=robust, odometry_scale=odometry_scale))
     best = _closest_to_one([nis_per_dof(r.output) for r in runs])
     return runs[best].path_rmse_m, factors[best]
 
@@ -188,24 +232,33 @@ def evaluate_team(
     odometry_scale: str = "state",
     odometry_noise: NoiseChoice = "stated",
     alone: bool = True,
+    mode: Mode = "deployed",
+    init_options: dict[str, Any] | None = None,
 ) -> TeamEvaluation:
-    """The joint estimate of a team recording (deployed mode: beacons start from their
-    survey plus seeded noise of ``sigma_prior_m``), scored per rover; with ``alone`` each
-    rover also runs alone. Parameters as :func:`~phalanx.datasets.evaluate.
-    evaluate_recording`, plus ``odometry_noise`` (module doc)."""
+    """The joint estimate of a team recording, scored per rover; with ``alone`` each rover
+    also runs alone. ``mode``: ``"deployed"`` (beacons start from their survey plus seeded
+    noise of ``sigma_prior_m``) or ``"unknown"`` (no beacon position is given: an online
+    estimator is wrapped in :class:`~phalanx.estimators.initialization.
+    DelayedInitialization`, which multilaterates each beacon from the ranges of every rover
+    against that rover's own estimate, then replays the team's history; the rovers' start
+    poses stay known, they fix the frame). Parameters as
+    :func:`~phalanx.datasets.evaluate.evaluate_recording`, plus ``odometry_noise`` (module
+    doc)."""
     if odometry_noise not in ("stated", "matched"):
         raise ConfigError(f"odometry_noise: expected stated or matched, got '{odometry_noise}'")
     if not estimator_class(estimator).supports_team:
         raise ConfigError(f"estimator '{estimator}' handles one rover; a team recording needs "
                           "a team estimator (ekf, ukf, isam2, batch)")
-    if np.isnan(recording.beacon_xy).any():
-        raise ConfigError(f"{recording.source}: a team runs in deployed mode, which needs the "
-                          "surveyed position of every beacon")
-    user = dict(options or {})
+    if mode not in ("deployed", "unknown"):
+        raise ConfigError(f"mode: expected deployed or unknown, got '{mode}'")
+    if mode == "deployed" and np.isnan(recording.beacon_xy).any():
+        raise ConfigError(f"{recording.source}: deployed mode needs the surveyed position of "
+                          "every beacon (mode 'unknown' places them from the ranges)")
+    user = _scale_reference(recording, estimator, dict(options or {}), robust, mode)
     used = remove_standstill_biases(recording) if robust else recording
     factors = NOISE_FACTORS if odometry_noise == "matched" else (1.0,)
     runs = [_joint_run(used, estimator, sigma_prior_m, seed, user, noise, robust,
-                       odometry_scale, f) for f in factors]
+                       odometry_scale, f, mode, init_options) for f in factors]
     best = _closest_to_one([nis_per_dof(r[0]) for r in runs])
     output, opts, wall, stream = runs[best]
     n_ranges = int(stream.range_m.shape[0])
@@ -222,7 +275,8 @@ def evaluate_team(
         alone_rmse, alone_factor = math.nan, math.nan
         if alone:
             alone_rmse, alone_factor = _alone(recording, r, estimator, sigma_prior_m, seed,
-                                              user, noise, robust, odometry_scale, factors)
+                                              user, noise, robust, odometry_scale, factors,
+                                              mode, init_options)
         name = recording.robots[r] if recording.robots else str(r)
         scores.append(RoverScore(name, int(steps.size), _rmse(err), _rmse(dr), alone_rmse,
                                  alone_factor))
@@ -230,11 +284,12 @@ def evaluate_team(
         true_all.append(truth[:, :2])
     ids = tuple(int(b) for b in recording.beacon_ids)
     slot = {node: i for i, node in enumerate(output.final.node_ids)}
-    xy = np.array([output.final.node_xy[slot[b]] for b in ids]).reshape(-1, 2)
+    xy = np.array([output.final.node_xy[slot[b]] if b in slot else [np.nan, np.nan]
+                   for b in ids]).reshape(-1, 2)
     beacon_err = np.linalg.norm(xy - recording.beacon_xy, axis=1)
     pooled = np.linalg.norm(np.concatenate(est_all) - np.concatenate(true_all), axis=1)
     return TeamEvaluation(
-        recording=recording, estimator=estimator, mode="deployed", stream=stream,
+        recording=recording, estimator=estimator, mode=mode, stream=stream,
         output=output,
         rovers=tuple(scores), path_rmse_m=_rmse(pooled), beacon_ids=ids, beacon_xy=xy,
         beacon_error_m=beacon_err, beacon_rmse_m=_rmse(beacon_err),

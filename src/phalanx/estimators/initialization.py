@@ -63,7 +63,14 @@ from pydantic import Field
 from phalanx.core.config import StrictModel
 from phalanx.errors import ConfigError
 from phalanx.estimators.base import Estimate, Estimator, EstimatorOutput
-from phalanx.events import ROVER, EventStream, NodeAnchorized, NodeLaunched, NodePrior, Odometry
+from phalanx.events import (
+    EventStream,
+    NodeAnchorized,
+    NodeLaunched,
+    NodePrior,
+    Odometry,
+    member_rover,
+)
 from phalanx.events import Ranges as RangesEvent
 from phalanx.types import BoolArray, FloatArray
 
@@ -361,9 +368,10 @@ class DelayedInitialization(Estimator):
         return np.zeros(2), np.array([opt.sigma_range_scale, opt.sigma_range_bias_m])
 
     def _known(self, member: int) -> tuple[FloatArray, FloatArray] | None:
-        """Estimate (2,) and covariance (2, 2) of an initialised member, else None."""
-        if member == ROVER:
-            pose, cov = self.inner.rover_estimate()
+        """Estimate (2,) and covariance (2, 2) of an initialised member (any rover of a
+        team: its own current estimate), else None."""
+        if member < 0:
+            pose, cov = self.rover_estimate(member_rover(member))
             return np.array(pose[:2]), np.array(cov[:2, :2])
         if member in self.pending:
             return None
@@ -490,8 +498,18 @@ class DelayedInitialization(Estimator):
             self._history.append(event)
         self._dispatch(event)
 
-    def rover_estimate(self) -> tuple[FloatArray, FloatArray]:
-        return self.inner.rover_estimate()
+    def rover_estimate(self, rover: int = 0) -> tuple[FloatArray, FloatArray]:
+        if rover == 0:
+            return self.inner.rover_estimate()
+        poses, covs = self.inner.team_estimate()
+        return poses[rover], covs[rover]
+
+    def team_estimate(self) -> tuple[FloatArray, FloatArray]:
+        return self.inner.team_estimate()
+
+    def check_team(self, stream: EventStream) -> None:
+        """A team is the wrapped estimator's to accept: every rover's ranges place a node."""
+        self.inner.check_team(stream)
 
     def _record_tracked(self, event: RangesEvent) -> None:
         """During a refit pass: the current estimate of the other end of each range to a
