@@ -132,3 +132,18 @@ def test_start_cross_covariance_is_refused():
                    initial_cov=cov)
     with pytest.raises(ConfigError, match="block-diagonal"):
         make_estimator("isam2", team)
+
+
+def test_isam2_handle_is_the_solvers_own_linearization_point():
+    """The handle the smoother keeps on iSAM2's linearization point is iSAM2's own
+    ``Values`` (it holds every variable the solver took in after it was taken, at the
+    start): a copy would stay empty, and every Python factor called from inside iSAM2 would
+    copy the whole ``Values`` again (an update's cost then grows with the run)."""
+    from phalanx.simulation.team import simulate_team_truth, team_setup
+
+    sc = _team_scenario(2, legs_m=10.0)
+    truth, stream, told = simulate_team_truth(sc, np.random.default_rng(2))
+    est = make_estimator("isam2", team_setup(sc, truth, told))
+    est.run(stream)
+    solved = est.isam.calculateEstimate().size()
+    assert solved > 20 and est._theta.size() == solved
