@@ -119,7 +119,8 @@ def ekf_3d_table(scenario, repeat: int) -> None:
     """The 3-D EKF (terrain map: heights and slopes at every range, ground motion step,
     launches along the ground) against the 2-D EKF per scalar range, interleaved in one
     run: on the same flat stream with a level map (the model's own cost, same ranges) and
-    on rough terrain (its own stream). Goal: within 2x of the 2-D EKF per range."""
+    on rough terrain (its own stream), there also with first-estimate Jacobians for the
+    node-node ranges. Goal: within 2x of the 2-D EKF per range."""
     from dataclasses import replace
 
     from phalanx.estimators.ekf import ExtendedKalmanFilter
@@ -131,13 +132,17 @@ def ekf_3d_table(scenario, repeat: int) -> None:
     rough = scenario.model_copy(update={"terrain": TerrainConfig(kind="rough", seed=1)})
     level = flat_terrain((-500.0, 500.0, -500.0, 500.0))
     rows = {"2-D EKF, flat stream": [], "3-D EKF, same flat stream, level map": [],
-            "3-D EKF, rough terrain stream": []}
+            "3-D EKF, rough terrain stream": [],
+            "3-D ekf_fej (first-estimate Jacobians), rough terrain stream": []}
     for seed in range(repeat + 1):  # the first pass compiles
         truth, stream = simulate_truth(scenario, np.random.default_rng(seed))
         setup = estimator_setup(scenario, truth)
         t_truth, t_stream = simulate_truth(rough, np.random.default_rng(seed))
+        rough_setup = estimator_setup(rough, t_truth)
+        fej = replace(rough_setup, options={**rough_setup.options,
+                                            "first_estimate_jacobians": True})
         cases = [(setup, stream), (replace(setup, terrain=level), stream),
-                 (estimator_setup(rough, t_truth), t_stream)]
+                 (rough_setup, t_stream), (fej, t_stream)]
         for times, (case_setup, case_stream) in zip(rows.values(), cases, strict=True):
             t0 = time.perf_counter()
             ExtendedKalmanFilter(case_setup).run(case_stream)

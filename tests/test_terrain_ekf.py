@@ -205,3 +205,60 @@ def test_fej_rover_nees_on_the_crater_inside_chi_square_bounds(flat):
     assert diverged == 0
     _, _, diverged_plain = _rover_nees(_crater("ekf", flat), runs)
     assert diverged_plain > runs // 10
+
+
+def test_multilateration_on_terrain_fits_the_3d_ranges():
+    """``multilaterate`` on terrain recovers a node exactly from noise-free 3-D antenna
+    ranges (the node's height the map's at each candidate); the flat fit of the same ranges
+    misses it by 0.04-0.40 m (measured; the heights bend every circle)."""
+    from phalanx.estimators.initialization import multilaterate
+    from phalanx.models.ranging import lifted_range
+
+    terrain = _rough()
+    t = np.linspace(0.0, 1.0, 20)
+    anchors = np.r_[np.c_[-25.0 + 40.0 * t, np.full(20, -20.0)],
+                    np.c_[np.full(20, 15.0), -20.0 + 35.0 * t]]
+    rng = np.random.default_rng(0)
+    flat_errors = []
+    for _ in range(4):
+        node = rng.uniform(-15.0, 10.0, 2)
+        z = lifted_range(np.broadcast_to(node, anchors.shape), anchors, 0.0, terrain)
+        sigma = np.full(z.shape, 0.05)
+        fit = multilaterate(anchors, z, sigma, terrain=terrain)
+        assert np.linalg.norm(fit.position_m - node) < 1e-6
+        flat_errors.append(np.linalg.norm(multilaterate(anchors, z, sigma).position_m - node))
+    assert np.mean(flat_errors) > 0.1
+
+
+def test_blind_drops_on_terrain():
+    """Blind drops (``unknown``: nothing told of the launch) on rough ground: the delayed
+    initialization places them from the 3-D ranges and the EKF goes on with them (seed 3 of
+    the baseline on a rough terrain: both within 0.1 m, measured 0.032 and 0.039 m; over
+    seeds 0-3, 5 of the 8 were initialised, the others left pending by blocked links or the
+    mirror ambiguity, as on flat ground); a 3-D recording's known heights without a terrain
+    are still refused."""
+    from phalanx.errors import ConfigError
+    from phalanx.estimators.base import EstimatorSetup
+    from phalanx.estimators.ekf import ExtendedKalmanFilter
+    from phalanx.estimators.initialization import DelayedInitialization
+    from phalanx.models.ranging import MemberHeights
+    from phalanx.scenario.model import TerrainConfig
+
+    sc = load_scenario("baseline")
+    blind = (2, 5)
+    nodes = [n.model_copy(update={"blind": "unknown"}) if i in blind else n
+             for i, n in enumerate(sc.nodes)]
+    sc = sc.model_copy(update={"nodes": nodes,
+                               "terrain": TerrainConfig(kind="rough", seed=2)})
+    res = simulate(sc, seed=3)
+    final = res.output.final
+    assert res.output.extras["never_initialized"] == []
+    for node in blind:
+        err = final.node_xy[final.node_ids.index(node)] - res.truth.node_xy[node]
+        assert np.hypot(*err) < 0.1, node
+    assert res.metrics.rover_rmse_m < 0.5
+    setup = EstimatorSetup(initial_pose=np.zeros(3), initial_cov=np.zeros((3, 3)),
+                           sigma_speed_mps=0.01, sigma_turn_rate_radps=0.01,
+                           heights=MemberHeights(node_m=1.0))
+    with pytest.raises(ConfigError, match="3-D recording"):
+        DelayedInitialization(ExtendedKalmanFilter(setup))

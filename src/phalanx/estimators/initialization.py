@@ -47,6 +47,11 @@ The prior covariance is the Gauss-Newton covariance scaled by the residuals' red
 chi-square (when above 1), plus the mean covariance of the buffered anchor positions (their
 errors are correlated, so they do not average out), times ``covariance_inflation``.
 
+On terrain (``EstimatorSetup.terrain``) the fit's ranges are 3-D between antennas at equal
+heights above the map's ground, the node's height the map's at each candidate position (the
+estimators' model, :func:`phalanx.models.ranging.lifted_range`); the grid scores that model
+too. Heights known without a terrain (a 3-D recording) are refused.
+
 Defaults serve any recording of a ground robot ranging to static radios; none is tuned to
 one file.
 """
@@ -72,6 +77,7 @@ from phalanx.events import (
     member_rover,
 )
 from phalanx.events import Ranges as RangesEvent
+from phalanx.models.ranging import HeightField, lifted_range, lifted_range_jacobian
 from phalanx.types import BoolArray, FloatArray
 
 
@@ -126,6 +132,31 @@ class MultilaterationFit:
         return self.mirror_cost - self.cost
 
 
+def _distances(xy: FloatArray, anchors: FloatArray, terrain: HeightField | None
+               ) -> FloatArray:
+    """Predicted distances (...,) from node positions ``xy`` (..., 2) to ``anchors``
+    (..., 2) (broadcasting): horizontal when flat; on terrain the 3-D distance between
+    antennas at equal heights above the ground (:func:`phalanx.models.ranging.lifted_range`:
+    ``z = h(x, y) + a`` at both ends)."""
+    if terrain is None:
+        return np.linalg.norm(xy - anchors, axis=-1)
+    return lifted_range(xy, anchors, 0.0, terrain)
+
+
+def _distances_jacobian(xy: FloatArray, anchors: FloatArray, terrain: HeightField | None
+                        ) -> tuple[FloatArray, FloatArray]:
+    """:func:`_distances` ``d`` (M,) from one node position ``xy`` (2,) (at least 1
+    micrometre) and ``g`` (M, 2) with ``d d / d xy = g / d`` (flat: ``xy - anchors``; on
+    terrain with the terrain-gradient terms, :func:`phalanx.models.ranging.
+    lifted_range_jacobian`)."""
+    if terrain is None:
+        diff = xy - anchors
+        return np.maximum(np.linalg.norm(diff, axis=1), 1e-6), diff
+    d, jac, _ = lifted_range_jacobian(np.broadcast_to(xy, anchors.shape), anchors, 0.0,
+                                      terrain)
+    return np.maximum(d, 1e-6), jac * d[:, None]
+
+
 def _huber_cost(u: FloatArray, k: float) -> FloatArray:
     a = np.abs(u)
     return np.where(a <= k, 0.5 * u**2, k * a - 0.5 * k**2)
@@ -143,20 +174,21 @@ def _refine(
     huber_k: float,
     mask: BoolArray,
     iterations: int = 25,
+    terrain: HeightField | None = None,
 ) -> tuple[FloatArray, FloatArray, float]:
-    """IRLS Gauss-Newton over ``theta = (x, y, e, b)``; returns theta, its info matrix, cost."""
+    """IRLS Gauss-Newton over ``theta = (x, y, e, b)``; returns theta, its info matrix, cost.
+    ``terrain``: the 3-D ranges of :func:`_distances`."""
     theta = theta0.copy()
     info = np.eye(4)
     cost = math.inf
     a, zz, ss = anchors[mask], z[mask], sigma[mask]
     for _ in range(iterations):
-        diff = theta[:2] - a
-        d = np.maximum(np.linalg.norm(diff, axis=1), 1e-6)
+        d, numer = _distances_jacobian(theta[:2], a, terrain)
         pred = (1.0 + theta[2]) * d + theta[3]
         u = (zz - pred) / ss
         w = np.where(np.abs(u) <= huber_k, 1.0, huber_k / np.maximum(np.abs(u), 1e-12))
         jac = np.empty((d.shape[0], 4))
-        jac[:, :2] = (1.0 + theta[2]) * diff / d[:, None]
+        jac[:, :2] = (1.0 + theta[2]) * numer / d[:, None]
         jac[:, 2] = d
         jac[:, 3] = 1.0
         jw = jac * (w / ss**2)[:, None]
@@ -173,8 +205,7 @@ def _refine(
         theta = theta + step
         if np.linalg.norm(step[:2]) < 1e-4:
             break
-    diff = theta[:2] - a
-    d = np.maximum(np.linalg.norm(diff, axis=1), 1e-6)
+    d = _distances_jacobian(theta[:2], a, terrain)[0]
     u = (zz - ((1.0 + theta[2]) * d + theta[3])) / ss
     cost = float(np.sum(_huber_cost(u, huber_k)))
     cost += float(0.5 * np.sum(((theta[2:] - cal_mean) / cal_std) ** 2))
@@ -193,8 +224,13 @@ def multilaterate(
     prior_xy: FloatArray | None = None,
     prior_cov: FloatArray | None = None,
     options: InitOptions | None = None,
+    terrain: HeightField | None = None,
 ) -> MultilaterationFit | None:
     """Robust position of one node from ranges to known points.
+
+    On ``terrain`` the ranges are 3-D between antennas at equal heights above the ground
+    (the node's height taken from the map at each candidate position, the anchors' at
+    theirs: :func:`phalanx.models.ranging.lifted_range`); without one, horizontal.
 
     Parameters
     ----------
@@ -204,6 +240,7 @@ def multilaterate(
     calibration_mean, calibration_std : (2,) prior of ``(e, b)`` (scale error, bias m).
     prior_xy, prior_cov : optional Gaussian prior (2,), (2, 2) on the node position.
     options : thresholds (:class:`InitOptions`).
+    terrain : the map (:class:`~phalanx.models.terrain.Terrain`), or ``None`` (flat).
 
     Returns
     -------
@@ -234,7 +271,7 @@ def multilaterate(
     pred_scale = 1.0 + cal_mean[0]
     for lo_i in range(0, m, 64):  # chunks bound the memory to (cells, 64)
         a = anchors[lo_i : lo_i + 64]
-        d = np.linalg.norm(pts[:, None, :] - a[None, :, :], axis=2)
+        d = _distances(pts[:, None, :], a[None, :, :], terrain)
         u = (ranges_m[lo_i : lo_i + 64] - pred_scale * d - cal_mean[1]) / scale_g[lo_i : lo_i + 64]
         cost += np.sum(np.log1p(u**2), axis=1)
     if prior_xy is not None and prior_info is not None:
@@ -253,15 +290,16 @@ def multilaterate(
         theta0 = np.concatenate([seed, cal_mean])
         mask = np.ones(m, dtype=bool)
         theta, info, c = _refine(anchors, ranges_m, sigma_m, theta0, cal_mean, cal_std,
-                                 prior_xy, prior_info, opt.huber_k, mask)
-        d = np.linalg.norm(theta[:2] - anchors, axis=1)
+                                 prior_xy, prior_info, opt.huber_k, mask, terrain=terrain)
+        d = _distances(theta[:2], anchors, terrain)
         u = (ranges_m - ((1.0 + theta[2]) * d + theta[3])) / sigma_m
         mask = np.abs(u) <= opt.outlier_sigma
         if mask.sum() >= 3:
             theta, info, c_in = _refine(anchors, ranges_m, sigma_m, theta, cal_mean, cal_std,
-                                        prior_xy, prior_info, opt.huber_k, mask)
+                                        prior_xy, prior_info, opt.huber_k, mask,
+                                        terrain=terrain)
             # rank candidates on all ranges so that dropping outliers cannot favour one
-            d = np.linalg.norm(theta[:2] - anchors, axis=1)
+            d = _distances(theta[:2], anchors, terrain)
             u = (ranges_m - ((1.0 + theta[2]) * d + theta[3])) / sigma_m
             c = float(np.sum(_huber_cost(u, opt.huber_k)))
         results.append((c, theta, info, mask))
@@ -271,7 +309,7 @@ def multilaterate(
     for c2, theta2, _, _ in results[1:]:
         if np.linalg.norm(theta2[:2] - theta[:2]) > 0.5 * separation:
             mirror_cost, mirror = c2, theta2[:2].copy()
-    d = np.linalg.norm(theta[:2] - anchors[mask], axis=1)
+    d = _distances(theta[:2], anchors[mask], terrain)
     r = (ranges_m[mask] - ((1.0 + theta[2]) * d + theta[3])) / sigma_m[mask]
     dof = max(int(mask.sum()) - 4, 1)
     chi2 = float(np.sum(r**2) / dof)
@@ -328,8 +366,13 @@ class DelayedInitialization(Estimator):
     name: ClassVar[str] = "init"
     summary: ClassVar[str] = "robust multilateration of unknown nodes, then any estimator"
     options_model: ClassVar[type[StrictModel]] = InitOptions
+    supports_3d: ClassVar[bool] = True  # on terrain: the fit's 3-D ranges (multilaterate)
 
     def __init__(self, inner: Estimator, options: dict[str, Any] | None = None) -> None:
+        if inner.setup.heights is not None and inner.setup.terrain is None:
+            raise ConfigError(
+                "nodes without a prior in a 3-D recording (known heights, no terrain): the "
+                "delayed initialization fits them on terrain or flat ground only")
         if not inner.online_estimate:
             raise ConfigError(
                 f"estimator '{inner.name}' cannot place nodes without a prior (blind drops, "
@@ -396,7 +439,8 @@ class DelayedInitialization(Estimator):
         sigma_r = self._sigma_range
         sigma = np.sqrt(sigma_r**2 + 0.5 * np.trace(covs, axis1=1, axis2=2))
         cal_mean, cal_std = self._calibration_prior()
-        fit = multilaterate(anchors, z, sigma, cal_mean, cal_std, options=opt)
+        fit = multilaterate(anchors, z, sigma, cal_mean, cal_std, options=opt,
+                            terrain=self.setup.terrain)
         if fit is None or fit.inliers.sum() < 0.6 * opt.min_ranges:
             return
         if fit.ambiguous_margin < opt.flip_margin:
@@ -454,7 +498,8 @@ class DelayedInitialization(Estimator):
             cal_mean, cal_std = self._calibration_prior()
             old = self._replay_priors[node]
             fit = multilaterate(anchors, np.array(buf.ranges), sigma, cal_mean, cal_std,
-                                old.position_m, old.covariance_m2, opt)
+                                old.position_m, old.covariance_m2, opt,
+                                terrain=self.setup.terrain)
             if fit is None:
                 break
             moved = float(np.linalg.norm(fit.position_m - old.position_m))
