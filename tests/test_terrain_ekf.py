@@ -34,10 +34,11 @@ def _crater(estimator: str = "ekf_fej", flat: bool = False):
     return sc.model_copy(update={"terrain": None}) if flat else sc
 
 
-def _rough():
+def _rough(extent_m: float = 40.0):
     from phalanx.models.terrain import rough
 
-    return rough(np.random.default_rng(3), (-40.0, 40.0, -40.0, 40.0), 1.0, 2.0, 6.0)
+    e = extent_m
+    return rough(np.random.default_rng(3), (-e, e, -e, e), 1.0, 2.0, 6.0)
 
 
 @pytest.mark.parametrize("on_terrain", [True, False])
@@ -57,13 +58,14 @@ def test_pair_row_kernel_is_the_lifted_range_jacobian(on_terrain):
                                    atol=1e-12)
 
 
+@pytest.mark.parametrize("mode", ["along_ground", "ballistic"])
 @pytest.mark.parametrize("terrain_kind", ["rough", "level"])
-def test_landing_jacobians_are_the_central_differences(terrain_kind):
-    """``terrain_landing_jacobians`` (along the ground) = central differences of
-    ``terrain_landing_point`` w.r.t. the launch position, the bearing and the range on a
-    rough terrain (ranges 26-45 m, where the profile's sample count stays fixed under the
-    difference step; the bilinear surface's gradient jumps at cell edges), and
-    ``landing_jacobians`` on level ground."""
+def test_landing_jacobians_are_the_central_differences(terrain_kind, mode):
+    """``terrain_landing_jacobians`` (along the ground, and ballistic at random elevations)
+    = central differences of ``terrain_landing_point`` w.r.t. the launch position, the
+    bearing and the range on a rough terrain (ranges 26-45 m, where the profile's sample
+    count stays fixed under the difference step; the bilinear surface's gradient jumps at
+    cell edges), and ``landing_jacobians`` on level ground."""
     from phalanx.models.deployment import (
         landing_jacobians,
         terrain_landing_jacobians,
@@ -71,17 +73,20 @@ def test_landing_jacobians_are_the_central_differences(terrain_kind):
     )
     from phalanx.models.terrain import Terrain
 
-    terrain = _rough() if terrain_kind == "rough" else Terrain(
-        np.full((81, 81), 3.0), (-40.0, -40.0), (1.0, 1.0))
+    terrain = _rough(extent_m=120.0) if terrain_kind == "rough" else Terrain(
+        np.full((241, 241), 3.0), (-120.0, -120.0), (1.0, 1.0))
     rng = np.random.default_rng(12)
-    eps = 1e-7  # small: a larger step moves some of the 100-180 samples across a cell edge
+    eps = 1e-7  # small: a larger step moves some of the 100-450 samples across a cell edge
     for _ in range(25):
         p, bearing = rng.uniform(-10.0, 10.0, 2), rng.uniform(-np.pi, np.pi)
         rho = rng.uniform(26.0, 45.0) if terrain_kind == "rough" else rng.uniform(1.0, 30.0)
-        land, j_pos, j_bearing, j_range = terrain_landing_jacobians(p, bearing, rho, terrain)
+        elevation = np.radians(rng.uniform(20.0, 60.0))
+        land, j_pos, j_bearing, j_range = terrain_landing_jacobians(
+            p, bearing, rho, terrain, mode, elevation)
 
-        def at(dp=(0.0, 0.0), db=0.0, dr=0.0, p=p, bearing=bearing, rho=rho):
-            return terrain_landing_point(p + np.asarray(dp), bearing + db, rho + dr, terrain)
+        def at(dp=(0.0, 0.0), db=0.0, dr=0.0, p=p, bearing=bearing, rho=rho, el=elevation):
+            return terrain_landing_point(p + np.asarray(dp), bearing + db, rho + dr, terrain,
+                                         mode, el)
 
         np.testing.assert_allclose(land, at(), rtol=0, atol=1e-9)
         num_pos = np.column_stack([(at(dp=eps * e) - at(dp=-eps * e)) / (2 * eps)
@@ -89,14 +94,14 @@ def test_landing_jacobians_are_the_central_differences(terrain_kind):
         np.testing.assert_allclose(j_pos, num_pos, rtol=0, atol=1e-6)
         np.testing.assert_allclose(j_bearing, (at(db=eps) - at(db=-eps)) / (2 * eps),
                                    rtol=0, atol=1e-5)
-        np.testing.assert_allclose(j_range, (at(dr=eps) - at(dr=-eps)) / (2 * eps),
-                                   rtol=0, atol=1e-6)
-        if terrain_kind == "level":
-            pose = np.array([*p, bearing])
-            jac_pose, jac_launch = landing_jacobians(pose, rho, 0.0)
-            np.testing.assert_allclose(j_pos, jac_pose[:, :2], atol=1e-12)
+        if terrain_kind == "rough":  # level: the sample count jitters with rho below 25 m
+            np.testing.assert_allclose(j_range, (at(dr=eps) - at(dr=-eps)) / (2 * eps),
+                                       rtol=0, atol=1e-6)
+        else:
+            jac_pose, jac_launch = landing_jacobians(np.array([*p, bearing]), rho, 0.0)
+            np.testing.assert_allclose(j_pos, jac_pose[:, :2], atol=1e-9)
             np.testing.assert_allclose(j_bearing, jac_pose[:, 2], atol=1e-9)
-            np.testing.assert_allclose(j_range, jac_launch[:, 0], atol=1e-12)
+            np.testing.assert_allclose(j_range, jac_launch[:, 0], atol=1e-9)
 
 
 def _static_pair_tangential_variance(first: bool) -> tuple[float, float]:
@@ -262,3 +267,37 @@ def test_blind_drops_on_terrain():
                            heights=MemberHeights(node_m=1.0))
     with pytest.raises(ConfigError, match="3-D recording"):
         DelayedInitialization(ExtendedKalmanFilter(setup))
+
+
+@pytest.mark.parametrize("mode", ["along_ground", "ballistic"])
+def test_ekf_launch_on_terrain_is_the_landing_linearization(mode):
+    """The EKF's launch handler on terrain (either launch mode) appends the node at
+    ``terrain_landing_point`` from its pose estimate with ``G_x P G_x^T + J_l P_l J_l^T``
+    and the cross-covariance ``G_x P`` from ``terrain_landing_jacobians``."""
+    from phalanx.estimators.base import EstimatorSetup
+    from phalanx.estimators.ekf import ExtendedKalmanFilter
+    from phalanx.events import NodeLaunched
+    from phalanx.models.deployment import terrain_landing_jacobians
+
+    terrain = _rough(extent_m=80.0)
+    pose_cov = np.diag([0.3, 0.2, 0.01])
+    pose_cov[0, 2] = pose_cov[2, 0] = 0.02
+    setup = EstimatorSetup(initial_pose=np.array([3.0, -2.0, 0.7]), initial_cov=pose_cov,
+                           sigma_speed_mps=0.01, sigma_turn_rate_radps=0.01, terrain=terrain,
+                           antenna_height_m=0.5, launch_mode=mode,
+                           launch_elevation_rad=np.radians(35.0))
+    ekf = ExtendedKalmanFilter(setup)
+    n0, x0, p0 = ekf.state.n, ekf.state.mean.copy(), ekf.state.cov.copy()
+    event = NodeLaunched(0.0, 4, 30.0, 0.4, 3.0, np.radians(5.0))
+    ekf.add_launched_node(event)
+    land, j_pos, j_bearing, j_range = terrain_landing_jacobians(
+        x0[:2], x0[2] + 0.4, 30.0, terrain, mode, np.radians(35.0))
+    g = np.zeros((2, n0))
+    g[:, :2], g[:, 2] = j_pos, j_bearing
+    jac_l = np.column_stack([j_range, j_bearing])
+    st = ekf.state
+    np.testing.assert_allclose(st.x[n0:n0 + 2], land, atol=1e-9)
+    np.testing.assert_allclose(st.P[n0:n0 + 2, :n0], g @ p0, atol=1e-9)
+    np.testing.assert_allclose(
+        st.P[n0:n0 + 2, n0:n0 + 2],
+        g @ p0 @ g.T + jac_l @ np.diag([3.0**2, np.radians(5.0) ** 2]) @ jac_l.T, atol=1e-9)

@@ -70,7 +70,7 @@ from phalanx.events import (
     Odometry,
 )
 from phalanx.events import Ranges as RangesEvent
-from phalanx.models.deployment import LAUNCH_SAMPLES_PER_CELL
+from phalanx.models.deployment import LAUNCH_SAMPLES_PER_CELL, terrain_landing_jacobians
 from phalanx.models.terrain import Terrain
 from phalanx.types import FloatArray
 
@@ -165,10 +165,10 @@ class ExtendedKalmanFilter(Estimator):
 
     def add_launched_node(self, event: NodeLaunched) -> None:
         full = self.setup.augmentation == "full"
-        if self._terrain and self.setup.launch_mode == "along_ground" and event.range_m > 0.0:
-            add_ground_launched_node(self.state, event, self._terrain, full)
+        if self._terrain and event.range_m > 0.0:
+            add_ground_launched_node(self.state, event, self.setup, self._terrain, full)
         else:
-            add_launched_node(self.state, terrain_launch(self.setup, self.state, event), full)
+            add_launched_node(self.state, event, full)  # flat, or a drop
         self._remember_first(event.node)
 
     def add_node_prior(self, event: NodePrior) -> None:
@@ -321,23 +321,42 @@ def add_launched_node(state: GaussianState, event: NodeLaunched, full: bool) -> 
         event.azimuth_rad, event.sigma_range_m**2, event.sigma_azimuth_rad**2, full)
 
 
-def add_ground_launched_node(state: GaussianState, event: NodeLaunched,
+def add_ground_launched_node(state: GaussianState, event: NodeLaunched, setup: EstimatorSetup,
                              terrain: tuple[FloatArray, ...], full: bool) -> None:
-    """A node launched along the ground of ``terrain`` (:func:`kernel_terrain`) enters
-    ``state`` by the launch augmentation with the analytic Jacobians of the landing over the
-    map (:func:`~phalanx.estimators._ekf_kernels.ground_reach` and
-    ``ekf_add_launched_ground``, held to
+    """A node launched over the terrain (``setup.terrain``; ``terrain`` its
+    :func:`kernel_terrain` arrays) enters ``state`` by the launch augmentation with the
+    analytic Jacobians of the landing over the map (``ekf_add_launched_ground``, held to
     :func:`phalanx.models.deployment.terrain_landing_jacobians` by
-    tests/test_kernels_model.py): the same kernels as the compiled whole-stream loop."""
+    tests/test_kernels_model.py). The reach and its derivatives: along the ground the
+    compiled :func:`~phalanx.estimators._ekf_kernels.ground_reach` (the whole-stream loop's
+    own), ballistic the model function's, projected on the launch direction."""
     state.new_slot(event.node)
     base = state.layout.rover_columns(event.rover)[0]
     x = state.x
-    reach, d_px, d_py, d_bearing, d_range = kern.ground_reach(
-        *terrain, x[base], x[base + 1], x[base + 2] + event.azimuth_rad, event.range_m,
-        float(LAUNCH_SAMPLES_PER_CELL))
+    bearing = x[base + 2] + event.azimuth_rad
+    if setup.launch_mode == "along_ground":
+        reach = kern.ground_reach(*terrain, x[base], x[base + 1], bearing, event.range_m,
+                                  float(LAUNCH_SAMPLES_PER_CELL))
+    else:
+        reach = _reach_terms(setup, x[base:base + 2], bearing, event.range_m)
     state.n = kern.ekf_add_launched_ground(
-        x, state.P, state.n, base, reach, event.azimuth_rad, d_px, d_py, d_bearing, d_range,
+        x, state.P, state.n, base, reach[0], event.azimuth_rad, *reach[1:],
         event.sigma_range_m**2, event.sigma_azimuth_rad**2, full)
+
+
+def _reach_terms(setup: EstimatorSetup, xy: FloatArray, bearing: float, range_m: float
+                 ) -> tuple[float, ...]:
+    """``(reach, d_px, d_py, d_bearing, d_range)`` of the landing of ``setup``'s launch mode
+    from :func:`~phalanx.models.deployment.terrain_landing_jacobians`: the landing is ``xy +
+    reach u``, so each derivative of the reach is ``u`` times the landing's (less the
+    identity for the position)."""
+    assert setup.terrain is not None
+    land, jac_xy, jac_bearing, jac_range = terrain_landing_jacobians(
+        xy, bearing, range_m, setup.terrain, setup.launch_mode, setup.launch_elevation_rad)
+    u = np.array([math.cos(bearing), math.sin(bearing)])
+    d_xy = u @ (jac_xy - np.eye(2))
+    return (float(u @ (land - xy)), float(d_xy[0]), float(d_xy[1]), float(u @ jac_bearing),
+            float(u @ jac_range))
 
 
 def add_node_prior(state: GaussianState, event: NodePrior) -> None:

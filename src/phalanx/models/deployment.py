@@ -131,30 +131,49 @@ def terrain_landing_point(
 
 def terrain_landing_jacobians(
     position_xy: FloatArray, bearing_rad: float, range_m: float, terrain: Terrain,
+    mode: str = "along_ground", elevation_rad: float = math.pi / 4,
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-    """:func:`terrain_landing_point` (``along_ground``) and its analytic Jacobians.
+    """:func:`terrain_landing_point` and its analytic Jacobians.
 
     Returns the landing point ``L`` (2,), ``dL/d position_xy`` (2, 2), ``dL/d bearing_rad``
     (2,) and ``dL/d range_m`` (2,), exact for the sampled profile of
-    :func:`terrain_landing_point`: with ``h_i`` the ground at the samples ``s_i = i rho /
-    (n - 1)`` and ``g_i`` its gradient there, ``dh_i/dp = g_i``, ``dh_i/d bearing = s_i g_i .
-    u_perp``, ``dh_i/d rho = (s_i / rho) g_i . u``; the arc length is the sum of
-    ``hypot(ds, h_i - h_(i-1))`` and the reach ``s*`` interpolates it linearly in the segment
-    where it passes ``rho``; ``L = p + s* u``. On level ground ``dL/dp = I``, ``dL/d
-    bearing = rho u_perp``, ``dL/d rho = u``: :func:`landing_jacobians`. Where the bilinear
-    surface has a kink (a cell edge under a sample) it is the one-sided derivative.
+    :func:`terrain_landing_point`: with ``h_i`` the ground at the samples ``s_i`` (which
+    scale with ``rho``) and ``g_i`` its gradient there, ``dh_i/dp = g_i``, ``dh_i/d bearing
+    = s_i g_i . u_perp``, ``dh_i/d rho = (s_i / rho) g_i . u``, and ``L = p + s* u``.
+    ``along_ground``: the arc length is the sum of ``hypot(ds, h_i - h_(i-1))`` and the
+    reach ``s*`` interpolates it linearly in the segment where it passes ``rho``.
+    ``ballistic``: ``s*`` is the root of the arc's height above the ground (linear between
+    the crossing samples, the arc quadratic: :func:`_arc_crossing`), differentiated
+    implicitly; a shot that meets no ground within the traced reach lands at its end. On
+    level ground ``along_ground`` gives :func:`landing_jacobians`. Where the bilinear surface
+    has a kink (a cell edge under a sample) it is the one-sided derivative.
     """
     start = np.asarray(position_xy, dtype=float)[:2]
     u = np.array([math.cos(bearing_rad), math.sin(bearing_rad)])
     u_perp = np.array([-u[1], u[0]])
     if range_m <= 0.0:
         return start.copy(), np.eye(2), np.zeros(2), u
-    n = _profile_samples(range_m, range_m, terrain)
-    s = np.linspace(0.0, range_m, n)
+    reach = range_m if mode == "along_ground" else BALLISTIC_REACH * range_m
+    s = np.linspace(0.0, reach, _profile_samples(range_m, reach, terrain))
     pts = start[None, :] + s[:, None] * u[None, :]
     ground, grad = terrain.height(pts), terrain.gradient(pts)
     # derivatives of every sample's height w.r.t. (px, py, bearing, rho): (n, 4)
     d_ground = np.column_stack([grad, s * (grad @ u_perp), (grad @ u) * s / range_m])
+    if mode == "along_ground":
+        land_s, d_s = _along_ground_reach(s, ground, d_ground, range_m)
+    elif mode == "ballistic":
+        land_s, d_s = _ballistic_reach(s, ground, d_ground, range_m, math.tan(elevation_rad))
+    else:
+        raise ValueError(f"launch mode '{mode}': expected 'along_ground' or 'ballistic'")
+    return (start + land_s * u, np.eye(2) + np.outer(u, d_s[:2]),
+            land_s * u_perp + d_s[2] * u, d_s[3] * u)
+
+
+def _along_ground_reach(s: FloatArray, ground: FloatArray, d_ground: FloatArray,
+                        range_m: float) -> tuple[float, FloatArray]:
+    """The along-ground reach ``s*`` and its derivatives (4,) w.r.t. (px, py, bearing, rho)
+    from the samples ``s`` (n,), their heights and the heights' derivatives (n, 4)."""
+    n = s.shape[0]
     ds = range_m / (n - 1)
     d_ds = np.array([0.0, 0.0, 0.0, 1.0 / (n - 1)])
     rise = np.diff(ground)
@@ -165,10 +184,35 @@ def terrain_landing_jacobians(
     t = (range_m - arc[j - 1]) / seg[j - 1]
     d_t = (np.array([0.0, 0.0, 0.0, 1.0]) - d_seg[: j - 1].sum(axis=0)
            - t * d_seg[j - 1]) / seg[j - 1]
-    reach = s[j - 1] + t * ds
-    d_reach = np.array([0.0, 0.0, 0.0, s[j - 1] / range_m]) + ds * d_t + t * d_ds
-    return (start + reach * u, np.eye(2) + np.outer(u, d_reach[:2]),
-            reach * u_perp + d_reach[2] * u, d_reach[3] * u)
+    return (s[j - 1] + t * ds,
+            np.array([0.0, 0.0, 0.0, s[j - 1] / range_m]) + ds * d_t + t * d_ds)
+
+
+def _ballistic_reach(s: FloatArray, ground: FloatArray, d_ground: FloatArray, range_m: float,
+                     tan_a: float) -> tuple[float, FloatArray]:
+    """The ballistic reach ``s*`` of :func:`terrain_landing_point` and its derivatives (4,)
+    w.r.t. (px, py, bearing, rho): the crossing ``t`` of ``F(t) = above0 + b t + a t^2``
+    (:func:`_arc_crossing`) moves by ``-(d above0 + t db + t^2 da) / (b + 2 a t)``."""
+    d_rho = np.array([0.0, 0.0, 0.0, 1.0])
+    above = ground[0] + tan_a * s * (1.0 - s / range_m) - ground
+    hit = np.flatnonzero(above[1:] <= 0.0)
+    if hit.size == 0:
+        return float(s[-1]), (s[-1] / range_m) * d_rho
+    j = int(hit[0]) + 1
+    s0, s1 = float(s[j - 1]), float(s[j])
+    rise = ground[j] - ground[j - 1]
+    land = _arc_crossing(s0, s1, above[j - 1], rise, tan_a, range_m)
+    if land <= s0 or land >= s1:  # clipped to a sample: it moves with the samples
+        return land, (land / range_m) * d_rho
+    frac = s0 / range_m  # the samples scale with rho: s0 / rho is fixed
+    k = rise / (s1 - s0)
+    a, b, t = -tan_a / range_m, tan_a * (1.0 - 2.0 * frac) - k, land - s0
+    d_above0 = (d_ground[0] - d_ground[j - 1]
+                + tan_a * frac * (1.0 - frac) * d_rho)
+    d_k = (d_ground[j] - d_ground[j - 1]) / (s1 - s0) - (k / range_m) * d_rho
+    d_a = (tan_a / range_m**2) * d_rho
+    d_t = -(d_above0 - t * d_k + t * t * d_a) / (b + 2.0 * a * t)
+    return land, frac * d_rho + d_t
 
 
 def _profile_samples(range_m: float, reach_m: float, terrain: Terrain) -> int:
