@@ -30,6 +30,7 @@ ESTIMATORS: dict[str, tuple[str, dict[str, Any]]] = {
     "ekf_calibrated": ("ekf", {"calibrate_range": True}),
     "ekf_robust": ("ekf", {"huber_k": 2.0, "gate_sigma": 4.0}),
     "ekf_thesis": ("ekf_thesis", {}),
+    "ekf_fej": ("ekf_fej", {}),
     "ukf": ("ukf", {}),
     "ukf_linear": ("ukf", {"launch_augmentation": "linear", "calibrate_range": True}),
     "ekf_batch": ("ekf_batch", {"period_s": 400.0}),
