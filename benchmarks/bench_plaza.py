@@ -157,8 +157,6 @@ def scaling(recording, shares=(0.25, 0.5, 0.75, 1.0)) -> str:
 def consistency(recording, names=("ekf", "ukf", "isam2")) -> str:
     """Real-data NEES (rover position vs RTK ground truth, 2 dof) and NIS: per dof, and the
     median over single ranges against the chi-square(1) median (robust to NLOS ranges)."""
-    from scipy.stats import chi2
-
     lines = ["| estimator | mode | mean NEES (2 dof) | inside 3 sigma | NIS per dof | "
              "median NIS / chi2(1) median |",
              "|---|---|---|---|---|---|"]
@@ -168,12 +166,9 @@ def consistency(recording, names=("ekf", "ukf", "isam2")) -> str:
             out = res.output
             err = out.rover_pose[:, :2] - recording.true_poses[:, :2]
             nees = np.einsum("ki,kij,kj->k", err, np.linalg.inv(out.rover_cov[:, :2, :2]), err)
-            inside = float(np.mean(nees < chi2.ppf(0.9973, 2)))
             nis = float(out.nis.sum() / max(out.nis_dof.sum(), 1))
-            single = out.nis[out.nis_dof == 1]
-            med = float(np.median(single)) / chi2.median(1) if single.size else math.nan
-            lines.append(f"| {name} | {mode} | {np.mean(nees):.2f} | {inside:.0%} | {nis:.2f} "
-                         f"| {med:.2f} |")
+            lines.append(f"| {name} | {mode} | {np.mean(nees):.2f} | {res.inside_3sigma:.0%} | "
+                         f"{nis:.2f} | {res.nis_median_ratio:.2f} |")
     return "\n".join(lines)
 
 

@@ -21,14 +21,11 @@ import math
 import os
 import time
 
-import numpy as np
 from bench_plaza import PLAZA
-from scipy.stats import chi2
 
 from phalanx.datasets import load_cmu
 from phalanx.datasets.evaluate import RealDataNoise, evaluate_recording
 from phalanx.datasets.variants import drop_beacon, later_start, longer_standstill
-
 
 STARTS_S = (30.0, 45.0, 60.0, 90.0, 120.0, 150.0, 200.0)
 """Later starts: in the middle of the drive, no standstill to calibrate anything from."""
@@ -45,15 +42,6 @@ def variants(recording) -> dict[str, object]:
     return out
 
 
-def inside_3sigma(recording, output) -> float:
-    """Share of steps whose position error is inside the estimator's own 3-sigma ellipse."""
-    err = output.rover_pose[:, :2] - recording.true_poses[:, :2]
-    ok = np.isfinite(err).all(axis=1)
-    nees = np.einsum("ki,kij,kj->k", err[ok], np.linalg.inv(output.rover_cov[ok, :2, :2]),
-                     err[ok])
-    return float(np.mean(nees < chi2.ppf(0.9973, 2)))
-
-
 def row(name: str, rec, estimator: str, mode: str, noise: RealDataNoise | None) -> str:
     t0 = time.process_time()
     res = evaluate_recording(rec, estimator, mode, noise=noise)
@@ -61,7 +49,7 @@ def row(name: str, rec, estimator: str, mode: str, noise: RealDataNoise | None) 
     return (f"| {name} | {estimator} | {mode} | {res.beacon_rmse_m:.2f} | {res.path_rmse_m:.2f}"
             f" | {res.dead_reckoning_rmse_m:.2f} | "
             f"{math.degrees(res.alignment_rotation_rad):+.1f} | "
-            f"{inside_3sigma(rec, res.output):.0%} | {cpu:.1f} |")
+            f"{res.inside_3sigma:.0%} | {cpu:.1f} |")
 
 
 def main() -> None:

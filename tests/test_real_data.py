@@ -108,9 +108,11 @@ def test_unknown_mode_error_inside_its_own_three_sigma(plaza, name):
     nees = np.einsum("ki,kij,kj->k", err, np.linalg.inv(cov), err)
     share = float(np.mean(nees < chi2.ppf(0.9973, 2)))
     assert share >= NEES_SHARE_REQUIRED, f"inside 3 sigma at {share:.1%} of the steps"
+    assert res.inside_3sigma == pytest.approx(share)  # what `phalanx evaluate` prints
     single = res.output.nis[res.output.nis_dof == 1]
     ratio = float(np.median(single)) / chi2.median(1)
     assert ratio < 2.0, f"median NIS {ratio:.2f} x the chi-square median"
+    assert res.nis_median_ratio == pytest.approx(ratio)
 
 
 @needs_plaza

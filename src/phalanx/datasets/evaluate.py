@@ -318,6 +318,11 @@ class EvaluationResult:
         are horizontal.
     sigma_range_m, sigma_range_source : the range std the estimator was told and where it
         came from (:func:`range_sigma`).
+    inside_3sigma : share of the steps whose rover position error lies inside the
+        estimator's own 3-sigma ellipse (chi-square, 2 dof, 99.73 % expected); NaN without
+        ground truth.
+    nis_median_ratio : median NIS of single-range updates over the chi-square(1) median
+        (1 for honest range noise; robust to NLOS outliers); NaN without such updates.
     """
 
     recording: Recording
@@ -347,6 +352,8 @@ class EvaluationResult:
     path_rmse_3d_m: float = math.nan
     sigma_range_m: float = math.nan
     sigma_range_source: str = ""
+    inside_3sigma: float = math.nan
+    nis_median_ratio: float = math.nan
 
     def summary(self) -> dict[str, Any]:
         """Flat values for printing and JSON (NaN as None)."""
@@ -375,6 +382,8 @@ class EvaluationResult:
             "time_per_range_us": self.time_per_range_us,
             "sigma_range_m": clean(self.sigma_range_m),
             "sigma_range_source": self.sigma_range_source,
+            "inside_3sigma": clean(self.inside_3sigma),
+            "nis_median_ratio": clean(self.nis_median_ratio),
             "options": self.options,
             "extras": {k: clean(v) for k, v in self.output.extras.items()
                        if isinstance(v, (int, float, str))},
@@ -391,6 +400,24 @@ def rigid_alignment(est_xy: FloatArray, true_xy: FloatArray) -> tuple[FloatArray
     d = np.sign(np.linalg.det(vt.T @ u.T))
     rot = vt.T @ np.diag([1.0, d]) @ u.T
     return rot, cb - rot @ ca
+
+
+def consistency(output: EstimatorOutput, true_xy: FloatArray | None) -> tuple[float, float]:
+    """Share of steps inside the own 3-sigma ellipse (``true_xy`` (K+1, 2), NaN rows and
+    ``None`` skipped) and the median single-range NIS over the chi-square(1) median."""
+    from scipy.stats import chi2
+
+    inside = math.nan
+    if true_xy is not None:
+        err = output.rover_pose[:, :2] - true_xy
+        ok = np.isfinite(err).all(axis=1)
+        if ok.any():
+            nees = np.einsum("ki,kij,kj->k", err[ok],
+                             np.linalg.inv(output.rover_cov[ok, :2, :2]), err[ok])
+            inside = float(np.mean(nees < chi2.ppf(0.9973, 2)))
+    single = output.nis[output.nis_dof == 1]
+    ratio = float(np.median(single)) / chi2.median(1) if single.size else math.nan
+    return inside, ratio
 
 
 def _rmse(err: FloatArray) -> float:
@@ -531,6 +558,8 @@ def evaluate_recording(
     if recording.true_z_m is not None and output.rover_z_m is not None:
         path_3d = _rmse(np.hypot(path_err, output.rover_z_m - recording.true_z_m))
     n_ranges = int(stream.range_m.shape[0])
+    inside, nis_ratio = consistency(
+        output, None if recording.true_poses is None else recording.true_poses[:, :2])
     return EvaluationResult(
         recording=recording,
         mode=mode,
@@ -559,4 +588,6 @@ def evaluate_recording(
         path_rmse_3d_m=path_3d,
         sigma_range_m=sigma_r,
         sigma_range_source=sigma_source,
+        inside_3sigma=inside,
+        nis_median_ratio=nis_ratio,
     )
