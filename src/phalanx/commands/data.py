@@ -215,10 +215,6 @@ def _evaluate_team(args: argparse.Namespace, recording: Recording) -> int:
     print(f"landmark RMSE   {num(result.beacon_rmse_m, '.3f')} m   ({per})")
     print(f"ranges used     {result.n_ranges_used}  (rejected {result.n_ranges_rejected} of "
           f"{result.n_ranges})")
-    inside = result.inside_3sigma
-    print(f"consistency     {num(100 * inside if math.isfinite(inside) else None, '.0f')} % of "
-          f"the steps inside the estimator's own 3 sigma (99.7 % expected); median range NIS "
-          f"{num(result.nis_median_ratio, '.2f')} x its chi-square median")
     print(f"wall time       {result.wall_time_s:.3f} s   ({result.time_per_range_us:.1f} us per "
           "range, joint run)")
     print(f"written         {', '.join(str(p) for p in written)}")
