@@ -32,14 +32,47 @@ def run_pair(scenario, seed, names, options=None):
     return truth, stream, {n: make_estimator_for(n, setup, stream).run(stream) for n in names}
 
 
+def seeded_setup(scenario, seed, options=None):
+    rng = np.random.default_rng(seed)
+    truth, stream = simulate_truth(scenario, rng)
+    setup = estimator_setup(scenario, truth, estimator_seed(rng))
+    return truth, stream, replace(setup, options=options or {})
+
+
+def test_compiled_head_then_bank_is_the_event_loop():
+    """The steps before the first ambiguous deployment run through the EKF's compiled loop
+    (flip: the blind drop at step 200), the rest through the bank: the same numbers as the
+    bank event by event."""
+    from phalanx.estimators.base import Estimator
+
+    _, stream, setup = seeded_setup(load_scenario("flip"), 3)
+    fast = make_estimator_for("mhekf", setup, stream).run(stream)
+    slow = Estimator.run(make_estimator_for("mhekf", setup, stream), stream)
+    assert fast.extras["splits"] == slow.extras["splits"] == 1
+    for a, b in ((fast.rover_pose, slow.rover_pose), (fast.rover_cov, slow.rover_cov),
+                 (fast.final.node_xy, slow.final.node_xy),
+                 (fast.final.map_cov, slow.final.map_cov), (fast.nis, slow.nis),
+                 (fast.extras["hypotheses"], slow.extras["hypotheses"]),
+                 (fast.extras["best_weight"], slow.extras["best_weight"])):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-9)
+    assert (fast.n_ranges_used, fast.n_ranges_rejected) == (slow.n_ranges_used,
+                                                            slow.n_ranges_rejected)
+
+
 @pytest.mark.parametrize("options", [{}, {"gyro_bias_state": True, "huber_k": 2.0}])
 def test_one_hypothesis_equals_the_ekf(options):
     """No ambiguous node: the bank holds one hypothesis and is the EKF to 1e-9."""
+    from phalanx.estimators.base import Estimator
+
     sc = small_scenario()
     for seed in (0, 1):
-        _, _, out = run_pair(sc, seed, ["ekf", "mhekf"], options)
-        ekf, mh = out["ekf"], out["mhekf"]
+        _, stream, out = run_pair(sc, seed, ["ekf", "mhekf"], options)
+        ekf = out["ekf"]
+        _, _, setup = seeded_setup(sc, seed, options)
+        # the bank's own event-by-event loop, not the EKF's compiled run it delegates to
+        mh = Estimator.run(make_estimator_for("mhekf", setup, stream), stream)
         assert mh.extras["hypotheses"].max() == 1
+        assert out["mhekf"].extras["hypotheses"].max() == 1
         np.testing.assert_allclose(mh.rover_pose, ekf.rover_pose, rtol=0, atol=1e-9)
         np.testing.assert_allclose(mh.rover_cov, ekf.rover_cov, rtol=0, atol=1e-9)
         np.testing.assert_allclose(mh.final.node_xy, ekf.final.node_xy, rtol=0, atol=1e-9)

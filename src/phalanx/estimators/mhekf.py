@@ -47,9 +47,16 @@ from pydantic import Field
 from phalanx.core.config import StrictModel
 from phalanx.estimators import _ekf_kernels as kern
 from phalanx.estimators._gaussian_sum import ModeSet, arc_modes, normalize_log_weights, ring_modes
-from phalanx.estimators.base import Estimate, Estimator, EstimatorSetup
+from phalanx.estimators.base import Estimate, Estimator, EstimatorOutput, EstimatorSetup
 from phalanx.estimators.ekf import EkfOptions, ExtendedKalmanFilter
-from phalanx.events import ROVER, NodeAnchorized, NodeLaunched, NodePrior, Odometry
+from phalanx.events import (
+    ROVER,
+    EventStream,
+    NodeAnchorized,
+    NodeLaunched,
+    NodePrior,
+    Odometry,
+)
 from phalanx.events import Ranges as RangesEvent
 from phalanx.models.angles import wrap_angle
 from phalanx.types import FloatArray
@@ -77,9 +84,12 @@ class MhekfOptions(EkfOptions):
 
 # --- compiled bank operations (each loops the EKF kernel over the hypotheses) --------------
 @njit(cache=True)
-def _bank_predict(X, P, h, n, scale_col, bias_col, v, w, dt, var_v, var_w, var_b):  # noqa: N803
+def _bank_predict(  # noqa: PLR0913
+    X, P, h, n, scale_col, bias_col, v, w, dt, var_v, var_w, var_b, turn_col,  # noqa: N803
+):
     for i in range(h):
-        kern.ekf_predict(X[i], P[i], n, 0, scale_col, bias_col, v, w, dt, var_v, var_w, var_b)
+        kern.ekf_predict(X[i], P[i], n, 0, scale_col, bias_col, v, w, dt, var_v, var_w, var_b,
+                         turn_col)
 
 
 @njit(cache=True)
@@ -118,6 +128,38 @@ def _bank_split(X, P, h, n, src, rng_m, azimuths, var_r, var_az, full, X_out, P_
             P_out[r, :, :] = P[src[j]]
             kern.ekf_add_launched(X_out[r], P_out[r], n, 0, rng_m, azimuths[k], var_r, var_az,
                                   full)
+
+
+def split_stream(stream: EventStream, step: int) -> tuple[EventStream, EventStream | None]:
+    """``stream`` cut after every event of step ``step``: the head (steps ``0..step``) and
+    the tail (``None`` when ``step`` is the last), whose step 0 is ``step`` with no event
+    of its own, so that running the head and then the tail is running the whole stream."""
+    def part(lo: int, hi: int, shift: int) -> dict[str, Any]:
+        rows = (stream.range_step >= lo) & (stream.range_step <= hi)
+        deps = [(d, k - shift) for d, k in zip(stream.deployments, stream.deployment_steps,
+                                                strict=True) if lo <= k <= hi]
+        ancs = [(a, k - shift) for a, k in zip(stream.anchorizations,
+                                                stream.anchorization_steps, strict=True)
+                if lo <= k <= hi]
+        return {
+            "range_step": stream.range_step[rows] - shift,
+            "range_member": stream.range_member[rows],
+            "range_other": stream.range_other[rows], "range_t_s": stream.range_t_s[rows],
+            "range_m": stream.range_m[rows],
+            "range_sigma_m": None if stream.range_sigma_m is None else stream.range_sigma_m[rows],
+            "deployments": tuple(d for d, _ in deps), "deployment_steps": tuple(k for _, k in deps),
+            "anchorizations": tuple(a for a, _ in ancs),
+            "anchorization_steps": tuple(k for _, k in ancs),
+        }
+
+    head = replace(stream, odometry=stream.odometry[:step],
+                   odometry_rover=stream.odometry_rover[:step], **part(0, step, 0))
+    if step >= stream.n_steps:
+        return head, None
+    tail = replace(stream, odometry=stream.odometry[step:], t0_s=float(stream.times_s[step]),
+                   odometry_rover=stream.odometry_rover[step:],
+                   **part(step + 1, stream.n_steps, step))
+    return head, tail
 
 
 class MultiHypothesisEkf(Estimator):
@@ -286,10 +328,13 @@ class MultiHypothesisEkf(Estimator):
     def predict(self, event: Odometry) -> None:
         self._record_step()
         self._merge()
-        var_v, var_w, var_b = self.ekf.rover_variances(0)
+        var_v, var_w, var_b = self.ekf.step_variances(
+            0, event.speed_mps, event.turn_rate_radps, event.dt_s).tolist()
         lay = self.ekf.layout
-        _bank_predict(self.X, self.P, self.size, self.n, lay.scale_col, lay.bias_col,
-                      event.speed_mps, event.turn_rate_radps, event.dt_s, var_v, var_w, var_b)
+        _, scale_col, bias_col = lay.rover_columns(0)
+        _bank_predict(self.X, self.P, self.size, self.n, scale_col, bias_col,
+                      event.speed_mps, event.turn_rate_radps, event.dt_s, var_v, var_w, var_b,
+                      lay.turn_column(0))
 
     def add_launched_node(self, event: NodeLaunched) -> None:
         o = self.options
@@ -374,6 +419,45 @@ class MultiHypothesisEkf(Estimator):
         for i in range(self.size):
             kern.ekf_anchorize(self.X[i], self.P[i], self.n, col, event.position_m[0],
                                event.position_m[1], event.sigma_m**2)
+
+    # --- the compiled stretch without ambiguity --------------------------------------
+    def _splits(self, event: Any) -> bool:
+        """Whether a deployment event can split the bank (a ring or an arc of modes)."""
+        if isinstance(event, NodePrior):
+            return event.position_m is None or event.covariance_m2 is None
+        o = self.options
+        return (isinstance(event, NodeLaunched) and o.split_azimuth_deg is not None
+                and event.range_m > 0.0
+                and event.sigma_azimuth_rad > math.radians(o.split_azimuth_deg))
+
+    def run(self, stream: EventStream) -> EstimatorOutput:
+        """The steps before the first deployment that can split the bank run through the
+        EKF's compiled whole-stream loop (one hypothesis there: the bank is exactly the
+        EKF), the rest event by event."""
+        self.check_team(stream)
+        first = next((k for dep, k in zip(stream.deployments, stream.deployment_steps,
+                                          strict=True) if self._splits(dep)),
+                     stream.n_steps + 1)
+        if first < 2 or self.steps_seen or self.slots or self.pending or self.size > 1 \
+                or not self.ekf.options.compiled_run:
+            return super().run(stream)
+        head, tail = split_stream(stream, first - 1)
+        out = self.ekf.run(head)
+        st = self.ekf.state
+        self.X, self.P, self.n = st.x[None, :].copy(), st.P[None, :, :].copy(), st.n
+        self.slots = dict(st.slots)
+        self._x_lin, self._p = np.empty(st.x.shape[0]), np.empty(st.x.shape[0])
+        self.stats.nis, self.stats.dof = out.nis.tolist(), out.nis_dof.astype(int).tolist()
+        self.stats.used, self.stats.rejected = out.n_ranges_used, out.n_ranges_rejected
+        self.steps_seen = head.n_steps
+        self._history = [(1, 1.0, 1.0)] * head.n_steps
+        if tail is None:
+            return replace(out, extras=self.extras())
+        rest = super().run(tail)
+        return replace(
+            rest, times_s=stream.times_s,
+            rover_pose=np.concatenate([out.rover_pose[:-1], rest.rover_pose]),
+            rover_cov=np.concatenate([out.rover_cov[:-1], rest.rover_cov]))
 
     # --- output ---------------------------------------------------------------------------
     def _moments(self, stop: int) -> tuple[FloatArray, FloatArray]:
