@@ -27,7 +27,8 @@ dropped; once per step, hypotheses whose rover position and every node lie withi
 Mahalanobis distance ``merge_chi2`` of a heavier one (in its marginals) are merged into it by
 moment matching. With one hypothesis everything is exactly the EKF.
 
-Output: the moment-matched mixture (``report = "mixture"``, default; heading averaged
+Output: the best hypothesis' mean with the mixture's second moment about it as covariance
+(``report = "mode"``, default), the moment-matched mixture (``"mixture"``; heading averaged
 around the best hypothesis' heading) or the best hypothesis (``"best"``). The NIS recorded
 is the best hypothesis'. ``extras``: per step (K+1,) ``hypotheses`` (count),
 ``best_weight`` and ``effective_hypotheses`` (``1 / sum w^2``), and the EKF extras
@@ -79,7 +80,7 @@ class MhekfOptions(EkfOptions):
     prune_ratio: float = Field(1e-4, gt=0.0, lt=1.0)
     merge_chi2: float = Field(4.0, ge=0.0)
     lik_nu2_cap: float = Field(25.0, gt=0.0)
-    report: Literal["mixture", "best"] = "mixture"
+    report: Literal["mixture", "mode", "best"] = "mode"
 
 
 # --- compiled bank operations (each loops the EKF kernel over the hypotheses) --------------
@@ -461,15 +462,16 @@ class MultiHypothesisEkf(Estimator):
 
     # --- output ---------------------------------------------------------------------------
     def _moments(self, stop: int) -> tuple[FloatArray, FloatArray]:
-        """Mean and covariance of the first ``stop`` state entries: the mixture's, or the
-        best hypothesis' (``report = "best"``)."""
+        """Mean and covariance of the first ``stop`` state entries: the mixture's; the best
+        hypothesis' mean with the mixture's second moment about it (``"mode"``); or the best
+        hypothesis alone (``"best"``)."""
         best = int(np.argmax(self.logw))
         if self.size == 1 or self.options.report == "best":
             return self.X[best, :stop].copy(), self.P[best, :stop, :stop].copy()
         w = self.weights()
         dx = self.X[:, :stop] - self.X[best, :stop]
         dx[:, 2] = wrap_angle(dx[:, 2])
-        mean_dx = w @ dx
+        mean_dx = w @ dx if self.options.report == "mixture" else np.zeros(stop)
         mean = self.X[best, :stop] + mean_dx
         mean[2] = wrap_angle(mean[2])
         spread = dx - mean_dx
