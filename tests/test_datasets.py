@@ -256,17 +256,18 @@ def test_multilateration_reports_flip_ambiguity():
 # mode with the frame pinned at the start pose; beacon / path RMSE in m): deployed EKF
 # 0.61 / 0.67, ekf_thesis 0.61 / 0.67, UKF 0.63 / 0.68, iSAM2 0.85 / 0.76, batch 0.95 / 1.06;
 # unknown EKF 0.27 / 0.52, ekf_thesis 0.27 / 0.52, UKF 0.71 / 0.71, iSAM2 0.18 / 0.55.
+# Deployed mhekf 0.61 / 0.67 (one hypothesis: the EKF), rbpf 2.89 / 2.51 (100 particles, no
+# range-calibration states while Plaza 2's ranges are about 7 % long).
 # Bounds: the measurement plus about 12 % and 0.04 m, so that a regression fails.
 # ekf_fej = ekf on Plaza 2 (0.61 / 0.67, 0.27 / 0.52: its beacons do not range each other,
 # so no range is a node-node one).
 DEPLOYED_BOUNDS = {"ekf": (0.72, 0.79), "ekf_thesis": (0.72, 0.79), "ukf": (0.75, 0.8),
-                   "isam2": (0.99, 0.89), "batch": (1.1, 1.23), "ekf_fej": (0.72, 0.79)}
+                   "isam2": (0.99, 0.89), "batch": (1.1, 1.23), "ekf_fej": (0.72, 0.79),
+                   "mhekf": (0.72, 0.79), "rbpf": (3.28, 2.85)}
 UNKNOWN_BOUNDS = {"ekf": (0.34, 0.62), "ekf_thesis": (0.34, 0.62), "ukf": (0.84, 0.84),
                   "isam2": (0.24, 0.66), "ekf_fej": (0.34, 0.62)}
-NO_BOUND = {name: f"{name}: issue 11's estimator, changing on main (2026-12-15 on Plaza 2: "
-            f"{figures}; benchmarks/bench_plaza.py); no bound until it works on real data"
-            for name, figures in (("mhekf", "2.0 / 8.1 m deployed"),
-                                  ("rbpf", "2.9 / 2.5 m deployed"))}
+# Unknown mode, not bounded (docs/estimators.md, "Where they fail"): mhekf 46 / 1.6 m (46 s
+# CPU: a bank of ~1000 hypotheses over four rings), rbpf 4.8 / 22.5 m (no range calibration).
 UNKNOWN_OPTIONS: dict[str, dict] = {}
 DEPLOYED_OPTIONS: dict[str, dict] = {}
 SLOW = {"ekf_batch"}  # 19 s CPU on Plaza 2: benchmarks/bench_smoother_parameters.py
@@ -279,8 +280,6 @@ def test_plaza_deployed_bounds(plaza, name):
     if name in SLOW:
         pytest.skip(f"{name} takes about 20 s CPU on Plaza 2, beyond the suite's budget "
                     "(benchmarks/bench_smoother_parameters.py --full-hybrid measures it)")
-    if name in NO_BOUND:
-        pytest.skip(NO_BOUND[name])
     result = evaluate_recording(plaza, name, "deployed", sigma_prior_m=1.0, seed=0,
                                 options=DEPLOYED_OPTIONS.get(name))
     beacon_max, path_max = DEPLOYED_BOUNDS[name]

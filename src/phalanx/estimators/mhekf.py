@@ -317,6 +317,10 @@ class MultiHypothesisEkf(Estimator):
         self.pending.pop(node, None)
         self._new_slot(node)
         o = self.options
+        if self.ekf.options.calibrate_range:
+            # a range read with an unknown scale error and bias: the ring's radius is that
+            # uncertain too (their priors), or the true mode starts many sigmas off
+            var_radius += (radius_m * o.sigma_range_scale) ** 2 + o.sigma_range_bias_m**2
         self._split(ring_modes(radius_m, o.ring_spacing_m, self._mode_cap), radius_m,
                     var_radius)
 
