@@ -40,6 +40,19 @@ def tails(values: np.ndarray) -> dict[str, float]:
     }
 
 
+def bootstrap_ci(values: np.ndarray, resamples: int = 2000) -> dict[str, tuple[float, float]]:
+    """95 % percentile-bootstrap intervals (runs resampled with replacement, seeded) of the
+    median and of the share above 1 m; NaN (no estimate) counts as a failure."""
+    filled = np.where(np.isfinite(values), values, np.inf)
+    rng = np.random.default_rng(0)
+    idx = rng.integers(0, filled.size, (resamples, filled.size))
+    draws = filled[idx]
+    medians = np.percentile(draws, 50, axis=1, method="higher")
+    shares = np.mean(draws > 1.0, axis=1)
+    return {"median": tuple(np.percentile(medians, [2.5, 97.5])),
+            "above_1m": tuple(np.percentile(shares, [2.5, 97.5]))}
+
+
 def _fmt(v: float) -> str:
     return "inf" if math.isinf(v) else f"{v:.3f}"
 
@@ -84,6 +97,11 @@ def main() -> None:
              "All cases pooled:", ""]
     pooled = {e: tails(rmse[est == e]) for e in names}
     lines += _table(pooled)
+    lines += ["", "Spread (95 % bootstrap intervals over the pooled runs, 2000 resamples):", ""]
+    for e in names:
+        ci = bootstrap_ci(rmse[est == e])
+        lines.append(f"* {e}: median {_fmt(ci['median'][0])}-{_fmt(ci['median'][1])} m, "
+                     f"> 1 m {100 * ci['above_1m'][0]:.1f}-{100 * ci['above_1m'][1]:.1f} %")
     if "ekf" in pooled:
         ref = pooled["ekf"]
         lines += ["", "Goals (issue 11) against the EKF, pooled:", ""]

@@ -50,14 +50,7 @@ from phalanx.estimators import _ekf_kernels as kern
 from phalanx.estimators._gaussian_sum import ModeSet, arc_modes, normalize_log_weights, ring_modes
 from phalanx.estimators.base import Estimate, Estimator, EstimatorOutput, EstimatorSetup
 from phalanx.estimators.ekf import EkfOptions, ExtendedKalmanFilter
-from phalanx.events import (
-    ROVER,
-    EventStream,
-    NodeAnchorized,
-    NodeLaunched,
-    NodePrior,
-    Odometry,
-)
+from phalanx.events import ROVER, EventStream, NodeAnchorized, NodeLaunched, NodePrior, Odometry
 from phalanx.events import Ranges as RangesEvent
 from phalanx.models.angles import wrap_angle
 from phalanx.types import FloatArray
