@@ -256,7 +256,7 @@ def test_multilateration_reports_flip_ambiguity():
 # mode with the frame pinned at the start pose; beacon / path RMSE in m): deployed EKF
 # 0.61 / 0.67, ekf_thesis 0.61 / 0.67, UKF 0.63 / 0.68, iSAM2 0.85 / 0.76, batch 0.95 / 1.06;
 # unknown EKF 0.27 / 0.52, ekf_thesis 0.27 / 0.52, UKF 0.71 / 0.71, iSAM2 0.18 / 0.55.
-# Deployed mhekf 0.61 / 0.67 (one hypothesis: the EKF), rbpf 2.89 / 2.51 (100 particles, no
+# Deployed mhekf 0.61 / 0.67 (one hypothesis: the EKF), rbpf 2.93 / 2.51 (100 particles, no
 # range-calibration states while Plaza 2's ranges are about 7 % long).
 # Bounds: the measurement plus about 12 % and 0.04 m, so that a regression fails.
 # ekf_fej = ekf on Plaza 2 (0.61 / 0.67, 0.27 / 0.52: its beacons do not range each other,
@@ -302,6 +302,25 @@ def test_plaza_unknown_bounds(plaza, name):
     # EKF -0.4 deg, UKF -0.8 deg, iSAM2 -0.3 deg)
     assert abs(math.degrees(result.alignment_rotation_rad)) < 1.2
     assert abs(result.output.extras["range_scale_error"] - 0.07) < 0.02
+
+
+# Unknown mode of the multi-modal estimators, measured 2026-12-15 (seed 0): rbpf 5.47 /
+# 21.5 m (no range-calibration states: the radios read about 7 % long), mhekf 42.1 / 1.28 m
+# (one beacon's ring keeps a wrong mode, 84 m off; about 43 s CPU). Bounds: +12 %.
+MULTIMODAL_UNKNOWN_BOUNDS = {"rbpf": (6.1, 24.1), "mhekf": (47.2, 1.43)}
+
+
+@needs_plaza
+@pytest.mark.parametrize("name", [
+    "rbpf", pytest.param("mhekf", marks=pytest.mark.heavy)])  # mhekf: ~45 s CPU
+def test_plaza_unknown_multimodal_bounds(plaza, name):
+    """rbpf and mhekf in unknown mode initialise every beacon from their rings; errors stay
+    below their (poor) measured values (docs/estimators.md, "Where they fail")."""
+    result = evaluate_recording(plaza, name, "unknown")
+    assert result.output.extras["never_initialized"] == []
+    beacon_max, path_max = MULTIMODAL_UNKNOWN_BOUNDS[name]
+    assert result.beacon_rmse_m < beacon_max
+    assert result.path_rmse_m < path_max
 
 
 @needs_plaza
