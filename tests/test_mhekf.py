@@ -177,6 +177,11 @@ def test_bad_options_are_clear_errors():
     sc = small_scenario(estimator=EstimatorConfig(name="mhekf", options={"max_hypothesis": 3}))
     with pytest.raises(ConfigError, match="max_hypothesis"):
         simulate(sc, seed=0)
+    # an EKF option the bank's update does not implement is refused, not ignored
+    sc = small_scenario(estimator=EstimatorConfig(
+        name="mhekf", options={"first_estimate_jacobians": True}))
+    with pytest.raises(ConfigError, match="first_estimate_jacobians"):
+        simulate(sc, seed=0)
 
 
 def test_mhekf_metrics_on_blind_range_only_drops():

@@ -62,9 +62,11 @@ _OWN_OPTIONS = (
 
 
 class MhekfOptions(EkfOptions):
-    """The EKF's options (``iterations`` must stay 1) plus the bank's."""
+    """The EKF's options (``iterations`` must stay 1, no first-estimate Jacobians: the bank's
+    update does not carry them) plus the bank's."""
 
     iterations: int = Field(1, ge=1, le=1)
+    first_estimate_jacobians: Literal[False] = False
     first_estimate_jacobians: Literal[False] = False  # the EKF option: the bank relinearizes
     max_hypotheses: int = Field(1024, ge=1, le=65536)
     ring_spacing_m: float = Field(2.0, gt=0.0)
