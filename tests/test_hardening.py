@@ -206,6 +206,9 @@ def test_printed_numbers_say_n_a_where_missing():
     assert num(float("nan"), "6.3f") == "   n/a"
     assert num(None) == "n/a"
     assert num(1.23456) == "1.235"
+    # a missing value carries no unit ("n/a m" was printed for an unplaced landmark)
+    assert num(float("nan"), ".3f", unit="m") == "n/a"
+    assert num(0.5, ".2f", unit="m") == "0.50 m"
 
 
 STUDY = """name = "tiny"

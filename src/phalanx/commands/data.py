@@ -125,7 +125,8 @@ def run_evaluate(args: argparse.Namespace) -> int:
     print(f"estimator       {result.estimator}   mode {result.mode}"
           + (f"   sigma prior {args.sigma_prior} m, seed {args.seed}"
              if result.mode == "deployed" else ""))
-    print(f"range sigma     {num(result.sigma_range_m, '.3f')} m   ({result.sigma_range_source})")
+    print(f"range sigma     {num(result.sigma_range_m, '.3f', unit='m')}   "
+          f"({result.sigma_range_source})")
     missing = [b for b, xy in zip(result.beacon_ids, result.beacon_xy, strict=True)
                if np.isnan(xy).any()]
     if missing:
@@ -133,14 +134,14 @@ def run_evaluate(args: argparse.Namespace) -> int:
               f"rover path too straight to tell a beacon from its mirror image)   "
               f"({per_beacon})")
     else:
-        print(f"beacon RMSE     {num(result.beacon_rmse_m)} m   ({per_beacon})")
-    print(f"path RMSE       {num(result.path_rmse_m)} m"
-          + (f"   (3-D, with the integrated height: {num(result.path_rmse_3d_m)} m)"
+        print(f"beacon RMSE     {num(result.beacon_rmse_m, unit='m')}   ({per_beacon})")
+    print(f"path RMSE       {num(result.path_rmse_m, unit='m')}"
+          + (f"   (3-D, with the integrated height: {num(result.path_rmse_3d_m, unit='m')})"
              if result.recording.is_3d else ""))
-    print(f"aligned         beacon {num(result.aligned_beacon_rmse_m)} m, path "
-          f"{num(result.aligned_path_rmse_m)} m after the best rigid fit of the path to GT "
-          f"(rotation {num(math.degrees(result.alignment_rotation_rad), '+.2f')} deg)")
-    print(f"dead reckoning  {num(result.dead_reckoning_rmse_m)} m   (path RMSE of the raw "
+    print(f"aligned         beacon {num(result.aligned_beacon_rmse_m, unit='m')}, path "
+          f"{num(result.aligned_path_rmse_m, unit='m')} after the best rigid fit of the path to GT "
+          f"(rotation {num(math.degrees(result.alignment_rotation_rad), '+.2f', unit='deg')})")
+    print(f"dead reckoning  {num(result.dead_reckoning_rmse_m, unit='m')}   (path RMSE of the raw "
           "odometry, for reference)")
     print(f"ranges used     {result.n_ranges_used}  (rejected {result.n_ranges_rejected} of "
           f"{result.n_ranges})")
@@ -151,10 +152,10 @@ def run_evaluate(args: argparse.Namespace) -> int:
     ex = result.output.extras
     if "range_scale_error" in ex:
         print(f"calibration     range scale error {num(ex['range_scale_error'], '+.4f')}, bias "
-              f"{num(ex['range_bias_m'], '+.3f')} m, "
+              f"{num(ex['range_bias_m'], '+.3f', unit='m')}, "
               f"odometry scale {num(ex.get('odometry_scale', 1.0), '.4f')}")
     print(f"wall time       {result.wall_time_s:.3f} s   "
-          f"({num(result.time_per_range_us, '.1f')} us per range)")
+          f"({num(result.time_per_range_us, '.1f', unit='us')} per range)")
     print(f"written         {', '.join(str(p) for p in written)}")
     return 0
 
@@ -206,13 +207,14 @@ def _evaluate_team(args: argparse.Namespace, recording: Recording) -> int:
           f"(factor {result.noise_factor:g})")
     print("robot  poses   path RMSE   dead reckoning   alone")
     for r in result.rovers:
-        print(f"{r.name:<6} {r.n_poses:>5}   {num(r.path_rmse_m, '.3f'):>7} m   "
-              f"{num(r.dead_reckoning_rmse_m, '.3f'):>9} m      {num(r.alone_path_rmse_m, '.3f')}"
-              + (" m" if not args.no_alone else ""))
-    print(f"path RMSE       {num(result.path_rmse_m, '.3f')} m   (all robots' poses pooled)")
+        alone = "" if args.no_alone else num(r.alone_path_rmse_m, ".3f", unit="m")
+        print(f"{r.name:<6} {r.n_poses:>5}   {num(r.path_rmse_m, '.3f', unit='m'):>9}   "
+              f"{num(r.dead_reckoning_rmse_m, '.3f', unit='m'):>11}      {alone}")
+    print(f"path RMSE       {num(result.path_rmse_m, '.3f', unit='m')}   "
+          "(all robots' poses pooled)")
     per = "  ".join(f"L{b}: {num(e, '.3f')}" for b, e in zip(result.beacon_ids,
                                                           result.beacon_error_m, strict=True))
-    print(f"landmark RMSE   {num(result.beacon_rmse_m, '.3f')} m   ({per})")
+    print(f"landmark RMSE   {num(result.beacon_rmse_m, '.3f', unit='m')}   ({per})")
     print(f"ranges used     {result.n_ranges_used}  (rejected {result.n_ranges_rejected} of "
           f"{result.n_ranges})")
     print(f"wall time       {result.wall_time_s:.3f} s   ({result.time_per_range_us:.1f} us per "
