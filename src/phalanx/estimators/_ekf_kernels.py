@@ -207,29 +207,10 @@ def ekf_add_launched(x, P, n, base, range_m, azimuth, var_range, var_azimuth, fu
     l00 = bc * bc * var_range + bs * bs * rr
     l01 = bc * bs * var_range - bs * bc * rr
     l11 = bs * bs * var_range + bc * bc * rr
-    if full:
-        for j in range(n):
-            P[n, j] = P[i0, j] + g0 * P[i2, j]
-            P[n + 1, j] = P[i1, j] + g1 * P[i2, j]
-            P[j, n] = P[n, j]
-            P[j, n + 1] = P[n + 1, j]
-        a00 = P[n, i0] + g0 * P[n, i2]
-        a01 = P[n, i1] + g1 * P[n, i2]
-        a11 = P[n + 1, i1] + g1 * P[n + 1, i2]
-    else:
-        for j in range(n):
-            P[n, j] = 0.0
-            P[n + 1, j] = 0.0
-            P[j, n] = 0.0
-            P[j, n + 1] = 0.0
-        a00 = P[i0, i0]
-        a01 = P[i0, i1]
-        a11 = P[i1, i1]
-    P[n, n] = a00 + l00
-    P[n, n + 1] = a01 + l01
-    P[n + 1, n] = a01 + l01
-    P[n + 1, n + 1] = a11 + l11
-    return n + 2
+    # G_x = [[1, 0, g0], [0, 1, g1]]: multiplying by exact ones and zeros keeps the flat
+    # launch bit-identical to its own closed form
+    return _append_launched_block(P, n, i0, i1, i2, 1.0, 0.0, g0, 0.0, 1.0, g1,
+                                  l00, l01, l11, full)
 
 
 @njit(cache=True)
@@ -261,6 +242,18 @@ def ekf_add_launched_ground(  # noqa: PLR0913
     l11 = g12 * g12 * var_azimuth + bs * bs * d_range * d_range * var_range
     x[n] = x[i0] + reach * bc
     x[n + 1] = x[i1] + reach * bs
+    return _append_launched_block(P, n, i0, i1, i2, g00, g01, g02, g10, g11, g12,
+                                  l00, l01, l11, full)
+
+
+@njit(cache=True)
+def _append_launched_block(  # noqa: PLR0913
+    P, n, i0, i1, i2, g00, g01, g02, g10, g11, g12, l00, l01, l11, full,  # noqa: N803
+):
+    """The covariance rows of a node appended at ``n``: ``G_x P`` (rows ``g``, over the
+    rover's ``x, y, heading`` at ``i0..i2``) and ``G_x P G_x^T + L`` with ``L`` the launch
+    noise block ``[[l00, l01], [l01, l11]]``; without ``full`` (thesis eq. 37) no cross
+    terms and the rover's position block plus ``L``. Returns ``n + 2``."""
     if full:
         for j in range(n):
             P[n, j] = g00 * P[i0, j] + g01 * P[i1, j] + g02 * P[i2, j]
