@@ -112,3 +112,19 @@ def test_lazy_greedy_saves_evaluations():
     lazy = Objective()
     greedy_anchors(scenario, 3, lazy, exhaustive_limit=0, swaps=False)
     assert lazy.evaluations < 1 + 15 + 14 + 13  # plain greedy's count
+
+
+def test_objective_caches_change_no_value():
+    """The objective's caches (values by plan, the planned geometry shared by plans that
+    differ in their anchors only) give what a fresh analysis of each plan gives, and count
+    one analysis per distinct plan."""
+    from phalanx.plan.prediction import nominal_analysis
+
+    plan = with_world_targets(load_scenario("baseline"))
+    objective = Objective()
+    subsets = [set(), {0}, {2, 5}, {1, 5}, {0}, {2, 5}]
+    for anchors in subsets:
+        trial = with_anchors(plan, anchors)
+        node_ms, _ = nominal_analysis(trial).mean_squares()
+        assert objective(trial) == pytest.approx(math.sqrt(node_ms), rel=1e-12)
+    assert objective.evaluations == 4  # two of the six plans were scored before

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -517,10 +517,30 @@ def nominal_analysis(
     second_order: bool = True,
 ) -> _DrawResult:
     """The analysis on the planned geometry alone: deterministic, what optimizers compare."""
+    return analyse_draw(scenario, *nominal_geometry(scenario),
+                        estimator or scenario.estimator.name, clones, second_order)
+
+
+def nominal_geometry(scenario: Scenario) -> tuple[GroundTruth, EventStream]:
+    """The planned geometry's truth and stream: the drive as commanded, every node on its
+    target, no noise and no dropouts."""
     geometry, ss = _geometries(scenario, [])[0]
-    truth, stream = simulate_truth(geometry, np.random.default_rng(ss))
-    return analyse_draw(scenario, truth, stream, estimator or scenario.estimator.name, clones,
-                        second_order)
+    return simulate_truth(geometry, np.random.default_rng(ss))
+
+
+def with_anchor_subset(
+    truth: GroundTruth, stream: EventStream, anchors: set[int]
+) -> tuple[GroundTruth, EventStream]:
+    """The truth and stream of the same plan with only ``anchors`` anchorized, from those of
+    a plan with *more* anchors: anchor flags change nothing in a run but its anchor fixes
+    (each node's fix step depends on the drive alone, and the fixes' noise is drawn for
+    every node whatever the flags), so an anchor search simulates its geometry once."""
+    keep = [i for i, a in enumerate(stream.anchorizations) if a.node in anchors]
+    steps = np.where(np.isin(np.arange(truth.anchor_steps.size), list(anchors)),
+                     truth.anchor_steps, -1)
+    return (replace(truth, anchor_steps=steps),
+            replace(stream, anchorizations=tuple(stream.anchorizations[i] for i in keep),
+                    anchorization_steps=tuple(stream.anchorization_steps[i] for i in keep)))
 
 
 def _geometries(

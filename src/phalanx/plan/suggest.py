@@ -1,7 +1,7 @@
 """Suggest a better plan: which nodes to anchorize, where to add nodes, how to drive.
 
 Every choice is scored by the same deterministic objective: the predicted (nominal-geometry
-covariance analysis, :func:`phalanx.plan.prediction.nominal_analysis`) root of the node
+covariance analysis, as :func:`phalanx.plan.prediction.nominal_analysis`) root of the node
 mean-square error, optionally mixed with the rover's,
 ``J = sqrt(node_ms + rover_weight * rover_ms)``. The search methods:
 
@@ -27,6 +27,7 @@ from __future__ import annotations
 import itertools
 import math
 import time
+from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -34,7 +35,14 @@ import numpy as np
 
 from phalanx.errors import ConfigError
 from phalanx.experiments.generators import STRATEGIES, Polyline, plan_strategy, rover_coverage_m
-from phalanx.plan.prediction import Prediction, nominal_analysis, planned_landings, predict
+from phalanx.plan.prediction import (
+    Prediction,
+    analyse_draw,
+    nominal_geometry,
+    planned_landings,
+    predict,
+    with_anchor_subset,
+)
 from phalanx.scenario.model import MAX_LAUNCH_RANGE_M, NodePlan, Scenario
 from phalanx.scenario.plan import launch_steps, plan_drive
 from phalanx.types import FloatArray
@@ -49,20 +57,53 @@ EXHAUSTIVE_LIMIT = 40
 """Anchor subsets evaluated exhaustively up to this count (about 2 s on the default)."""
 
 
+GEOMETRY_CACHE = 4
+"""Planned geometries an :class:`Objective` keeps (each is one simulated truth; a 50-node
+plan's ranges take about 20 MB)."""
+
+
 @dataclass(frozen=True)
 class Objective:
-    """The planner's objective; ``evaluations`` counts calls (for the benchmarks)."""
+    """The planner's objective; ``evaluations`` counts the analyses it ran (for the
+    benchmarks).
+
+    Two caches, neither of which changes a value: the value of every plan already scored
+    (the searches revisit plans: the anchors of the current drive are searched before and
+    after the drive stage, the swaps revisit subsets), and the last few planned geometries
+    with every node anchorized, from which a plan that differs only in its anchors takes
+    its truth and stream (:func:`~phalanx.plan.prediction.with_anchor_subset`): an anchor
+    search simulates its geometry once."""
 
     rover_weight: float = 0.0
     estimator: str | None = None
     counter: list[int] = field(default_factory=lambda: [0])
+    values: dict[str, float] = field(default_factory=dict, repr=False)
+    geometries: OrderedDict[str, tuple] = field(default_factory=OrderedDict, repr=False)
 
     def __call__(self, scenario: Scenario) -> float:
-        self.counter[0] += 1
-        node_ms, rover_ms = nominal_analysis(scenario, self.estimator).mean_squares()
-        node_ms = 0.0 if math.isnan(node_ms) else node_ms
-        return math.sqrt(node_ms + self.rover_weight * rover_ms) if (
-            node_ms > 0 or self.rover_weight > 0) else math.sqrt(rover_ms)
+        key = scenario.model_dump_json()
+        if key not in self.values:
+            self.counter[0] += 1
+            truth, stream = self._geometry(scenario)
+            node_ms, rover_ms = analyse_draw(
+                scenario, truth, stream, self.estimator or scenario.estimator.name,
+                clones=False).mean_squares()
+            node_ms = 0.0 if math.isnan(node_ms) else node_ms
+            self.values[key] = math.sqrt(node_ms + self.rover_weight * rover_ms) if (
+                node_ms > 0 or self.rover_weight > 0) else math.sqrt(rover_ms)
+        return self.values[key]
+
+    def _geometry(self, scenario: Scenario) -> tuple:
+        every = scenario.model_copy(update={"nodes": [
+            n.model_copy(update={"anchor": True}) for n in scenario.nodes]})
+        key = every.model_dump_json()
+        if key not in self.geometries:
+            self.geometries[key] = nominal_geometry(every)
+            if len(self.geometries) > GEOMETRY_CACHE:
+                self.geometries.popitem(last=False)
+        self.geometries.move_to_end(key)
+        anchors = {i for i, n in enumerate(scenario.nodes) if n.anchor}
+        return with_anchor_subset(*self.geometries[key], anchors)
 
     @property
     def evaluations(self) -> int:
