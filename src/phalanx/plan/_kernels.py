@@ -41,8 +41,10 @@ dependence on the estimate.
 Terrain: the range rows come precomputed (the 3-D range model's Jacobian at the truth,
 :func:`phalanx.models.ranging.lifted_range_jacobian`, and the true 3-D distance), the motion
 step gets the map (``ekf_predict``'s ground step for both matrices, the truth's
-ground-motion rows for the clones), and an NLOS row's excess adds its variance to the truth's
-noise and its mean, pushed through the gain, to one more bias source (the last).
+ground-motion rows for the clones), a launch along the ground is the EKF's
+(``ekf_add_launched_ground`` with the reach's derivatives at the true pose), and an NLOS
+row's excess adds its variance to the truth's noise and its mean, pushed through the gain,
+to one more bias source (the last).
 
 Clones: ``X`` (cap, 2S) is the cross-covariance of the live error with the rover position
 error at the S metric sample steps, ``Cl`` (2S, 2S) the covariance of those sampled errors,
@@ -59,6 +61,7 @@ from numba import njit
 
 from phalanx.estimators._ekf_kernels import (
     ekf_add_launched,
+    ekf_add_launched_ground,
     ekf_anchorize,
     ekf_predict,
     joseph_scalar_update,
@@ -177,26 +180,29 @@ def flat_motion_rows(xc, speed, dt):  # noqa: N803
 def error_analysis(  # noqa: PLR0913, PLR0912, PLR0915
     P, C, f_scale_col, f_bias_col, f_var, t_var, full,  # noqa: N803
     true_poses, true_scale, odometry, motion_rows,
-    dep_step, dep_par, node_xy_slot,
+    dep_step, dep_par, dep_ground, node_xy_slot,
     rng_step, rng_ca, rng_cb, rng_h, rng_d, rng_var, rng_var_true, rng_excess,
     anc_step, anc_col, anc_var,
     clone_steps, second_order, tgrid=None, tgeo=None,
 ):
     """Run both covariances over the drive.
 
-    ``P``, ``C``: (cap, cap) initial covariances (zeros beyond the rover block);
-    ``f_var``, ``t_var``: (3,) speed, turn-rate and bias-walk variances per step of the filter
-    and of the truth; ``full``: the filter's augmentation; ``true_poses`` (K+1, 3), the
-    linearization point; ``odometry`` (K, 4) the stream's odometry; ``motion_rows`` (K, 2, 5)
-    the truth's motion Jacobian rows per step on terrain (:func:`flat_motion_rows`; empty:
-    flat); ``dep_par`` (D, 4) launch target range, azimuth and their variances,
-    ``node_xy_slot`` (D, 2) the true landing of each slot; ranges as merged rows: state
-    columns, the range's Jacobian at the truth ``rng_h`` (R, 4) (w.r.t. end ``a``'s x, y, then
-    end ``b``'s; 3-D on terrain), its true distance ``rng_d`` (R,), the filter's variance
-    ``rng_var``, the truth's ``rng_var_true`` and mean excess ``rng_excess`` (an NLOS range's
-    positive bias, :mod:`phalanx.simulation.truth`); anchors as state columns;
-    ``second_order``: add the second-order terms (module docstring); ``tgrid``, ``tgeo``:
-    the terrain of the motion step (:func:`~phalanx.estimators._ekf_kernels.ekf_predict`).
+    ``P``, ``C``: (cap, cap) initial covariances (zeros beyond the rover block); ``f_var``,
+    ``t_var``: (3,) speed, turn-rate and bias-walk variances per step of the filter and of
+    the truth; ``full``: the filter's augmentation; ``true_poses`` (K+1, 3), the
+    linearization point; ``odometry`` (K, 4) the stream's odometry; ``motion_rows`` (K, 2,
+    5) the truth's motion Jacobian rows per step on terrain (:func:`flat_motion_rows`;
+    empty: flat); ``dep_par`` (D, 4) launch target range, azimuth and their variances,
+    ``dep_ground`` (D, 5) a launch along the ground's reach and its derivatives w.r.t. the
+    rover's x, y, the bearing and the range (:func:`~phalanx.estimators._ekf_kernels.
+    ground_reach`; NaN: the flat launch), ``node_xy_slot`` (D, 2) the true landing of each
+    slot; ranges as merged rows: state columns, the range's Jacobian at the truth ``rng_h``
+    (R, 4) (w.r.t. end ``a``'s x, y, then end ``b``'s; 3-D on terrain), its true distance
+    ``rng_d`` (R,), the filter's variance ``rng_var``, the truth's ``rng_var_true`` and mean
+    excess ``rng_excess`` (an NLOS range's positive bias, :mod:`phalanx.simulation.truth`);
+    anchors as state columns; ``second_order``: add the second-order terms (module
+    docstring); ``tgrid``, ``tgeo``: the terrain of the motion step
+    (:func:`~phalanx.estimators._ekf_kernels.ekf_predict`).
     Returns the true rover position covariance per step (K+1, 2, 2), the filter's (K+1, 2, 2),
     the clone covariance (2S, 2S), the clones' error mean by source (2S, 2 + D) and the final
     error mean by source (cap, 2 + D): source 0 the rover, 1 + i node slot i, the last the
@@ -250,22 +256,41 @@ def error_analysis(  # noqa: PLR0913, PLR0912, PLR0915
             xx[2] = true_poses[step, 2]
         while di < dep_step.shape[0] and dep_step[di] == step:
             q = dep_par[di]
+            gr = dep_ground[di]
+            ground = not math.isnan(gr[0])
+            rho = gr[0] if ground else q[0]
             bearing = true_poses[step, 2] + q[1]
+            bc = math.cos(bearing)
+            bs = math.sin(bearing)
+            # the landing's Jacobian rows over (x, y, heading), as ekf_add_launched(_ground)
+            g00, g01, g02 = 1.0, 0.0, -rho * bs
+            g10, g11, g12 = 0.0, 1.0, rho * bc
+            if ground:
+                g00 += bc * gr[1]
+                g01 = bc * gr[2]
+                g02 += bc * gr[3]
+                g10 = bs * gr[1]
+                g11 += bs * gr[2]
+                g12 += bs * gr[3]
             for i in range(n_x):
-                X[n, i] = X[0, i] - q[0] * math.sin(bearing) * X[2, i]
-                X[n + 1, i] = X[1, i] + q[0] * math.cos(bearing) * X[2, i]
+                X[n, i] = g00 * X[0, i] + g01 * X[1, i] + g02 * X[2, i]
+                X[n + 1, i] = g10 * X[0, i] + g11 * X[1, i] + g12 * X[2, i]
             if second_order:  # exact Gaussian mean of the landing estimate's error, less
                 m2 = X[2, mc:].sum()  # its linear part, from this node's own launch
                 shrink_est = math.exp(-0.5 * C[2, 2])
                 shrink_true = math.exp(-0.5 * q[3])
-                X[n, mc + 1 + di] += q[0] * (math.cos(bearing + m2) * shrink_est
-                                             - math.cos(bearing) * shrink_true
-                                             + math.sin(bearing) * m2)
-                X[n + 1, mc + 1 + di] += q[0] * (math.sin(bearing + m2) * shrink_est
-                                                 - math.sin(bearing) * shrink_true
-                                                 - math.cos(bearing) * m2)
-            ekf_add_launched(xf, P, n, 0, q[0], q[1], q[2], q[3], full)
-            n = ekf_add_launched(xc, C, n, 0, q[0], q[1], q[2], q[3], True)
+                X[n, mc + 1 + di] += rho * (math.cos(bearing + m2) * shrink_est
+                                            - bc * shrink_true + bs * m2)
+                X[n + 1, mc + 1 + di] += rho * (math.sin(bearing + m2) * shrink_est
+                                                - bs * shrink_true - bc * m2)
+            if ground:
+                ekf_add_launched_ground(xf, P, n, 0, rho, q[1], gr[1], gr[2], gr[3], gr[4],
+                                        q[2], q[3], full)
+                n = ekf_add_launched_ground(xc, C, n, 0, rho, q[1], gr[1], gr[2], gr[3], gr[4],
+                                            q[2], q[3], True)
+            else:
+                ekf_add_launched(xf, P, n, 0, q[0], q[1], q[2], q[3], full)
+                n = ekf_add_launched(xc, C, n, 0, q[0], q[1], q[2], q[3], True)
             for xx in (xf, xc):
                 xx[n - 2] = node_xy_slot[di, 0]
                 xx[n - 1] = node_xy_slot[di, 1]

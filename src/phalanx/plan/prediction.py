@@ -20,11 +20,12 @@ from typing import Any
 import numpy as np
 
 from phalanx.errors import ConfigError
+from phalanx.estimators._ekf_kernels import ground_reach
 from phalanx.estimators.base import EstimatorSetup
 from phalanx.estimators.ekf import EkfOptions, ExtendedKalmanFilter, kernel_terrain
 from phalanx.events import EventStream, NodeLaunched
 from phalanx.metrics.errors import sample_steps
-from phalanx.models.deployment import landing_point, launch_sigmas
+from phalanx.models.deployment import LAUNCH_SAMPLES_PER_CELL, landing_point, launch_sigmas
 from phalanx.models.motion import ground_motion_jacobians
 from phalanx.models.noise import gyro_drift_radps, gyro_state_sigmas
 from phalanx.models.ranging import lifted_range_jacobian
@@ -346,11 +347,18 @@ def analyse_draw(
     cap = POSE_SCALE_BIAS + 2 * len(deps)
     col_of = {dep.node: POSE_SCALE_BIAS + 2 * i for i, dep in enumerate(deps)}
     dep_par = np.zeros((len(deps), 4))
+    dep_ground = np.full((len(deps), 5), np.nan)
     for i, dep in enumerate(deps):
         if not isinstance(dep, NodeLaunched):
             raise ConfigError(f"node {dep.node}: the planner models launched nodes only")
-        # on terrain: the launch as the EKF's level-ground model sees it (from the truth)
-        dep = setup.ground_launch(truth.rover_poses[stream.deployment_steps[i]], dep)  # noqa: PLW2901
+        pose = truth.rover_poses[stream.deployment_steps[i]]
+        if setup.terrain is not None and setup.launch_mode == "along_ground" \
+                and dep.range_m > 0.0:  # the EKF's launch along the map, at the truth
+            dep_ground[i] = ground_reach(*kernel_terrain(setup.terrain), pose[0], pose[1],
+                                         pose[2] + dep.azimuth_rad, dep.range_m,
+                                         float(LAUNCH_SAMPLES_PER_CELL))
+        else:  # flat, or the level-ground model's reach on the map (ballistic launches)
+            dep = setup.ground_launch(pose, dep)  # noqa: PLW2901
         sig_rho, sig_beta = launch_sigmas(dep.range_m, noise.sigma_launch_range_fraction,
                                           math.radians(noise.sigma_launch_azimuth_deg))
         dep_par[i] = (dep.range_m, dep.azimuth_rad, sig_rho**2, sig_beta**2)
@@ -386,7 +394,7 @@ def analyse_draw(
         P, C, f_scale, f_bias, f_var, t_var, setup.augmentation == "full",
         truth.rover_poses, float(truth.odometry_scale), stream.odometry,
         _motion_rows(truth, stream, setup.terrain),
-        np.asarray(stream.deployment_steps, dtype=np.int64), dep_par, node_slot_xy,
+        np.asarray(stream.deployment_steps, dtype=np.int64), dep_par, dep_ground, node_slot_xy,
         r_step, r_a, r_b, r_h, r_d, r_var, r_var_true, r_excess,
         np.asarray(stream.anchorization_steps, dtype=np.int64), anc_col,
         np.full(len(stream.anchorizations), noise.sigma_anchor_m**2),
