@@ -381,6 +381,32 @@ def test_corrupt_pyfg_lines_are_clean_errors(tmp_path, capsys, old, new, expecte
     assert expected in err and "bad.pyfg" in err
 
 
+TEAM_PYFG = PYFG + """VERTEX_SE2 0.0 B0 0 1 0
+VERTEX_SE2 1.0 B1 0.5 1 0
+VERTEX_SE2 2.0 B2 1.0 1 0
+EDGE_SE2 1.0 B0 B1 0.5 0 0 0.0001 0 0 0.0001 0 0.0001
+EDGE_SE2 2.0 B1 B2 0.5 0 0 0.0001 0 0 0.0001 0 0.0001
+EDGE_RANGE 1.0 B1 L0 3.5 0.04
+"""
+
+
+@pytest.mark.parametrize(("text", "args", "expected"), [
+    (PYFG, ["--mode", "deployed"], "surveyed positions"),
+    (PYFG, ["--mode", "unknown", "--estimator", "mhekf"], "'mhekf' places beacons itself"),
+    (TEAM_PYFG, ["--mode", "deployed", "--no-alone"], "surveyed positions"),
+])
+def test_init_options_that_nothing_reads_are_refused(tmp_path, capsys, text, args, expected):
+    # they were silently ignored: a user tuning min_spread_m in deployed mode saw no effect
+    path = tmp_path / "rec.pyfg"
+    path.write_text(text)
+    out = tmp_path / "o"
+    rc, _, err = run_cli(["evaluate", path, *args, "--init-option", "min_spread_m=1.5",
+                          "--no-plots", "--out", out], capsys)
+    assert_clean_error(rc, err)
+    assert "init options ['min_spread_m']: unused" in err and expected in err
+    assert not out.exists()
+
+
 def test_a_one_pose_pyfg_is_refused(tmp_path):
     from phalanx.errors import DataError
     from phalanx.io.pyfg import read_pyfg

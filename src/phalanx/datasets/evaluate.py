@@ -262,6 +262,25 @@ def _accepted_options(name: str, wanted: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in wanted.items() if k in fields}
 
 
+def with_initialization(
+    inner: Any, cls: type, estimator: str, mode: str, init_options: dict[str, Any] | None,
+) -> Any:
+    """``inner`` wrapped in the delayed initialization where beacons must be placed from the
+    data (unknown mode, an estimator that does not place nodes itself); ``init_options``
+    anywhere else is refused, since nothing would read them."""
+    if mode == "unknown" and not cls.initializes_nodes:
+        from phalanx.estimators.initialization import DelayedInitialization
+
+        return DelayedInitialization(inner, init_options)
+    if init_options:
+        why = ("beacons start at their surveyed positions" if mode != "unknown" else
+               f"'{estimator}' places beacons itself")
+        raise ConfigError(f"init options {sorted(init_options)}: unused ({why}); they apply "
+                          "to --mode unknown with an estimator that the delayed "
+                          "initialization wraps")
+    return inner
+
+
 def _construct(
     cls: type, name: str, recording: Recording, noise: RealDataNoise | None,
     user: dict[str, Any], robust: bool, odometry_scale: str = "state",
@@ -511,12 +530,7 @@ def evaluate_recording(
     inner, opts = _construct(cls, estimator, used, noise, user, robust, odometry_scale,
                              est_seed, pin, bias_state)
     start = time.perf_counter()
-    if mode == "unknown" and not cls.initializes_nodes:
-        from phalanx.estimators.initialization import DelayedInitialization
-
-        est: Any = DelayedInitialization(inner, init_options)
-    else:
-        est = inner
+    est = with_initialization(inner, cls, estimator, mode, init_options)
     with solver_errors(f"{recording.source}: estimator '{estimator}'"):
         output = est.run(stream)
     wall = time.perf_counter() - start

@@ -43,6 +43,7 @@ from phalanx.datasets.evaluate import (
     _construct,
     _rmse,
     evaluate_recording,
+    with_initialization,
 )
 from phalanx.datasets.recording import (
     Mode,
@@ -53,7 +54,6 @@ from phalanx.datasets.recording import (
 )
 from phalanx.errors import ConfigError, DataError, solver_errors
 from phalanx.estimators import EstimatorOutput, estimator_class
-from phalanx.estimators.initialization import DelayedInitialization
 from phalanx.events import EventStream
 from phalanx.types import FloatArray
 
@@ -195,9 +195,8 @@ def _joint_run(
     cls = estimator_class(estimator)
     est, opts = _construct(cls, estimator, rec, nz, user, robust, odometry_scale,
                            int(rng.integers(0, 2**63 - 1)))
-    if mode == "unknown" and not cls.initializes_nodes:
-        # every rover's ranges, against its own current estimate, place a beacon
-        est = DelayedInitialization(est, init_options)
+    # in unknown mode every rover's ranges, against its own current estimate, place a beacon
+    est = with_initialization(est, cls, estimator, mode, init_options)
     start = time.perf_counter()
     with solver_errors(f"{recording.source}: estimator '{estimator}'"):
         output = est.run(stream)
