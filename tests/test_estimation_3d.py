@@ -9,7 +9,7 @@ import pytest
 from conftest import small_scenario
 
 from phalanx.errors import ConfigError
-from phalanx.estimators import estimator_class
+from phalanx.estimators import available_estimators, estimator_class
 from phalanx.estimators.ekf import ExtendedKalmanFilter
 from phalanx.metrics.consistency import chi2_mean_interval, nees, pose_error
 from phalanx.scenario import EstimatorConfig
@@ -87,8 +87,12 @@ def test_estimators_without_the_3d_model_refuse_terrain():
     truth, _ = simulate_truth(sc, np.random.default_rng(0))
     setup = estimator_setup(sc, truth)
     for name in ("mhekf", "rbpf"):
-        with pytest.raises(ConfigError, match="no 3-D range model"):
+        with pytest.raises(ConfigError, match="no 3-D range model") as refused:
             estimator_class(name)(setup)
+        # the alternatives it names are the registry's estimators that have the model
+        # (the message is written in the base layer, below the registry: this keeps it true)
+        named = str(refused.value).rsplit("(", 1)[1].rstrip(")").split(", ")
+        assert named == [n for n in available_estimators() if estimator_class(n).supports_3d]
 
 
 RUNS = 200
