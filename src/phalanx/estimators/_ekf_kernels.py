@@ -313,7 +313,7 @@ def ekf_anchorize(x, P, n, col, px, py, var):  # noqa: N803
 @njit(cache=True)
 def ekf_update_group(  # noqa: PLR0913
     x, P, n, col_a, col_b, z, var_range, gate, huber_k, tukey_c, cal, x_lin, p,  # noqa: N803
-    dz_off=None, tgrid=None, tgeo=None, x_first=None, first_col=0,
+    dz_off=None, tgrid=None, tgeo=None, x_first=None, first_col=0, z_col=-1,
 ):
     """One member's stacked ranges, linearized at the state on entry.
 
@@ -339,19 +339,25 @@ def ekf_update_group(  # noqa: PLR0913
     information across the separation that the pair never measured: the filter grows
     overconfident and can diverge (docs/terrain.md "EKF divergence"). A fixed row keeps
     that pair's information along one direction (Huang, Mourikis & Roumeliotis 2008).
+
+    Node heights as states (``z_col >= 0``, with ``dz_off``): a member whose column is at
+    least ``z_col`` (a node) has its height at column ``+ 2`` (``x, y, z``) instead of the
+    map's ground at its ``x, y``; the row gains ``dz / d`` there and loses that member's
+    terrain-gradient terms (:func:`phalanx.models.ranging.member_range_jacobian` inlined).
+    ``-1``: every height the map's (compiled and run as before).
     """
     for i in range(n):
         x_lin[i] = x[i]
     return ekf_update_group_at(
         x, P, n, col_a, col_b, z, var_range, gate, huber_k, tukey_c, cal, x_lin, p,
-        dz_off, tgrid, tgeo, x_first, first_col,
+        dz_off, tgrid, tgeo, x_first, first_col, z_col,
     )
 
 
 @njit(cache=True)
 def ekf_update_group_at(  # noqa: PLR0913
     x, P, n, col_a, col_b, z, var_range, gate, huber_k, tukey_c, cal, x_lin, p,  # noqa: N803
-    dz_off=None, tgrid=None, tgeo=None, x_first=None, first_col=0,
+    dz_off=None, tgrid=None, tgeo=None, x_first=None, first_col=0, z_col=-1,
 ):
     """:func:`ekf_update_group` linearized at a given ``x_lin`` (n,) instead of the entry state.
 
@@ -361,7 +367,7 @@ def ekf_update_group_at(  # noqa: PLR0913
     """
     nis, dof, used, rejected, _ = ekf_update_group_loglik_at(
         x, P, n, col_a, col_b, z, var_range, gate, huber_k, tukey_c, cal, math.inf, x_lin, p,
-        dz_off, tgrid, tgeo, x_first, first_col,
+        dz_off, tgrid, tgeo, x_first, first_col, z_col,
     )
     return nis, dof, used, rejected
 
@@ -390,7 +396,7 @@ def ekf_update_group_loglik(  # noqa: PLR0913
 @njit(cache=True)
 def ekf_update_group_loglik_at(  # noqa: PLR0913
     x, P, n, col_a, col_b, z, var_range, gate, huber_k, tukey_c, cal, nu2_cap, x_lin, p,  # noqa: N803
-    dz_off=None, tgrid=None, tgeo=None, x_first=None, first_col=0,
+    dz_off=None, tgrid=None, tgeo=None, x_first=None, first_col=0, z_col=-1,
 ):
     """The one implementation behind :func:`ekf_update_group_at` and
     :func:`ekf_update_group_loglik`."""
@@ -410,16 +416,27 @@ def ekf_update_group_loglik_at(  # noqa: PLR0913
             continue
         dx = x_lin[ca] - x_lin[cb]
         dy = x_lin[ca + 1] - x_lin[cb + 1]
+        za = zb = -1
+        wa = wb = 0.0
         if dz_off is None:
             d0 = math.sqrt(dx * dx + dy * dy)
         else:
-            # lifted_range_jacobian inlined: dz = h(a) - h(b) + offset, gradient terms
+            # member_range_jacobian inlined: dz = z(a) - z(b) + offset, z the map's ground
+            # (gradient terms) or a height state (column + 2 of a node past z_col)
+            za = ca + 2 if 0 <= z_col <= ca else -1
+            zb = cb + 2 if 0 <= z_col <= cb else -1
             dz = dz_off[k]
             gax = gay = gbx = gby = 0.0
-            if tgrid is not None:
+            ha = hb = 0.0
+            if za >= 0:
+                ha = x_lin[za]
+            elif tgrid is not None:
                 ha, gax, gay, _ = terrain_at(tgrid, tgeo, x_lin[ca], x_lin[ca + 1])
+            if zb >= 0:
+                hb = x_lin[zb]
+            elif tgrid is not None:
                 hb, gbx, gby, _ = terrain_at(tgrid, tgeo, x_lin[cb], x_lin[cb + 1])
-                dz += ha - hb
+            dz += ha - hb
             d0 = math.sqrt(dx * dx + dy * dy + dz * dz)
         if d0 < _MIN_RANGE_M:
             rejected += 1
@@ -434,10 +451,21 @@ def ekf_update_group_loglik_at(  # noqa: PLR0913
             uy = gain * (dy + dz * gay) / d0
             vx = -gain * (dx + dz * gbx) / d0
             vy = -gain * (dy + dz * gby) / d0
+            if za >= 0:
+                wa = gain * dz / d0
+            if zb >= 0:
+                wb = -gain * dz / d0
         if x_first is not None and ca >= first_col and cb >= first_col:
-            ux, uy, vx, vy = _pair_row(
-                x_first[ca], x_first[ca + 1], x_first[cb], x_first[cb + 1],
-                0.0 if dz_off is None else dz_off[k], tgrid, tgeo, gain)
+            if za >= 0 or zb >= 0:
+                ux, uy, vx, vy, wa, wb = _pair_row_z(
+                    x_first[ca], x_first[ca + 1], x_first[cb], x_first[cb + 1],
+                    x_first[za] if za >= 0 else 0.0, za >= 0,
+                    x_first[zb] if zb >= 0 else 0.0, zb >= 0,
+                    dz_off[k], tgrid, tgeo, gain)
+            else:
+                ux, uy, vx, vy = _pair_row(
+                    x_first[ca], x_first[ca + 1], x_first[cb], x_first[cb + 1],
+                    0.0 if dz_off is None else dz_off[k], tgrid, tgeo, gain)
         if dz_off is None:
             predicted = (
                 gain * d0
@@ -452,6 +480,10 @@ def ekf_update_group_loglik_at(  # noqa: PLR0913
                 + ux * (x[ca] - x_lin[ca]) + vx * (x[cb] - x_lin[cb])
                 + uy * (x[ca + 1] - x_lin[ca + 1]) + vy * (x[cb + 1] - x_lin[cb + 1])
             )
+        if za >= 0:
+            predicted += wa * (x[za] - x_lin[za])
+        if zb >= 0:
+            predicted += wb * (x[zb] - x_lin[zb])
         if calibrated:
             predicted += (x[cal] - x_lin[cal]) + d0 * (x[cal + 1] - x_lin[cal + 1])
         innovation = z[k] - predicted
@@ -460,12 +492,20 @@ def ekf_update_group_loglik_at(  # noqa: PLR0913
                 p[i] = ux * (P[ca, i] - P[cb, i]) + uy * (P[ca + 1, i] - P[cb + 1, i])
             else:
                 p[i] = ux * P[ca, i] + vx * P[cb, i] + uy * P[ca + 1, i] + vy * P[cb + 1, i]
+                if za >= 0:
+                    p[i] += wa * P[za, i]
+                if zb >= 0:
+                    p[i] += wb * P[zb, i]
             if calibrated:
                 p[i] += P[cal, i] + d0 * P[cal + 1, i]
         if dz_off is None:
             hph = ux * (p[ca] - p[cb]) + uy * (p[ca + 1] - p[cb + 1])
         else:
             hph = ux * p[ca] + vx * p[cb] + uy * p[ca + 1] + vy * p[cb + 1]
+            if za >= 0:
+                hph += wa * p[za]
+            if zb >= 0:
+                hph += wb * p[zb]
         if calibrated:
             hph += p[cal] + d0 * p[cal + 1]
         s = hph + var_range
@@ -516,6 +556,34 @@ def _pair_row(xa, ya, xb, yb, dz_off, tgrid, tgeo, gain):
 
 
 @njit(cache=True)
+def _pair_row_z(xa, ya, xb, yb, za, a_has_z, zb, b_has_z, dz_off, tgrid, tgeo, gain):
+    """:func:`_pair_row` with node heights as states: ``(ux, uy, vx, vy, wa, wb)``, ``wa``
+    and ``wb`` w.r.t. the heights ``za``, ``zb`` of the members that have one (``*_has_z``;
+    the others' heights the map's, with its gradient terms):
+    :func:`phalanx.models.ranging.member_range_jacobian` times ``gain``."""
+    dx = xa - xb
+    dy = ya - yb
+    gax = gay = gbx = gby = 0.0
+    ha = za
+    hb = zb
+    if not a_has_z:
+        ha = 0.0
+        if tgrid is not None:
+            ha, gax, gay, _ = terrain_at(tgrid, tgeo, xa, ya)
+    if not b_has_z:
+        hb = 0.0
+        if tgrid is not None:
+            hb, gbx, gby, _ = terrain_at(tgrid, tgeo, xb, yb)
+    dz = dz_off + (ha - hb)
+    d = math.sqrt(dx * dx + dy * dy + dz * dz)
+    if d < _MIN_RANGE_M:
+        return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    return (gain * (dx + dz * gax) / d, gain * (dy + dz * gay) / d,
+            -gain * (dx + dz * gbx) / d, -gain * (dy + dz * gby) / d,
+            gain * dz / d if a_has_z else 0.0, -gain * dz / d if b_has_z else 0.0)
+
+
+@njit(cache=True)
 def joseph_scalar_update(x, P, n, p, s, innovation):  # noqa: N803
     """Apply one scalar measurement: ``x += k y`` and the Joseph form
     ``P <- (I - k h) P (I - k h)^T + k r k^T`` with ``p = P h^T``, ``s = h P h^T + r``,
@@ -540,6 +608,7 @@ def joseph_scalar_update(x, P, n, p, s, innovation):  # noqa: N803
 def ekf_iterated_update_group(  # noqa: PLR0913
     x, P, n, col_a, col_b, z, var_range, gate, huber_k, tukey_c, cal, iterations,  # noqa: N803
     x_lin, p, x0, P0, dz_off=None, tgrid=None, tgeo=None, x_first=None, first_col=0,  # noqa: N803
+    z_col=-1,
 ):
     """Iterated EKF (Gauss-Newton) update of one member's stacked ranges.
 
@@ -557,7 +626,7 @@ def ekf_iterated_update_group(  # noqa: PLR0913
             P0[i, j] = P[i, j]
     nis, dof, used, rejected = ekf_update_group_at(
         x, P, n, col_a, col_b, z, var_range, gate, huber_k, tukey_c, cal, x_lin, p,
-        dz_off, tgrid, tgeo, x_first, first_col,
+        dz_off, tgrid, tgeo, x_first, first_col, z_col,
     )
     for _ in range(1, iterations):
         for i in range(n):
@@ -567,7 +636,7 @@ def ekf_iterated_update_group(  # noqa: PLR0913
                 P[i, j] = P0[i, j]
         _, _, used, rejected = ekf_update_group_at(
             x, P, n, col_a, col_b, z, var_range, gate, huber_k, tukey_c, cal, x_lin, p,
-            dz_off, tgrid, tgeo, x_first, first_col,
+            dz_off, tgrid, tgeo, x_first, first_col, z_col,
         )
     return nis, dof, used, rejected
 

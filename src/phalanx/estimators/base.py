@@ -128,12 +128,18 @@ class EstimatorSetup:
         """True when ranges are 3-D (a terrain or known heights): the lifted range model."""
         return self.terrain is not None or self.heights is not None
 
-    def range_offsets(self, steps: Any, members: Any, others: Any) -> FloatArray:
+    def range_offsets(self, steps: Any, members: Any, others: Any,
+                      node_height_state: bool = False) -> FloatArray:
         """(R,) known height differences of the antennas of each range above the terrain
-        (``dz_offset_m`` of :func:`phalanx.models.ranging.lifted_range`)."""
+        (``dz_offset_m`` of :func:`phalanx.models.ranging.lifted_range`). With
+        ``node_height_state`` (nodes' heights estimated) and no terrain, a node's known
+        height is not used: its state is its height, only the rover's is known."""
         if self.heights is None:
             return np.zeros(np.shape(members))
-        return self.heights.offsets(steps, members, others)
+        heights = self.heights
+        if node_height_state and self.terrain is None:
+            heights = replace(heights, node_m=0.0, default_node_m=0.0)
+        return heights.offsets(steps, members, others)
 
     def generator(self) -> np.random.Generator:
         """The generator to draw from (see ``rng``)."""
@@ -177,7 +183,9 @@ class EstimatorSetup:
 class Estimate:
     """A snapshot: rover pose (3,) and covariance (3, 3); nodes in deployment order with
     positions (n, 2) and their joint covariance (2n, 2n); in 3-D the nodes' estimated
-    ground heights ``node_z_m`` (n,) (``None``: flat)."""
+    ground heights ``node_z_m`` (n,) (``None``: flat); with node heights as states
+    (``node_height = "state"``) also the joint covariance of every node's ``x, y, z``
+    ``node_cov_3d`` (3n, 3n), node by node (``None`` otherwise)."""
 
     rover_pose: FloatArray
     rover_cov: FloatArray
@@ -185,6 +193,7 @@ class Estimate:
     node_xy: FloatArray
     map_cov: FloatArray
     node_z_m: FloatArray | None = None
+    node_cov_3d: FloatArray | None = None
 
     def node_cov(self, index: int) -> FloatArray:
         """(2, 2) marginal covariance of the node at ``index`` in deployment order."""
@@ -269,6 +278,7 @@ def with_heights(output: EstimatorOutput, setup: EstimatorSetup) -> EstimatorOut
     if not setup.lifted:
         return output
     final = output.final
+    estimated = final.node_z_m  # node heights as states: the estimator's own
     if setup.terrain is not None:
         rover_z = np.asarray(setup.terrain.height(output.rover_pose[:, :2]), dtype=float)
         node_z = np.asarray(setup.terrain.height(final.node_xy.reshape(-1, 2)), dtype=float)
@@ -278,6 +288,8 @@ def with_heights(output: EstimatorOutput, setup: EstimatorSetup) -> EstimatorOut
         rover_z = setup.heights.of(np.full(steps.shape, -1), steps)
         node_z = setup.heights.of(np.array(final.node_ids, dtype=np.int64),
                                   np.zeros(len(final.node_ids), dtype=np.int64))
+    if estimated is not None:
+        node_z = estimated
     return replace(output, rover_z_m=rover_z, final=replace(final, node_z_m=node_z))
 
 

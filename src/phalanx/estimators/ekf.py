@@ -36,18 +36,31 @@ Options (``EstimatorSetup.options``):
     estimate a common range bias and scale error as two extra states
     (:mod:`phalanx.estimators.calibration`), priors ``sigma_range_bias_m`` (default 0.5 m)
     and ``sigma_range_scale`` (default 0.01).
+``node_height`` (``"map"`` | ``"state"``, default ``"map"``)
+    in 3-D (a terrain or a 3-D recording): ``"map"`` keeps two columns per node and takes
+    its height from the map, ``z = h(x, y)`` (or the recording's known height);
+    ``"state"`` estimates it: three columns ``x_m, y_m, z_m`` per node (``z_m`` the height
+    of the node's ground point; its antenna ``antenna_height_m`` above it), the range
+    model :func:`phalanx.models.ranging.member_range_jacobian` with the rover's height
+    still the map's. A launched node's height enters as the map's at its landing point,
+    correlated through the landing's Jacobian, plus the variance ``sigma_node_height_m``
+    (default 0.2 m; *assumption*: the vertical error of a metre-scale elevation model and
+    of how a node settles, tens of centimetres; not fitted); a prior or an anchor without a
+    height takes the map's at its position the same way. ``"map"`` is the default: it is
+    what a rover with a map does, and every terrain number was measured with it
+    (docs/terrain.md "Node heights as states"). Refused on flat ground without heights.
 
-Every option runs in the one compiled whole-stream loop except ``iterations > 1``, which
-drives the compiled kernels event by event.
+Every option runs in the one compiled whole-stream loop except ``iterations > 1`` and
+``node_height = "state"``, which drive the compiled kernels event by event.
 """
 
 from __future__ import annotations
 
 import math
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Literal
 
 import numpy as np
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from phalanx.core.config import StrictModel
 from phalanx.errors import ConfigError
@@ -70,7 +83,12 @@ from phalanx.events import (
     Odometry,
 )
 from phalanx.events import Ranges as RangesEvent
-from phalanx.models.deployment import LAUNCH_SAMPLES_PER_CELL, terrain_landing_jacobians
+from phalanx.models.deployment import (
+    LAUNCH_SAMPLES_PER_CELL,
+    landing_jacobians,
+    landing_point,
+    terrain_landing_jacobians,
+)
 from phalanx.models.terrain import Terrain
 from phalanx.types import FloatArray
 
@@ -87,6 +105,17 @@ class EkfOptions(StrictModel):
     first_estimate_jacobians: bool = False
     sigma_range_bias_m: float = Field(0.5, gt=0.0)
     sigma_range_scale: float = Field(0.01, gt=0.0)
+    node_height: Literal["map", "state"] = "map"
+    sigma_node_height_m: float = Field(0.2, gt=0.0)
+    node_height_states: ClassVar[bool] = True
+    """Whether the estimator behind these options implements ``node_height = "state"``."""
+
+    @model_validator(mode="after")
+    def _node_height_built(self) -> EkfOptions:
+        if self.node_height == "state" and not self.node_height_states:
+            raise ValueError("node_height = 'state' is built for ekf, ekf_fej and ekf_thesis "
+                             "only")
+        return self
 
     @property
     def tukey(self) -> float:
@@ -95,7 +124,7 @@ class EkfOptions(StrictModel):
     @property
     def compiled_run(self) -> bool:
         """True when the whole-stream compiled loop implements these options."""
-        return self.iterations == 1
+        return self.iterations == 1 and self.node_height == "map"
 
     @property
     def gate(self) -> float:
@@ -122,7 +151,9 @@ class ExtendedKalmanFilter(Estimator):
                  options: dict[str, Any] | None = None) -> None:
         super().__init__(setup, options)
         o = self.options
-        self.layout = StateLayout.for_setup(setup, o.gyro_bias_state, o.calibrate_range)
+        check_node_height(self.name, o.node_height, setup)
+        self.layout = StateLayout.for_setup(setup, o.gyro_bias_state, o.calibrate_range,
+                                            o.node_height)
         self.state = GaussianState(self.layout, setup, o.sigma_range_bias_m,
                                    o.sigma_range_scale, capacity_nodes)
         self._terrain = kernel_terrain(setup.terrain)
@@ -165,14 +196,21 @@ class ExtendedKalmanFilter(Estimator):
 
     def add_launched_node(self, event: NodeLaunched) -> None:
         full = self.setup.augmentation == "full"
-        if self._terrain and event.range_m > 0.0:
+        if self.layout.node_width == 3:
+            add_launched_node_3d(self.state, event, self.setup, full,
+                                 self.options.sigma_node_height_m**2, self.steps_seen)
+        elif self._terrain and event.range_m > 0.0:
             add_ground_launched_node(self.state, event, self.setup, self._terrain, full)
         else:
             add_launched_node(self.state, event, full)  # flat, or a drop
         self._remember_first(event.node)
 
     def add_node_prior(self, event: NodePrior) -> None:
-        add_node_prior(self.state, event)
+        if self.layout.node_width == 3:
+            add_node_prior_3d(self.state, event, self.setup,
+                              self.options.sigma_node_height_m**2)
+        else:
+            add_node_prior(self.state, event)
         self._remember_first(event.node)
 
     def _remember_first(self, node: int) -> None:
@@ -183,8 +221,8 @@ class ExtendedKalmanFilter(Estimator):
         if self._first.shape[0] < st.capacity:  # the state's arrays grew
             self._first = np.concatenate([self._first,
                                           np.zeros(st.capacity - self._first.shape[0])])
-        col = st.column(node)
-        self._first[col:col + 2] = st.x[col:col + 2]
+        col, w = st.column(node), self.layout.node_width
+        self._first[col:col + w] = st.x[col:col + w]
 
     def _first_args(self) -> tuple[Any, ...]:
         """The kernels' trailing ``(x_first, first_col)``; ``()`` when off."""
@@ -204,7 +242,10 @@ class ExtendedKalmanFilter(Estimator):
         lifted = self._lifted_args(np.full(z.shape, self.steps_seen),
                                    np.full(z.shape, event.member), event.others)
         first = self._first_args()
-        if first:  # the trailing arguments are positional: pad the flat case's
+        if self.layout.node_width == 3:  # the trailing arguments are positional
+            lifted = (*(lifted + (None, None))[:3], *(first or (None, 0)),
+                      self.layout.rover_size)
+        elif first:  # pad the flat case's
             lifted = (lifted or (None, None, None)) + first
         if o.iterations > 1:
             nis, dof, used, rejected = kern.ekf_iterated_update_group(
@@ -224,12 +265,15 @@ class ExtendedKalmanFilter(Estimator):
         (none when flat, so that the flat model compiles and runs as before)."""
         if not self.setup.lifted:
             return ()
-        dz_off = np.ascontiguousarray(self.setup.range_offsets(steps, members, others),
-                                      dtype=float)
+        dz_off = np.ascontiguousarray(self.setup.range_offsets(
+            steps, members, others, self.layout.node_width == 3), dtype=float)
         return (dz_off, *self._terrain)
 
     def anchorize(self, event: NodeAnchorized) -> None:
-        anchorize(self.state, event)
+        if self.layout.node_width == 3:
+            anchorize_3d(self.state, event, self.setup, self.options.sigma_node_height_m**2)
+        else:
+            anchorize(self.state, event)
         self._remember_first(event.node)
 
     def team_estimate(self) -> tuple[FloatArray, FloatArray]:
@@ -359,6 +403,135 @@ def _reach_terms(setup: EstimatorSetup, xy: FloatArray, bearing: float, range_m:
             float(u @ jac_range))
 
 
+def check_node_height(estimator: str, node_height: str, setup: EstimatorSetup) -> None:
+    """Refuse ``node_height = "state"`` where there is no height to estimate (flat ground
+    without known heights: the 2-D model) or for a team (one rover only so far)."""
+    if node_height != "state":
+        return
+    if not setup.lifted:
+        raise ConfigError(f"estimator '{estimator}': node_height = 'state' needs 3-D ranges "
+                          "(a [terrain] section or a 3-D recording); on flat ground nodes "
+                          "have no height")
+    if setup.n_rovers > 1:
+        raise ConfigError(f"estimator '{estimator}': node_height = 'state' is built for one "
+                          f"rover; this setup has {setup.n_rovers}")
+
+
+def ground_height(setup: EstimatorSetup, xy: FloatArray, step: int = 0
+                  ) -> tuple[float, FloatArray]:
+    """The height (m) a node at ``xy`` (2,) takes when nothing else gives it, and its
+    gradient (2,): the map's ground there; without a map (a 3-D recording) the rover's
+    known height at ``step`` (its ground), gradient zero."""
+    if setup.terrain is not None:
+        return (float(setup.terrain.height(xy)),
+                np.asarray(setup.terrain.gradient(xy), dtype=float))
+    z = 0.0 if setup.heights is None else float(
+        setup.heights.of(np.array([ROVER]), np.array([step]))[0])
+    return z, np.zeros(2)
+
+
+def add_launched_node_3d(state: GaussianState, event: NodeLaunched, setup: EstimatorSetup,
+                         full: bool, var_height: float, step: int = 0) -> None:
+    """A launched node enters a state with node heights (``x, y, z`` per node): the
+    landing point ``L`` of the model (:func:`~phalanx.models.deployment.
+    terrain_landing_jacobians` on terrain, in the scenario's launch mode, else
+    :func:`~phalanx.models.deployment.landing_point`) and ``z = h(L)`` (:func:`ground_height`),
+    whose Jacobians chain through the landing: ``dz = grad h(L) . dL``; ``var_height`` is
+    added to ``z``'s variance (the map's and the landing's height error). ``full``: the
+    first-order augmentation with its cross-covariance; otherwise thesis eq. 37 (the
+    rover's position block carried to the node, no cross terms)."""
+    col = state.new_slot(event.node)
+    base = state.layout.rover_columns(event.rover)[0]
+    pose = state.x[base:base + 3].copy()
+    bearing = float(pose[2]) + event.azimuth_rad
+    if setup.terrain is not None and event.range_m > 0.0:
+        land, jac_xy, jac_bearing, jac_range = terrain_landing_jacobians(
+            pose[:2], bearing, event.range_m, setup.terrain, setup.launch_mode,
+            setup.launch_elevation_rad)
+        jac_pose = np.column_stack([jac_xy, jac_bearing])
+        jac_launch = np.column_stack([jac_range, jac_bearing])
+    else:
+        land = landing_point(pose, event.range_m, event.azimuth_rad)
+        jac_pose, jac_launch = landing_jacobians(pose, event.range_m, event.azimuth_rad)
+    z, grad = ground_height(setup, land, step)
+    lift = np.vstack([np.eye(2), grad[None, :]])  # (3, 2): d(x, y, z) / d(x, y) of L
+    g_pose, g_launch = lift @ jac_pose, lift @ jac_launch
+    launch_cov = np.diag([event.sigma_range_m**2, event.sigma_azimuth_rad**2])
+    block = g_launch @ launch_cov @ g_launch.T
+    block[2, 2] += var_height
+    n = state.n
+    assert col == n, "a node's columns follow the state"
+    pose_cols = np.arange(base, base + 3)
+    if full:
+        cross = g_pose @ state.P[pose_cols, :n]
+        block += cross[:, pose_cols] @ g_pose.T
+    else:
+        cross = None
+        block += lift @ state.P[np.ix_(pose_cols[:2], pose_cols[:2])] @ lift.T
+    state.augment(np.array([land[0], land[1], z]), cross, block)
+
+
+def _height_prior(setup: EstimatorSetup, xy: FloatArray, cov_xy: FloatArray,
+                  var_height: float, z_known: float | None) -> tuple[FloatArray, FloatArray]:
+    """``(x, y, z)`` (3,) and its covariance (3, 3) from a horizontal ``xy`` (2,) with
+    covariance (2, 2): ``z`` the known one if given (variance ``var_height``), else the
+    map's at ``xy`` with its gradient carrying the horizontal uncertainty."""
+    if z_known is not None:
+        z, grad = z_known, np.zeros(2)
+    else:
+        z, grad = ground_height(setup, xy)
+    lift = np.vstack([np.eye(2), grad[None, :]])
+    cov = lift @ cov_xy @ lift.T
+    cov[2, 2] += var_height
+    return np.array([xy[0], xy[1], z]), cov
+
+
+def add_node_prior_3d(state: GaussianState, event: NodePrior, setup: EstimatorSetup,
+                      var_height: float) -> None:
+    """:func:`add_node_prior` in a state with node heights: a 3-D prior ``position_m``
+    (3,) with ``covariance_m2`` (3, 3) as given; a horizontal one lifted by
+    :func:`_height_prior` (without a map, a 3-D recording's known node height)."""
+    if event.position_m is None or event.covariance_m2 is None:
+        add_node_prior(state, event)  # the refusal
+    pos = np.asarray(event.position_m, dtype=float)
+    cov = np.asarray(event.covariance_m2, dtype=float)
+    if pos.shape[0] == 2:
+        pos, cov = _height_prior(setup, pos, cov, var_height, _known_node_height(
+            setup, event.node))
+    state.new_slot(event.node)
+    state.augment(pos, None, cov)
+
+
+def _known_node_height(setup: EstimatorSetup, node: int) -> float | None:
+    """A 3-D recording's known height of ``node`` without a map (its survey); ``None`` on
+    terrain (the map's ground is the height) or without heights."""
+    if setup.terrain is not None or setup.heights is None:
+        return None
+    return float(setup.heights.of(np.array([node]), np.array([0]))[0])
+
+
+def anchorize_3d(state: GaussianState, event: NodeAnchorized, setup: EstimatorSetup,
+                 var_height: float) -> None:
+    """:func:`anchorize` with node heights: the fix sets all three coordinates, the height
+    from the fix (``position_m`` (3,)) or the map's at the fixed point (variance
+    ``sigma_m^2`` plus ``var_height``; without a map the known height or the current
+    estimate's)."""
+    col = state.column(event.node)
+    if col < 0:
+        raise ValueError(f"node {event.node} anchorized before it was deployed")
+    pos = np.asarray(event.position_m, dtype=float)
+    var = event.sigma_m**2
+    if pos.shape[0] == 3:
+        state.fix(col, pos, var)
+        return
+    z_known = _known_node_height(setup, event.node)
+    if setup.terrain is None and z_known is None:
+        z_known = float(state.x[col + 2])
+    xyz, cov = _height_prior(setup, pos, var * np.eye(2), var + var_height, z_known)
+    state.fix(col, xyz, var)
+    state.P[col:col + 3, col:col + 3] = cov
+
+
 def add_node_prior(state: GaussianState, event: NodePrior) -> None:
     """A node with an absolute prior enters ``state`` uncorrelated with the rest (the
     linear handler every Kalman filter shares)."""
@@ -440,5 +613,6 @@ def _pack(stream: EventStream, rover_size: int, motion_size: int, full: bool) ->
 
 
 __all__ = ["EkfOptions", "ExtendedKalmanFilter", "add_ground_launched_node",
-           "add_launched_node", "add_node_prior",
-           "anchorize", "kernel_terrain", "parse_options", "terrain_launch"]
+           "add_launched_node", "add_launched_node_3d", "add_node_prior", "add_node_prior_3d",
+           "anchorize", "anchorize_3d", "check_node_height", "kernel_terrain",
+           "parse_options", "terrain_launch"]

@@ -65,6 +65,8 @@ from phalanx.events import Ranges as RangesEvent
 class HybridOptions(EkfOptions):
     """Validated ``ekf_batch`` options (see the module docstring)."""
 
+    node_height_states: ClassVar[bool] = False
+
     period_s: float | None = Field(200.0, gt=0.0)
     burst_window: int = Field(20, ge=1)
     burst_nis_per_dof: float | None = Field(3.0, gt=0.0)

@@ -65,6 +65,8 @@ class MhekfOptions(EkfOptions):
     """The EKF's options (``iterations`` must stay 1, no first-estimate Jacobians: the bank's
     update does not carry them) plus the bank's."""
 
+    node_height_states: ClassVar[bool] = False
+
     iterations: int = Field(1, ge=1, le=1)
     first_estimate_jacobians: Literal[False] = False
     first_estimate_jacobians: Literal[False] = False  # the EKF option: the bank relinearizes

@@ -12,7 +12,10 @@ Column layout (:class:`StateLayout`), in this order:
   (EKF option ``gyro_bias_state`` with a gyro model that has a bias), the turn scale ``k``
   (``EstimatorSetup.sigma_turn_scale > 0``), each present or not for every rover alike;
 * the range calibration ``b_m, e`` (option ``calibrate_range``);
-* two columns ``x_m, y_m`` per node, in the order the nodes entered the state.
+* per node, in the order the nodes entered the state, ``x_m, y_m`` (``node_width`` 2: the
+  height is the map's, ``z = h(x, y)``, or a known one), or ``x_m, y_m, z_m`` (``node_width``
+  3, estimator option ``node_height = "state"``: the height of the node's ground point is
+  estimated; docs/terrain.md "Node heights as states").
 
 ``x`` and ``P`` are allocated with room for more nodes than are in the state; only the
 leading ``n`` entries are the state (:attr:`GaussianState.mean`, :attr:`GaussianState.cov`).
@@ -46,17 +49,20 @@ class StateLayout:
     with_bias: bool = False
     with_turn: bool = False
     with_calibration: bool = False
+    node_width: int = 2
 
     @classmethod
     def for_setup(cls, setup: EstimatorSetup, gyro_bias_state: bool,
-                  calibrate_range: bool) -> StateLayout:
-        """The layout of ``setup`` with the estimator's bias and calibration options."""
+                  calibrate_range: bool, node_height: str = "map") -> StateLayout:
+        """The layout of ``setup`` with the estimator's bias, calibration and node-height
+        options (``node_height = "state"``: three columns per node)."""
         return cls(
             n_rovers=setup.n_rovers,
             with_scale=setup.odometry_scale == "state",
             with_bias=gyro_bias_state and setup.has_gyro_bias,
             with_turn=setup.sigma_turn_scale > 0.0,
             with_calibration=calibrate_range,
+            node_width=3 if node_height == "state" else 2,
         )
 
     @property
@@ -141,7 +147,7 @@ class GaussianState:
     def reset(self, capacity_nodes: int) -> None:
         """Back to the prior (no nodes), with room for ``capacity_nodes`` nodes."""
         lay, setup = self.layout, self._setup
-        capacity = lay.rover_size + 2 * capacity_nodes
+        capacity = lay.rover_size + lay.node_width * capacity_nodes
         self.x = np.zeros(capacity)
         self.P = np.zeros((capacity, capacity))
         pose_cols = lay.pose_columns
@@ -194,13 +200,13 @@ class GaussianState:
 
     # --- nodes ---------------------------------------------------------------------
     def new_slot(self, node: int) -> int:
-        """Reserve the next two columns for ``node`` (a node enters once); returns its
-        column. The caller fills them (an EKF kernel, or :meth:`augment`)."""
+        """Reserve the next ``node_width`` columns for ``node`` (a node enters once); returns
+        its column. The caller fills them (an EKF kernel, or :meth:`augment`)."""
         if node in self.slots:
             raise ValueError(f"node {node} deployed twice")
-        self.ensure_room()
+        self.ensure_room(self.layout.node_width)
         self.slots[node] = len(self.slots)
-        return self.layout.rover_size + 2 * self.slots[node]
+        return self.layout.rover_size + self.layout.node_width * self.slots[node]
 
     def column(self, member: int) -> int:
         """State column of a member's x coordinate (a rover: its block start); -1 when the
@@ -209,7 +215,7 @@ class GaussianState:
             rover = member_rover(member)
             return self.layout.rover_columns(rover)[0] if rover < self.layout.n_rovers else -1
         slot = self.slots.get(member)
-        return -1 if slot is None else self.layout.rover_size + 2 * slot
+        return -1 if slot is None else self.layout.rover_size + self.layout.node_width * slot
 
     @property
     def node_ids(self) -> tuple[int, ...]:
@@ -283,16 +289,16 @@ class GaussianState:
         col = self.column(node)
         if col < 0:
             raise ValueError(f"node {node} is not in the state")
-        n = self.n
-        keep = np.r_[0:col, col + 2 : n]
-        self.x[: n - 2] = self.x[keep]
-        self.P[: n - 2, : n - 2] = self.P[np.ix_(keep, keep)]
-        self.x[n - 2 : n] = 0.0
-        self.P[n - 2 : n, :] = 0.0
-        self.P[:, n - 2 : n] = 0.0
+        n, w = self.n, self.layout.node_width
+        keep = np.r_[0:col, col + w : n]
+        self.x[: n - w] = self.x[keep]
+        self.P[: n - w, : n - w] = self.P[np.ix_(keep, keep)]
+        self.x[n - w : n] = 0.0
+        self.P[n - w : n, :] = 0.0
+        self.P[:, n - w : n] = 0.0
         gone = self.slots.pop(node)
         self.slots = {m: s - (s > gone) for m, s in self.slots.items()}
-        self.n = n - 2
+        self.n = n - w
 
     def wrap_headings(self) -> None:
         """Every rover heading to ``[-pi, pi)``."""
@@ -312,14 +318,29 @@ class GaussianState:
 
     # --- reporting -----------------------------------------------------------------
     def estimate(self) -> Estimate:
-        """Rover 0's pose and covariance, the nodes and their joint covariance."""
-        r, n = self.layout.rover_size, self.n
+        """Rover 0's pose and covariance, the nodes and their joint covariance (with node
+        heights as states: the horizontal marginal in ``map_cov``, the heights in
+        ``node_z_m`` and the joint ``x, y, z`` covariance in ``node_cov_3d``)."""
+        r, n, w = self.layout.rover_size, self.n, self.layout.node_width
+        if w == 2:
+            return Estimate(
+                rover_pose=self.x[:3].copy(),
+                rover_cov=self.P[:3, :3].copy(),
+                node_ids=self.node_ids,
+                node_xy=self.x[r:n].reshape(-1, 2).copy(),
+                map_cov=self.P[r:n, r:n].copy(),
+            )
+        nodes = self.x[r:n].reshape(-1, 3)
+        cols = np.arange(r, n)
+        flat = cols[(cols - r) % 3 != 2]
         return Estimate(
             rover_pose=self.x[:3].copy(),
             rover_cov=self.P[:3, :3].copy(),
             node_ids=self.node_ids,
-            node_xy=self.x[r:n].reshape(-1, 2).copy(),
-            map_cov=self.P[r:n, r:n].copy(),
+            node_xy=nodes[:, :2].copy(),
+            map_cov=self.P[np.ix_(flat, flat)].copy(),
+            node_z_m=nodes[:, 2].copy(),
+            node_cov_3d=self.P[r:n, r:n].copy(),
         )
 
     def team_estimate(self) -> tuple[FloatArray, FloatArray]:

@@ -55,6 +55,8 @@ from phalanx.types import FloatArray
 class UkfOptions(EkfOptions):
     """Validated UKF options (the EKF's plus the sigma-point parameters)."""
 
+    node_height_states: ClassVar[bool] = False
+
     alpha: float = Field(0.5, gt=0.0, le=1.0)
     beta: float = Field(2.0, ge=0.0)
     kappa: float = 0.0

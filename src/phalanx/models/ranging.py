@@ -10,6 +10,10 @@ terrain (the rover's map) and ``a`` its known height above it (:class:`MemberHei
 :func:`lifted_range` / :func:`lifted_range_jacobian` are the range and its Jacobian with the
 terrain-gradient terms. Every estimator calls these (the compiled EKF kernel inlines them;
 ``tests/test_kernels_model.py`` holds it to them).
+
+With node heights as states (EKF/UKF option ``node_height = "state"``: nodes ``x, y, z``),
+:func:`member_range_jacobian` is the range between a member whose height is the map's
+(the rover) and one whose height is estimated, with the derivative w.r.t. that height.
 """
 
 from __future__ import annotations
@@ -104,6 +108,36 @@ def lifted_range_jacobian(
         grad_b = grad_b - dz[..., None] * terrain.gradient(xy_b)
     inv = np.divide(1.0, d, out=np.zeros_like(d), where=d > 0.0)[..., None]
     return d, grad_a * inv, grad_b * inv
+
+
+def member_range_jacobian(
+    xy_a: FloatArray, z_a: FloatArray, xy_b: FloatArray, z_b: FloatArray,
+    dz_offset_m: FloatArray | float = 0.0, grad_a: FloatArray | None = None,
+    grad_b: FloatArray | None = None,
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+    """3-D range between two members whose heights ``z_a``, ``z_b`` (...,) are each either
+    estimated (a node with a height state, EKF option ``node_height = "state"``) or a
+    function of the member's horizontal position (the map's ground ``h(x, y)``, with its
+    gradient ``grad_*`` (..., 2)); ``None`` for an estimated one).
+
+    ``d = sqrt(|xy_a - xy_b|^2 + dz^2)`` with ``dz = z_a - z_b + dz_offset_m`` (the known
+    height difference of the antennas above those heights). Returns ``d`` (...,) and its
+    Jacobians: w.r.t. ``xy_a`` (..., 2) ``(xy_a - xy_b + dz grad_a) / d``, w.r.t. ``z_a``
+    (...,) ``dz / d`` (zero where the height is the map's: it moves with ``xy_a`` only),
+    and the same for ``b`` with the signs turned; zero where the members coincide. With
+    both heights from the map this is :func:`lifted_range_jacobian`.
+    """
+    xy_a = np.asarray(xy_a, dtype=float)
+    xy_b = np.asarray(xy_b, dtype=float)
+    diff = xy_a - xy_b
+    dz = np.asarray(z_a, dtype=float) - np.asarray(z_b, dtype=float) + dz_offset_m
+    d = np.sqrt(np.sum(diff * diff, axis=-1) + dz * dz)
+    inv = np.divide(1.0, d, out=np.zeros_like(d), where=d > 0.0)
+    jac_xy_a = diff + (0.0 if grad_a is None else dz[..., None] * np.asarray(grad_a))
+    jac_xy_b = -diff - (0.0 if grad_b is None else dz[..., None] * np.asarray(grad_b))
+    jac_z_a = np.zeros_like(d) if grad_a is not None else dz * inv
+    jac_z_b = np.zeros_like(d) if grad_b is not None else -dz * inv
+    return d, jac_xy_a * inv[..., None], jac_z_a, jac_xy_b * inv[..., None], jac_z_b
 
 
 def _vertical(xy_a: FloatArray, xy_b: FloatArray, dz_offset_m: FloatArray | float,
