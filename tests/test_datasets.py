@@ -256,18 +256,17 @@ def test_multilateration_reports_flip_ambiguity():
 # mode with the frame pinned at the start pose; beacon / path RMSE in m): deployed EKF
 # 0.61 / 0.67, ekf_thesis 0.61 / 0.67, UKF 0.63 / 0.68, iSAM2 0.85 / 0.76, batch 0.95 / 1.06;
 # unknown EKF 0.27 / 0.52, ekf_thesis 0.27 / 0.52, UKF 0.71 / 0.71, iSAM2 0.18 / 0.55.
-# Deployed mhekf 0.61 / 0.67 (one hypothesis: the EKF), rbpf 2.93 / 2.51 (100 particles, no
-# range-calibration states while Plaza 2's ranges are about 7 % long).
+# Deployed mhekf 0.61 / 0.67 (one hypothesis: the EKF), rbpf 1.37 / 1.26 (100 particles with
+# range calibration; seeds 1-3: 0.68 / 0.58, 0.77 / 0.76, 0.87 / 1.07).
 # Bounds: the measurement plus about 12 % and 0.04 m, so that a regression fails.
 # ekf_fej = ekf on Plaza 2 (0.61 / 0.67, 0.27 / 0.52: its beacons do not range each other,
 # so no range is a node-node one).
 DEPLOYED_BOUNDS = {"ekf": (0.72, 0.79), "ekf_thesis": (0.72, 0.79), "ukf": (0.75, 0.8),
                    "isam2": (0.99, 0.89), "batch": (1.1, 1.23), "ekf_fej": (0.72, 0.79),
-                   "mhekf": (0.72, 0.79), "rbpf": (3.28, 2.85)}
+                   "mhekf": (0.72, 0.79), "rbpf": (1.54, 1.41)}
 UNKNOWN_BOUNDS = {"ekf": (0.34, 0.62), "ekf_thesis": (0.34, 0.62), "ukf": (0.84, 0.84),
                   "isam2": (0.24, 0.66), "ekf_fej": (0.34, 0.62)}
-# Unknown mode, not bounded (docs/estimators.md, "Where they fail"): mhekf 46 / 1.6 m (46 s
-# CPU: a bank of ~1000 hypotheses over four rings), rbpf 4.8 / 22.5 m (no range calibration).
+# Unknown mode of rbpf and mhekf: MULTIMODAL_UNKNOWN_BOUNDS below.
 UNKNOWN_OPTIONS: dict[str, dict] = {}
 DEPLOYED_OPTIONS: dict[str, dict] = {}
 SLOW = {"ekf_batch"}  # 19 s CPU on Plaza 2: benchmarks/bench_smoother_parameters.py
@@ -304,23 +303,25 @@ def test_plaza_unknown_bounds(plaza, name):
     assert abs(result.output.extras["range_scale_error"] - 0.07) < 0.02
 
 
-# Unknown mode of the multi-modal estimators, measured 2026-12-15 (seed 0): rbpf 5.47 /
-# 21.5 m (no range-calibration states: the radios read about 7 % long), mhekf 42.1 / 1.28 m
-# (one beacon's ring keeps a wrong mode, 84 m off; about 43 s CPU). Bounds: +12 %.
-MULTIMODAL_UNKNOWN_BOUNDS = {"rbpf": (6.1, 24.1), "mhekf": (47.2, 1.43)}
+# Unknown mode of the multi-modal estimators, measured 2026-12-15 (seed 0): rbpf 1.23 /
+# 0.97 m (100 particles, each with its own range scale error, bias and turn scale; seeds
+# 1-3: 1.39 / 1.12, 1.20 / 0.99, 2.04 / 1.71), mhekf 0.53 / 0.64 m (a ring opens only when
+# the bank holds it without a cut; about 3.5 s). Bounds: +12 %.
+MULTIMODAL_UNKNOWN_BOUNDS = {"rbpf": (1.38, 1.09), "mhekf": (0.6, 0.72)}
 
 
 @needs_plaza
-@pytest.mark.parametrize("name", [
-    "rbpf", pytest.param("mhekf", marks=pytest.mark.heavy)])  # mhekf: ~45 s CPU
+@pytest.mark.parametrize("name", ["rbpf", "mhekf"])
 def test_plaza_unknown_multimodal_bounds(plaza, name):
     """rbpf and mhekf in unknown mode initialise every beacon from their rings; errors stay
-    below their (poor) measured values (docs/estimators.md, "Where they fail")."""
+    near their measured values, and rbpf finds the radios' range scale (about 7 % long)."""
     result = evaluate_recording(plaza, name, "unknown")
     assert result.output.extras["never_initialized"] == []
     beacon_max, path_max = MULTIMODAL_UNKNOWN_BOUNDS[name]
     assert result.beacon_rmse_m < beacon_max
     assert result.path_rmse_m < path_max
+    if name == "rbpf":
+        assert abs(result.output.extras["range_scale_error"] - 0.07) < 0.02
 
 
 @needs_plaza

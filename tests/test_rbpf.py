@@ -23,7 +23,7 @@ from phalanx.experiments.storage import NONDETERMINISTIC_COLUMNS, read_results
 from phalanx.experiments.study import validate_study
 from phalanx.models.angles import wrap_angle
 from phalanx.models.motion import motion_step
-from phalanx.models.ranging import range_between, range_jacobian
+from phalanx.models.ranging import calibrated_range_jacobian, range_between
 from phalanx.scenario import NodePlan, RoverConfig, Scenario, load_scenario
 from phalanx.simulation.run import estimator_seed, estimator_setup
 from phalanx.simulation.truth import simulate_truth
@@ -101,7 +101,7 @@ def test_weights_normalized_and_count_fixed_through_a_run():
     _, stream, setup = seeded(sc, 1)
     est = make_estimator_for("rbpf", replace(setup, options={"particles": 64}), stream)
     out = est.run(stream)
-    assert est.n_particles == 64 and est.pose.shape == (64, 4) and est.mu.shape[0] == 64
+    assert est.n_particles == 64 and est.pose.shape == (64, 7) and est.mu.shape[0] == 64
     assert math.isclose(est.weights().sum(), 1.0, rel_tol=1e-12)
     assert np.all(out.extras["particles"] == 64)
     assert np.all((out.extras["ess"] >= 1.0 - 1e-9) & (out.extras["ess"] <= 64 + 1e-9))
@@ -109,9 +109,11 @@ def test_weights_normalized_and_count_fixed_through_a_run():
     assert out.extras["ess"].shape == out.times_s.shape
 
 
-def test_mode_update_is_the_range_model():
-    """One mode's update: innovation and Jacobian from phalanx.models.ranging, the Kalman
-    update of the 2-D Gaussian, and the Gaussian log-likelihood of the innovation."""
+@pytest.mark.parametrize("scale_error, bias_m", [(0.0, 0.0), (0.07, -0.4)])
+def test_mode_update_is_the_range_model(scale_error, bias_m):
+    """One mode's update: innovation and Jacobian from phalanx.models.ranging (the
+    calibrated model with a particle's range scale error and bias), the Kalman update of
+    the 2-D Gaussian, and the Gaussian log-likelihood of the innovation."""
     rng = np.random.default_rng(3)
     for _ in range(5):
         node = rng.normal(0.0, 10.0, 2)
@@ -120,11 +122,13 @@ def test_mode_update_is_the_range_model():
         z, var, extra = float(range_between(node, rover) + 0.3), 0.04, 0.5
         mu = node.reshape(1, 1, 1, 2).copy()
         cov = np.array([c[0, 0], c[0, 1], c[1, 1]]).reshape(1, 1, 1, 3)
-        nu2, s_out = _mode_update(mu, cov, 0, 0, 0, rover[0], rover[1], extra, z, var, 1e9)
+        nu2, s_out = _mode_update(mu, cov, 0, 0, 0, rover[0], rover[1], extra, z, var, 1e9,
+                                  1.0 + scale_error, bias_m)
         ll = _loglik(nu2, s_out, 1e9)
-        u, _ = range_jacobian(node, rover)
-        s = u @ c @ u + extra + var
-        nu = z - range_between(node, rover)
+        h, jac = calibrated_range_jacobian(node, rover, bias_m, scale_error)
+        u = jac[:2]  # d range / d node, (1 + e) times the unit vector
+        s = u @ c @ u + (1.0 + scale_error) ** 2 * extra + var
+        nu = z - h
         k = c @ u / s
         np.testing.assert_allclose(mu[0, 0, 0], node + k * nu, atol=1e-12)
         post = c - np.outer(k, k) * s
@@ -162,27 +166,49 @@ def test_identical_across_workers_and_resume(tmp_path):
 
 def test_particle_move_is_the_motion_model():
     """The compiled particle step moves each particle by ``motion_step`` with its sampled
-    inputs (speed + sd_v z_v, turn + bias + sd_w z_w) and walks the bias by sd_b z_b; no
-    resampling while the ESS is high."""
+    inputs (speed + sd_v z_v, turn scale x turn + bias + sd_w z_w) and walks the bias by
+    sd_b z_b; no resampling while the ESS is high, so the static parameters stay."""
     rng = np.random.default_rng(8)
     n = 5
     pose = np.column_stack([rng.normal(0, 10, (n, 2)), rng.uniform(-np.pi, np.pi, n),
-                            rng.normal(1.0, 0.05, n)])
+                            rng.normal(1.0, 0.05, n), rng.normal(1.0, 0.03, n),
+                            rng.normal(0.0, 0.5, n), rng.normal(0.0, 0.05, n)])
     bias = rng.normal(0.0, 1e-3, n)
-    noise = rng.standard_normal(_noise_size(n, True))
+    noise = rng.standard_normal(_noise_size(n, True, True))
     v, w, dt, sd = 0.3, -0.05, 0.5, (0.02, 0.01, 1e-4)
     start, start_bias = pose.copy(), bias.copy()
     mu, cov, mlogw = np.zeros((n, 1, 1, 2)), np.zeros((n, 1, 1, 3)), np.zeros((n, 1, 1))
     logw = np.full(n, -math.log(n))
     _, _, resampled = _predict_step(pose, bias, mu, cov, mlogw, logw, 1, noise, v, w, dt,
-                                    *sd, 0.5, 0.0, True)
+                                    *sd, 0.5, 0.0, True, np.full(3, 0.01))
     assert not resampled
     for i in range(n):
-        want = motion_step(start[i], v + sd[0] * noise[i], w + start_bias[i] + sd[1] * noise[n + i],
-                           dt)
+        turn = start[i, 4] * w + start_bias[i] + sd[1] * noise[n + i]
+        want = motion_step(start[i, :4], v + sd[0] * noise[i], turn, dt)  # with its scale
         np.testing.assert_allclose(pose[i, :2], want[:2], rtol=0, atol=1e-12)
-        assert abs(wrap_angle(pose[i, 2] - want[2])) < 1e-12 and pose[i, 3] == start[i, 3]
+        assert abs(wrap_angle(pose[i, 2] - want[2])) < 1e-12
+        np.testing.assert_array_equal(pose[i, 3:], start[i, 3:])
         assert bias[i] == pytest.approx(start_bias[i] + sd[2] * noise[3 * n + i], abs=1e-15)
+
+
+def test_resampling_jitters_the_static_parameters():
+    """At a resampling each particle's turn scale, range bias and range scale error move by
+    their jitter std times their own rows of the step's noise (after the bias walk's)."""
+    rng = np.random.default_rng(9)
+    n = 4
+    pose = np.column_stack([np.zeros((n, 3)), np.ones(n), np.ones(n), np.zeros((n, 2))])
+    bias = np.zeros(n)
+    noise = rng.standard_normal(_noise_size(n, False, True))
+    mu, cov, mlogw = np.zeros((n, 1, 1, 2)), np.zeros((n, 1, 1, 3)), np.zeros((n, 1, 1))
+    logw = np.array([0.0, -50.0, -50.0, -50.0])  # ESS 1: resamples, every copy of particle 0
+    jitter = np.array([0.01, 0.2, 0.003])
+    _, _, resampled = _predict_step(pose, bias, mu, cov, mlogw, logw, 1, noise, 0.0, 0.0,
+                                    0.1, 0.0, 0.0, 0.0, 0.5, 0.0, False, jitter)
+    assert resampled
+    for c, col in enumerate((4, 5, 6)):
+        base = 1.0 if col == 4 else 0.0
+        np.testing.assert_allclose(pose[:, col], base + jitter[c] * noise[(3 + c) * n:(4 + c) * n],
+                                   rtol=0, atol=1e-15)
 
 
 @pytest.mark.parametrize("case", ["flip", "blind_unknown"])

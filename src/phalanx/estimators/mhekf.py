@@ -128,6 +128,38 @@ def _bank_split(X, P, h, n, src, rng_m, azimuths, var_r, var_az, full, X_out, P_
                                   full)
 
 
+@njit(cache=True)
+def _merge_groups(X, P, order, cols, chi2):  # noqa: N803
+    """Group label (H,) of every hypothesis: in the order ``order`` (heaviest first) each
+    hypothesis not yet absorbed leads a group of the free ones whose rover position and
+    every node lie within squared Mahalanobis distance ``chi2`` of it (its 2x2 marginals,
+    the largest over the blocks ``cols``). Labels count groups in the order they open."""
+    h = order.shape[0]
+    label = np.full(h, -1, dtype=np.int64)
+    groups = 0
+    for lead in order:
+        if label[lead] >= 0:
+            continue
+        for other in range(h):
+            if label[other] >= 0:
+                continue
+            worst = 0.0
+            for c in cols:
+                a = P[lead, c, c] + 1e-12
+                b = P[lead, c, c + 1]
+                d = P[lead, c + 1, c + 1] + 1e-12
+                ex = X[other, c] - X[lead, c]
+                ey = X[other, c + 1] - X[lead, c + 1]
+                worst = max(worst, (d * ex * ex - 2.0 * b * ex * ey + a * ey * ey)
+                            / (a * d - b * b))
+                if worst > chi2:
+                    break
+            if worst <= chi2:
+                label[other] = groups
+        groups += 1
+    return label
+
+
 def split_stream(stream: EventStream, step: int) -> tuple[EventStream, EventStream | None]:
     """``stream`` cut after every event of step ``step``: the head (steps ``0..step``) and
     the tail (``None`` when ``step`` is the last), whose step 0 is ``step`` with no event
@@ -249,26 +281,11 @@ class MultiHypothesisEkf(Estimator):
         """Absorb hypotheses close to a heavier one (moment matching)."""
         if self.size == 1:
             return
-        cols = self._position_blocks()
-        order = np.argsort(-self.logw)
-        absorbed = np.zeros(self.size, dtype=bool)
-        groups: list[np.ndarray] = []
-        xy = np.stack([self.X[:, cols], self.X[:, cols + 1]], axis=-1)  # (H, B, 2)
-        for lead in order:
-            if absorbed[lead]:
-                continue
-            free = np.flatnonzero(~absorbed)
-            cov = np.empty((cols.size, 2, 2))
-            for b, c in enumerate(cols):
-                cov[b] = self.P[lead, c : c + 2, c : c + 2]
-            inv = np.linalg.inv(cov + 1e-12 * np.eye(2))
-            d = xy[free] - xy[lead]
-            d2 = np.einsum("hbi,bij,hbj->hb", d, inv, d).max(axis=1)
-            members = free[d2 <= self.options.merge_chi2]
-            absorbed[members] = True
-            groups.append(members)
-        if len(groups) == self.size:
+        label = _merge_groups(self.X, self.P, np.argsort(-self.logw), self._position_blocks(),
+                              self.options.merge_chi2)
+        if label.max() + 1 == self.size:
             return
+        groups = [np.flatnonzero(label == g) for g in range(label.max() + 1)]
         h_new = len(groups)
         cap = self.X.shape[1]
         X = np.zeros((h_new, cap))
@@ -320,6 +337,15 @@ class MultiHypothesisEkf(Estimator):
             var_radius += (radius_m * o.sigma_range_scale) ** 2 + o.sigma_range_bias_m**2
         self._split(ring_modes(radius_m, o.ring_spacing_m, self._mode_cap), radius_m,
                     var_radius)
+
+    def _ring_fits(self, radius_m: float) -> bool:
+        """Whether a ring of ``radius_m`` can open now without cutting the bank: a node
+        initialised from a rover range can wait for a later one (the ranges meanwhile are
+        refused and counted in ``ranges_before_init``), and cutting a bank whose hypotheses
+        are still equally likely (two rings opened at a standstill) keeps an arbitrary
+        subset that may lack the truth."""
+        modes = ring_modes(radius_m, self.options.ring_spacing_m, self._mode_cap).size
+        return self.size == 1 or self.size * modes <= self.options.max_hypotheses
 
     @property
     def _mode_cap(self) -> int:
@@ -381,8 +407,12 @@ class MultiHypothesisEkf(Estimator):
                 continue
             keep[i] = False
             if ROVER in (event.member, other) and node in self.pending:
-                self._add_ring(node, float(event.range_m[i]), event.sigma_m**2)
-                self.stats.used += 1
+                if self._ring_fits(float(event.range_m[i])):
+                    self._add_ring(node, float(event.range_m[i]), event.sigma_m**2)
+                    self.stats.used += 1
+                else:
+                    self.ranges_before_init += 1
+                    self.stats.rejected += 1
             else:
                 self.ranges_before_init += 1
                 self.stats.rejected += 1

@@ -83,6 +83,11 @@ _NO_NODE = -2  # slot code of a member that is not (yet) in the map
 _PENDING = -3  # slot code of a node waiting for its ring (its first rover range)
 # why the compiled loop returned: the end, a step for Python, more noise, shrink the modes
 _STOP_END, _STOP_PYTHON, _STOP_NOISE, _STOP_SHRINK = 0, 1, 2, 3
+# a particle's pose row: x, y, heading, odometry scale, then the static parameters each
+# particle samples (turn scale, range bias, range scale error; 1, 0, 0 when not estimated)
+_COL_SCALE, _COL_TURN_SCALE, _COL_RANGE_BIAS, _COL_RANGE_SCALE = 3, 4, 5, 6
+_POSE_COLUMNS = 7
+_PARAMETER_COLUMNS = (_COL_TURN_SCALE, _COL_RANGE_BIAS, _COL_RANGE_SCALE)
 
 
 class RbpfOptions(StrictModel):
@@ -100,18 +105,25 @@ class RbpfOptions(StrictModel):
     scale_jitter: float = Field(1e-3, ge=0.0)
     gyro_bias_state: bool = False
     node_node: Literal["update", "weight"] = "update"
+    calibrate_range: bool = False
+    sigma_range_bias_m: float = Field(0.5, gt=0.0)
+    sigma_range_scale: float = Field(0.01, gt=0.0)
+    parameter_jitter: float = Field(0.02, ge=0.0)
 
 
 # --- compiled per-range work over all particles ----------------------------------------------
 # Every kernel indexes the full arrays (particle i, node slot j, mode m) rather than taking
 # views: numba's array views cost more than the 2-D update itself.
 @njit(cache=True)
-def _mode_update(mu, cov, i, j, m, px, py, extra, z, var, nu2_cap, move=True):  # noqa: PLR0913
+def _mode_update(mu, cov, i, j, m, px, py, extra, z, var, nu2_cap, gain_r, bias_r,  # noqa: PLR0913
+                 move=True):
     """Scalar range update of mode ``(i, j, m)`` (mean ``mu[i, j, m]``, covariance entries
-    ``(xx, xy, yy)``) against a point with extra variance ``extra`` along the line of sight;
-    returns (nu2, S): the squared normalized innovation and its variance, or (nan, nan)
-    when the two coincide (:func:`_loglik` makes the likelihood). ``move = False``: the
-    mode stays."""
+    ``(xx, xy, yy)``) against a point with extra variance ``extra`` along the line of sight,
+    for the calibrated range model ``z = gain_r d + bias_r``
+    (:func:`phalanx.models.ranging.calibrated_range`, ``gain_r = 1 + e``; 1 and 0 without
+    calibration); returns (nu2, S): the squared normalized innovation and its variance, or
+    (nan, nan) when the two coincide (:func:`_loglik` makes the likelihood).
+    ``move = False``: the mode stays."""
     dx = mu[i, j, m, 0] - px
     dy = mu[i, j, m, 1] - py
     d = math.sqrt(dx * dx + dy * dy)
@@ -122,10 +134,10 @@ def _mode_update(mu, cov, i, j, m, px, py, extra, z, var, nu2_cap, move=True):  
     cxx = cov[i, j, m, 0]
     cxy = cov[i, j, m, 1]
     cyy = cov[i, j, m, 2]
-    p0 = cxx * ux + cxy * uy
-    p1 = cxy * ux + cyy * uy
-    s = ux * p0 + uy * p1 + extra + var
-    nu = z - d
+    p0 = gain_r * (cxx * ux + cxy * uy)
+    p1 = gain_r * (cxy * ux + cyy * uy)
+    s = gain_r * (ux * p0 + uy * p1) + gain_r * gain_r * extra + var
+    nu = z - (gain_r * d + bias_r)
     inv = 1.0 / s
     nu2 = nu * nu * inv
     if not move or nu2 > nu2_cap:  # beyond the cap the range is an outlier: no update
@@ -197,7 +209,8 @@ def _mixture_point(mu, cov, mlogw, i, j):
 
 
 @njit(cache=True)
-def _update_modes(mu, cov, mlogw, i, j, px, py, extra, z, var, nu2_cap, move=True):  # noqa: PLR0913
+def _update_modes(mu, cov, mlogw, i, j, px, py, extra, z, var, nu2_cap, gain_r, bias_r,  # noqa: PLR0913
+                  move=True):
     """Update every active mode of node ``j`` of particle ``i`` and reweight them; returns
     the node's log-likelihood and the weighted nu2 (nan when no mode could be updated)."""
     n_modes = mlogw.shape[2]
@@ -207,7 +220,8 @@ def _update_modes(mu, cov, mlogw, i, j, px, py, extra, z, var, nu2_cap, move=Tru
     for m in range(n_modes):
         if mlogw[i, j, m] == -math.inf:
             continue
-        nu2, s = _mode_update(mu, cov, i, j, m, px, py, extra, z, var, nu2_cap, move)
+        nu2, s = _mode_update(mu, cov, i, j, m, px, py, extra, z, var, nu2_cap, gain_r, bias_r,
+                              move)
         if math.isnan(s):
             continue
         ok = True
@@ -277,14 +291,15 @@ def _prune_modes(mu, cov, mlogw, i, j, log_prune, log_collapse, merge_chi2):  # 
 
 
 @njit(cache=True)
-def _node_node(mu, cov, mlogw, i, a, b, z, var, nu2_cap, move):  # noqa: PLR0913
+def _node_node(mu, cov, mlogw, i, a, b, z, var, nu2_cap, gain_r, bias_r, move):  # noqa: PLR0913
     """A node-node range in particle ``i`` (module doc: joint, one-sided, or refused);
     ``move = False``: likelihood only (and the reweighting of a ring's modes)."""
     single_a = _active(mlogw, i, a) == 1
     single_b = _active(mlogw, i, b) == 1
     if single_a and single_b:
         nu2, s = _joint_update(mu, cov, i, a, _first_active(mlogw, i, a), b,
-                               _first_active(mlogw, i, b), z, var, nu2_cap, move)
+                               _first_active(mlogw, i, b), z, var, nu2_cap, gain_r, bias_r,
+                               move)
         return _loglik(nu2, s, nu2_cap), nu2
     if not (single_a or single_b):
         return math.nan, math.nan
@@ -297,14 +312,15 @@ def _node_node(mu, cov, mlogw, i, a, b, z, var, nu2_cap, move):  # noqa: PLR0913
     ux = dx / d
     uy = dy / d
     extra = ux * (cxx * ux + cxy * uy) + uy * (cxy * ux + cyy * uy)
-    return _update_modes(mu, cov, mlogw, i, multi, px, py, extra, z, var, nu2_cap, move)
+    return _update_modes(mu, cov, mlogw, i, multi, px, py, extra, z, var, nu2_cap, gain_r,
+                         bias_r, move)
 
 
 @njit(cache=True)
-def _joint_update(mu, cov, i, a, ma, b, mb, z, var, nu2_cap, move):  # noqa: PLR0913
+def _joint_update(mu, cov, i, a, ma, b, mb, z, var, nu2_cap, gain_r, bias_r, move):  # noqa: PLR0913
     """Node-node range with both ends single Gaussians: both updated by one innovation
-    (their induced cross-covariance dropped); ``move = False``: they stay. Returns
-    (nu2, S) as :func:`_mode_update`."""
+    (their induced cross-covariance dropped); ``move = False``: they stay. The range model
+    and the returns as :func:`_mode_update`."""
     dx = mu[i, a, ma, 0] - mu[i, b, mb, 0]
     dy = mu[i, a, ma, 1] - mu[i, b, mb, 1]
     d = math.sqrt(dx * dx + dy * dy)
@@ -312,12 +328,12 @@ def _joint_update(mu, cov, i, a, ma, b, mb, z, var, nu2_cap, move):  # noqa: PLR
         return math.nan, math.nan
     ux = dx / d
     uy = dy / d
-    pa0 = cov[i, a, ma, 0] * ux + cov[i, a, ma, 1] * uy
-    pa1 = cov[i, a, ma, 1] * ux + cov[i, a, ma, 2] * uy
-    pb0 = cov[i, b, mb, 0] * ux + cov[i, b, mb, 1] * uy
-    pb1 = cov[i, b, mb, 1] * ux + cov[i, b, mb, 2] * uy
-    s = ux * (pa0 + pb0) + uy * (pa1 + pb1) + var
-    nu = z - d
+    pa0 = gain_r * (cov[i, a, ma, 0] * ux + cov[i, a, ma, 1] * uy)
+    pa1 = gain_r * (cov[i, a, ma, 1] * ux + cov[i, a, ma, 2] * uy)
+    pb0 = gain_r * (cov[i, b, mb, 0] * ux + cov[i, b, mb, 1] * uy)
+    pb1 = gain_r * (cov[i, b, mb, 1] * ux + cov[i, b, mb, 2] * uy)
+    s = gain_r * (ux * (pa0 + pb0) + uy * (pa1 + pb1)) + var
+    nu = z - (gain_r * d + bias_r)
     inv = 1.0 / s
     nu2 = nu * nu * inv
     if not move or nu2 > nu2_cap:
@@ -359,6 +375,8 @@ def _update_group(  # noqa: PLR0913
         loglik = 0.0  # the group's log-likelihood: capped nu2 and log(2 pi S) summed as
         s_prod = 1.0  # one product (a log per particle and group, not per range)
         nis_i = 0.0
+        gain_r = 1.0 + pose[i, _COL_RANGE_SCALE]
+        bias_r = pose[i, _COL_RANGE_BIAS]
         for k in range(lo, hi):
             a = slot_a
             b = slots_b[k]
@@ -367,10 +385,10 @@ def _update_group(  # noqa: PLR0913
             if single:
                 if a == -1 or b == -1:
                     nu2, s = _mode_update(mu, cov, i, b if a == -1 else a, 0, pose[i, 0],
-                                          pose[i, 1], 0.0, z[k], var, nu2_cap)
+                                          pose[i, 1], 0.0, z[k], var, nu2_cap, gain_r, bias_r)
                 else:
                     nu2, s = _joint_update(mu, cov, i, a, 0, b, 0, z[k], var, nu2_cap,
-                                           move_nodes)
+                                           gain_r, bias_r, move_nodes)
                 if math.isnan(s):
                     rejected += i == 0
                     continue
@@ -382,10 +400,11 @@ def _update_group(  # noqa: PLR0913
             else:
                 if a == -1 or b == -1:
                     ll, nu2 = _update_modes(mu, cov, mlogw, i, b if a == -1 else a,
-                                            pose[i, 0], pose[i, 1], 0.0, z[k], var, nu2_cap)
+                                            pose[i, 0], pose[i, 1], 0.0, z[k], var, nu2_cap,
+                                            gain_r, bias_r)
                 else:
                     ll, nu2 = _node_node(mu, cov, mlogw, i, a, b, z[k], var, nu2_cap,
-                                         move_nodes)
+                                         gain_r, bias_r, move_nodes)
                 if math.isnan(ll):
                     rejected += i == 0
                     continue
@@ -432,15 +451,16 @@ def _systematic(w, u):
 @njit(cache=True)
 def _predict_step(  # noqa: PLR0913
     pose, bias, mu, cov, mlogw, logw, n_slots, noise, v, w, dt, sd_v, sd_w, sd_walk,
-    resample_ess, jitter, with_bias,
+    resample_ess, jitter, with_bias, param_jitter,
 ):
     """One odometry step of every particle: low-variance resampling first when the ESS
     fell below ``resample_ess * N`` (the resampled scales jittered by ``jitter``), then the
     unicycle move (:func:`phalanx.models.motion.motion_step`, inlined; a test holds it to
     the model) with the sampled input noise. ``noise`` is the step's standard normals
-    (:func:`_noise_size`): speed, turn, jitter, [bias walk] rows of N, then one more for
-    the resampling uniform (``Phi(z)``). Returns (ESS, mean node modes) before resampling
-    and whether it resampled."""
+    (:func:`_noise_size`): speed, turn, jitter, [bias walk] rows of N, [the jitter of the
+    three static parameters, 3 N, when ``param_jitter`` (3,) (their stds) is not all
+    zero], then one more for the resampling uniform (``Phi(z)``). Returns (ESS, mean node
+    modes) before resampling and whether it resampled."""
     n = pose.shape[0]
     wts = _normalized(logw)
     ess = 1.0 / np.sum(wts * wts)
@@ -464,9 +484,14 @@ def _predict_step(  # noqa: PLR0913
         if jitter > 0.0:
             for i in range(n):
                 pose[i, 3] += jitter * noise[2 * n + i]
+        if param_jitter.any():
+            row = (4 if with_bias else 3) * n
+            for c in range(3):
+                for i in range(n):
+                    pose[i, _PARAMETER_COLUMNS[c]] += param_jitter[c] * noise[row + c * n + i]
     for i in range(n):
         speed = v + sd_v * noise[i]
-        turn = w + bias[i] + sd_w * noise[n + i]
+        turn = pose[i, _COL_TURN_SCALE] * w + bias[i] + sd_w * noise[n + i]
         dist = dt * speed * pose[i, 3]
         heading = pose[i, 2]
         pose[i, 0] += dist * math.cos(heading)
@@ -504,7 +529,7 @@ def _rover_moments(pose, logw, mean, cov):
 def _run_steps(  # noqa: PLR0913
     k, g, special, odo, sd, noise, noise_step0, grp_step, grp_start, grp_stop, grp_var,
     code_a, code_b, z, pose, bias, mu, cov, mlogw, logw, n_slots, params, flags,
-    out_pose, out_cov, out_hist, out_nis, out_dof, counts,
+    param_jitter, out_pose, out_cov, out_hist, out_nis, out_dof, counts,
 ):
     """The compiled whole-stream loop from step ``k``, range group ``g``: per step the
     prediction (:func:`_predict_step`) and the step's range groups (:func:`_update_group`),
@@ -533,7 +558,7 @@ def _run_steps(  # noqa: PLR0913
             ess, modes, resampled = _predict_step(
                 pose, bias, mu, cov, mlogw, logw, n_slots, noise[row], odo[k - 1, 2],
                 odo[k - 1, 3], odo[k - 1, 1], sd[k - 1, 0], sd[k - 1, 1], sd[k - 1, 2],
-                resample_ess, jitter, with_bias)
+                resample_ess, jitter, with_bias, param_jitter)
             out_hist[k - 1, 0] = ess
             out_hist[k - 1, 1] = modes
             counts[2] += resampled
@@ -560,9 +585,9 @@ def low_variance_resample(weights: FloatArray, rng: np.random.Generator) -> np.n
     return _systematic(np.asarray(weights, dtype=float), rng.random()).astype(np.int64)
 
 
-def _noise_size(particles: int, with_bias: bool) -> int:
+def _noise_size(particles: int, with_bias: bool, with_parameters: bool = False) -> int:
     """Standard normals one odometry step draws (see :func:`_predict_step`)."""
-    return (4 if with_bias else 3) * particles + 1
+    return ((4 if with_bias else 3) + (3 if with_parameters else 0)) * particles + 1
 
 
 def _launch_cov(pose: FloatArray, range_m: float, azimuth_rad: float, var_range: float,
@@ -587,7 +612,8 @@ class RaoBlackwellizedParticleFilter(Estimator):
         super().__init__(setup)
         self.rng = setup.generator()
         n = self.options.particles
-        self.pose = np.zeros((n, 4))
+        o = self.options
+        self.pose = np.zeros((n, _POSE_COLUMNS))
         self.pose[:, :3] = self.rng.multivariate_normal(
             np.asarray(setup.initial_pose, dtype=float), setup.initial_cov, size=n,
             method="eigh")
@@ -596,6 +622,17 @@ class RaoBlackwellizedParticleFilter(Estimator):
                            if self.with_scale else 1.0)
         self.bias = (self.rng.normal(0.0, setup.sigma_gyro_bias_radps, n)
                      if self.options.gyro_bias_state else np.zeros(n))
+        # the static parameters: sampled from their priors, jittered at each resampling
+        # by ``parameter_jitter`` times the prior std (regularised PF); not estimated: 1, 0, 0
+        priors = np.array([setup.sigma_turn_scale,
+                           o.sigma_range_bias_m if o.calibrate_range else 0.0,
+                           o.sigma_range_scale if o.calibrate_range else 0.0])
+        self.pose[:, _COL_TURN_SCALE] = 1.0
+        for col, sigma in zip(_PARAMETER_COLUMNS, priors, strict=True):
+            if sigma > 0.0:
+                self.pose[:, col] += self.rng.normal(0.0, sigma, n)
+        self.param_jitter = o.parameter_jitter * priors
+        self.with_parameters = bool(self.param_jitter.any())
         self.logw = np.full(n, -math.log(n))
         self._modes = 1
         self.mu = np.zeros((n, capacity_nodes, 1, 2))
@@ -662,30 +699,46 @@ class RaoBlackwellizedParticleFilter(Estimator):
         self.cov[:, slot, 0] = cov3
         self.mlogw[:, slot, 0] = 0.0
 
-    def _set_modes(self, slot: int, range_m: float, var_range: float, bearings: FloatArray,
+    def _set_modes(self, slot: int, range_m: Any, var_range: Any, bearings: FloatArray,
                    log_prior: FloatArray, var_azimuth: float, relative: bool) -> None:
         """Modes at ``bearings`` (absolute, or relative to each particle's heading) and
-        range ``range_m`` from every particle, placed by the launch model."""
+        range ``range_m`` from every particle, placed by the launch model; ``range_m`` and
+        ``var_range`` are scalars or (N,) per particle (a ring read by a calibrated
+        radio)."""
         m = bearings.shape[0]
         poses = self.pose[:, :3].T
+        per_particle = np.ndim(range_m) > 0
+        ranges = np.broadcast_to(range_m, self.n_particles)
+        var_ranges = np.broadcast_to(var_range, self.n_particles)
         for k in range(m):
             azimuth = bearings[k] if relative else bearings[k] - poses[2]
             self.mu[:, slot, k] = landing_point(poses, range_m, azimuth).T
-            if relative:
+            if relative or per_particle:
+                frame = self.pose[:, :3] if relative else np.zeros((self.n_particles, 3))
                 self.cov[:, slot, k] = np.array([
-                    _launch_cov(p, range_m, bearings[k], var_range, var_azimuth)
-                    for p in self.pose[:, :3]])
+                    _launch_cov(p, r, bearings[k], vr, var_azimuth)
+                    for p, r, vr in zip(frame, ranges, var_ranges, strict=True)])
             else:
                 self.cov[:, slot, k] = _launch_cov(np.zeros(3), range_m, bearings[k],
                                                    var_range, var_azimuth)
         self.mlogw[:, slot, :] = -np.inf
         self.mlogw[:, slot, :m] = log_prior
 
-    def _add_ring(self, node: int, radius_m: float, var_radius: float) -> None:
+    def _add_ring(self, node: int, radius_m: float, var_radius: float,
+                  radio: bool = False) -> None:
+        """A ring of modes around every particle; ``radio``: the radius is a range read by
+        the radio, which each particle reads through its own calibration (radius
+        ``(z - b) / (1 + e)``, variance over ``(1 + e)^2``)."""
         self.pending.pop(node, None)
         o = self.options
         ring = ring_modes(radius_m, o.ring_spacing_m, o.max_ring_modes)
         slot = self._new_slot(node, ring.size)
+        if radio and o.calibrate_range:
+            gain = 1.0 + self.pose[:, _COL_RANGE_SCALE]
+            radius = np.maximum((radius_m - self.pose[:, _COL_RANGE_BIAS]) / gain, 0.0)
+            self._set_modes(slot, radius, var_radius / gain**2, ring.azimuth_rad,
+                            ring.log_weight, ring.var_azimuth_rad2, relative=False)
+            return
         self._set_modes(slot, radius_m, var_radius, ring.azimuth_rad, ring.log_weight,
                         ring.var_azimuth_rad2, relative=False)
 
@@ -702,7 +755,7 @@ class RaoBlackwellizedParticleFilter(Estimator):
         """(steps, size) the standard normals of the next ``steps`` odometry steps: one
         block of :func:`_noise_size` per step, so drawing a block of steps at once (the
         compiled run) and step by step (:meth:`predict`) give the same numbers."""
-        size = _noise_size(self.n_particles, self.options.gyro_bias_state)
+        size = _noise_size(self.n_particles, self.options.gyro_bias_state, self.with_parameters)
         return self.rng.standard_normal((steps, size))
 
     def _predict_with(self, event: Odometry, noise: FloatArray) -> tuple[float, float]:
@@ -712,7 +765,8 @@ class RaoBlackwellizedParticleFilter(Estimator):
         ess, modes, resampled = _predict_step(
             self.pose, self.bias, self.mu, self.cov, self.mlogw, self.logw, len(self.slots),
             noise, event.speed_mps, event.turn_rate_radps, event.dt_s, sd_v, sd_w, sd_b,
-            o.resample_ess, o.scale_jitter if self.with_scale else 0.0, o.gyro_bias_state)
+            o.resample_ess, o.scale_jitter if self.with_scale else 0.0, o.gyro_bias_state,
+            self.param_jitter)
         self.resamples += int(resampled)
         return float(ess), float(modes)
 
@@ -763,7 +817,8 @@ class RaoBlackwellizedParticleFilter(Estimator):
                 continue
             keep[i] = False
             if ROVER in ends:
-                self._add_ring(pending[0], float(event.range_m[i]), event.sigma_m**2)
+                self._add_ring(pending[0], float(event.range_m[i]), event.sigma_m**2,
+                               radio=True)
                 self.stats.used += 1
             else:
                 self.ranges_before_init += 1
@@ -838,7 +893,8 @@ class RaoBlackwellizedParticleFilter(Estimator):
                            o.lik_nu2_cap, math.log(o.mode_prune_ratio),
                            math.log(o.collapse_weight), o.mode_merge_chi2])
         flags = np.array([o.gyro_bias_state, o.node_node == "update"])
-        block = max(1, 2**21 // _noise_size(self.n_particles, o.gyro_bias_state))
+        block = max(1, 2**21 // _noise_size(self.n_particles, o.gyro_bias_state,
+                                            self.with_parameters))
         noise, noise_step0 = self._draw_noise(0), 1
         k = g = 0
         while k <= k_steps:
@@ -849,7 +905,7 @@ class RaoBlackwellizedParticleFilter(Estimator):
                 k, g, special, od, sd, noise, noise_step0, grp_step, starts, stops, grp_var,
                 codes[:n_ranges], codes[n_ranges:], stream.range_m, self.pose, self.bias,
                 self.mu, self.cov, self.mlogw, self.logw, len(self.slots), params, flags,
-                out_pose, out_cov, hist, nis, dof, counts)
+                self.param_jitter, out_pose, out_cov, hist, nis, dof, counts)
             self._shrink_modes()
             if why == _STOP_PYTHON:
                 g = self._python_step(stream, k, g, noise[k - noise_step0] if k else None,
@@ -946,8 +1002,14 @@ class RaoBlackwellizedParticleFilter(Estimator):
             "ranges_before_init": self.ranges_before_init,
             "never_initialized": sorted(self.pending),
         }
-        if self.with_scale:
-            out["odometry_scale"] = float(w @ self.pose[:, 3])
-            out["odometry_scale_std"] = float(math.sqrt(max(
-                w @ (self.pose[:, 3] - out["odometry_scale"]) ** 2, 0.0)))
+        estimated = [("odometry_scale", _COL_SCALE, self.with_scale),
+                     ("turn_scale", _COL_TURN_SCALE, self.setup.sigma_turn_scale > 0.0),
+                     ("range_bias_m", _COL_RANGE_BIAS, self.options.calibrate_range),
+                     ("range_scale_error", _COL_RANGE_SCALE, self.options.calibrate_range)]
+        for name, col, on in estimated:
+            if on:
+                mean = float(w @ self.pose[:, col])
+                out[name] = mean
+                std_name = name[:-2] + "_std_m" if name.endswith("_m") else name + "_std"
+                out[std_name] = float(math.sqrt(max(w @ (self.pose[:, col] - mean) ** 2, 0.0)))
         return out
