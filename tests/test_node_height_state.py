@@ -198,6 +198,35 @@ def test_launch_with_height_state_chains_the_landing(mode):
     assert st.is_positive_definite()
 
 
+@pytest.mark.parametrize(("mode", "node_height"), [
+    ("along_ground", "map"), ("ballistic", "map"), ("along_ground", "state")])
+def test_ukf_sigma_point_launch_on_terrain_is_the_landing_linearization(mode, node_height):
+    """The UKF's sigma-point launch over the map (each sigma point's own landing, the
+    pose's effect on the landing included) agrees with the EKF's analytic linearization
+    where the uncertainty is small enough for it to hold (1 cm, 1 mrad): mean, the new
+    block and its cross-covariance with the pose."""
+    from phalanx.estimators.ukf import UnscentedKalmanFilter
+
+    pose_cov = np.diag([1e-4, 1e-4, 1e-6])
+    setup = _setup(initial_cov=pose_cov, launch_mode=mode,
+                   launch_elevation_rad=np.radians(35.0),
+                   options={"node_height": node_height})
+    event = NodeLaunched(0.0, 4, 30.0, 0.4, 0.01, 1e-3)
+    ekf, ukf = ExtendedKalmanFilter(setup), UnscentedKalmanFilter(setup)
+    n0 = ekf.state.n
+    for f in (ekf, ukf):
+        f.add_launched_node(event)
+    e, u = ekf.state, ukf.state
+    new = slice(n0, e.n)
+    assert u.n == e.n
+    np.testing.assert_allclose(u.x[new], e.x[new], atol=1e-3)
+    # within 5 % of the block's scale: the sampled profile has kinks where it crosses the
+    # map's cell edges, where the analytic derivative is one-sided
+    scale = 0.05 * np.max(np.abs(e.P[new, new]))
+    np.testing.assert_allclose(u.P[new, new], e.P[new, new], rtol=0.05, atol=scale)
+    np.testing.assert_allclose(u.P[new, :3], e.P[new, :3], rtol=0.05, atol=scale)
+
+
 def test_anchor_fixes_all_three_coordinates():
     """An anchor fix of a node with a height state sets ``x, y`` and ``z = h(x, y)``,
     uncorrelated with the rest."""
@@ -234,7 +263,7 @@ def _rough_small(**overrides):
                           **overrides)
 
 
-@pytest.mark.parametrize("name", ["ekf"])
+@pytest.mark.parametrize("name", ["ekf", "ukf"])
 def test_noise_free_run_with_height_states_recovers_the_truth(name):
     """Exact data on rough terrain, the filter assuming small noise: final map (heights
     included) and path equal the truth to the millimetre."""

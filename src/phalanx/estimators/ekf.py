@@ -113,8 +113,8 @@ class EkfOptions(StrictModel):
     @model_validator(mode="after")
     def _node_height_built(self) -> EkfOptions:
         if self.node_height == "state" and not self.node_height_states:
-            raise ValueError("node_height = 'state' is built for ekf, ekf_fej and ekf_thesis "
-                             "only")
+            raise ValueError("node_height = 'state' is built for ekf, ekf_fej, ekf_thesis "
+                             "and ukf only")
         return self
 
     @property
@@ -344,14 +344,6 @@ def kernel_terrain(terrain: Terrain | None) -> tuple[FloatArray, ...]:
         return ()
     return (np.ascontiguousarray(terrain.heights_m, dtype=float),
             np.array([*terrain.origin_xy_m, *terrain.spacing_m], dtype=float))
-
-
-def terrain_launch(setup: EstimatorSetup, state: GaussianState, event: NodeLaunched
-                   ) -> NodeLaunched:
-    """``event`` as the level-ground launch model sees it on terrain from the estimated pose
-    (:meth:`EstimatorSetup.ground_launch`). Unchanged when flat."""
-    base = state.layout.rover_columns(event.rover)[0]
-    return setup.ground_launch(state.x[base:base + 3], event)
 
 
 def add_launched_node(state: GaussianState, event: NodeLaunched, full: bool) -> None:
@@ -615,4 +607,4 @@ def _pack(stream: EventStream, rover_size: int, motion_size: int, full: bool) ->
 __all__ = ["EkfOptions", "ExtendedKalmanFilter", "add_ground_launched_node",
            "add_launched_node", "add_launched_node_3d", "add_node_prior", "add_node_prior_3d",
            "anchorize", "anchorize_3d", "check_node_height", "kernel_terrain",
-           "parse_options", "terrain_launch"]
+           "parse_options"]

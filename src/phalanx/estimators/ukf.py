@@ -13,8 +13,15 @@ functions are the model's (:mod:`phalanx.models`), applied to every sigma point 
   heading residual is wrapped to ``[-pi, pi)`` (filterpy's ``x_mean_fn`` / ``residual_x``).
 * Launch: ``launch_augmentation = "sigma"`` (default) pushes sigma points of
   ``[x; n_rho, n_beta]`` through the landing model, which gives the new node's mean,
-  covariance and cross-covariance with the whole state; ``"linear"`` uses the EKF's
-  first-order rule (``full`` or ``thesis`` as the setup says).
+  covariance and cross-covariance with the whole state; on terrain the landing over the
+  map (:func:`~phalanx.models.deployment.terrain_landing_point`, the scenario's launch
+  mode) at every sigma point, so the landing's dependence on the pose is carried;
+  ``"linear"`` uses the EKF's first-order rule (``full`` or ``thesis`` as the setup says;
+  on terrain with the landing's analytic Jacobian).
+* Node heights as states (option ``node_height = "state"``, as the EKF's): three columns
+  per node; a launch's sigma points land with ``z = h(L) + n_z``, ``n_z ~ N(0,
+  sigma_node_height_m^2)``; ranges use each sigma point's node heights
+  (:func:`~phalanx.models.ranging.member_range`), the rover's the map's.
 * Ranges: one unscented update per member with the ranges that exist (stacked); per-range
   Mahalanobis gating on ``nu_j^2 / S_jj`` and Huber/Tukey weights that inflate that
   range's noise (``R_jj / w_j``). The reported NIS is ``nu^T S^-1 nu`` of the used ranges
@@ -37,25 +44,29 @@ from phalanx.core.config import StrictModel
 from phalanx.estimators.base import Estimate, Estimator, EstimatorSetup
 from phalanx.estimators.ekf import (
     EkfOptions,
+    add_ground_launched_node,
     add_launched_node,
+    add_launched_node_3d,
     add_node_prior,
+    add_node_prior_3d,
     anchorize,
-    terrain_launch,
+    anchorize_3d,
+    check_node_height,
+    ground_height,
+    kernel_terrain,
 )
 from phalanx.estimators.state import HEADING, GaussianState, StateLayout
 from phalanx.events import NodeAnchorized, NodeLaunched, NodePrior, Odometry
 from phalanx.events import Ranges as RangesEvent
 from phalanx.models.angles import wrap_angle
-from phalanx.models.deployment import landing_point
+from phalanx.models.deployment import landing_point, terrain_landing_point
 from phalanx.models.motion import ground_cos_pitch, unicycle_step
-from phalanx.models.ranging import calibrated_range, lifted_range, range_between
+from phalanx.models.ranging import calibrated_range, lifted_range, member_range, range_between
 from phalanx.types import FloatArray
 
 
 class UkfOptions(EkfOptions):
     """Validated UKF options (the EKF's plus the sigma-point parameters)."""
-
-    node_height_states: ClassVar[bool] = False
 
     alpha: float = Field(0.5, gt=0.0, le=1.0)
     beta: float = Field(2.0, ge=0.0)
@@ -153,7 +164,9 @@ class UnscentedKalmanFilter(Estimator):
     def __init__(self, setup: EstimatorSetup, capacity_nodes: int = 16) -> None:
         super().__init__(setup)
         o = self.options
-        self.layout = StateLayout.for_setup(setup, o.gyro_bias_state, o.calibrate_range)
+        check_node_height(self.name, o.node_height, setup)
+        self.layout = StateLayout.for_setup(setup, o.gyro_bias_state, o.calibrate_range,
+                                            o.node_height)
         self.state = GaussianState(self.layout, setup, o.sigma_range_bias_m,
                                    o.sigma_range_scale, capacity_nodes)
         self._sigma_cache: dict[int, MerweSigmaPoints] = {}
@@ -218,26 +231,71 @@ class UnscentedKalmanFilter(Estimator):
         self.state.assign(mean, (res.T * sp.wc) @ res)
 
     def add_launched_node(self, event: NodeLaunched) -> None:
-        event = terrain_launch(self.setup, self.state, event)
+        setup, st = self.setup, self.state
+        width = self.layout.node_width
+        var_height = self.options.sigma_node_height_m**2
         if self.options.launch_augmentation == "linear":
-            add_launched_node(self.state, event, self.setup.augmentation == "full")
+            full = setup.augmentation == "full"
+            if width == 3:
+                add_launched_node_3d(st, event, setup, full, var_height, self.steps_seen)
+            elif setup.terrain is not None and event.range_m > 0.0:
+                add_ground_launched_node(st, event, setup, kernel_terrain(setup.terrain), full)
+            else:
+                add_launched_node(st, event, full)
             return
-        st = self.state
         st.new_slot(event.node)
         n = st.n
-        chi, sp = self._augmented_points([event.sigma_range_m**2, event.sigma_azimuth_rad**2])
+        noise = [event.sigma_range_m**2, event.sigma_azimuth_rad**2]
+        chi, sp = self._augmented_points(noise + ([var_height] if width == 3 else []))
         base = self.layout.rover_columns(event.rover)[0]
-        out = np.empty((chi.shape[0], n + 2))
+        out = np.empty((chi.shape[0], n + width))
         out[:, :n] = chi[:, :n]
-        out[:, n:] = landing_point(chi[:, base : base + 3].T, event.range_m + chi[:, n],
-                                   event.azimuth_rad + chi[:, n + 1]).T
+        out[:, n:n + 2] = self._landings(chi[:, base : base + 3], event.range_m + chi[:, n],
+                                         event.azimuth_rad + chi[:, n + 1])
+        if width == 3:
+            out[:, n + 2] = self._ground_heights(out[:, n:n + 2]) + chi[:, n + 2]
         self._set_from_points(out, sp)
 
+    def _landings(self, poses: FloatArray, range_m: FloatArray, azimuth_rad: FloatArray
+                  ) -> FloatArray:
+        """(S, 2) landing points of launches from sigma-point poses (S, 3): over the map
+        at each point on terrain (:func:`terrain_landing_point`), else :func:`landing_point`."""
+        terrain = self.setup.terrain
+        if terrain is None or float(np.max(range_m)) <= 0.0:
+            return landing_point(poses.T, range_m, azimuth_rad).T
+        return np.array([
+            terrain_landing_point(p[:2], float(p[2] + b), float(r), terrain,
+                                  self.setup.launch_mode, self.setup.launch_elevation_rad)
+            for p, r, b in zip(poses, range_m, azimuth_rad, strict=True)])
+
+    def _ground_heights(self, xy: FloatArray) -> FloatArray:
+        """(S,) the height a node at each of ``xy`` (S, 2) takes: the map's, else the
+        rover's known one (:func:`phalanx.estimators.ekf.ground_height`)."""
+        if self.setup.terrain is not None:
+            return np.asarray(self.setup.terrain.height(xy), dtype=float)
+        return np.full(xy.shape[0], ground_height(self.setup, xy[0], self.steps_seen)[0])
+
     def add_node_prior(self, event: NodePrior) -> None:
-        add_node_prior(self.state, event)
+        if self.layout.node_width == 3:
+            add_node_prior_3d(self.state, event, self.setup,
+                              self.options.sigma_node_height_m**2)
+        else:
+            add_node_prior(self.state, event)
 
     def anchorize(self, event: NodeAnchorized) -> None:
-        anchorize(self.state, event)
+        if self.layout.node_width == 3:
+            anchorize_3d(self.state, event, self.setup, self.options.sigma_node_height_m**2)
+        else:
+            anchorize(self.state, event)
+
+    def _heights(self, chi: FloatArray, col: int) -> FloatArray:
+        """(S,) the height of the member at state column ``col`` at every sigma point
+        (S, n): a node's height state, or the map's ground under the rover (0 without)."""
+        if self.layout.node_width == 3 and col >= self.layout.rover_size:
+            return chi[:, col + 2]
+        if self.setup.terrain is None:
+            return np.zeros(chi.shape[0])
+        return np.asarray(self.setup.terrain.height(chi[:, col:col + 2]), dtype=float)
 
     def update_ranges(self, event: RangesEvent) -> None:
         st, o = self.state, self.options
@@ -254,7 +312,14 @@ class UnscentedKalmanFilter(Estimator):
         sp = self._points(n)
         chi = sp.points(st.mean, st.cov)
         xy_b = np.stack([chi[:, cols_b], chi[:, cols_b + 1]], axis=-1)
-        if self.setup.lifted:  # the 3-D model at every sigma point (S, m)
+        if self.layout.node_width == 3:  # node heights from the state, the rover's the map's
+            dz_off = self.setup.range_offsets(np.full(z.shape, self.steps_seen),
+                                              np.full(z.shape, event.member),
+                                              np.asarray(event.others)[ok], True)
+            z_b = np.stack([self._heights(chi, int(c)) for c in cols_b], axis=-1)
+            zs = member_range(chi[:, None, col_a : col_a + 2], self._heights(chi, col_a)[:, None],
+                              xy_b, z_b, dz_off)
+        elif self.setup.lifted:  # the 3-D model at every sigma point (S, m)
             dz_off = self.setup.range_offsets(np.full(z.shape, self.steps_seen),
                                               np.full(z.shape, event.member),
                                               np.asarray(event.others)[ok])

@@ -110,6 +110,16 @@ def lifted_range_jacobian(
     return d, grad_a * inv, grad_b * inv
 
 
+def member_range(xy_a: FloatArray, z_a: FloatArray, xy_b: FloatArray, z_b: FloatArray,
+                 dz_offset_m: FloatArray | float = 0.0) -> FloatArray:
+    """3-D range (...,) between members at horizontal positions (..., 2) and heights
+    (...,): ``sqrt(|xy_a - xy_b|^2 + (z_a - z_b + dz_offset_m)^2)``; the value of
+    :func:`member_range_jacobian`."""
+    diff = np.asarray(xy_a, dtype=float) - np.asarray(xy_b, dtype=float)
+    dz = np.asarray(z_a, dtype=float) - np.asarray(z_b, dtype=float) + dz_offset_m
+    return np.sqrt(np.sum(diff * diff, axis=-1) + dz * dz)
+
+
 def member_range_jacobian(
     xy_a: FloatArray, z_a: FloatArray, xy_b: FloatArray, z_b: FloatArray,
     dz_offset_m: FloatArray | float = 0.0, grad_a: FloatArray | None = None,
