@@ -317,3 +317,68 @@ def test_ekf_with_height_states_is_consistent_on_terrain(runs):
     assert full <= chi2_mean_interval(15, runs)[1]
     lo, hi = chi2_mean_interval(3, runs)
     assert lo <= rover <= hi
+
+
+LOOP_TOML = """
+name = "loop"
+description = "a square loop on rough ground around four launched nodes"
+[rover]
+speed_mps = 0.1
+dt_s = 1.0
+waypoints_m = [[30.0, 0.0], [30.0, 30.0], [0.0, 30.0], [0.0, 0.0], [30.0, 0.0]]
+[terrain]
+kind = "rough"
+antenna_height_m = 0.5
+""" + "".join(f"""
+[[nodes]]
+launch_at_distance_m = {5 + 30 * i}
+range_m = 12
+azimuth_deg = 60
+""" for i in range(4))
+
+
+def test_3d_pyfg_in_unknown_mode_estimates_the_beacon_heights(tmp_path):
+    """A 3-D simulation (a square loop on rough ground) written by ``phalanx export`` and
+    read back as a 3-D pyfg recording without a map: in unknown mode with
+    ``node_height = "state"`` every beacon is placed in 3-D (the delayed initialization's
+    3-D fit, then the EKF); seed 0 measured 0.20 m horizontal, 0.79 m 3-D (the heights are
+    weakly observed: the rover's height varies by 4 m). Without the option the mode is
+    refused."""
+    from phalanx.cli import main
+    from phalanx.datasets.evaluate import evaluate_recording
+    from phalanx.io.pyfg import read_pyfg
+
+    scenario = tmp_path / "loop.toml"
+    scenario.write_text(LOOP_TOML)
+    path = tmp_path / "loop.pyfg"
+    assert main(["export", str(scenario), "--seed", "0", "--out", str(path)]) == 0
+    rec = read_pyfg(path)
+    assert rec.is_3d and rec.beacon_z_m is not None
+    res = evaluate_recording(rec, "ekf", mode="unknown", options={"node_height": "state"})
+    assert res.output.extras["never_initialized"] == []
+    assert res.beacon_rmse_m < 0.3
+    assert res.beacon_rmse_3d_m < 1.0
+    with pytest.raises(ConfigError, match="node_height=state"):
+        evaluate_recording(rec, "ekf", mode="unknown")
+
+
+def test_multilaterate_3d_recovers_a_point_from_anchors_of_known_height():
+    """Noise-free 3-D ranges from anchors on a climbing curve: the 3-D fit gives the
+    node's ``x, y, z`` to 2 mm (the weak priors on the height, around the anchors' median,
+    and on the range calibration pull it by 1.3 mm at most here); the horizontal fit of the
+    same ranges misses by more than 5 cm."""
+    from phalanx.estimators.initialization import multilaterate, multilaterate_3d
+
+    t = np.linspace(0.0, 3.0, 40)
+    anchors = np.column_stack([12 * np.cos(t), 9 * np.sin(t)])
+    anchor_z = 2.0 * np.sin(2 * t)
+    node = np.array([3.0, 2.0, -1.5])
+    ranges = np.sqrt(np.sum((anchors - node[:2]) ** 2, axis=1) + (anchor_z - node[2]) ** 2)
+    sigma = np.full(t.shape, 0.01)
+    out = multilaterate_3d(anchors, anchor_z, ranges, sigma)
+    assert out is not None
+    _, position, cov = out
+    np.testing.assert_allclose(position, node, atol=2e-3)
+    assert np.all(np.linalg.eigvalsh(cov) > 0.0)
+    flat = multilaterate(anchors, ranges, sigma)
+    assert flat is not None and np.linalg.norm(flat.position_m - node[:2]) > 0.05

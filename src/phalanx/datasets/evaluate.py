@@ -335,6 +335,8 @@ class EvaluationResult:
     path_rmse_3d_m : a 3-D recording's path RMSE with the height error (the vehicle's known,
         integrated height against the true one); NaN for a 2-D recording. The other errors
         are horizontal.
+    beacon_rmse_3d_m : a 3-D recording's beacon RMSE with the height error (the estimated
+        heights with ``node_height = "state"``, else the surveyed ones); NaN for 2-D.
     sigma_range_m, sigma_range_source : the range std the estimator was told and where it
         came from (:func:`range_sigma`).
     inside_3sigma : share of the steps whose rover position error lies inside the
@@ -369,6 +371,7 @@ class EvaluationResult:
     time_per_range_us: float
     options: dict[str, Any] = field(default_factory=dict)
     path_rmse_3d_m: float = math.nan
+    beacon_rmse_3d_m: float = math.nan
     sigma_range_m: float = math.nan
     sigma_range_source: str = ""
     inside_3sigma: float = math.nan
@@ -388,7 +391,9 @@ class EvaluationResult:
             "beacon_rmse_m": clean(self.beacon_rmse_m),
             "path_rmse_m": clean(self.path_rmse_m),
             "dead_reckoning_rmse_m": clean(self.dead_reckoning_rmse_m),
-            **({"path_rmse_3d_m": clean(self.path_rmse_3d_m)} if self.recording.is_3d else {}),
+            **({"path_rmse_3d_m": clean(self.path_rmse_3d_m),
+                "beacon_rmse_3d_m": clean(self.beacon_rmse_3d_m)}
+               if self.recording.is_3d else {}),
             "aligned_beacon_rmse_m": clean(self.aligned_beacon_rmse_m),
             "aligned_path_rmse_m": clean(self.aligned_path_rmse_m),
             "alignment_rotation_deg": clean(math.degrees(self.alignment_rotation_rad)),
@@ -502,10 +507,11 @@ def evaluate_recording(
             f"{recording.source}: deployed mode needs surveyed beacon positions, which this "
             "recording lacks; use --mode unknown"
         )
-    if mode == "unknown" and recording.is_3d:
+    if mode == "unknown" and recording.is_3d and (options or {}).get("node_height") != "state":
         raise ConfigError(
-            f"{recording.source}: a 3-D recording in unknown mode: the beacon "
-            "initialisation from ranges is 2-D; use --mode deployed (surveyed beacons)")
+            f"{recording.source}: a 3-D recording in unknown mode: the beacons' heights are "
+            "unknown; estimate them with --option node_height=state (ekf, ekf_fej, "
+            "ekf_thesis, ukf), or use --mode deployed (surveyed beacons)")
     user = dict(options or {})
     rng = np.random.default_rng(seed)
     used = recording
@@ -571,6 +577,14 @@ def evaluate_recording(
     path_3d = math.nan
     if recording.true_z_m is not None and output.rover_z_m is not None:
         path_3d = _rmse(np.hypot(path_err, output.rover_z_m - recording.true_z_m))
+    beacon_3d = math.nan
+    if recording.beacon_z_m is not None and final.node_z_m is not None:
+        z = np.full(len(ids), np.nan)
+        for i, b in enumerate(ids):
+            if b in slot:
+                z[i] = final.node_z_m[slot[b]]
+        beacon_3d = (math.inf if np.isnan(z).any() else
+                     _rmse(np.hypot(beacon_err, z - recording.beacon_z_m)))
     n_ranges = int(stream.range_m.shape[0])
     inside, nis_ratio = consistency(
         output, None if recording.true_poses is None else recording.true_poses[:, :2])
@@ -600,6 +614,7 @@ def evaluate_recording(
         time_per_range_us=1e6 * wall / max(n_ranges, 1),
         options=opts,
         path_rmse_3d_m=path_3d,
+        beacon_rmse_3d_m=beacon_3d,
         sigma_range_m=sigma_r,
         sigma_range_source=sigma_source,
         inside_3sigma=inside,

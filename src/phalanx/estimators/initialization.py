@@ -50,7 +50,12 @@ errors are correlated, so they do not average out), times ``covariance_inflation
 On terrain (``EstimatorSetup.terrain``) the fit's ranges are 3-D between antennas at equal
 heights above the map's ground, the node's height the map's at each candidate position (the
 estimators' model, :func:`phalanx.models.ranging.lifted_range`); the grid scores that model
-too. Heights known without a terrain (a 3-D recording) are refused.
+too. Heights known without a terrain (a 3-D recording: the vehicle's height known per
+step, the beacons' unknown) need a wrapped estimator with node heights as states
+(``node_height = "state"``): the fit is then 3-D (:func:`multilaterate_3d`: the horizontal
+fit of the ranges projected at a first height, refined over ``x, y, z`` with the anchors'
+known heights and a weak prior on the height, ``sigma_height_prior_m`` around the median
+anchor height), and the wrapped estimator gets a 3-D prior.
 
 Defaults serve any recording of a ground robot ranging to static radios; none is tuned to
 one file.
@@ -77,7 +82,12 @@ from phalanx.events import (
     member_rover,
 )
 from phalanx.events import Ranges as RangesEvent
-from phalanx.models.ranging import HeightField, lifted_range, lifted_range_jacobian
+from phalanx.models.ranging import (
+    HeightField,
+    lifted_range,
+    lifted_range_jacobian,
+    member_range_jacobian,
+)
 from phalanx.types import BoolArray, FloatArray
 
 
@@ -99,6 +109,11 @@ class InitOptions(StrictModel):
     replay: bool = True
     replay_prior_std_m: float = Field(5.0, gt=0.0)
     replay_passes: int = Field(1, ge=1, le=10)
+    sigma_height_prior_m: float = Field(5.0, gt=0.0)
+    """Std of the prior on a node's height around the median height of the anchors (a 3-D
+    recording without a map): it only picks the side of the drive's plane that a level
+    drive leaves ambiguous (*assumption*: a ground robot's beacons sit within metres of the
+    heights it drives at)."""
 
 
 @dataclass(frozen=True)
@@ -326,6 +341,69 @@ def multilaterate(
     )
 
 
+def multilaterate_3d(
+    anchors: FloatArray, anchor_z: FloatArray, ranges_m: FloatArray, sigma_m: FloatArray,
+    calibration_mean: FloatArray | None = None, calibration_std: FloatArray | None = None,
+    options: InitOptions | None = None, iterations: int = 25,
+) -> tuple[MultilaterationFit, FloatArray, FloatArray] | None:
+    """Robust 3-D position of one node from ranges to points of known height.
+
+    The node's height starts at the median anchor height ``z0``; :func:`multilaterate` fits
+    ``x, y`` to the ranges projected on the horizontal at ``z0`` (``sqrt(r^2 - (z_a -
+    z0)^2)``), which finds the basin and the mirror; then iteratively reweighted
+    Gauss-Newton (Huber) over ``(x, y, z, e, b)`` with the 3-D ranges
+    (:func:`phalanx.models.ranging.member_range_jacobian`), the calibration prior and a
+    prior ``N(z0, sigma_height_prior_m^2)`` on the height.
+
+    Parameters: ``anchors`` (M, 2) and ``anchor_z`` (M,) the anchors' antenna positions,
+    the rest as :func:`multilaterate`. Returns the horizontal fit, the 3-D position (3,)
+    and its covariance (3, 3) (scaled by the reduced chi-square when above 1), or ``None``
+    when the horizontal fit fails.
+    """
+    opt = options or InitOptions()
+    z0 = float(np.median(anchor_z))
+    flat_ranges = np.sqrt(np.maximum(ranges_m**2 - (anchor_z - z0) ** 2, 1e-6))
+    fit = multilaterate(anchors, flat_ranges, sigma_m, calibration_mean, calibration_std,
+                        options=opt)
+    if fit is None:
+        return None
+    cal_mean = np.zeros(2) if calibration_mean is None else np.asarray(calibration_mean, float)
+    cal_std = (np.array([opt.sigma_range_scale, opt.sigma_range_bias_m])
+               if calibration_std is None
+               else np.maximum(np.asarray(calibration_std, float), 1e-6))
+    prior_mean = np.r_[z0, cal_mean]
+    prior_info = 1.0 / np.r_[opt.sigma_height_prior_m, cal_std] ** 2
+    theta = np.r_[fit.position_m, z0, fit.calibration]  # x, y, z, e, b
+    a, az, zz, ss = (anchors[fit.inliers], anchor_z[fit.inliers], ranges_m[fit.inliers],
+                     sigma_m[fit.inliers])
+    info = np.eye(5)
+    for _ in range(iterations):
+        d, jxy, jz, _, _ = member_range_jacobian(
+            np.broadcast_to(theta[:2], a.shape), np.full(az.shape, theta[2]), a, az)
+        d = np.maximum(d, 1e-6)
+        pred = (1.0 + theta[3]) * d + theta[4]
+        u = (zz - pred) / ss
+        w = np.where(np.abs(u) <= opt.huber_k, 1.0,
+                     opt.huber_k / np.maximum(np.abs(u), 1e-12))
+        jac = np.column_stack([(1.0 + theta[3]) * jxy, (1.0 + theta[3]) * jz, d,
+                               np.ones_like(d)])
+        jw = jac * (w / ss**2)[:, None]
+        info = jac.T @ jw
+        grad = jw.T @ (zz - pred)
+        info[2:, 2:] += np.diag(prior_info)
+        grad[2:] += prior_info * (prior_mean - theta[2:])
+        step = np.linalg.solve(info + 1e-9 * np.eye(5), grad)
+        theta = theta + step
+        if np.linalg.norm(step[:3]) < 1e-4:
+            break
+    d = member_range_jacobian(np.broadcast_to(theta[:2], a.shape),
+                              np.full(az.shape, theta[2]), a, az)[0]
+    r = (zz - ((1.0 + theta[3]) * d + theta[4])) / ss
+    chi2 = float(np.sum(r**2) / max(int(fit.inliers.sum()) - 5, 1))
+    cov = np.linalg.inv(info)[:3, :3] * max(chi2, 1.0)
+    return fit, theta[:3].copy(), 0.5 * (cov + cov.T)
+
+
 @dataclass
 class _Buffer:
     """Ranges to one pending node: anchor positions, anchor covariances, ranges, times."""
@@ -335,15 +413,20 @@ class _Buffer:
     ranges: list[float] = field(default_factory=list)
     times: list[float] = field(default_factory=list)
     since_try: int = 0
+    heights: list[float] = field(default_factory=list)
+    """The anchors' antenna heights (3-D recordings; 0 otherwise)."""
 
-    def add(self, xy: FloatArray, cov: FloatArray, z: float, t: float, cap: int) -> None:
+    def add(self, xy: FloatArray, cov: FloatArray, z: float, t: float, cap: int,
+            height: float = 0.0) -> None:
         self.anchors.append(xy)
         self.anchor_cov.append(cov)
         self.ranges.append(z)
         self.times.append(t)
+        self.heights.append(height)
         self.since_try += 1
         if len(self.ranges) > cap:
             del self.anchors[0], self.anchor_cov[0], self.ranges[0], self.times[0]
+            del self.heights[0]
 
 
 def anchor_spread_m(anchors: FloatArray) -> float:
@@ -369,10 +452,12 @@ class DelayedInitialization(Estimator):
     supports_3d: ClassVar[bool] = True  # on terrain: the fit's 3-D ranges (multilaterate)
 
     def __init__(self, inner: Estimator, options: dict[str, Any] | None = None) -> None:
-        if inner.setup.heights is not None and inner.setup.terrain is None:
+        self._fit_3d = inner.setup.heights is not None and inner.setup.terrain is None
+        if self._fit_3d and getattr(inner.options, "node_height", "map") != "state":
             raise ConfigError(
-                "nodes without a prior in a 3-D recording (known heights, no terrain): the "
-                "delayed initialization fits them on terrain or flat ground only")
+                "nodes without a prior in a 3-D recording (known heights, no terrain): their "
+                "heights are unknown; estimate them with the option node_height = 'state' "
+                "(ekf, ekf_fej, ekf_thesis, ukf)")
         if not inner.online_estimate:
             raise ConfigError(
                 f"estimator '{inner.name}' cannot place nodes without a prior (blind drops, "
@@ -425,6 +510,18 @@ class DelayedInitialization(Estimator):
             return None
         return snap.node_xy[i].copy(), snap.node_cov(i)
 
+    def _known_height(self, member: int) -> float:
+        """The antenna height of an initialised member for a 3-D fit: the rover's known
+        height at the current step, a node's estimated one (0 when not fitting in 3-D)."""
+        if not self._fit_3d:
+            return 0.0
+        if member < 0:
+            return float(self.setup.heights.of(  # type: ignore[union-attr]
+                np.array([member]), np.array([self.inner.steps_seen]))[0])
+        snap = self.inner.estimate()
+        i = snap.node_ids.index(member)
+        return 0.0 if snap.node_z_m is None else float(snap.node_z_m[i])
+
     def _try_initialize(self, node: int) -> None:
         buf = self.pending[node]
         opt = self.options
@@ -439,26 +536,39 @@ class DelayedInitialization(Estimator):
         sigma_r = self._sigma_range
         sigma = np.sqrt(sigma_r**2 + 0.5 * np.trace(covs, axis1=1, axis2=2))
         cal_mean, cal_std = self._calibration_prior()
-        fit = multilaterate(anchors, z, sigma, cal_mean, cal_std, options=opt,
-                            terrain=self.setup.terrain)
+        position, fit_cov = None, None
+        if self._fit_3d:
+            fit3 = multilaterate_3d(anchors, np.array(buf.heights), z, sigma, cal_mean,
+                                    cal_std, opt)
+            fit = None if fit3 is None else fit3[0]
+            if fit3 is not None:
+                position, fit_cov = fit3[1], fit3[2]
+        else:
+            fit = multilaterate(anchors, z, sigma, cal_mean, cal_std, options=opt,
+                                terrain=self.setup.terrain)
         if fit is None or fit.inliers.sum() < 0.6 * opt.min_ranges:
             return
         if fit.ambiguous_margin < opt.flip_margin:
             return
-        std = math.sqrt(max(np.linalg.eigvalsh(fit.covariance_m2)[-1], 0.0))
+        if position is None or fit_cov is None:
+            position, fit_cov = fit.position_m.copy(), fit.covariance_m2
+        std = math.sqrt(max(np.linalg.eigvalsh(fit_cov[:2, :2])[-1], 0.0))
         if std > opt.max_std_m:
             return
-        cov = (fit.covariance_m2 + covs[fit.inliers].mean(axis=0)) * opt.covariance_inflation
+        dim = position.shape[0]
+        anchor_cov = np.zeros((dim, dim))
+        anchor_cov[:2, :2] = covs[fit.inliers].mean(axis=0)
+        cov = (fit_cov + anchor_cov) * opt.covariance_inflation
         cov = 0.5 * (cov + cov.T)
         del self.pending[node]
         self.initialized_at[node] = self._t
         self.init_fits[node] = fit
         if opt.replay:
-            weak = cov + opt.replay_prior_std_m**2 * np.eye(2)
-            self._replay_priors[node] = NodePrior(self._t, node, fit.position_m.copy(), weak)
+            weak = cov + opt.replay_prior_std_m**2 * np.eye(dim)
+            self._replay_priors[node] = NodePrior(self._t, node, position, weak)
             self._replay(node)
         else:
-            self.inner.add_node_prior(NodePrior(self._t, node, fit.position_m.copy(), cov))
+            self.inner.add_node_prior(NodePrior(self._t, node, position, cov))
             self._init_used += int(fit.inliers.sum())
             self._init_rejected += int((~fit.inliers).sum())
 
@@ -490,7 +600,7 @@ class DelayedInitialization(Estimator):
             if last:
                 break
             buf = self._track.pop(node)
-            if len(buf.ranges) < 3:
+            if len(buf.ranges) < 3 or self._fit_3d:  # the refit is horizontal
                 break
             anchors = np.array(buf.anchors)
             covs = np.array(buf.anchor_cov)
@@ -565,7 +675,8 @@ class DelayedInitialization(Estimator):
                     ref = self._known(known)
                     if ref is not None:
                         self._track[node].add(ref[0], ref[1], float(event.range_m[i]),
-                                              event.t_s, self.options.max_buffer)
+                                              event.t_s, self.options.max_buffer,
+                                              self._known_height(known))
 
     def update_ranges(self, event: RangesEvent) -> None:
         self._t = event.t_s
@@ -594,7 +705,7 @@ class DelayedInitialization(Estimator):
                 self._dropped += 1
                 continue
             self.pending[node].add(ref[0], ref[1], float(event.range_m[i]), event.t_s,
-                                   self.options.max_buffer)
+                                   self.options.max_buffer, self._known_height(known))
             touched.append(node)
         if pass_through.any():
             self.inner.update_ranges(RangesEvent(
