@@ -198,3 +198,32 @@ def test_mhekf_metrics_on_blind_range_only_drops():
         errs.append((mh, ekf))
     errs = np.array(errs)
     assert np.all(errs[:, 0] < errs[:, 1] + 0.3), errs
+
+
+def test_rings_from_rover_ranges_wait_instead_of_cutting_the_bank():
+    """Two unknown nodes whose first rover ranges come while the first ring is still
+    unresolved: the second ring waits (its ranges refused and counted) until the bank holds
+    it without a cut, and both still end initialised and near the truth."""
+    from phalanx.experiments.generators import ambiguity
+
+    sc = ambiguity({"case": "blind_unknown", "n_nodes": 3, "n_blind": 2},
+                   np.random.default_rng(4))
+    truth, stream, setup = seeded_setup(sc, 2, {"max_hypotheses": 30})
+    est = make_estimator_for("mhekf", setup, stream)
+    splits = []
+    split = est._split
+
+    def spy(modes, range_m, var_range):
+        splits.append((est.size, modes.size))
+        split(modes, range_m, var_range)
+
+    est._split = spy
+    out = est.run(stream)
+    assert len(splits) == 2 and out.extras["never_initialized"] == []
+    assert all(h == 1 or h * m <= 30 for h, m in splits)
+    waited = out.extras["ranges_before_init"]
+    _, _, free = seeded_setup(sc, 2, {"max_hypotheses": 1024})
+    assert waited > make_estimator_for("mhekf", free, stream).run(stream).extras[
+        "ranges_before_init"]
+    err = np.linalg.norm(out.final.node_xy - truth.node_xy[list(out.final.node_ids)], axis=1)
+    assert err.max() < 1.0

@@ -211,19 +211,25 @@ def test_resampling_jitters_the_static_parameters():
                                    rtol=0, atol=1e-15)
 
 
-@pytest.mark.parametrize("case", ["flip", "blind_unknown"])
-def test_compiled_run_is_the_event_loop(case):
+@pytest.mark.parametrize("case, calibrated", [("flip", False), ("blind_unknown", False),
+                                              ("blind_unknown", True)])
+def test_compiled_run_is_the_event_loop(case, calibrated):
     """The compiled whole-stream run gives the event-by-event loop's numbers (the same
     kernels, the same noise draws): rings from a launch range (flip) and from the first
-    rover range of unknown nodes (ranges to them refused until then)."""
+    rover range of unknown nodes (ranges to them refused until then); calibrated: each
+    particle's range bias, scale error and turn scale (their jitter rows in the noise
+    block, the rings read through each particle's calibration)."""
     from phalanx.estimators.base import Estimator
     from phalanx.experiments.generators import ambiguity
 
     sc = (load_scenario("flip") if case == "flip"
           else ambiguity({"case": case, "n_nodes": 3, "n_blind": 2}, np.random.default_rng(4)))
     _, stream, setup = seeded(sc, 2)
+    options = {"particles": 32, **({"calibrate_range": True} if calibrated else {})}
+
     def fresh():  # the same seed for both: a setup's generator is consumed by its estimator
-        return replace(setup, options={"particles": 32}, rng=np.random.default_rng(7))
+        return replace(setup, options=options, rng=np.random.default_rng(7),
+                       sigma_turn_scale=0.03 if calibrated else setup.sigma_turn_scale)
 
     fast = make_estimator_for("rbpf", fresh(), stream).run(stream)
     slow = Estimator.run(make_estimator_for("rbpf", fresh(), stream), stream)
@@ -243,6 +249,10 @@ def test_compiled_run_is_the_event_loop(case):
     for key in ("ess", "node_modes"):
         same(fast.extras[key], slow.extras[key])
     assert fast.extras["resamples"] == slow.extras["resamples"] > 0
+    if calibrated:
+        for key in ("range_bias_m", "range_scale_error", "turn_scale"):
+            assert fast.extras[key] == pytest.approx(slow.extras[key], rel=1e-9)
+        assert fast.extras["range_scale_error_std"] > 0.0
 
 
 def test_bad_particle_count_is_a_clear_error():
