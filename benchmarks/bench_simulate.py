@@ -8,7 +8,9 @@ measured one, the dense NumPy implementation of the thesis equations that the te
 run on the same stream. Also times the same EKF driven event by event (Python dispatch per
 event, compiled kernels per event) to show what the whole-stream compiled loop saves.
 
-    python benchmarks/bench_simulate.py [--repeat 20]
+    python benchmarks/bench_simulate.py [--repeat 20] [--only-3d]
+
+``--only-3d`` runs the last table alone (the 3-D EKF against the 2-D EKF per range).
 """
 
 from __future__ import annotations
@@ -59,7 +61,14 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=20)
     parser.add_argument("--scenario", default="default")
+    parser.add_argument("--only-3d", action="store_true",
+                        help="only the 3-D against 2-D EKF table")
     args = parser.parse_args()
+    if args.only_3d:
+        from phalanx.scenario import load_scenario
+
+        ekf_3d_table(load_scenario(args.scenario), args.repeat)
+        return
 
     from phalanx.estimators.base import Estimator
     from phalanx.estimators.ekf import ExtendedKalmanFilter
@@ -120,9 +129,12 @@ def ekf_3d_table(scenario, repeat: int) -> None:
     launches along the ground) against the 2-D EKF per scalar range, interleaved in one
     run: on the same flat stream with a level map (the model's own cost, same ranges) and
     on rough terrain (its own stream), there also with first-estimate Jacobians for the
-    node-node ranges. Goal: within 2x of the 2-D EKF per range."""
+    node-node ranges, and with node heights as states (``node_height = "state"``, which
+    runs event by event: beside it the map-height EKF driven event by event too, so that
+    the two differ only in the state). Goal: within 2x of the 2-D EKF per range."""
     from dataclasses import replace
 
+    from phalanx.estimators.base import Estimator
     from phalanx.estimators.ekf import ExtendedKalmanFilter
     from phalanx.models.terrain import flat_terrain
     from phalanx.scenario.model import TerrainConfig
@@ -133,7 +145,10 @@ def ekf_3d_table(scenario, repeat: int) -> None:
     level = flat_terrain((-500.0, 500.0, -500.0, 500.0))
     rows = {"2-D EKF, flat stream": [], "3-D EKF, same flat stream, level map": [],
             "3-D EKF, rough terrain stream": [],
-            "3-D ekf_fej (first-estimate Jacobians), rough terrain stream": []}
+            "3-D ekf_fej (first-estimate Jacobians), rough terrain stream": [],
+            "3-D EKF, rough terrain stream, event by event": [],
+            "3-D EKF, node heights as states (event by event), rough terrain stream": []}
+    event_rows = set(list(rows)[-2:])
     for seed in range(repeat + 1):  # the first pass compiles
         truth, stream = simulate_truth(scenario, np.random.default_rng(seed))
         setup = estimator_setup(scenario, truth)
@@ -141,11 +156,17 @@ def ekf_3d_table(scenario, repeat: int) -> None:
         rough_setup = estimator_setup(rough, t_truth)
         fej = replace(rough_setup, options={**rough_setup.options,
                                             "first_estimate_jacobians": True})
+        z_state = replace(rough_setup, options={**rough_setup.options,
+                                                "node_height": "state"})
         cases = [(setup, stream), (replace(setup, terrain=level), stream),
-                 (rough_setup, t_stream), (fej, t_stream)]
-        for times, (case_setup, case_stream) in zip(rows.values(), cases, strict=True):
+                 (rough_setup, t_stream), (fej, t_stream), (rough_setup, t_stream),
+                 (z_state, t_stream)]
+        for (name, times), (case_setup, case_stream) in zip(rows.items(), cases, strict=True):
             t0 = time.perf_counter()
-            ExtendedKalmanFilter(case_setup).run(case_stream)
+            if name in event_rows:
+                Estimator.run(ExtendedKalmanFilter(case_setup), case_stream)
+            else:
+                ExtendedKalmanFilter(case_setup).run(case_stream)
             if seed > 0:
                 times.append((time.perf_counter() - t0) / case_stream.range_m.size * 1e6)
     flat = statistics.median(rows["2-D EKF, flat stream"])

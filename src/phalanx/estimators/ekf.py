@@ -241,12 +241,11 @@ class ExtendedKalmanFilter(Estimator):
         x_lin, p = np.empty(cap), np.empty(cap)
         lifted = self._lifted_args(np.full(z.shape, self.steps_seen),
                                    np.full(z.shape, event.member), event.others)
-        first = self._first_args()
-        if self.layout.node_width == 3:  # the trailing arguments are positional
-            lifted = (*(lifted + (None, None))[:3], *(first or (None, 0)),
-                      self.layout.rover_size)
-        elif first:  # pad the flat case's
-            lifted = (lifted or (None, None, None)) + first
+        # every trailing argument given (None where off): numba's dispatcher re-types a
+        # call that omits optional arguments each time, 8x the cost of the update itself
+        z_col = self.layout.rover_size if self.layout.node_width == 3 else -1
+        lifted = (*(lifted + (None, None, None))[:3], *(self._first_args() or (None, 0)),
+                  z_col)
         if o.iterations > 1:
             nis, dof, used, rejected = kern.ekf_iterated_update_group(
                 st.x, st.P, st.n, col_a, col_b, z, var, o.gate, o.huber, o.tukey,

@@ -630,7 +630,7 @@ class DelayedInitialization(Estimator):
     # --- handlers ---------------------------------------------------------------------
     def predict(self, event: Odometry) -> None:
         self._t = event.t_s
-        self.inner.predict(event)
+        self.inner.process(event)  # predicts and counts the step (3-D: the rover's height)
 
     def add_launched_node(self, event: NodeLaunched) -> None:
         self.inner.add_launched_node(event)
