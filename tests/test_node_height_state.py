@@ -341,9 +341,9 @@ def test_3d_pyfg_in_unknown_mode_estimates_the_beacon_heights(tmp_path):
     """A 3-D simulation (a square loop on rough ground) written by ``phalanx export`` and
     read back as a 3-D pyfg recording without a map: in unknown mode with
     ``node_height = "state"`` every beacon is placed in 3-D (the delayed initialization's
-    3-D fit, then the EKF); seed 0 measured 0.20 m horizontal, 0.79 m 3-D (the heights are
-    weakly observed: the rover's height varies by 4 m). Without the option the mode is
-    refused."""
+    3-D fit, then the EKF); seed 0 measured 0.16 m horizontal, 0.51 m 3-D (heights 0.48 m
+    RMSE against 0.83 m for every beacon at the rover's median height; they are weakly
+    observed: the rover's height varies by 4 m). Without the option the mode is refused."""
     from phalanx.cli import main
     from phalanx.datasets.evaluate import evaluate_recording
     from phalanx.io.pyfg import read_pyfg
@@ -356,8 +356,8 @@ def test_3d_pyfg_in_unknown_mode_estimates_the_beacon_heights(tmp_path):
     assert rec.is_3d and rec.beacon_z_m is not None
     res = evaluate_recording(rec, "ekf", mode="unknown", options={"node_height": "state"})
     assert res.output.extras["never_initialized"] == []
-    assert res.beacon_rmse_m < 0.3
-    assert res.beacon_rmse_3d_m < 1.0
+    assert res.beacon_rmse_m < 0.25
+    assert res.beacon_rmse_3d_m < 0.7
     with pytest.raises(ConfigError, match="node_height=state"):
         evaluate_recording(rec, "ekf", mode="unknown")
 
