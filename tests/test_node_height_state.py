@@ -382,3 +382,28 @@ def test_multilaterate_3d_recovers_a_point_from_anchors_of_known_height():
     assert np.all(np.linalg.eigvalsh(cov) > 0.0)
     flat = multilaterate(anchors, ranges, sigma)
     assert flat is not None and np.linalg.norm(flat.position_m - node[:2]) > 0.05
+
+
+@pytest.mark.parametrize("mode", ["along_ground", "ballistic"])
+def test_smoother_launch_factor_jacobians_match_central_differences(mode):
+    """The smoothers' launch over the map (``ground_launch_error``): the residual is the
+    node minus the landing point, its pose Jacobian (GTSAM's Pose2 tangent: the landing's
+    dependence on the pose, no longer neglected) and point Jacobian against central
+    differences through ``Pose2.retract``."""
+    import gtsam
+
+    from phalanx.estimators.factor_graph import ground_launch_error
+
+    pose = np.array([3.37, -2.21, 0.7])
+    point = np.array([20.0, 18.0])
+    args = (30.0, 0.4, TERRAIN, mode, np.radians(35.0))
+    _, h_pose, h_point, _ = ground_launch_error(pose, point, *args)
+
+    def at_pose(delta):
+        p = gtsam.Pose2(*pose).retract(delta)
+        return ground_launch_error(np.array([p.x(), p.y(), p.theta()]), point, *args)[0]
+
+    np.testing.assert_allclose(h_pose, _central(at_pose, np.zeros(3), 1e-5), rtol=2e-2,
+                               atol=2e-3)
+    np.testing.assert_allclose(
+        h_point, _central(lambda q: ground_launch_error(pose, q, *args)[0], point), atol=1e-8)

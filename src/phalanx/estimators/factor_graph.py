@@ -75,9 +75,11 @@ On terrain (``EstimatorSetup.terrain``; or known heights, a 3-D recording) the v
 stay ``Pose2`` / ``Point2`` with every antenna at ``z = h(x, y) + a`` from the map: the
 odometry factor integrates its segment's along-ground steps from the keyframe with the
 ground motion step (:func:`ground_odometry_error`), every range factor is the 3-D range
-with the terrain-gradient terms (:func:`lifted_range_error`), and a launch's range is its
-horizontal reach on the map from the launch pose estimate
-(:meth:`~phalanx.estimators.base.EstimatorSetup.ground_launch`).
+with the terrain-gradient terms (:func:`lifted_range_error`), and a launch is
+:func:`ground_launch_error`: the node minus the landing point over the map
+(:func:`~phalanx.models.deployment.terrain_landing_jacobians`, the scenario's launch mode)
+from the launch pose, with the landing's analytic Jacobian w.r.t. the pose and the launch
+noise carried to the landing point at the launch-time pose estimate.
 
 The batch runs Levenberg-Marquardt from Python (:func:`levenberg_marquardt`): GTSAM's own
 optimizer copies every variable for each call of a Python factor.
@@ -117,7 +119,7 @@ from phalanx.events import (
 )
 from phalanx.events import Ranges as RangesEvent
 from phalanx.models.angles import wrap_angle
-from phalanx.models.deployment import landing_point
+from phalanx.models.deployment import landing_point, terrain_landing_jacobians
 from phalanx.models.motion import (
     ground_cos_pitch,
     ground_motion_jacobians,
@@ -515,6 +517,43 @@ def _odometry_factor(
     return gtsam.CustomFactor(noise, keys, error)
 
 
+def ground_launch_error(
+    pose: FloatArray, point: FloatArray, range_m: float, azimuth_rad: float, terrain: Terrain,
+    mode: str, elevation_rad: float,
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """A launch over the map: ``point - L(pose)`` (2,) with ``L`` the landing of
+    :func:`~phalanx.models.deployment.terrain_landing_jacobians` for the target ``range_m``,
+    ``azimuth_rad``; its Jacobians w.r.t. the pose (2, 3) in GTSAM's Pose2 tangent (the
+    world ones ``dL/d(x, y)`` turned by the pose's rotation, ``dL/d heading``, negated) and
+    the point (the identity), and ``J_l`` (2, 2), the landing's Jacobian w.r.t. ``(range,
+    azimuth)`` that carries the launch noise to the landing point."""
+    land, jac_xy, jac_bearing, jac_range = terrain_landing_jacobians(
+        np.asarray(pose[:2], dtype=float), float(pose[2]) + azimuth_rad, range_m, terrain,
+        mode, elevation_rad)
+    h_pose = -np.column_stack([jac_xy @ _rot_t(pose[2]).T, jac_bearing])
+    return (np.asarray(point, dtype=float) - land, h_pose, np.eye(2),
+            np.column_stack([jac_range, jac_bearing]))
+
+
+def _ground_launch_factor(noise: Any, pose: int, point: int, event: NodeLaunched,
+                          setup: EstimatorSetup) -> gtsam.CustomFactor:
+    """The launch factor :func:`ground_launch_error` on ``(pose, point)``."""
+    assert setup.terrain is not None
+    terrain = setup.terrain
+
+    def error(this: gtsam.CustomFactor, values: gtsam.Values, jac: list | None) -> FloatArray:
+        e, h_pose, h_point, _ = ground_launch_error(
+            _vec(values.atPose2(this.keys()[0])), values.atPoint2(this.keys()[1]),
+            event.range_m, event.azimuth_rad, terrain, setup.launch_mode,
+            setup.launch_elevation_rad)
+        if jac is not None:
+            jac[0] = h_pose
+            jac[1] = h_point
+        return e
+
+    return gtsam.CustomFactor(noise, [pose, point], error)
+
+
 def _offset_factor(noise: Any, pose: int, point: int, offset: FloatArray) -> gtsam.CustomFactor:
     def error(this: gtsam.CustomFactor, values: gtsam.Values, jac: list | None) -> FloatArray:
         e, h_pose, h_point = offset_error(
@@ -818,7 +857,19 @@ class FactorGraphEstimator(Estimator):
         pose = self._current_pose(event.rover)
         launch_key = self.chains[event.rover].kf_key
         key = node_key(event.node)
-        event = self.setup.ground_launch(_vec(pose), event)
+        terrain = self.setup.terrain
+        if terrain is not None and event.range_m > 0.0:
+            # over the map: the landing with its Jacobian w.r.t. the pose, the launch noise
+            # carried to the landing point at this pose estimate
+            land, _, _, jac_l = ground_launch_error(
+                _vec(pose), np.zeros(2), event.range_m, event.azimuth_rad, terrain,
+                self.setup.launch_mode, self.setup.launch_elevation_rad)
+            cov = jac_l @ np.diag([max(event.sigma_range_m, _MIN_SIGMA) ** 2,
+                                   max(event.sigma_azimuth_rad, _MIN_SIGMA) ** 2]) @ jac_l.T
+            self.new_values.insert(key, gtsam.Point2(*(-land)))
+            self._add(_ground_launch_factor(gtsam.noiseModel.Gaussian.Covariance(cov),
+                                            launch_key, key, event, self.setup))
+            return
         rho, beta = event.range_m, event.azimuth_rad
         guess = gtsam.Point2(*landing_point(_vec(pose), rho, beta))
         self.new_values.insert(key, guess)
@@ -1524,6 +1575,7 @@ __all__ = [
     "FactorGraphOptions",
     "Isam2Smoother",
     "odometry_error",
+    "ground_launch_error",
     "ground_odometry_error",
     "lifted_range_error",
     "offset_error",
