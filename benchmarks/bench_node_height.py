@@ -1,0 +1,138 @@
+"""Node heights as states (estimator option ``node_height = "state"``) against the map's
+heights (``"map"``): node and rover errors on terrain, and beacons placed in 3-D from a
+3-D pyfg recording without a map (docs/terrain.md "Node heights as states").
+
+    python benchmarks/bench_node_height.py [--seeds 30] [--crater-seeds 20] [--pyfg-seeds 10]
+
+Tables: (1) the small rough-terrain scenario of the tests (60 m drive with one bend, five
+nodes, a new map per run) with ``ekf``, and the built-in ``crater`` with its ``ekf_fej``:
+medians and quartiles of the node RMSE (horizontal, 3-D), the nodes' height RMSE and the
+rover RMSE, per option; (2) a square loop on rough ground around four launched nodes,
+written by ``write_pyfg`` (what ``phalanx export`` writes) and evaluated in unknown mode:
+with height states, and with the heights dropped (the flat model) as the reference; the
+height RMSE beside that of every beacon at the rover's median height.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+LOOP_TOML = """
+name = "loop"
+description = "a square loop on rough ground around four launched nodes"
+[rover]
+speed_mps = 0.1
+dt_s = 1.0
+waypoints_m = [[30.0, 0.0], [30.0, 30.0], [0.0, 30.0], [0.0, 0.0], [30.0, 0.0]]
+[terrain]
+kind = "rough"
+antenna_height_m = 0.5
+""" + "".join(f"""
+[[nodes]]
+launch_at_distance_m = {5 + 30 * i}
+range_m = 12
+azimuth_deg = 60
+""" for i in range(4))
+
+
+def _quartiles(values: list[float]) -> str:
+    q1, med, q3 = np.percentile(values, [25, 50, 75])
+    return f"{med:.3f} [{q1:.3f}, {q3:.3f}]"
+
+
+def accuracy_table(seeds: int, crater_seeds: int) -> None:
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    from conftest import small_scenario
+
+    from phalanx.scenario import EstimatorConfig, load_scenario
+    from phalanx.scenario.model import TerrainConfig
+    from phalanx.simulation.run import simulate
+
+    def scenario(which: str, node_height: str):
+        if which == "small rough":
+            return small_scenario(
+                terrain=TerrainConfig(kind="rough", antenna_height_m=0.5),
+                estimator=EstimatorConfig(name="ekf", options={"node_height": node_height}))
+        sc = load_scenario("crater")
+        return sc.model_copy(update={"estimator": sc.estimator.model_copy(
+            update={"options": {"node_height": node_height}})})
+
+    print("| case | node RMSE horizontal | node RMSE 3-D | height RMSE | rover RMSE |")
+    print("|---|---|---|---|---|")
+    for which, runs in (("small rough", seeds), ("crater", crater_seeds)):
+        for node_height in ("map", "state"):
+            sc = scenario(which, node_height)
+            rows = []
+            for seed in range(runs):
+                res = simulate(sc, seed=seed)
+                final, truth = res.output.final, res.truth
+                order = np.array(final.node_ids)
+                dz = truth.node_z_m[order] - final.node_z_m
+                rows.append((res.metrics.node_rmse_m, res.metrics.node_rmse_3d_m,
+                             float(np.sqrt(np.mean(dz**2))), res.metrics.rover_rmse_m))
+            cols = list(zip(*rows, strict=True))
+            print(f"| {which}, {sc.estimator.name}, {runs} seeds, {node_height} | "
+                  + " | ".join(_quartiles(list(c)) for c in cols) + " |", flush=True)
+
+
+def pyfg_table(seeds: int) -> None:
+    from phalanx.datasets.evaluate import evaluate_recording
+    from phalanx.io.pyfg import read_pyfg, write_pyfg
+    from phalanx.scenario import load_scenario
+    from phalanx.simulation.run import simulate
+
+    with tempfile.TemporaryDirectory() as tmp:
+        toml = Path(tmp) / "loop.toml"
+        toml.write_text(LOOP_TOML)
+        scenario = load_scenario(str(toml))
+        rows, placed = [], [0, 0]
+        for seed in range(seeds):
+            path = write_pyfg(simulate(scenario, seed=seed), Path(tmp) / f"{seed}.pyfg")
+            rec = read_pyfg(path)
+            state = evaluate_recording(rec, "ekf", mode="unknown",
+                                       options={"node_height": "state"})
+            flat = evaluate_recording(replace(rec, rover_z_m=None, beacon_z_m=None), "ekf",
+                                      mode="unknown")
+            final = state.output.final
+            slot = [list(rec.beacon_ids).index(b) for b in final.node_ids]
+            dz = final.node_z_m - rec.beacon_z_m[slot]
+            naive = np.median(rec.rover_z_m) - rec.beacon_z_m
+            placed[0] += int(np.isfinite(state.beacon_rmse_m))
+            placed[1] += int(np.isfinite(flat.beacon_rmse_m))
+            rows.append((state.beacon_rmse_m, flat.beacon_rmse_m,
+                         float(np.sqrt(np.mean(dz**2))), float(np.sqrt(np.mean(naive**2)))))
+            print(f"seed {seed}: " + ", ".join(f"{v:.3f}" for v in rows[-1]), flush=True)
+    cols = [list(c) for c in zip(*rows, strict=True)]
+    print()
+    print(f"3-D pyfg loop, unknown mode, ekf, {seeds} seeds (median [quartiles]; a run with a "
+          "beacon left unplaced counts as inf)")
+    print("| measure | value |")
+    print("|---|---|")
+    print(f"| runs with every beacon placed, height states / flat model | {placed[0]} / "
+          f"{placed[1]} |")
+    print(f"| beacon RMSE horizontal, height states | {_quartiles(cols[0])} m |")
+    print(f"| beacon RMSE horizontal, flat model (heights dropped) | {_quartiles(cols[1])} m |")
+    print(f"| beacon height RMSE, height states | {_quartiles(cols[2])} m |")
+    print(f"| beacon height RMSE, every beacon at the rover's median height | "
+          f"{_quartiles(cols[3])} m |")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, default=30)
+    parser.add_argument("--crater-seeds", type=int, default=20)
+    parser.add_argument("--pyfg-seeds", type=int, default=10)
+    args = parser.parse_args()
+    accuracy_table(args.seeds, args.crater_seeds)
+    print()
+    pyfg_table(args.pyfg_seeds)
+
+
+if __name__ == "__main__":
+    main()
