@@ -1,6 +1,6 @@
 """Plaza 2 variants (phalanx.datasets.variants): the same defaults on recordings derived
 from Plaza 2 that differ where held-out recordings differ (issue 10): a 45 s initial
-standstill (as the held-out recording has; Plaza 2: about 17 s), a dropped beacon (each of
+standstill (as the held-out recording has; Plaza 2: 21 s), a dropped beacon (each of
 the four in turn), starts 30 to 200 s into the drive (``STARTS_S``).
 
 For every variant, estimator and mode: beacon and path RMSE against RTK ground truth, dead
@@ -34,7 +34,7 @@ STARTS_S = (30.0, 45.0, 60.0, 90.0, 120.0, 150.0, 200.0)
 def variants(recording) -> dict[str, object]:
     """Name -> recording: the original and its variants."""
     out: dict[str, object] = {"plaza2": recording,
-                              "standstill 45 s": longer_standstill(recording, 28.0)}
+                              "standstill 45 s": longer_standstill(recording, 24.0)}
     for b in recording.beacon_ids:
         out[f"without beacon {b}"] = drop_beacon(recording, int(b))
     for start in STARTS_S:

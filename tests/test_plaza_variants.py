@@ -10,6 +10,7 @@ from test_real_data import PLAZA, needs_plaza
 
 from phalanx.datasets import load_cmu
 from phalanx.datasets.evaluate import evaluate_recording
+from phalanx.datasets.recording import STANDSTILL_SPEED_MPS
 from phalanx.datasets.variants import drop_beacon, later_start, longer_standstill
 from phalanx.errors import ConfigError
 
@@ -22,12 +23,12 @@ def plaza():
 
 
 def test_longer_standstill_inserts_still_records(plaza):
-    rec = longer_standstill(plaza, 28.0)
+    rec = longer_standstill(plaza, 24.0)
     extra = rec.n_steps - plaza.n_steps
     shift = rec.times_s[extra] - plaza.times_s[0]
-    assert 28.0 <= shift < 28.0 + 0.2
+    assert 24.0 <= shift < 24.0 + 0.2
     still = rec.odometry[:extra]
-    assert np.abs(still[:, 2]).max() <= 0.02  # below the standstill speed of the loader
+    assert np.abs(still[:, 2]).max() <= STANDSTILL_SPEED_MPS  # the copied records stand still
     np.testing.assert_allclose(rec.times_s[extra + 1:], plaza.times_s[1:] + shift)
     np.testing.assert_array_equal(rec.true_poses[:extra + 1], np.repeat(plaza.true_poses[:1],
                                                                          extra + 1, axis=0))
@@ -59,26 +60,29 @@ def test_later_start_starts_at_the_truth(plaza):
 
 
 # measured on 2026-12-15 (benchmarks/bench_plaza_variants.py; range sigma from the
-# recording's standstill or the CMU radios' 0.44 m, unknown mode pinned at the start pose, a
-# turn-rate bias state where no standstill calibrates it), bounds about 10 % above: beacon
-# RMSE, path RMSE [m]
+# recording's standstill or the CMU radios' 0.46 m, unknown mode pinned at the start pose, a
+# turn-rate bias state where no standstill calibrates it, nodes placed together), bounds
+# about 10 % above: beacon RMSE, path RMSE [m]. The start 60 s in is where placing nodes
+# together matters (EKF 2.20 / 2.01 m placed one at a time).
 MEASURED = {
     ("ekf", "standstill", "deployed"): (0.66, 0.72),
     ("ekf", "standstill", "unknown"): (0.41, 0.61),
-    ("ekf", "without beacon 0", "deployed"): (0.38, 0.45),
-    ("ekf", "without beacon 0", "unknown"): (0.25, 0.57),
-    ("ekf", "start at 120 s", "deployed"): (0.70, 0.88),
-    ("ekf", "start at 120 s", "unknown"): (0.60, 0.89),
-    ("ukf", "standstill", "unknown"): (0.80, 0.78),
-    ("ukf", "without beacon 0", "unknown"): (1.00, 0.96),
-    ("ukf", "start at 120 s", "unknown"): (0.57, 0.74),
+    ("ekf", "without beacon 0", "deployed"): (0.37, 0.43),
+    ("ekf", "without beacon 0", "unknown"): (0.29, 0.57),
+    ("ekf", "start at 60 s", "unknown"): (1.10, 1.07),
+    ("ekf", "start at 120 s", "deployed"): (0.70, 0.87),
+    ("ekf", "start at 120 s", "unknown"): (0.62, 0.92),
+    ("ukf", "standstill", "unknown"): (0.74, 0.75),
+    ("ukf", "without beacon 0", "unknown"): (0.84, 0.83),
+    ("ukf", "start at 120 s", "unknown"): (0.58, 0.73),
 }
 
 
 @pytest.mark.parametrize("estimator, variant, mode", list(MEASURED))
 def test_filters_on_variants_near_measured(plaza, estimator, variant, mode):
-    rec = {"standstill": lambda: longer_standstill(plaza, 28.0),
+    rec = {"standstill": lambda: longer_standstill(plaza, 24.0),
            "without beacon 0": lambda: drop_beacon(plaza, 0),
+           "start at 60 s": lambda: later_start(plaza, 60.0),
            "start at 120 s": lambda: later_start(plaza, 120.0)}[variant]()
     res = evaluate_recording(rec, estimator, mode)
     beacon, path = MEASURED[(estimator, variant, mode)]

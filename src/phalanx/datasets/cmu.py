@@ -55,12 +55,13 @@ from phalanx.io.text import read_text_file
 from phalanx.models.angles import wrap_angle
 from phalanx.types import FloatArray, IntArray
 
-DEFAULT_SIGMA_RANGE_M = 0.44
+DEFAULT_SIGMA_RANGE_M = 0.46
 """Range std of these UWB radios where a recording shows none itself: the spread of Plaza 2's
-ranges during its 17 s standstill (85 ranges to 4 beacons, robust;
+ranges during its 21 s initial standstill (97 ranges to 4 beacons, robust;
 :func:`~phalanx.datasets.recording.standstill_range_spread`), a property of the radios
-measured without ground truth. A recording with its own standstill uses its own
-(:func:`phalanx.datasets.evaluate.range_sigma`). Before: an assumed 0.3 m."""
+measured without ground truth (0.44 m from 85 ranges while the standstill threshold was
+0.02 m/s, which cut the standstill at 17 s). A recording with its own standstill uses its
+own (:func:`phalanx.datasets.evaluate.range_sigma`). Before: an assumed 0.3 m."""
 
 HEADING_AGREEMENT_RAD = math.radians(20.0)
 """A heading convention is accepted when its median difference to travel is below this."""

@@ -18,6 +18,7 @@ import numpy as np
 
 from phalanx.datasets.recording import (
     MODES,
+    STANDSTILL_SPEED_MPS,
     Mode,
     Recording,
     remove_turn_rate_bias,
@@ -72,8 +73,11 @@ class RealDataNoise:
         Plaza 2: 0.00027 rad/sqrt(s)), 0 without a standstill (wheel odometry has no heading
         error while it stands). The time-based model phalanx used before the motion-scaled
         one is :meth:`time_based` (``bench_plaza_variants.py --time-based`` compares them).
-    standstill_speed_mps, standstill_turn_rate_radps : odometry below both is a standstill,
-        5 cm/s and 0.02 rad/s (1.1 deg/s): encoder noise floors well below any driving speed.
+    standstill_speed_mps, standstill_turn_rate_radps : odometry at or below both is a
+        standstill: :data:`~phalanx.datasets.recording.STANDSTILL_SPEED_MPS` (5 cm/s, the
+        one standstill speed of the real-data code, chosen there) and 0.02 rad/s (1.1 deg/s,
+        twice the prior std of an uncalibrated turn-rate bias: a biased gyro at rest still
+        counts as standing).
     sigma_odometry_scale : prior std of the odometry scale state (SPEC.md: 5 %).
     sigma_turn_scale : prior std of the turn-scale state, 3 % (skid-steer and differential
         drives misjudge turns by a few per cent: track width, tyre slip).
@@ -90,7 +94,7 @@ class RealDataNoise:
     q_turn_rad_per_sqrt_rad: float = 0.02
     q_speed_white_m_per_sqrt_s: float = 0.005
     q_heading_white_rad_per_sqrt_s: float | None = None
-    standstill_speed_mps: float = 0.05
+    standstill_speed_mps: float = STANDSTILL_SPEED_MPS
     standstill_turn_rate_radps: float = 0.02
     sigma_odometry_scale: float = 0.05
     sigma_turn_scale: float = 0.03
@@ -143,7 +147,8 @@ FRAME_PIN_STD = 1e-6
 covariance positive definite."""
 
 
-def range_sigma(recording: Recording) -> tuple[float, str]:
+def range_sigma(recording: Recording, standstill_speed_mps: float = STANDSTILL_SPEED_MPS
+                ) -> tuple[float, str]:
     """The range std the estimators are told on ``recording`` and where it comes from.
 
     A file that states its range noise (a pyfg variance) is taken at its word; otherwise
@@ -154,7 +159,7 @@ def range_sigma(recording: Recording) -> tuple[float, str]:
     """
     if recording.sigma_range_stated:
         return recording.sigma_range_m, "stated by the file"
-    spread = standstill_range_spread(recording)
+    spread = standstill_range_spread(recording, standstill_speed_mps)
     if math.isfinite(spread.sigma_m):
         return spread.sigma_m, (f"spread of {spread.n_ranges} ranges at a standstill "
                                 f"({spread.n_groups} radio pairs and stretches)")
@@ -228,7 +233,7 @@ def real_data_setup(
     team = recording.start_poses is not None
     stated = recording.sigma_speed_mps is not None and recording.sigma_turn_rate_radps is not None
     gyro = (math.nan if recording.n_rovers > 1
-            else standstill_turn_rate_noise(recording.odometry))
+            else standstill_turn_rate_noise(recording.odometry, noise.standstill_speed_mps))
     white_w = noise.q_heading_white_rad_per_sqrt_s
     if white_w is None:
         white_w = 0.0 if math.isnan(gyro) else gyro
@@ -515,13 +520,16 @@ def evaluate_recording(
     user = dict(options or {})
     rng = np.random.default_rng(seed)
     used = recording
-    bias = standstill_turn_rate_bias(recording.odometry) if standstill_bias else math.nan
+    noise = noise or RealDataNoise()
+    still_mps = noise.standstill_speed_mps
+    bias = (standstill_turn_rate_bias(recording.odometry, still_mps) if standstill_bias
+            else math.nan)
     if not math.isnan(bias):
         used = remove_turn_rate_bias(recording, bias)
     if sigma_range_m is not None:
         sigma_r, sigma_source = sigma_range_m, "given"
     elif standstill_bias:
-        sigma_r, sigma_source = range_sigma(recording)
+        sigma_r, sigma_source = range_sigma(recording, still_mps)
     else:
         sigma_r, sigma_source = recording.sigma_range_m, "the loader's"
     used = replace(used, sigma_range_m=sigma_r)
@@ -542,7 +550,7 @@ def evaluate_recording(
     wall = time.perf_counter() - start
     if pin:
         output = with_start_uncertainty(output, recording.start_pose,
-                                        (noise or RealDataNoise()).start_cov)
+                                        noise.start_cov)
 
     ids = tuple(int(b) for b in recording.beacon_ids)
     final = output.final

@@ -170,8 +170,18 @@ class Recording:
         return steps
 
 
-STANDSTILL_SPEED_MPS = 0.02
-"""Below this odometry speed the robot counts as standing still."""
+STANDSTILL_SPEED_MPS = 0.05
+"""At or below this odometry speed (m/s) the robot counts as standing still: the one
+threshold of every real-data standstill (the initial standstill that the turn-rate bias, the
+gyro noise and the range spread are measured on, the variants' standstill, and
+:class:`~phalanx.datasets.evaluate.RealDataNoise`'s motion-scaled noise). Chosen from what a
+wheel odometer reports while its wheels do not turn: speeds derived from encoder ticks
+jitter at the millimetres-per-second level and drift by a few centimetres per second when the
+robot is about to start (Plaza 2: up to 0.028 m/s over the 4 s before it starts, while its
+RTK ground truth moves 0.007 m/s), and a ground robot drives at 0.3 m/s or more; 5 cm/s lies
+above the first and far below the second. Not fitted: on Plaza 2 any value from 0.03 to
+0.07 m/s finds the same initial standstill (209 records, 20.9 s; 0.1 m/s one record more,
+0.02 m/s, the value before, 16.8 s, cut at the first 0.023 m/s record)."""
 
 STANDSTILL_MIN_S = 5.0
 """An initial standstill shorter than this gives no turn-rate bias estimate."""

@@ -16,8 +16,14 @@ and the whole history is fed again, with the new node present from its first eve
 deliberately weak prior (the fitted position, covariance ``replay_prior_std_m^2 I`` added):
 the fit only chooses the basin (and the side of the mirror), and every range to the node,
 the early ones measured before the drift included, is applied once by the estimator itself.
-Still-pending nodes re-buffer their ranges against the replayed rover estimates. This is
-causal (only past data), costs one pass over the history per initialised node, and the
+Nodes are placed together: once one node's fit is accepted, every other pending node is
+fitted from its own buffer, against the same (pre-replay) rover estimates, and all that pass
+join the one replay. Still-pending nodes then re-buffer their ranges against the replayed
+rover estimates. (Placed one at a time, a replay with one range-only node and odometry
+parameters still unknown, e.g. a turn-rate bias on a start while driving, can leave rover
+estimates far worse than before, and the next nodes were fitted against those;
+docs/datasets.md, "Nodes placed together".) This is causal (only past data), costs one pass
+over the history per group of initialised nodes, and the
 rover path reported for the past stays what was output at the time. With
 ``replay = false`` the fit's own covariance is the prior and the buffered ranges are not
 applied again (that would count them twice). ``replay_passes > 1`` refits the node from the
@@ -522,15 +528,17 @@ class DelayedInitialization(Estimator):
         i = snap.node_ids.index(member)
         return 0.0 if snap.node_z_m is None else float(snap.node_z_m[i])
 
-    def _try_initialize(self, node: int) -> None:
+    def _fit_pending(self, node: int) -> bool:
+        """Fit pending ``node`` from its buffer; on acceptance register it (its replay prior,
+        or its prior handed to the wrapped estimator without replay) and return True."""
         buf = self.pending[node]
         opt = self.options
         if len(buf.ranges) < opt.min_ranges or buf.since_try < opt.retry_every:
-            return
+            return False
         buf.since_try = 0
         anchors = np.array(buf.anchors)
         if anchor_spread_m(anchors) < opt.min_spread_m:
-            return
+            return False
         covs = np.array(buf.anchor_cov)
         z = np.array(buf.ranges)
         sigma_r = self._sigma_range
@@ -547,14 +555,14 @@ class DelayedInitialization(Estimator):
             fit = multilaterate(anchors, z, sigma, cal_mean, cal_std, options=opt,
                                 terrain=self.setup.terrain)
         if fit is None or fit.inliers.sum() < 0.6 * opt.min_ranges:
-            return
+            return False
         if fit.ambiguous_margin < opt.flip_margin:
-            return
+            return False
         if position is None or fit_cov is None:
             position, fit_cov = fit.position_m.copy(), fit.covariance_m2
         std = math.sqrt(max(np.linalg.eigvalsh(fit_cov[:2, :2])[-1], 0.0))
         if std > opt.max_std_m:
-            return
+            return False
         dim = position.shape[0]
         anchor_cov = np.zeros((dim, dim))
         anchor_cov[:2, :2] = covs[fit.inliers].mean(axis=0)
@@ -566,11 +574,27 @@ class DelayedInitialization(Estimator):
         if opt.replay:
             weak = cov + opt.replay_prior_std_m**2 * np.eye(dim)
             self._replay_priors[node] = NodePrior(self._t, node, position, weak)
-            self._replay(node)
         else:
             self.inner.add_node_prior(NodePrior(self._t, node, position, cov))
             self._init_used += int(fit.inliers.sum())
             self._init_rejected += int((~fit.inliers).sum())
+        return True
+
+    def _try_initialize(self, node: int) -> None:
+        """Fit ``node``; once it is placed, every other pending node that its own buffer
+        places too joins it, from the same estimates, before the one replay. A replay with
+        the first node alone would re-buffer the others against rover estimates that one
+        range-only node and the still unknown odometry parameters determine poorly
+        (docs/datasets.md, "Nodes placed together")."""
+        if not self._fit_pending(node):
+            return
+        placed = [node]
+        if self.options.replay:
+            for other in list(self.pending):
+                self.pending[other].since_try = self.options.retry_every
+                if self._fit_pending(other):
+                    placed.append(other)
+            self._replay(placed)
 
     def _replay_once(self) -> None:
         self.inner = type(self.inner)(self.inner.setup)
@@ -585,39 +609,24 @@ class DelayedInitialization(Estimator):
             self._replaying = False
         self.n_replays += 1
 
-    def _replay(self, node: int) -> None:
+    def _replay(self, nodes: list[int]) -> None:
         """Rebuild the inner estimator and feed the whole history again (see module doc).
 
         Pass ``p < replay_passes`` also records the replayed rover estimate at each range to
-        ``node`` and refits the node from those (better) anchors; the refit becomes the
-        weak prior of the next pass.
+        the just placed ``nodes`` and refits each from those (better) anchors; the refit
+        becomes the weak prior of the next pass.
         """
         opt = self.options
         for p in range(opt.replay_passes):
             last = p == opt.replay_passes - 1
-            self._track = {} if last else {node: _Buffer()}
+            self._track = {} if last else {node: _Buffer() for node in nodes}
             self._replay_once()
             if last:
                 break
-            buf = self._track.pop(node)
-            if len(buf.ranges) < 3 or self._fit_3d:  # the refit is horizontal
+            moved = [self._refit_tracked(node) for node in nodes]
+            if None in moved:
                 break
-            anchors = np.array(buf.anchors)
-            covs = np.array(buf.anchor_cov)
-            sigma = np.sqrt(self._sigma_range**2 + 0.5 * np.trace(covs, axis1=1, axis2=2))
-            cal_mean, cal_std = self._calibration_prior()
-            old = self._replay_priors[node]
-            fit = multilaterate(anchors, np.array(buf.ranges), sigma, cal_mean, cal_std,
-                                old.position_m, old.covariance_m2, opt,
-                                terrain=self.setup.terrain)
-            if fit is None:
-                break
-            moved = float(np.linalg.norm(fit.position_m - old.position_m))
-            weak = opt.replay_prior_std_m**2 * np.eye(2)
-            cov = fit.covariance_m2 * opt.covariance_inflation + weak
-            self._replay_priors[node] = NodePrior(old.t_s, node, fit.position_m.copy(), cov)
-            self.init_fits[node] = fit
-            if moved < 0.05:
+            if all(m < 0.05 for m in moved):
                 self._track = {}
                 self._replay_once()
                 break
@@ -626,6 +635,29 @@ class DelayedInitialization(Estimator):
             if other in self.pending:
                 self.pending[other].since_try = opt.retry_every
                 self._try_initialize(other)
+
+    def _refit_tracked(self, node: int) -> float | None:
+        """Refit ``node`` from the replayed rover estimates of its ranges; the refit becomes
+        its weak replay prior. Returns how far (m) it moved (``None``: too few ranges)."""
+        opt = self.options
+        buf = self._track.pop(node)
+        if len(buf.ranges) < 3 or self._fit_3d:  # the refit is horizontal
+            return None
+        anchors = np.array(buf.anchors)
+        covs = np.array(buf.anchor_cov)
+        sigma = np.sqrt(self._sigma_range**2 + 0.5 * np.trace(covs, axis1=1, axis2=2))
+        cal_mean, cal_std = self._calibration_prior()
+        old = self._replay_priors[node]
+        fit = multilaterate(anchors, np.array(buf.ranges), sigma, cal_mean, cal_std,
+                            old.position_m, old.covariance_m2, opt,
+                            terrain=self.setup.terrain)
+        if fit is None:
+            return None
+        weak = opt.replay_prior_std_m**2 * np.eye(2)
+        cov = fit.covariance_m2 * opt.covariance_inflation + weak
+        self._replay_priors[node] = NodePrior(old.t_s, node, fit.position_m.copy(), cov)
+        self.init_fits[node] = fit
+        return float(np.linalg.norm(fit.position_m - old.position_m))
 
     # --- handlers ---------------------------------------------------------------------
     def predict(self, event: Odometry) -> None:
