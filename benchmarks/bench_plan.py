@@ -18,6 +18,8 @@ evaluations) for 5, 15 and 50 nodes, against the time of one Monte Carlo run of 
 (the reference: what a prediction replaces), best of 3.
 
     python benchmarks/bench_plan.py accuracy [--runs 200] [--out benchmarks/out]
+    python benchmarks/bench_plan.py accuracy --set heldout --runs 1000 \
+        --reuse-mc docs/planner_bench/plan_accuracy_heldout.csv   # re-score, no new runs
     python benchmarks/bench_plan.py suggest [--runs 200]
     python benchmarks/bench_plan.py timing [--sizes 5,15,50]
     python benchmarks/bench_plan.py report [--runs N]   # summaries + plot from the CSVs
@@ -82,13 +84,19 @@ def _rel(a: float, b: float) -> float:
 
 
 def run_accuracy(runs: int, out: Path, limit: int | None = None, plan_set: str = "dev",
-                 resume: bool = False, first: int = 0) -> None:
+                 resume: bool = False, first: int = 0, reuse_mc: Path | None = None) -> None:
     path = out / "plan_accuracy.csv"
     rows = _read(path) if resume and path.is_file() else []
     start = time.perf_counter()
     plans = accuracy_plans(plan_set)[first:limit]
     if [r["plan"] for r in rows] != [p.name for p in plans[:len(rows)]]:
         raise SystemExit(f"{path}: not a partial run of these plans; remove it or drop --resume")
+    if reuse_mc is not None:
+        _rescore(plans, _read(reuse_mc), reuse_mc, path)
+        rows = _read(path)
+        _summary_accuracy(rows, runs, time.perf_counter() - start)
+        _scatter(rows, out / "plan_accuracy.png", runs)
+        return
     for i, plan in enumerate(plans):
         if i < len(rows):
             continue  # done in an earlier (resumed) invocation
@@ -120,6 +128,30 @@ def run_accuracy(runs: int, out: Path, limit: int | None = None, plan_set: str =
         _write(path, rows)  # after every plan: partial results count, --resume goes on
     _summary_accuracy(rows, runs, time.perf_counter() - start)
     _scatter(rows, out / "plan_accuracy.png", runs)
+
+
+def _rescore(plans: list[Scenario], stored: list[dict], source: Path, path: Path) -> None:
+    """The current predictions against the Monte Carlo columns (``*_mc_m``, ``*_mc_se_rel``,
+    the MC's map NEES) of an earlier accuracy CSV of the same plans, in the same order: the
+    Monte Carlo does not depend on the prediction, so a changed prediction is re-scored in
+    seconds instead of re-running the Monte Carlo."""
+    if [r["plan"] for r in stored] != [p.name for p in plans]:
+        raise SystemExit(f"{source}: its plans are not these plans (same --set, --first, "
+                         "--plans as the run that wrote it)")
+    rows = []
+    for old, plan in zip(stored, plans, strict=True):
+        pred = predict(plan)
+        row = {k: v for k, v in old.items() if "_mc_" in k or k.startswith("mc_")}
+        row.update(plan=plan.name, n_nodes=plan.n_nodes, predict_s=pred.elapsed_s)
+        for metric, p in (("node", pred.node_rmse), ("rover", pred.rover_rmse)):
+            for q, value in (("median", None if p is None else p.median_m),
+                             ("p75", None if p is None else p.p75_m)):
+                if value is None or f"{metric}_{q}_mc_m" not in row:
+                    continue
+                row[f"{metric}_{q}_pred_m"] = value
+                row[f"{metric}_{q}_rel"] = _rel(value, row[f"{metric}_{q}_mc_m"])
+        rows.append(row)
+    _write(path, rows)
 
 
 def _summary_accuracy(rows: list[dict], runs: int, wall_s: float) -> None:
@@ -362,10 +394,14 @@ def main() -> None:
                         help="timing: plan sizes, comma separated (of 5,15,50)")
     parser.add_argument("--resume", action="store_true",
                         help="go on after the plans already in the output CSV")
+    parser.add_argument("--reuse-mc", type=Path, default=None, metavar="CSV",
+                        help="accuracy: re-score the current predictions against the Monte "
+                             "Carlo columns of this earlier plan_accuracy.csv (no new runs)")
     args = parser.parse_args()
     print(f"machine: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f} at start")
     if args.what == "accuracy":
-        run_accuracy(args.runs, args.out, args.plans, args.plan_set, args.resume, args.first)
+        run_accuracy(args.runs, args.out, args.plans, args.plan_set, args.resume, args.first,
+                     args.reuse_mc)
     elif args.what == "suggest":
         run_suggest(args.runs, args.out, args.plans, args.plan_set, args.resume)
     elif args.what == "report":
