@@ -4,6 +4,7 @@ Chromium (Debian's ``chromium`` + ``chromium-driver``, driven by Selenium)."""
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import socket
 import threading
@@ -123,22 +124,29 @@ def browser(tmp_path):
 def _wait(driver, condition: str, timeout_s: float = 30.0):
     from selenium.webdriver.support.ui import WebDriverWait
 
-    return WebDriverWait(driver, timeout_s).until(lambda d: d.execute_script(condition))
+    return WebDriverWait(driver, timeout_s, poll_frequency=0.02).until(
+        lambda d: d.execute_script(condition))
 
 
 def test_page_in_a_real_browser(server, browser, tmp_path):
     from selenium.webdriver.common.action_chains import ActionChains
     from selenium.webdriver.common.by import By
 
-    browser.get(f"{server}/?scenario=baseline&draws=2")
+    browser.get(f"{server}/?scenario=baseline")  # the page's default: 4 geometry draws
     _wait(browser, "return window.phalanxPlan && window.phalanxPlan.predictions >= 1")
     before = browser.find_element(By.ID, "prediction").text
     assert "node RMSE" in before and "median" in before
 
-    # drag the first waypoint 40 px right and 30 px up
+    # drag the first waypoint 40 px right and 30 px up; the edit-to-answer time seen from
+    # outside the page: from the drag's release to the prediction text's change
     waypoint = browser.find_element(By.CSS_SELECTOR, "circle.wp[data-index='0']")
     ActionChains(browser).click_and_hold(waypoint).move_by_offset(20, -15) \
-        .move_by_offset(20, -15).release().perform()
+        .move_by_offset(20, -15).perform()
+    released = time.perf_counter()
+    ActionChains(browser).release().perform()
+    _wait(browser, f"return document.getElementById('prediction').textContent !== "
+                   f"{json.dumps(browser.find_element(By.ID, 'prediction').get_attribute('textContent'))}")
+    outside_s = time.perf_counter() - released
     _wait(browser, "return window.phalanxPlan.predictions >= 2")
     after = browser.find_element(By.ID, "prediction").text
     assert after != before
@@ -148,7 +156,7 @@ def test_page_in_a_real_browser(server, browser, tmp_path):
         browser.execute_script("return JSON.stringify(window.phalanxPlan.scenario)"))
     assert plan.rover.waypoints_m != load_scenario("baseline").rover.waypoints_m
     shown = browser.execute_script("return window.phalanxPlan.prediction")
-    expected = predict(plan, draws=2, seed=0)
+    expected = predict(plan, seed=0)
     assert shown["node_rmse"]["median_m"] == pytest.approx(expected.node_rmse.median_m, rel=1e-12)
     assert shown["rover_rmse"]["p95_m"] == pytest.approx(expected.rover_rmse.p95_m, rel=1e-12)
     assert f"median {expected.node_rmse.median_m:.4f} m" in after
@@ -169,8 +177,13 @@ def test_page_in_a_real_browser(server, browser, tmp_path):
         ".then(r => done(r.status));")
     assert status == 422
 
+    # The page's own clock (an edit's event to the new prediction drawn: load, drag, node)
+    # and the test's (the drag's release to the text's change, webdriver polling included).
     latencies = browser.execute_script("return window.phalanxPlan.latencies")
-    print(f"edit-to-answer in the browser: {[round(x) for x in latencies]} ms")
+    print(f"edit-to-answer in the browser (4 draws, load {os.getloadavg()[0]:.1f}): page "
+          f"{[round(x) for x in latencies]} ms; drag release to text change, seen by the "
+          f"test, {1000 * outside_s:.0f} ms")
+    assert len(latencies) == 3 and latencies[1] <= 1000 * outside_s + 100
     assert browser.save_screenshot(str(tmp_path / "planner.png"))
     assert (tmp_path / "planner.png").stat().st_size > 20_000
 
