@@ -334,7 +334,7 @@ TIMING_PLANS = ("5", "15", "50")
 """Plan sizes of the timing table: ladders of 5 and 50 nodes, the built-in default (15)."""
 
 
-def run_timing(sizes: tuple[str, ...] = TIMING_PLANS) -> None:
+def run_timing(sizes: tuple[str, ...] = TIMING_PLANS, with_suggest: bool = True) -> None:
     from phalanx.scenario import load_scenario
     from phalanx.simulation.run import simulate
 
@@ -346,14 +346,16 @@ def run_timing(sizes: tuple[str, ...] = TIMING_PLANS) -> None:
         t_pred = min((_timed(lambda p=plan: predict(p)) for _ in range(3)), key=lambda t: t[1])
         t_mc = min((_timed(lambda p=plan: simulate(p, seed=0)) for _ in range(3)),
                    key=lambda t: t[1])
-        evaluations: list[int] = []
-        t_sug = _timed(lambda p=plan, out=evaluations: out.append(
-            suggest(p, anchors=2, drive=True, max_evals=40).evaluations))
+        sug = ""
+        if with_suggest:
+            evaluations: list[int] = []
+            t_sug = _timed(lambda p=plan, out=evaluations: out.append(
+                suggest(p, anchors=2, drive=True, max_evals=40).evaluations))
+            sug = (f"  suggest(2 anchors + drive, 40 evals) {t_sug[0]:6.1f} s (CPU "
+                   f"{t_sug[1]:6.1f} s, {evaluations[0]} objective evaluations)")
         steps = plan_steps(plan)
         print(f"{label:20s} {steps:5d} steps  predict {t_pred[0]:6.2f} s (CPU {t_pred[1]:6.2f} s)"
-              f"  suggest(2 anchors + drive, 40 evals) {t_sug[0]:6.1f} s (CPU {t_sug[1]:6.1f} s,"
-              f" {evaluations[0]} objective evaluations)"
-              f"  one MC run {t_mc[0]:6.3f} s (CPU {t_mc[1]:6.3f} s, 1000 runs "
+              f"{sug}  one MC run {t_mc[0]:6.3f} s (CPU {t_mc[1]:6.3f} s, 1000 runs "
               f"{1000 * t_mc[1]:6.0f} s CPU)  load {os.getloadavg()[0]:.1f}", flush=True)
 
 
@@ -392,6 +394,8 @@ def main() -> None:
                         help="plan set: dev (developed on) or heldout (other seeds)")
     parser.add_argument("--sizes", default=",".join(TIMING_PLANS),
                         help="timing: plan sizes, comma separated (of 5,15,50)")
+    parser.add_argument("--predict-only", action="store_true",
+                        help="timing: predict and the MC reference only, no suggest")
     parser.add_argument("--resume", action="store_true",
                         help="go on after the plans already in the output CSV")
     parser.add_argument("--reuse-mc", type=Path, default=None, metavar="CSV",
@@ -407,7 +411,7 @@ def main() -> None:
     elif args.what == "report":
         run_report(args.runs, args.out)
     else:
-        run_timing(tuple(args.sizes.split(",")))
+        run_timing(tuple(args.sizes.split(",")), not args.predict_only)
 
 
 if __name__ == "__main__":

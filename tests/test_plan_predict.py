@@ -256,3 +256,17 @@ def test_kernel_motion_rows_equal_the_motion_model():
         jac_f, _ = motion_jacobians(rover, speed, dt)
         np.testing.assert_allclose(rows[:, :4], jac_f[:2], atol=1e-14)
         assert rows[0, 4] == dt  # the heading row's bias entry
+
+
+def test_prediction_on_the_crater_matches_the_rover_monte_carlo():
+    """The built-in crater (terrain, ``ekf_fej``, links over the rim dropped) against 100
+    runs of its own estimator: the rover median and 75th percentile within 10 % (150 runs
+    gave -0.4 % and +2 %; the MC's own error at 100 runs is about 4 %). The node error is
+    not held: there the filter is inconsistent (map NEES/dof 3.2) and a minority of runs
+    leave nodes behind the rim metres off (MC node p75 1.50 m against a predicted 0.21 m,
+    docs/planner.md), which the analysis does not model."""
+    crater = load_scenario("crater")
+    assert crater.estimator.name == "ekf_fej"
+    pred, mc = predict(crater), monte_carlo(crater, 100, seed=0)
+    assert pred.rover_rmse.median_m == pytest.approx(mc.rover.median_m, rel=0.10)
+    assert pred.rover_rmse.p75_m == pytest.approx(mc.rover.p75_m, rel=0.10)

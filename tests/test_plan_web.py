@@ -142,10 +142,11 @@ def test_page_in_a_real_browser(server, browser, tmp_path):
     waypoint = browser.find_element(By.CSS_SELECTOR, "circle.wp[data-index='0']")
     ActionChains(browser).click_and_hold(waypoint).move_by_offset(20, -15) \
         .move_by_offset(20, -15).perform()
+    shown_text = browser.find_element(By.ID, "prediction").get_attribute("textContent")
     released = time.perf_counter()
     ActionChains(browser).release().perform()
-    _wait(browser, f"return document.getElementById('prediction').textContent !== "
-                   f"{json.dumps(browser.find_element(By.ID, 'prediction').get_attribute('textContent'))}")
+    _wait(browser, "return document.getElementById('prediction').textContent !== "
+                   f"{json.dumps(shown_text)}")
     outside_s = time.perf_counter() - released
     _wait(browser, "return window.phalanxPlan.predictions >= 2")
     after = browser.find_element(By.ID, "prediction").text

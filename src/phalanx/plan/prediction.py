@@ -18,6 +18,7 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from phalanx.errors import ConfigError
 from phalanx.estimators._ekf_kernels import ground_reach
@@ -469,6 +470,18 @@ def predict(
         launch and motion models, :mod:`phalanx.plan._kernels`); False: the analysis of the
         linearized filter (a lower bound of the EKF's error after long launches).
     """
+    # One BLAS thread: the matrices here are small (at most a few hundred wide), where
+    # BLAS threads only spin; on the 2 shared cores of docs/benchmarks.md two threads made
+    # the default prediction 2-3x and the 50-node one 1.1-1.5x as expensive in CPU time,
+    # with the same numbers.
+    with threadpool_limits(limits=1):
+        return _predict(scenario, estimator, draws, seed, samples, second_order)
+
+
+def _predict(
+    scenario: Scenario, estimator: str | None, draws: int, seed: int, samples: int,
+    second_order: bool,
+) -> Prediction:
     start = time.perf_counter()
     name = estimator or scenario.estimator.name
     if draws < 0:
