@@ -129,12 +129,10 @@ def ekf_3d_table(scenario, repeat: int) -> None:
     launches along the ground) against the 2-D EKF per scalar range, interleaved in one
     run: on the same flat stream with a level map (the model's own cost, same ranges) and
     on rough terrain (its own stream), there also with first-estimate Jacobians for the
-    node-node ranges, and with node heights as states (``node_height = "state"``, which
-    runs event by event: beside it the map-height EKF driven event by event too, so that
-    the two differ only in the state). Goal: within 2x of the 2-D EKF per range."""
+    node-node ranges, and with node heights as states (``node_height = "state"``: three
+    columns per node). Goal: within 2x of the 2-D EKF per range."""
     from dataclasses import replace
 
-    from phalanx.estimators.base import Estimator
     from phalanx.estimators.ekf import ExtendedKalmanFilter
     from phalanx.models.terrain import flat_terrain
     from phalanx.scenario.model import TerrainConfig
@@ -146,9 +144,7 @@ def ekf_3d_table(scenario, repeat: int) -> None:
     rows = {"2-D EKF, flat stream": [], "3-D EKF, same flat stream, level map": [],
             "3-D EKF, rough terrain stream": [],
             "3-D ekf_fej (first-estimate Jacobians), rough terrain stream": [],
-            "3-D EKF, rough terrain stream, event by event": [],
-            "3-D EKF, node heights as states (event by event), rough terrain stream": []}
-    event_rows = set(list(rows)[-2:])
+            "3-D EKF, node heights as states, rough terrain stream": []}
     for seed in range(repeat + 1):  # the first pass compiles
         truth, stream = simulate_truth(scenario, np.random.default_rng(seed))
         setup = estimator_setup(scenario, truth)
@@ -159,14 +155,10 @@ def ekf_3d_table(scenario, repeat: int) -> None:
         z_state = replace(rough_setup, options={**rough_setup.options,
                                                 "node_height": "state"})
         cases = [(setup, stream), (replace(setup, terrain=level), stream),
-                 (rough_setup, t_stream), (fej, t_stream), (rough_setup, t_stream),
-                 (z_state, t_stream)]
-        for (name, times), (case_setup, case_stream) in zip(rows.items(), cases, strict=True):
+                 (rough_setup, t_stream), (fej, t_stream), (z_state, t_stream)]
+        for times, (case_setup, case_stream) in zip(rows.values(), cases, strict=True):
             t0 = time.perf_counter()
-            if name in event_rows:
-                Estimator.run(ExtendedKalmanFilter(case_setup), case_stream)
-            else:
-                ExtendedKalmanFilter(case_setup).run(case_stream)
+            ExtendedKalmanFilter(case_setup).run(case_stream)
             if seed > 0:
                 times.append((time.perf_counter() - t0) / case_stream.range_m.size * 1e6)
     flat = statistics.median(rows["2-D EKF, flat stream"])

@@ -14,7 +14,7 @@ from conftest import small_scenario
 from phalanx.errors import ConfigError
 from phalanx.estimators import _ekf_kernels as kern
 from phalanx.estimators import estimator_class
-from phalanx.estimators.base import EstimatorSetup
+from phalanx.estimators.base import Estimator, EstimatorSetup
 from phalanx.estimators.ekf import ExtendedKalmanFilter, kernel_terrain
 from phalanx.events import NodeAnchorized, NodeLaunched
 from phalanx.metrics.consistency import chi2_mean_interval
@@ -407,3 +407,26 @@ def test_smoother_launch_factor_jacobians_match_central_differences(mode):
                                atol=2e-3)
     np.testing.assert_allclose(
         h_point, _central(lambda q: ground_launch_error(pose, q, *args)[0], point), atol=1e-8)
+
+
+@pytest.mark.parametrize("name", ["ekf_fej", "ekf"])
+def test_compiled_run_with_height_states_is_the_event_loop(name):
+    """The compiled whole-stream loop with node heights as states (launches, drops,
+    anchors, first-estimate Jacobians of the crater) equals the event-by-event handlers to
+    1e-9: trajectory, covariances, final map with heights and NIS."""
+    from phalanx.scenario import load_scenario
+
+    sc = load_scenario("crater")
+    sc = sc.model_copy(update={"estimator": sc.estimator.model_copy(
+        update={"name": name, "options": {"node_height": "state"}})})
+    truth, stream = simulate_truth(sc, np.random.default_rng(3))
+    setup = estimator_setup(sc, truth)
+    cls = estimator_class(name)
+    fast = cls(setup).run(stream)
+    slow = Estimator.run(cls(setup), stream)
+    for a, b in ((fast.rover_pose, slow.rover_pose), (fast.rover_cov, slow.rover_cov),
+                 (fast.final.node_xy, slow.final.node_xy),
+                 (fast.final.node_z_m, slow.final.node_z_m),
+                 (fast.final.node_cov_3d, slow.final.node_cov_3d), (fast.nis, slow.nis)):
+        np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-9)
+    assert fast.final.node_cov_3d.shape[0] == 3 * len(fast.final.node_ids)

@@ -311,6 +311,42 @@ def ekf_anchorize(x, P, n, col, px, py, var):  # noqa: N803
 
 
 @njit(cache=True)
+def ekf_append_height(x, P, n, tgrid, tgeo, var_height):  # noqa: N803
+    """Append the height ``z = h(x, y)`` of the node whose ``x, y`` were just appended at
+    ``n - 2, n - 1`` (node heights as states): its rows are ``g`` (the map's gradient at the
+    node) times the node's ``x, y`` rows, its variance ``g C g^T + var_height`` with ``C``
+    the node's position block: the linearization of ``z = h(L)`` chained through the
+    landing (or the prior). Returns ``n + 1``.
+    (:func:`phalanx.estimators.ekf.add_launched_node_3d` is the model's form; the tests
+    hold the two together.)"""
+    i0 = n - 2
+    i1 = n - 1
+    h, gx, gy, _ = terrain_at(tgrid, tgeo, x[i0], x[i1])
+    x[n] = h
+    for j in range(n):
+        P[n, j] = gx * P[i0, j] + gy * P[i1, j]
+        P[j, n] = P[n, j]
+    P[n, n] = gx * P[n, i0] + gy * P[n, i1] + var_height
+    return n + 1
+
+
+@njit(cache=True)
+def ekf_anchorize_height(x, P, n, col, tgrid, tgeo, var, var_height):  # noqa: N803
+    """Node heights as states: after :func:`ekf_anchorize` of the node at ``col``, its
+    height ``h(x, y)`` at the fix, ``var g g^T`` with the fix's ``x, y`` and ``var +
+    var_height`` more of its own, uncorrelated with the rest."""
+    h, gx, gy, _ = terrain_at(tgrid, tgeo, x[col], x[col + 1])
+    z = col + 2
+    x[z] = h
+    for j in range(n):
+        P[z, j] = 0.0
+        P[j, z] = 0.0
+    P[col, z] = P[z, col] = var * gx
+    P[col + 1, z] = P[z, col + 1] = var * gy
+    P[z, z] = var * (gx * gx + gy * gy) + var + var_height
+
+
+@njit(cache=True)
 def ekf_update_group(  # noqa: PLR0913
     x, P, n, col_a, col_b, z, var_range, gate, huber_k, tukey_c, cal, x_lin, p,  # noqa: N803
     dz_off=None, tgrid=None, tgeo=None, x_first=None, first_col=0, z_col=-1,
@@ -648,7 +684,7 @@ def ekf_run(  # noqa: PLR0913
     dep_step, dep_kind, dep_par, dep_rover, full,
     grp_step, grp_start, grp_stop, grp_var, col_a, col_b, z, gate, huber_k, tukey_c, cal,
     anc_step, anc_col, anc_xy, anc_var, dz_off=None, tgrid=None, tgeo=None,
-    launch_samples=4.0, x_first=None, first_col=0,
+    launch_samples=4.0, x_first=None, first_col=0, node_width=2, var_height=0.0, z_col=-1,
 ):
     """A whole stream; see :mod:`phalanx.events` for the order within a step.
 
@@ -666,7 +702,11 @@ def ekf_run(  # noqa: PLR0913
     and launches along the ground (:func:`ground_reach`, ``launch_samples`` per cell).
     ``x_first`` (cap,), ``first_col``: first-estimate Jacobians of node-node ranges
     (:func:`ekf_update_group`; ``None``: off); a node's first estimate is its mean when it
-    enters the state, reset by an anchor fix.
+    enters the state, reset by an anchor fix. ``node_width`` 3 (node heights as states, on
+    terrain only): every node gets its height ``z = h(x, y)`` after its ``x, y``
+    (:func:`ekf_append_height`, ``var_height`` added), ranges take it from the state
+    (``z_col`` of :func:`ekf_update_group`), an anchor fix sets it
+    (:func:`ekf_anchorize_height`); ``z_col`` the first node column (:func:`ekf_update_group`).
     """
     k_steps = odometry.shape[0]
     traj = np.zeros((k_steps + 1, n_rovers, 3))
@@ -707,9 +747,11 @@ def ekf_run(  # noqa: PLR0913
                     n = ekf_add_launched(x, P, n, base, q[0], q[1], q[2], q[3], full)
             else:
                 n = ekf_add_prior(x, P, n, q[0], q[1], q[2], q[3], q[4])
+            if node_width == 3:
+                n = ekf_append_height(x, P, n, tgrid, tgeo, var_height)
             if x_first is not None:
-                x_first[n - 2] = x[n - 2]
-                x_first[n - 1] = x[n - 1]
+                for i in range(n - node_width, n):
+                    x_first[i] = x[i]
             di += 1
         while gi < n_groups and grp_step[gi] == step:
             lo = grp_start[gi]
@@ -723,6 +765,7 @@ def ekf_run(  # noqa: PLR0913
                 g_nis, g_dof, g_used, g_rej = ekf_update_group(
                     x, P, n, col_a[lo:hi], col_b[lo:hi], z[lo:hi], grp_var[gi], gate, huber_k,
                     tukey_c, cal, x_lin, p, dz_off[lo:hi], tgrid, tgeo, x_first, first_col,
+                    z_col,
                 )
             nis[gi] = g_nis
             dof[gi] = g_dof
@@ -731,9 +774,12 @@ def ekf_run(  # noqa: PLR0913
             gi += 1
         while ai < anc_step.shape[0] and anc_step[ai] == step:
             ekf_anchorize(x, P, n, anc_col[ai], anc_xy[ai, 0], anc_xy[ai, 1], anc_var[ai])
+            if node_width == 3:
+                ekf_anchorize_height(x, P, n, anc_col[ai], tgrid, tgeo, anc_var[ai],
+                                     var_height)
             if x_first is not None:
-                x_first[anc_col[ai]] = anc_xy[ai, 0]
-                x_first[anc_col[ai] + 1] = anc_xy[ai, 1]
+                for i in range(anc_col[ai], anc_col[ai] + node_width):
+                    x_first[i] = x[i]
             ai += 1
         for r in range(n_rovers):
             base = r * motion_size

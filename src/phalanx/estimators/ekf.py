@@ -123,8 +123,9 @@ class EkfOptions(StrictModel):
 
     @property
     def compiled_run(self) -> bool:
-        """True when the whole-stream compiled loop implements these options."""
-        return self.iterations == 1 and self.node_height == "map"
+        """True when the whole-stream compiled loop implements these options (node heights
+        as states: on terrain only, :meth:`ExtendedKalmanFilter.run`)."""
+        return self.iterations == 1
 
     @property
     def gate(self) -> float:
@@ -196,13 +197,18 @@ class ExtendedKalmanFilter(Estimator):
 
     def add_launched_node(self, event: NodeLaunched) -> None:
         full = self.setup.augmentation == "full"
-        if self.layout.node_width == 3:
-            add_launched_node_3d(self.state, event, self.setup, full,
-                                 self.options.sigma_node_height_m**2, self.steps_seen)
+        var_height = self.options.sigma_node_height_m**2
+        if self.layout.node_width == 3 and not self._terrain:  # a 3-D recording's launch
+            add_launched_node_3d(self.state, event, self.setup, full, var_height,
+                                 self.steps_seen)
         elif self._terrain and event.range_m > 0.0:
             add_ground_launched_node(self.state, event, self.setup, self._terrain, full)
         else:
             add_launched_node(self.state, event, full)  # flat, or a drop
+        if self.layout.node_width == 3 and self._terrain:
+            # the landing's height, as the compiled loop (ekf_append_height)
+            st = self.state
+            st.n = kern.ekf_append_height(st.x, st.P, st.n, *self._terrain, var_height)
         self._remember_first(event.node)
 
     def add_node_prior(self, event: NodePrior) -> None:
@@ -290,11 +296,17 @@ class ExtendedKalmanFilter(Estimator):
         """Same result as the event-by-event loop, in one compiled call."""
         st, lay = self.state, self.layout
         ballistic = self.setup.terrain is not None and self.setup.launch_mode != "along_ground"
-        if st.slots or st.n != lay.rover_size or not self.options.compiled_run or ballistic:
+        # node heights as states compiled on terrain, where the map gives every new node's
+        # height (not a 3-D recording's, nor a 3-D prior or fix)
+        heights_elsewhere = lay.node_width == 3 and (self.setup.terrain is None or any(
+            np.size(getattr(e, "position_m", None)) == 3
+            for e in (*stream.deployments, *stream.anchorizations)))
+        if st.slots or st.n != lay.rover_size or not self.options.compiled_run or ballistic \
+                or heights_elsewhere:
             return super().run(stream)
         self.check_team(stream)
         packed = _pack(stream, lay.rover_size, lay.motion_size,
-                       self.setup.augmentation == "full")
+                       self.setup.augmentation == "full", lay.node_width)
         st.reset(len(stream.deployments))
         if self._first is not None:
             self._first = np.zeros(st.capacity)
@@ -316,6 +328,9 @@ class ExtendedKalmanFilter(Estimator):
             launch_samples=float(LAUNCH_SAMPLES_PER_CELL),
             **({} if self._first is None else {
                 "x_first": self._first, "first_col": lay.rover_size}),
+            **({} if lay.node_width == 2 else {
+                "node_width": 3, "var_height": self.options.sigma_node_height_m**2,
+                "z_col": lay.rover_size}),
         )
         st.n = int(n)
         st.slots = {node: i for i, node in enumerate(stream.node_ids)}
@@ -544,20 +559,23 @@ def anchorize(state: GaussianState, event: NodeAnchorized) -> None:
 
 
 def _column_lookup(
-    stream: EventStream, slot_of: dict[int, int], rover_size: int, motion_size: int
+    stream: EventStream, slot_of: dict[int, int], rover_size: int, motion_size: int,
+    node_width: int = 2,
 ) -> Any:
     """Vectorized member id -> state column (-1 for members never deployed); rover ``r``
-    (member ``-1 - r``) is its motion block at ``r * motion_size``."""
+    (member ``-1 - r``) is its motion block at ``r * motion_size``; ``node_width`` columns
+    per node."""
     team = stream.n_rovers
     ids = np.concatenate([stream.range_member, stream.range_other, [ROVER], list(slot_of)])
     lut = np.full(int(ids.max()) + 1 + team, -1, dtype=np.int64)
     lut[:team] = motion_size * np.arange(team)[::-1]
     for node, s in slot_of.items():
-        lut[node + team] = rover_size + 2 * s
+        lut[node + team] = rover_size + node_width * s
     return lambda members: lut[np.asarray(members, dtype=np.int64) + team]
 
 
-def _pack(stream: EventStream, rover_size: int, motion_size: int, full: bool) -> dict[str, Any]:
+def _pack(stream: EventStream, rover_size: int, motion_size: int, full: bool,
+          node_width: int = 2) -> dict[str, Any]:
     """Arrays the compiled loop needs; members become state columns."""
     slot_of = {node: i for i, node in enumerate(stream.node_ids)}
     dep_par = np.zeros((len(stream.deployments), 5))
@@ -579,7 +597,7 @@ def _pack(stream: EventStream, rover_size: int, motion_size: int, full: bool) ->
             dep_par[i] = (dep.position_m[0], dep.position_m[1], c[0, 0], c[0, 1], c[1, 1])
             dep_kind[i] = 1
     starts, stops = stream.range_groups()
-    to_col = _column_lookup(stream, slot_of, rover_size, motion_size)
+    to_col = _column_lookup(stream, slot_of, rover_size, motion_size, node_width)
     n_anc = len(stream.anchorizations)
     anc_xy: FloatArray = np.zeros((n_anc, 2))
     for i, a in enumerate(stream.anchorizations):
