@@ -747,8 +747,9 @@ def ekf_run(  # noqa: PLR0913
                     n = ekf_add_launched(x, P, n, base, q[0], q[1], q[2], q[3], full)
             else:
                 n = ekf_add_prior(x, P, n, q[0], q[1], q[2], q[3], q[4])
-            if node_width == 3:
-                n = ekf_append_height(x, P, n, tgrid, tgeo, var_height)
+            if tgrid is not None:  # (a flat compile prunes the branch on the type)
+                if node_width == 3:
+                    n = ekf_append_height(x, P, n, tgrid, tgeo, var_height)
             if x_first is not None:
                 for i in range(n - node_width, n):
                     x_first[i] = x[i]
@@ -774,9 +775,10 @@ def ekf_run(  # noqa: PLR0913
             gi += 1
         while ai < anc_step.shape[0] and anc_step[ai] == step:
             ekf_anchorize(x, P, n, anc_col[ai], anc_xy[ai, 0], anc_xy[ai, 1], anc_var[ai])
-            if node_width == 3:
-                ekf_anchorize_height(x, P, n, anc_col[ai], tgrid, tgeo, anc_var[ai],
-                                     var_height)
+            if tgrid is not None:
+                if node_width == 3:
+                    ekf_anchorize_height(x, P, n, anc_col[ai], tgrid, tgeo, anc_var[ai],
+                                         var_height)
             if x_first is not None:
                 for i in range(anc_col[ai], anc_col[ai] + node_width):
                     x_first[i] = x[i]
