@@ -5,13 +5,15 @@ the four in turn), starts 30 to 200 s into the drive (``STARTS_S``).
 
 For every variant, estimator and mode: beacon and path RMSE against RTK ground truth, dead
 reckoning's path RMSE, the rotation of the best rigid alignment, and the share of steps
-whose position error lies inside the estimator's own 3-sigma ellipse.
+whose position error lies inside the estimator's own 3-sigma ellipse, and the median NIS of
+single ranges over the chi-square(1) median (1 for honest range noise).
 
 Usage::
 
     python benchmarks/bench_plaza_variants.py                      # ekf, ukf, isam2
     python benchmarks/bench_plaza_variants.py --estimators ekf     # a subset
     python benchmarks/bench_plaza_variants.py --time-based         # the pre-0eb121c noise
+    python benchmarks/bench_plaza_variants.py --standstill-sigma   # range sigma as before
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ from bench_plaza import PLAZA
 
 from phalanx.datasets import load_cmu
 from phalanx.datasets.evaluate import RealDataNoise, evaluate_recording
+from phalanx.datasets.recording import standstill_range_spread
 from phalanx.datasets.variants import drop_beacon, later_start, longer_standstill
 
 STARTS_S = (30.0, 45.0, 60.0, 90.0, 120.0, 150.0, 200.0)
@@ -42,14 +45,22 @@ def variants(recording) -> dict[str, object]:
     return out
 
 
-def row(name: str, rec, estimator: str, mode: str, noise: RealDataNoise | None) -> str:
+def standstill_sigma(rec) -> float:
+    """The range sigma before the driving spread: the standstill spread, else the loader's."""
+    spread = standstill_range_spread(rec).sigma_m
+    return spread if math.isfinite(spread) else rec.sigma_range_m
+
+
+def row(name: str, rec, estimator: str, mode: str, noise: RealDataNoise | None,
+        sigma_range_m: float | None = None) -> str:
     t0 = time.process_time()
-    res = evaluate_recording(rec, estimator, mode, noise=noise)
+    res = evaluate_recording(rec, estimator, mode, noise=noise, sigma_range_m=sigma_range_m)
     cpu = time.process_time() - t0
     return (f"| {name} | {estimator} | {mode} | {res.beacon_rmse_m:.2f} | {res.path_rmse_m:.2f}"
             f" | {res.dead_reckoning_rmse_m:.2f} | "
             f"{math.degrees(res.alignment_rotation_rad):+.1f} | "
-            f"{res.inside_3sigma:.0%} | {cpu:.1f} |")
+            f"{res.inside_3sigma:.0%} | {res.nis_median_ratio:.2f} | {res.sigma_range_m:.2f} | "
+            f"{cpu:.1f} |")
 
 
 def main() -> None:
@@ -59,17 +70,22 @@ def main() -> None:
     parser.add_argument("--time-based", action="store_true",
                         help="the time-based odometry noise used before the motion-scaled "
                         "model (RealDataNoise.time_based) instead of the defaults")
+    parser.add_argument("--standstill-sigma", action="store_true",
+                        help="the range sigma of before the driving spread (the standstill "
+                        "spread, else the loader's value) instead of the default")
     args = parser.parse_args()
     noise = RealDataNoise.time_based() if args.time_based else None
     recording = load_cmu(PLAZA)
     print(f"load average {os.getloadavg()[0]:.1f} at the start")
     print("| variant | estimator | mode | beacon RMSE [m] | path RMSE [m] | dead reckoning "
-          "[m] | rotation [deg] | inside own 3 sigma | CPU [s] |")
-    print("|---|---|---|---|---|---|---|---|---|")
+          "[m] | rotation [deg] | inside own 3 sigma | median NIS / chi2 median | range sigma "
+          "[m] | CPU [s] |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for name, rec in variants(recording).items():
         for mode in args.modes:
             for estimator in args.estimators:
-                print(row(name, rec, estimator, mode, noise), flush=True)
+                sigma = standstill_sigma(rec) if args.standstill_sigma else None
+                print(row(name, rec, estimator, mode, noise, sigma), flush=True)
     print(f"load average {os.getloadavg()[0]:.1f} at the end")
 
 

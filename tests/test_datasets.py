@@ -287,21 +287,22 @@ def test_nodes_ready_together_are_placed_together():
 
 # --- accuracy on Plaza 2 ---------------------------------------------------------------------
 # Measured 2026-12-15 (seed 0, defaults of phalanx.datasets.evaluate: motion-scaled odometry
-# noise, a turn-scale state, the range sigma from Plaza 2's own standstill (0.46 m: the one
-# standstill threshold, 5 cm/s), unknown mode with the frame pinned at the start pose and
-# nodes placed together; beacon / path RMSE in m): deployed EKF 0.60 / 0.66, ekf_thesis
-# 0.60 / 0.66, UKF 0.61 / 0.67, iSAM2 0.80 / 0.73, batch 0.92 / 1.04; unknown EKF
-# 0.26 / 0.51, ekf_thesis 0.26 / 0.51, UKF 0.65 / 0.67, iSAM2 0.11 / 0.52.
-# Deployed mhekf 0.60 / 0.66 (one hypothesis: the EKF), rbpf 0.94 / 0.84 (100 particles with
-# range calibration; 1.37 / 1.26 with the range sigma of 0.44 m before).
+# noise, a turn-scale state, the range sigma from Plaza 2's own drive (0.56 m, the spread of
+# its first 250 driving ranges about local quadratics), unknown mode with the frame pinned at
+# the start pose and nodes placed together; beacon / path RMSE in m): deployed EKF
+# 0.57 / 0.65, ekf_thesis 0.57 / 0.65, UKF 0.59 / 0.66, iSAM2 0.74 / 0.68, batch 0.83 / 0.98;
+# unknown EKF 0.69 / 0.74, ekf_thesis 0.69 / 0.74, UKF 0.55 / 0.66, iSAM2 0.18 / 0.55.
+# Deployed mhekf 0.57 / 0.65 (one hypothesis: the EKF), rbpf 0.46 / 0.64 (100 particles with
+# range calibration). With the standstill's 0.46 m before: EKF 0.60 / 0.66 and 0.26 / 0.51,
+# UKF 0.61 / 0.67 and 0.65 / 0.67, iSAM2 0.80 / 0.73 and 0.11 / 0.52.
 # Bounds: the measurement plus about 12 % and 0.04 m, so that a regression fails.
 # ekf_fej = ekf on Plaza 2 (its beacons do not range each other, so no range is a
 # node-node one).
-DEPLOYED_BOUNDS = {"ekf": (0.71, 0.78), "ekf_thesis": (0.71, 0.78), "ukf": (0.73, 0.79),
-                   "isam2": (0.94, 0.85), "batch": (1.07, 1.2), "ekf_fej": (0.71, 0.78),
-                   "mhekf": (0.71, 0.78), "rbpf": (1.1, 0.98)}
-UNKNOWN_BOUNDS = {"ekf": (0.34, 0.61), "ekf_thesis": (0.34, 0.61), "ukf": (0.76, 0.79),
-                  "isam2": (0.16, 0.62), "ekf_fej": (0.34, 0.61)}
+DEPLOYED_BOUNDS = {"ekf": (0.68, 0.77), "ekf_thesis": (0.68, 0.77), "ukf": (0.7, 0.78),
+                   "isam2": (0.87, 0.8), "batch": (0.97, 1.14), "ekf_fej": (0.68, 0.77),
+                   "mhekf": (0.68, 0.77), "rbpf": (0.56, 0.75)}
+UNKNOWN_BOUNDS = {"ekf": (0.81, 0.87), "ekf_thesis": (0.81, 0.87), "ukf": (0.66, 0.78),
+                  "isam2": (0.24, 0.65), "ekf_fej": (0.81, 0.87)}
 # Unknown mode of rbpf and mhekf: MULTIMODAL_UNKNOWN_BOUNDS below.
 UNKNOWN_OPTIONS: dict[str, dict] = {}
 DEPLOYED_OPTIONS: dict[str, dict] = {}
@@ -334,18 +335,17 @@ def test_plaza_unknown_bounds(plaza, name):
     assert result.beacon_rmse_m < beacon_max
     assert result.path_rmse_m < path_max
     # with the frame pinned at the start pose the solution is hardly rotated (measured:
-    # EKF -0.4 deg, UKF -0.7 deg, iSAM2 -0.1 deg)
+    # EKF -0.95 deg, UKF -0.6 deg, iSAM2 -0.3 deg)
     assert abs(math.degrees(result.alignment_rotation_rad)) < 1.2
     assert abs(result.output.extras["range_scale_error"] - 0.07) < 0.02
 
 
 # Unknown mode of the multi-modal estimators, measured 2026-12-15 (seed 0) with the range
-# sigma of the one standstill threshold (0.46 m): rbpf 2.23 / 1.72 m, mhekf 2.15 / 1.88 m.
-# Both depend on the range sigma more than its own uncertainty allows (mhekf 0.55 / 0.65 m
-# at 0.436 m, the sigma of the 0.02 m/s threshold; 1.89 / 1.69 m at 0.5 m; rbpf 1.10 / 0.87,
-# 2.23 / 1.72, 1.67 / 1.23 m), which is for issue 11; before (0.436 m): rbpf 1.23 / 0.97 m
-# (seeds 1-3: 1.39 / 1.12, 1.20 / 0.99, 2.04 / 1.71), mhekf 0.53 / 0.64 m. Bounds: +12 %.
-MULTIMODAL_UNKNOWN_BOUNDS = {"rbpf": (2.5, 1.93), "mhekf": (2.41, 2.11)}
+# sigma from the drive (0.56 m): rbpf 2.26 / 1.65 m, mhekf 1.49 / 1.36 m. Both depend on the
+# range sigma more than its own uncertainty allows (mhekf 0.55 / 0.65 m at 0.436 m, the
+# standstill sigma of the 0.02 m/s threshold, 2.15 / 1.88 m at 0.464 m, 1.89 / 1.69 m at
+# 0.5 m; rbpf 1.10 / 0.87, 2.23 / 1.72, 1.67 / 1.23 m), which is for issue 11. Bounds: +12 %.
+MULTIMODAL_UNKNOWN_BOUNDS = {"rbpf": (2.57, 1.89), "mhekf": (1.7, 1.56)}
 
 
 @needs_plaza

@@ -60,21 +60,21 @@ def test_later_start_starts_at_the_truth(plaza):
 
 
 # measured on 2026-12-15 (benchmarks/bench_plaza_variants.py; range sigma from the
-# recording's standstill or the CMU radios' 0.46 m, unknown mode pinned at the start pose, a
-# turn-rate bias state where no standstill calibrates it, nodes placed together), bounds
-# about 10 % above: beacon RMSE, path RMSE [m]. The start 60 s in is where placing nodes
-# together matters (EKF 2.20 / 2.01 m placed one at a time).
+# recording's own drive, unknown mode pinned at the start pose, a turn-rate bias state where
+# no standstill calibrates it, nodes placed together), bounds about 10 % above: beacon RMSE,
+# path RMSE [m]. The start 30 s in is where the honest range sigma matters most (EKF
+# 3.74 / 3.21 m with the standstill's 0.46 m).
 MEASURED = {
-    ("ekf", "standstill", "deployed"): (0.66, 0.72),
-    ("ekf", "standstill", "unknown"): (0.41, 0.61),
-    ("ekf", "without beacon 0", "deployed"): (0.37, 0.43),
-    ("ekf", "without beacon 0", "unknown"): (0.29, 0.57),
-    ("ekf", "start at 60 s", "unknown"): (1.10, 1.07),
-    ("ekf", "start at 120 s", "deployed"): (0.70, 0.87),
-    ("ekf", "start at 120 s", "unknown"): (0.62, 0.92),
-    ("ukf", "standstill", "unknown"): (0.74, 0.75),
-    ("ukf", "without beacon 0", "unknown"): (0.84, 0.83),
-    ("ukf", "start at 120 s", "unknown"): (0.58, 0.73),
+    ("ekf", "standstill", "deployed"): (0.63, 0.70),
+    ("ekf", "standstill", "unknown"): (0.77, 0.83),
+    ("ekf", "without beacon 0", "deployed"): (0.35, 0.42),
+    ("ekf", "without beacon 0", "unknown"): (0.63, 0.76),
+    ("ekf", "start at 30 s", "unknown"): (1.75, 1.77),
+    ("ekf", "start at 120 s", "deployed"): (0.70, 0.84),
+    ("ekf", "start at 120 s", "unknown"): (0.46, 0.65),
+    ("ukf", "standstill", "unknown"): (0.66, 0.75),
+    ("ukf", "without beacon 0", "unknown"): (0.60, 0.73),
+    ("ukf", "start at 120 s", "unknown"): (0.65, 0.71),
 }
 
 
@@ -82,7 +82,7 @@ MEASURED = {
 def test_filters_on_variants_near_measured(plaza, estimator, variant, mode):
     rec = {"standstill": lambda: longer_standstill(plaza, 24.0),
            "without beacon 0": lambda: drop_beacon(plaza, 0),
-           "start at 60 s": lambda: later_start(plaza, 60.0),
+           "start at 30 s": lambda: later_start(plaza, 30.0),
            "start at 120 s": lambda: later_start(plaza, 120.0)}[variant]()
     res = evaluate_recording(rec, estimator, mode)
     beacon, path = MEASURED[(estimator, variant, mode)]

@@ -92,6 +92,9 @@ def test_real_standstill_keeps_the_heading_covariance(plaza, name):
 # EKF, the UKF and iSAM2 (before the range sigma came from the standstill and the frame was
 # pinned at the start: EKF 92 %, UKF 58 %); the test requires 97 %.
 NEES_SHARE_REQUIRED = 0.97
+# median single-range NIS over the chi-square(1) median, Plaza 2 unknown mode, measured
+# 2026-12-15 with the range sigma from the drive (0.56 m)
+NIS_MEDIAN_MEASURED = {"ekf": 1.08, "ukf": 0.95, "isam2": 0.51}
 
 
 @needs_plaza
@@ -100,8 +103,8 @@ def test_unknown_mode_error_inside_its_own_three_sigma(plaza, name):
     """Honest uncertainty on real data: the rover position error against RTK ground truth
     stays inside the estimator's own 3-sigma ellipse for most of the drive; the median NIS
     of single ranges against the chi-square(1) median (0.455) stays near its measured value
-    (EKF 1.76, UKF 1.52, iSAM2 0.68: ranges while driving are noisier than at the standstill
-    the range sigma is taken from, docs/datasets.md)."""
+    (:data:`NIS_MEDIAN_MEASURED`), and the filters' inside 0.8-1.25: honest with the range
+    sigma from the drive (with the standstill's, 1.55 EKF and 1.36 UKF)."""
     res = evaluate_recording(plaza, name, "unknown")
     err = res.output.rover_pose[:, :2] - plaza.true_poses[:, :2]
     cov = res.output.rover_cov[:, :2, :2]
@@ -111,7 +114,9 @@ def test_unknown_mode_error_inside_its_own_three_sigma(plaza, name):
     assert res.inside_3sigma == pytest.approx(share)  # what `phalanx evaluate` prints
     single = res.output.nis[res.output.nis_dof == 1]
     ratio = float(np.median(single)) / chi2.median(1)
-    assert ratio < 2.0, f"median NIS {ratio:.2f} x the chi-square median"
+    assert abs(ratio / NIS_MEDIAN_MEASURED[name] - 1.0) < 0.15, f"median NIS {ratio:.2f}"
+    if name != "isam2":  # a smoother's innovations come from relinearised estimates
+        assert 0.8 < ratio < 1.25, f"median NIS {ratio:.2f} x the chi-square median"
     assert res.nis_median_ratio == pytest.approx(ratio)
 
 

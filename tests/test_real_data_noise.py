@@ -1,4 +1,5 @@
-"""Honest real-data uncertainty: the range noise taken from a recording's own standstill, and
+"""Honest real-data uncertainty: the range noise taken from a recording's own drive or
+standstill, and
 unknown mode's frame pinned at the start pose with the start pose's uncertainty composed
 into the reported covariances afterwards (known answers on synthetic recordings)."""
 
@@ -11,7 +12,11 @@ import numpy as np
 import pytest
 
 from phalanx.datasets.evaluate import range_sigma, with_start_uncertainty
-from phalanx.datasets.recording import Recording, standstill_range_spread
+from phalanx.datasets.recording import (
+    Recording,
+    driving_range_spread,
+    standstill_range_spread,
+)
 from phalanx.estimators.base import Estimate, EstimatorOutput
 from phalanx.events import ROVER
 
@@ -38,14 +43,23 @@ def _recording(rng: np.random.Generator, sigma_m: float, still_steps: int,
         range_to=r_to, range_m=true + rng.normal(0.0, sigma_m, 2 * k), sigma_range_m=0.3)
 
 
+# spread function, still / moving records, ranges it should rest on, groups (pairs)
+SPREADS = {"standstill": (standstill_range_spread, 100, 50, 200, "n_groups"),
+           "driving": (driving_range_spread, 50, 300, 250, "n_pairs")}
+
+
+@pytest.mark.parametrize("kind", sorted(SPREADS))
 @pytest.mark.parametrize("sigma_m", [0.1, 0.45, 1.0])
-def test_standstill_spread_recovers_the_range_noise(sigma_m):
-    """Over 20 seeds the standstill estimate's median is within 5 % of the true noise and
-    every estimate within 25 % (2 x 100 ranges per seed); the moving part is not used."""
-    est = [standstill_range_spread(_recording(np.random.default_rng(s), sigma_m, 100))
+def test_spread_recovers_the_range_noise(kind, sigma_m):
+    """Over 20 seeds the estimate's median is within 5 % of the true noise and every
+    estimate within 25 %: the standstill spread from 2 x 100 still ranges (the moving part
+    not used), the driving spread (local quadratics, 1 m/s past two beacons) from the first
+    250 of 2 x 300 driving ranges (the standstill before not used)."""
+    spread, still, moving, n, groups = SPREADS[kind]
+    est = [spread(_recording(np.random.default_rng(s), sigma_m, still, moving))
            for s in range(20)]
     ratio = np.array([e.sigma_m for e in est]) / sigma_m
-    assert all(e.n_ranges == 200 and e.n_groups == 2 for e in est)
+    assert all(e.n_ranges == n and getattr(e, groups) == 2 for e in est)
     assert abs(np.median(ratio) - 1.0) < 0.05
     assert np.all(np.abs(ratio - 1.0) < 0.25)
 
@@ -61,12 +75,28 @@ def test_standstill_spread_needs_a_standstill_and_ignores_outliers():
     assert 0.3 <= spread < 0.4  # a plain standard deviation would be about 4.5 m
 
 
-def test_range_sigma_order_stated_then_standstill_then_loader():
-    rec = _recording(np.random.default_rng(2), 0.5, 100)
+def test_driving_spread_needs_driving_and_ignores_outliers():
+    rng = np.random.default_rng(3)
+    assert math.isnan(driving_range_spread(_recording(rng, 0.3, 100, 0)).sigma_m)
+    assert math.isnan(driving_range_spread(_recording(rng, 0.3, 100, 20)).sigma_m)  # < 50
+    rec = _recording(rng, 0.3, 0, 300)
+    z = rec.range_m.copy()
+    z[rng.choice(z.size, 60, replace=False)] += 15.0  # 10 % non-line-of-sight outliers
+    spread = driving_range_spread(replace(rec, range_m=z)).sigma_m
+    # each outlier down-weighted in its windows (measured 0.39 m; unweighted windows give
+    # 0.60 m here, a plain standard deviation about 4.5 m)
+    assert 0.3 <= spread < 0.45
+
+
+def test_range_sigma_order_stated_then_driving_then_standstill_then_loader():
+    rec = _recording(np.random.default_rng(2), 0.5, 100, 100)
     sigma, source = range_sigma(rec)
-    assert abs(sigma - 0.5) < 0.1 and "standstill" in source
+    assert abs(sigma - 0.5) < 0.1 and "while driving" in source
     assert range_sigma(replace(rec, sigma_range_stated=True)) == (0.3, "stated by the file")
-    moving = _recording(np.random.default_rng(2), 0.5, 0)
+    still = _recording(np.random.default_rng(2), 0.5, 100, 20)  # too little driving
+    sigma, source = range_sigma(still)
+    assert abs(sigma - 0.5) < 0.1 and "standstill" in source
+    moving = _recording(np.random.default_rng(2), 0.5, 0, 20)
     assert range_sigma(moving)[0] == 0.3 and "loader" in range_sigma(moving)[1]
 
 

@@ -60,8 +60,9 @@ DEFAULT_SIGMA_RANGE_M = 0.46
 ranges during its 21 s initial standstill (97 ranges to 4 beacons, robust;
 :func:`~phalanx.datasets.recording.standstill_range_spread`), a property of the radios
 measured without ground truth (0.44 m from 85 ranges while the standstill threshold was
-0.02 m/s, which cut the standstill at 17 s). A recording with its own standstill uses its
-own (:func:`phalanx.datasets.evaluate.range_sigma`). Before: an assumed 0.3 m."""
+0.02 m/s, which cut the standstill at 17 s). A recording with enough ranges while driving
+or at a standstill uses its own spread (:func:`phalanx.datasets.evaluate.range_sigma`), so
+this is used only without either. Before: an assumed 0.3 m."""
 
 HEADING_AGREEMENT_RAD = math.radians(20.0)
 """A heading convention is accepted when its median difference to travel is below this."""

@@ -21,6 +21,7 @@ from phalanx.datasets.recording import (
     STANDSTILL_SPEED_MPS,
     Mode,
     Recording,
+    driving_range_spread,
     remove_turn_rate_bias,
     standstill_range_spread,
     standstill_turn_rate_bias,
@@ -152,19 +153,25 @@ def range_sigma(recording: Recording, standstill_speed_mps: float = STANDSTILL_S
     """The range std the estimators are told on ``recording`` and where it comes from.
 
     A file that states its range noise (a pyfg variance) is taken at its word; otherwise
-    the spread of the ranges while the rover stands still
-    (:func:`~phalanx.datasets.recording.standstill_range_spread`), which needs neither
-    ground truth nor an estimator; without a standstill with ranges, the loader's value
-    for its radios. No ground truth is used.
+    the spread of the ranges while the rover drives
+    (:func:`~phalanx.datasets.recording.driving_range_spread`: most ranges are taken while
+    driving, and they are noisier than at a standstill); without enough of those, the
+    spread while it stands still
+    (:func:`~phalanx.datasets.recording.standstill_range_spread`); without either, the
+    loader's value for its radios. Both spreads need neither ground truth nor an estimator.
     """
     if recording.sigma_range_stated:
         return recording.sigma_range_m, "stated by the file"
+    driving = driving_range_spread(recording, standstill_speed_mps)
+    if math.isfinite(driving.sigma_m):
+        return driving.sigma_m, (f"spread of {driving.n_ranges} ranges while driving "
+                                 f"({driving.n_pairs} radio pairs)")
     spread = standstill_range_spread(recording, standstill_speed_mps)
     if math.isfinite(spread.sigma_m):
         return spread.sigma_m, (f"spread of {spread.n_ranges} ranges at a standstill "
                                 f"({spread.n_groups} radio pairs and stretches)")
-    return recording.sigma_range_m, ("the loader's value for its radios (no standstill with "
-                                     "ranges)")
+    return recording.sigma_range_m, ("the loader's value for its radios (no stretch with "
+                                     "enough ranges to measure it on)")
 
 
 def with_start_uncertainty(

@@ -308,6 +308,122 @@ def standstill_range_spread(
     return StandstillRangeSpread(sigma, n, n_groups)
 
 
+DRIVING_RANGE_WINDOW = 5
+"""Consecutive ranges of one radio pair that a local quadratic in time is fitted to."""
+
+DRIVING_RANGES_FIRST = 250
+"""The driving range spread rests on this many ranges, the first ones taken while driving."""
+
+DRIVING_RANGES_MIN = 50
+"""Fewest driving ranges that give a driving range spread."""
+
+
+@dataclass(frozen=True)
+class DrivingRangeSpread:
+    """The range noise a recording shows while its rover drives.
+
+    Attributes
+    ----------
+    sigma_m : robust standard deviation (m): 1.4826 x the median absolute deviation of the
+        normalized residuals of each range from a quadratic in time fitted to it and its
+        neighbours of the same radio pair; NaN when fewer than :data:`DRIVING_RANGES_MIN`
+        ranges qualify.
+    n_ranges, n_pairs : ranges and radio pairs it rests on.
+    """
+
+    sigma_m: float
+    n_ranges: int
+    n_pairs: int
+
+
+def _local_quadratic_residuals(t: FloatArray, z: FloatArray, centre: IntArray,
+                               window: int, scale_m: float | None = None) -> FloatArray:
+    """Residual of ``z[i]`` from the quadratic in time fitted to the ``window`` ranges
+    centred on it, for each ``i`` in ``centre``, divided by ``sqrt(1 - h_ii)`` (its
+    leverage) so that each has the range noise's variance where the quadratic holds.
+    With ``scale_m`` the fit is Huber-weighted (k = 1.5 ``scale_m``, a few reweightings),
+    so that one outlier in a window does not move its neighbours' residuals."""
+    half = window // 2
+    out = np.empty(centre.shape[0])
+    for j, i in enumerate(centre):
+        tt = t[i - half:i + half + 1] - t[i]
+        zz = z[i - half:i + half + 1]
+        a = np.column_stack([np.ones(window), tt, tt**2])
+        w = np.ones(window)
+        for _ in range(1 if scale_m is None else 5):
+            aw = a * w[:, None]
+            coef = np.linalg.lstsq(aw, zz * w, rcond=None)[0]
+            res = zz - a @ coef
+            if scale_m is not None:
+                u = np.abs(res) / (1.5 * scale_m)
+                w = np.sqrt(np.minimum(1.0, 1.0 / np.maximum(u, 1e-12)))
+        hat = a @ np.linalg.pinv(a)
+        out[j] = res[half] / math.sqrt(max(1.0 - hat[half, half], 1e-12))
+    return out
+
+
+def driving_range_spread(
+    recording: Recording,
+    speed_threshold_mps: float = STANDSTILL_SPEED_MPS,
+    window: int = DRIVING_RANGE_WINDOW,
+    first: int = DRIVING_RANGES_FIRST,
+    min_ranges: int = DRIVING_RANGES_MIN,
+) -> DrivingRangeSpread:
+    """Range noise while driving, from the ranges alone (no ground truth, no estimator).
+
+    The true range from a moving rover to a static beacon is a smooth function of time: over
+    a few seconds a quadratic follows it to centimetres (at 4 m/s and 10 m or more from the
+    beacon), so the residual of each range from the quadratic fitted to it and its
+    neighbours of the same pair is range noise. A range counts when the odometry step it
+    attaches to moves (above ``speed_threshold_mps``) and its ``window`` ranges span at most
+    1.5 times the pair's median spacing per gap (no dropouts); the first ``first`` such ranges
+    in time are used (a calibration over the start of the drive, about a minute on Plaza 2).
+    Robust (median absolute deviation), so that NLOS outliers do not inflate it. Rover-beacon
+    pairs of one-rover recordings only (a team: NaN).
+    """
+    none = DrivingRangeSpread(math.nan, 0, 0)
+    if recording.n_rovers != 1 or recording.n_steps == 0 or recording.n_ranges < window:
+        return none
+    steps = recording.range_steps()
+    moving_row = np.abs(recording.odometry[:, 2]) > speed_threshold_mps
+    moving_step = np.concatenate([[moving_row[0]], moving_row])
+    half = window // 2
+    times, residuals, pair_of = [], [], []
+    fits: list[tuple[FloatArray, FloatArray, IntArray]] = []
+    pairs = np.stack([recording.range_from, recording.range_to], axis=1)
+    for p, pair in enumerate(np.unique(pairs[(pairs == ROVER).any(axis=1)], axis=0)):
+        m = (pairs == pair).all(axis=1) & (steps >= 0)
+        t, z, st = recording.range_t_s[m], recording.range_m[m], steps[m]
+        if t.size < window:
+            continue
+        idx = np.arange(half, t.size - half)
+        span = t[idx + half] - t[idx - half]
+        ok = moving_step[st[idx]] & (span <= 1.5 * (window - 1) * np.median(np.diff(t)))
+        idx = idx[ok]
+        fits.append((t, z, idx))
+        times.append(t[idx])
+        residuals.append(_local_quadratic_residuals(t, z, idx, window))
+        pair_of.append(np.full(idx.size, p))
+    if not times:
+        return none
+    order = np.argsort(np.concatenate(times), kind="stable")[:first]
+    if order.size < min_ranges:
+        return none
+    e = np.concatenate(residuals)[order]
+    sigma = _mad_sigma(e)
+    # again with the windows Huber-weighted at that scale: an outlier spoils one residual,
+    # not its whole window's
+    e = np.concatenate([_local_quadratic_residuals(tp, zp, idx, window, sigma)
+                        for tp, zp, idx in fits])[order]
+    return DrivingRangeSpread(_mad_sigma(e), int(e.size),
+                              int(np.unique(np.concatenate(pair_of)[order]).size))
+
+
+def _mad_sigma(e: FloatArray) -> float:
+    """1.4826 x the median absolute deviation: a Gaussian std robust to outliers."""
+    return 1.4826 * float(np.median(np.abs(e - np.median(e))))
+
+
 def remove_turn_rate_bias(recording: Recording, bias_radps: float) -> Recording:
     """A copy of ``recording`` whose odometry turn rates have ``bias_radps`` subtracted."""
     od = recording.odometry.copy()
