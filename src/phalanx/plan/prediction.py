@@ -448,6 +448,14 @@ def _rmse_samples(
     return np.sqrt(np.einsum("ij,ij->i", e, e) / per)
 
 
+ONE_BLAS_THREAD = threadpool_limits.wrap(limits=1)
+"""Decorator of the planner's entry points: their matrices are small (at most a few hundred
+wide), where BLAS threads only spin; on the 2 shared cores of docs/benchmarks.md two
+threads made the default prediction 2-3x and the 50-node one 1.1-1.5x as expensive in CPU
+time, and the default suggestion 1.2x, with the same numbers."""
+
+
+@ONE_BLAS_THREAD
 def predict(
     scenario: Scenario,
     estimator: str | None = None,
@@ -470,18 +478,6 @@ def predict(
         launch and motion models, :mod:`phalanx.plan._kernels`); False: the analysis of the
         linearized filter (a lower bound of the EKF's error after long launches).
     """
-    # One BLAS thread: the matrices here are small (at most a few hundred wide), where
-    # BLAS threads only spin; on the 2 shared cores of docs/benchmarks.md two threads made
-    # the default prediction 2-3x and the 50-node one 1.1-1.5x as expensive in CPU time,
-    # with the same numbers.
-    with threadpool_limits(limits=1):
-        return _predict(scenario, estimator, draws, seed, samples, second_order)
-
-
-def _predict(
-    scenario: Scenario, estimator: str | None, draws: int, seed: int, samples: int,
-    second_order: bool,
-) -> Prediction:
     start = time.perf_counter()
     name = estimator or scenario.estimator.name
     if draws < 0:

@@ -36,6 +36,7 @@ import numpy as np
 from phalanx.errors import ConfigError
 from phalanx.experiments.generators import STRATEGIES, Polyline, plan_strategy, rover_coverage_m
 from phalanx.plan.prediction import (
+    ONE_BLAS_THREAD,
     Prediction,
     analyse_draw,
     nominal_geometry,
@@ -475,6 +476,7 @@ class Suggestion:
     log: list[str]
 
 
+@ONE_BLAS_THREAD
 def suggest(
     scenario: Scenario,
     anchors: int = 0,
