@@ -51,7 +51,8 @@ Options (``EstimatorSetup.options``):
     (docs/terrain.md "Node heights as states"). Refused on flat ground without heights.
 
 Every option runs in the one compiled whole-stream loop except ``iterations > 1`` and
-``node_height = "state"``, which drive the compiled kernels event by event.
+``node_height = "state"`` without a map (a 3-D recording), which drive the compiled kernels
+event by event.
 """
 
 from __future__ import annotations
