@@ -5,7 +5,8 @@ default scenario (the reference for "keeps its speed": run this script once with
 on the same machine, and compare ``default_ekf_us_per_range``).
 
     python benchmarks/bench_team.py [--repeat 5] [--single-only] [--crb-runs 150]
-        [--smoother-poses 2500 --smoother-estimators ekf,isam2,batch --smoother-rovers 1,2,4]
+        [--smoother-poses 2500 --smoother-estimators "ekf,isam2,isam2(fixed_lag_s=30),batch"
+         --smoother-rovers 1,2,4 --smoother-seed 5]
 
 Every figure is the median of ``--repeat`` timed runs after one warm-up run (numba
 compilation excluded), with the min-max spread.
@@ -67,56 +68,49 @@ def team(repeat: int) -> None:
               f"{1e3 * med:7.1f} ({1e3 * lo:.1f}-{1e3 * hi:.1f})  {1e6 * med / n:8.3f}")
 
 
-def long_team(n_rovers: int, poses: int, n_nodes: int = 12):
-    """``n_rovers`` rovers, each ``poses`` steps (1 s, 0.2 m/s) back and forth along its own
-    east-west lane of the team study's 60 m x 40 m area, sharing ``n_nodes`` nodes launched
-    along the first leg (node 0 an anchor), ranging each other within 30 m."""
-    from phalanx.scenario.model import Scenario
-
-    length, width, speed = 60.0, 40.0, 0.2
-    legs = max(1, round(poses * speed / length))
-    share = [n_nodes // n_rovers + (r < n_nodes % n_rovers) for r in range(n_rovers)]
-    rovers, node = [], 0
-    for r in range(n_rovers):
-        y = width * (r + 0.5) / n_rovers
-        nodes = []
-        for j in range(share[r]):
-            nodes.append({"launch_at_distance_m": length * (j + 0.5) / share[r],
-                          "range_m": 10.0, "azimuth_deg": 90.0 if j % 2 else -90.0,
-                          "anchor": node == 0})
-            node += 1
-        rovers.append({"start_xy_m": (0.0, y), "speed_mps": speed, "dt_s": 1.0,
-                       "waypoints_m": [(length if i % 2 == 0 else 0.0, y) for i in range(legs)],
-                       "nodes": nodes})
-    return Scenario.model_validate({"name": f"long_team_{n_rovers}x{poses}", "rovers": rovers})
-
-
-def smoothers(poses: int, estimators: tuple[str, ...], team_sizes: tuple[int, ...]) -> None:
+def smoothers(poses: int, estimators: str, team_sizes: tuple[int, ...], seed: int) -> None:
     """One timed run each (the smoothers compile nothing; ``--repeat`` does not apply) of
-    the joint estimators on :func:`long_team`: wall and CPU time (the CPU time is the
-    figure to compare on a shared machine), the pooled rover and the node RMSE."""
-    from phalanx.estimators import make_estimator
-    from phalanx.simulation.team import simulate_team_truth, team_metrics, team_setup
+    the joint estimators (``"isam2,isam2(fixed_lag_s=30)"``: the grammar of ``phalanx
+    compare --estimators``) on :func:`~phalanx.simulation.team.lane_team`: wall and CPU time
+    (the CPU time is the figure to compare on a shared machine), the pooled rover RMSE of
+    the online and, for the smoothers, the smoothed paths, and the node RMSE."""
+    from dataclasses import replace
 
-    print(f"joint smoothers, {poses} poses per rover")
-    print("estimator  rovers  steps  ranges  rover-rover  wall_s   cpu_s  cpu_us/range  "
-          "rover_rmse  node_rmse")
+    from phalanx.estimators import make_estimator
+    from phalanx.experiments.compare import parse_estimator_specs
+    from phalanx.simulation.team import lane_team, simulate_team_truth, team_metrics, team_setup
+
+    print(f"joint smoothers, {poses} poses per rover, seed {seed}")
+    print("estimator                rovers  steps  ranges  rover-rover  wall_s   cpu_s  "
+          "cpu_us/range  rover_rmse  smoothed  node_rmse")
     for n_rovers in team_sizes:
-        sc = long_team(n_rovers, poses)
-        truth, stream, told = simulate_team_truth(sc, np.random.default_rng(5))
-        setup = team_setup(sc, truth, told)
+        sc = lane_team(n_rovers, poses)
+        truth, stream, told = simulate_team_truth(sc, np.random.default_rng(seed))
         n = stream.range_m.shape[0]
         rr = int(np.sum((stream.range_member < 0) & (stream.range_other < 0)))
-        for name in estimators:
-            if name == "ekf":
-                make_estimator(name, setup).run(stream)  # compile
+        for spec in parse_estimator_specs(estimators, sc):
+            setup = replace(team_setup(sc, truth, told), options=spec.options)
+            if spec.name == "ekf":
+                make_estimator(spec.name, setup).run(stream)  # compile
             start, cpu = time.perf_counter(), time.process_time()
-            out = make_estimator(name, setup).run(stream)
+            out = make_estimator(spec.name, setup).run(stream)
             wall, cpu = time.perf_counter() - start, time.process_time() - cpu
             m = team_metrics(truth, out)
-            print(f"{name:<9}  {n_rovers:>6}  {stream.n_steps:>5}  {n:>6}  {rr:>11}  "
+            smoothed = out.extras.get("smoothed_team_pose", out.team_pose)
+            if spec.name == "batch" or n_rovers == 1:  # the batch reports smoothed paths
+                smoothed = out.team_pose
+            print(f"{spec.label:<23}  {n_rovers:>6}  {stream.n_steps:>5}  {n:>6}  {rr:>11}  "
                   f"{wall:6.1f}  {cpu:6.1f}  {1e6 * cpu / n:8.1f}  "
-                  f"{m.pooled_rover_rmse_m:10.3f}  {m.node_rmse_m:9.3f}", flush=True)
+                  f"{m.pooled_rover_rmse_m:10.3f}  {_path_rmse(truth, smoothed):8.3f}  "
+                  f"{m.node_rmse_m:9.3f}", flush=True)
+
+
+def _path_rmse(truth, team_pose) -> float:
+    """Pooled position RMSE (m) of a team's paths (K+1, R, 3) against the truth."""
+    if team_pose is None:
+        return float("nan")
+    d = team_pose[:, :, :2] - truth.team_poses[:, :, :2]
+    return float(np.sqrt(np.mean(np.sum(d**2, axis=2))))
 
 
 def crb(runs: int) -> None:
@@ -151,8 +145,9 @@ def main() -> None:
     ap.add_argument("--smoother-poses", type=int, default=0,
                     help="also the joint isam2/batch (and ekf) on 1-4 rovers of this many "
                          "poses each (the issue's figure: 2500)")
-    ap.add_argument("--smoother-estimators", default="ekf,isam2,batch")
+    ap.add_argument("--smoother-estimators", default="ekf,isam2,isam2(fixed_lag_s=30),batch")
     ap.add_argument("--smoother-rovers", default="1,2,4")
+    ap.add_argument("--smoother-seed", type=int, default=5)
     args = ap.parse_args()
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"load average {os.getloadavg()[0]:.1f}")
@@ -162,8 +157,8 @@ def main() -> None:
     if args.crb_runs:
         crb(args.crb_runs)
     if args.smoother_poses:
-        smoothers(args.smoother_poses, tuple(args.smoother_estimators.split(",")),
-                  tuple(int(r) for r in args.smoother_rovers.split(",")))
+        smoothers(args.smoother_poses, args.smoother_estimators,
+                  tuple(int(r) for r in args.smoother_rovers.split(",")), args.smoother_seed)
 
 
 if __name__ == "__main__":

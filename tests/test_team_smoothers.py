@@ -147,3 +147,63 @@ def test_isam2_handle_is_the_solvers_own_linearization_point():
     est.run(stream)
     solved = est.isam.calculateEstimate().size()
     assert solved > 20 and est._theta.size() == solved
+
+
+def _lane_run(lag_s: float | None, stop_rover_1: bool = False):
+    """Joint iSAM2 on a two-rover lane team (300 steps each, 12 nodes), plain or with a
+    fixed lag; rover 1 optionally stops halfway while rover 0 drives on (it keeps being
+    ranged)."""
+    from phalanx.scenario.model import Scenario
+    from phalanx.simulation.team import lane_team, simulate_team_truth, team_setup
+
+    sc = lane_team(2, 300)
+    if stop_rover_1:
+        doc = sc.model_dump(exclude_unset=True)
+        rover = doc["rovers"][1]
+        rover["waypoints_m"] = [(30.0, rover["start_xy_m"][1])]
+        for node in rover["nodes"]:
+            node["launch_at_distance_m"] /= 2
+        sc = Scenario.model_validate(doc)
+    truth, stream, told = simulate_team_truth(sc, np.random.default_rng(1))
+    options = {} if lag_s is None else {"fixed_lag_s": lag_s}
+    est = make_estimator("isam2", replace(team_setup(sc, truth, told), options=options))
+    return est, est.run(stream)
+
+
+def test_fixed_lag_isam2_marginalizes_without_changing_the_online_estimate():
+    """``fixed_lag_s``: the window stays bounded (all 1,216 variables of the plain run
+    against at most 1.5 lags of keyframes), while the online paths and the map equal the
+    plain iSAM2's (marginalizing at the linearization point iSAM2 keeps anyway is exact;
+    measured 1e-12). With a lag longer than the run nothing leaves the window and the
+    smoothed paths are the plain ones too, from fewer factors (each node pair's fused
+    factor is replaced, not added to). A short lag (20 s) moves the online paths by
+    millimetres (measured 4.7 mm) and its smoothed paths are every keyframe's estimate
+    when it left the window, for every step."""
+    plain_est, plain = _lane_run(None)
+    whole_est, whole = _lane_run(1e4)
+    np.testing.assert_allclose(whole.team_pose, plain.team_pose, atol=1e-9)
+    np.testing.assert_allclose(whole.final.node_xy, plain.final.node_xy, atol=1e-9)
+    np.testing.assert_allclose(whole.extras["smoothed_team_pose"],
+                               plain.extras["smoothed_team_pose"], atol=1e-9)
+    assert (whole_est.isam.getFactorsUnsafe().nrFactors()
+            < plain_est.isam.getFactorsUnsafe().nrFactors() - 500)
+    lag_est, lag = _lane_run(60.0)
+    np.testing.assert_allclose(lag.team_pose, plain.team_pose, atol=1e-6)
+    np.testing.assert_allclose(lag.final.node_xy, plain.final.node_xy, atol=1e-6)
+    # 2 rovers x (pose + odometry scale) per 1 s keyframe over 1.5 lags, and 12 nodes
+    assert plain_est._theta.size() > 1200 and lag_est._theta.size() <= 2 * 2 * 91 + 12
+    short_est, short = _lane_run(20.0)
+    assert 1e-4 < np.abs(short.team_pose - plain.team_pose).max() < 0.02
+    smoothed = short.extras["smoothed_team_pose"]
+    assert smoothed.shape == plain.team_pose.shape and np.all(np.isfinite(smoothed))
+    assert short_est._theta.size() <= 2 * 2 * 31 + 12
+
+
+def test_fixed_lag_keeps_a_stopped_rovers_keyframe():
+    """A rover that stops halfway keeps its last keyframe in the window (others still range
+    it) and the run equals the plain iSAM2's."""
+    plain = _lane_run(None, stop_rover_1=True)[1]
+    est, lag = _lane_run(20.0, stop_rover_1=True)
+    assert est.isam.valueExists(est.chains[1].kf_key)
+    assert est.chains[1].kf_step < est.chains[0].kf_step - 100
+    np.testing.assert_allclose(lag.team_pose, plain.team_pose, atol=1e-6)

@@ -61,6 +61,18 @@ each odometry factor's heading sigma is floored at ``min_step_heading_sigma_rad`
 per step) to stay well conditioned. An indeterminate system still left ends in a
 :class:`~phalanx.errors.SolverError` naming the variable (exit code 2 in the CLI).
 
+Fixed lag (``fixed_lag_s``, default off): iSAM2 keeps only the keyframes of the last
+``fixed_lag_s`` seconds (and each rover's current one, the nodes and the calibration, which
+stay to the end) and marginalizes the older ones, in batches once the oldest is half a lag
+past (each marginalization re-eliminates the window), into a linear prior on what they
+were tied to (``ISAM2.marginalizeLeaves``); the nodes' and the boundary keyframes'
+linearization points are then fixed. Each node pair's fused range factor is replaced by one
+over all its ranges so far, so that no factor piles up on the nodes. The cost of an update
+then stays bounded instead of growing with the run (iSAM2 gathers every factor of each
+re-eliminated node). The online estimate is the plain iSAM2's wherever the window's start
+is not relinearized; the smoothed paths are each keyframe's estimate when it left the
+window.
+
 A team (``EstimatorSetup.initial_pose`` (R, 3)) is one graph: every rover has its own
 keyframe chain and odometry parameters (keys ``pose_key(k, r)``, ...: rover ``r``'s
 variables are indexed ``k + r 2^40``, so rover 0's keys are the single rover's), one start
@@ -162,6 +174,7 @@ class FactorGraphOptions(StrictModel):
     relinearize_skip: int = Field(10, ge=1)
     relinearize_position_m: float = Field(1.0, gt=0.0)
     update_ranges: int = Field(10, ge=1)
+    fixed_lag_s: float | None = Field(None, gt=0.0)
     parameter_walk_per_sqrt_s: float = Field(3e-4, gt=0.0)
     odometry_parameters: Literal["auto", "chain", "shared"] = "auto"
     min_step_heading_sigma_rad: float = Field(1e-4, gt=0.0)
@@ -917,6 +930,16 @@ class FactorGraphEstimator(Estimator):
         nu2 = (z - predicted) ** 2 / s
         return nu2 <= gate**2, nu2
 
+    def _gate_members(self, z: float, a: int, b: int, where: dict[int, tuple[FloatArray, int]],
+                      dz_off: float, var: float) -> tuple[bool, float]:
+        """:meth:`_gate` for a range between members ``a`` and ``b`` at their current
+        estimates (predicted only when gating: it costs as much as adding the factor)."""
+        if self.options.gate_sigma is None or not self.online_gate:
+            return True, math.nan
+        (p_a, key_a), (p_b, key_b) = self._member_at(a, where), self._member_at(b, where)
+        predicted, us = self._predicted_range(p_a, p_b, dz_off)
+        return self._gate(z, predicted, us, [key_a, key_b], var)
+
     def update_ranges(self, event: RangesEvent) -> None:
         used = rejected = dof = 0
         nis = 0.0
@@ -934,10 +957,8 @@ class FactorGraphEstimator(Estimator):
                 continue
             if a >= 0:  # a node's range to a rover: the rover first, as the rover's own
                 a, b = b, a
-            (p_a, key_a), (p_b, key_b) = self._member_at(a, where), self._member_at(b, where)
             dz_off = self._dz_offset(a, b)
-            predicted, us = self._predicted_range(p_a, p_b, dz_off)
-            ok, nu2 = self._gate(float(z), predicted, us, [key_a, key_b], var)
+            ok, nu2 = self._gate_members(float(z), a, b, where, dz_off, var)
             if not ok:
                 rejected += 1
                 continue
@@ -1086,6 +1107,7 @@ class FactorGraphEstimator(Estimator):
                     self.stats.used -= m
                     self.stats.rejected += m
                     continue
+            mean, m_eff = self._pair_total((a, b), mean, m_eff)
             noise = self._range_noise(sigma / math.sqrt(m_eff))
             if self.setup.lifted:
                 factor = self._lifted_factor(noise, [ka, kb], mean, (None, None), dz_off)
@@ -1093,8 +1115,19 @@ class FactorGraphEstimator(Estimator):
                 factor = _calibrated_range_factor(noise, [ka, kb, CALIBRATION_KEY], mean, None)
             else:
                 factor = gtsam.RangeFactor2(ka, kb, mean, noise)
-            self._add_range(factor, sigma / math.sqrt(m_eff), m)
+            self._add_pair_factor((a, b), factor, sigma / math.sqrt(m_eff), m)
         self.pair_buffer = {}
+
+    def _pair_total(self, pair: tuple[int, int], mean: float, m_eff: float
+                    ) -> tuple[float, float]:
+        """Hook: the mean and effective count of the node pair's ranges the new factor
+        stands for (here the window's own)."""
+        return mean, m_eff
+
+    def _add_pair_factor(self, pair: tuple[int, int], factor: Any, sigma_m: float,
+                         count: int) -> None:
+        """Hook: add the fused range factor of a node pair (here: one more factor)."""
+        self._add_range(factor, sigma_m, count)
 
     def _finish_building(self) -> None:
         self._flush_pairs()
@@ -1197,6 +1230,7 @@ class Isam2Smoother(FactorGraphEstimator):
         params = gtsam.ISAM2Params()
         params.setRelinearizeThreshold(self._thresholds())
         params.relinearizeSkip = self.options.relinearize_skip
+        self._lag = self.options.fixed_lag_s
         self.isam = gtsam.ISAM2(params)
         self._theta = self.isam.getLinearizationPoint()
         """A Python handle on iSAM2's own linearization point (a reference, not a copy).
@@ -1212,6 +1246,16 @@ class Isam2Smoother(FactorGraphEstimator):
         self._rover_cov: list[FloatArray | None] = [None] * len(self.chains)
         """Per rover: the joint covariance of its pose now and its odometry parameters,
         propagated since the last solve (``None``: take it from the solver)."""
+        self._now_s = 0.0
+        self._stamps: dict[int, float] = {}
+        """Fixed lag: the time each variable in the window was last current."""
+        self._retired = gtsam.Values()
+        """Fixed lag: each variable's estimate when it left the window."""
+        self._pair_sums: dict[tuple[int, int], tuple[float, float]] = {}
+        self._pair_slots: dict[tuple[int, int], int] = {}
+        self._pair_pending: dict[tuple[int, int], int] = {}
+        """Fixed lag, node pairs: the sum and count of all their ranges so far, the solver's
+        slot of the one factor that stands for them, and its place in ``new_factors``."""
         self._flush()
 
     def _thresholds(self) -> Any:
@@ -1244,7 +1288,10 @@ class Isam2Smoother(FactorGraphEstimator):
         if self.new_factors.size() == 0 and self.new_values.size() == 0:
             return
         try:
-            self.isam.update(self.new_factors, self.new_values)
+            if self._lag is None:
+                self.isam.update(self.new_factors, self.new_values)
+            else:
+                self._lag_update()
         except RuntimeError as exc:
             if "Indeterminate" not in str(exc):
                 raise
@@ -1260,9 +1307,86 @@ class Isam2Smoother(FactorGraphEstimator):
         self._pending_ranges = 0
         self._rover_cov = [None] * len(self.chains)
 
+    def _lag_update(self) -> None:
+        """One update with a fixed lag: every variable is stamped with the time it was last
+        current. The nodes, the range calibration and each rover's last keyframe and
+        odometry parameters are current until the end (a rover that stops keeps its
+        keyframe); an earlier keyframe leaves the window ``fixed_lag_s`` after the rover's
+        next one. Once the oldest is half a lag past that, every variable past it is
+        marginalized (its estimate kept for the smoothed paths): the window is eliminated
+        again with those first and the newest last (as iSAM2 orders a plain update), and
+        iSAM2 replaces them by a linear prior on what they were tied to. In batches, as a
+        marginalization re-eliminates the whole window. The node pairs' fused factors are
+        replaced by ones over all their ranges so far."""
+        live = [node_key(n) for n in self.nodes]
+        if self.options.calibrate_range:
+            live.append(CALIBRATION_KEY)
+        for chain in self.chains:
+            live.extend([chain.kf_key, *self.param_keys(chain.rover)])
+        new = list(self.new_values.keys())
+        self._stamps.update(dict.fromkeys([*new, *live], self._now_s))
+        horizon = self._now_s - self._lag
+        retire: set[int] = set()
+        if min(self._stamps.values()) < horizon - 0.5 * self._lag:
+            retire = {k for k, t in self._stamps.items() if t < horizon}
+        remove = [self._pair_slots.pop(pair) for pair in self._pair_pending
+                  if pair in self._pair_slots]
+        if not retire:
+            result = self.isam.update(self.new_factors, self.new_values, remove)
+        else:
+            observed = set(new) | {k for f in range(self.new_factors.size())
+                                   for k in self.new_factors.at(f).keys()}
+            groups, window, leaves = gtsam.KeyGroupMap(), gtsam.KeyList(), gtsam.KeyList()
+            for key in self._stamps:
+                groups.insert2(key, 0 if key in retire else 2 if key in observed else 1)
+                if not self.new_values.exists(key):
+                    window.push_back(key)
+            result = self.isam.update(self.new_factors, self.new_values, remove, groups,
+                                      None, window)
+            for key in retire:
+                del self._stamps[key]
+                leaves.push_back(key)
+                if gtsam.Symbol(key).chr() == ord("x"):
+                    self._retired.insert(key, self.isam.calculateEstimatePose2(key))
+                else:
+                    self._retired.insert(key, self.isam.calculateEstimateVector(key))
+            self.isam.marginalizeLeaves(leaves)
+        slots = result.getNewFactorsIndices()
+        for pair, place in self._pair_pending.items():
+            self._pair_slots[pair] = int(slots[place])
+        self._pair_pending = {}
+
+    def _pair_total(self, pair: tuple[int, int], mean: float, m_eff: float
+                    ) -> tuple[float, float]:
+        """Fixed lag: the mean of all the pair's ranges so far (the nodes never leave the
+        window, so one factor per window would pile up on them for ever)."""
+        if self._lag is None:
+            return mean, m_eff
+        total, count = self._pair_sums.get(pair, (0.0, 0.0))
+        total, count = total + mean * m_eff, count + m_eff
+        self._pair_sums[pair] = total, count
+        return total / count, count
+
+    def _add_pair_factor(self, pair: tuple[int, int], factor: Any, sigma_m: float,
+                         count: int) -> None:
+        if self._lag is not None:
+            if pair in self._pair_pending:  # its predecessor has not reached the solver
+                self._flush()
+            self._pair_pending[pair] = self.new_factors.size()
+        super()._add_pair_factor(pair, factor, sigma_m, count)
+
+    def solution(self) -> gtsam.Values:
+        """The smoothed estimate of every variable: the solver's, and with a fixed lag the
+        retired variables' estimates when they left the window."""
+        values = self.isam.calculateEstimate()
+        if self._lag is not None:
+            values.insert(self._retired)
+        return values
+
     def predict(self, event: Odometry) -> None:
         if self._rover_cov[event.rover] is not None:
             self._propagate(event)
+        self._now_s = event.t_s
         super().predict(event)
 
     def _propagate(self, event: Odometry) -> None:
@@ -1342,21 +1466,34 @@ class Isam2Smoother(FactorGraphEstimator):
     def rover_estimate(self, rover: int = 0) -> tuple[FloatArray, FloatArray]:
         self._end_of_step()
         pose = _vec(self._current_pose(rover))
+        if self._rover_cov[rover] is None:
+            self._solve_rover_covs()
         cov = self._rover_cov[rover]
-        if cov is None:
-            cov = self._rover_cov[rover] = self._solved_rover_cov(rover)
+        assert cov is not None
         return pose, cov[:3, :3].copy()
 
-    def _solved_rover_cov(self, rover: int = 0) -> FloatArray:
-        """Joint covariance of rover ``rover`` now (world frame) and its odometry parameters
-        from the solver (its last keyframe must be in it): the keyframe's marginal composed
-        with the segment since."""
-        chain = self.chains[rover]
-        if not self._in_solver(chain.kf_key):
+    def _solve_rover_covs(self) -> None:
+        """:meth:`_solved_rover_cov` of every rover whose covariance is not propagated, from
+        one joint marginal of their keyframes and parameters (a team asks for every rover
+        after each update; one joint of all costs a third of one per rover)."""
+        rovers = [r for r, cov in enumerate(self._rover_cov) if cov is None]
+        if not all(self._in_solver(self.chains[r].kf_key) for r in rovers):
             self._flush()
+            rovers = list(range(len(self.chains)))
+        keys = [[self.chains[r].kf_key, *self.param_keys(r)] for r in rovers]
+        joint = self.isam.jointMarginalCovariance([k for ks in keys for k in ks]).fullMatrix()
+        at = 0
+        for rover, ks in zip(rovers, keys, strict=True):
+            n = 3 + len(ks) - 1
+            self._rover_cov[rover] = self._solved_rover_cov(rover, joint[at:at + n, at:at + n])
+            at += n
+
+    def _solved_rover_cov(self, rover: int, joint: FloatArray) -> FloatArray:
+        """Joint covariance of rover ``rover`` now (world frame) and its odometry parameters
+        from the solver's ``joint`` marginal of its last keyframe (body frame) and
+        parameters: the keyframe's marginal composed with the segment since."""
+        chain = self.chains[rover]
         kf = self.isam.calculateEstimatePose2(chain.kf_key)
-        keys = [chain.kf_key, *self.param_keys(rover)]
-        joint = self.isam.jointMarginalCovariance(keys).fullMatrix()
         t = np.eye(joint.shape[0])
         t[:3, :3] = _body_to_world(kf.theta())
         cov = t @ joint @ t.T
@@ -1381,7 +1518,7 @@ class Isam2Smoother(FactorGraphEstimator):
 
     def extras(self) -> dict[str, Any]:
         self._flush()
-        return self._extras_from(self.isam.calculateEstimate())
+        return self._extras_from(self.solution())
 
     def run(self, stream: EventStream) -> EstimatorOutput:
         """The base driver; a team's smoothed paths go to ``extras["smoothed_team_pose"]``
@@ -1389,7 +1526,7 @@ class Isam2Smoother(FactorGraphEstimator):
         out = super().run(stream)
         if out.team_pose is not None:
             out.extras["smoothed_team_pose"] = self._smoothed_team(
-                self.isam.calculateEstimate(), stream, out.team_pose)
+                self.solution(), stream, out.team_pose)
         return out
 
 

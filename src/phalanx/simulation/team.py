@@ -444,6 +444,36 @@ def team_metrics(truth: TeamTruth, output: EstimatorOutput) -> TeamMetrics:
     )
 
 
+def lane_team(n_rovers: int, poses: int, n_nodes: int = 12) -> Scenario:
+    """A long team run (the smoothers' benchmark): ``n_rovers`` rovers, each ``poses``
+    steps (1 s, 0.2 m/s) back and forth along its own east-west lane of a 60 m x 40 m area,
+    sharing ``n_nodes`` nodes launched along the first leg (node 0 an anchor), ranging each
+    other within the default 30 m.
+
+    Each node is launched half a lane spacing to the side, so it lands between two lanes.
+    (Launched 10 m aside, as the benchmark first did, a node of a 4-rover team landed on
+    the neighbouring lane just where that rover was passing: a rover within its launch
+    error (1 m) of an uncertain node, where a linearized range fails, and the joint EKF
+    and iSAM2 diverged on that run.)"""
+    length, width, speed = 60.0, 40.0, 0.2
+    legs = max(1, round(poses * speed / length))
+    aside = 0.5 * width / n_rovers
+    share = [n_nodes // n_rovers + (r < n_nodes % n_rovers) for r in range(n_rovers)]
+    rovers, node = [], 0
+    for r in range(n_rovers):
+        y = width * (r + 0.5) / n_rovers
+        nodes = []
+        for j in range(share[r]):
+            nodes.append({"launch_at_distance_m": length * (j + 0.5) / share[r],
+                          "range_m": aside, "azimuth_deg": 90.0 if j % 2 else -90.0,
+                          "anchor": node == 0})
+            node += 1
+        rovers.append({"start_xy_m": (0.0, y), "speed_mps": speed, "dt_s": 1.0,
+                       "waypoints_m": [(length if i % 2 == 0 else 0.0, y) for i in range(legs)],
+                       "nodes": nodes})
+    return Scenario.model_validate({"name": f"lane_team_{n_rovers}x{poses}", "rovers": rovers})
+
+
 def simulate_team(
     scenario: Scenario, seed: SeedLike = 0, estimator: str | None = None,
 ) -> TeamSimulationResult:
