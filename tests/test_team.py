@@ -460,3 +460,46 @@ def test_rover_alone_on_its_own_data_and_the_team_beats_it():
         joint.append(team_metrics(truth, make_estimator("ekf", setup).run(stream)).rover_rmse_m)
         solo.append(alone_rover_rmse(truth, stream, setup, "ekf"))
     assert np.all(np.median(joint, axis=0) < np.median(solo, axis=0)), (joint, solo)
+
+
+def _blind_team():
+    """The three-rover test team with a blind drop by every rover: rover 1's first node
+    knows its launch range only, rover 0's second and rover 2's second nothing."""
+    from phalanx.scenario.model import Scenario
+
+    doc = _team_scenario(3).model_dump(exclude_unset=True)
+    doc["rovers"][1]["nodes"][0]["blind"] = "range_only"
+    doc["rovers"][0]["nodes"][1]["blind"] = "unknown"
+    doc["rovers"][2]["nodes"][1]["blind"] = "unknown"
+    return _team_scenario(3), Scenario.model_validate(doc)
+
+
+def test_blind_drops_in_a_team_are_placed_from_every_rovers_ranges():
+    """Blind drops by any rover of a simulated team join without a prior (``NodePrior``
+    naming the dropping rover; before, a team's ``blind`` was silently ignored) and the
+    delayed initialization places them from the whole team's ranges. Over 12 seeds the
+    joint EKF places every node in every run, the blind nodes within 0.25 m (measured
+    worst 0.16 m), and the medians of node and rover RMSE stay within 30 % / 25 % of the
+    same runs with the launches known (measured 1.02 / 1.10). The joint iSAM2 places them
+    too (one seed)."""
+    from phalanx.events import NodePrior
+    from phalanx.simulation.team import simulate_team
+
+    known, blind = _blind_team()
+    rover, node = {"known": [], "blind": []}, {"known": [], "blind": []}
+    for seed in range(12):
+        for label, sc in (("known", known), ("blind", blind)):
+            res = simulate_team(sc, seed=seed)
+            rover[label].append(res.metrics.pooled_rover_rmse_m)
+            node[label].append(res.metrics.node_rmse_m)
+            assert sorted(res.output.final.node_ids) == list(range(6))
+        priors = {(d.node, d.rover) for d in res.stream.deployments if isinstance(d, NodePrior)}
+        assert priors == {(1, 0), (2, 1), (5, 2)}
+        ids = list(res.output.final.node_ids)
+        err = np.linalg.norm(res.output.final.node_xy - res.truth.node_xy[ids], axis=1)
+        assert max(err[ids.index(n)] for n, _ in priors) < 0.25
+    assert np.median(node["blind"]) < 1.3 * np.median(node["known"])
+    assert np.median(rover["blind"]) < 1.25 * np.median(rover["known"])
+    res = simulate_team(blind, seed=0, estimator="isam2")
+    assert sorted(res.output.final.node_ids) == list(range(6))
+    assert res.metrics.node_rmse_m < 0.1

@@ -84,6 +84,7 @@ class NodePrior:
     known (the estimator must initialise the node from ranges itself). A blind drop may
     still know how far from the rover's current pose the node went: ``launch_range_m``
     (with std ``sigma_launch_range_m``) puts it on a ring around that pose, direction unknown.
+    ``rover``: the team index of the rover that dropped it (whose pose the ring is around).
     """
 
     t_s: float
@@ -92,6 +93,7 @@ class NodePrior:
     covariance_m2: FloatArray | None
     launch_range_m: float | None = None
     sigma_launch_range_m: float = 0.0
+    rover: int = 0
 
 
 @dataclass(frozen=True, slots=True)

@@ -32,8 +32,8 @@ from typing import Any
 import numpy as np
 
 from phalanx.errors import solver_errors
-from phalanx.estimators import EstimatorOutput, EstimatorSetup, make_estimator
-from phalanx.events import ROVER, EventStream, NodeAnchorized, NodeLaunched, rover_member
+from phalanx.estimators import EstimatorOutput, EstimatorSetup, make_estimator_for
+from phalanx.events import ROVER, EventStream, NodeAnchorized, rover_member
 from phalanx.metrics.consistency import nees, pose_error
 from phalanx.models.deployment import landing_point, launch_sigmas
 from phalanx.models.noise import filter_sigmas, gyro_state_sigmas
@@ -46,7 +46,7 @@ from phalanx.simulation.run import (
     make_rng,
     package_version,
 )
-from phalanx.simulation.truth import _true_poses, ranging_pairs
+from phalanx.simulation.truth import _deployment, _true_poses, ranging_pairs
 from phalanx.types import BoolArray, FloatArray, IntArray
 
 
@@ -259,8 +259,8 @@ def simulate_team_truth(
             step = int(own_steps[r][own[i]])
             node_step.append(step)
             node_rover.append(r)
-            launches.append(NodeLaunched(float(own[i] * dt), node, float(rho_t), float(beta_t),
-                                         s_rho, s_beta, r))
+            launches.append(replace(_deployment(s.nodes[i].blind, float(own[i] * dt), node,
+                                                rho_t, beta_t, s_rho, s_beta), rover=r))
             node += 1
     xy = np.array(node_xy).reshape(-1, 2)
     n_step = np.array(node_step, dtype=np.int64)
@@ -355,8 +355,7 @@ def rover_alone(stream: EventStream, setup: EstimatorSetup, rover: int
     team); a range at a team step between two of its own steps belongs to the earlier."""
     steps = stream.rover_steps(rover)
     member = rover_member(rover)
-    mine = {d.node for d in stream.deployments
-            if isinstance(d, NodeLaunched) and d.rover == rover}
+    mine = {d.node for d in stream.deployments if d.rover == rover}
 
     def own_step(team_step: Any) -> Any:
         return np.searchsorted(steps, team_step, side="right") - 1
@@ -400,7 +399,7 @@ def alone_rover_rmse(truth: TeamTruth, stream: EventStream, setup: EstimatorSetu
     for r in range(truth.n_rovers):
         alone, one = rover_alone(stream, setup, r)
         with solver_errors(f"estimator '{estimator}' on rover {r} alone"):
-            pose = make_estimator(estimator, one).run(alone).rover_pose
+            pose = make_estimator_for(estimator, one, alone).run(alone).rover_pose
         true = truth.team_poses[truth.rover_steps[r], r]
         out.append(_rmse(np.linalg.norm(pose[:, :2] - true[:, :2], axis=1)))
     return tuple(out)
@@ -483,7 +482,7 @@ def simulate_team(
     truth, stream, told = simulate_team_truth(scenario, make_rng(seed))
     setup = team_setup(scenario, truth, told)
     with solver_errors(f"estimator '{name}' on scenario '{scenario.name}'"):
-        output = make_estimator(name, setup).run(stream)
+        output = make_estimator_for(name, setup, stream).run(stream)
     metrics = replace(team_metrics(truth, output), n_rover_ranges=int(np.sum(
         (stream.range_member < 0) & (stream.range_other < 0))))
     return TeamSimulationResult(
