@@ -207,3 +207,44 @@ def test_fixed_lag_keeps_a_stopped_rovers_keyframe():
     assert est.isam.valueExists(est.chains[1].kf_key)
     assert est.chains[1].kf_step < est.chains[0].kf_step - 100
     np.testing.assert_allclose(lag.team_pose, plain.team_pose, atol=1e-6)
+
+
+@pytest.mark.parametrize("calibrate", [False, True])
+def test_rover_node_range_between_keyframes_uses_the_scaled_segment(calibrate):
+    """A rover-node range between keyframes (``pose_every = 3``) ties the node to the
+    keyframe through the segment under the current odometry scale, as the rover-rover and
+    the calibrated ranges do (it used the nominal segment): at the current values its
+    residual is ``||t_kf + R_kf s T - p|| - z``, here with the scale estimate set to 1.1."""
+    import gtsam
+
+    from phalanx.estimators.factor_graph import node_key
+    from phalanx.events import Odometry
+    from phalanx.simulation.run import estimator_setup
+
+    run = _single_run()
+    options = {"pose_every": 3, "calibrate_range": calibrate}
+    est = make_estimator("isam2", replace(estimator_setup(run.scenario, run.truth),
+                                          options=options))
+    for event in run.stream:
+        est.process(event)
+        if isinstance(event, Odometry) and est.nodes and est.segment.steps == 2:
+            break
+    est.scale_value = lambda rover=0: 1.1
+    node, z = est.nodes[0], 7.0
+    est._add_rover_range(node, z, 0.2)
+    factor = est.new_factors.at(est.new_factors.size() - 1)
+    values = gtsam.Values()
+    kf = est.pose_value(est.kf_key)
+    values.insert(est.kf_key, kf)
+    p = np.asarray(kf.transformFrom(gtsam.Point2(6.0, 0.0)))  # ahead: along the segment
+    values.insert(node_key(node), p)
+    if calibrate:
+        from phalanx.estimators.factor_graph import CALIBRATION_KEY
+
+        values.insert(CALIBRATION_KEY, np.zeros(2))
+    def residual(scale: float) -> float:
+        at = kf.transformFrom(gtsam.Point2(*(scale * est.segment.t)))
+        return float(np.linalg.norm(np.asarray(at) - p) - z)
+
+    assert abs(float(factor.unwhitenedError(values)[0]) - residual(1.1)) < 1e-9
+    assert abs(residual(1.1) - residual(1.0)) > 0.015  # the nominal segment: 2 cm short

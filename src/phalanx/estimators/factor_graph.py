@@ -614,9 +614,6 @@ class _Segment:
         self.steps += 1
         self.dt_s += o.dt_s
 
-    def pose(self) -> gtsam.Pose2:
-        return gtsam.Pose2(self.t[0], self.t[1], self.phi)
-
 
 def _start_priors(setup: EstimatorSetup) -> list[tuple[FloatArray, FloatArray]]:
     """Each rover's start pose (3,) and its world-frame covariance (3, 3).
@@ -1042,8 +1039,10 @@ class FactorGraphEstimator(Estimator):
                                               self._segment_translation(rover))
         elif chain.segment.steps == 0:
             factor = gtsam.RangeFactor2D(*keys, z, noise)
-        else:
-            factor = gtsam.RangeFactorWithTransform2D(*keys, z, noise, chain.segment.pose())
+        else:  # through the segment under the current odometry scale, as every other range
+            t = self._segment_translation(rover)
+            factor = gtsam.RangeFactorWithTransform2D(
+                *keys, z, noise, gtsam.Pose2(t[0], t[1], chain.segment.phi))
         self._add_range(factor, sigma_m, 1)
 
     def _lifted_factor(self, noise: Any, keys: list[int], z: float,
