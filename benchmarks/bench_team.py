@@ -73,11 +73,13 @@ def smoothers(poses: int, estimators: str, team_sizes: tuple[int, ...], seed: in
     the joint estimators (``"isam2,isam2(fixed_lag_s=30)"``: the grammar of ``phalanx
     compare --estimators``) on :func:`~phalanx.simulation.team.lane_team`: wall and CPU time
     (the CPU time is the figure to compare on a shared machine), the pooled rover RMSE of
-    the online and, for the smoothers, the smoothed paths, and the node RMSE."""
+    the online and, for the smoothers, the smoothed paths, and the node RMSE, beside the
+    run's posterior Cramér-Rao bound on the node RMSE."""
     from dataclasses import replace
 
     from phalanx.estimators import make_estimator
     from phalanx.experiments.compare import parse_estimator_specs
+    from phalanx.metrics.crb import posterior_crb
     from phalanx.simulation.team import lane_team, simulate_team_truth, team_metrics, team_setup
 
     print(f"joint smoothers, {poses} poses per rover, seed {seed}")
@@ -88,6 +90,8 @@ def smoothers(poses: int, estimators: str, team_sizes: tuple[int, ...], seed: in
         truth, stream, told = simulate_team_truth(sc, np.random.default_rng(seed))
         n = stream.range_m.shape[0]
         rr = int(np.sum((stream.range_member < 0) & (stream.range_other < 0)))
+        bound = posterior_crb(sc.noise, truth, stream).node_rmse_bound_m
+        print(f"{n_rovers} rovers: node RMSE bound (posterior CRB) {bound:.4f} m")
         for spec in parse_estimator_specs(estimators, sc):
             setup = replace(team_setup(sc, truth, told), options=spec.options)
             if spec.name == "ekf":
@@ -101,16 +105,17 @@ def smoothers(poses: int, estimators: str, team_sizes: tuple[int, ...], seed: in
                 smoothed = out.team_pose
             print(f"{spec.label:<23}  {n_rovers:>6}  {stream.n_steps:>5}  {n:>6}  {rr:>11}  "
                   f"{wall:6.1f}  {cpu:6.1f}  {1e6 * cpu / n:8.1f}  "
-                  f"{m.pooled_rover_rmse_m:10.3f}  {_path_rmse(truth, smoothed):8.3f}  "
+                  f"{m.pooled_rover_rmse_m:10.3f}  {_path_rmse(truth, smoothed):>8}  "
                   f"{m.node_rmse_m:9.3f}", flush=True)
 
 
-def _path_rmse(truth, team_pose) -> float:
-    """Pooled position RMSE (m) of a team's paths (K+1, R, 3) against the truth."""
+def _path_rmse(truth, team_pose) -> str:
+    """Pooled position RMSE (m) of a team's paths (K+1, R, 3) against the truth, printed
+    ("-": one rover, whose smoothed path is reported at its keyframes only)."""
     if team_pose is None:
-        return float("nan")
+        return "-"
     d = team_pose[:, :, :2] - truth.team_poses[:, :, :2]
-    return float(np.sqrt(np.mean(np.sum(d**2, axis=2))))
+    return f"{np.sqrt(np.mean(np.sum(d**2, axis=2))):.3f}"
 
 
 def crb(runs: int) -> None:
