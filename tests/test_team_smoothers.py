@@ -248,3 +248,14 @@ def test_rover_node_range_between_keyframes_uses_the_scaled_segment(calibrate):
 
     assert abs(float(factor.unwhitenedError(values)[0]) - residual(1.1)) < 1e-9
     assert abs(residual(1.1) - residual(1.0)) > 0.015  # the nominal segment: 2 cm short
+
+
+def test_batch_refuses_a_fixed_lag():
+    """``fixed_lag_s`` is iSAM2's: the batch refuses it in one line instead of ignoring it."""
+    from phalanx.errors import ConfigError
+    from phalanx.simulation.run import estimator_setup
+
+    run = _single_run()
+    setup = replace(estimator_setup(run.scenario, run.truth), options={"fixed_lag_s": 30.0})
+    with pytest.raises(ConfigError, match="fixed_lag_s is an isam2 option"):
+        make_estimator("batch", setup)

@@ -1544,6 +1544,9 @@ class BatchSmoother(FactorGraphEstimator):
     def __init__(self, setup: EstimatorSetup) -> None:
         self.factors: list[Any] = []
         super().__init__(setup)
+        if self.options.fixed_lag_s is not None:
+            raise ConfigError("batch: fixed_lag_s is an isam2 option (the batch smooths the "
+                              "whole history); remove it or use isam2")
         self.graph = gtsam.NonlinearFactorGraph()
         self.values = gtsam.Values()
         self.result: gtsam.Values | None = None
