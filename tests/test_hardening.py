@@ -127,6 +127,11 @@ def test_unreadable_permissions_name_the_file(tmp_path, capsys):
     (["plan", "predict", "baseline", "--draws", "0"], "--draws"),
     (["plan", "serve", "--port", "0"], "--port"),
     (["simulate", "--no-such-option"], "unrecognized"),
+    (["simulate", "--option", "node_height"], "expected KEY=VALUE"),
+    (["simulate", "--option", "=3"], "expected KEY=VALUE"),
+    (["evaluate", "x.mat", "--option", "huber_k"], "expected KEY=VALUE"),
+    (["simulate", "--option", "no_such_option=1", "--no-plots"], "no_such_option"),
+    (["simulate", "--option", "node_height=state", "--no-plots"], "node_height"),
     (["no-such-command"], "invalid choice"),
     (["simulate", "baseline", "--bogus", "\r"], "--bogus \\r"),  # a control character stays escaped
     (["simulate", "a\rb\x1b[2K"], "a\\rb\\x1b[2K"),
@@ -521,3 +526,16 @@ def test_an_offline_smoother_with_blind_drops_is_a_clear_error(tmp_path, capsys)
     assert_clean_error(rc, err)
     assert "blind drops" in err and "isam2" in err
     assert not (tmp_path / "out").exists()
+
+
+def test_simulate_option_reaches_the_estimator(capsys, tmp_path):
+    """``phalanx simulate --option KEY=VALUE`` adds an estimator option to the scenario's:
+    the run differs from the plain one and its summary records the option."""
+    runs = {}
+    for name, extra in (("plain", []), ("gated", ["--option", "gate_sigma=0.5"])):
+        out = tmp_path / name
+        rc, _, err = run_cli(["simulate", "--no-plots", "--out", out, *extra], capsys)
+        assert rc == 0, err
+        runs[name] = json.loads((out / "summary.json").read_text())
+    assert runs["gated"]["scenario_config"]["estimator"]["options"] == {"gate_sigma": 0.5}
+    assert runs["gated"]["n_ranges_rejected"] > runs["plain"]["n_ranges_rejected"]

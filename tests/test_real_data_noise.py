@@ -128,6 +128,28 @@ def test_start_uncertainty_composes_lever_arm_and_heading():
     assert np.all(np.linalg.eigvalsh(m) > 0.0)
 
 
+def test_start_uncertainty_reaches_the_3d_node_covariance_but_not_the_heights():
+    """With node heights as states the joint x, y, z covariance gains the same horizontal
+    terms as the horizontal map covariance, and nothing in the height rows."""
+    start = np.array([0.0, 0.0, 0.0])
+    start_cov = np.diag([0.02**2, 0.03**2, math.radians(1.5) ** 2])
+    nodes = np.array([[12.0, -3.0], [-4.0, 9.0]])
+    cov_3d = 0.05 * np.eye(6) + 0.01 * np.ones((6, 6))
+    flat = [0, 1, 3, 4]
+    final = Estimate(np.zeros(3), 0.01 * np.eye(3), (0, 1), nodes, cov_3d[np.ix_(flat, flat)],
+                     node_z_m=np.array([1.0, -2.0]), node_cov_3d=cov_3d)
+    out = EstimatorOutput(times_s=np.zeros(1), rover_pose=np.zeros((1, 3)),
+                          rover_cov=0.01 * np.eye(3)[None], final=final, nis=np.zeros(0),
+                          nis_dof=np.zeros(0), n_ranges_used=0, n_ranges_rejected=0, extras={})
+    got = with_start_uncertainty(out, start, start_cov).final
+    added = got.node_cov_3d - cov_3d
+    np.testing.assert_allclose(added[np.ix_(flat, flat)], got.map_cov - final.map_cov,
+                               atol=1e-15)
+    np.testing.assert_array_equal(added[[2, 5], :], 0.0)
+    np.testing.assert_array_equal(added[:, [2, 5]], 0.0)
+    assert np.all(np.linalg.eigvalsh(got.node_cov_3d) > 0.0)
+
+
 def test_standstill_turn_rate_noise_is_the_gyro_white_noise():
     """A turn rate of bias 0.007 rad/s plus white noise of density 3e-4 rad/sqrt(s) at 10 Hz
     for 20 s, then driving: the density comes back within 15 %, the bias does not enter."""

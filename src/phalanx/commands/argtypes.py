@@ -7,6 +7,7 @@ Light on purpose (no NumPy): parsing must not slow ``phalanx --help`` down.
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import os
 import re
@@ -142,3 +143,15 @@ def existing_folder(text: str) -> Path:
         raise argparse.ArgumentTypeError(f"{path} is a file, not a folder")
     return path
 
+
+
+def key_value(text: str) -> tuple[str, object]:
+    """An estimator option ``KEY=VALUE``: the value read as JSON (``1.5``, ``true``,
+    ``[1, 2]``), else kept as the text (``node_height=state``)."""
+    key, sep, value = text.partition("=")
+    if not sep or not key.strip():
+        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {text!r}")
+    try:
+        return key.strip(), json.loads(value)
+    except json.JSONDecodeError:
+        return key.strip(), value

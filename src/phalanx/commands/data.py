@@ -43,8 +43,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="no real-data options (robust weights, gating, range calibration, "
                    "standstill turn-rate bias): the estimator as it is")
     p.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
+                   type=argtypes.key_value,
                    help="estimator option (JSON value), repeatable, e.g. --option huber_k=1.5")
     p.add_argument("--init-option", action="append", default=[], metavar="KEY=VALUE",
+                   type=argtypes.key_value,
                    help="option of the unknown-mode initialisation (phalanx.estimators."
                    "initialization.InitOptions), e.g. --init-option min_ranges=30")
     p.add_argument("--out", type=argtypes.out_folder, default=Path("out"),
@@ -78,21 +80,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     x.set_defaults(func=run_export)
 
 
-def _parse_options(items: list[str]) -> dict[str, object]:
-    from phalanx.errors import ConfigError
-
-    out: dict[str, object] = {}
-    for item in items:
-        if "=" not in item:
-            raise ConfigError(f"--option: expected KEY=VALUE, got '{item}'")
-        key, value = item.split("=", 1)
-        try:
-            out[key] = json.loads(value)
-        except json.JSONDecodeError:
-            out[key] = value
-    return out
-
-
 def run_evaluate(args: argparse.Namespace) -> int:
     import numpy as np
 
@@ -105,8 +92,8 @@ def run_evaluate(args: argparse.Namespace) -> int:
         return _evaluate_team(args, recording)
     result = evaluate_recording(
         recording, args.estimator, args.mode, sigma_prior_m=args.sigma_prior, seed=args.seed,
-        options=_parse_options(args.option), robust=not args.plain,
-        standstill_bias=not args.plain, init_options=_parse_options(args.init_option),
+        options=dict(args.option), robust=not args.plain,
+        standstill_bias=not args.plain, init_options=dict(args.init_option),
     )
     out: Path = args.out
     written = [out / "summary.json"]
@@ -134,7 +121,9 @@ def run_evaluate(args: argparse.Namespace) -> int:
               f"rover path too straight to tell a beacon from its mirror image)   "
               f"({per_beacon})")
     else:
-        print(f"beacon RMSE     {num(result.beacon_rmse_m, unit='m')}   ({per_beacon})")
+        print(f"beacon RMSE     {num(result.beacon_rmse_m, unit='m')}   ({per_beacon})"
+              + (f"   (3-D, with the height error: {num(result.beacon_rmse_3d_m, unit='m')})"
+                 if result.recording.is_3d else ""))
     print(f"path RMSE       {num(result.path_rmse_m, unit='m')}"
           + (f"   (3-D, with the integrated height: {num(result.path_rmse_3d_m, unit='m')})"
              if result.recording.is_3d else ""))
@@ -178,9 +167,9 @@ def _evaluate_team(args: argparse.Namespace, recording: Recording) -> int:
 
     result = evaluate_team(
         recording, args.estimator, sigma_prior_m=args.sigma_prior, seed=args.seed,
-        options=_parse_options(args.option), robust=not args.plain,
+        options=dict(args.option), robust=not args.plain,
         odometry_noise=args.odometry_noise, alone=not args.no_alone, mode=args.mode,
-        init_options=_parse_options(args.init_option),
+        init_options=dict(args.init_option),
     )
     out: Path = args.out
     written = [out / "summary.json"]

@@ -28,6 +28,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=argtypes.seed, default=0, help="run seed (default 0)")
     p.add_argument("--estimator", default=None, type=argtypes.name,
                    help="estimator name overriding the scenario's (see 'phalanx estimators')")
+    p.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
+                   type=argtypes.key_value,
+                   help="estimator option (JSON value) added to the scenario's "
+                   "[estimator] options, repeatable, e.g. --option node_height=state")
     p.add_argument("--out", type=argtypes.out_folder, default=Path("out"),
                    help="output folder for figures and summary.json (default ./out)")
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
@@ -38,12 +42,22 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.set_defaults(func=run_scenarios)
 
 
+def with_options(scenario: Scenario, options: dict[str, object]) -> Scenario:
+    """``scenario`` with ``options`` over its ``[estimator] options`` (the estimator
+    validates them when it is built)."""
+    if not options:
+        return scenario
+    config = scenario.estimator
+    return scenario.model_copy(update={"estimator": config.model_copy(
+        update={"options": {**config.options, **options}})})
+
+
 def run_simulate(args: argparse.Namespace) -> int:
     from phalanx.io.results import write_simulation
     from phalanx.scenario import load_scenario
     from phalanx.simulation.run import simulate
 
-    scenario = load_scenario(args.scenario)
+    scenario = with_options(load_scenario(args.scenario), dict(args.option))
     if scenario.rover is None:
         return _simulate_team(args, scenario)
     result = simulate(scenario, seed=args.seed, estimator=args.estimator)

@@ -207,9 +207,16 @@ def with_start_uncertainty(
         return cov + g @ start_cov @ np.swapaxes(g, -1, -2)
 
     final = output.final
-    g_map = lever(final.node_xy).reshape(-1, 3)  # (2n, 3)
+    g_nodes = lever(final.node_xy)  # (n, 2, 3)
+    g_map = g_nodes.reshape(-1, 3)  # (2n, 3)
     final = replace(final, rover_cov=pose_cov(final.rover_pose, final.rover_cov),
                     map_cov=final.map_cov + g_map @ start_cov @ g_map.T)
+    if final.node_cov_3d is not None:
+        # a rigid motion of the start pose in the plane leaves the node heights as they are
+        g_3d = np.zeros((len(g_nodes), 3, 3))
+        g_3d[:, :2, :] = g_nodes
+        g_3d = g_3d.reshape(-1, 3)  # (3n, 3)
+        final = replace(final, node_cov_3d=final.node_cov_3d + g_3d @ start_cov @ g_3d.T)
     return replace(output, rover_cov=pose_cov(output.rover_pose, output.rover_cov),
                    final=final)
 
