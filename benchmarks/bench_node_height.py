@@ -23,22 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-LOOP_TOML = """
-name = "loop"
-description = "a square loop on rough ground around four launched nodes"
-[rover]
-speed_mps = 0.1
-dt_s = 1.0
-waypoints_m = [[30.0, 0.0], [30.0, 30.0], [0.0, 30.0], [0.0, 0.0], [30.0, 0.0]]
-[terrain]
-kind = "rough"
-antenna_height_m = 0.5
-""" + "".join(f"""
-[[nodes]]
-launch_at_distance_m = {5 + 30 * i}
-range_m = 12
-azimuth_deg = 60
-""" for i in range(4))
+LOOP_SCENARIO = Path(__file__).resolve().parents[1] / "docs" / "examples" / "rough_loop.toml"
+"""The 3-D loop scenario of the node-height checks (shared with the other of test/benchmark)."""
 
 
 def _quartiles(values: list[float]) -> str:
@@ -88,9 +74,7 @@ def pyfg_table(seeds: int) -> None:
     from phalanx.simulation.run import simulate
 
     with tempfile.TemporaryDirectory() as tmp:
-        toml = Path(tmp) / "loop.toml"
-        toml.write_text(LOOP_TOML)
-        scenario = load_scenario(str(toml))
+        scenario = load_scenario(str(LOOP_SCENARIO))
         rows, placed = [], [0, 0]
         for seed in range(seeds):
             path = write_pyfg(simulate(scenario, seed=seed), Path(tmp) / f"{seed}.pyfg")

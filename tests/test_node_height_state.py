@@ -6,6 +6,7 @@ consistency over seeded terrain runs (docs/terrain.md "Node heights as states").
 from __future__ import annotations
 
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -321,22 +322,8 @@ def test_ekf_with_height_states_is_consistent_on_terrain(runs):
     assert lo <= rover <= hi
 
 
-LOOP_TOML = """
-name = "loop"
-description = "a square loop on rough ground around four launched nodes"
-[rover]
-speed_mps = 0.1
-dt_s = 1.0
-waypoints_m = [[30.0, 0.0], [30.0, 30.0], [0.0, 30.0], [0.0, 0.0], [30.0, 0.0]]
-[terrain]
-kind = "rough"
-antenna_height_m = 0.5
-""" + "".join(f"""
-[[nodes]]
-launch_at_distance_m = {5 + 30 * i}
-range_m = 12
-azimuth_deg = 60
-""" for i in range(4))
+LOOP_SCENARIO = Path(__file__).resolve().parents[1] / "docs" / "examples" / "rough_loop.toml"
+"""The 3-D loop scenario of the node-height checks (shared with the other of test/benchmark)."""
 
 
 def test_3d_pyfg_in_unknown_mode_estimates_the_beacon_heights(tmp_path):
@@ -350,8 +337,7 @@ def test_3d_pyfg_in_unknown_mode_estimates_the_beacon_heights(tmp_path):
     from phalanx.datasets.evaluate import evaluate_recording
     from phalanx.io.pyfg import read_pyfg
 
-    scenario = tmp_path / "loop.toml"
-    scenario.write_text(LOOP_TOML)
+    scenario = LOOP_SCENARIO
     path = tmp_path / "loop.pyfg"
     assert main(["export", str(scenario), "--seed", "0", "--out", str(path)]) == 0
     rec = read_pyfg(path)
