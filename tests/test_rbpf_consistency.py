@@ -34,8 +34,8 @@ def _map_nees(particles: int) -> tuple[float, int]:
 def test_mixture_map_nees_inside_its_bounds_with_many_particles():
     """With 10,000 particles the weighted mixture's final map NEES lies inside the 95 %
     chi-square interval of the mean over 8 seeded baseline runs (measured 19.8 in
-    12.3-20.2); with 1000 it does not (30.1): the test fails if the mixture covariance
-    loses the particles' spread or their node covariances."""
+    12.3-20.2); the same check fails at 1000 particles (30.1), so a mixture covariance
+    that much too small fails it."""
     mean, dof = _map_nees(10_000)
     lo, hi = chi2_mean_interval(dof, len(SEEDS))
     assert dof == 16
