@@ -539,3 +539,83 @@ def test_simulate_option_reaches_the_estimator(capsys, tmp_path):
         runs[name] = json.loads((out / "summary.json").read_text())
     assert runs["gated"]["scenario_config"]["estimator"]["options"] == {"gate_sigma": 0.5}
     assert runs["gated"]["n_ranges_rejected"] > runs["plain"]["n_ranges_rejected"]
+
+
+def test_missing_start_heading_in_gt_comes_from_the_rows_that_have_one(capsys, tmp_path):
+    """A CMU file whose first GT heading is NaN (allowed: travel gives the convention) starts
+    from the heading of the rows that have one, not from NaN: before, the whole estimate was
+    NaN and the printout said "path RMSE 0.000 m"."""
+    import math
+
+    import scipy.io
+    from test_property_inputs import cmu_tables
+
+    from phalanx.datasets.cmu import load_cmu
+
+    tables = cmu_tables()
+    tables["GT"] = tables["GT"].copy()
+    tables["GT"][:, 3] = math.atan2(0.0, 1.0) + 0.3  # a constant heading the data move along
+    tables["GT"][:, 2] = tables["GT"][:, 1] * math.tan(0.3)
+    tables["GT"][0, 3] = np.nan
+    path = tmp_path / "rec.mat"
+    scipy.io.savemat(path, tables)
+    rec = load_cmu(path)
+    assert rec.start_pose[2] == pytest.approx(0.3, abs=1e-9)
+    rc, out, err = run_cli(["evaluate", path, "--no-plots", "--out", tmp_path / "o"], capsys)
+    assert rc == 0, err
+    summary = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert summary["path_rmse_m"] is not None and summary["path_rmse_m"] > 0.0
+
+
+def test_a_non_finite_start_pose_is_refused(tmp_path):
+    from dataclasses import replace
+
+    import scipy.io
+    from test_property_inputs import cmu_tables
+
+    from phalanx.datasets.cmu import load_cmu
+    from phalanx.datasets.evaluate import evaluate_recording
+    from phalanx.errors import DataError
+
+    path = tmp_path / "rec.mat"
+    scipy.io.savemat(path, cmu_tables())
+    rec = load_cmu(path)
+    bad = replace(rec, start_pose=np.array([0.0, 0.0, np.nan]))
+    with pytest.raises(DataError, match="start pose is not finite"):
+        evaluate_recording(bad, "ekf")
+
+
+def test_negative_zero_sigma_is_zero(capsys, tmp_path):
+    """``sigma_range_m = -0.0`` passes ``ge = 0``; NumPy refuses ``-0.0`` as a scale, so the
+    configuration reads it as ``0.0`` (found by the heavy property test)."""
+    import math
+
+    from phalanx.scenario.model import NoiseConfig
+
+    assert math.copysign(1.0, NoiseConfig(sigma_range_m=-0.0).sigma_range_m) == 1.0
+    path = edited(tmp_path, "[rover]", "[noise]\nsigma_range_m = -0.0\n\n[rover]", "z.toml")
+    rc, _, err = run_cli(["simulate", path, "--no-plots", "--out", tmp_path / "o"], capsys)
+    assert rc == 0, err
+
+
+def test_consistency_leaves_out_steps_with_a_singular_covariance():
+    """A wild odometry record (a 6.6e9 rad/s turn, found by the heavy property test) can
+    leave a rank-one position covariance; the 3-sigma share is taken over the other steps
+    instead of ending in numpy's LinAlgError."""
+    from phalanx.datasets.evaluate import consistency
+    from phalanx.estimators.base import Estimate, EstimatorOutput
+
+    cov = np.repeat(np.eye(3)[None], 3, axis=0)
+    cov[1, :2, :2] = 1e20  # rank one
+    cov[2, :2, :2] = np.nan
+    pose = np.zeros((3, 3))
+    true_xy = np.array([[0.5, 0.0], [0.0, 0.0], [0.0, 0.0]])
+    out = EstimatorOutput(times_s=np.zeros(3), rover_pose=pose, rover_cov=cov,
+                          final=Estimate(pose[-1], cov[0], (), np.zeros((0, 2)),
+                                         np.zeros((0, 0))),
+                          nis=np.zeros(0), nis_dof=np.zeros(0), n_ranges_used=0,
+                          n_ranges_rejected=0, extras={})
+    inside, _ = consistency(out, true_xy)
+    assert inside == 1.0
+    true_xy[0] = [5.0, 0.0]  # outside 3 sigma at the one regular step
+    assert consistency(out, true_xy)[0] == 0.0

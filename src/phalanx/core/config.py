@@ -61,3 +61,12 @@ class StrictModel(BaseModel):
             if problem is not None:
                 raise ValueError(problem)
         return value
+
+    @field_validator("*", mode="after")
+    @classmethod
+    def _no_negative_zero(cls, value: Any) -> Any:
+        """``-0.0`` read as ``0.0``: it passes ``ge=0`` yet NumPy refuses it as a scale
+        (``normal(0, -0.0)``: "scale < 0")."""
+        if isinstance(value, float) and value == 0.0:
+            return 0.0
+        return value

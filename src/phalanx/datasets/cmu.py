@@ -375,7 +375,10 @@ def _build(path: Path, tables: dict[str, FloatArray], sigma_range_m: float) -> R
                 f"GT heading convention: {name} (median difference to travel "
                 f"{math.degrees(med):.1f} deg)"
             )
-            start_heading = float(wrap_angle(sign * np.interp(t0, gt[:, 0], gt[:, 3]) + offset))
+            # between the rows that have a heading (a missing one is allowed, see above)
+            known = np.isfinite(gt[:, 3])
+            start_heading = float(wrap_angle(
+                sign * np.interp(t0, gt[known, 0], gt[known, 3]) + offset))
         else:
             travel = _start_heading_from_travel(gt)
             if travel is None:

@@ -447,13 +447,20 @@ def rigid_alignment(est_xy: FloatArray, true_xy: FloatArray) -> tuple[FloatArray
 
 def consistency(output: EstimatorOutput, true_xy: FloatArray | None) -> tuple[float, float]:
     """Share of steps inside the own 3-sigma ellipse (``true_xy`` (K+1, 2), NaN rows and
-    ``None`` skipped) and the median single-range NIS over the chi-square(1) median."""
+    ``None`` skipped; so are steps whose position covariance is not finite or numerically
+    singular, where the ellipse is undefined: a wild odometry record can do that) and the
+    median single-range NIS over the chi-square(1) median."""
     from scipy.stats import chi2
 
     inside = math.nan
     if true_xy is not None:
         err = output.rover_pose[:, :2] - true_xy
-        ok = np.isfinite(err).all(axis=1)
+        cov = output.rover_cov[:, :2, :2]
+        with np.errstate(invalid="ignore", over="ignore"):
+            det = cov[:, 0, 0] * cov[:, 1, 1] - cov[:, 0, 1] * cov[:, 1, 0]
+            trace = cov[:, 0, 0] + cov[:, 1, 1]
+            regular = np.isfinite(cov).all(axis=(1, 2)) & (det > 1e-12 * trace**2)
+        ok = np.isfinite(err).all(axis=1) & regular
         if ok.any():
             nees = np.einsum("ki,kij,kj->k", err[ok],
                              np.linalg.inv(output.rover_cov[ok, :2, :2]), err[ok])
@@ -521,6 +528,10 @@ def evaluate_recording(
     """
     if mode not in MODES:
         raise ConfigError(f"mode: expected one of {', '.join(MODES)}, got '{mode}'")
+    starts = recording.start_pose if recording.start_poses is None else recording.start_poses
+    if not np.isfinite(starts).all():
+        raise DataError(f"{recording.source}: the start pose is not finite ({starts.tolist()}): "
+                        "no estimate can start from it")
     if mode == "deployed" and np.isnan(recording.beacon_xy).any():
         raise DataError(
             f"{recording.source}: deployed mode needs surveyed beacon positions, which this "
