@@ -231,12 +231,6 @@ class ExtendedKalmanFilter(Estimator):
         col, w = st.column(node), self.layout.node_width
         self._first[col:col + w] = st.x[col:col + w]
 
-    def _first_args(self) -> tuple[Any, ...]:
-        """The kernels' trailing ``(x_first, first_col)``; ``()`` when off."""
-        if self._first is None:
-            return ()
-        return (self._first, self.layout.rover_size)
-
     def update_ranges(self, event: RangesEvent) -> None:
         st = self.state
         col_a = np.full(event.others.shape[0], st.column(event.member), dtype=np.int64)
@@ -251,7 +245,7 @@ class ExtendedKalmanFilter(Estimator):
         # every trailing argument given (None where off): numba's dispatcher re-types a
         # call that omits optional arguments each time, 8x the cost of the update itself
         z_col = self.layout.rover_size if self.layout.node_width == 3 else -1
-        lifted = (*(lifted + (None, None, None))[:3], *(self._first_args() or (None, 0)),
+        lifted = (*(lifted + (None, None, None))[:3], self._first, self.layout.rover_size,
                   z_col)
         if o.iterations > 1:
             nis, dof, used, rejected = kern.ekf_iterated_update_group(

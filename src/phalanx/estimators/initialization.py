@@ -183,6 +183,17 @@ def _huber_cost(u: FloatArray, k: float) -> FloatArray:
     return np.where(a <= k, 0.5 * u**2, k * a - 0.5 * k**2)
 
 
+def _huber_normal_equations(jac: FloatArray, resid: FloatArray, sigma: FloatArray,
+                            huber_k: float) -> tuple[FloatArray, FloatArray]:
+    """The Huber-weighted normal equations ``(J^T W J, J^T W r)`` of residuals ``resid``
+    (N,) = measured - predicted with stds ``sigma`` (N,) and Jacobian ``jac`` (N, p): one
+    iteratively reweighted Gauss-Newton step's information and gradient."""
+    u = resid / sigma
+    w = np.where(np.abs(u) <= huber_k, 1.0, huber_k / np.maximum(np.abs(u), 1e-12))
+    jw = jac * (w / sigma**2)[:, None]
+    return jac.T @ jw, jw.T @ resid
+
+
 def _refine(
     anchors: FloatArray,
     z: FloatArray,
@@ -206,15 +217,11 @@ def _refine(
     for _ in range(iterations):
         d, numer = _distances_jacobian(theta[:2], a, terrain)
         pred = (1.0 + theta[2]) * d + theta[3]
-        u = (zz - pred) / ss
-        w = np.where(np.abs(u) <= huber_k, 1.0, huber_k / np.maximum(np.abs(u), 1e-12))
         jac = np.empty((d.shape[0], 4))
         jac[:, :2] = (1.0 + theta[2]) * numer / d[:, None]
         jac[:, 2] = d
         jac[:, 3] = 1.0
-        jw = jac * (w / ss**2)[:, None]
-        info = jac.T @ jw
-        grad = jw.T @ (zz - pred)
+        info, grad = _huber_normal_equations(jac, zz - pred, ss, huber_k)
         cal_info = 1.0 / cal_std**2
         info[2, 2] += cal_info[0]
         info[3, 3] += cal_info[1]
@@ -388,14 +395,9 @@ def multilaterate_3d(
             np.broadcast_to(theta[:2], a.shape), np.full(az.shape, theta[2]), a, az)
         d = np.maximum(d, 1e-6)
         pred = (1.0 + theta[3]) * d + theta[4]
-        u = (zz - pred) / ss
-        w = np.where(np.abs(u) <= opt.huber_k, 1.0,
-                     opt.huber_k / np.maximum(np.abs(u), 1e-12))
         jac = np.column_stack([(1.0 + theta[3]) * jxy, (1.0 + theta[3]) * jz, d,
                                np.ones_like(d)])
-        jw = jac * (w / ss**2)[:, None]
-        info = jac.T @ jw
-        grad = jw.T @ (zz - pred)
+        info, grad = _huber_normal_equations(jac, zz - pred, ss, opt.huber_k)
         info[2:, 2:] += np.diag(prior_info)
         grad[2:] += prior_info * (prior_mean - theta[2:])
         step = np.linalg.solve(info + 1e-9 * np.eye(5), grad)
