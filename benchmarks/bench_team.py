@@ -7,6 +7,7 @@ on the same machine, and compare ``default_ekf_us_per_range``).
     python benchmarks/bench_team.py [--repeat 5] [--single-only] [--crb-runs 150]
         [--smoother-poses 2500 --smoother-estimators "ekf,isam2,isam2(fixed_lag_s=30),batch"
          --smoother-rovers 1,2,4 --smoother-seed 5]
+        [--tiers PATH --tiers-estimators ekf,isam2 --tiers-seeds 0-4]
 
 Every figure is the median of ``--repeat`` timed runs after one warm-up run (numba
 compilation excluded), with the min-max spread.
@@ -141,6 +142,37 @@ def crb(runs: int) -> None:
     print(f"4 rovers, {runs} runs: node RMSE {e:.4f} m, CRB {b:.4f} m, ratio {e / b:.3f}")
 
 
+def tiers_variants(path: str, estimators: str, seeds: range) -> None:
+    """The default ``phalanx evaluate`` (matched odometry noise) and the file's stated noise
+    on a team recording and its held-out-style variants
+    (:func:`~phalanx.datasets.team.team_variants`): per rover the dead reckoning, the joint
+    estimate (seeds of the landmark prior noise: first seed, then the mean and max over
+    ``seeds``) and the estimator on that rover alone (first seed)."""
+    from phalanx.datasets import load_recording
+    from phalanx.datasets.team import evaluate_team, team_variants
+
+    original = load_recording(path)
+    print("recording        estimator noise    factor  robot  dead_reck  joint  "
+          "(mean, max over seeds)  alone  joint<dr  joint<alone")
+    for rec in (original, *team_variants(original)):
+        for name in estimators.split(","):
+            for noise in ("matched", "stated"):
+                start, cpu = time.perf_counter(), time.process_time()
+                runs = [evaluate_team(rec, name, seed=s, odometry_noise=noise,
+                                      alone=s == seeds[0]) for s in seeds]
+                wall, cpu = time.perf_counter() - start, time.process_time() - cpu
+                first = runs[0]
+                for i, r in enumerate(first.rovers):
+                    joint = [run.rovers[i].path_rmse_m for run in runs]
+                    print(f"{rec.name:<16} {name:<9} {noise:<8} {first.noise_factor:7.4g}  "
+                          f"{r.name:<5}  {r.dead_reckoning_rmse_m:9.3f}  {joint[0]:5.3f}  "
+                          f"({np.mean(joint):.3f}, {max(joint):.3f})  "
+                          f"{r.alone_path_rmse_m:13.3f}  {max(joint) < r.dead_reckoning_rmse_m!s:>8}"
+                          f"  {joint[0] < r.alone_path_rmse_m!s:>11}", flush=True)
+                print(f"  {len(runs)} seeds: {wall:.1f} s wall, {cpu:.1f} s CPU; landmark "
+                      f"RMSE max {max(run.beacon_rmse_m for run in runs):.3f} m", flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=5)
@@ -153,6 +185,11 @@ def main() -> None:
     ap.add_argument("--smoother-estimators", default="ekf,isam2,isam2(fixed_lag_s=30),batch")
     ap.add_argument("--smoother-rovers", default="1,2,4")
     ap.add_argument("--smoother-seed", type=int, default=5)
+    ap.add_argument("--tiers", default="",
+                    help="also the default evaluation of this team recording (e.g. "
+                         "../shared/data/tiers/tiers.pyfg) and its held-out-style variants")
+    ap.add_argument("--tiers-estimators", default="ekf")
+    ap.add_argument("--tiers-seeds", default="0-4", help="seeds FIRST-LAST")
     args = ap.parse_args()
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"load average {os.getloadavg()[0]:.1f}")
@@ -164,6 +201,9 @@ def main() -> None:
     if args.smoother_poses:
         smoothers(args.smoother_poses, args.smoother_estimators,
                   tuple(int(r) for r in args.smoother_rovers.split(",")), args.smoother_seed)
+    if args.tiers:
+        first, last = (int(v) for v in args.tiers_seeds.split("-"))
+        tiers_variants(args.tiers, args.tiers_estimators, range(first, last + 1))
 
 
 if __name__ == "__main__":

@@ -171,24 +171,30 @@ def test_swapping_rovers_changes_only_labels(tmp_path, estimator, atol):
 
 @needs_tiers
 def test_evaluate_tiers_joint_beats_dead_reckoning_and_alone(tmp_path, capsys):
-    """``phalanx evaluate tiers.pyfg``: per-robot path RMSE, landmark RMSE, dead reckoning
-    and each robot alone; with matched odometry noise every robot's joint path beats both
-    its dead reckoning and the same estimator on that robot alone."""
+    """``phalanx evaluate tiers.pyfg`` with the defaults: per-robot path RMSE, landmark RMSE,
+    dead reckoning and each robot alone; the innovations reject the file's stated odometry
+    noise (NIS/dof 0.55) and the matched factor (1/128) makes every robot's joint path beat
+    both its dead reckoning and the same estimator on that robot alone (the issue's goal)."""
     import json
 
     from phalanx.cli import main
 
     out = tmp_path / "tiers"
-    assert main(["evaluate", str(TIERS), "--odometry-noise", "matched", "--out", str(out),
-                 "--no-plots"]) == 0
+    assert main(["evaluate", str(TIERS), "--out", str(out), "--no-plots"]) == 0
     text = capsys.readouterr().out
     assert "team of 4: A, B, C, D" in text and "landmark RMSE" in text
+    assert "odometry noise  matched: factor 1/128" in text
     summary = json.loads((out / "summary.json").read_text())
     assert summary["n_rovers"] == 4 and summary["n_ranges_used"] == 7789
+    assert summary["noise_factor"] == 2.0**-7
+    assert 0.5 < summary["noise_nis_per_dof"]["1"] < 0.6
+    # measured 0.041 / 0.027 / 0.032 / 0.028 m (dead reckoning 0.072 / 0.078 / 0.139 /
+    # 0.048 m; stated noise 0.173 / 0.093 / 0.153 / 0.207 m)
+    bound = {"A": 0.046, "B": 0.031, "C": 0.037, "D": 0.032}
     for name, r in summary["rovers"].items():
-        assert r["path_rmse_m"] < r["dead_reckoning_rmse_m"], name
+        assert r["path_rmse_m"] < min(bound[name], r["dead_reckoning_rmse_m"]), name
         assert r["path_rmse_m"] < r["alone_path_rmse_m"], name
-    assert summary["beacon_rmse_m"] < 0.05
+    assert summary["beacon_rmse_m"] < 0.01  # measured 0.004 m
 
 
 @needs_tiers
@@ -221,7 +227,8 @@ def test_unknown_mode_team_places_the_landmark_from_every_rover(tiers):
     from phalanx.datasets.team import evaluate_team
 
     init = {"min_spread_m": 1.5}
-    ev = evaluate_team(tiers, "ekf", mode="unknown", alone=False, init_options=init)
+    ev = evaluate_team(tiers, "ekf", mode="unknown", alone=False, init_options=init,
+                       odometry_noise="stated")
     assert ev.mode == "unknown" and ev.beacon_error_m[0] < 0.05
     assert ev.n_ranges_used == 7789 and list(ev.output.extras["initialized_at_s"]) == [0]
     alone = evaluate_recording(rover_alone(tiers, 3), "ekf", "unknown", init_options=init)

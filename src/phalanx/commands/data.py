@@ -52,10 +52,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=argtypes.out_folder, default=Path("out"),
                    help="output folder for figures and summary.json (default ./out)")
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
-    p.add_argument("--odometry-noise", choices=["stated", "matched"], default="stated",
+    p.add_argument("--odometry-noise", choices=["stated", "matched"], default="matched",
                    help="team recordings: the odometry sigmas the file states, or those "
-                   "scaled by the factor whose innovations fit best (NIS/dof nearest 1; "
-                   "see phalanx.datasets.team) (default stated)")
+                   "scaled by the factor whose joint EKF innovations fit best (NIS/dof "
+                   "nearest 1; ranges only, no ground truth; see phalanx.datasets.team) "
+                   "(default matched)")
     p.add_argument("--no-alone", action="store_true",
                    help="team recordings: skip running each robot alone for comparison")
     p.set_defaults(func=run_evaluate)
@@ -192,8 +193,8 @@ def _evaluate_team(args: argparse.Namespace, recording: Recording) -> int:
         print(f"  note          {note}")
     prior = f"   sigma prior {args.sigma_prior} m" if args.mode == "deployed" else ""
     print(f"estimator       joint {result.estimator}   mode {args.mode}{prior}, seed "
-          f"{args.seed}   odometry noise {args.odometry_noise} "
-          f"(factor {result.noise_factor:g})")
+          f"{args.seed}")
+    print(f"odometry noise  {args.odometry_noise}: {_noise_line(result)}")
     print("robot  poses   path RMSE   dead reckoning   alone")
     for r in result.rovers:
         alone = "" if args.no_alone else num(r.alone_path_rmse_m, ".3f", unit="m")
@@ -210,6 +211,19 @@ def _evaluate_team(args: argparse.Namespace, recording: Recording) -> int:
           "range, joint run)")
     print(f"written         {', '.join(str(p) for p in written)}")
     return 0
+
+
+def _noise_line(result: Any) -> str:
+    """The odometry-noise factor of a team evaluation and the innovations that chose it."""
+    from phalanx.datasets.team import MATCHING_ESTIMATOR, NOISE_FACTORS
+
+    f = result.noise_factor
+    factor = f"{f:g}" if f >= 1 else f"1/{1 / f:g}"
+    if not result.noise_nis_per_dof:
+        return f"factor {factor} of the stated sigmas"
+    nis = dict(zip(NOISE_FACTORS, result.noise_nis_per_dof, strict=False))
+    return (f"factor {factor} of the stated sigmas (joint {MATCHING_ESTIMATOR} NIS/dof "
+            f"{num(nis[f], '.2f')}; {num(nis[1.0], '.2f')} with the stated)")
 
 
 def run_export(args: argparse.Namespace) -> int:

@@ -6,15 +6,24 @@ robot-beacon ranges) to one estimator that carries every rover in its state. A r
 *alone* (:func:`~phalanx.datasets.recording.rover_alone`) gets its own odometry and its own
 beacon ranges only, with the same options and noise.
 
-Odometry noise. ``odometry_noise="stated"`` uses the sigmas the file states (pyfg edge
-covariances) or the :class:`~phalanx.datasets.evaluate.RealDataNoise` defaults.
-``"matched"`` scales them by the factor ``2^-k`` (``k = 0..7``) whose run gives a
-normalized innovation squared per degree of freedom closest to 1 (covariance matching on
-the innovations, Mehra 1972): it uses the ranges only, never the ground truth, and is
-applied to the joint run and to every rover alone in the same way. Converted files often
-state one placeholder covariance for every edge (TIERS: 1 cm and 0.29 deg per step, whereas
-the dead reckoning drifts ten times less), and a filter that trusts such a figure lets the
-ranges pull its paths around.
+Odometry noise. The default, ``odometry_noise="matched"``, keeps the odometry sigmas the
+file states (pyfg edge covariances, or the :class:`~phalanx.datasets.evaluate.RealDataNoise`
+defaults) when the innovations accept them, and otherwise scales them by the factor of
+:data:`NOISE_FACTORS` (``2^k``, ``k = 4 .. -8``) whose run gives a normalized innovation
+squared per degree of freedom closest to 1 (covariance matching on the innovations, Mehra
+1972). "Accept": the run's summed NIS inside the two-sided :data:`ACCEPT_LEVEL` chi-square
+interval of its degrees of freedom (:func:`accepts`). The runs that decide are the joint
+:data:`MATCHING_ESTIMATOR` (the EKF: cheap, and innovations are a filter's) with the same
+options; the factor is then used by whichever estimator is evaluated, in the joint run
+and, decided again the same way, for every rover alone. Only the ranges' innovations
+decide, never the ground truth. Why not always the stated figure: a file's edge covariance
+is often a converter's placeholder (TIERS states 1 cm and 0.29 deg for every 50 ms step,
+which integrates to ~0.5 m and ~14 deg over its 122 s), and the innovations reject it: with
+TIERS' stated noise the joint EKF's NIS/dof is 0.55 over 7,789 ranges where the 99 %
+interval is 0.96-1.04, so the filter over-predicts its innovations and lets the ranges pull
+its paths around. Why not always the closest factor: when the NIS barely changes with the
+factor (a file whose stated noise is right: ``phalanx export team``), the closest is chosen
+by chance and can be far off. ``"stated"`` uses the file's figure as it is.
 
 Range scale. The real-data defaults (:data:`~phalanx.datasets.evaluate.REAL_DATA_OPTIONS`)
 estimate a common range bias and scale error. The scale needs a length that neither the
@@ -33,10 +42,12 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
-from typing import Any, Final, Literal
+from typing import Any, Final, Literal, TypeVar
 
 import numpy as np
+from scipy.stats import chi2
 
 from phalanx.datasets.evaluate import (
     RealDataNoise,
@@ -52,9 +63,9 @@ from phalanx.datasets.recording import (
     rover_alone,
     to_stream,
 )
-from phalanx.errors import ConfigError, DataError, solver_errors
+from phalanx.errors import ConfigError, DataError, SolverError, solver_errors
 from phalanx.estimators import EstimatorOutput, estimator_class
-from phalanx.events import EventStream
+from phalanx.events import EventStream, rover_member
 from phalanx.types import FloatArray
 
 SCALE_REFERENCE_BEACONS: Final[int] = 2
@@ -64,8 +75,18 @@ PINNED_RANGE_SCALE: Final[float] = 1e-4
 1-2 % at stake, and still a well-conditioned variable for every estimator)."""
 
 NoiseChoice = Literal["stated", "matched"]
-NOISE_FACTORS: Final[tuple[float, ...]] = tuple(2.0**-k for k in range(8))
-"""Odometry-noise factors tried by ``odometry_noise="matched"``."""
+NOISE_FACTORS: Final[tuple[float, ...]] = tuple(2.0**k for k in range(4, -9, -1))
+"""Odometry-noise factors (on the sigmas) tried by ``odometry_noise="matched"``: 16 down to
+1/256, a factor 2 apart (module doc). The range spans a file that understates its noise
+16-fold and a placeholder 256 times too large; a factor 2 is finer than the path error
+resolves (TIERS: the joint EKF's path RMSE changes by at most 0.01 m between neighbours
+around the chosen factor)."""
+MATCHING_ESTIMATOR: Final[str] = "ekf"
+"""The estimator whose innovations pick the odometry-noise factor for every estimator."""
+ACCEPT_LEVEL: Final[float] = 0.99
+"""Two-sided chi-square level at which a run's innovations accept the noise it assumed."""
+
+_Run = TypeVar("_Run")
 
 
 @dataclass(frozen=True)
@@ -91,8 +112,9 @@ class TeamEvaluation:
 
     ``rovers``: per rover; ``path_rmse_m``: pooled over every rover's poses;
     ``beacon_error_m`` (N,) and ``beacon_rmse_m``: the final map against the survey;
-    ``noise_factor``: the odometry-noise factor used (1 = stated); ``stream`` what the
-    joint estimator was fed.
+    ``noise_factor``: the odometry-noise factor used (1 = stated); ``noise_nis_per_dof``:
+    the matching EKF's NIS/dof at each of :data:`NOISE_FACTORS` (empty with the stated
+    noise; NaN where that run failed); ``stream`` what the joint estimator was fed.
     """
 
     recording: Recording
@@ -107,6 +129,7 @@ class TeamEvaluation:
     beacon_error_m: FloatArray
     beacon_rmse_m: float
     noise_factor: float
+    noise_nis_per_dof: tuple[float, ...]
     n_ranges: int
     n_ranges_used: int
     n_ranges_rejected: int
@@ -133,6 +156,8 @@ class TeamEvaluation:
                                 "alone_noise_factor": clean(r.alone_noise_factor)}
                        for r in self.rovers},
             "noise_factor": self.noise_factor,
+            "noise_nis_per_dof": {f"{f:g}": clean(v) for f, v in zip(
+                NOISE_FACTORS, self.noise_nis_per_dof, strict=False)},
             "n_ranges": self.n_ranges,
             "n_ranges_used": self.n_ranges_used,
             "n_ranges_rejected": self.n_ranges_rejected,
@@ -164,10 +189,30 @@ def nis_per_dof(output: EstimatorOutput) -> float:
     return float(output.nis.sum()) / dof if dof > 0 else math.nan
 
 
+def accepts(output: EstimatorOutput, level: float = ACCEPT_LEVEL) -> bool:
+    """Whether a run's innovations are consistent with the noise it assumed: its summed NIS
+    inside the two-sided ``level`` interval of the chi-square law of its degrees of
+    freedom (False without ranges)."""
+    dof = float(output.nis_dof.sum())
+    if dof <= 0:
+        return False
+    lo, hi = chi2.ppf([(1 - level) / 2, (1 + level) / 2], dof)
+    return bool(lo <= float(output.nis.sum()) <= hi)
+
+
 def _closest_to_one(nis: list[float]) -> int:
     """Index of the NIS/dof closest to 1 on a log scale (NaN never wins)."""
     score = [abs(math.log(v)) if v > 0 and math.isfinite(v) else math.inf for v in nis]
     return int(np.argmin(score))
+
+
+def _pick(factors: tuple[float, ...], nis: list[float], stated_accepted: bool) -> int:
+    """The stated noise (factor 1) if its innovations accept it, else the factor whose
+    NIS/dof is closest to 1. (Not the accepted factor nearest 1: a run that went wrong can
+    pass the chi-square test by chance, its NIS raised by its own errors.)"""
+    if stated_accepted and 1.0 in factors:
+        return factors.index(1.0)
+    return _closest_to_one(nis)
 
 
 def _scale_reference(recording: Recording, estimator: str, user: dict[str, Any],
@@ -203,6 +248,40 @@ def _joint_run(
     return output, opts, time.perf_counter() - start, stream
 
 
+def _matched(
+    run: Callable[[str, dict[str, Any], float], _Run],
+    output_of: Callable[[_Run], EstimatorOutput], recording: Recording, estimator: str,
+    options: dict[str, Any], robust: bool, mode: Mode, factors: tuple[float, ...],
+) -> tuple[_Run, float, tuple[float, ...]]:
+    """``run(estimator, options, factor)`` at the odometry-noise factor that the
+    :data:`MATCHING_ESTIMATOR`'s innovations pick (module doc), that factor and the NIS/dof
+    of every trial. ``options``: the user's (the range-scale pin is added for each estimator
+    as it accepts it). One factor: that run, no trials."""
+    user = _scale_reference(recording, estimator, options, robust, mode)
+    if len(factors) == 1:
+        return run(estimator, user, factors[0]), factors[0], ()
+    fields = estimator_class(MATCHING_ESTIMATOR).options_model.model_fields
+    # the estimator's own options that the EKF also takes (the robust weights, the range
+    # calibration); the rest (a smoother's lag, a filter's particles) do not concern it
+    shared = options if estimator == MATCHING_ESTIMATOR else {
+        k: v for k, v in options.items() if k in fields}
+    matching = _scale_reference(recording, MATCHING_ESTIMATOR, shared, robust, mode)
+    trials: list[_Run | None] = []
+    for f in factors:
+        try:
+            trials.append(run(MATCHING_ESTIMATOR, matching, f))
+        except SolverError:  # a factor the filter cannot run with is not a candidate
+            trials.append(None)
+    outputs = [None if t is None else output_of(t) for t in trials]
+    nis = [math.nan if o is None else nis_per_dof(o) for o in outputs]
+    stated = outputs[factors.index(1.0)] if 1.0 in factors else None
+    best = _pick(factors, nis, stated is not None and accepts(stated))
+    chosen = trials[best]
+    if estimator == MATCHING_ESTIMATOR and chosen is not None:
+        return chosen, factors[best], tuple(nis)
+    return run(estimator, user, factors[best]), factors[best], tuple(nis)
+
+
 def _alone(
     recording: Recording, rover: int, estimator: str, sigma_prior_m: float, seed: int,
     options: dict[str, Any], noise: RealDataNoise | None, robust: bool, odometry_scale: str,
@@ -210,14 +289,17 @@ def _alone(
     init_options: dict[str, Any] | None = None,
 ) -> tuple[float, float]:
     """Path RMSE and noise factor of rover ``rover`` alone (the factor its NIS picks)."""
-    runs = []
-    for f in factors:
-        rec, nz = scaled_noise(rover_alone(recording, rover), noise, f)
-        runs.append(evaluate_recording(rec, estimator, mode, sigma_prior_m, seed,
-                                       options, nz, robust, init_options,
-                                       standstill_bias=robust, odometry_scale=odometry_scale))
-    best = _closest_to_one([nis_per_dof(r.output) for r in runs])
-    return runs[best].path_rmse_m, factors[best]
+    own = rover_alone(recording, rover)
+
+    def run(name: str, opts: dict[str, Any], factor: float) -> Any:
+        rec, nz = scaled_noise(own, noise, factor)
+        return evaluate_recording(rec, name, mode, sigma_prior_m, seed, opts, nz, robust,
+                                  init_options, standstill_bias=robust,
+                                  odometry_scale=odometry_scale)
+
+    result, factor, _ = _matched(run, lambda r: r.output, own, estimator,
+                                 options, robust, mode, factors)
+    return result.path_rmse_m, factor
 
 
 def evaluate_team(
@@ -229,7 +311,7 @@ def evaluate_team(
     noise: RealDataNoise | None = None,
     robust: bool = True,
     odometry_scale: str = "state",
-    odometry_noise: NoiseChoice = "stated",
+    odometry_noise: NoiseChoice = "matched",
     alone: bool = True,
     mode: Mode = "deployed",
     init_options: dict[str, Any] | None = None,
@@ -253,13 +335,17 @@ def evaluate_team(
     if mode == "deployed" and np.isnan(recording.beacon_xy).any():
         raise ConfigError(f"{recording.source}: deployed mode needs the surveyed position of "
                           "every beacon (mode 'unknown' places them from the ranges)")
-    user = _scale_reference(recording, estimator, dict(options or {}), robust, mode)
+    user = dict(options or {})
     used = remove_standstill_biases(recording) if robust else recording
     factors = NOISE_FACTORS if odometry_noise == "matched" else (1.0,)
-    runs = [_joint_run(used, estimator, sigma_prior_m, seed, user, noise, robust,
-                       odometry_scale, f, mode, init_options) for f in factors]
-    best = _closest_to_one([nis_per_dof(r[0]) for r in runs])
-    output, opts, wall, stream = runs[best]
+
+    def run(name: str, opts: dict[str, Any], factor: float) -> tuple[
+            EstimatorOutput, dict[str, Any], float, EventStream]:
+        return _joint_run(used, name, sigma_prior_m, seed, opts, noise, robust,
+                          odometry_scale, factor, mode, init_options)
+
+    (output, opts, wall, stream), factor, nis = _matched(
+        run, lambda r: r[0], recording, estimator, user, robust, mode, factors)
     n_ranges = int(stream.range_m.shape[0])
     scores, est_all, true_all = [], [], []
     for r in range(recording.n_rovers):
@@ -292,7 +378,96 @@ def evaluate_team(
         output=output,
         rovers=tuple(scores), path_rmse_m=_rmse(pooled), beacon_ids=ids, beacon_xy=xy,
         beacon_error_m=beacon_err, beacon_rmse_m=_rmse(beacon_err),
-        noise_factor=factors[best], n_ranges=n_ranges, n_ranges_used=output.n_ranges_used,
+        noise_factor=factor, noise_nis_per_dof=nis, n_ranges=n_ranges, n_ranges_used=output.n_ranges_used,
         n_ranges_rejected=output.n_ranges_rejected, wall_time_s=wall,
         time_per_range_us=1e6 * wall / max(n_ranges, 1), options=opts,
     )
+
+
+# Held-out-style variants of a team recording (as phalanx.datasets.variants for one rover):
+# the same kind of data differing in what a default could have been fitted to, the start,
+# the team's make-up and the range rate.
+
+def drop_robot(recording: Recording, rover: int) -> Recording:
+    """``recording`` without rover ``rover``: its steps, its ground truth and every range it
+    took part in (to beacons and to the other rovers) removed; the rovers after it move up
+    one. The team keeps at least two rovers."""
+    n = recording.n_rovers
+    if n < 3 or not 0 <= rover < n:
+        raise ConfigError(f"{recording.name}: cannot drop rover {rover} from a team of {n} "
+                          "(rovers 0..n-1; at least two must stay)")
+    kept = recording.rovers_of_steps != rover
+    # team step k (after rows 0..k-1) becomes the count of kept rows among those rows
+    new_step = np.concatenate([[0], np.cumsum(kept)])
+    member = rover_member(rover)
+    keep = (recording.range_from != member) & (recording.range_to != member)
+    steps = recording.range_steps()[keep]
+
+    def moved_up(m: np.ndarray) -> np.ndarray:
+        return np.where(m < member, m + 1, m)  # rover r > rover is member -1-r < member
+
+    others = np.array([r for r in range(n) if r != rover])
+    rows = np.concatenate([[0], np.flatnonzero(kept) + 1])
+    rover_of = recording.rovers_of_steps[kept]
+    assert recording.start_poses is not None and recording.team_true_poses is not None
+    return replace(
+        recording, name=f"{recording.name}-{recording.robots[rover]}",
+        times_s=recording.times_s[rows], odometry=recording.odometry[kept],
+        start_pose=recording.start_poses[others[0]].copy(),
+        range_t_s=recording.range_t_s[keep], range_from=moved_up(recording.range_from[keep]),
+        range_to=moved_up(recording.range_to[keep]), range_m=recording.range_m[keep],
+        robots=tuple(recording.robots[r] for r in others),
+        odometry_rover=np.where(rover_of > rover, rover_of - 1, rover_of),
+        start_poses=recording.start_poses[others].copy(),
+        team_true_poses=recording.team_true_poses[rows][:, others],
+        range_steps_given=np.where(steps >= 0, new_step[np.maximum(steps, 0)], -1),
+        notes=(*recording.notes, f"robot {recording.robots[rover]} dropped"))
+
+
+def team_later_start(recording: Recording, start_s: float) -> Recording:
+    """``recording`` from ``start_s`` seconds after its start: every rover starts at its
+    true pose then (its own latest pose, as the original starts are the truth's), with the
+    ranges from that step on."""
+    truth = recording.team_true_poses
+    if truth is None:
+        raise ConfigError(f"{recording.name}: a later start needs the team's ground truth")
+    k = int(np.searchsorted(recording.times_s, recording.times_s[0] + start_s))
+    if not 0 < k < recording.n_steps:
+        raise ConfigError(f"{recording.name}: start_s {start_s:g} is outside the recording")
+    if not np.isfinite(truth[k]).all():
+        raise ConfigError(f"{recording.name}: no true pose of every rover at {start_s:g} s")
+    steps = recording.range_steps()
+    keep = steps >= k
+    return replace(
+        recording, name=f"{recording.name}@{start_s:g}s", times_s=recording.times_s[k:],
+        odometry=recording.odometry[k:], start_pose=truth[k, 0].copy(),
+        range_t_s=recording.range_t_s[keep], range_from=recording.range_from[keep],
+        range_to=recording.range_to[keep], range_m=recording.range_m[keep],
+        odometry_rover=recording.rovers_of_steps[k:].copy(), start_poses=truth[k].copy(),
+        team_true_poses=truth[k:], range_steps_given=steps[keep] - k,
+        notes=(*recording.notes, f"started {start_s:g} s late (team step {k})"))
+
+
+def thin_ranges(recording: Recording, every: int) -> Recording:
+    """``recording`` with every ``every``-th range only (the first, the ``every+1``-th, ...
+    in time order): a slower ranging rate."""
+    if every < 1:
+        raise ConfigError(f"{recording.name}: every must be 1 or more, got {every}")
+    keep = np.arange(recording.n_ranges) % every == 0
+    given = recording.range_steps_given
+    return replace(
+        recording, name=f"{recording.name}/ranges{every}",
+        range_t_s=recording.range_t_s[keep], range_from=recording.range_from[keep],
+        range_to=recording.range_to[keep], range_m=recording.range_m[keep],
+        range_steps_given=None if given is None else given[keep],
+        notes=(*recording.notes, f"every {every}th range kept"))
+
+
+def team_variants(recording: Recording) -> tuple[Recording, ...]:
+    """The held-out-style variants of a team recording: started 30 s and 60 s late, each
+    rover dropped in turn (teams of three or more), every 2nd and every 4th range."""
+    span = float(recording.times_s[-1] - recording.times_s[0])
+    late = tuple(team_later_start(recording, s) for s in (30.0, 60.0) if s < span / 2)
+    dropped = tuple(drop_robot(recording, r) for r in range(recording.n_rovers)) if (
+        recording.n_rovers >= 3) else ()
+    return (*late, *dropped, thin_ranges(recording, 2), thin_ranges(recording, 4))
