@@ -167,8 +167,9 @@ def tiers_variants(path: str, estimators: str, seeds: range) -> None:
                     print(f"{rec.name:<16} {name:<9} {noise:<8} {first.noise_factor:7.4g}  "
                           f"{r.name:<5}  {r.dead_reckoning_rmse_m:9.3f}  {joint[0]:5.3f}  "
                           f"({np.mean(joint):.3f}, {max(joint):.3f})  "
-                          f"{r.alone_path_rmse_m:13.3f}  {max(joint) < r.dead_reckoning_rmse_m!s:>8}"
-                          f"  {joint[0] < r.alone_path_rmse_m!s:>11}", flush=True)
+                          f"{r.alone_path_rmse_m:13.3f}  "
+                          f"{max(joint) < r.dead_reckoning_rmse_m!s:>8}  "
+                          f"{joint[0] < r.alone_path_rmse_m!s:>11}", flush=True)
                 print(f"  {len(runs)} seeds: {wall:.1f} s wall, {cpu:.1f} s CPU; landmark "
                       f"RMSE max {max(run.beacon_rmse_m for run in runs):.3f} m", flush=True)
 

@@ -378,7 +378,8 @@ def evaluate_team(
         output=output,
         rovers=tuple(scores), path_rmse_m=_rmse(pooled), beacon_ids=ids, beacon_xy=xy,
         beacon_error_m=beacon_err, beacon_rmse_m=_rmse(beacon_err),
-        noise_factor=factor, noise_nis_per_dof=nis, n_ranges=n_ranges, n_ranges_used=output.n_ranges_used,
+        noise_factor=factor, noise_nis_per_dof=nis, n_ranges=n_ranges,
+        n_ranges_used=output.n_ranges_used,
         n_ranges_rejected=output.n_ranges_rejected, wall_time_s=wall,
         time_per_range_us=1e6 * wall / max(n_ranges, 1), options=opts,
     )
