@@ -8,6 +8,7 @@ on the same machine, and compare ``default_ekf_us_per_range``).
         [--smoother-poses 2500 --smoother-estimators "ekf,isam2,isam2(fixed_lag_s=30),batch"
          --smoother-rovers 1,2,4 --smoother-seed 5]
         [--tiers PATH --tiers-estimators ekf,isam2 --tiers-seeds 0-4]
+        [--lane-crb 1x2500:40,2x2500:30]
 
 Every figure is the median of ``--repeat`` timed runs after one warm-up run (numba
 compilation excluded), with the min-max spread.
@@ -142,6 +143,32 @@ def crb(runs: int) -> None:
     print(f"4 rovers, {runs} runs: node RMSE {e:.4f} m, CRB {b:.4f} m, ratio {e / b:.3f}")
 
 
+def lane_crb(cases: str) -> None:
+    """The joint EKF's node RMSE against the posterior CRB over seeds on
+    :func:`~phalanx.simulation.team.lane_team` (``"1x2500:40,2x2500:30"``: rovers x poses :
+    seeds 0..N-1): RMS over the runs of each, their ratio and the mean map NEES."""
+    from phalanx.estimators import make_estimator
+    from phalanx.metrics.crb import posterior_crb
+    from phalanx.simulation.team import lane_team, simulate_team_truth, team_metrics, team_setup
+
+    for case in cases.split(","):
+        size, runs = case.split(":")
+        n_rovers, poses = (int(v) for v in size.split("x"))
+        sc = lane_team(n_rovers, poses)
+        err2, bound2, nees = [], [], []
+        for seed in range(int(runs)):
+            truth, stream, told = simulate_team_truth(sc, np.random.default_rng(seed))
+            m = team_metrics(truth, make_estimator("ekf", team_setup(sc, truth, told)).run(
+                stream))
+            err2.append(m.node_rmse_m**2)
+            bound2.append(posterior_crb(sc.noise, truth, stream).node_rmse_bound_m**2)
+            nees.append(m.map_nees)
+        e, b = np.sqrt(np.mean(err2)), np.sqrt(np.mean(bound2))
+        print(f"lane_team({n_rovers}, {poses}), {runs} seeds: joint EKF node RMSE {e:.4f} m, "
+              f"CRB {b:.4f} m, ratio {e / b:.3f}, mean map NEES {np.mean(nees):.1f} "
+              f"({m.map_nees_dof} dof)", flush=True)
+
+
 def tiers_variants(path: str, estimators: str, seeds: range) -> None:
     """The default ``phalanx evaluate`` (matched odometry noise) and the file's stated noise
     on a team recording and its held-out-style variants
@@ -186,6 +213,9 @@ def main() -> None:
     ap.add_argument("--smoother-estimators", default="ekf,isam2,isam2(fixed_lag_s=30),batch")
     ap.add_argument("--smoother-rovers", default="1,2,4")
     ap.add_argument("--smoother-seed", type=int, default=5)
+    ap.add_argument("--lane-crb", default="",
+                    help="also the joint EKF against the CRB over seeds on lane teams, e.g. "
+                         "1x2500:40,2x2500:30")
     ap.add_argument("--tiers", default="",
                     help="also the default evaluation of this team recording (e.g. "
                          "../shared/data/tiers/tiers.pyfg) and its held-out-style variants")
@@ -202,6 +232,8 @@ def main() -> None:
     if args.smoother_poses:
         smoothers(args.smoother_poses, args.smoother_estimators,
                   tuple(int(r) for r in args.smoother_rovers.split(",")), args.smoother_seed)
+    if args.lane_crb:
+        lane_crb(args.lane_crb)
     if args.tiers:
         first, last = (int(v) for v in args.tiers_seeds.split("-"))
         tiers_variants(args.tiers, args.tiers_estimators, range(first, last + 1))
