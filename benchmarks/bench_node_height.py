@@ -3,6 +3,7 @@ heights (``"map"``): node and rover errors on terrain, and beacons placed in 3-D
 3-D pyfg recording without a map (docs/terrain.md "Node heights as states").
 
     python benchmarks/bench_node_height.py [--seeds 30] [--crater-seeds 20] [--pyfg-seeds 10]
+    python benchmarks/bench_node_height.py --smoothers [--seeds 12] [--crater-seeds 6]
 
 Tables: (1) the small rough-terrain scenario of the tests (60 m drive with one bend, five
 nodes, a new map per run) with ``ekf``, and the built-in ``crater`` with its ``ekf_fej``:
@@ -11,6 +12,9 @@ rover RMSE, per option; (2) a square loop on rough ground around four launched n
 written by ``write_pyfg`` (what ``phalanx export`` writes) and evaluated in unknown mode:
 with height states, and with the heights dropped (the flat model) as the reference; the
 height RMSE beside that of every beacon at the rover's median height.
+``--smoothers``: table (1) for ``isam2`` and ``batch`` instead, with the mean final map
+NEES (horizontal, ``x, y`` of every node jointly; with height states also 3-D) beside its
+degrees of freedom.
 """
 
 from __future__ import annotations
@@ -32,7 +36,7 @@ def _quartiles(values: list[float]) -> str:
     return f"{med:.3f} [{q1:.3f}, {q3:.3f}]"
 
 
-def accuracy_table(seeds: int, crater_seeds: int) -> None:
+def accuracy_table(seeds: int, crater_seeds: int, smoothers: bool = False) -> None:
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
     from conftest import small_scenario
 
@@ -40,31 +44,49 @@ def accuracy_table(seeds: int, crater_seeds: int) -> None:
     from phalanx.scenario.model import TerrainConfig
     from phalanx.simulation.run import simulate
 
-    def scenario(which: str, node_height: str):
+    def scenario(which: str, node_height: str, name: str | None):
         if which == "small rough":
             return small_scenario(
                 terrain=TerrainConfig(kind="rough", antenna_height_m=0.5),
-                estimator=EstimatorConfig(name="ekf", options={"node_height": node_height}))
+                estimator=EstimatorConfig(name=name or "ekf",
+                                          options={"node_height": node_height}))
         sc = load_scenario("crater")
-        return sc.model_copy(update={"estimator": sc.estimator.model_copy(
-            update={"options": {"node_height": node_height}})})
+        update: dict = {"options": {"node_height": node_height}}
+        if name is not None:
+            update["name"] = name
+        return sc.model_copy(update={"estimator": sc.estimator.model_copy(update=update)})
 
-    print("| case | node RMSE horizontal | node RMSE 3-D | height RMSE | rover RMSE |")
-    print("|---|---|---|---|---|")
+    names = ("isam2", "batch") if smoothers else (None,)
+    print("| case | node RMSE horizontal | node RMSE 3-D | height RMSE | rover RMSE |"
+          + (" map NEES horizontal (dof) | map NEES 3-D (dof) |" if smoothers else ""))
+    print("|---|---|---|---|---|" + ("---|---|" if smoothers else ""))
     for which, runs in (("small rough", seeds), ("crater", crater_seeds)):
-        for node_height in ("map", "state"):
-            sc = scenario(which, node_height)
-            rows = []
-            for seed in range(runs):
-                res = simulate(sc, seed=seed)
-                final, truth = res.output.final, res.truth
-                order = np.array(final.node_ids)
-                dz = truth.node_z_m[order] - final.node_z_m
-                rows.append((res.metrics.node_rmse_m, res.metrics.node_rmse_3d_m,
-                             float(np.sqrt(np.mean(dz**2))), res.metrics.rover_rmse_m))
-            cols = list(zip(*rows, strict=True))
-            print(f"| {which}, {sc.estimator.name}, {runs} seeds, {node_height} | "
-                  + " | ".join(_quartiles(list(c)) for c in cols) + " |", flush=True)
+        for name in names:
+            for node_height in ("map", "state"):
+                sc = scenario(which, node_height, name)
+                rows, nees = [], []
+                for seed in range(runs):
+                    res = simulate(sc, seed=seed)
+                    final, truth = res.output.final, res.truth
+                    order = np.array(final.node_ids)
+                    dz = truth.node_z_m[order] - final.node_z_m
+                    rows.append((res.metrics.node_rmse_m, res.metrics.node_rmse_3d_m,
+                                 float(np.sqrt(np.mean(dz**2))), res.metrics.rover_rmse_m))
+                    err = np.column_stack([truth.node_xy[order] - final.node_xy, dz])
+                    flat = err[:, :2].ravel()
+                    full = np.nan if final.node_cov_3d is None else float(
+                        err.ravel() @ np.linalg.solve(final.node_cov_3d, err.ravel()))
+                    nees.append((float(flat @ np.linalg.solve(final.map_cov, flat)), full))
+                cols = list(zip(*rows, strict=True))
+                line = (f"| {which}, {sc.estimator.name}, {runs} seeds, {node_height} | "
+                        + " | ".join(_quartiles(list(c)) for c in cols) + " |")
+                if smoothers:
+                    n = len(order)
+                    h, f = (np.array(c) for c in zip(*nees, strict=True))
+                    line += (f" {np.mean(h):.2f} (median {np.median(h):.2f}) ({2 * n}) | "
+                             + ("- |" if np.isnan(f).all() else
+                                f"{np.mean(f):.2f} (median {np.median(f):.2f}) ({3 * n}) |"))
+                print(line, flush=True)
 
 
 def pyfg_table(seeds: int) -> None:
@@ -112,7 +134,12 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=30)
     parser.add_argument("--crater-seeds", type=int, default=20)
     parser.add_argument("--pyfg-seeds", type=int, default=10)
+    parser.add_argument("--smoothers", action="store_true",
+                        help="table (1) for isam2 and batch with the map NEES (no pyfg table)")
     args = parser.parse_args()
+    if args.smoothers:
+        accuracy_table(args.seeds, args.crater_seeds, smoothers=True)
+        return
     accuracy_table(args.seeds, args.crater_seeds)
     print()
     pyfg_table(args.pyfg_seeds)

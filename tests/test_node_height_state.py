@@ -264,10 +264,12 @@ def _rough_small(**overrides):
                           **overrides)
 
 
-@pytest.mark.parametrize("name", ["ekf", "ukf"])
+@pytest.mark.parametrize("name", ["ekf", "ukf", "batch", "isam2"])
 def test_noise_free_run_with_height_states_recovers_the_truth(name):
-    """Exact data on rough terrain, the filter assuming small noise: final map (heights
-    included) and path equal the truth to the millimetre."""
+    """Exact data on rough terrain, the estimator assuming small noise: final map (heights
+    included) and path equal the truth to the millimetre; the estimate carries the joint
+    ``x, y, z`` covariance node by node and its horizontal part (the smoothers:
+    ``Point3`` nodes, tests/test_node_height_smoothers.py)."""
     est = EstimatorConfig(name=name, sigma_speed_mps=0.001, sigma_turn_rate_radps=1e-4,
                           options={"node_height": "state", "sigma_node_height_m": 0.01})
     sc = _rough_small(noise=NOISE_FREE, estimator=est)
@@ -281,6 +283,9 @@ def test_noise_free_run_with_height_states_recovers_the_truth(name):
     np.testing.assert_allclose(out.final.node_xy, truth.node_xy[order], atol=2e-3)
     np.testing.assert_allclose(out.final.node_z_m, truth.node_z_m[order], atol=2e-3)
     np.testing.assert_allclose(out.rover_pose[:, :2], truth.rover_poses[:, :2], atol=2e-3)
+    n = len(order)
+    assert out.final.node_cov_3d.shape == (3 * n, 3 * n)
+    np.testing.assert_allclose(out.final.map_cov[:2, :2], out.final.node_cov_3d[:2, :2])
 
 
 def _map_nees(name: str, runs: int) -> tuple[float, float, float]:

@@ -541,7 +541,7 @@ def evaluate_recording(
         raise ConfigError(
             f"{recording.source}: a 3-D recording in unknown mode: the beacons' heights are "
             "unknown; estimate them with --option node_height=state (ekf, ekf_fej, "
-            "ekf_thesis, ukf), or use --mode deployed (surveyed beacons)")
+            "ekf_thesis, isam2, ukf), or use --mode deployed (surveyed beacons)")
     user = dict(options or {})
     rng = np.random.default_rng(seed)
     used = recording

@@ -93,6 +93,10 @@ from phalanx.models.deployment import (
 from phalanx.models.terrain import Terrain
 from phalanx.types import FloatArray
 
+NODE_HEIGHT_STATES = "batch, ekf, ekf_fej, ekf_thesis, isam2 and ukf"
+"""The estimators that implement ``node_height = "state"`` (held to the registry by
+tests/test_node_height_smoothers.py)."""
+
 
 class EkfOptions(StrictModel):
     """Validated EKF options."""
@@ -114,8 +118,7 @@ class EkfOptions(StrictModel):
     @model_validator(mode="after")
     def _node_height_built(self) -> EkfOptions:
         if self.node_height == "state" and not self.node_height_states:
-            raise ValueError("node_height = 'state' is built for ekf, ekf_fej, ekf_thesis "
-                             "and ukf only")
+            raise ValueError(f"node_height = 'state' is built for {NODE_HEIGHT_STATES} only")
         return self
 
     @property
@@ -472,8 +475,8 @@ def add_launched_node_3d(state: GaussianState, event: NodeLaunched, setup: Estim
     state.augment(np.array([land[0], land[1], z]), cross, block)
 
 
-def _height_prior(setup: EstimatorSetup, xy: FloatArray, cov_xy: FloatArray,
-                  var_height: float, z_known: float | None) -> tuple[FloatArray, FloatArray]:
+def height_prior(setup: EstimatorSetup, xy: FloatArray, cov_xy: FloatArray,
+                 var_height: float, z_known: float | None) -> tuple[FloatArray, FloatArray]:
     """``(x, y, z)`` (3,) and its covariance (3, 3) from a horizontal ``xy`` (2,) with
     covariance (2, 2): ``z`` the known one if given (variance ``var_height``), else the
     map's at ``xy`` with its gradient carrying the horizontal uncertainty."""
@@ -487,23 +490,30 @@ def _height_prior(setup: EstimatorSetup, xy: FloatArray, cov_xy: FloatArray,
     return np.array([xy[0], xy[1], z]), cov
 
 
-def add_node_prior_3d(state: GaussianState, event: NodePrior, setup: EstimatorSetup,
-                      var_height: float) -> None:
-    """:func:`add_node_prior` in a state with node heights: a 3-D prior ``position_m``
-    (3,) with ``covariance_m2`` (3, 3) as given; a horizontal one lifted by
-    :func:`_height_prior` (without a map, a 3-D recording's known node height)."""
-    if event.position_m is None or event.covariance_m2 is None:
-        add_node_prior(state, event)  # the refusal
+def prior_3d(setup: EstimatorSetup, event: NodePrior, var_height: float
+             ) -> tuple[FloatArray, FloatArray]:
+    """A node prior as a 3-D one: ``position_m`` (3,) with ``covariance_m2`` (3, 3) as
+    given; a horizontal one lifted by :func:`height_prior` (without a map, a 3-D
+    recording's known node height). The EKF's and the smoothers' (``PriorFactorPoint3``)."""
     pos = np.asarray(event.position_m, dtype=float)
     cov = np.asarray(event.covariance_m2, dtype=float)
     if pos.shape[0] == 2:
-        pos, cov = _height_prior(setup, pos, cov, var_height, _known_node_height(
-            setup, event.node))
+        pos, cov = height_prior(setup, pos, cov, var_height,
+                                known_node_height(setup, event.node))
+    return pos, cov
+
+
+def add_node_prior_3d(state: GaussianState, event: NodePrior, setup: EstimatorSetup,
+                      var_height: float) -> None:
+    """:func:`add_node_prior` in a state with node heights: the prior of :func:`prior_3d`."""
+    if event.position_m is None or event.covariance_m2 is None:
+        add_node_prior(state, event)  # the refusal
+    pos, cov = prior_3d(setup, event, var_height)
     state.new_slot(event.node)
     state.augment(pos, None, cov)
 
 
-def _known_node_height(setup: EstimatorSetup, node: int) -> float | None:
+def known_node_height(setup: EstimatorSetup, node: int) -> float | None:
     """A 3-D recording's known height of ``node`` without a map (its survey); ``None`` on
     terrain (the map's ground is the height) or without heights."""
     if setup.terrain is not None or setup.heights is None:
@@ -511,25 +521,31 @@ def _known_node_height(setup: EstimatorSetup, node: int) -> float | None:
     return float(setup.heights.of(np.array([node]), np.array([0]))[0])
 
 
-def anchorize_3d(state: GaussianState, event: NodeAnchorized, setup: EstimatorSetup,
-                 var_height: float) -> None:
-    """:func:`anchorize` with node heights: the fix sets all three coordinates, the height
-    from the fix (``position_m`` (3,)) or the map's at the fixed point (variance
-    ``sigma_m^2`` plus ``var_height``; without a map the known height or the current
-    estimate's)."""
-    col = state.column(event.node)
-    if col < 0:
-        raise ValueError(f"node {event.node} anchorized before it was deployed")
+def anchor_3d(setup: EstimatorSetup, event: NodeAnchorized, var_height: float,
+              z_estimate_m: float) -> tuple[FloatArray, FloatArray]:
+    """An anchor fix of a node with a height state: all three coordinates (3,) and their
+    covariance (3, 3): the height from the fix (``position_m`` (3,): variance
+    ``sigma_m^2`` each), else the map's at the fixed point (variance ``sigma_m^2`` plus
+    ``var_height``; without a map the known height or, lacking one, ``z_estimate_m``, the
+    current estimate's). The EKF replaces the node by it, the smoothers add it as a prior."""
     pos = np.asarray(event.position_m, dtype=float)
     var = event.sigma_m**2
     if pos.shape[0] == 3:
-        state.fix(col, pos, var)
-        return
-    z_known = _known_node_height(setup, event.node)
+        return pos, var * np.eye(3)
+    z_known = known_node_height(setup, event.node)
     if setup.terrain is None and z_known is None:
-        z_known = float(state.x[col + 2])
-    xyz, cov = _height_prior(setup, pos, var * np.eye(2), var + var_height, z_known)
-    state.fix(col, xyz, var)
+        z_known = z_estimate_m
+    return height_prior(setup, pos, var * np.eye(2), var + var_height, z_known)
+
+
+def anchorize_3d(state: GaussianState, event: NodeAnchorized, setup: EstimatorSetup,
+                 var_height: float) -> None:
+    """:func:`anchorize` with node heights: the fix of :func:`anchor_3d`."""
+    col = state.column(event.node)
+    if col < 0:
+        raise ValueError(f"node {event.node} anchorized before it was deployed")
+    xyz, cov = anchor_3d(setup, event, var_height, float(state.x[col + 2]))
+    state.fix(col, xyz, event.sigma_m**2)
     state.P[col:col + 3, col:col + 3] = cov
 
 
@@ -618,5 +634,5 @@ def _pack(stream: EventStream, rover_size: int, motion_size: int, full: bool,
 
 __all__ = ["EkfOptions", "ExtendedKalmanFilter", "add_ground_launched_node",
            "add_launched_node", "add_launched_node_3d", "add_node_prior", "add_node_prior_3d",
-           "anchorize", "anchorize_3d", "check_node_height", "kernel_terrain",
-           "parse_options"]
+           "anchor_3d", "anchorize", "anchorize_3d", "check_node_height", "ground_height",
+           "kernel_terrain", "parse_options", "prior_3d", "NODE_HEIGHT_STATES"]

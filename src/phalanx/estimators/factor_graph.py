@@ -93,6 +93,21 @@ with the terrain-gradient terms (:func:`lifted_range_error`), and a launch is
 from the launch pose, with the landing's analytic Jacobian w.r.t. the pose and the launch
 noise carried to the landing point at the launch-time pose estimate.
 
+Node heights as states (option ``node_height = "state"``, as the EKF's; default ``"map"``):
+each node is a ``Point3`` ``(x, y, z)`` (``z`` the height of its ground point, its antenna
+``antenna_height_m`` above it) instead of a ``Point2`` with ``z = h(x, y)``; the rover's
+height stays the map's (without a map, a 3-D recording's known height, in the range's
+antenna offset). A range is :func:`member_range_error` (the model's
+:func:`~phalanx.models.ranging.member_range_jacobian`: d/dz = dz / d at a node, the
+terrain-gradient terms at the rover); a launch is :func:`ground_launch_error` with the
+height row ``z - h(L)`` (its Jacobian through the landing's) and the launch noise lifted
+through ``grad h(L)`` plus ``sigma_node_height_m^2`` (default 0.2 m, the EKF's) on ``z``; a
+drop likewise at the rover; a prior or anchor without a height takes the map's at its
+point (the EKF's :func:`~phalanx.estimators.ekf.prior_3d` /
+:func:`~phalanx.estimators.ekf.anchor_3d`, here ``PriorFactorPoint3``), a 3-D one is used
+as given; the estimate carries ``node_z_m`` and the joint ``x, y, z`` covariance
+(``node_cov_3d``). One rover only (a team is refused, as in the EKF).
+
 The batch runs Levenberg-Marquardt from Python (:func:`levenberg_marquardt`): GTSAM's own
 optimizer copies every variable for each call of a Python factor.
 
@@ -107,7 +122,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any, ClassVar, Literal
+from typing import Any, ClassVar, Literal, NamedTuple
 
 import gtsam
 import numpy as np
@@ -121,6 +136,7 @@ from phalanx.estimators.base import (
     EstimatorSetup,
     with_heights,
 )
+from phalanx.estimators.ekf import anchor_3d, check_node_height, ground_height, prior_3d
 from phalanx.events import (
     EventStream,
     NodeAnchorized,
@@ -131,7 +147,7 @@ from phalanx.events import (
 )
 from phalanx.events import Ranges as RangesEvent
 from phalanx.models.angles import wrap_angle
-from phalanx.models.deployment import landing_point, terrain_landing_jacobians
+from phalanx.models.deployment import landing_jacobians, landing_point, terrain_landing_jacobians
 from phalanx.models.motion import (
     ground_cos_pitch,
     ground_motion_jacobians,
@@ -143,6 +159,7 @@ from phalanx.models.ranging import (
     calibrated_range,
     calibrated_range_jacobian,
     lifted_range_jacobian,
+    member_range_jacobian,
 )
 from phalanx.models.terrain import Terrain
 from phalanx.scenario.model import StrictModel
@@ -179,6 +196,8 @@ class FactorGraphOptions(StrictModel):
     odometry_parameters: Literal["auto", "chain", "shared"] = "auto"
     min_step_heading_sigma_rad: float = Field(1e-4, gt=0.0)
     max_iterations: int = Field(100, ge=1)
+    node_height: Literal["map", "state"] = "map"
+    sigma_node_height_m: float = Field(0.2, gt=0.0)
 
     @model_validator(mode="after")
     def _one_kernel(self) -> FactorGraphOptions:
@@ -371,6 +390,77 @@ def lifted_range_error(
             (gain * g_b @ j_b)[None, :], np.array([[1.0, float(d)]]))
 
 
+class RangeMember(NamedTuple):
+    """A range member with node heights as states: its antenna's horizontal position
+    ``xy`` (2,), its ground height ``z_m`` and that height's gradient ``grad`` (2,) when the
+    height is the map's (a rover; zeros without a map, where the rover's known height is in
+    the range's ``dz_offset_m``), ``None`` when it is a state (a ``Point3`` node); ``jac``:
+    the Jacobian of ``xy`` (2, n) w.r.t. the member's variable (a pose's tangent), or of
+    ``(x, y, z)`` (3, 3) for a node with a height state."""
+
+    xy: FloatArray
+    z_m: float
+    grad: FloatArray | None
+    jac: FloatArray
+
+
+def member_range_error(a: RangeMember, b: RangeMember, cal: FloatArray, dz_offset_m: float,
+                       z: float) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """3-D range residual with node heights as states: the calibrated (``cal = [b, e]``)
+    range of :func:`~phalanx.models.ranging.member_range_jacobian` between the members
+    (:class:`RangeMember`; heights plus the known antenna offset ``dz_offset_m``) minus
+    ``z``. Returns the residual (1,) and its Jacobians (1, n_a), (1, n_b) w.r.t. the
+    members' variables and (1, 2) w.r.t. ``cal``."""
+    d, jxy_a, jz_a, jxy_b, jz_b = member_range_jacobian(
+        a.xy, a.z_m, b.xy, b.z_m, dz_offset_m, a.grad, b.grad)
+    gain = 1.0 + float(cal[1])
+    predicted = float(calibrated_range(float(d), float(cal[0]), float(cal[1])))
+    return (np.array([predicted - z]), (gain * _member_row(a, jxy_a, jz_a))[None, :],
+            (gain * _member_row(b, jxy_b, jz_b))[None, :], np.array([[1.0, float(d)]]))
+
+
+def _member_row(m: RangeMember, jac_xy: FloatArray, jac_z: FloatArray) -> FloatArray:
+    """The range's gradient w.r.t. member ``m``'s variable: through ``x, y`` (a map height
+    moves with them) or ``x, y, z`` (a height state)."""
+    if m.grad is not None:
+        return jac_xy @ m.jac
+    return np.r_[jac_xy, jac_z] @ m.jac
+
+
+def _ground(terrain: HeightField | None, xy: FloatArray) -> tuple[float, FloatArray]:
+    """The map's height (m) at ``xy`` (2,) and its gradient (2,); 0 and zeros without a
+    map (a 3-D recording: the rover's known height is in the range's offset)."""
+    if terrain is None:
+        return 0.0, np.zeros(2)
+    return float(terrain.height(xy)), np.asarray(terrain.gradient(xy), dtype=float)
+
+
+def _height_member(values: gtsam.Values, key: int, offset: FloatArray | None,
+                   terrain: HeightField | None) -> RangeMember:
+    """:class:`RangeMember` of a ``Point3`` node (``offset`` None) or of a keyframe pose
+    through the body offset since it (its height the map's)."""
+    if offset is None:
+        v = np.asarray(values.atPoint3(key), dtype=float)
+        return RangeMember(v[:2], float(v[2]), None, np.eye(3))
+    xy, jac = _body_point_jacobian(_vec(values.atPose2(key)), offset)
+    return RangeMember(xy, *_ground(terrain, xy), jac)
+
+
+def _height_range_factor(
+    noise: Any, keys: list[int], z: float, offsets: tuple[FloatArray | None, FloatArray | None],
+    dz_offset_m: float, terrain: HeightField | None,
+) -> gtsam.CustomFactor:
+    """:func:`member_range_error` between the members of keys ``[a, b]`` or ``[a, b, c0]``
+    (``offsets`` as :func:`_lifted_range_factor`'s)."""
+
+    def residual(values: gtsam.Values, ks: list[int], cal: FloatArray) -> tuple:
+        return member_range_error(_height_member(values, ks[0], offsets[0], terrain),
+                                  _height_member(values, ks[1], offsets[1], terrain), cal,
+                                  dz_offset_m, z)
+
+    return _two_member_factor(noise, keys, residual)
+
+
 def _member_xy(values: gtsam.Values, key: int, offset: FloatArray | None
                ) -> tuple[FloatArray, FloatArray]:
     """A range member's antenna position (2,) and its Jacobian w.r.t. its variable: a node
@@ -531,34 +621,51 @@ def _odometry_factor(
 
 
 def ground_launch_error(
-    pose: FloatArray, point: FloatArray, range_m: float, azimuth_rad: float, terrain: Terrain,
-    mode: str, elevation_rad: float,
+    pose: FloatArray, point: FloatArray, range_m: float, azimuth_rad: float,
+    terrain: Terrain | None, mode: str, elevation_rad: float, ground_z_m: float = 0.0,
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
     """A launch over the map: ``point - L(pose)`` (2,) with ``L`` the landing of
     :func:`~phalanx.models.deployment.terrain_landing_jacobians` for the target ``range_m``,
     ``azimuth_rad``; its Jacobians w.r.t. the pose (2, 3) in GTSAM's Pose2 tangent (the
     world ones ``dL/d(x, y)`` turned by the pose's rotation, ``dL/d heading``, negated) and
     the point (the identity), and ``J_l`` (2, 2), the landing's Jacobian w.r.t. ``(range,
-    azimuth)`` that carries the launch noise to the landing point."""
-    land, jac_xy, jac_bearing, jac_range = terrain_landing_jacobians(
-        np.asarray(pose[:2], dtype=float), float(pose[2]) + azimuth_rad, range_m, terrain,
-        mode, elevation_rad)
-    h_pose = -np.column_stack([jac_xy @ _rot_t(pose[2]).T, jac_bearing])
-    return (np.asarray(point, dtype=float) - land, h_pose, np.eye(2),
-            np.column_stack([jac_range, jac_bearing]))
+    azimuth)`` that carries the launch noise to the landing point.
+
+    A ``point`` (3,) has a height state: the residual gains ``z - h(L)``, the landing's
+    height, with its Jacobians chained through the landing (``grad h(L) dL``; (3, 3),
+    (3, 3), (3, 2)). ``terrain`` ``None`` (a 3-D recording without a map): the level-ground
+    landing (:func:`~phalanx.models.deployment.landing_point`) at height ``ground_z_m``."""
+    if terrain is None:
+        land = landing_point(pose, range_m, azimuth_rad)
+        jac_world, jac_l = landing_jacobians(pose, range_m, azimuth_rad)
+        h_pose = -jac_world @ _body_to_world(pose[2])
+    else:
+        land, jac_xy, jac_bearing, jac_range = terrain_landing_jacobians(
+            np.asarray(pose[:2], dtype=float), float(pose[2]) + azimuth_rad, range_m, terrain,
+            mode, elevation_rad)
+        h_pose = -np.column_stack([jac_xy @ _rot_t(pose[2]).T, jac_bearing])
+        jac_l = np.column_stack([jac_range, jac_bearing])
+    point = np.asarray(point, dtype=float)
+    if point.shape[0] == 2:
+        return point - land, h_pose, np.eye(2), jac_l
+    z, grad = (ground_z_m, np.zeros(2)) if terrain is None else _ground(terrain, land)
+    lift = np.vstack([np.eye(2), grad[None, :]])  # d(x, y, h(L)) / dL
+    return np.r_[point[:2] - land, point[2] - z], lift @ h_pose, np.eye(3), lift @ jac_l
 
 
 def _ground_launch_factor(noise: Any, pose: int, point: int, event: NodeLaunched,
-                          setup: EstimatorSetup) -> gtsam.CustomFactor:
-    """The launch factor :func:`ground_launch_error` on ``(pose, point)``."""
-    assert setup.terrain is not None
+                          setup: EstimatorSetup, ground_z_m: float = 0.0
+                          ) -> gtsam.CustomFactor:
+    """The launch factor :func:`ground_launch_error` on ``(pose, point)`` (a ``Point2``, or
+    a ``Point3`` with a height state; ``ground_z_m``: the height without a map)."""
     terrain = setup.terrain
+    at = gtsam.Values.atPoint3 if noise.dim() == 3 else gtsam.Values.atPoint2
 
     def error(this: gtsam.CustomFactor, values: gtsam.Values, jac: list | None) -> FloatArray:
         e, h_pose, h_point, _ = ground_launch_error(
-            _vec(values.atPose2(this.keys()[0])), values.atPoint2(this.keys()[1]),
+            _vec(values.atPose2(this.keys()[0])), at(values, this.keys()[1]),
             event.range_m, event.azimuth_rad, terrain, setup.launch_mode,
-            setup.launch_elevation_rad)
+            setup.launch_elevation_rad, ground_z_m)
         if jac is not None:
             jac[0] = h_pose
             jac[1] = h_point
@@ -676,6 +783,9 @@ class FactorGraphEstimator(Estimator):
         self.with_bias = o.gyro_bias_state and setup.has_gyro_bias
         self.terrain = setup.terrain
         """The map on terrain (ground odometry, 3-D ranges, launches along the ground)."""
+        check_node_height(self.name, o.node_height, setup)
+        self.node_width = 3 if o.node_height == "state" else 2
+        """Node variables: ``Point2`` (height the map's) or ``Point3`` (a height state)."""
         self.step = 0
         self.chains = [_Chain(r) for r in range(setup.n_rovers)]
         self.nodes: list[int] = []
@@ -738,8 +848,14 @@ class FactorGraphEstimator(Estimator):
         raise NotImplementedError
 
     def point_value(self, key: int) -> FloatArray:
-        """Current estimate of a node position (2,)."""
+        """Current estimate of a node position (2,); with a height state ``x, y, z`` (3,)."""
         raise NotImplementedError
+
+    def _point(self, values: gtsam.Values, key: int) -> FloatArray:
+        """A node's position in ``values``: (2,), or (3,) with a height state."""
+        if self.node_width == 3:
+            return np.asarray(values.atPoint3(key), dtype=float)
+        return np.asarray(values.atPoint2(key))
 
     def vector_value(self, key: int, index: int = 0) -> float:
         """Current estimate of entry ``index`` of a vector variable (scale, bias, calibration)."""
@@ -868,6 +984,9 @@ class FactorGraphEstimator(Estimator):
         launch_key = self.chains[event.rover].kf_key
         key = node_key(event.node)
         terrain = self.setup.terrain
+        if self.node_width == 3:
+            self._add_launched_node_3d(event, launch_key, _vec(pose))
+            return
         if terrain is not None and event.range_m > 0.0:
             # over the map: the landing with its Jacobian w.r.t. the pose, the launch noise
             # carried to the landing point at this pose estimate
@@ -892,6 +1011,30 @@ class FactorGraphEstimator(Estimator):
             noise = gtsam.noiseModel.Isotropic.Sigma(2, self.options.drop_sigma_m)
             self._add(_offset_factor(noise, launch_key, key, np.zeros(2)))
 
+    def _add_launched_node_3d(self, event: NodeLaunched, launch_key: int, pose: FloatArray
+                              ) -> None:
+        """A launch or drop of a node with a height state (a ``Point3``): the launch factor
+        :func:`ground_launch_error` with the height (the landing's, or without a map the
+        rover's known height at this step), its noise the launch's carried to the landing
+        (a drop: ``drop_sigma_m``) lifted through the ground's gradient there, plus
+        ``sigma_node_height_m^2`` on the height, as the EKF's launch."""
+        z_rover = 0.0 if self.terrain is not None else ground_height(
+            self.setup, pose[:2], self.steps_seen)[0]
+        e, _, _, jac_l = ground_launch_error(
+            pose, np.zeros(3), event.range_m, event.azimuth_rad, self.terrain,
+            self.setup.launch_mode, self.setup.launch_elevation_rad, z_rover)
+        guess = -e  # the landing point and its height
+        if event.range_m > 0.0:
+            cov = jac_l @ np.diag([max(event.sigma_range_m, _MIN_SIGMA) ** 2,
+                                   max(event.sigma_azimuth_rad, _MIN_SIGMA) ** 2]) @ jac_l.T
+        else:  # a drop at the rover
+            lift = np.vstack([np.eye(2), _ground(self.terrain, guess[:2])[1][None, :]])
+            cov = self.options.drop_sigma_m**2 * lift @ lift.T
+        cov[2, 2] += self.options.sigma_node_height_m**2
+        self.new_values.insert(node_key(event.node), gtsam.Point3(*guess))
+        self._add(_ground_launch_factor(gtsam.noiseModel.Gaussian.Covariance(cov), launch_key,
+                                        node_key(event.node), event, self.setup, z_rover))
+
     def add_node_prior(self, event: NodePrior) -> None:
         if event.position_m is None or event.covariance_m2 is None:
             raise ConfigError(
@@ -900,6 +1043,12 @@ class FactorGraphEstimator(Estimator):
             )
         self._check_new_node(event.node)
         key = node_key(event.node)
+        if self.node_width == 3:  # a 3-D prior, or a horizontal one lifted (as the EKF's)
+            pos, cov = prior_3d(self.setup, event, self.options.sigma_node_height_m**2)
+            self.new_values.insert(key, gtsam.Point3(*pos))
+            self._add(gtsam.PriorFactorPoint3(key, gtsam.Point3(*pos),
+                                              gtsam.noiseModel.Gaussian.Covariance(cov)))
+            return
         self.new_values.insert(key, gtsam.Point2(*event.position_m))
         self._add(gtsam.PriorFactorPoint2(
             key, gtsam.Point2(*event.position_m),
@@ -908,6 +1057,12 @@ class FactorGraphEstimator(Estimator):
     def anchorize(self, event: NodeAnchorized) -> None:
         if event.node not in self.nodes:
             raise ValueError(f"node {event.node} anchorized before it was deployed")
+        if self.node_width == 3:  # all three coordinates (the EKF's fix, here a prior)
+            xyz, cov = anchor_3d(self.setup, event, self.options.sigma_node_height_m**2,
+                                 float(self.point_value(node_key(event.node))[2]))
+            self._add(gtsam.PriorFactorPoint3(node_key(event.node), gtsam.Point3(*xyz),
+                                              gtsam.noiseModel.Gaussian.Covariance(cov)))
+            return
         self._add(gtsam.PriorFactorPoint2(
             node_key(event.node), gtsam.Point2(*event.position_m),
             gtsam.noiseModel.Isotropic.Sigma(2, max(event.sigma_m, _MIN_SIGMA))))
@@ -976,7 +1131,8 @@ class FactorGraphEstimator(Estimator):
         if not self.setup.lifted:
             return 0.0
         return float(self.setup.range_offsets(
-            np.array([self.steps_seen]), np.array([a]), np.array([b]))[0])
+            np.array([self.steps_seen]), np.array([a]), np.array([b]),
+            self.node_width == 3)[0])
 
     def _predicted_range(self, p_a: FloatArray, p_b: FloatArray, dz_off: float
                          ) -> tuple[float, list[FloatArray]]:
@@ -987,9 +1143,20 @@ class FactorGraphEstimator(Estimator):
         if not self.setup.lifted:
             predicted, jac = calibrated_range_jacobian(p_a, p_b, cal[0], cal[1])
             return predicted, [jac[:2], jac[:2]]
+        if self.node_width == 3:  # a node's position is (3,) then, the rover's (2,)
+            e, h_a, h_b, _ = member_range_error(self._range_member(p_a),
+                                                self._range_member(p_b), cal, dz_off, 0.0)
+            return float(e[0]), [h_a[0, :2], h_b[0, :2]]
         e, h_a, h_b, _ = lifted_range_error(p_a, np.eye(2), p_b, np.eye(2), cal, dz_off,
                                             self.terrain, 0.0)
         return float(e[0]), [h_a[0], h_b[0]]
+
+    def _range_member(self, p: FloatArray) -> RangeMember:
+        """:class:`RangeMember` of a position: a node's ``x, y, z`` (3,) or a rover's
+        ``x, y`` (2,) with the map's height."""
+        if p.shape[0] == 3:
+            return RangeMember(p[:2], float(p[2]), None, np.eye(3))
+        return RangeMember(p, *_ground(self.terrain, p), np.eye(2))
 
     def _known(self, member: int) -> bool:
         """Whether a range member is in the graph (a rover of the team, a deployed node)."""
@@ -1052,6 +1219,8 @@ class FactorGraphEstimator(Estimator):
         ``keys``, calibrated when ``calibrate_range``."""
         if self.options.calibrate_range:
             keys = [*keys, CALIBRATION_KEY]
+        if self.node_width == 3:
+            return _height_range_factor(noise, keys, z, offsets, dz_off, self.terrain)
         return _lifted_range_factor(noise, keys, z, offsets, dz_off, self.terrain)
 
     def _add_rover_rover_range(self, rover_a: int, rover_b: int, z: float, sigma_m: float,
@@ -1138,12 +1307,19 @@ class FactorGraphEstimator(Estimator):
         key = self.kf_key
         cov = _pose_cov_world(marginals.marginalCovariance(key), pose_value=values.atPose2(key))
         ids = tuple(self.nodes)
-        xy = np.array([values.atPoint2(node_key(n)) for n in ids]).reshape(-1, 2)
+        w = self.node_width
+        nodes = np.array([self._point(values, node_key(n)) for n in ids]).reshape(-1, w)
         if ids:
             joint = marginals.jointMarginalCovariance([node_key(n) for n in ids]).fullMatrix()
         else:
             joint = np.zeros((0, 0))
-        return Estimate(rover_pose=pose, rover_cov=cov, node_ids=ids, node_xy=xy, map_cov=joint)
+        if w == 2:
+            return Estimate(rover_pose=pose, rover_cov=cov, node_ids=ids, node_xy=nodes,
+                            map_cov=joint)
+        flat = np.flatnonzero(np.arange(joint.shape[0]) % 3 != 2)  # every node's x, y
+        return Estimate(rover_pose=pose, rover_cov=cov, node_ids=ids,
+                        node_xy=nodes[:, :2].copy(), map_cov=joint[np.ix_(flat, flat)],
+                        node_z_m=nodes[:, 2].copy(), node_cov_3d=joint)
 
     def _pose_from(self, values: gtsam.Values) -> FloatArray:
         pose = values.atPose2(self.kf_key)
@@ -1268,7 +1444,7 @@ class Isam2Smoother(FactorGraphEstimator):
         out = gtsam.ISAM2ThresholdMap()
         pos = o.relinearize_position_m
         out.insert(("x", np.array([pos, pos, o.relinearize_threshold])))
-        out.insert(("l", np.array([pos, pos])))
+        out.insert(("l", np.full(self.node_width, pos)))
         out.insert(("c", np.full(2, o.relinearize_threshold)))
         for letter in "sbk":
             out.insert((letter, np.array([o.relinearize_threshold])))
@@ -1436,9 +1612,11 @@ class Isam2Smoother(FactorGraphEstimator):
 
     def point_value(self, key: int) -> FloatArray:
         if self.new_values.exists(key):
-            return np.asarray(self.new_values.atPoint2(key))
+            return self._point(self.new_values, key)
         if key not in self._value_cache:
-            self._value_cache[key] = np.asarray(self.isam.calculateEstimatePoint2(key))
+            self._value_cache[key] = np.asarray(
+                self.isam.calculateEstimatePoint3(key) if self.node_width == 3
+                else self.isam.calculateEstimatePoint2(key))
         return self._value_cache[key]
 
     def vector_value(self, key: int, index: int = 0) -> float:
@@ -1457,7 +1635,7 @@ class Isam2Smoother(FactorGraphEstimator):
             return None
         if key not in self._marginal_cache:
             cov = self.isam.marginalCovariance(key)
-            if cov.shape[0] == 3:
+            if gtsam.Symbol(key).chr() == ord("x"):
                 cov = _pose_cov_world(cov, self.isam.calculateEstimatePose2(key))
             self._marginal_cache[key] = cov[:2, :2]
         return self._marginal_cache[key]
@@ -1565,8 +1743,8 @@ class BatchSmoother(FactorGraphEstimator):
 
     def point_value(self, key: int) -> FloatArray:
         if self.new_values.exists(key):
-            return np.asarray(self.new_values.atPoint2(key))
-        return np.asarray(self.values.atPoint2(key))
+            return self._point(self.new_values, key)
+        return self._point(self.values, key)
 
     def vector_value(self, key: int, index: int = 0) -> float:
         if self.new_values.exists(key):
@@ -1713,9 +1891,11 @@ __all__ = [
     "BatchSmoother",
     "FactorGraphOptions",
     "Isam2Smoother",
+    "RangeMember",
     "odometry_error",
     "ground_launch_error",
     "ground_odometry_error",
     "lifted_range_error",
+    "member_range_error",
     "offset_error",
 ]

@@ -465,7 +465,7 @@ class DelayedInitialization(Estimator):
             raise ConfigError(
                 "nodes without a prior in a 3-D recording (known heights, no terrain): their "
                 "heights are unknown; estimate them with the option node_height = 'state' "
-                "(ekf, ekf_fej, ekf_thesis, ukf)")
+                "(ekf, ekf_fej, ekf_thesis, isam2, ukf)")
         if not inner.online_estimate:
             raise ConfigError(
                 f"estimator '{inner.name}' cannot place nodes without a prior (blind drops, "
