@@ -347,33 +347,6 @@ def ekf_anchorize_height(x, P, n, col, tgrid, tgeo, var, var_height):  # noqa: N
 
 
 @njit(cache=True)
-def ekf_refresh_first(x, P, n, x_first, first_col, node_width, refresh_var, refreshed):  # noqa: N803
-    """Re-take a node's first estimate (first-estimate Jacobians, ``x_first`` (cap,)) once,
-    when its horizontal variance ``P_xx + P_yy`` first falls below ``refresh_var`` (m^2):
-    the launch prior a first estimate is taken at can be metres off, which lays the pair's
-    information along a wrong direction for the rest of the run; a node known better than
-    that is a point the row can stay at. ``refreshed`` (cap,) marks each node's first
-    column once done; nodes from column ``first_col`` on, ``node_width`` columns each."""
-    for c in range(first_col, n, node_width):
-        if not refreshed[c] and P[c, c] + P[c + 1, c + 1] < refresh_var:
-            for i in range(c, c + node_width):
-                x_first[i] = x[i]
-            refreshed[c] = True
-
-
-@njit(cache=True)
-def settled_pairs_only(col_a, col_b, first_col, refreshed):
-    """``col_b`` (m,) with the node-node ranges of nodes not yet settled
-    (:func:`ekf_refresh_first`) marked unknown (-1): their first estimates are not taken yet."""
-    out = col_b.copy()
-    for i in range(col_b.shape[0]):
-        ca, cb = col_a[i], col_b[i]
-        if ca >= first_col and cb >= first_col and not (refreshed[ca] and refreshed[cb]):
-            out[i] = -1
-    return out
-
-
-@njit(cache=True)
 def ekf_update_group(  # noqa: PLR0913
     x, P, n, col_a, col_b, z, var_range, gate, huber_k, tukey_c, cal, x_lin, p,  # noqa: N803
     dz_off=None, tgrid=None, tgeo=None, x_first=None, first_col=0, z_col=-1,
@@ -712,7 +685,6 @@ def ekf_run(  # noqa: PLR0913
     grp_step, grp_start, grp_stop, grp_var, col_a, col_b, z, gate, huber_k, tukey_c, cal,
     anc_step, anc_col, anc_xy, anc_var, dz_off=None, tgrid=None, tgeo=None,
     launch_samples=4.0, x_first=None, first_col=0, node_width=2, var_height=0.0, z_col=-1,
-    refresh_var=0.0, refreshed=None,
 ):
     """A whole stream; see :mod:`phalanx.events` for the order within a step.
 
@@ -735,8 +707,6 @@ def ekf_run(  # noqa: PLR0913
     (:func:`ekf_append_height`, ``var_height`` added), ranges take it from the state
     (``z_col`` of :func:`ekf_update_group`), an anchor fix sets it
     (:func:`ekf_anchorize_height`); ``z_col`` the first node column (:func:`ekf_update_group`).
-    ``refresh_var``, ``refreshed`` (cap,): re-take first estimates once settled after each
-    range group (:func:`ekf_refresh_first`; ``None``: never).
     """
     k_steps = odometry.shape[0]
     traj = np.zeros((k_steps + 1, n_rovers, 3))
@@ -787,23 +757,17 @@ def ekf_run(  # noqa: PLR0913
         while gi < n_groups and grp_step[gi] == step:
             lo = grp_start[gi]
             hi = grp_stop[gi]
-            cb_g = col_b[lo:hi]
-            if refreshed is not None:
-                cb_g = settled_pairs_only(col_a[lo:hi], cb_g, first_col, refreshed)
             if dz_off is None:
                 g_nis, g_dof, g_used, g_rej = ekf_update_group(
-                    x, P, n, col_a[lo:hi], cb_g, z[lo:hi], grp_var[gi], gate, huber_k,
+                    x, P, n, col_a[lo:hi], col_b[lo:hi], z[lo:hi], grp_var[gi], gate, huber_k,
                     tukey_c, cal, x_lin, p, None, None, None, x_first, first_col,
                 )
             else:
                 g_nis, g_dof, g_used, g_rej = ekf_update_group(
-                    x, P, n, col_a[lo:hi], cb_g, z[lo:hi], grp_var[gi], gate, huber_k,
+                    x, P, n, col_a[lo:hi], col_b[lo:hi], z[lo:hi], grp_var[gi], gate, huber_k,
                     tukey_c, cal, x_lin, p, dz_off[lo:hi], tgrid, tgeo, x_first, first_col,
                     z_col,
                 )
-            if refreshed is not None and x_first is not None:
-                ekf_refresh_first(x, P, n, x_first, first_col, node_width, refresh_var,
-                                  refreshed)
             nis[gi] = g_nis
             dof[gi] = g_dof
             used += g_used

@@ -108,7 +108,6 @@ class EkfOptions(StrictModel):
     calibrate_range: bool = False
     gyro_bias_state: bool = True
     first_estimate_jacobians: bool = False
-    first_estimate_refresh_std_m: float | None = Field(None, gt=0.0)
     sigma_range_bias_m: float = Field(0.5, gt=0.0)
     sigma_range_scale: float = Field(0.01, gt=0.0)
     node_height: Literal["map", "state"] = "map"
@@ -165,12 +164,6 @@ class ExtendedKalmanFilter(Estimator):
         self._terrain = kernel_terrain(setup.terrain)
         self._first: FloatArray | None = (
             np.zeros(self.state.capacity) if o.first_estimate_jacobians else None)
-        self._refreshed: np.ndarray | None = (
-            np.zeros(self.state.capacity, dtype=bool)
-            if o.first_estimate_jacobians and o.first_estimate_refresh_std_m is not None
-            else None)
-        """First-estimate refresh: each node's first column once its first estimate has
-        been re-taken (:func:`~phalanx.estimators._ekf_kernels.ekf_refresh_first`)."""
 
     # --- noise ----------------------------------------------------------------------
     def step_variances(
@@ -236,10 +229,8 @@ class ExtendedKalmanFilter(Estimator):
             return
         st = self.state
         if self._first.shape[0] < st.capacity:  # the state's arrays grew
-            grow = st.capacity - self._first.shape[0]
-            self._first = np.concatenate([self._first, np.zeros(grow)])
-            if self._refreshed is not None:
-                self._refreshed = np.concatenate([self._refreshed, np.zeros(grow, bool)])
+            self._first = np.concatenate([self._first,
+                                          np.zeros(st.capacity - self._first.shape[0])])
         col, w = st.column(node), self.layout.node_width
         self._first[col:col + w] = st.x[col:col + w]
 
@@ -247,9 +238,6 @@ class ExtendedKalmanFilter(Estimator):
         st = self.state
         col_a = np.full(event.others.shape[0], st.column(event.member), dtype=np.int64)
         col_b = np.array([st.column(int(o)) for o in event.others], dtype=np.int64)
-        if self._refreshed is not None:
-            col_b = kern.settled_pairs_only(col_a, col_b, self.layout.rover_size,
-                                            self._refreshed)
         z = np.asarray(event.range_m, dtype=float)
         o = self.options
         var = event.sigma_m**2
@@ -273,22 +261,7 @@ class ExtendedKalmanFilter(Estimator):
                 st.x, st.P, st.n, col_a, col_b, z, var, o.gate, o.huber, o.tukey,
                 self.layout.calibration_col, x_lin, p, *lifted,
             )
-        self._refresh_first()
         self._record_group(nis, dof, used, rejected)
-
-    def _refresh_first(self) -> None:
-        """Re-take the first estimates of nodes that have settled (option
-        ``first_estimate_refresh_std_m``), as the compiled loop after each range group."""
-        if self._refreshed is None or self._first is None:
-            return
-        st = self.state
-        kern.ekf_refresh_first(st.x, st.P, st.n, self._first, self.layout.rover_size,
-                               self.layout.node_width, self._refresh_var, self._refreshed)
-
-    @property
-    def _refresh_var(self) -> float:
-        std = self.options.first_estimate_refresh_std_m
-        return 0.0 if std is None else 2.0 * std**2
 
     def _lifted_args(self, steps: Any, members: Any, others: Any) -> tuple[Any, ...]:
         """The kernels' trailing 3-D arguments ``(dz_off, tgrid, tgeo)`` for these ranges
@@ -335,8 +308,6 @@ class ExtendedKalmanFilter(Estimator):
         st.reset(len(stream.deployments))
         if self._first is not None:
             self._first = np.zeros(st.capacity)
-        if self._refreshed is not None:
-            self._refreshed = np.zeros(st.capacity, dtype=bool)
         od = stream.odometry
         odo_var = np.zeros((od.shape[0], 3))
         for r in range(lay.n_rovers):
@@ -355,8 +326,6 @@ class ExtendedKalmanFilter(Estimator):
             launch_samples=float(LAUNCH_SAMPLES_PER_CELL),
             **({} if self._first is None else {
                 "x_first": self._first, "first_col": lay.rover_size}),
-            **({} if self._refreshed is None else {
-                "refresh_var": self._refresh_var, "refreshed": self._refreshed}),
             **({} if lay.node_width == 2 else {
                 "node_width": 3, "var_height": self.options.sigma_node_height_m**2,
                 "z_col": lay.rover_size}),
