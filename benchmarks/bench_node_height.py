@@ -4,6 +4,7 @@ heights (``"map"``): node and rover errors on terrain, and beacons placed in 3-D
 
     python benchmarks/bench_node_height.py [--seeds 30] [--crater-seeds 20] [--pyfg-seeds 10]
     python benchmarks/bench_node_height.py --smoothers [--seeds 12] [--crater-seeds 6]
+    python benchmarks/bench_node_height.py --pyfg-only --pyfg-estimator isam2 [--pyfg-seeds 6]
 
 Tables: (1) the small rough-terrain scenario of the tests (60 m drive with one bend, five
 nodes, a new map per run) with ``ekf``, and the built-in ``crater`` with its ``ekf_fej``:
@@ -89,7 +90,7 @@ def accuracy_table(seeds: int, crater_seeds: int, smoothers: bool = False) -> No
                 print(line, flush=True)
 
 
-def pyfg_table(seeds: int) -> None:
+def pyfg_table(seeds: int, estimator: str = "ekf") -> None:
     from phalanx.datasets.evaluate import evaluate_recording
     from phalanx.io.pyfg import read_pyfg, write_pyfg
     from phalanx.scenario import load_scenario
@@ -101,7 +102,7 @@ def pyfg_table(seeds: int) -> None:
         for seed in range(seeds):
             path = write_pyfg(simulate(scenario, seed=seed), Path(tmp) / f"{seed}.pyfg")
             rec = read_pyfg(path)
-            state = evaluate_recording(rec, "ekf", mode="unknown",
+            state = evaluate_recording(rec, estimator, mode="unknown",
                                        options={"node_height": "state"})
             flat = evaluate_recording(replace(rec, rover_z_m=None, beacon_z_m=None), "ekf",
                                       mode="unknown")
@@ -116,7 +117,7 @@ def pyfg_table(seeds: int) -> None:
             print(f"seed {seed}: " + ", ".join(f"{v:.3f}" for v in rows[-1]), flush=True)
     cols = [list(c) for c in zip(*rows, strict=True)]
     print()
-    print(f"3-D pyfg loop, unknown mode, ekf, {seeds} seeds (median [quartiles]; a run with a "
+    print(f"3-D pyfg loop, unknown mode, {estimator} (flat model: ekf), {seeds} seeds (median [quartiles]; a run with a "
           "beacon left unplaced counts as inf)")
     print("| measure | value |")
     print("|---|---|")
@@ -134,15 +135,19 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=30)
     parser.add_argument("--crater-seeds", type=int, default=20)
     parser.add_argument("--pyfg-seeds", type=int, default=10)
+    parser.add_argument("--pyfg-estimator", default="ekf",
+                        help="the estimator with height states of table (2), e.g. isam2")
+    parser.add_argument("--pyfg-only", action="store_true", help="table (2) only")
     parser.add_argument("--smoothers", action="store_true",
                         help="table (1) for isam2 and batch with the map NEES (no pyfg table)")
     args = parser.parse_args()
     if args.smoothers:
         accuracy_table(args.seeds, args.crater_seeds, smoothers=True)
         return
-    accuracy_table(args.seeds, args.crater_seeds)
-    print()
-    pyfg_table(args.pyfg_seeds)
+    if not args.pyfg_only:
+        accuracy_table(args.seeds, args.crater_seeds)
+        print()
+    pyfg_table(args.pyfg_seeds, args.pyfg_estimator)
 
 
 if __name__ == "__main__":
