@@ -117,8 +117,8 @@ def pyfg_table(seeds: int, estimator: str = "ekf") -> None:
             print(f"seed {seed}: " + ", ".join(f"{v:.3f}" for v in rows[-1]), flush=True)
     cols = [list(c) for c in zip(*rows, strict=True)]
     print()
-    print(f"3-D pyfg loop, unknown mode, {estimator} (flat model: ekf), {seeds} seeds (median [quartiles]; a run with a "
-          "beacon left unplaced counts as inf)")
+    print(f"3-D pyfg loop, unknown mode, {estimator} (flat model: ekf), {seeds} seeds "
+          "(median [quartiles]; a run with a beacon left unplaced counts as inf)")
     print("| measure | value |")
     print("|---|---|")
     print(f"| runs with every beacon placed, height states / flat model | {placed[0]} / "
