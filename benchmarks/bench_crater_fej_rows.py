@@ -1,0 +1,67 @@
+"""Where the crater's joint map NEES of ``ekf_fej`` comes from: per node pair, the angle
+between its first-estimate row (the separation of the two nodes' first estimates) and the
+true separation, the final estimate's angle, and the pair's relative error along the
+first-estimate row (docs/terrain.md "EKF divergence", the map's consistency).
+
+    python benchmarks/bench_crater_fej_rows.py [--seeds 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+
+def _angle_deg(p: np.ndarray, q: np.ndarray) -> float:
+    return float(np.degrees(np.arctan2(p[0] * q[1] - p[1] * q[0], p @ q)))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, default=3)
+    args = parser.parse_args()
+
+    from phalanx.estimators import resolve_filter_model
+    from phalanx.estimators.ekf import ExtendedKalmanFilter
+    from phalanx.scenario import load_scenario
+    from phalanx.simulation.run import estimator_seed, estimator_setup
+    from phalanx.simulation.truth import simulate_truth
+
+    sc = load_scenario("crater")
+    _, config = resolve_filter_model(sc.estimator.name, sc.estimator)
+    print("| seed | joint map NEES (dof) | pair | node-node ranges | separation | first-estimate "
+          "row off the truth | final estimate off | relative error along the row |")
+    print("|---|---|---|---|---|---|---|---|")
+    for seed in range(args.seeds):
+        rng = np.random.default_rng(seed)  # the draws of simulate(sc, seed)
+        truth, stream = simulate_truth(sc, rng)
+        setup = estimator_setup(sc.model_copy(update={"estimator": config}), truth,
+                                estimator_seed(rng))
+        ekf = ExtendedKalmanFilter(setup)
+        final = ekf.run(stream).final
+        assert ekf._first is not None  # the compiled loop keeps its first estimates there
+        ids = list(final.node_ids)
+        col = ekf.layout.rover_size
+        first = ekf._first[col:col + 2 * len(ids)].reshape(-1, 2)
+        true = truth.node_xy[np.array(ids)]
+        err = (true - final.node_xy).ravel()
+        joint = float(err @ np.linalg.solve(final.map_cov, err))
+        pairs: dict[tuple[int, int], int] = {}
+        for a, b in zip(stream.range_member, stream.range_other, strict=True):
+            if a >= 0 and b >= 0:
+                key = (int(min(a, b)), int(max(a, b)))
+                pairs[key] = pairs.get(key, 0) + 1
+        for (a, b), count in sorted(pairs.items(), key=lambda item: -item[1]):
+            i, j = ids.index(a), ids.index(b)
+            row = first[i] - first[j]
+            rel = (true[i] - final.node_xy[i]) - (true[j] - final.node_xy[j])
+            print(f"| {seed} | {joint:.1f} ({err.size}) | {a}-{b} | {count} | "
+                  f"{np.linalg.norm(true[i] - true[j]):.1f} m | "
+                  f"{_angle_deg(row, true[i] - true[j]):+.2f} deg | "
+                  f"{_angle_deg(final.node_xy[i] - final.node_xy[j], true[i] - true[j]):+.2f}"
+                  f" deg | {1e3 * rel @ row / np.linalg.norm(row):+.1f} mm |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
