@@ -6,7 +6,11 @@ excluded, numba warmed up first); printed: median and range over the repeats of 
 time, and the median CPU time of the process (on a loaded machine the wall time is the
 CPU time stretched by the other processes' share).
 
-    python benchmarks/bench_multimodal.py [--repeat 5] [--particles 100] [--more-particles 300 1000]
+    python benchmarks/bench_multimodal.py [--repeat 5] [--particles 100] \
+        [--more-particles 300 1000] [--sampled 100 300]
+
+``--particles`` and ``--more-particles``: Gaussian particles (``rbpf``'s default pose);
+``--sampled``: sampled paths (``pose = "sampled"``, FastSLAM).
 """
 
 from __future__ import annotations
@@ -48,11 +52,14 @@ def main() -> None:
     parser.add_argument("--particles", type=int, default=100)
     parser.add_argument("--more-particles", type=int, nargs="*", default=[],
                         help="also time rbpf with these particle counts")
+    parser.add_argument("--sampled", type=int, nargs="*", default=[100],
+                        help="time rbpf with sampled paths at these particle counts")
     args = parser.parse_args()
     print(f"# {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"load average {os.getloadavg()[0]:.1f} at start")
     specs = [("ekf", {}), ("mhekf", {}), ("rbpf", {"particles": args.particles})]
     specs += [("rbpf", {"particles": p}) for p in args.more_particles]
+    specs += [("rbpf", {"pose": "sampled", "particles": p}) for p in args.sampled]
     for scenario_name in ("default", "flip"):
         sc = load_scenario(scenario_name)
         for name, opts in specs:  # warm up numba (compiled kernels are cached on disk)
@@ -66,7 +73,8 @@ def main() -> None:
             times, cpu, ranges = _time(name, opts, sc, range(args.repeat))
             med, med_cpu = float(np.median(times)), float(np.median(cpu))
             ref = med_cpu if ref is None else ref
-            label = name + (f"(particles={opts['particles']})" if opts else "")
+            label = name + (f" ({opts['particles']} {opts.get('pose', 'gaussian')} particles)"
+                            if opts else "")
             print(f"| {label} | {med:.3f} ({min(times):.3f}-{max(times):.3f}) | {med_cpu:.3f} | "
                   f"{1e6 * med_cpu / ranges:.2f} | {med_cpu / ref:.1f} |")
     print(f"\nload average {os.getloadavg()[0]:.1f} at the end")

@@ -38,6 +38,7 @@ ESTIMATORS: dict[str, tuple[str, dict[str, Any]]] = {
     "batch": ("batch", {}),
     "mhekf": ("mhekf", {}),
     "rbpf": ("rbpf", {}),
+    "rbpf_sampled": ("rbpf", {"pose": "sampled"}),
 }
 TEAM_ESTIMATORS = ("ekf", "ukf")
 QUICK_DT_S = 5.0

@@ -16,6 +16,7 @@ from phalanx.estimators.rbpf import (
     _mode_update,
     _noise_size,
     _predict_step,
+    _systematic_counts,
     low_variance_resample,
 )
 from phalanx.experiments.runner import run_study
@@ -48,16 +49,34 @@ def seeded(scenario, seed):
     return truth, stream, estimator_setup(scenario, truth, estimator_seed(rng))
 
 
+SAMPLED = {"pose": "sampled"}
+
+
+def test_gaussian_particles_without_ambiguity_are_the_ekf():
+    """Default ``rbpf`` (a Kalman filter per particle) on a scenario without ambiguity:
+    every particle the same Gaussian, so the output is the EKF's to 1e-9."""
+    _, stream, setup = seeded(near_linear_scenario(), 0)
+    ekf = make_estimator("ekf", setup).run(stream)
+    pf = make_estimator("rbpf", setup).run(stream)
+    np.testing.assert_allclose(pf.rover_pose, ekf.rover_pose, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(pf.rover_cov, ekf.rover_cov, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(pf.final.map_cov, ekf.final.map_cov, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(pf.final.node_xy, ekf.final.node_xy, rtol=0, atol=1e-9)
+    assert np.all(pf.extras["hypotheses"] == 1) and np.all(pf.extras["ess"] == 100)
+
+
 def test_many_particles_agree_with_the_ekf():
-    """With 2000 particles the final node estimates are within 3 EKF standard deviations
-    of the EKF's on each coordinate, and the mean squared normalized difference over seeds
-    and coordinates is at most 1 (the particle filter's Monte Carlo error is small)."""
+    """Sampled paths (FastSLAM): with 2000 particles the final node estimates are within 3
+    EKF standard deviations of the EKF's on each coordinate, and the mean squared
+    normalized difference over seeds and coordinates is at most 1 (the particle filter's
+    Monte Carlo error is small)."""
     sc = near_linear_scenario()
     z2 = []
     for seed in range(3):
         _, stream, setup = seeded(sc, seed)
         ekf = make_estimator("ekf", setup).run(stream).final
-        pf = make_estimator("rbpf", replace(setup, options={"particles": 2000})).run(stream)
+        pf = make_estimator("rbpf", replace(setup, options={**SAMPLED, "particles": 2000})
+                            ).run(stream)
         # node 0 is dropped at the exactly known start: zero variance in both filters
         np.testing.assert_allclose(pf.final.node_xy[0], ekf.node_xy[0], atol=1e-9)
         std = np.sqrt(np.diag(ekf.map_cov)).reshape(-1, 2)[1:]
@@ -67,20 +86,27 @@ def test_many_particles_agree_with_the_ekf():
     assert np.mean(z2) <= 1.0, np.mean(z2)
 
 
-def test_flip_case_right_mode_wins_after_the_turn():
-    """The blind node of the flip scenario keeps both mirror modes along the straight leg;
-    after the turn the true one wins in every seed (share of seeds checked)."""
+@pytest.mark.parametrize("pose", ["gaussian", "sampled"])
+def test_flip_case_right_mode_wins_after_the_turn(pose):
+    """The blind node of the flip scenario keeps both mirror modes along the straight leg
+    (Gaussian particles: at least two distinct Gaussians; sampled: at least two modes per
+    particle); after the turn the true one wins in every seed (share of seeds checked)."""
     sc = load_scenario("flip")
     seeds = range(5)
     right = 0
     for seed in seeds:
         truth, stream, setup = seeded(sc, seed)
-        out = make_estimator_for("rbpf", setup, stream).run(stream)
+        out = make_estimator_for("rbpf", replace(setup, options={"pose": pose}), stream
+                                 ).run(stream)
         node = list(out.final.node_ids).index(1)
         right += np.linalg.norm(out.final.node_xy[node] - truth.node_xy[1]) < 0.5
-        modes = out.extras["node_modes"]
-        assert modes[395] >= 3.0, "node 0 plus at least two modes of the blind node"
-        assert modes[-1] == pytest.approx(2.0), "one Gaussian per node at the end"
+        if pose == "sampled":
+            modes = out.extras["node_modes"]
+            assert modes[395] >= 3.0, "node 0 plus at least two modes of the blind node"
+            assert modes[-1] == pytest.approx(2.0), "one Gaussian per node at the end"
+        else:
+            assert out.extras["hypotheses"][395] >= 2, "both mirror images kept"
+            assert out.extras["best_weight"][-1] > 0.999, "one has won at the end"
     assert right == len(seeds), f"right mode in {right}/{len(seeds)} seeds"
 
 
@@ -96,10 +122,37 @@ def test_low_variance_resampling():
         assert counts.sum() == n
 
 
+def test_systematic_counts():
+    """Drawing c particles over M weights: each weight drawn floor(c w) or ceil(c w)
+    times, c in all."""
+    rng = np.random.default_rng(1)
+    for m, c in ((1, 5), (7, 3), (48, 100), (5, 1000)):
+        w = rng.dirichlet(np.full(m, 0.5))
+        counts = _systematic_counts(w, c, rng.random())
+        assert counts.sum() == c and counts.shape == (m,)
+        assert np.all(counts >= np.floor(c * w) - 1e-9) and np.all(counts <= np.ceil(c * w))
+
+
+def test_gaussian_particles_count_and_weights_through_a_run():
+    """Gaussian particles on the flip case: the ring's modes drawn by the 64 particles,
+    the count fixed (the hypotheses' counts sum to it at the end), weights normalized, the
+    ESS within [1, N] per step, and a resampling once the mirror image lost."""
+    _, stream, setup = seeded(load_scenario("flip"), 1)
+    est = make_estimator_for("rbpf", replace(setup, options={"particles": 64}), stream)
+    out = est.run(stream)
+    assert est.counts.sum() == 64 and est.counts.shape == (est.size,)
+    assert math.isclose(est.weights().sum(), 1.0, rel_tol=1e-12)
+    assert np.all(out.extras["particles"] == 64)
+    assert np.all((out.extras["ess"] >= 1.0 - 1e-9) & (out.extras["ess"] <= 64 + 1e-9))
+    assert out.extras["max_hypotheses_seen"] > 2 and out.extras["resamples"] > 0
+    assert out.extras["ess"].shape == out.times_s.shape
+
+
 def test_weights_normalized_and_count_fixed_through_a_run():
     sc = load_scenario("flip")
     _, stream, setup = seeded(sc, 1)
-    est = make_estimator_for("rbpf", replace(setup, options={"particles": 64}), stream)
+    est = make_estimator_for("rbpf", replace(setup, options={**SAMPLED, "particles": 64}),
+                             stream)
     out = est.run(stream)
     assert est.n_particles == 64 and est.pose.shape == (64, 7) and est.mu.shape[0] == 64
     assert math.isclose(est.weights().sum(), 1.0, rel_tol=1e-12)
@@ -225,7 +278,7 @@ def test_compiled_run_is_the_event_loop(case, calibrated):
     sc = (load_scenario("flip") if case == "flip"
           else ambiguity({"case": case, "n_nodes": 3, "n_blind": 2}, np.random.default_rng(4)))
     _, stream, setup = seeded(sc, 2)
-    options = {"particles": 32, **({"calibrate_range": True} if calibrated else {})}
+    options = {**SAMPLED, "particles": 32, **({"calibrate_range": True} if calibrated else {})}
 
     def fresh():  # the same seed for both: a setup's generator is consumed by its estimator
         return replace(setup, options=options, rng=np.random.default_rng(7),

@@ -1,12 +1,13 @@
 """Consistency of ``rbpf``'s weighted mixture (final map NEES against chi-square bounds).
 
-Measured on the built-in ``baseline`` scenario (8 nodes, 16 dof; seeds 0-7;
-``python benchmarks/bench_rbpf_consistency.py --runs 8 --particles 100 1000 3000 10000``,
-2026-12-15, load 7-9): mean map NEES 5099 at 100 particles (the default), 30.1 at 1000,
-21.9 at 3000 and 19.8 at 10,000, against the 95 % interval of the mean 12.3-20.2 (the EKF
-on the same seeds: 18.8). FastSLAM's path degeneracy makes the mixture overconfident at
-any count the speed goal allows (docs/estimators.md, "Where they fail"); with 10,000
-particles it is inside. About 8 s CPU per run: behind ``-m heavy``.
+Measured on the built-in ``baseline`` scenario (8 nodes, 16 dof;
+``python benchmarks/bench_rbpf_consistency.py --runs 16 --particles 100 --sampled 100``,
+2026-12-15, load about 6): with the default Gaussian particles (100) the mean map NEES over
+seeds 0-15 is 17.3, inside the 95 % interval of the mean 13.3-18.9 (the EKF's: the same
+runs give the same numbers, since without ambiguity every particle is the same Kalman
+filter); sampled paths (FastSLAM, ``pose = "sampled"``) at 100 particles give 4231 on the
+same seeds. Sampled paths get inside only at 10,000 particles (seeds 0-7: 19.8 in
+12.3-20.2; 5099 at 100, 30.1 at 1000, 21.9 at 3000), about 8 s CPU per run: ``-m heavy``.
 """
 
 from __future__ import annotations
@@ -19,24 +20,36 @@ from phalanx.scenario import load_scenario
 from phalanx.scenario.model import EstimatorConfig
 from phalanx.simulation.run import simulate
 
-SEEDS = range(8)
 
-
-def _map_nees(particles: int) -> tuple[float, int]:
+def _map_nees(options: dict, seeds: range) -> tuple[float, int]:
     base = load_scenario("baseline")
-    sc = base.model_copy(update={"estimator": EstimatorConfig(
-        name="rbpf", options={"particles": particles})})
-    metrics = [simulate(sc, seed=seed).metrics for seed in SEEDS]
+    sc = base.model_copy(update={"estimator": EstimatorConfig(name="rbpf", options=options)})
+    metrics = [simulate(sc, seed=seed).metrics for seed in seeds]
     return float(np.mean([m.map_nees for m in metrics])), metrics[0].map_nees_dof
 
 
+def test_default_mixture_map_nees_inside_its_bounds():
+    """The default rbpf (100 Gaussian particles): the mean final map NEES over 16 seeded
+    baseline runs lies inside the 95 % chi-square interval of the mean (measured 17.3 in
+    13.3-18.9); the same check on 100 sampled paths fails (4231: the FastSLAM mixture
+    this replaced as the default)."""
+    seeds = range(16)
+    lo, hi = chi2_mean_interval(16, len(seeds))
+    mean, dof = _map_nees({}, seeds)
+    assert dof == 16
+    assert lo < mean < hi, f"mean map NEES {mean:.1f} outside [{lo:.1f}, {hi:.1f}]"
+    sampled, _ = _map_nees({"pose": "sampled"}, range(4))
+    assert sampled > 5 * hi, f"sampled paths unexpectedly consistent: {sampled:.1f}"
+
+
 @pytest.mark.heavy
-def test_mixture_map_nees_inside_its_bounds_with_many_particles():
-    """With 10,000 particles the weighted mixture's final map NEES lies inside the 95 %
+def test_sampled_mixture_map_nees_inside_its_bounds_with_many_particles():
+    """With 10,000 sampled paths the weighted mixture's final map NEES lies inside the 95 %
     chi-square interval of the mean over 8 seeded baseline runs (measured 19.8 in
     12.3-20.2); the same check fails at 1000 particles (30.1), so a mixture covariance
     that much too small fails it."""
-    mean, dof = _map_nees(10_000)
-    lo, hi = chi2_mean_interval(dof, len(SEEDS))
+    seeds = range(8)
+    mean, dof = _map_nees({"pose": "sampled", "particles": 10_000}, seeds)
+    lo, hi = chi2_mean_interval(dof, len(seeds))
     assert dof == 16
     assert lo < mean < hi, f"mean map NEES {mean:.1f} outside [{lo:.1f}, {hi:.1f}]"

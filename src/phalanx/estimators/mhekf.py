@@ -115,17 +115,14 @@ def _bank_add_launched(X, P, h, n, rng_m, azimuth, var_r, var_az, full):  # noqa
 
 
 @njit(cache=True)
-def _bank_split(X, P, h, n, src, rng_m, azimuths, var_r, var_az, full, X_out, P_out):  # noqa: N803
-    """Hypothesis ``src[j]`` x mode ``k`` -> row ``j * M + k`` of ``X_out``, ``P_out``, the
-    node appended by the launch model with that mode's azimuth."""
-    m = azimuths.shape[0]
-    for j in range(src.shape[0]):
-        for k in range(m):
-            r = j * m + k
-            X_out[r, :] = X[src[j]]
-            P_out[r, :, :] = P[src[j]]
-            kern.ekf_add_launched(X_out[r], P_out[r], n, 0, rng_m, azimuths[k], var_r, var_az,
-                                  full)
+def _bank_split(X, P, n, src, mode, rng_m, azimuths, var_r, var_az, full, X_out, P_out):  # noqa: N803
+    """Row ``r`` of ``X_out``, ``P_out``: hypothesis ``src[r]`` with the new node appended by
+    the launch model at the azimuth of mode ``mode[r]``."""
+    for r in range(src.shape[0]):
+        X_out[r, :] = X[src[r]]
+        P_out[r, :, :] = P[src[r]]
+        kern.ekf_add_launched(X_out[r], P_out[r], n, 0, rng_m, azimuths[mode[r]], var_r,
+                              var_az, full)
 
 
 @njit(cache=True)
@@ -204,7 +201,7 @@ class MultiHypothesisEkf(Estimator):
 
     def __init__(self, setup: EstimatorSetup, capacity_nodes: int = 16) -> None:
         super().__init__(setup)
-        ekf_options = {k: v for k, v in setup.options.items() if k not in _OWN_OPTIONS}
+        ekf_options = self.ekf_options(self.options, setup.options)
         # The EKF gives the layout (scale, bias, calibration columns), the initial state and
         # the extras; its own state is only ever a view of one hypothesis.
         self.ekf = ExtendedKalmanFilter(replace(setup, options=ekf_options), capacity_nodes)
@@ -222,6 +219,11 @@ class MultiHypothesisEkf(Estimator):
         self.ranges_before_init = 0
         self.n_splits = 0
         self.max_seen = 1
+
+    @staticmethod
+    def ekf_options(options: Any, given: dict[str, Any]) -> dict[str, Any]:
+        """The options of the EKF behind every hypothesis: those given, less the bank's."""
+        return {k: v for k, v in given.items() if k not in _OWN_OPTIONS}
 
     # --- bank bookkeeping ---------------------------------------------------------------
     @property
@@ -285,7 +287,10 @@ class MultiHypothesisEkf(Estimator):
                               self.options.merge_chi2)
         if label.max() + 1 == self.size:
             return
-        groups = [np.flatnonzero(label == g) for g in range(label.max() + 1)]
+        self._absorb([np.flatnonzero(label == g) for g in range(label.max() + 1)])
+
+    def _absorb(self, groups: list[np.ndarray]) -> None:
+        """Each group of hypotheses (heaviest first) becomes one, moment-matched."""
         h_new = len(groups)
         cap = self.X.shape[1]
         X = np.zeros((h_new, cap))
@@ -315,17 +320,25 @@ class MultiHypothesisEkf(Estimator):
         budget = max(1, self.options.max_hypotheses // m)
         src = np.argsort(-self.logw)[:budget] if self.size > budget else np.arange(self.size)
         src = np.sort(src)
-        cap = self.X.shape[1]
-        X = np.zeros((src.size * m, cap))
-        P = np.zeros((src.size * m, cap, cap))
-        _bank_split(self.X, self.P, src.size, self.n, src, range_m, modes.azimuth_rad,
-                    var_range, modes.var_azimuth_rad2, self._full, X, P)
-        logw = (self.logw[src][:, None] + modes.log_weight[None, :]).ravel()
-        self.X, self.P, self.logw = X, P, normalize_log_weights(logw)
-        self.n += 2
-        self.n_splits += 1
+        self._append_modes(np.repeat(src, m), np.tile(np.arange(m), src.size), modes,
+                           range_m, var_range)
+        self.logw = normalize_log_weights(
+            (self.logw[src][:, None] + modes.log_weight[None, :]).ravel())
         self._prune()
         self.max_seen = max(self.max_seen, self.size)
+
+    def _append_modes(self, src: np.ndarray, mode: np.ndarray, modes: ModeSet,
+                      range_m: float, var_range: float) -> None:
+        """The bank becomes hypotheses ``src`` (R,), each with the new node at its mode
+        ``mode`` (R,) of ``modes`` (the weights are the caller's)."""
+        cap = self.X.shape[1]
+        X = np.zeros((src.size, cap))
+        P = np.zeros((src.size, cap, cap))
+        _bank_split(self.X, self.P, self.n, src, mode, range_m, modes.azimuth_rad, var_range,
+                    modes.var_azimuth_rad2, self._full, X, P)
+        self.X, self.P = X, P
+        self.n += 2
+        self.n_splits += 1
 
     def _add_ring(self, node: int, radius_m: float, var_radius: float) -> None:
         self.pending.pop(node, None)
@@ -482,7 +495,7 @@ class MultiHypothesisEkf(Estimator):
         self.stats.nis, self.stats.dof = out.nis.tolist(), out.nis_dof.astype(int).tolist()
         self.stats.used, self.stats.rejected = out.n_ranges_used, out.n_ranges_rejected
         self.steps_seen = head.n_steps
-        self._history = [(1, 1.0, 1.0)] * head.n_steps
+        self._history = [self._step_now()] * head.n_steps
         if tail is None:
             return replace(out, extras=self.extras())
         rest = super().run(tail)

@@ -68,11 +68,12 @@ from typing import Any, ClassVar, Literal
 
 import numpy as np
 from numba import njit
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from phalanx.core.config import StrictModel
-from phalanx.estimators._gaussian_sum import arc_modes, ring_modes
+from phalanx.estimators._gaussian_sum import ModeSet, arc_modes, normalize_log_weights, ring_modes
 from phalanx.estimators.base import Estimate, Estimator, EstimatorOutput, EstimatorSetup
+from phalanx.estimators.mhekf import MultiHypothesisEkf
 from phalanx.events import ROVER, EventStream, NodeAnchorized, NodeLaunched, NodePrior, Odometry
 from phalanx.events import Ranges as RangesEvent
 from phalanx.models.deployment import landing_jacobians, landing_point
@@ -91,12 +92,17 @@ _PARAMETER_COLUMNS = (_COL_TURN_SCALE, _COL_RANGE_BIAS, _COL_RANGE_SCALE)
 
 
 class RbpfOptions(StrictModel):
-    """Validated RBPF options (see the module doc)."""
+    """Validated RBPF options (see the module doc). ``pose = "gaussian"`` (default): each
+    particle a Kalman filter over rover and map (:class:`GaussianPoseRbpf`); ``"sampled"``:
+    FastSLAM's sampled path (:class:`RaoBlackwellizedParticleFilter`). ``gyro_bias_state``
+    unset: a state in the Gaussian particles (as the EKF's), off in the sampled ones;
+    ``max_ring_modes`` unset: 24 and 48."""
 
+    pose: Literal["gaussian", "sampled"] = "gaussian"
     particles: int = Field(100, ge=1, le=100_000)
     resample_ess: float = Field(0.5, gt=0.0, le=1.0)
     ring_spacing_m: float = Field(2.0, gt=0.0)
-    max_ring_modes: int = Field(48, ge=1, le=1024)
+    max_ring_modes: int = Field(48, ge=1, le=1024)  # pose-dependent (_pose_defaults)
     split_azimuth_deg: float | None = Field(30.0, gt=0.0)
     mode_prune_ratio: float = Field(1e-3, gt=0.0, lt=1.0)
     collapse_weight: float = Field(0.999, gt=0.5, lt=1.0)
@@ -109,6 +115,32 @@ class RbpfOptions(StrictModel):
     sigma_range_bias_m: float = Field(0.5, gt=0.0)
     sigma_range_scale: float = Field(0.01, gt=0.0)
     parameter_jitter: float = Field(0.02, ge=0.0)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _pose_defaults(cls, data: Any) -> Any:
+        """Defaults that depend on ``pose``: the gyro bias (above), and the ring's modes:
+        48 in every sampled particle, 24 for the Gaussian particles, where each mode is a
+        share of the particles (about four each of the default 100, so that resampling
+        does not drop a ring's true mode by chance; mhekf's 24)."""
+        if not isinstance(data, dict):
+            return data
+        gaussian = data.get("pose", "gaussian") == "gaussian"
+        return {"gyro_bias_state": gaussian, "max_ring_modes": 24 if gaussian else 48, **data}
+
+    # the names the hypothesis bank (:class:`~phalanx.estimators.mhekf.MultiHypothesisEkf`)
+    # reads, for the Gaussian particles
+    @property
+    def max_hypotheses(self) -> int:
+        return self.particles
+
+    @property
+    def merge_chi2(self) -> float:
+        return self.mode_merge_chi2
+
+    @property
+    def report(self) -> str:
+        return "mixture"
 
 
 # --- compiled per-range work over all particles ----------------------------------------------
@@ -608,6 +640,12 @@ class RaoBlackwellizedParticleFilter(Estimator):
     options_model: ClassVar[type[StrictModel]] = RbpfOptions
     initializes_nodes: ClassVar[bool] = True
 
+    def __new__(cls, setup: EstimatorSetup, *args: Any, **kwargs: Any) -> Any:
+        # one registered name, two representations of the pose (RbpfOptions.pose)
+        if cls.parse_options(setup.options).pose == "gaussian":
+            return GaussianPoseRbpf(setup, *args, **kwargs)
+        return super().__new__(cls)
+
     def __init__(self, setup: EstimatorSetup, capacity_nodes: int = 16) -> None:
         super().__init__(setup)
         self.rng = setup.generator()
@@ -1012,4 +1050,118 @@ class RaoBlackwellizedParticleFilter(Estimator):
                 out[name] = mean
                 std_name = name[:-2] + "_std_m" if name.endswith("_m") else name + "_std"
                 out[std_name] = float(math.sqrt(max(w @ (self.pose[:, col] - mean) ** 2, 0.0)))
+        return out
+
+
+def _systematic_counts(weights: FloatArray, draws: int, u: float) -> np.ndarray:
+    """How often each of ``weights`` (normalized, (M,)) is drawn by ``draws`` systematic
+    (low-variance) draws from the one uniform ``u``: counts (M,) summing to ``draws``."""
+    idx = _systematic_draws(np.asarray(weights, dtype=float), draws, u)
+    return np.bincount(idx, minlength=weights.shape[0])
+
+
+@njit(cache=True)
+def _systematic_draws(w, draws, u):
+    positions = (u + np.arange(draws)) / draws
+    cumulative = np.cumsum(w)
+    cumulative[-1] = 1.0
+    return np.searchsorted(cumulative, positions, side="right")
+
+
+class GaussianPoseRbpf(MultiHypothesisEkf):
+    """``rbpf`` with ``pose = "gaussian"``: particles over the choices a Gaussian cannot
+    carry (which mode of a ring or an arc a node is in), each particle a Kalman filter over
+    the rover path's present pose and the map (the EKF's state and kernels: the path is
+    marginalized, Rao-Blackwellized, rather than sampled).
+
+    Identical particles stay identical (the Kalman filter is deterministic), so the
+    ``particles`` are held as distinct Gaussians (hypotheses) with a count each: a ring
+    draws, for each hypothesis, as many modes as it has particles (systematic draws from
+    the ring's prior weights), and low-variance resampling, whenever the effective sample
+    size ``1 / sum_i w_i^2`` over the particles falls below ``resample_ess * particles``,
+    redistributes the counts (also when a hypothesis falls below ``mode_prune_ratio`` of the
+    best). Hypotheses that come within ``mode_merge_chi2`` of a heavier
+    one merge (counts added). Without ambiguity there is one hypothesis: the EKF exactly.
+    Extras: ``particles``, ``ess`` (before resampling), ``hypotheses``, ``best_weight`` per
+    step, ``resamples``, ``ranges_before_init``, ``never_initialized`` and the EKF's.
+    """
+
+    name: ClassVar[str] = "rbpf"
+    summary: ClassVar[str] = ""
+    options_model: ClassVar[type[StrictModel]] = RbpfOptions
+
+    def __init__(self, setup: EstimatorSetup, capacity_nodes: int = 16) -> None:
+        super().__init__(setup, capacity_nodes)
+        self.rng = setup.generator()
+        self.counts = np.array([self.options.particles], dtype=np.int64)
+        self.resamples = 0
+
+    @staticmethod
+    def ekf_options(options: Any, given: dict[str, Any]) -> dict[str, Any]:
+        """The EKF behind every particle: calibration and gyro bias as the options say."""
+        names = ("calibrate_range", "sigma_range_bias_m", "sigma_range_scale",
+                 "gyro_bias_state")
+        return {name: getattr(options, name) for name in names}
+
+    @property
+    def n_particles(self) -> int:
+        return self.options.particles
+
+    def ess(self) -> float:
+        """Effective sample size over the particles, ``1 / sum_h (w_h^2 / c_h)``."""
+        return float(1.0 / np.sum(np.exp(2.0 * self.logw) / self.counts))
+
+    def _keep(self, idx: np.ndarray) -> None:
+        super()._keep(idx)
+        self.counts = self.counts[idx]
+
+    def _absorb(self, groups: list[np.ndarray]) -> None:
+        counts = np.array([self.counts[g].sum() for g in groups], dtype=np.int64)
+        super()._absorb(groups)
+        self.counts = counts
+
+    def _split(self, modes: ModeSet, range_m: float, var_range: float) -> None:
+        """Each hypothesis' particles draw their modes from the prior weights."""
+        prior = np.exp(modes.log_weight - modes.log_weight.max())
+        prior /= prior.sum()
+        src, mode, counts, logw = [], [], [], []
+        for h in range(self.size):
+            drawn = _systematic_counts(prior, int(self.counts[h]), self.rng.random())
+            for k in np.flatnonzero(drawn):
+                src.append(h)
+                mode.append(k)
+                counts.append(drawn[k])
+                logw.append(self.logw[h] + math.log(drawn[k] / self.counts[h]))
+        self._append_modes(np.array(src, dtype=np.int64), np.array(mode, dtype=np.int64),
+                           modes, range_m, var_range)
+        self.counts = np.array(counts, dtype=np.int64)
+        self.logw = normalize_log_weights(np.array(logw))
+        self.max_seen = max(self.max_seen, self.size)
+
+    def _prune(self) -> None:
+        """Low-variance resampling of the particles when the ESS is low, or when some
+        hypothesis weighs less than ``mode_prune_ratio`` of the best: its particles carry
+        (almost) no weight but cost a Kalman filter each step, and the ESS can stay just
+        above its threshold with them (half the particles on a lost mirror image)."""
+        o = self.options
+        if self.size == 1 or (
+                self.ess() >= o.resample_ess * self.n_particles
+                and self.logw.min() - self.logw.max() >= math.log(o.mode_prune_ratio)):
+            return
+        counts = _systematic_counts(np.exp(self.logw), self.n_particles, self.rng.random())
+        keep = np.flatnonzero(counts)
+        self.X = np.ascontiguousarray(self.X[keep])
+        self.P = np.ascontiguousarray(self.P[keep])
+        self.counts = counts[keep]
+        self.logw = np.log(self.counts / self.n_particles)
+        self.resamples += 1
+
+    def _step_now(self) -> tuple[int, float, float]:
+        return self.size, float(np.exp(self.logw.max())), self.ess()
+
+    def extras(self) -> dict[str, Any]:
+        out = super().extras()
+        out["ess"] = out.pop("effective_hypotheses")
+        out["particles"] = np.full(out["ess"].shape[0], self.n_particles, dtype=np.int64)
+        out["resamples"] = self.resamples
         return out
