@@ -21,7 +21,9 @@ from phalanx.estimators.factor_graph import (
     _body_point_jacobian,
     ground_launch_error,
     lifted_range_error,
+    marginals_of,
     member_range_error,
+    node_key,
 )
 from phalanx.events import NodeAnchorized, NodeLaunched
 from phalanx.metrics.consistency import chi2_mean_interval
@@ -181,6 +183,33 @@ def test_anchor_of_a_point3_node_fixes_its_height():
     var_alone, var_fixed = alone.node_cov_3d[2, 2], on_map.node_cov_3d[2, 2]
     assert var_alone > 0.04  # the launch's height: 0.2 m plus the landing's spread
     assert var_fixed == pytest.approx(1.0 / (1.0 / 0.0401 + 1.0 / 0.04), rel=0.02)
+
+
+def test_hybrid_feeds_back_every_node_coordinate():
+    """``ekf_batch`` with height states: a re-optimization puts the batch's ``Point3``
+    nodes (``x, y, z``) and their joint covariance into the EKF's three node columns (a
+    short drive past a launched node, ranged each step; the noise-free whole run is the
+    heavy case of test_node_height_state.py)."""
+    from phalanx.events import Odometry, Ranges
+
+    setup = EstimatorSetup(initial_pose=POSE, initial_cov=np.diag([1e-4, 1e-4, 1e-6]),
+                           sigma_speed_mps=0.01, sigma_turn_rate_radps=0.01, terrain=TERRAIN,
+                           antenna_height_m=0.5, options={"node_height": "state",
+                                                          "period_s": None})
+    hybrid = estimator_class("ekf_batch")(setup)
+    hybrid.add_launched_node(NodeLaunched(0.0, 1, 12.0, 1.2, 1.0, 0.05))
+    for k in range(1, 9):
+        hybrid.predict(Odometry(float(k), 1.0, 1.0, 0.0))
+        hybrid.update_ranges(Ranges(float(k), -1, np.array([1]), np.array([11.0 - 0.5 * k]),
+                                    0.1))
+    hybrid.finalize()
+    batch = hybrid.batch.result
+    col = hybrid.state.column(1)
+    np.testing.assert_array_equal(hybrid.state.x[col:col + 3],
+                                  np.asarray(batch.atPoint3(node_key(1))))
+    joint = marginals_of(hybrid.batch.graph, batch).marginalCovariance(node_key(1))
+    np.testing.assert_allclose(hybrid.state.P[col:col + 3, col:col + 3], joint, rtol=1e-9)
+    assert hybrid.estimate().node_cov_3d.shape == (3, 3)
 
 
 @pytest.mark.heavy

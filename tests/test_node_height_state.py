@@ -264,14 +264,18 @@ def _rough_small(**overrides):
                           **overrides)
 
 
-@pytest.mark.parametrize("name", ["ekf", "ukf", "batch", "isam2"])
+@pytest.mark.parametrize("name", ["ekf", "ukf", "batch", "isam2",
+                                  pytest.param("ekf_batch", marks=pytest.mark.heavy)])
 def test_noise_free_run_with_height_states_recovers_the_truth(name):
     """Exact data on rough terrain, the estimator assuming small noise: final map (heights
     included) and path equal the truth to the millimetre; the estimate carries the joint
     ``x, y, z`` covariance node by node and its horizontal part (the smoothers:
     ``Point3`` nodes, tests/test_node_height_smoothers.py)."""
+    # ekf_batch: the final re-optimization only (each periodic one costs a batch solve)
+    hybrid = {"period_s": None, "burst_nis_per_dof": None} if name == "ekf_batch" else {}
     est = EstimatorConfig(name=name, sigma_speed_mps=0.001, sigma_turn_rate_radps=1e-4,
-                          options={"node_height": "state", "sigma_node_height_m": 0.01})
+                          options={"node_height": "state", "sigma_node_height_m": 0.01,
+                                   **hybrid})
     sc = _rough_small(noise=NOISE_FREE, estimator=est)
     truth, stream = simulate_truth(sc, np.random.default_rng(5))
     stream = replace(stream, sigma_range_m=0.01, deployments=[

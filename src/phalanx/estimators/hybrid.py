@@ -31,8 +31,12 @@ covariance, cross-covariances included. The past trajectory is not part of the E
 the filtered trajectory already reported is left as it was; the smoothed one is in
 ``extras["smoothed_rover_pose"]``.
 
-Options: every EKF option (``gyro_bias_state`` and ``calibrate_range`` with their sigmas
-apply to both halves), plus the trigger options above and ``smoother``: a table of
+Node heights as states (``node_height = "state"``): the EKF's ``x, y, z`` node columns and
+the batch's ``Point3`` nodes, fed back as every node's three coordinates with their joint
+covariance.
+
+Options: every EKF option (``gyro_bias_state``, ``calibrate_range`` and ``node_height``
+with their sigmas apply to both halves), plus the trigger options above and ``smoother``: a table of
 :class:`~phalanx.estimators.factor_graph.FactorGraphOptions` for the batch (one pose per
 step is forced).
 """
@@ -65,8 +69,6 @@ from phalanx.events import Ranges as RangesEvent
 class HybridOptions(EkfOptions):
     """Validated ``ekf_batch`` options (see the module docstring)."""
 
-    node_height_states: ClassVar[bool] = False
-
     period_s: float | None = Field(200.0, gt=0.0)
     burst_window: int = Field(20, ge=1)
     burst_nis_per_dof: float | None = Field(3.0, gt=0.0)
@@ -98,7 +100,8 @@ class HybridEkfBatch(Estimator):
         smoother = dict(o.smoother) | {
             "pose_every": 1, "keyframe_s": 0.0, "gyro_bias_state": self.layout.with_bias,
             "calibrate_range": o.calibrate_range, "sigma_range_bias_m": o.sigma_range_bias_m,
-            "sigma_range_scale": o.sigma_range_scale}
+            "sigma_range_scale": o.sigma_range_scale, "node_height": o.node_height,
+            "sigma_node_height_m": o.sigma_node_height_m}
         self.batch = BatchSmoother(replace(setup, options=smoother))
         self.step = 0
         self.t_s = 0.0
@@ -170,9 +173,11 @@ class HybridEkfBatch(Estimator):
         x = st.x
         b._end_of_step()
         ids = st.node_ids
+        w = self.layout.node_width  # x, y (Point2) or x, y, z (Point3: height states)
+        point = gtsam.Point3 if w == 3 else gtsam.Point2
         for node in ids:
             c = st.column(node)
-            b.values.update(node_key(node), gtsam.Point2(x[c], x[c + 1]))
+            b.values.update(node_key(node), point(*x[c:c + w]))
         motion_cols = self.layout.motion_params()
         for key, col in zip(b.param_keys(), motion_cols, strict=True):
             b.values.update(key, np.array([x[col]]))
@@ -207,7 +212,7 @@ class HybridEkfBatch(Estimator):
             mean[m : m + 2] = result.atVector(CALIBRATION_KEY)
         for node in ids:
             c = st.column(node)
-            mean[c : c + 2] = result.atPoint2(node_key(node))
+            mean[c : c + w] = b._point(result, node_key(node))
         st.assign(mean, 0.5 * (cov + cov.T))
         self.last_opt_s = self.t_s
         self._optimized_upto = self.step
