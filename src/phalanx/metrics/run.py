@@ -104,8 +104,13 @@ def compute_metrics(
         pick = np.flatnonzero(scored[order])
         cols = np.stack([2 * pick, 2 * pick + 1], axis=1).ravel()
         err = (output.final.node_xy[pick] - truth.node_xy[order[pick]]).ravel()
-        map_nees_value = float(nees(err, output.final.map_cov[np.ix_(cols, cols)]))
-        map_dof = int(cols.size)
+        cov = output.final.map_cov[np.ix_(cols, cols)]
+        # the dof are the directions the covariance spans: a node known exactly (dropped at
+        # the known start) adds no variance, and nees() (a pseudo-inverse) leaves it out;
+        # matrix_rank's tolerance is the pseudo-inverse's (largest singular value x size x eps)
+        map_dof = int(np.linalg.matrix_rank(cov, hermitian=True))
+        if map_dof:
+            map_nees_value = float(nees(err, cov))
     n_nodes = truth.node_xy.shape[0]
     final_nodes = truth.node_xy
     rover_3d, node_3d = _errors_3d(scenario, truth, output, est_nodes, order)
