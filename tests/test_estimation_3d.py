@@ -82,17 +82,23 @@ def test_compiled_terrain_run_equals_event_by_event_loop():
 
 def test_estimators_without_the_3d_model_refuse_terrain():
     """An estimator without the 3-D range model refuses a terrain setup (one clear error)
-    rather than running the flat model on 3-D ranges."""
+    rather than running the flat model on 3-D ranges. Every registered estimator has the
+    model now (mhekf and rbpf since issue 11; rbpf's sampled paths refuse it themselves,
+    tests/test_mhekf_terrain.py), so a flat-only one is made here."""
+    from phalanx.estimators.ukf import UnscentedKalmanFilter
+
+    class FlatOnly(UnscentedKalmanFilter):
+        supports_3d = False
+
     sc = _rough()
     truth, _ = simulate_truth(sc, np.random.default_rng(0))
     setup = estimator_setup(sc, truth)
-    for name in ("mhekf", "rbpf"):
-        with pytest.raises(ConfigError, match="no 3-D range model") as refused:
-            estimator_class(name)(setup)
-        # the alternatives it names are the registry's estimators that have the model
-        # (the message is written in the base layer, below the registry: this keeps it true)
-        named = str(refused.value).rsplit("(", 1)[1].rstrip(")").split(", ")
-        assert named == [n for n in available_estimators() if estimator_class(n).supports_3d]
+    with pytest.raises(ConfigError, match="no 3-D range model") as refused:
+        FlatOnly(setup)
+    # the alternatives it names are the registry's estimators that have the model
+    # (the message is written in the base layer, below the registry: this keeps it true)
+    named = str(refused.value).rsplit("(", 1)[1].rstrip(")").split(", ")
+    assert named == [n for n in available_estimators() if estimator_class(n).supports_3d]
 
 
 RUNS = 200

@@ -334,7 +334,7 @@ class Estimator(ABC):
 
             raise ConfigError(f"estimator '{self.name}' has no 3-D range model; on terrain or a "
                               "3-D recording use one that has (batch, ekf, ekf_batch, ekf_fej, "
-                              "ekf_thesis, isam2, ukf)")
+                              "ekf_thesis, isam2, mhekf, rbpf, ukf)")
         self.stats = RangeStats()
         self.steps_seen = 0
         """Odometry steps processed so far (the step of the next ranges)."""

@@ -380,16 +380,24 @@ def add_ground_launched_node(state: GaussianState, event: NodeLaunched, setup: E
     own), ballistic the model function's, projected on the launch direction."""
     state.new_slot(event.node)
     base = state.layout.rover_columns(event.rover)[0]
-    x = state.x
+    state.n = add_ground_launch(state.x, state.P, state.n, base, event, setup, terrain, full)
+
+
+def add_ground_launch(x: FloatArray, P: FloatArray, n: int, base: int,  # noqa: N803
+                      event: NodeLaunched, setup: EstimatorSetup,
+                      terrain: tuple[FloatArray, ...], full: bool) -> int:
+    """The augmentation of :func:`add_ground_launched_node` on the arrays of one state
+    (``x``, ``P`` of ``n`` entries, the launching rover at ``base``); returns the new size
+    (also the hypotheses of :mod:`phalanx.estimators.mhekf`)."""
     bearing = x[base + 2] + event.azimuth_rad
     if setup.launch_mode == "along_ground":
         reach = kern.ground_reach(*terrain, x[base], x[base + 1], bearing, event.range_m,
                                   float(LAUNCH_SAMPLES_PER_CELL))
     else:
         reach = _reach_terms(setup, x[base:base + 2], bearing, event.range_m)
-    state.n = kern.ekf_add_launched_ground(
-        x, state.P, state.n, base, reach[0], event.azimuth_rad, *reach[1:],
-        event.sigma_range_m**2, event.sigma_azimuth_rad**2, full)
+    return int(kern.ekf_add_launched_ground(
+        x, P, n, base, reach[0], event.azimuth_rad, *reach[1:],
+        event.sigma_range_m**2, event.sigma_azimuth_rad**2, full))
 
 
 def _reach_terms(setup: EstimatorSetup, xy: FloatArray, bearing: float, range_m: float

@@ -48,8 +48,19 @@ from pydantic import Field
 from phalanx.core.config import StrictModel
 from phalanx.estimators import _ekf_kernels as kern
 from phalanx.estimators._gaussian_sum import ModeSet, arc_modes, normalize_log_weights, ring_modes
-from phalanx.estimators.base import Estimate, Estimator, EstimatorOutput, EstimatorSetup
-from phalanx.estimators.ekf import EkfOptions, ExtendedKalmanFilter
+from phalanx.estimators.base import (
+    Estimate,
+    Estimator,
+    EstimatorOutput,
+    EstimatorSetup,
+    with_heights,
+)
+from phalanx.estimators.ekf import (
+    EkfOptions,
+    ExtendedKalmanFilter,
+    add_ground_launch,
+    kernel_terrain,
+)
 from phalanx.events import ROVER, EventStream, NodeAnchorized, NodeLaunched, NodePrior, Odometry
 from phalanx.events import Ranges as RangesEvent
 from phalanx.models.angles import wrap_angle
@@ -84,21 +95,28 @@ class MhekfOptions(EkfOptions):
 @njit(cache=True)
 def _bank_predict(  # noqa: PLR0913
     X, P, h, n, scale_col, bias_col, v, w, dt, var_v, var_w, var_b, turn_col,  # noqa: N803
+    tgrid=None, tgeo=None,
 ):
+    """The EKF's prediction of every hypothesis (on terrain: the ground motion step)."""
     for i in range(h):
         kern.ekf_predict(X[i], P[i], n, 0, scale_col, bias_col, v, w, dt, var_v, var_w, var_b,
-                         turn_col)
+                         turn_col, tgrid, tgeo)
 
 
 @njit(cache=True)
 def _bank_update(  # noqa: PLR0913
     X, P, h, n, col_a, col_b, z, var, gate, huber, tukey, cal, nu2_cap, x_lin, p,  # noqa: N803
-    out,
+    out, dz_off=None, tgrid=None, tgeo=None,
 ):
-    """Update every hypothesis; ``out[i]`` = (nis, dof, used, rejected, loglik)."""
+    """Update every hypothesis, each linearized at its own mean; ``out[i]`` = (nis, dof,
+    used, rejected, loglik). In 3-D ``dz_off`` (the ranges' known antenna height
+    differences) and the terrain's ``tgrid``, ``tgeo`` (None: flat)."""
     for i in range(h):
-        nis, dof, used, rej, ll = kern.ekf_update_group_loglik(
-            X[i], P[i], n, col_a, col_b, z, var, gate, huber, tukey, cal, nu2_cap, x_lin, p
+        for c in range(n):
+            x_lin[c] = X[i, c]
+        nis, dof, used, rej, ll = kern.ekf_update_group_loglik_at(
+            X[i], P[i], n, col_a, col_b, z, var, gate, huber, tukey, cal, nu2_cap, x_lin, p,
+            dz_off, tgrid, tgeo,
         )
         out[i, 0] = nis
         out[i, 1] = dof
@@ -198,6 +216,7 @@ class MultiHypothesisEkf(Estimator):
     )
     options_model: ClassVar[type[StrictModel]] = MhekfOptions
     initializes_nodes: ClassVar[bool] = True
+    supports_3d: ClassVar[bool] = True
 
     def __init__(self, setup: EstimatorSetup, capacity_nodes: int = 16) -> None:
         super().__init__(setup)
@@ -215,6 +234,7 @@ class MultiHypothesisEkf(Estimator):
         self._x_lin = np.empty(cap)
         self._p = np.empty(cap)
         self._full = setup.augmentation == "full"
+        self._terrain = kernel_terrain(setup.terrain)
         self._history: list[tuple[int, float, float]] = []
         self.ranges_before_init = 0
         self.n_splits = 0
@@ -314,28 +334,41 @@ class MultiHypothesisEkf(Estimator):
             logw[g] = math.log(total)
         self.X, self.P, self.logw = X, P, normalize_log_weights(logw)
 
-    def _split(self, modes: ModeSet, range_m: float, var_range: float) -> None:
+    def _split(self, modes: ModeSet, range_m: float, var_range: float,
+               launch: NodeLaunched | None = None) -> None:
         """Every hypothesis x every mode: the new node placed by the launch model."""
         m = modes.size
         budget = max(1, self.options.max_hypotheses // m)
         src = np.argsort(-self.logw)[:budget] if self.size > budget else np.arange(self.size)
         src = np.sort(src)
         self._append_modes(np.repeat(src, m), np.tile(np.arange(m), src.size), modes,
-                           range_m, var_range)
+                           range_m, var_range, launch)
         self.logw = normalize_log_weights(
             (self.logw[src][:, None] + modes.log_weight[None, :]).ravel())
         self._prune()
         self.max_seen = max(self.max_seen, self.size)
 
     def _append_modes(self, src: np.ndarray, mode: np.ndarray, modes: ModeSet,
-                      range_m: float, var_range: float) -> None:
+                      range_m: float, var_range: float,
+                      launch: NodeLaunched | None = None) -> None:
         """The bank becomes hypotheses ``src`` (R,), each with the new node at its mode
-        ``mode`` (R,) of ``modes`` (the weights are the caller's)."""
+        ``mode`` (R,) of ``modes`` (the weights are the caller's). The modes of a ``launch``
+        over terrain land on the map (:func:`~phalanx.estimators.ekf.add_ground_launch`,
+        each with its mode's azimuth); a ring of a range is placed at that horizontal
+        radius (on terrain: the antennas taken level, the ranges correct the rest)."""
         cap = self.X.shape[1]
         X = np.zeros((src.size, cap))
         P = np.zeros((src.size, cap, cap))
-        _bank_split(self.X, self.P, self.n, src, mode, range_m, modes.azimuth_rad, var_range,
-                    modes.var_azimuth_rad2, self._full, X, P)
+        if launch is not None and self._terrain:
+            X[:], P[:] = self.X[src], self.P[src]
+            for r in range(src.size):
+                mode_launch = replace(launch, azimuth_rad=float(modes.azimuth_rad[mode[r]]),
+                                      sigma_azimuth_rad=math.sqrt(modes.var_azimuth_rad2))
+                add_ground_launch(X[r], P[r], self.n, 0, mode_launch, self.setup,
+                                  self._terrain, self._full)
+        else:
+            _bank_split(self.X, self.P, self.n, src, mode, range_m, modes.azimuth_rad,
+                        var_range, modes.var_azimuth_rad2, self._full, X, P)
         self.X, self.P = X, P
         self.n += 2
         self.n_splits += 1
@@ -375,7 +408,7 @@ class MultiHypothesisEkf(Estimator):
         _, scale_col, bias_col = lay.rover_columns(0)
         _bank_predict(self.X, self.P, self.size, self.n, scale_col, bias_col,
                       event.speed_mps, event.turn_rate_radps, event.dt_s, var_v, var_w, var_b,
-                      lay.turn_column(0))
+                      lay.turn_column(0), *self._terrain)
 
     def add_launched_node(self, event: NodeLaunched) -> None:
         o = self.options
@@ -387,7 +420,13 @@ class MultiHypothesisEkf(Estimator):
         if split:
             modes = arc_modes(event.azimuth_rad, event.sigma_azimuth_rad, event.range_m,
                               o.ring_spacing_m, self._mode_cap)
-            self._split(modes, event.range_m, event.sigma_range_m**2)
+            self._split(modes, event.range_m, event.sigma_range_m**2, event)
+            return
+        if self._terrain and event.range_m > 0.0:  # landing on the map, as the EKF's
+            n = self.n
+            for i in range(self.size):
+                self.n = add_ground_launch(self.X[i], self.P[i], n, 0, event, self.setup,
+                                           self._terrain, self._full)
             return
         self.n = _bank_add_launched(
             self.X, self.P, self.size, self.n, event.range_m, event.azimuth_rad,
@@ -443,9 +482,11 @@ class MultiHypothesisEkf(Estimator):
         col_b = np.array([self.column(int(o)) for o in others], dtype=np.int64)
         o = self.ekf.options
         out = np.empty((self.size, 5))
+        lifted = self.ekf._lifted_args(np.full(z.shape, self.steps_seen),
+                                      np.full(z.shape, event.member), others)
         _bank_update(self.X, self.P, self.size, self.n, col_a, col_b, z, event.sigma_m**2,
                      o.gate, o.huber, o.tukey, self.ekf.layout.calibration_col,
-                     self.options.lik_nu2_cap, self._x_lin, self._p, out)
+                     self.options.lik_nu2_cap, self._x_lin, self._p, out, *lifted)
         best = int(np.argmax(self.logw))
         self._record_group(out[best, 0], int(out[best, 1]), int(out[best, 2]),
                            int(out[best, 3]))
@@ -499,10 +540,10 @@ class MultiHypothesisEkf(Estimator):
         if tail is None:
             return replace(out, extras=self.extras())
         rest = super().run(tail)
-        return replace(
+        return with_heights(replace(
             rest, times_s=stream.times_s,
             rover_pose=np.concatenate([out.rover_pose[:-1], rest.rover_pose]),
-            rover_cov=np.concatenate([out.rover_cov[:-1], rest.rover_cov]))
+            rover_cov=np.concatenate([out.rover_cov[:-1], rest.rover_cov])), self.setup)
 
     # --- output ---------------------------------------------------------------------------
     def _moments(self, stop: int) -> tuple[FloatArray, FloatArray]:

@@ -639,6 +639,7 @@ class RaoBlackwellizedParticleFilter(Estimator):
     )
     options_model: ClassVar[type[StrictModel]] = RbpfOptions
     initializes_nodes: ClassVar[bool] = True
+    supports_3d: ClassVar[bool] = True  # the Gaussian particles' (the sampled refuse it)
 
     def __new__(cls, setup: EstimatorSetup, *args: Any, **kwargs: Any) -> Any:
         # one registered name, two representations of the pose (RbpfOptions.pose)
@@ -648,6 +649,11 @@ class RaoBlackwellizedParticleFilter(Estimator):
 
     def __init__(self, setup: EstimatorSetup, capacity_nodes: int = 16) -> None:
         super().__init__(setup)
+        if setup.lifted:
+            from phalanx.errors import ConfigError
+
+            raise ConfigError("estimator 'rbpf' with pose = 'sampled' has no 3-D range model; "
+                              "on terrain or a 3-D recording use the default pose = 'gaussian'")
         self.rng = setup.generator()
         n = self.options.particles
         o = self.options
