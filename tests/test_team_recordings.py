@@ -4,10 +4,9 @@ a later start, fewer ranges)."""
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
+from test_team import TIERS, needs_tiers
 
 from phalanx.datasets.team import (
     drop_robot,
@@ -16,12 +15,6 @@ from phalanx.datasets.team import (
     team_variants,
     thin_ranges,
 )
-
-TIERS = Path(__file__).resolve().parents[2] / "shared" / "data" / "tiers" / "tiers.pyfg"
-if not TIERS.exists():
-    TIERS = Path("/work/shared/data/tiers/tiers.pyfg")
-
-needs_tiers = pytest.mark.skipif(not TIERS.exists(), reason=f"TIERS recording not at {TIERS}")
 
 
 @pytest.fixture(scope="module")
