@@ -199,6 +199,22 @@ def test_fixed_lag_isam2_marginalizes_without_changing_the_online_estimate():
     assert short_est._theta.size() <= 2 * 2 * 31 + 12
 
 
+def test_auto_lag_is_twice_the_time_to_drive_one_node_distance():
+    """``fixed_lag_s = "auto"``: nodes launched 10 m aside at 0.2 m/s give a lag of
+    2 x 50 s, and the online paths and the map are the plain iSAM2's (measured 2e-12) with
+    half its variables in the window, where a fixed 30 s lag, shorter than the time to
+    localize a node, moves them (this seed: 4.7 mm; seed 5: 0.27 m, node RMSE 0.084
+    against 0.045 m, while "auto" stays at 2e-12 there too)."""
+    plain = _lane_run(None)[1]
+    est, auto = _lane_run("auto")
+    assert est.lag_s() == pytest.approx(100.0, rel=0.02)
+    np.testing.assert_allclose(auto.team_pose, plain.team_pose, atol=1e-6)
+    np.testing.assert_allclose(auto.final.node_xy, plain.final.node_xy, atol=1e-6)
+    assert est._theta.size() <= 2 * 2 * 151 + 12
+    short = _lane_run(30.0)[1]
+    assert np.abs(short.team_pose - plain.team_pose).max() > 1e-3
+
+
 def test_fixed_lag_keeps_a_stopped_rovers_keyframe():
     """A rover that stops halfway keeps its last keyframe in the window (others still range
     it) and the run equals the plain iSAM2's."""

@@ -71,7 +71,12 @@ over all its ranges so far, so that no factor piles up on the nodes. The cost of
 then stays bounded instead of growing with the run (iSAM2 gathers every factor of each
 re-eliminated node). The online estimate is the plain iSAM2's wherever the window's start
 is not relinearized; the smoothed paths are each keyframe's estimate when it left the
-window.
+window. ``fixed_lag_s = "auto"``: the lag from the model, :data:`AUTO_LAG_NODE_TIMES` times
+the time the rovers take to drive one node distance (the largest launch range so far over
+the mean odometry speed so far): a keyframe is informed by later ranges through the nodes
+it ranged, until those have been ranged from a baseline about as long as their distance
+(docs/team.md "Fixed lag"). Nothing leaves the window before the first launch, so with
+nodes given by priors only it is the plain iSAM2.
 
 A team (``EstimatorSetup.initial_pose`` (R, 3)) is one graph: every rover has its own
 keyframe chain and odometry parameters (keys ``pose_key(k, r)``, ...: rover ``r``'s
@@ -122,7 +127,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any, ClassVar, Literal, NamedTuple
+from typing import Annotated, Any, ClassVar, Final, Literal, NamedTuple
 
 import gtsam
 import numpy as np
@@ -191,7 +196,7 @@ class FactorGraphOptions(StrictModel):
     relinearize_skip: int = Field(10, ge=1)
     relinearize_position_m: float = Field(1.0, gt=0.0)
     update_ranges: int = Field(10, ge=1)
-    fixed_lag_s: float | None = Field(None, gt=0.0)
+    fixed_lag_s: Annotated[float, Field(gt=0.0)] | Literal["auto"] | None = None
     parameter_walk_per_sqrt_s: float = Field(3e-4, gt=0.0)
     odometry_parameters: Literal["auto", "chain", "shared"] = "auto"
     min_step_heading_sigma_rad: float = Field(1e-4, gt=0.0)
@@ -216,6 +221,11 @@ class FactorGraphOptions(StrictModel):
         k = self.robust_k if self.robust_k is not None else _DEFAULT_K.get(self.robust, 0.0)
         return self.robust, k
 
+
+AUTO_LAG_NODE_TIMES: Final[float] = 2.0
+"""``fixed_lag_s = "auto"``: the lag in units of the time to drive one node distance. Two,
+from the lane teams measured (docs/team.md "Fixed lag"): a lag of 1.2 such times (30 s at
+25 s) kept the plain iSAM2's accuracy and 0.4 (10 s) or 0.6 (30 s at 50 s) did not."""
 
 _ROVER_STRIDE = 1 << 40
 """Rover ``r``'s variables are indexed ``step + r * _ROVER_STRIDE`` (rover 0: the step
@@ -1406,6 +1416,10 @@ class Isam2Smoother(FactorGraphEstimator):
         params.setRelinearizeThreshold(self._thresholds())
         params.relinearizeSkip = self.options.relinearize_skip
         self._lag = self.options.fixed_lag_s
+        self._launch_m = 0.0
+        self._driven = [0.0, 0.0]
+        """``fixed_lag_s = "auto"``: the largest launch range so far, and the metres and
+        seconds of odometry so far (all rovers)."""
         self.isam = gtsam.ISAM2(params)
         self._theta = self.isam.getLinearizationPoint()
         """A Python handle on iSAM2's own linearization point (a reference, not a copy).
@@ -1500,9 +1514,10 @@ class Isam2Smoother(FactorGraphEstimator):
             live.extend([chain.kf_key, *self.param_keys(chain.rover)])
         new = list(self.new_values.keys())
         self._stamps.update(dict.fromkeys([*new, *live], self._now_s))
-        horizon = self._now_s - self._lag
+        lag = self.lag_s()
+        horizon = self._now_s - lag
         retire: set[int] = set()
-        if min(self._stamps.values()) < horizon - 0.5 * self._lag:
+        if min(self._stamps.values()) < horizon - 0.5 * lag:
             retire = {k for k, t in self._stamps.items() if t < horizon}
         remove = [self._pair_slots.pop(pair) for pair in self._pair_pending
                   if pair in self._pair_slots]
@@ -1530,6 +1545,21 @@ class Isam2Smoother(FactorGraphEstimator):
         for pair, place in self._pair_pending.items():
             self._pair_slots[pair] = int(slots[place])
         self._pair_pending = {}
+
+    def lag_s(self) -> float:
+        """The fixed lag in seconds: the option, or with ``"auto"`` (module doc)
+        :data:`AUTO_LAG_NODE_TIMES` x the largest launch range / the mean speed so far
+        (infinite before the first launch or motion)."""
+        if self._lag != "auto":
+            return math.inf if self._lag is None else float(self._lag)
+        metres, seconds = self._driven
+        if self._launch_m <= 0.0 or metres <= 0.0:
+            return math.inf
+        return AUTO_LAG_NODE_TIMES * self._launch_m * seconds / metres
+
+    def add_launched_node(self, event: NodeLaunched) -> None:
+        super().add_launched_node(event)
+        self._launch_m = max(self._launch_m, event.range_m)
 
     def _pair_total(self, pair: tuple[int, int], mean: float, m_eff: float
                     ) -> tuple[float, float]:
@@ -1562,6 +1592,8 @@ class Isam2Smoother(FactorGraphEstimator):
         if self._rover_cov[event.rover] is not None:
             self._propagate(event)
         self._now_s = event.t_s
+        self._driven[0] += abs(event.speed_mps) * event.dt_s
+        self._driven[1] += event.dt_s
         super().predict(event)
 
     def _propagate(self, event: Odometry) -> None:
