@@ -137,3 +137,33 @@ def test_variants_refuse_what_they_cannot_make(honest):
     half = thin_ranges(honest, 2)
     np.testing.assert_array_equal(half.range_m, honest.range_m[::2])
     np.testing.assert_array_equal(half.range_steps(), honest.range_steps()[::2])
+
+
+@needs_tiers
+def test_smoother_relinearizes_at_a_fraction_of_the_ranges(tiers, honest):
+    """A team recording's ranges set the smoother's position relinearization threshold:
+    5 % of the median range where that is below the 1 m default (TIERS: 4.9 m, 0.25 m);
+    not for a recording of outdoor ranges (the simulated team: 20 m), not for the EKF, and
+    never over the user's own value."""
+    from phalanx.datasets.team import _relinearization
+
+    assert _relinearization(tiers, "isam2", {}) == {
+        "relinearize_position_m": pytest.approx(0.05 * float(np.median(tiers.range_m)))}
+    assert 0.24 < _relinearization(tiers, "isam2", {})["relinearize_position_m"] < 0.25
+    assert _relinearization(honest, "isam2", {}) == {}
+    assert _relinearization(tiers, "ekf", {}) == {}
+    assert _relinearization(tiers, "isam2", {"relinearize_position_m": 2.0}) == {
+        "relinearize_position_m": 2.0}
+
+
+@pytest.mark.heavy
+@needs_tiers
+@pytest.mark.parametrize("seed", [1, 3])
+def test_tiers_joint_isam2_beats_dead_reckoning_on_other_seeds(tiers, seed):
+    """With the relinearization threshold from the ranges the joint isam2 meets the goal on
+    the seeds where the 1 m default did not (seed 1: robot D 0.057 m, seed 3: A 0.099 m and
+    D 0.078 m against 0.072 / 0.048 m; now at most 0.048 / 0.044 m, measured)."""
+    ev = evaluate_team(tiers, "isam2", seed=seed, alone=False)
+    bound = {"A": 0.052, "B": 0.031, "C": 0.042, "D": 0.047}
+    for r in ev.rovers:
+        assert r.path_rmse_m < min(bound[r.name], r.dead_reckoning_rmse_m), r.name

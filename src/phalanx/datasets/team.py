@@ -25,6 +25,10 @@ its paths around. Why not always the closest factor: when the NIS barely changes
 factor (a file whose stated noise is right: ``phalanx export team``), the closest is chosen
 by chance and can be far off. ``"stated"`` uses the file's figure as it is.
 
+Relinearization. A smoother's ``relinearize_position_m`` (1 m, chosen for nodes tens of
+metres away) is lowered to :data:`RELINEARIZE_RANGE_FRACTION` of the recording's median
+range when that is smaller (TIERS: 0.25 m), unless the options set it.
+
 Range scale. The real-data defaults (:data:`~phalanx.datasets.evaluate.REAL_DATA_OPTIONS`)
 estimate a common range bias and scale error. The scale needs a length that neither the
 ranges nor the odometry measure: the distance between surveyed beacons. Without two of
@@ -85,6 +89,14 @@ MATCHING_ESTIMATOR: Final[str] = "ekf"
 """The estimator whose innovations pick the odometry-noise factor for every estimator."""
 ACCEPT_LEVEL: Final[float] = 0.99
 """Two-sided chi-square level at which a run's innovations accept the noise it assumed."""
+
+RELINEARIZE_RANGE_FRACTION: Final[float] = 0.05
+"""A smoother (isam2) relinearizes a position once it has moved this fraction of the
+recording's median range: a change that turns a range's direction by 3 deg, the rationale of
+the smoother's own default of 1 m (3 deg at 20 m, outdoor nodes tens of metres away). On
+TIERS (median range 4.9 m: 0.25 m) the 1 m default left the landmark's linearization where
+its 1 m prior put it, and the joint isam2 paths of 4 of 5 seeds above a robot's dead
+reckoning."""
 
 _Run = TypeVar("_Run")
 
@@ -215,6 +227,21 @@ def _pick(factors: tuple[float, ...], nis: list[float], stated_accepted: bool) -
     return _closest_to_one(nis)
 
 
+def _relinearization(recording: Recording, estimator: str, user: dict[str, Any]
+                     ) -> dict[str, Any]:
+    """The user's options, with a smoother's position relinearization threshold set to
+    :data:`RELINEARIZE_RANGE_FRACTION` of the recording's median range when that is below
+    the smoother's default (module doc) and the user has not set it."""
+    fields = estimator_class(estimator).options_model.model_fields
+    if "relinearize_position_m" not in fields or "relinearize_position_m" in user:
+        return user
+    default = float(fields["relinearize_position_m"].default)
+    if recording.n_ranges == 0:
+        return user
+    value = RELINEARIZE_RANGE_FRACTION * float(np.median(recording.range_m))
+    return {**user, "relinearize_position_m": value} if value < default else user
+
+
 def _scale_reference(recording: Recording, estimator: str, user: dict[str, Any],
                      robust: bool, mode: Mode = "deployed") -> dict[str, Any]:
     """The user's options, with the range scale pinned when the estimator is given fewer
@@ -257,7 +284,8 @@ def _matched(
     :data:`MATCHING_ESTIMATOR`'s innovations pick (module doc), that factor and the NIS/dof
     of every trial. ``options``: the user's (the range-scale pin is added for each estimator
     as it accepts it). One factor: that run, no trials."""
-    user = _scale_reference(recording, estimator, options, robust, mode)
+    user = _relinearization(recording, estimator, _scale_reference(
+        recording, estimator, options, robust, mode))
     if len(factors) == 1:
         return run(estimator, user, factors[0]), factors[0], ()
     fields = estimator_class(MATCHING_ESTIMATOR).options_model.model_fields
