@@ -9,7 +9,8 @@ import pytest
 
 from phalanx.cli import main
 from phalanx.plan import predict
-from phalanx.plan.verify import monte_carlo
+from phalanx.plan.prediction import nominal_analysis
+from phalanx.plan.verify import first_order_response, monte_carlo
 from phalanx.scenario import (
     Command,
     EstimatorConfig,
@@ -20,6 +21,7 @@ from phalanx.scenario import (
     Scenario,
     load_scenario,
 )
+from phalanx.simulation.run import simulate
 
 
 def _stationary(steps: int, **ranging) -> Scenario:
@@ -115,6 +117,32 @@ def _own_over_true(pred) -> float:
     own = np.trace(pred.filter_node_cov, axis1=1, axis2=2).mean()
     true = np.trace(pred.node_cov, axis1=1, axis2=2).mean()
     return math.sqrt(own / true)
+
+
+def test_first_order_response_at_full_scale_is_the_run_itself():
+    scenario = load_scenario("baseline")
+    m = simulate(scenario, seed=3).metrics
+    assert first_order_response(scenario, 3, scale=1.0) == (m.node_rmse_m, m.rover_rmse_m)
+
+
+@pytest.mark.parametrize("estimator", ["ekf", "ekf_thesis"])
+def test_linear_analysis_is_the_filters_first_order_response(estimator):
+    """The linearized analysis' mean-square node and rover errors within 15 % of the real
+    filter's first-order response to 200 seeded runs: on these seeds the ratio is 1.02 /
+    1.07 (ekf) and 0.95 / 1.00 (ekf_thesis), over four other blocks of 80 seeds 0.91-1.18
+    (``collinear``, whose links do not change from run to run). With the thesis' white gyro
+    model the filter's own covariance claims 42 % of that mean square: the mismatched-filter
+    analysis is what matches it."""
+    scenario = load_scenario("collinear")
+    response = np.array([first_order_response(scenario, s, estimator) for s in range(200)])
+    analysis = nominal_analysis(scenario, estimator, second_order=False)
+    node_ms, rover_ms = analysis.mean_squares()
+    assert np.mean(response[:, 0] ** 2) == pytest.approx(node_ms, rel=0.15)
+    assert np.mean(response[:, 1] ** 2) == pytest.approx(rover_ms, rel=0.15)
+    own = np.mean([np.trace(c) for c, s in zip(analysis.filter_node_cov, analysis.scored,
+                                                strict=True) if s])
+    if estimator == "ekf_thesis":
+        assert own < 0.6 * np.mean(response[:, 0] ** 2)
 
 
 def test_cli_predict_prints_and_writes(tmp_path, capsys):

@@ -3,13 +3,24 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
-from phalanx.plan.prediction import Percentiles, Prediction
+from phalanx.errors import ConfigError
+from phalanx.estimators import make_estimator_for, resolve_filter_model
+from phalanx.metrics.run import compute_metrics
+from phalanx.models.ranging import range_between
+from phalanx.plan.prediction import Percentiles, Prediction, planned_landings
 from phalanx.scenario.model import Scenario
-from phalanx.simulation.run import simulate
+from phalanx.simulation.run import estimator_seed, estimator_setup, simulate
+from phalanx.simulation.truth import simulate_truth
+
+FIRST_ORDER_SCALE = 1e-3
+"""How far :func:`first_order_response` shrinks a run's deviations from the plan: small
+enough that the EKF's second-order terms (relative size ~ the deviation over the ranged
+distances) are below 1e-3 of its first-order ones, large enough that rounding (1e-16 of
+positions of ~100 m) stays far below them."""
 
 
 @dataclass(frozen=True)
@@ -52,6 +63,55 @@ def monte_carlo(
         if progress is not None:
             progress(i + 1, runs)
     return MonteCarlo(runs, seed, node, rover, nees)
+
+
+def first_order_response(
+    scenario: Scenario, seed: int, estimator: str | None = None,
+    scale: float = FIRST_ORDER_SCALE,
+) -> tuple[float, float]:
+    """Node and rover RMSE (m) of the filter's *first-order* response to run ``seed``'s
+    deviations from the plan: what the linearized error analysis
+    (``predict(..., second_order=False)``) describes, run by run.
+
+    The run's truth and ranges are drawn as in :func:`~phalanx.simulation.run.simulate`;
+    then every deviation from the planned geometry (the true drive from the planned one,
+    each landing from its planned point, each range's and anchor fix's noise) is shrunk by
+    ``scale`` while the filter keeps its full noise model (its gains), the same ranges are
+    kept (which links exist is the run's), and the resulting error is scaled back up. As
+    ``scale -> 0`` that is the error of the filter linearized at the planned geometry with
+    its own gains, for this run's noise; ``scale = 1`` gives the run itself.
+    """
+    if scenario.terrain is not None:
+        raise ConfigError(f"{scenario.name}: first_order_response models flat ground only")
+    name = estimator or scenario.estimator.name
+    rng = np.random.default_rng(seed)
+    truth, stream = simulate_truth(scenario, rng)
+    planned = truth.planned_poses
+    landed = planned_landings(scenario)
+    poses = planned + scale * (truth.rover_poses - planned)
+    nodes = landed + scale * (truth.node_xy - landed)
+
+    def distances(rover: np.ndarray, node_xy: np.ndarray) -> np.ndarray:
+        def place(member: np.ndarray) -> np.ndarray:
+            return np.where((member < 0)[:, None], rover[stream.range_step, :2],
+                            node_xy[np.maximum(member, 0)])
+        return range_between(place(stream.range_member), place(stream.range_other))
+
+    noise = stream.range_m - distances(truth.rover_poses, truth.node_xy)
+    shrunk_stream = replace(
+        stream, range_m=distances(poses, nodes) + scale * noise,
+        anchorizations=tuple(
+            replace(a, position_m=nodes[a.node] + scale * (a.position_m - truth.node_xy[a.node]))
+            for a in stream.anchorizations),
+    )
+    shrunk = replace(truth, rover_poses=poses, node_xy=nodes,
+                     odometry_scale=1.0 + scale * (truth.odometry_scale - 1.0))
+    base, config = resolve_filter_model(name, scenario.estimator)
+    setup = estimator_setup(scenario.model_copy(update={"estimator": config}), shrunk,
+                            estimator_seed(rng))
+    output = make_estimator_for(base, setup, shrunk_stream).run(shrunk_stream)
+    metrics = compute_metrics(scenario, shrunk, output)
+    return metrics.node_rmse_m / scale, metrics.rover_rmse_m / scale
 
 
 def verify_table(scenario: Scenario, suggestion, runs: int, seed: int = 0) -> str:  # noqa: ANN001
