@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from phalanx.cli import main
+from phalanx.errors import ConfigError
 from phalanx.plan import predict
 from phalanx.plan.prediction import nominal_analysis
 from phalanx.plan.verify import first_order_response, monte_carlo
@@ -122,7 +123,8 @@ def _own_over_true(pred) -> float:
 def test_first_order_response_at_full_scale_is_the_run_itself():
     scenario = load_scenario("baseline")
     m = simulate(scenario, seed=3).metrics
-    assert first_order_response(scenario, 3, scale=1.0) == (m.node_rmse_m, m.rover_rmse_m)
+    response = first_order_response(scenario, 3, scale=1.0)
+    assert (response.node_rmse_m, response.rover_rmse_m) == (m.node_rmse_m, m.rover_rmse_m)
 
 
 @pytest.mark.parametrize("estimator", ["ekf", "ekf_thesis"])
@@ -134,7 +136,8 @@ def test_linear_analysis_is_the_filters_first_order_response(estimator):
     model the filter's own covariance claims 42 % of that mean square: the mismatched-filter
     analysis is what matches it."""
     scenario = load_scenario("collinear")
-    response = np.array([first_order_response(scenario, s, estimator) for s in range(200)])
+    response = np.array([(r.node_rmse_m, r.rover_rmse_m) for r in
+                         (first_order_response(scenario, s, estimator) for s in range(200))])
     analysis = nominal_analysis(scenario, estimator, second_order=False)
     node_ms, rover_ms = analysis.mean_squares()
     assert np.mean(response[:, 0] ** 2) == pytest.approx(node_ms, rel=0.15)
@@ -151,6 +154,17 @@ def test_cli_predict_prints_and_writes(tmp_path, capsys):
     assert "node RMSE" in out and "95 % ellipse" in out and "dominant" in out
     assert (tmp_path / "prediction.png").stat().st_size > 10_000
     assert (tmp_path / "prediction.json").is_file()
+
+
+@pytest.mark.parametrize(("name", "option"), [("crater", {"node_height": "state"}),
+                                              ("baseline", {"calibrate_range": True})])
+def test_predict_refuses_filter_options_it_does_not_model(name, option):
+    """Rather than report the 2-D map's error for a filter with height states or range
+    calibration states (the analysis carries neither), the planner says so."""
+    scenario = load_scenario(name)
+    config = scenario.estimator.model_copy(update={"options": option})
+    with pytest.raises(ConfigError, match=next(iter(option))):
+        predict(scenario.model_copy(update={"estimator": config}), draws=0)
 
 
 def test_cli_predict_rejects_an_unmodelled_estimator(tmp_path, capsys):

@@ -191,6 +191,9 @@ def _filter_for(scenario: Scenario, truth: GroundTruth, estimator: str) -> Exten
     )
     if ekf.options.calibrate_range:
         raise ConfigError("estimator.options.calibrate_range: the planner does not model it")
+    if ekf.options.node_height == "state":  # the analysis carries 2 states per node
+        raise ConfigError("estimator.options.node_height = 'state': the planner models the "
+                          "nodes' heights from the map only ('map'); predict without it")
     return ekf
 
 

@@ -65,13 +65,25 @@ def monte_carlo(
     return MonteCarlo(runs, seed, node, rover, nees)
 
 
+@dataclass(frozen=True)
+class FirstOrderResponse:
+    """The filter's first-order error in one run (m): node and rover RMSE as the run's
+    metrics define them, each node's final error ``node_error_m`` (N, 2, scenario order)
+    and the rover's position error after every step ``rover_error_m`` (K+1, 2)."""
+
+    node_rmse_m: float
+    rover_rmse_m: float
+    node_error_m: np.ndarray
+    rover_error_m: np.ndarray
+
+
 def first_order_response(
     scenario: Scenario, seed: int, estimator: str | None = None,
     scale: float = FIRST_ORDER_SCALE,
-) -> tuple[float, float]:
-    """Node and rover RMSE (m) of the filter's *first-order* response to run ``seed``'s
-    deviations from the plan: what the linearized error analysis
-    (``predict(..., second_order=False)``) describes, run by run.
+) -> FirstOrderResponse:
+    """The filter's *first-order* response to run ``seed``'s deviations from the plan: what
+    the linearized error analysis (``predict(..., second_order=False)``) describes, run by
+    run.
 
     The run's truth and ranges are drawn as in :func:`~phalanx.simulation.run.simulate`;
     then every deviation from the planned geometry (the true drive from the planned one,
@@ -111,7 +123,11 @@ def first_order_response(
                             estimator_seed(rng))
     output = make_estimator_for(base, setup, shrunk_stream).run(shrunk_stream)
     metrics = compute_metrics(scenario, shrunk, output)
-    return metrics.node_rmse_m / scale, metrics.rover_rmse_m / scale
+    node_error = np.full((scenario.n_nodes, 2), np.nan)
+    node_error[list(output.final.node_ids)] = output.final.node_xy
+    return FirstOrderResponse(
+        metrics.node_rmse_m / scale, metrics.rover_rmse_m / scale,
+        (node_error - nodes) / scale, (output.rover_pose[:, :2] - poses[:, :2]) / scale)
 
 
 def verify_table(scenario: Scenario, suggestion, runs: int, seed: int = 0) -> str:  # noqa: ANN001
