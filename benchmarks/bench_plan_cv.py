@@ -145,17 +145,23 @@ def estimates(r: np.ndarray, a: np.ndarray, dist: np.ndarray, q: float,
 
 
 def evaluate(out: Path, ks: list[int], subsets: int, plan_set: str) -> None:
-    rows: dict[str, list[dict]] = {}
+    # a plan's runs are consecutive rows from seed 0 (the dev set repeats some names)
+    rows: dict[int, list[dict]] = {}
     for path in sorted(out.glob("pairs_*.csv")):
+        index = int(path.stem.split("_")[1]) - 1
         with path.open() as fh:
             for row in csv.DictReader(fh):
-                rows.setdefault(row["plan"], []).append(row)
-    plans = {p.name: p for p in accuracy_plans(plan_set)}
+                index += row["seed"] == "0"
+                rows.setdefault(index, []).append(row)
+    plans = accuracy_plans(plan_set)
     scores: dict[tuple, list[np.ndarray]] = {}
     per_plan = []
     corr: dict[str, list[float]] = {}
-    for name, runs in rows.items():
-        plan = plans[name]
+    for index, runs in sorted(rows.items()):
+        plan = plans[index]
+        name = plan.name
+        if runs[0]["plan"] != name:
+            raise SystemExit(f"{out}: plan {index} is {name}, the pairs say {runs[0]['plan']}")
         dist = distributions(plan)
         pred = predict(plan)
         line = {"plan": name, "runs": len(runs)}
