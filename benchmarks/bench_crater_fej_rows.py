@@ -4,6 +4,12 @@ true separation, the final estimate's angle, and the pair's relative error along
 first-estimate row (docs/terrain.md "EKF divergence", the map's consistency).
 
     python benchmarks/bench_crater_fej_rows.py [--seeds 3]
+    python benchmarks/bench_crater_fej_rows.py --summary 300 [--option KEY=VALUE ...]
+
+``--summary N``: over crater seeds ``0..N-1`` instead, ``ekf_fej`` with the given options:
+the joint map NEES (median, quartiles, mean), the node RMSE, the rover's final and
+time-averaged NEES and the runs that diverged (time-averaged rover NEES above 20), as
+tests/test_terrain_ekf.py's heavy test counts them.
 """
 
 from __future__ import annotations
@@ -17,10 +23,46 @@ def _angle_deg(p: np.ndarray, q: np.ndarray) -> float:
     return float(np.degrees(np.arctan2(p[0] * q[1] - p[1] * q[0], p @ q)))
 
 
+def summary(runs: int, options: dict[str, object]) -> None:
+    from phalanx.metrics.consistency import nees, pose_error
+    from phalanx.metrics.errors import sample_steps
+    from phalanx.scenario import load_scenario
+    from phalanx.simulation.run import simulate
+
+    base = load_scenario("crater")
+    sc = base.model_copy(update={"estimator": base.estimator.model_copy(
+        update={"options": options})})
+    joint, node, final, averaged = [], [], [], []
+    for seed in range(runs):
+        res = simulate(sc, seed=seed)
+        f, truth, out = res.output.final, res.truth, res.output
+        err = (truth.node_xy[np.array(f.node_ids)] - f.node_xy).ravel()
+        joint.append(float(err @ np.linalg.solve(f.map_cov, err)))
+        node.append(res.metrics.node_rmse_m)
+        idx = sample_steps(truth.times_s.shape[0] - 1, sc.metrics.rover_samples)[1:]
+        step = nees(pose_error(truth.rover_poses[idx], out.rover_pose[idx]),
+                    out.rover_cov[idx])
+        final.append(float(step[-1]))
+        averaged.append(float(np.mean(step)))
+
+    def quartiles(v: list[float]) -> str:
+        return "{1:.3g} [{0:.3g}, {2:.3g}]".format(*np.percentile(v, [25, 50, 75]))
+
+    print(f"crater, ekf_fej {options or ''}, {runs} seeds: joint map NEES ({err.size} dof) "
+          f"{quartiles(joint)}, mean {np.mean(joint):.1f}; node RMSE {quartiles(node)} m; "
+          f"rover NEES final mean {np.mean(final):.2f}, time-averaged {np.mean(averaged):.2f};"
+          f" diverged {int(np.sum(np.array(averaged) > 20.0))}/{runs}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=3)
+    parser.add_argument("--summary", type=int, default=0, metavar="N")
+    parser.add_argument("--option", action="append", default=[], metavar="KEY=VALUE")
     args = parser.parse_args()
+    if args.summary:
+        summary(args.summary, {k: float(v) for k, v in (o.split("=", 1) for o in args.option)})
+        return
 
     from phalanx.estimators import resolve_filter_model
     from phalanx.estimators.ekf import ExtendedKalmanFilter
