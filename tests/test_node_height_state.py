@@ -335,13 +335,16 @@ LOOP_SCENARIO = Path(__file__).resolve().parents[1] / "docs" / "examples" / "rou
 """The 3-D loop scenario of the node-height checks (shared with the other of test/benchmark)."""
 
 
-def test_3d_pyfg_in_unknown_mode_estimates_the_beacon_heights(tmp_path):
+@pytest.mark.parametrize("name", ["ekf", pytest.param("isam2", marks=pytest.mark.heavy)])
+def test_3d_pyfg_in_unknown_mode_estimates_the_beacon_heights(tmp_path, name):
     """A 3-D simulation (a square loop on rough ground) written by ``phalanx export`` and
     read back as a 3-D pyfg recording without a map: in unknown mode with
     ``node_height = "state"`` every beacon is placed in 3-D (the delayed initialization's
-    3-D fit, then the EKF); seed 0 measured 0.16 m horizontal, 0.51 m 3-D (heights 0.48 m
-    RMSE against 0.83 m for every beacon at the rover's median height; they are weakly
-    observed: the rover's height varies by 4 m). Without the option the mode is refused."""
+    3-D fit, then the EKF, or iSAM2 with ``Point3`` beacons: 30 s, behind ``-m heavy``);
+    seed 0 measured 0.16 m horizontal, 0.51 m 3-D with the EKF (heights 0.48 m RMSE
+    against 0.83 m for every beacon at the rover's median height; they are weakly
+    observed: the rover's height varies by 4 m), 0.15 m and 0.54 m with iSAM2. Without the
+    option the mode is refused."""
     from phalanx.cli import main
     from phalanx.datasets.evaluate import evaluate_recording
     from phalanx.io.pyfg import read_pyfg
@@ -351,12 +354,12 @@ def test_3d_pyfg_in_unknown_mode_estimates_the_beacon_heights(tmp_path):
     assert main(["export", str(scenario), "--seed", "0", "--out", str(path)]) == 0
     rec = read_pyfg(path)
     assert rec.is_3d and rec.beacon_z_m is not None
-    res = evaluate_recording(rec, "ekf", mode="unknown", options={"node_height": "state"})
+    res = evaluate_recording(rec, name, mode="unknown", options={"node_height": "state"})
     assert res.output.extras["never_initialized"] == []
     assert res.beacon_rmse_m < 0.25
     assert res.beacon_rmse_3d_m < 0.7
     with pytest.raises(ConfigError, match="node_height=state"):
-        evaluate_recording(rec, "ekf", mode="unknown")
+        evaluate_recording(rec, name, mode="unknown")
 
 
 def test_multilaterate_3d_recovers_a_point_from_anchors_of_known_height():
