@@ -5,6 +5,7 @@ heights (``"map"``): node and rover errors on terrain, and beacons placed in 3-D
     python benchmarks/bench_node_height.py [--seeds 30] [--crater-seeds 20] [--pyfg-seeds 10]
     python benchmarks/bench_node_height.py --smoothers [--seeds 12] [--crater-seeds 6]
     python benchmarks/bench_node_height.py --pyfg-only --pyfg-estimator isam2 [--pyfg-seeds 6]
+    python benchmarks/bench_node_height.py --smoother-cost [--seeds 5]
 
 Tables: (1) the small rough-terrain scenario of the tests (60 m drive with one bend, five
 nodes, a new map per run) with ``ekf``, and the built-in ``crater`` with its ``ekf_fej``:
@@ -15,7 +16,8 @@ with height states, and with the heights dropped (the flat model) as the referen
 height RMSE beside that of every beacon at the rover's median height.
 ``--smoothers``: table (1) for ``isam2`` and ``batch`` instead, with the mean final map
 NEES (horizontal, ``x, y`` of every node jointly; with height states also 3-D) beside its
-degrees of freedom.
+degrees of freedom. ``--smoother-cost``: wall time per run of ``isam2`` and ``batch`` on the
+small rough scenario, ``"map"`` and ``"state"`` interleaved seed by seed (median and range).
 """
 
 from __future__ import annotations
@@ -90,6 +92,36 @@ def accuracy_table(seeds: int, crater_seeds: int, smoothers: bool = False) -> No
                 print(line, flush=True)
 
 
+def smoother_cost(seeds: int) -> None:
+    import time
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    from conftest import small_scenario
+
+    from phalanx.scenario import EstimatorConfig
+    from phalanx.scenario.model import TerrainConfig
+    from phalanx.simulation.run import simulate
+
+    cases = [(name, node_height) for name in ("isam2", "batch") for node_height in
+             ("map", "state")]
+    times: dict[tuple[str, str], list[float]] = {case: [] for case in cases}
+    for seed in range(seeds):
+        for name, node_height in cases:
+            sc = small_scenario(terrain=TerrainConfig(kind="rough", antenna_height_m=0.5),
+                                estimator=EstimatorConfig(
+                                    name=name, options={"node_height": node_height}))
+            start = time.perf_counter()
+            simulate(sc, seed=seed)
+            times[(name, node_height)].append(time.perf_counter() - start)
+    print("| estimator | node heights | wall time per run (median [min-max]) | ratio |")
+    print("|---|---|---|---|")
+    for name, node_height in cases:
+        t = np.array(times[(name, node_height)])
+        ref = np.median(times[(name, "map")])
+        print(f"| {name} | {node_height} | {np.median(t):.2f} s [{t.min():.2f}-{t.max():.2f}] | "
+              f"{np.median(t) / ref:.2f} |")
+
+
 def pyfg_table(seeds: int, estimator: str = "ekf") -> None:
     from phalanx.datasets.evaluate import evaluate_recording
     from phalanx.io.pyfg import read_pyfg, write_pyfg
@@ -138,9 +170,14 @@ def main() -> None:
     parser.add_argument("--pyfg-estimator", default="ekf",
                         help="the estimator with height states of table (2), e.g. isam2")
     parser.add_argument("--pyfg-only", action="store_true", help="table (2) only")
+    parser.add_argument("--smoother-cost", action="store_true",
+                        help="wall time of isam2 and batch, map and state heights")
     parser.add_argument("--smoothers", action="store_true",
                         help="table (1) for isam2 and batch with the map NEES (no pyfg table)")
     args = parser.parse_args()
+    if args.smoother_cost:
+        smoother_cost(args.seeds)
+        return
     if args.smoothers:
         accuracy_table(args.seeds, args.crater_seeds, smoothers=True)
         return
