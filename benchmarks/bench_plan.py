@@ -23,6 +23,7 @@ evaluations) for 5, 15 and 50 nodes, against the time of one Monte Carlo run of 
     python benchmarks/bench_plan.py suggest [--runs 200]
     python benchmarks/bench_plan.py timing [--sizes 5,15,50]
     python benchmarks/bench_plan.py report [--runs N]   # summaries + plot from the CSVs
+    python benchmarks/bench_plan.py seed-spread [--scenarios default,baseline --seeds 8]
 """
 
 from __future__ import annotations
@@ -359,6 +360,21 @@ def run_timing(sizes: tuple[str, ...] = TIMING_PLANS, with_suggest: bool = True)
               f"{1000 * t_mc[1]:6.0f} s CPU)  load {os.getloadavg()[0]:.1f}", flush=True)
 
 
+def run_seed_spread(names: list[str], seeds: int) -> None:
+    """How much the prediction moves with its own seed (geometry draws and percentile
+    sampling): median, p75, range and relative standard deviation over ``seeds`` seeds."""
+    from phalanx.scenario import load_scenario
+
+    for name in names:
+        preds = [predict(load_scenario(name), seed=s) for s in range(seeds)]
+        for metric in ("node_rmse", "rover_rmse"):
+            for q in ("median_m", "p75_m"):
+                v = np.array([getattr(getattr(p, metric), q) for p in preds])
+                print(f"{name:10s} {metric:10s} {q:8s} mean {v.mean():.4f} m  range "
+                      f"{v.min():.4f}-{v.max():.4f}  sd/mean {v.std() / v.mean():.3f}")
+    print(f"load {os.getloadavg()[0]:.1f} at the end")
+
+
 def plan_steps(plan: Scenario) -> int:
     from phalanx.scenario.plan import plan_drive
 
@@ -384,7 +400,8 @@ def _write(path: Path, rows: list[dict]) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("what", choices=["accuracy", "suggest", "timing", "report"])
+    parser.add_argument("what", choices=["accuracy", "suggest", "timing", "report",
+                                         "seed-spread"])
     parser.add_argument("--runs", type=int, default=200, help="Monte Carlo runs per plan")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/out"))
     parser.add_argument("--plans", type=int, default=None, help="only the first N plans (smoke)")
@@ -394,6 +411,9 @@ def main() -> None:
                         help="plan set: dev (developed on) or heldout (other seeds)")
     parser.add_argument("--sizes", default=",".join(TIMING_PLANS),
                         help="timing: plan sizes, comma separated (of 5,15,50)")
+    parser.add_argument("--scenarios", default="default,baseline,collinear",
+                        help="seed-spread: built-in scenarios, comma separated")
+    parser.add_argument("--seeds", type=int, default=8, help="seed-spread: predict seeds")
     parser.add_argument("--predict-only", action="store_true",
                         help="timing: predict and the MC reference only, no suggest")
     parser.add_argument("--resume", action="store_true",
@@ -410,6 +430,8 @@ def main() -> None:
         run_suggest(args.runs, args.out, args.plans, args.plan_set, args.resume)
     elif args.what == "report":
         run_report(args.runs, args.out)
+    elif args.what == "seed-spread":
+        run_seed_spread(args.scenarios.split(","), args.seeds)
     else:
         run_timing(tuple(args.sizes.split(",")), not args.predict_only)
 
