@@ -541,6 +541,21 @@ def test_simulate_option_reaches_the_estimator(capsys, tmp_path):
     assert runs["gated"]["n_ranges_rejected"] > runs["plain"]["n_ranges_rejected"]
 
 
+@pytest.mark.parametrize(("value", "expected"), [
+    ("fast", "fixed_lag_s: Input should be a valid number, unable to parse string as a number "
+             "or 'auto' (got 'fast')"),
+    ("-1", "fixed_lag_s: Input should be greater than 0 (got -1)"),
+])
+def test_a_value_failing_every_member_of_a_union_is_one_line(capsys, tmp_path, value, expected):
+    """An option typed ``number > 0 | "auto"`` refused in one line naming both choices (before:
+    one line per union member), or the broken constraint where the type matched."""
+    rc, _, err = run_cli(["simulate", "--no-plots", "--estimator", "isam2", "--out",
+                          tmp_path / "out", "--option", f"fixed_lag_s={value}"], capsys)
+    assert_clean_error(rc, err)
+    assert expected in err
+    assert not (tmp_path / "out").exists()
+
+
 def test_missing_start_heading_in_gt_comes_from_the_rows_that_have_one(capsys, tmp_path):
     """A CMU file whose first GT heading is NaN (allowed: travel gives the convention) starts
     from the heading of the rows that have one, not from NaN: before, the whole estimate was

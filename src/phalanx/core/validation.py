@@ -18,13 +18,18 @@ if TYPE_CHECKING:  # pragma: no cover
 M = TypeVar("M", bound="BaseModel")
 
 
-_UNION_TAG = re.compile(r"^(bool|int|float|str|list|dict|tuple|none|literal)(\[.*\])?$", re.I)
+_UNION_TAG = re.compile(
+    r"^(bool|int|float|str|list|dict|tuple|none|literal|constrained-\w+|function-\w+)(\[.*\])?$",
+    re.I)
+_MISMATCH = ("_type", "_parsing", "literal_error")
+_SHOULD = "Input should be "
 
 
 def _one_per_union(items: list[Any]) -> list[Any]:
     """Pydantic reports a value failing a union (``bool | int | float | str``) once per
-    member, the member's name last in the location; keep one, the most telling (a broken
-    constraint such as "finite number" over a mere type mismatch), at the field's location."""
+    member, the member's name last in the location; keep one line at the field's location:
+    a broken constraint such as "finite number" if a member's type matched, else every
+    member's expectation joined with "or" (``a valid number or 'auto'``)."""
     groups: dict[tuple[Any, ...], list[Any]] = {}
     for item in items:
         loc = tuple(item["loc"])
@@ -36,8 +41,12 @@ def _one_per_union(items: list[Any]) -> list[Any]:
         if len(group) < 2:
             out.extend(group)
             continue
-        best = min(group, key=lambda i: i["type"].endswith(("_type", "_parsing")))
-        out.append({**best, "loc": parent})
+        constraints = [i for i in group if not i["type"].endswith(_MISMATCH)]
+        if constraints:
+            out.append({**constraints[0], "loc": parent})
+            continue
+        wanted = list(dict.fromkeys(i["msg"].removeprefix(_SHOULD) for i in group))
+        out.append({**group[0], "loc": parent, "msg": _SHOULD + " or ".join(wanted)})
     return out
 
 
