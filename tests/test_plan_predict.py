@@ -127,6 +127,12 @@ def test_first_order_response_at_full_scale_is_the_run_itself():
     assert (response.node_rmse_m, response.rover_rmse_m) == (m.node_rmse_m, m.rover_rmse_m)
 
 
+def test_first_order_response_refuses_terrain():
+    """Its shrunk geometry is flat: on a map it would range through the ground."""
+    with pytest.raises(ConfigError, match="flat ground"):
+        first_order_response(load_scenario("crater"), 0)
+
+
 @pytest.mark.parametrize("estimator", ["ekf", "ekf_thesis"])
 def test_linear_analysis_is_the_filters_first_order_response(estimator):
     """The linearized analysis' mean-square node and rover errors within 15 % of the real
