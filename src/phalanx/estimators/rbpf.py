@@ -1,8 +1,17 @@
-"""Rao-Blackwellized particle filter (``rbpf``): particles over the rover path, Gaussian nodes
-per particle, and nodes of unknown position as a sum of Gaussians on the range ring.
+"""Rao-Blackwellized particle filter (``rbpf``), two representations of the rover pose
+(option ``pose``):
 
-State. Each of ``particles`` particles carries a rover pose ``x, y, heading``, its own
-odometry scale ``s`` (drawn from the prior ``N(1, sigma_s^2)`` when the scale is a state;
+* ``"gaussian"`` (default, :class:`GaussianPoseRbpf`): particles over the modes of the
+  range rings and launch arcs; given them, path and map are one Gaussian per particle (the
+  EKF's state and kernels, on :class:`~phalanx.estimators.mhekf.MultiHypothesisEkf`'s
+  bank), so the mixture's spread is carried by covariances, not by the particles alone:
+  its map NEES is the EKF's where the EKF is consistent (docs/estimators.md).
+* ``"sampled"`` (:class:`RaoBlackwellizedParticleFilter`, FastSLAM): particles over the
+  rover path, Gaussian nodes per particle, and nodes of unknown position as a sum of
+  Gaussians on the range ring; described below.
+
+State (sampled paths). Each of ``particles`` particles carries a rover pose ``x, y,
+heading``, its own odometry scale ``s`` (drawn from the prior ``N(1, sigma_s^2)`` when the scale is a state;
 1 with ``odometry_scale = "inflate"``), its own gyro bias with option ``gyro_bias_state``,
 and for every node a small Gaussian mixture (``modes`` means, 2x2 covariances and log
 weights; one mode for a node whose launch direction is known). Given the particle's path
@@ -635,7 +644,8 @@ class RaoBlackwellizedParticleFilter(Estimator):
 
     name: ClassVar[str] = "rbpf"
     summary: ClassVar[str] = (
-        "Rao-Blackwellized particle filter: particle paths, Gaussian-sum nodes on range rings"
+        "Rao-Blackwellized particle filter: particles over range-ring modes, a Kalman filter "
+        "over path and map per particle (pose = 'sampled': FastSLAM's particle paths)"
     )
     options_model: ClassVar[type[StrictModel]] = RbpfOptions
     initializes_nodes: ClassVar[bool] = True
