@@ -294,7 +294,8 @@ def test_nodes_ready_together_are_placed_together():
 # unknown EKF 0.69 / 0.74, ekf_thesis 0.69 / 0.74, UKF 0.55 / 0.66, iSAM2 0.18 / 0.55.
 # Deployed mhekf 0.57 / 0.65 (one hypothesis: the EKF), rbpf 0.56 / 0.64 (100 Gaussian
 # particles with range calibration: one hypothesis, the EKF without its Huber weights and
-# gate; sampled paths 0.46 / 0.64). With the standstill's 0.46 m before: EKF 0.60 / 0.66 and 0.26 / 0.51,
+# gate; sampled paths 0.46 / 0.64).
+# With the standstill's 0.46 m before: EKF 0.60 / 0.66 and 0.26 / 0.51,
 # UKF 0.61 / 0.67 and 0.65 / 0.67, iSAM2 0.80 / 0.73 and 0.11 / 0.52.
 # Bounds: the measurement plus about 12 % and 0.04 m, so that a regression fails.
 # ekf_fej = ekf on Plaza 2 (its beacons do not range each other, so no range is a
