@@ -13,11 +13,11 @@
 State (sampled paths). Each of ``particles`` particles carries a rover pose ``x, y,
 heading``, its own odometry scale ``s`` (drawn from the prior ``N(1, sigma_s^2)`` when the
 scale is a state; 1 with ``odometry_scale = "inflate"``), its own gyro bias with option
-``gyro_bias_state``, and for every node a small Gaussian mixture (``modes`` means, 2x2 covariances and log
-weights; one mode for a node whose launch direction is known). Given the particle's path
-the nodes are independent Gaussians (FastSLAM's factorisation), so a range from the rover
-updates one node of one particle in O(1) (a 2-D scalar Kalman update) and weighs the
-particle by its innovation likelihood.
+``gyro_bias_state``, and for every node a small Gaussian mixture (``modes`` means, 2x2
+covariances and log weights; one mode for a node whose launch direction is known). Given the
+particle's path the nodes are independent Gaussians (FastSLAM's factorisation), so a range
+from the rover updates one node of one particle in O(1) (a 2-D scalar Kalman update) and
+weighs the particle by its innovation likelihood.
 
 Prediction samples the odometry noise per particle (the setup's input variances, as the
 EKF's, and the bias random walk) and moves every particle with the unicycle model
