@@ -21,8 +21,8 @@ from phalanx.scenario.model import EstimatorConfig
 from phalanx.simulation.run import simulate
 
 
-def _map_nees(options: dict, seeds: range) -> tuple[float, int]:
-    base = load_scenario("baseline")
+def _map_nees(options: dict, seeds: range, scenario: str = "baseline") -> tuple[float, int]:
+    base = load_scenario(scenario)
     sc = base.model_copy(update={"estimator": EstimatorConfig(name="rbpf", options=options)})
     metrics = [simulate(sc, seed=seed).metrics for seed in seeds]
     return float(np.mean([m.map_nees for m in metrics])), metrics[0].map_nees_dof
@@ -40,6 +40,18 @@ def test_default_mixture_map_nees_inside_its_bounds():
     assert lo < mean < hi, f"mean map NEES {mean:.1f} outside [{lo:.1f}, {hi:.1f}]"
     sampled, _ = _map_nees({"pose": "sampled"}, range(4))
     assert sampled > 5 * hi, f"sampled paths unexpectedly consistent: {sampled:.1f}"
+
+
+def test_mixture_through_a_ring_inside_its_bounds():
+    """The flip scenario's blind node is a ring of modes drawn by the particles until the
+    turn; the final mixture's map NEES over 16 seeds lies inside the 95 % interval of the
+    mean for its 2 dof (measured 2.53 in 1.1-3.1; node 0, dropped at the exactly known
+    start, has no variance and adds no dof)."""
+    seeds = range(16)
+    mean, dof = _map_nees({}, seeds, "flip")
+    lo, hi = chi2_mean_interval(2, len(seeds))
+    assert dof == 2
+    assert lo < mean < hi, f"mean map NEES {mean:.2f} outside [{lo:.2f}, {hi:.2f}]"
 
 
 @pytest.mark.heavy
