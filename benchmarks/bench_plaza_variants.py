@@ -14,6 +14,14 @@ Usage::
     python benchmarks/bench_plaza_variants.py --estimators ekf     # a subset
     python benchmarks/bench_plaza_variants.py --time-based         # the pre-0eb121c noise
     python benchmarks/bench_plaza_variants.py --standstill-sigma   # range sigma as before
+    python benchmarks/bench_plaza_variants.py --sweep 2.5 --estimators ekf ukf  # 90 starts
+    python benchmarks/bench_plaza_variants.py --sweep 2.5 --estimators ekf --no-hold
+
+``--sweep STEP``: unknown mode on Plaza 2 started every ``STEP`` s from 20 to 242.5 s into the
+drive (``SWEEP_S``), a denser sample of starts while driving than the seven fixed ones; per
+estimator the share within the goals (EKF: 1.5 m beacon and path RMSE; best online: 1 m and
+1.5 m) and the median, 90th percentile and largest beacon / path RMSE. ``--no-hold``: the
+delayed initialization without the held linearization of placed beacons (as before it).
 """
 
 from __future__ import annotations
@@ -32,6 +40,8 @@ from phalanx.datasets.variants import drop_beacon, later_start, longer_standstil
 
 STARTS_S = (30.0, 45.0, 60.0, 90.0, 120.0, 150.0, 200.0)
 """Later starts: in the middle of the drive, no standstill to calibrate anything from."""
+SWEEP_S = (20.0, 245.0)
+"""First and (excluded) last start of ``--sweep``."""
 
 
 def variants(recording) -> dict[str, object]:
@@ -63,6 +73,36 @@ def row(name: str, rec, estimator: str, mode: str, noise: RealDataNoise | None,
             f"{cpu:.1f} |")
 
 
+def sweep(recording, estimators: list[str], step_s: float, init_options) -> str:
+    """Unknown mode from every ``step_s`` s of :data:`SWEEP_S`: per start and estimator
+    beacon / path RMSE, then a summary line per estimator."""
+    import numpy as np
+
+    starts = np.arange(*SWEEP_S, step_s)
+    lines = ["| start [s] | " + " | ".join(f"{e} beacon / path [m]" for e in estimators) + " |",
+             "|---|" + "---|" * len(estimators)]
+    got = {e: [] for e in estimators}
+    for start in starts:
+        rec = later_start(recording, float(start))
+        cells = []
+        for e in estimators:
+            res = evaluate_recording(rec, e, "unknown", init_options=init_options)
+            got[e].append((res.beacon_rmse_m, res.path_rmse_m))
+            cells.append(f"{res.beacon_rmse_m:.2f} / {res.path_rmse_m:.2f}")
+        lines.append(f"| {start:g} | " + " | ".join(cells) + " |")
+        print(lines[-1], flush=True)
+    lines += ["", "| estimator | starts | within 1.5 / 1.5 m | within 1 / 1.5 m | median | "
+              "90th percentile | largest |", "|---|---|---|---|---|---|---|"]
+    for e, vals in got.items():
+        a = np.array(vals)
+        ekf_goal = int(np.sum((a[:, 0] <= 1.5) & (a[:, 1] <= 1.5)))
+        best_goal = int(np.sum((a[:, 0] <= 1.0) & (a[:, 1] <= 1.5)))
+        med, p90, top = (np.median(a, axis=0), np.percentile(a, 90, axis=0), a.max(axis=0))
+        lines.append(f"| {e} | {len(a)} | {ekf_goal} | {best_goal} | {med[0]:.2f} / {med[1]:.2f}"
+                     f" | {p90[0]:.2f} / {p90[1]:.2f} | {top[0]:.2f} / {top[1]:.2f} |")
+    return "\n".join(lines)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--estimators", nargs="*", default=["ekf", "ukf", "isam2"])
@@ -73,10 +113,19 @@ def main() -> None:
     parser.add_argument("--standstill-sigma", action="store_true",
                         help="the range sigma of before the driving spread (the standstill "
                         "spread, else the loader's value) instead of the default")
+    parser.add_argument("--sweep", type=float, metavar="STEP",
+                        help="unknown mode started every STEP s of the drive (see above)")
+    parser.add_argument("--no-hold", action="store_true",
+                        help="without the held linearization of placed beacons")
     args = parser.parse_args()
     noise = RealDataNoise.time_based() if args.time_based else None
     recording = load_cmu(PLAZA)
     print(f"load average {os.getloadavg()[0]:.1f} at the start")
+    if args.sweep:
+        init = {"hold_linearization": False} if args.no_hold else None
+        print(sweep(recording, args.estimators, args.sweep, init))
+        print(f"load average {os.getloadavg()[0]:.1f} at the end")
+        return
     print("| variant | estimator | mode | beacon RMSE [m] | path RMSE [m] | dead reckoning "
           "[m] | rotation [deg] | inside own 3 sigma | median NIS / chi2 median | range sigma "
           "[m] | CPU [s] |")

@@ -291,7 +291,8 @@ def test_nodes_ready_together_are_placed_together():
 # its first 250 driving ranges about local quadratics), unknown mode with the frame pinned at
 # the start pose and nodes placed together; beacon / path RMSE in m): deployed EKF
 # 0.57 / 0.65, ekf_thesis 0.57 / 0.65, UKF 0.59 / 0.66, iSAM2 0.74 / 0.68, batch 0.83 / 0.98;
-# unknown EKF 0.69 / 0.74, ekf_thesis 0.69 / 0.74, UKF 0.55 / 0.66, iSAM2 0.18 / 0.55.
+# unknown EKF 0.55 / 0.65 (0.69 / 0.74 before a placed beacon's ranges were linearized at
+# its fit until determined), ekf_thesis the same, UKF 0.55 / 0.66, iSAM2 0.18 / 0.55.
 # Deployed mhekf 0.57 / 0.65 (one hypothesis: the EKF), rbpf 0.56 / 0.64 (100 Gaussian
 # particles with range calibration: one hypothesis, the EKF without its Huber weights and
 # gate; sampled paths 0.46 / 0.64).
@@ -303,8 +304,8 @@ def test_nodes_ready_together_are_placed_together():
 DEPLOYED_BOUNDS = {"ekf": (0.68, 0.77), "ekf_thesis": (0.68, 0.77), "ukf": (0.7, 0.78),
                    "isam2": (0.87, 0.8), "batch": (0.97, 1.14), "ekf_fej": (0.68, 0.77),
                    "mhekf": (0.68, 0.77), "rbpf": (0.63, 0.75)}
-UNKNOWN_BOUNDS = {"ekf": (0.81, 0.87), "ekf_thesis": (0.81, 0.87), "ukf": (0.66, 0.78),
-                  "isam2": (0.24, 0.65), "ekf_fej": (0.81, 0.87)}
+UNKNOWN_BOUNDS = {"ekf": (0.66, 0.77), "ekf_thesis": (0.66, 0.77), "ukf": (0.66, 0.78),
+                  "isam2": (0.24, 0.65), "ekf_fej": (0.66, 0.77)}
 # Unknown mode of rbpf and mhekf: MULTIMODAL_UNKNOWN_BOUNDS below.
 UNKNOWN_OPTIONS: dict[str, dict] = {}
 DEPLOYED_OPTIONS: dict[str, dict] = {}
@@ -443,10 +444,11 @@ def test_cmu_conventions_detected_on_a_synthetic_recording(small_run, tmp_path, 
 CORA = PLAZA.parent / "plaza2_cora.pyfg"
 # Measured 2026-12-15 on the pyfg version of Plaza 2, unknown mode (its stated odometry
 # covariances; at its standstill the gyro's own turn-rate noise; nodes placed together;
-# beacon / path RMSE in m): EKF 2.12 / 1.46 (2.84 / 1.95 with nodes placed one at a time and
-# the standstill at 0.02 m/s; 5.89 / 4.34 with the stated heading noise running at the
-# standstill), UKF 1.73 / 1.12, iSAM2 1.00 / 0.93. Bounds about 12 % above.
-PYFG_UNKNOWN_BOUNDS = {"ekf": (2.4, 1.65), "ukf": (1.95, 1.27), "isam2": (1.13, 1.05)}
+# beacon / path RMSE in m): EKF 1.86 / 1.03 (2.12 / 1.46 before the held linearization of
+# placed beacons, docs/datasets.md "Starts while driving"; 2.84 / 1.95 with nodes placed one
+# at a time and the standstill at 0.02 m/s; 5.89 / 4.34 with the stated heading noise
+# running at the standstill), UKF 1.73 / 1.12, iSAM2 1.00 / 0.93. Bounds about 12 % above.
+PYFG_UNKNOWN_BOUNDS = {"ekf": (2.1, 1.16), "ukf": (1.95, 1.27), "isam2": (1.13, 1.05)}
 
 
 @pytest.mark.skipif(not CORA.exists(), reason=f"{CORA} not found (shared data absent)")

@@ -63,15 +63,17 @@ def test_later_start_starts_at_the_truth(plaza):
 # recording's own drive, unknown mode pinned at the start pose, a turn-rate bias state where
 # no standstill calibrates it, nodes placed together), bounds about 10 % above: beacon RMSE,
 # path RMSE [m]. The start 30 s in is where the honest range sigma matters most (EKF
-# 3.74 / 3.21 m with the standstill's 0.46 m).
+# 3.74 / 3.21 m with the standstill's 0.46 m). EKF unknown rows with the held linearization of
+# placed beacons (before: standstill 0.77 / 0.83, without beacon 0 0.63 / 0.76, start at 30 s
+# 1.75 / 1.77, start at 120 s 0.46 / 0.65).
 MEASURED = {
     ("ekf", "standstill", "deployed"): (0.63, 0.70),
-    ("ekf", "standstill", "unknown"): (0.77, 0.83),
+    ("ekf", "standstill", "unknown"): (0.64, 0.73),
     ("ekf", "without beacon 0", "deployed"): (0.35, 0.42),
-    ("ekf", "without beacon 0", "unknown"): (0.63, 0.76),
-    ("ekf", "start at 30 s", "unknown"): (1.75, 1.77),
+    ("ekf", "without beacon 0", "unknown"): (0.54, 0.69),
+    ("ekf", "start at 30 s", "unknown"): (0.70, 1.00),
     ("ekf", "start at 120 s", "deployed"): (0.70, 0.84),
-    ("ekf", "start at 120 s", "unknown"): (0.46, 0.65),
+    ("ekf", "start at 120 s", "unknown"): (0.51, 0.64),
     ("ukf", "standstill", "unknown"): (0.66, 0.75),
     ("ukf", "without beacon 0", "unknown"): (0.60, 0.73),
     ("ukf", "start at 120 s", "unknown"): (0.65, 0.71),
@@ -89,6 +91,19 @@ def test_filters_on_variants_near_measured(plaza, estimator, variant, mode):
     assert res.beacon_rmse_m <= 1.1 * beacon + 0.02
     assert res.path_rmse_m <= 1.1 * path + 0.02
     assert res.path_rmse_m < res.dead_reckoning_rmse_m
+
+
+def test_held_linearization_stops_the_walk_on_a_start_while_driving(plaza):
+    """Started 30 s into the drive, the EKF walked its first beacon along the range circle
+    (1.75 / 1.77 m); linearizing the placed beacons at their fits until the filter knows
+    them as well as the fits did (the default) gives 0.70 / 1.00 m; without it the old
+    figures come back."""
+    rec = later_start(plaza, 30.0)
+    off = evaluate_recording(rec, "ekf", "unknown", init_options={"hold_linearization": False})
+    assert off.beacon_rmse_m == pytest.approx(1.75, abs=0.05)
+    assert off.path_rmse_m == pytest.approx(1.77, abs=0.05)
+    on = evaluate_recording(rec, "ekf", "unknown")
+    assert on.beacon_rmse_m < 0.8 and on.path_rmse_m < 1.1
 
 
 def test_time_based_noise_is_the_model_before_0eb121c(plaza):

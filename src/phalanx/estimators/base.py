@@ -369,6 +369,14 @@ class Estimator(ABC):
     def estimate(self) -> Estimate:
         """Current estimate."""
 
+    def hold_linearization(self, node: int, position_m: FloatArray, release_std_m: float
+                           ) -> None:
+        """Linearize the ranges to ``node`` at ``position_m`` until its position std falls
+        below ``release_std_m`` (a node just placed from a fit). Default: nothing, for
+        estimators that do not linearize at their current estimate (sigma points,
+        particles, a smoother that relinearizes); the EKF overrides it."""
+        return None
+
     def extras(self) -> dict[str, Any]:
         """Estimator-specific values reported with the output."""
         return {}

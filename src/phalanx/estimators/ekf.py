@@ -164,6 +164,9 @@ class ExtendedKalmanFilter(Estimator):
         self._terrain = kernel_terrain(setup.terrain)
         self._first: FloatArray | None = (
             np.zeros(self.state.capacity) if o.first_estimate_jacobians else None)
+        self._held: dict[int, tuple[FloatArray, float]] = {}
+        """Column of a held node -> (the position it is linearized at, its release
+        variance): :meth:`hold_linearization`."""
 
     # --- noise ----------------------------------------------------------------------
     def step_variances(
@@ -234,6 +237,41 @@ class ExtendedKalmanFilter(Estimator):
         col, w = st.column(node), self.layout.node_width
         self._first[col:col + w] = st.x[col:col + w]
 
+    def hold_linearization(self, node: int, position_m: FloatArray, release_std_m: float
+                           ) -> None:
+        """Linearize every range to ``node`` at ``position_m`` (its initial fit) instead of
+        at its current estimate, until the node's position std (largest axis) falls below
+        ``release_std_m``; the predicted range stays the model's at the current state, the
+        rover (and any other member) is linearized at its estimate. An anchor fix of the
+        node releases it. The plain update only (``iterations = 1``).
+
+        Why: a node placed from a fit enters with a weak prior (the delayed
+        initialization's replay, :mod:`phalanx.estimators.initialization`); ranges from a
+        rover passing far from it, relinearized at an estimate that each of them moves by
+        metres, walk the node along its range circle (docs/datasets.md, "Starts while
+        driving"). The fit is the better linearization point until the filter knows the
+        node at least as well as the fit did, which is what ``release_std_m`` (the fit's
+        own std) says."""
+        col = self.state.column(node)
+        if col < 0:
+            raise ValueError(f"node {node} is not in the state")
+        self._held[col] = (np.asarray(position_m, dtype=float).copy(), release_std_m**2)
+
+    def _linearization_point(self, x_lin: FloatArray) -> None:
+        """``x_lin`` (cap,): the state, with every held node at its held position."""
+        n = self.state.n
+        x_lin[:n] = self.state.x[:n]
+        for col, (pos, _) in self._held.items():
+            x_lin[col:col + pos.shape[0]] = pos
+
+    def _release_determined(self) -> None:
+        """Stop holding the nodes whose position std (largest axis) fell below their
+        release std."""
+        P = self.state.P  # noqa: N806
+        for col in [c for c, (_, var) in self._held.items()
+                    if np.linalg.eigvalsh(P[c:c + 2, c:c + 2])[-1] < var]:
+            del self._held[col]
+
     def update_ranges(self, event: RangesEvent) -> None:
         st = self.state
         col_a = np.full(event.others.shape[0], st.column(event.member), dtype=np.int64)
@@ -256,6 +294,13 @@ class ExtendedKalmanFilter(Estimator):
                 self.layout.calibration_col, o.iterations, x_lin, p, np.empty(cap),
                 np.empty((cap, cap)), *lifted,
             )
+        elif self._held:
+            self._linearization_point(x_lin)
+            nis, dof, used, rejected = kern.ekf_update_group_at(
+                st.x, st.P, st.n, col_a, col_b, z, var, o.gate, o.huber, o.tukey,
+                self.layout.calibration_col, x_lin, p, *lifted,
+            )
+            self._release_determined()
         else:
             nis, dof, used, rejected = kern.ekf_update_group(
                 st.x, st.P, st.n, col_a, col_b, z, var, o.gate, o.huber, o.tukey,
@@ -273,6 +318,7 @@ class ExtendedKalmanFilter(Estimator):
         return (dz_off, *self._terrain)
 
     def anchorize(self, event: NodeAnchorized) -> None:
+        self._held.pop(self.state.column(event.node), None)
         if self.layout.node_width == 3:
             anchorize_3d(self.state, event, self.setup, self.options.sigma_node_height_m**2)
         else:

@@ -30,6 +30,18 @@ applied again (that would count them twice). ``replay_passes > 1`` refits the no
 replayed rover estimates and replays again (on Plaza 2 this did not help: the replayed
 early estimates are not better than dead reckoning before the filter has converged).
 
+Held linearization (``hold_linearization = true``, default): in the replay a placed node
+enters with the weak prior, and an EKF linearizes its ranges at its current estimate, which
+the first ranges move by metres; a rover passing 16-19 m from the node at 3.8 m/s then walks
+it along its range circle (Plaza 2 started 30 s in: 0.35, 5.6, 13.9 m off within five
+ranges; docs/datasets.md, "Starts while driving"). So the wrapped estimator is told
+(:meth:`~phalanx.estimators.base.Estimator.hold_linearization`) to linearize the node's
+ranges at the fitted position until its own std of the node (largest axis) is below the
+fit's (the Gauss-Newton std scaled by the reduced chi-square, before the anchor covariance,
+the inflation and the replay's weakening): from then on its estimate is at least as good a
+linearization point as the fit. No threshold is tuned: the release std is each fit's own.
+Estimators that do not linearize at their estimate (UKF, particles, smoothers) ignore it.
+
 The fit (:func:`multilaterate`)
 -------------------------------
 Range model ``z = (1 + e) d + b`` with the common scale error ``e`` and bias ``b`` of
@@ -115,6 +127,10 @@ class InitOptions(StrictModel):
     replay: bool = True
     replay_prior_std_m: float = Field(5.0, gt=0.0)
     replay_passes: int = Field(1, ge=1, le=10)
+    hold_linearization: bool = True
+    """In the replay, the wrapped estimator linearizes a placed node's ranges at the fit
+    until its own std of the node falls below the fit's (module doc, "Held
+    linearization"); only the EKF does anything with it."""
     sigma_height_prior_m: float = Field(5.0, gt=0.0)
     """Std of the prior on a node's height around the median height of the anchors (a 3-D
     recording without a map): it only picks the side of the drive's plane that a level
@@ -476,6 +492,7 @@ class DelayedInitialization(Estimator):
         self._history: list[Any] = []
         self._replaying = False
         self._replay_priors: dict[int, NodePrior] = {}
+        self._holds: dict[int, float] = {}
         self._track: dict[int, _Buffer] = {}
         self.n_replays = 0
         self.pending: dict[int, _Buffer] = {}
@@ -576,6 +593,7 @@ class DelayedInitialization(Estimator):
         if opt.replay:
             weak = cov + opt.replay_prior_std_m**2 * np.eye(dim)
             self._replay_priors[node] = NodePrior(self._t, node, position, weak)
+            self._holds[node] = math.sqrt(np.linalg.eigvalsh(fit_cov[:2, :2])[-1])
         else:
             self.inner.add_node_prior(NodePrior(self._t, node, position, cov))
             self._init_used += int(fit.inliers.sum())
@@ -658,6 +676,7 @@ class DelayedInitialization(Estimator):
         weak = opt.replay_prior_std_m**2 * np.eye(2)
         cov = fit.covariance_m2 * opt.covariance_inflation + weak
         self._replay_priors[node] = NodePrior(old.t_s, node, fit.position_m.copy(), cov)
+        self._holds[node] = math.sqrt(np.linalg.eigvalsh(fit.covariance_m2)[-1])
         self.init_fits[node] = fit
         return float(np.linalg.norm(fit.position_m - old.position_m))
 
@@ -672,7 +691,11 @@ class DelayedInitialization(Estimator):
     def add_node_prior(self, event: NodePrior) -> None:
         if event.position_m is None or event.covariance_m2 is None:
             if event.node in self._replay_priors:
-                self.inner.add_node_prior(self._replay_priors[event.node])
+                prior = self._replay_priors[event.node]
+                self.inner.add_node_prior(prior)
+                if self.options.hold_linearization and event.node in self._holds:
+                    self.inner.hold_linearization(event.node, prior.position_m,
+                                                  self._holds[event.node])
             else:
                 self.pending[event.node] = _Buffer()
         else:
