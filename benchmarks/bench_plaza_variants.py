@@ -74,14 +74,15 @@ def row(name: str, rec, estimator: str, mode: str, noise: RealDataNoise | None,
 
 
 def sweep(recording, estimators: list[str], step_s: float, init_options) -> str:
-    """Unknown mode from every ``step_s`` s of :data:`SWEEP_S`: per start and estimator
-    beacon / path RMSE, then a summary line per estimator."""
+    """Unknown mode from every ``step_s`` s of :data:`SWEEP_S`: prints per start and
+    estimator the beacon / path RMSE; returns a summary table, a line per estimator and one
+    for the best of them."""
     import numpy as np
 
     starts = np.arange(*SWEEP_S, step_s)
-    lines = ["| start [s] | " + " | ".join(f"{e} beacon / path [m]" for e in estimators) + " |",
-             "|---|" + "---|" * len(estimators)]
-    got = {e: [] for e in estimators}
+    print("| start [s] | " + " | ".join(f"{e} beacon / path [m]" for e in estimators) + " |")
+    print("|---|" + "---|" * len(estimators))
+    got: dict[str, list[tuple[float, float]]] = {e: [] for e in estimators}
     for start in starts:
         rec = later_start(recording, float(start))
         cells = []
@@ -89,10 +90,11 @@ def sweep(recording, estimators: list[str], step_s: float, init_options) -> str:
             res = evaluate_recording(rec, e, "unknown", init_options=init_options)
             got[e].append((res.beacon_rmse_m, res.path_rmse_m))
             cells.append(f"{res.beacon_rmse_m:.2f} / {res.path_rmse_m:.2f}")
-        lines.append(f"| {start:g} | " + " | ".join(cells) + " |")
-        print(lines[-1], flush=True)
-    lines += ["", "| estimator | starts | within 1.5 / 1.5 m | within 1 / 1.5 m | median | "
-              "90th percentile | largest |", "|---|---|---|---|---|---|---|"]
+        print(f"| {start:g} | " + " | ".join(cells) + " |", flush=True)
+    lines = ["", "| estimator | starts | within 1.5 / 1.5 m | within 1 / 1.5 m | median | "
+             "90th percentile | largest |", "|---|---|---|---|---|---|---|"]
+    runs = np.array([got[e] for e in estimators])  # (estimators, starts, 2)
+    best_online = int(np.sum(np.any((runs[..., 0] <= 1.0) & (runs[..., 1] <= 1.5), axis=0)))
     for e, vals in got.items():
         a = np.array(vals)
         ekf_goal = int(np.sum((a[:, 0] <= 1.5) & (a[:, 1] <= 1.5)))
@@ -100,6 +102,7 @@ def sweep(recording, estimators: list[str], step_s: float, init_options) -> str:
         med, p90, top = (np.median(a, axis=0), np.percentile(a, 90, axis=0), a.max(axis=0))
         lines.append(f"| {e} | {len(a)} | {ekf_goal} | {best_goal} | {med[0]:.2f} / {med[1]:.2f}"
                      f" | {p90[0]:.2f} / {p90[1]:.2f} | {top[0]:.2f} / {top[1]:.2f} |")
+    lines.append(f"| best of {', '.join(estimators)} | {len(starts)} | | {best_online} | | | |")
     return "\n".join(lines)
 
 
