@@ -65,7 +65,7 @@ def gtsam_example(recording) -> dict[str, float]:
     dist = od[:, 1] * od[:, 2]
     dth = od[:, 1] * od[:, 3]
     steps = recording.range_steps()
-    start = time.perf_counter()
+    start, cpu_start = time.perf_counter(), time.process_time()
     isam = gtsam.ISAM2()
     graph = gtsam.NonlinearFactorGraph()
     initial = gtsam.Values()
@@ -106,7 +106,7 @@ def gtsam_example(recording) -> dict[str, float]:
             count = 0
     isam.update(graph, initial)
     result = isam.calculateEstimate()
-    wall = time.perf_counter() - start
+    wall, cpu = time.perf_counter() - start, time.process_time() - cpu_start
     est = np.array([[result.atPose2(i).x(), result.atPose2(i).y()]
                     for i in range(recording.n_steps + 1)])
     path_err = np.linalg.norm(est - recording.true_poses[:, :2], axis=1)
@@ -118,6 +118,7 @@ def gtsam_example(recording) -> dict[str, float]:
         "path_rmse_m": float(np.sqrt(np.mean(path_err**2))),
         "wall_time_s": wall,
         "time_per_range_us": 1e6 * wall / n,
+        "cpu_time_s": cpu,
     }
 
 
@@ -134,23 +135,32 @@ def cut(recording, share: float):
         range_m=recording.range_m[keep], dead_reckoning_file=None)
 
 
-def scaling(recording, shares=(0.25, 0.5, 0.75, 1.0)) -> str:
-    """isam2 (deployed, defaults) and GTSAM's example approach on the recording cut at
-    ``shares``: CPU time (process time, robust to a loaded machine) and per range."""
-    lines = ["| share of Plaza 2 | steps | ranges | isam2 CPU [s] | per range [us] | "
-             "GTSAM example CPU [s] | per range [us] | ratio |",
-             "|---|---|---|---|---|---|---|---|"]
+def scaling(recording, shares=(0.25, 0.5, 0.75, 1.0), repeat: int = 3,
+            options: dict[str, object] | None = None) -> str:
+    """isam2 (deployed, defaults and ``options``) and GTSAM's example approach on the
+    recording cut at ``shares``, alternating, ``repeat`` times each: the median CPU time
+    (process time, robust to a loaded machine) of the estimation itself (isam2: its run on
+    the event stream, without loading, the range-sigma estimate from the drive and the
+    scoring; the example: its loop) and per range, the ratio of the medians, and both
+    beacon / path RMSE [m]."""
+    lines = ["| share of Plaza 2 | steps | ranges | isam2 CPU [s] (spread) | per range [us] | "
+             "isam2 beacon / path [m] | GTSAM example CPU [s] (spread) | per range [us] | "
+             "example beacon / path [m] | ratio |", "|---|---|---|---|---|---|---|---|---|---|"]
     for share in shares:
         rec = cut(recording, share)
-        t = time.process_time()
-        evaluate_recording(rec, "isam2", "deployed")
-        ours = time.process_time() - t
-        t = time.process_time()
-        gtsam_example(rec)
-        ref = time.process_time() - t
+        ours, ref = [], []
+        for _ in range(repeat):
+            res = evaluate_recording(rec, "isam2", "deployed", options=options)
+            ours.append(res.cpu_time_s)
+            example = gtsam_example(rec)
+            ref.append(example["cpu_time_s"])
         n = rec.n_ranges
-        lines.append(f"| {share:.0%} | {rec.n_steps} | {n} | {ours:.2f} | {1e6 * ours / n:.0f} "
-                     f"| {ref:.2f} | {1e6 * ref / n:.0f} | {ours / ref:.1f} |")
+        a, b = statistics.median(ours), statistics.median(ref)
+        lines.append(
+            f"| {share:.0%} | {rec.n_steps} | {n} | {a:.2f} ({min(ours):.2f}-{max(ours):.2f}) "
+            f"| {1e6 * a / n:.0f} | {res.beacon_rmse_m:.2f} / {res.path_rmse_m:.2f} "
+            f"| {b:.2f} ({min(ref):.2f}-{max(ref):.2f}) | {1e6 * b / n:.0f} "
+            f"| {example['beacon_rmse_m']:.2f} / {example['path_rmse_m']:.2f} | {a / b:.2f} |")
     return "\n".join(lines)
 
 
@@ -290,7 +300,12 @@ def main() -> None:
     args = parser.parse_args()
     recording = load_cmu(PLAZA)
     if args.scaling:
-        print(scaling(recording))
+        print(f"load average {os.getloadavg()[0]:.1f} at the start")
+        print(scaling(recording, repeat=args.repeat))
+        print(f"\nisam2 with update_ranges = 25 (the example's cadence), load average "
+              f"{os.getloadavg()[0]:.1f}:")
+        print(scaling(recording, repeat=args.repeat, options={"update_ranges": 25}))
+        print(f"load average {os.getloadavg()[0]:.1f} at the end")
         print()
         print(consistency(recording))
         return

@@ -350,6 +350,8 @@ class EvaluationResult:
         separates a rotation of the whole solution from its shape.
     n_ranges, n_ranges_used, n_ranges_rejected : ranges in the stream, applied, refused.
     wall_time_s : estimator run time; ``time_per_range_us`` the same per range in the stream.
+    cpu_time_s : the run's CPU time (process time, every thread): on a loaded machine the
+        figure to compare runs by.
     options : the estimator options used.
     path_rmse_3d_m : a 3-D recording's path RMSE with the height error (the vehicle's known,
         integrated height against the true one); NaN for a 2-D recording. The other errors
@@ -395,6 +397,7 @@ class EvaluationResult:
     sigma_range_source: str = ""
     inside_3sigma: float = math.nan
     nis_median_ratio: float = math.nan
+    cpu_time_s: float = math.nan
 
     def summary(self) -> dict[str, Any]:
         """Flat values for printing and JSON (NaN as None)."""
@@ -568,11 +571,11 @@ def evaluate_recording(
     bias_state = standstill_bias and math.isnan(bias) and recording.sigma_speed_mps is None
     inner, opts = _construct(cls, estimator, used, noise, user, robust, odometry_scale,
                              est_seed, pin, bias_state)
-    start = time.perf_counter()
+    start, cpu_start = time.perf_counter(), time.process_time()
     est = with_initialization(inner, cls, estimator, mode, init_options)
     with solver_errors(f"{recording.source}: estimator '{estimator}'"):
         output = est.run(stream)
-    wall = time.perf_counter() - start
+    wall, cpu = time.perf_counter() - start, time.process_time() - cpu_start
     if pin:
         output = with_start_uncertainty(output, recording.start_pose,
                                         noise.start_cov)
@@ -652,4 +655,5 @@ def evaluate_recording(
         sigma_range_source=sigma_source,
         inside_3sigma=inside,
         nis_median_ratio=nis_ratio,
+        cpu_time_s=cpu,
     )
