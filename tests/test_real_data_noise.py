@@ -100,6 +100,22 @@ def test_range_sigma_order_stated_then_driving_then_standstill_then_loader():
     assert range_sigma(moving)[0] == 0.3 and "loader" in range_sigma(moving)[1]
 
 
+def test_loader_sigma_only_below_fifty_driving_ranges_without_a_standstill():
+    """The CMU radios' 0.46 m (the loader's value, measured on Plaza 2 alone) is used exactly
+    where a recording has no standstill and fewer than ``DRIVING_RANGES_MIN`` = 50 driving
+    ranges that qualify (moving, no dropout in the 5-range window); at 50 its own spread."""
+    from phalanx.datasets.recording import DRIVING_RANGES_MIN
+
+    assert DRIVING_RANGES_MIN == 50
+    short = _recording(np.random.default_rng(2), 0.5, 0, 28)  # 2 pairs x (28 - 4) = 48
+    assert driving_range_spread(short).n_ranges == 0
+    assert range_sigma(short) == (0.3, "the loader's value for its radios (no stretch with "
+                                  "enough ranges to measure it on)")
+    enough = _recording(np.random.default_rng(2), 0.5, 0, 29)  # 50
+    assert driving_range_spread(enough).n_ranges == 50
+    assert "while driving" in range_sigma(enough)[1]
+
+
 def test_start_uncertainty_composes_lever_arm_and_heading():
     """A point 10 m east of the start gains the start's position variance plus
     (10 m x heading sigma)^2 across the line of sight; the heading gains the start's; the

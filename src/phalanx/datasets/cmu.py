@@ -62,7 +62,15 @@ ranges during its 21 s initial standstill (97 ranges to 4 beacons, robust;
 measured without ground truth (0.44 m from 85 ranges while the standstill threshold was
 0.02 m/s, which cut the standstill at 17 s). A recording with enough ranges while driving
 or at a standstill uses its own spread (:func:`phalanx.datasets.evaluate.range_sigma`), so
-this is used only without either. Before: an assumed 0.3 m."""
+this is used only without either: exactly where a one-rover recording has fewer than
+:data:`~phalanx.datasets.recording.DRIVING_RANGES_MIN` (50) driving ranges that qualify
+(odometry above the standstill speed, no dropout in the 5-range window) and fewer than
+:data:`~phalanx.datasets.recording.STANDSTILL_RANGES_MIN` (20) standstill ranges in groups of
+5 or more per pair and stretch, and for every team recording (both spreads are one-rover
+only); ``--plain`` also keeps it. Its provenance is Plaza 2 alone, the only recording of
+these radios here; Plaza 2's own driving ranges are noisier (0.56 m), so on a recording of
+ranges taken while driving it is about 18 % low (docs/datasets.md "Range sigma").
+Before: an assumed 0.3 m."""
 
 HEADING_AGREEMENT_RAD = math.radians(20.0)
 """A heading convention is accepted when its median difference to travel is below this."""
