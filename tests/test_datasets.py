@@ -293,9 +293,9 @@ def test_nodes_ready_together_are_placed_together():
 # 0.57 / 0.65, ekf_thesis 0.57 / 0.65, UKF 0.59 / 0.66, iSAM2 0.74 / 0.68, batch 0.83 / 0.98;
 # unknown EKF 0.55 / 0.65 (0.69 / 0.74 before a placed beacon's ranges were linearized at
 # its fit until determined), ekf_thesis the same, UKF 0.55 / 0.66, iSAM2 0.18 / 0.55.
-# Deployed mhekf 0.57 / 0.65 (one hypothesis: the EKF), rbpf 0.56 / 0.64 (100 Gaussian
-# particles with range calibration: one hypothesis, the EKF without its Huber weights and
-# gate; sampled paths 0.46 / 0.64).
+# Deployed mhekf and rbpf 0.57 / 0.65 (one hypothesis: the EKF, Huber weights and gate
+# included; rbpf 0.56 / 0.64 before they reached its Gaussian particles, sampled paths
+# 0.46 / 0.64).
 # With the standstill's 0.46 m before: EKF 0.60 / 0.66 and 0.26 / 0.51,
 # UKF 0.61 / 0.67 and 0.65 / 0.67, iSAM2 0.80 / 0.73 and 0.11 / 0.52.
 # Bounds: the measurement plus about 12 % and 0.04 m, so that a regression fails.
@@ -303,7 +303,7 @@ def test_nodes_ready_together_are_placed_together():
 # node-node one).
 DEPLOYED_BOUNDS = {"ekf": (0.68, 0.77), "ekf_thesis": (0.68, 0.77), "ukf": (0.7, 0.78),
                    "isam2": (0.87, 0.8), "batch": (0.97, 1.14), "ekf_fej": (0.68, 0.77),
-                   "mhekf": (0.68, 0.77), "rbpf": (0.63, 0.75)}
+                   "mhekf": (0.68, 0.77), "rbpf": (0.68, 0.77)}
 UNKNOWN_BOUNDS = {"ekf": (0.66, 0.77), "ekf_thesis": (0.66, 0.77), "ukf": (0.66, 0.78),
                   "isam2": (0.24, 0.65), "ekf_fej": (0.66, 0.77)}
 # Unknown mode of rbpf and mhekf: MULTIMODAL_UNKNOWN_BOUNDS below.
@@ -344,13 +344,14 @@ def test_plaza_unknown_bounds(plaza, name):
 
 
 # Unknown mode of the multi-modal estimators, measured 2026-12-15 (seed 0) with the range
-# sigma from the drive (0.56 m): rbpf 1.54 / 1.60 m (Gaussian particles; sampled paths
-# 2.26 / 1.65 m), mhekf 1.49 / 1.36 m. Both depend on the
+# sigma from the drive (0.56 m): rbpf 1.23 / 1.34 m (Gaussian particles with the EKF's
+# Huber weights and gate; 1.54 / 1.60 m without them; sampled paths 2.26 / 1.65 m), mhekf
+# 1.49 / 1.36 m. Both depend on the
 # range sigma more than its own uncertainty allows (mhekf 0.55 / 0.65 m at 0.436 m, the
 # standstill sigma of the 0.02 m/s threshold, 2.15 / 1.88 m at 0.464 m, 1.89 / 1.69 m at
 # 0.5 m; sampled rbpf 1.10 / 0.87, 2.23 / 1.72, 1.67 / 1.23 m), which is for issue 11.
 # Bounds: +12 %.
-MULTIMODAL_UNKNOWN_BOUNDS = {"rbpf": (1.73, 1.79), "mhekf": (1.7, 1.56)}
+MULTIMODAL_UNKNOWN_BOUNDS = {"rbpf": (1.38, 1.5), "mhekf": (1.7, 1.56)}
 
 
 @needs_plaza

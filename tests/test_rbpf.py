@@ -65,6 +65,46 @@ def test_gaussian_particles_without_ambiguity_are_the_ekf():
     assert np.all(pf.extras["hypotheses"] == 1) and np.all(pf.extras["ess"] == 100)
 
 
+ROBUST = {"huber_k": 2.0, "gate_sigma": 3.0}
+
+
+@pytest.mark.parametrize("name", ["rbpf", "mhekf"])
+def test_robust_ranging_without_ambiguity_is_the_ekfs(name):
+    """The EKF's gate and Huber weights reach the Gaussian particles and the bank (the
+    options ``evaluate`` sets on real data): on a stream with gross ranges (5 % NLOS,
+    mean excess 5 m) one hypothesis is the robust EKF to 1e-9, through the compiled run
+    and the bank's own event loop, and the options change the result."""
+    from phalanx.estimators.base import Estimator
+    from phalanx.scenario import NoiseConfig
+
+    sc = near_linear_scenario().model_copy(update={"noise": NoiseConfig(
+        range_outlier_probability=0.05, range_outlier_mean_m=5.0)})
+    _, stream, setup = seeded(sc, 1)
+    setup = replace(setup, options=ROBUST)
+    ekf = make_estimator("ekf", setup).run(stream)
+    assert ekf.n_ranges_rejected > 0  # the gate refused some of the gross ranges
+    plain = make_estimator(name, replace(setup, options={})).run(stream)
+    assert np.abs(plain.rover_pose - ekf.rover_pose).max() > 1e-3
+    for out in (make_estimator(name, setup).run(stream),
+                Estimator.run(make_estimator(name, setup), stream)):
+        assert np.all(out.extras["hypotheses"] == 1)
+        for a, b in ((out.rover_pose, ekf.rover_pose), (out.rover_cov, ekf.rover_cov),
+                     (out.final.node_xy, ekf.final.node_xy),
+                     (out.final.map_cov, ekf.final.map_cov), (out.nis, ekf.nis)):
+            np.testing.assert_allclose(a, b, rtol=0, atol=1e-9)
+        assert (out.n_ranges_used, out.n_ranges_rejected) == (ekf.n_ranges_used,
+                                                              ekf.n_ranges_rejected)
+
+
+def test_robust_ranging_on_sampled_paths_is_refused():
+    """The sampled paths have no EKF update to gate: a clear error, not a silent no-op."""
+    from phalanx.errors import ConfigError
+
+    _, _, setup = seeded(near_linear_scenario(), 0)
+    with pytest.raises(ConfigError, match="gate_sigma, huber_k.*pose = 'gaussian'"):
+        make_estimator("rbpf", replace(setup, options=SAMPLED | ROBUST))
+
+
 def test_many_particles_agree_with_the_ekf():
     """Sampled paths (FastSLAM): with 2000 particles the final node estimates are within 3
     EKF standard deviations of the EKF's on each coordinate, and the mean squared

@@ -307,15 +307,17 @@ def _construct(
 ) -> tuple[Any, dict[str, Any]]:
     """Build the estimator with the user's options plus the real-data defaults it accepts.
 
-    Defaults are tried as a whole, then without the range calibration, then not at all,
-    so that an estimator that declares but refuses one of them still runs; the user's own
-    options are never dropped (their errors surface).
+    Defaults are tried as a whole, then without the range calibration, then without the
+    robust ranging (``rbpf``'s sampled paths), then not at all, so that an estimator that
+    declares but refuses one of them still runs; the user's own options are never dropped
+    (their errors surface).
     """
     tries: list[dict[str, Any]] = []
     if robust:
         accepted = _accepted_options(name, REAL_DATA_OPTIONS)
-        tries.append(accepted)
-        tries.append({k: v for k, v in accepted.items() if k in ("huber_k", "gate_sigma")})
+        robust_ranging = {k: v for k, v in accepted.items() if k in ("huber_k", "gate_sigma")}
+        tries += [accepted, robust_ranging,
+                  {k: v for k, v in accepted.items() if k not in robust_ranging}]
     tries.append({})
     last: ConfigError | None = None
     for extra in tries:

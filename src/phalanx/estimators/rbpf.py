@@ -80,6 +80,7 @@ from numba import njit
 from pydantic import Field, model_validator
 
 from phalanx.core.config import StrictModel
+from phalanx.errors import ConfigError
 from phalanx.estimators._gaussian_sum import ModeSet, arc_modes, normalize_log_weights, ring_modes
 from phalanx.estimators.base import Estimate, Estimator, EstimatorOutput, EstimatorSetup
 from phalanx.estimators.mhekf import MultiHypothesisEkf
@@ -102,8 +103,9 @@ _PARAMETER_COLUMNS = (_COL_TURN_SCALE, _COL_RANGE_BIAS, _COL_RANGE_SCALE)
 
 class RbpfOptions(StrictModel):
     """Validated RBPF options (see the module doc). ``pose = "gaussian"`` (default): each
-    particle a Kalman filter over rover and map (:class:`GaussianPoseRbpf`); ``"sampled"``:
-    FastSLAM's sampled path (:class:`RaoBlackwellizedParticleFilter`). ``gyro_bias_state``
+    particle a Kalman filter over rover and map (:class:`GaussianPoseRbpf`; ``gate_sigma``,
+    ``huber_k``: the EKF's robust ranging in every particle); ``"sampled"``: FastSLAM's
+    sampled path (:class:`RaoBlackwellizedParticleFilter`; refuses those two). ``gyro_bias_state``
     unset: a state in the Gaussian particles (as the EKF's), off in the sampled ones;
     ``max_ring_modes`` unset: 24 and 48."""
 
@@ -124,6 +126,9 @@ class RbpfOptions(StrictModel):
     sigma_range_bias_m: float = Field(0.5, gt=0.0)
     sigma_range_scale: float = Field(0.01, gt=0.0)
     parameter_jitter: float = Field(0.02, ge=0.0)
+    # the EKF's robust ranging (Gaussian particles only: each particle is that EKF)
+    gate_sigma: float | None = Field(None, gt=0.0)
+    huber_k: float | None = Field(None, gt=0.0)
 
     @model_validator(mode="before")
     @classmethod
@@ -660,10 +665,13 @@ class RaoBlackwellizedParticleFilter(Estimator):
     def __init__(self, setup: EstimatorSetup, capacity_nodes: int = 16) -> None:
         super().__init__(setup)
         if setup.lifted:
-            from phalanx.errors import ConfigError
-
             raise ConfigError("estimator 'rbpf' with pose = 'sampled' has no 3-D range model; "
                               "on terrain or a 3-D recording use the default pose = 'gaussian'")
+        robust = [k for k in ("gate_sigma", "huber_k") if getattr(self.options, k) is not None]
+        if robust:
+            raise ConfigError(f"estimator 'rbpf' options {', '.join(robust)}: the EKF's robust "
+                              "ranging, for pose = 'gaussian' only (the sampled paths cap "
+                              "each range's likelihood instead: lik_nu2_cap)")
         self.rng = setup.generator()
         n = self.options.particles
         o = self.options
@@ -1116,7 +1124,7 @@ class GaussianPoseRbpf(MultiHypothesisEkf):
     def ekf_options(options: Any, given: dict[str, Any]) -> dict[str, Any]:
         """The EKF behind every particle: calibration and gyro bias as the options say."""
         names = ("calibrate_range", "sigma_range_bias_m", "sigma_range_scale",
-                 "gyro_bias_state")
+                 "gyro_bias_state", "gate_sigma", "huber_k")
         return {name: getattr(options, name) for name in names}
 
     @property
