@@ -355,3 +355,24 @@ def test_bad_particle_count_is_a_clear_error():
     _, _, setup = seeded(sc, 0)
     with pytest.raises(ConfigError, match="particles"):
         make_estimator("rbpf", replace(setup, options={"particles": 0}))
+
+
+def test_evaluate_gives_rbpf_the_real_data_defaults_it_takes():
+    """``evaluate``'s construction on Plaza 2: the Gaussian particles get the EKF's robust
+    ranging and the range calibration; the sampled paths, which refuse the former, keep
+    the latter."""
+    from test_datasets import PLAZA
+
+    from phalanx.datasets import load_cmu
+    from phalanx.datasets.evaluate import REAL_DATA_OPTIONS, _construct
+    from phalanx.estimators import estimator_class
+
+    if not PLAZA.exists():
+        pytest.skip(f"Plaza 2 data not found at {PLAZA}")
+    plaza = load_cmu(PLAZA)
+    cls = estimator_class("rbpf")
+    _, gaussian = _construct(cls, "rbpf", plaza, None, {}, robust=True)
+    assert gaussian == REAL_DATA_OPTIONS
+    _, sampled = _construct(cls, "rbpf", plaza, None, SAMPLED, robust=True)
+    robust = ("huber_k", "gate_sigma")
+    assert sampled == {k: v for k, v in REAL_DATA_OPTIONS.items() if k not in robust} | SAMPLED
