@@ -79,7 +79,6 @@ class MhekfOptions(EkfOptions):
     node_height_states: ClassVar[bool] = False
 
     iterations: int = Field(1, ge=1, le=1)
-    first_estimate_jacobians: Literal[False] = False
     first_estimate_jacobians: Literal[False] = False  # the EKF option: the bank relinearizes
     max_hypotheses: int = Field(1024, ge=1, le=65536)
     ring_spacing_m: float = Field(2.0, gt=0.0)
