@@ -106,9 +106,10 @@ def _short(**overrides):
 
 @pytest.mark.parametrize(("estimator", "options", "atol"), [
     ("batch", {}, 1e-9),
-    # iSAM2 relinearizes only past its thresholds: tight ones let it converge
+    # iSAM2 converged at the end: its ranges between keyframes keep the odometry scale
+    # estimated when they came in (not the truth's 1), so its optimum is 2e-4 m off
     ("isam2", {"relinearize_position_m": 1e-3, "relinearize_threshold": 1e-3,
-               "relinearize_skip": 1}, 1e-4),
+               "relinearize_skip": 1}, 3e-4),
     # the EKF online, the batch at the end (opt-in: the event-by-event EKF is the cost)
     pytest.param("ekf_batch", {}, 1e-4, marks=pytest.mark.heavy),
 ])

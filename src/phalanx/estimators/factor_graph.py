@@ -1440,6 +1440,8 @@ class Isam2Smoother(FactorGraphEstimator):
         """Fixed lag: the time each variable in the window was last current."""
         self._retired = gtsam.Values()
         """Fixed lag: each variable's estimate when it left the window."""
+        self._converged: gtsam.Values | None = None
+        """The converged estimate of :meth:`finalize`."""
         self._pair_sums: dict[tuple[int, int], tuple[float, float]] = {}
         self._pair_slots: dict[tuple[int, int], int] = {}
         self._pair_pending: dict[tuple[int, int], int] = {}
@@ -1581,9 +1583,11 @@ class Isam2Smoother(FactorGraphEstimator):
         super()._add_pair_factor(pair, factor, sigma_m, count)
 
     def solution(self) -> gtsam.Values:
-        """The smoothed estimate of every variable: the solver's, and with a fixed lag the
-        retired variables' estimates when they left the window."""
-        values = self.isam.calculateEstimate()
+        """The smoothed estimate of every variable: the solver's (after :meth:`finalize`
+        its converged one), and with a fixed lag the retired variables' estimates when they
+        left the window."""
+        values = gtsam.Values(self._converged if self._converged is not None
+                              else self.isam.calculateEstimate())
         if self._lag is not None:
             values.insert(self._retired)
         return values
@@ -1722,8 +1726,24 @@ class Isam2Smoother(FactorGraphEstimator):
         return self._estimate_from(values, self.isam)
 
     def finalize(self) -> Estimate:
+        """The final estimate at convergence: Levenberg-Marquardt over iSAM2's own graph
+        from its estimate, and the marginals linearized there (as the batch's).
+
+        iSAM2's estimate is one Gauss-Newton step from linearization points that may lag it
+        by the relinearization thresholds (1 m for positions) and are revisited every
+        ``relinearize_skip`` updates only: on rough terrain the map it left was off its
+        own optimum by more than its covariance (map NEES 2.2 per degree of freedom, 0.95
+        after this step; docs/terrain.md "iSAM2's final map")."""
         self._finish_building()
-        return self.estimate()
+        self._flush()
+        graph = gtsam.NonlinearFactorGraph()
+        factors = self.isam.getFactorsUnsafe()
+        for i in range(factors.size()):
+            if factors.exists(i):
+                graph.add(factors.at(i))
+        self._converged = levenberg_marquardt(graph, self.isam.calculateEstimate(),
+                                              self.options.max_iterations)
+        return self._estimate_from(self._converged, marginals_of(graph, self._converged))
 
     def extras(self) -> dict[str, Any]:
         self._flush()
