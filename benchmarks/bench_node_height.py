@@ -6,6 +6,7 @@ heights (``"map"``): node and rover errors on terrain, and beacons placed in 3-D
     python benchmarks/bench_node_height.py --smoothers [--seeds 12] [--crater-seeds 6]
     python benchmarks/bench_node_height.py --pyfg-only --pyfg-estimator isam2 [--pyfg-seeds 6]
     python benchmarks/bench_node_height.py --smoother-cost [--seeds 5]
+    python benchmarks/bench_node_height.py --isam2-converge [--seeds 8] [--crater-seeds 6]
 
 Tables: (1) the small rough-terrain scenario of the tests (60 m drive with one bend, five
 nodes, a new map per run) with ``ekf``, and the built-in ``crater`` with its ``ekf_fej``:
@@ -92,6 +93,47 @@ def accuracy_table(seeds: int, crater_seeds: int, smoothers: bool = False) -> No
                 print(line, flush=True)
 
 
+def isam2_converge_table(seeds: int, crater_seeds: int) -> None:
+    """``isam2``'s mean (median) final map NEES per degree of freedom with its own final
+    estimate (``converge_final = false``) and the converged one (the default), on the
+    small rough scenario, the same on flat ground, and the built-in ``crater``."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    from conftest import small_scenario
+
+    from phalanx.scenario import EstimatorConfig, load_scenario
+    from phalanx.scenario.model import TerrainConfig
+    from phalanx.simulation.run import simulate
+
+    def scenario(which: str, options: dict):
+        if which == "crater":
+            sc = load_scenario("crater")
+            est = sc.estimator.model_copy(update={
+                "name": "isam2", "options": {**sc.estimator.options, **options}})
+            return sc.model_copy(update={"estimator": est})
+        terrain = TerrainConfig(kind="rough", antenna_height_m=0.5) if which == "rough" else None
+        return small_scenario(terrain=terrain,
+                              estimator=EstimatorConfig(name="isam2", options=options))
+
+    print("| case | seeds | map NEES per dof, iSAM2's own | converged |")
+    print("|---|---|---|---|")
+    cases = [("small flat", "map", seeds), ("small rough", "map", seeds),
+             ("small rough", "state", seeds), ("crater", "map", crater_seeds),
+             ("crater", "state", crater_seeds)]
+    for which, node_height, runs in cases:
+        cells = []
+        for converge in (False, True):
+            sc = scenario(which.split()[-1], {"node_height": node_height,
+                                              "converge_final": converge})
+            nees = []
+            for seed in range(runs):
+                res = simulate(sc, seed=seed)
+                final = res.output.final
+                err = (res.truth.node_xy[np.array(final.node_ids)] - final.node_xy).ravel()
+                nees.append(float(err @ np.linalg.solve(final.map_cov, err)) / err.size)
+            cells.append(f"{np.mean(nees):.2f} ({np.median(nees):.2f})")
+        print(f"| {which}, {node_height} | {runs} | {cells[0]} | {cells[1]} |", flush=True)
+
+
 def smoother_cost(seeds: int) -> None:
     import time
 
@@ -174,7 +216,12 @@ def main() -> None:
                         help="wall time of isam2 and batch, map and state heights")
     parser.add_argument("--smoothers", action="store_true",
                         help="table (1) for isam2 and batch with the map NEES (no pyfg table)")
+    parser.add_argument("--isam2-converge", action="store_true",
+                        help="isam2's map NEES with its own final estimate and converged")
     args = parser.parse_args()
+    if args.isam2_converge:
+        isam2_converge_table(args.seeds, args.crater_seeds)
+        return
     if args.smoother_cost:
         smoother_cost(args.seeds)
         return

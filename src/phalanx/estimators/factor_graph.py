@@ -56,7 +56,9 @@ gate, and optimizes again.
 iSAM2 cadence (as GTSAM's range-SLAM example): the new factors go to the solver once
 ``update_ranges`` (10) range factors have come in; relinearization as GTSAM's defaults
 (``relinearize_threshold`` 0.1, ``relinearize_skip`` 10) except positions of poses and nodes,
-relinearized beyond ``relinearize_position_m`` (1 m). A standstill adds no heading noise, so
+relinearized beyond ``relinearize_position_m`` (1 m). The final estimate is converged
+(``converge_final``, on: Levenberg-Marquardt over iSAM2's graph from its estimate, marginals
+there); iSAM2's own left the map overconfident. A standstill adds no heading noise, so
 each odometry factor's heading sigma is floored at ``min_step_heading_sigma_rad`` (1e-4 rad
 per step) to stay well conditioned. An indeterminate system still left ends in a
 :class:`~phalanx.errors.SolverError` naming the variable (exit code 2 in the CLI).
@@ -196,6 +198,7 @@ class FactorGraphOptions(StrictModel):
     relinearize_skip: int = Field(10, ge=1)
     relinearize_position_m: float = Field(1.0, gt=0.0)
     update_ranges: int = Field(10, ge=1)
+    converge_final: bool = True
     fixed_lag_s: Annotated[float, Field(gt=0.0)] | Literal["auto"] | None = None
     parameter_walk_per_sqrt_s: float = Field(3e-4, gt=0.0)
     odometry_parameters: Literal["auto", "chain", "shared"] = "auto"
@@ -1733,8 +1736,12 @@ class Isam2Smoother(FactorGraphEstimator):
         by the relinearization thresholds (1 m for positions) and are revisited every
         ``relinearize_skip`` updates only: on rough terrain the map it left was off its
         own optimum by more than its covariance (map NEES 2.2 per degree of freedom, 0.95
-        after this step; docs/terrain.md "iSAM2's final map")."""
+        after this step; docs/terrain.md "iSAM2's final map"). ``converge_final = false``
+        keeps iSAM2's own estimate and marginals (the refinement costs about a batch
+        smoother's last iterations)."""
         self._finish_building()
+        if not self.options.converge_final:
+            return self.estimate()
         self._flush()
         graph = gtsam.NonlinearFactorGraph()
         factors = self.isam.getFactorsUnsafe()
