@@ -57,8 +57,8 @@ iSAM2 cadence (as GTSAM's range-SLAM example): the new factors go to the solver 
 ``update_ranges`` (10) range factors have come in; relinearization as GTSAM's defaults
 (``relinearize_threshold`` 0.1, ``relinearize_skip`` 10) except positions of poses and nodes,
 relinearized beyond ``relinearize_position_m`` (1 m). The final estimate is converged
-(``converge_final``, on: Levenberg-Marquardt over iSAM2's graph from its estimate, marginals
-there); iSAM2's own left the map overconfident. A standstill adds no heading noise, so
+(``converge_final``, on; not with a fixed lag: Levenberg-Marquardt over iSAM2's graph from
+its estimate, marginals there); iSAM2's own left the map overconfident. A standstill adds no heading noise, so
 each odometry factor's heading sigma is floored at ``min_step_heading_sigma_rad`` (1e-4 rad
 per step) to stay well conditioned. An indeterminate system still left ends in a
 :class:`~phalanx.errors.SolverError` naming the variable (exit code 2 in the CLI).
@@ -1738,9 +1738,10 @@ class Isam2Smoother(FactorGraphEstimator):
         own optimum by more than its covariance (map NEES 2.2 per degree of freedom, 0.95
         after this step; docs/terrain.md "iSAM2's final map"). ``converge_final = false``
         keeps iSAM2's own estimate and marginals (the refinement costs about a batch
-        smoother's last iterations)."""
+        smoother's last iterations), as a fixed lag does: its marginalized keyframes are
+        linear priors and frozen estimates, which the refinement could not move."""
         self._finish_building()
-        if not self.options.converge_final:
+        if not self.options.converge_final or self._lag is not None:
             return self.estimate()
         self._flush()
         graph = gtsam.NonlinearFactorGraph()
