@@ -290,9 +290,11 @@ def test_nodes_ready_together_are_placed_together():
 # noise, a turn-scale state, the range sigma from Plaza 2's own drive (0.56 m, the spread of
 # its first 250 driving ranges about local quadratics), unknown mode with the frame pinned at
 # the start pose and nodes placed together; beacon / path RMSE in m): deployed EKF
-# 0.57 / 0.65, ekf_thesis 0.57 / 0.65, UKF 0.59 / 0.66, iSAM2 0.87 / 0.68 (0.74 before its final estimate converged), batch 0.83 / 0.98;
+# 0.57 / 0.65, ekf_thesis 0.57 / 0.65, UKF 0.59 / 0.66, iSAM2 0.87 / 0.68 (0.74 before its
+# final estimate converged), batch 0.83 / 0.98;
 # unknown EKF 0.55 / 0.65 (0.69 / 0.74 before a placed beacon's ranges were linearized at
-# its fit until determined), ekf_thesis the same, UKF 0.55 / 0.66, iSAM2 0.10 / 0.55 (0.18 before).
+# its fit until determined), ekf_thesis the same, UKF 0.55 / 0.66, iSAM2 0.10 / 0.55 (0.18
+# before).
 # Deployed mhekf and rbpf 0.57 / 0.65 (one hypothesis: the EKF, Huber weights and gate
 # included; rbpf 0.56 / 0.64 before they reached its Gaussian particles, sampled paths
 # 0.46 / 0.64).

@@ -58,10 +58,11 @@ iSAM2 cadence (as GTSAM's range-SLAM example): the new factors go to the solver 
 (``relinearize_threshold`` 0.1, ``relinearize_skip`` 10) except positions of poses and nodes,
 relinearized beyond ``relinearize_position_m`` (1 m). The final estimate is converged
 (``converge_final``, on; not with a fixed lag: Levenberg-Marquardt over iSAM2's graph from
-its estimate, marginals there); iSAM2's own left the map overconfident. A standstill adds no heading noise, so
-each odometry factor's heading sigma is floored at ``min_step_heading_sigma_rad`` (1e-4 rad
-per step) to stay well conditioned. An indeterminate system still left ends in a
-:class:`~phalanx.errors.SolverError` naming the variable (exit code 2 in the CLI).
+its estimate, marginals there); iSAM2's own left the map overconfident. A standstill adds
+no heading noise, so each odometry factor's heading sigma is floored at
+``min_step_heading_sigma_rad`` (1e-4 rad per step) to stay well conditioned. An
+indeterminate system still left ends in a :class:`~phalanx.errors.SolverError` naming the
+variable (exit code 2 in the CLI).
 
 Fixed lag (``fixed_lag_s``, default off): iSAM2 keeps only the keyframes of the last
 ``fixed_lag_s`` seconds (and each rover's current one, the nodes and the calibration, which
