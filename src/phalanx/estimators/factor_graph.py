@@ -667,6 +667,14 @@ def ground_launch_error(
     return np.r_[point[:2] - land, point[2] - z], lift @ h_pose, np.eye(3), lift @ jac_l
 
 
+def _landing_covariance(jac_l: FloatArray, event: NodeLaunched) -> FloatArray:
+    """The launch noise (range, azimuth; floored at ``_MIN_SIGMA``) carried to the landing
+    point through ``jac_l`` ((2, 2), or (3, 2) with the landing's height row)."""
+    var = np.array([max(event.sigma_range_m, _MIN_SIGMA), max(event.sigma_azimuth_rad,
+                                                              _MIN_SIGMA)]) ** 2
+    return jac_l @ np.diag(var) @ jac_l.T
+
+
 def _ground_launch_factor(noise: Any, pose: int, point: int, event: NodeLaunched,
                           setup: EstimatorSetup, ground_z_m: float = 0.0
                           ) -> gtsam.CustomFactor:
@@ -1007,8 +1015,7 @@ class FactorGraphEstimator(Estimator):
             land, _, _, jac_l = ground_launch_error(
                 _vec(pose), np.zeros(2), event.range_m, event.azimuth_rad, terrain,
                 self.setup.launch_mode, self.setup.launch_elevation_rad)
-            cov = jac_l @ np.diag([max(event.sigma_range_m, _MIN_SIGMA) ** 2,
-                                   max(event.sigma_azimuth_rad, _MIN_SIGMA) ** 2]) @ jac_l.T
+            cov = _landing_covariance(jac_l, event)
             self.new_values.insert(key, gtsam.Point2(*(-land)))
             self._add(_ground_launch_factor(gtsam.noiseModel.Gaussian.Covariance(cov),
                                             launch_key, key, event, self.setup))
@@ -1039,8 +1046,7 @@ class FactorGraphEstimator(Estimator):
             self.setup.launch_mode, self.setup.launch_elevation_rad, z_rover)
         guess = -e  # the landing point and its height
         if event.range_m > 0.0:
-            cov = jac_l @ np.diag([max(event.sigma_range_m, _MIN_SIGMA) ** 2,
-                                   max(event.sigma_azimuth_rad, _MIN_SIGMA) ** 2]) @ jac_l.T
+            cov = _landing_covariance(jac_l, event)
         else:  # a drop at the rover
             lift = np.vstack([np.eye(2), _ground(self.terrain, guess[:2])[1][None, :]])
             cov = self.options.drop_sigma_m**2 * lift @ lift.T
