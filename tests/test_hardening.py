@@ -216,6 +216,19 @@ def test_printed_numbers_say_n_a_where_missing():
     assert num(0.5, ".2f", unit="m") == "0.50 m"
 
 
+def test_simulate_without_nodes_prints_no_unit_on_a_missing_node_rmse(tmp_path, capsys):
+    """A scenario without nodes (and without a description) has no node RMSE: the summary
+    says ``n/a``, not ``n/a m``, and no empty parentheses."""
+    scenario = tmp_path / "bare.toml"
+    scenario.write_text("[rover]\nwaypoints_m = [[0, 0], [10, 0]]\n")
+    rc, out, err = run_cli(["simulate", scenario, "--out", tmp_path / "out", "--no-plots"],
+                           capsys)
+    assert rc == 0, err
+    node_line = next(line for line in out.splitlines() if line.startswith("node RMSE"))
+    assert "n/a   (non-anchor" in node_line and "n/a m" not in node_line
+    assert "()" not in out.splitlines()[0]
+
+
 STUDY = """name = "tiny"
 runs = 2
 seed = 7

@@ -52,6 +52,11 @@ def with_options(scenario: Scenario, options: dict[str, object]) -> Scenario:
         update={"options": {**config.options, **options}})})
 
 
+def metres(value: float | None) -> str:
+    """A length for printed text: ``0.123 m``, or ``n/a`` without a unit."""
+    return num(value, unit="m")
+
+
 def run_simulate(args: argparse.Namespace) -> int:
     from phalanx.io.results import write_simulation
     from phalanx.scenario import load_scenario
@@ -63,14 +68,15 @@ def run_simulate(args: argparse.Namespace) -> int:
     result = simulate(scenario, seed=args.seed, estimator=args.estimator)
     written = write_simulation(result, args.out, plots=not args.no_plots)
     m = result.metrics
-    print(f"scenario        {scenario.name}  ({scenario.description})")
+    about = f"  ({scenario.description})" if scenario.description else ""
+    print(f"scenario        {scenario.name}{about}")
     print(f"estimator       {result.estimator}   seed {args.seed}")
     n = num
     print(f"nodes/anchors   {m.n_nodes} / {m.n_anchors}")
-    print(f"rover RMSE      {n(m.rover_rmse_m)} m   "
-          f"(dead reckoning {n(m.dead_reckoning_rmse_m)} m,"
-          f" max {n(m.rover_max_error_m)} m)")
-    print(f"node RMSE       {n(m.node_rmse_m)} m   (non-anchor nodes, final)")
+    print(f"rover RMSE      {metres(m.rover_rmse_m)}   "
+          f"(dead reckoning {metres(m.dead_reckoning_rmse_m)},"
+          f" max {metres(m.rover_max_error_m)})")
+    print(f"node RMSE       {metres(m.node_rmse_m)}   (non-anchor nodes, final)")
     print(f"ranges used     {m.n_ranges_used}  (rejected {m.n_ranges_rejected})")
     print(f"NEES rover      {n(m.rover_nees_mean, '.2f')} (3 dof)   map {n(m.map_nees, '.1f')} "
           f"({m.map_nees_dof} dof)   NIS/dof {n(m.nis_per_dof, '.2f')}")
@@ -108,10 +114,11 @@ def _simulate_team(args: argparse.Namespace, scenario: Scenario) -> int:
     print("rover  RMSE       dead reckoning   NEES (3 dof)")
     for r, rover in enumerate(scenario.team_rovers):
         label = rover.name or str(r)
-        print(f"{label:<6} {n(m.rover_rmse_m[r]):>7} m  {n(m.dead_reckoning_rmse_m[r]):>9} m   "
+        rmse, dead = metres(m.rover_rmse_m[r]), metres(m.dead_reckoning_rmse_m[r])
+        print(f"{label:<6} {rmse:>9}  {dead:>11}   "
               f"{n(m.rover_nees_mean[r], '.2f'):>8}")
-    print(f"rover RMSE      {n(m.pooled_rover_rmse_m)} m   (pooled)")
-    print(f"node RMSE       {n(m.node_rmse_m)} m   (non-anchor nodes, final)   map NEES "
+    print(f"rover RMSE      {metres(m.pooled_rover_rmse_m)}   (pooled)")
+    print(f"node RMSE       {metres(m.node_rmse_m)}   (non-anchor nodes, final)   map NEES "
           f"{n(m.map_nees, '.1f')} ({m.map_nees_dof} dof)")
     print(f"ranges used     {m.n_ranges_used}  (rejected {m.n_ranges_rejected})")
     print(f"wall time       {result.wall_time_s:.3f} s")
