@@ -178,9 +178,8 @@ def test_bad_options_are_clear_errors():
     with pytest.raises(ConfigError, match="max_hypothesis"):
         simulate(sc, seed=0)
     # an EKF option the bank's update does not implement is refused, not ignored
-    sc = small_scenario(estimator=EstimatorConfig(
-        name="mhekf", options={"first_estimate_jacobians": True}))
-    with pytest.raises(ConfigError, match="first_estimate_jacobians"):
+    sc = small_scenario(estimator=EstimatorConfig(name="mhekf", options={"iterations": 3}))
+    with pytest.raises(ConfigError, match="iterations"):
         simulate(sc, seed=0)
 
 

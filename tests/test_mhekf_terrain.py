@@ -3,6 +3,8 @@ from the map, the ground motion step and launches landing on the map, per hypoth
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from conftest import small_scenario
@@ -28,13 +30,15 @@ def _blind(blind: str):
     return sc.model_copy(update={"nodes": nodes})
 
 
-def test_bank_on_terrain_is_the_ekf_event_by_event():
+@pytest.mark.parametrize("fej", [True, False])
+def test_bank_on_terrain_is_the_ekf_event_by_event(fej):
     """One hypothesis on rough terrain, every event through the bank's handlers (ground
-    motion step, landings on the map, 3-D ranges linearized per hypothesis): the EKF's
-    event-by-event numbers to 1e-9."""
+    motion step, landings on the map, 3-D ranges linearized per hypothesis, node-node
+    rows at the first estimates or relinearized): the EKF's event-by-event numbers with
+    the same ``first_estimate_jacobians`` to 1e-9."""
     sc = small_scenario(terrain=ROUGH)
     truth, stream = simulate_truth(sc, np.random.default_rng(3))
-    setup = estimator_setup(sc, truth)
+    setup = replace(estimator_setup(sc, truth), options={"first_estimate_jacobians": fej})
     bank = Estimator.run(MultiHypothesisEkf(setup), stream)
     ekf = Estimator.run(ExtendedKalmanFilter(setup), stream)
     for got, want in ((bank.rover_pose, ekf.rover_pose), (bank.rover_cov, ekf.rover_cov),
@@ -68,8 +72,6 @@ def test_sampled_paths_refuse_terrain():
     """rbpf's sampled paths have no 3-D range model: one clear error naming the way out."""
     sc = small_scenario(terrain=ROUGH)
     truth, _ = simulate_truth(sc, np.random.default_rng(0))
-    from dataclasses import replace
-
     setup = replace(estimator_setup(sc, truth), options={"pose": "sampled"})
     with pytest.raises(ConfigError, match="pose = 'gaussian'"):
         estimator_class("rbpf")(setup)

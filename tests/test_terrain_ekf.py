@@ -171,15 +171,14 @@ def test_compiled_fej_run_is_the_event_loop(flat):
 
 
 def test_fej_is_refused_where_there_are_no_jacobians():
-    """The UKF and the multi-hypothesis bank take the EKF's options but not this one."""
+    """The UKF takes the EKF's options but not this one (the multi-hypothesis bank does:
+    tests/test_mhekf_fej.py)."""
     from pydantic import ValidationError
 
-    from phalanx.estimators.mhekf import MhekfOptions
     from phalanx.estimators.ukf import UkfOptions
 
-    for model in (UkfOptions, MhekfOptions):
-        with pytest.raises(ValidationError, match="first_estimate_jacobians|False"):
-            model(first_estimate_jacobians=True)
+    with pytest.raises(ValidationError, match="first_estimate_jacobians|False"):
+        UkfOptions(first_estimate_jacobians=True)
 
 
 def _rover_nees(scenario, runs: int) -> tuple[float, float, int]:

@@ -73,13 +73,14 @@ _OWN_OPTIONS = (
 
 
 class MhekfOptions(EkfOptions):
-    """The EKF's options (``iterations`` must stay 1, no first-estimate Jacobians: the bank's
-    update does not carry them) plus the bank's."""
+    """The EKF's options (``iterations`` must stay 1) plus the bank's.
+    ``first_estimate_jacobians`` unset: on with a terrain map, off flat (docs/estimators.md
+    "First-estimate Jacobians")."""
 
     node_height_states: ClassVar[bool] = False
 
     iterations: int = Field(1, ge=1, le=1)
-    first_estimate_jacobians: Literal[False] = False  # the EKF option: the bank relinearizes
+    first_estimate_jacobians: bool | None = None
     max_hypotheses: int = Field(1024, ge=1, le=65536)
     ring_spacing_m: float = Field(2.0, gt=0.0)
     max_ring_modes: int = Field(24, ge=3, le=1024)
@@ -105,18 +106,26 @@ def _bank_predict(  # noqa: PLR0913
 @njit(cache=True)
 def _bank_update(  # noqa: PLR0913
     X, P, h, n, col_a, col_b, z, var, gate, huber, tukey, cal, nu2_cap, x_lin, p,  # noqa: N803
-    out, dz_off=None, tgrid=None, tgeo=None,
+    out, XF, first_col, dz_off=None, tgrid=None, tgeo=None,  # noqa: N803
 ):
     """Update every hypothesis, each linearized at its own mean; ``out[i]`` = (nis, dof,
-    used, rejected, loglik). In 3-D ``dz_off`` (the ranges' known antenna height
-    differences) and the terrain's ``tgrid``, ``tgeo`` (None: flat)."""
+    used, rejected, loglik). ``XF`` (H, cap): each hypothesis' first estimates, for the
+    EKF's first-estimate Jacobians of node-node ranges (nodes from column ``first_col``;
+    ``None``: off). In 3-D ``dz_off`` (the ranges' known antenna height differences) and
+    the terrain's ``tgrid``, ``tgeo`` (None: flat)."""
     for i in range(h):
         for c in range(n):
             x_lin[c] = X[i, c]
-        nis, dof, used, rej, ll = kern.ekf_update_group_loglik_at(
-            X[i], P[i], n, col_a, col_b, z, var, gate, huber, tukey, cal, nu2_cap, x_lin, p,
-            dz_off, tgrid, tgeo,
-        )
+        if XF is None:
+            nis, dof, used, rej, ll = kern.ekf_update_group_loglik_at(
+                X[i], P[i], n, col_a, col_b, z, var, gate, huber, tukey, cal, nu2_cap, x_lin,
+                p, dz_off, tgrid, tgeo,
+            )
+        else:
+            nis, dof, used, rej, ll = kern.ekf_update_group_loglik_at(
+                X[i], P[i], n, col_a, col_b, z, var, gate, huber, tukey, cal, nu2_cap, x_lin,
+                p, dz_off, tgrid, tgeo, XF[i], first_col,
+            )
         out[i, 0] = nis
         out[i, 1] = dof
         out[i, 2] = used
@@ -219,7 +228,10 @@ class MultiHypothesisEkf(Estimator):
 
     def __init__(self, setup: EstimatorSetup, capacity_nodes: int = 16) -> None:
         super().__init__(setup)
-        ekf_options = self.ekf_options(self.options, setup.options)
+        fej = self.options.first_estimate_jacobians
+        ekf_options = {**self.ekf_options(self.options, setup.options),
+                       "first_estimate_jacobians": setup.terrain is not None if fej is None
+                       else fej}
         # The EKF gives the layout (scale, bias, calibration columns), the initial state and
         # the extras; its own state is only ever a view of one hypothesis.
         self.ekf = ExtendedKalmanFilter(replace(setup, options=ekf_options), capacity_nodes)
@@ -227,6 +239,10 @@ class MultiHypothesisEkf(Estimator):
         self.X = self.ekf.state.x[None, :].copy()
         self.P = self.ekf.state.P[None, :, :].copy()
         self.logw = np.zeros(1)
+        self.XF: FloatArray | None = (
+            np.zeros((1, cap)) if ekf_options["first_estimate_jacobians"] else None)
+        """Each hypothesis' first estimates (H, cap) of its nodes (first-estimate
+        Jacobians, the EKF's ``x_first``); ``None``: off."""
         self.n = self.ekf.layout.rover_size
         self.slots: dict[int, int] = {}
         self.pending: dict[int, None] = {}
@@ -264,6 +280,8 @@ class MultiHypothesisEkf(Estimator):
         X[:, :cap] = self.X
         P[:, :cap, :cap] = self.P
         self.X, self.P = X, P
+        if self.XF is not None:
+            self.XF = np.concatenate([self.XF, np.zeros((h, cap))], axis=1)
         self._x_lin = np.empty(2 * cap)
         self._p = np.empty(2 * cap)
 
@@ -280,10 +298,24 @@ class MultiHypothesisEkf(Estimator):
         slot = self.slots.get(member)
         return -1 if slot is None else self.ekf.layout.rover_size + 2 * slot
 
-    def _keep(self, idx: np.ndarray) -> None:
+    def _take(self, idx: np.ndarray) -> None:
+        """The bank becomes its hypotheses ``idx`` (means, covariances, first estimates;
+        the weights are the caller's)."""
         self.X = np.ascontiguousarray(self.X[idx])
         self.P = np.ascontiguousarray(self.P[idx])
+        if self.XF is not None:
+            self.XF = np.ascontiguousarray(self.XF[idx])
+
+    def _keep(self, idx: np.ndarray) -> None:
+        self._take(idx)
         self.logw = normalize_log_weights(self.logw[idx])
+
+    def _remember_first(self, node: int) -> None:
+        """Every hypothesis keeps ``node``'s current mean as its first estimate (the EKF's
+        ``_remember_first``, per hypothesis: a ring's modes each their own)."""
+        if self.XF is not None:
+            col = self.column(node)
+            self.XF[:, col:col + 2] = self.X[:, col:col + 2]
 
     def _prune(self) -> None:
         if self.size == 1:
@@ -331,6 +363,8 @@ class MultiHypothesisEkf(Estimator):
                 spread.T * w) @ spread
             P[g] = 0.5 * (P[g] + P[g].T)
             logw[g] = math.log(total)
+        if self.XF is not None:  # a merged hypothesis keeps its heaviest member's
+            self.XF = np.ascontiguousarray(self.XF[[members[0] for members in groups]])
         self.X, self.P, self.logw = X, P, normalize_log_weights(logw)
 
     def _split(self, modes: ModeSet, range_m: float, var_range: float,
@@ -369,6 +403,9 @@ class MultiHypothesisEkf(Estimator):
             _bank_split(self.X, self.P, self.n, src, mode, range_m, modes.azimuth_rad,
                         var_range, modes.var_azimuth_rad2, self._full, X, P)
         self.X, self.P = X, P
+        if self.XF is not None:  # each mode's placement is its hypothesis' first estimate
+            self.XF = np.ascontiguousarray(self.XF[src])
+            self.XF[:, self.n:self.n + 2] = X[:, self.n:self.n + 2]
         self.n += 2
         self.n_splits += 1
 
@@ -426,11 +463,12 @@ class MultiHypothesisEkf(Estimator):
             for i in range(self.size):
                 self.n = add_ground_launch(self.X[i], self.P[i], n, 0, event, self.setup,
                                            self._terrain, self._full)
-            return
-        self.n = _bank_add_launched(
-            self.X, self.P, self.size, self.n, event.range_m, event.azimuth_rad,
-            event.sigma_range_m**2, event.sigma_azimuth_rad**2, self._full,
-        )
+        else:
+            self.n = _bank_add_launched(
+                self.X, self.P, self.size, self.n, event.range_m, event.azimuth_rad,
+                event.sigma_range_m**2, event.sigma_azimuth_rad**2, self._full,
+            )
+        self._remember_first(event.node)
 
     def add_node_prior(self, event: NodePrior) -> None:
         if event.position_m is None or event.covariance_m2 is None:
@@ -445,6 +483,7 @@ class MultiHypothesisEkf(Estimator):
             kern.ekf_add_prior(self.X[i], self.P[i], self.n, event.position_m[0],
                                event.position_m[1], c[0, 0], c[0, 1], c[1, 1])
         self.n += 2
+        self._remember_first(event.node)
 
     def _initialize_pending(self, event: RangesEvent) -> np.ndarray:
         """Rings for pending nodes from this group's rover ranges; returns the mask of the
@@ -485,7 +524,8 @@ class MultiHypothesisEkf(Estimator):
                                       np.full(z.shape, event.member), others)
         _bank_update(self.X, self.P, self.size, self.n, col_a, col_b, z, event.sigma_m**2,
                      o.gate, o.huber, o.tukey, self.ekf.layout.calibration_col,
-                     self.options.lik_nu2_cap, self._x_lin, self._p, out, *lifted)
+                     self.options.lik_nu2_cap, self._x_lin, self._p, out, self.XF,
+                     self.ekf.layout.rover_size, *lifted)
         best = int(np.argmax(self.logw))
         self._record_group(out[best, 0], int(out[best, 1]), int(out[best, 2]),
                            int(out[best, 3]))
@@ -504,6 +544,7 @@ class MultiHypothesisEkf(Estimator):
         for i in range(self.size):
             kern.ekf_anchorize(self.X[i], self.P[i], self.n, col, event.position_m[0],
                                event.position_m[1], event.sigma_m**2)
+        self._remember_first(event.node)  # a fix resets it, as the EKF's
 
     # --- the compiled stretch without ambiguity --------------------------------------
     def _splits(self, event: Any) -> bool:
@@ -530,6 +571,9 @@ class MultiHypothesisEkf(Estimator):
         out = self.ekf.run(head)
         st = self.ekf.state
         self.X, self.P, self.n = st.x[None, :].copy(), st.P[None, :, :].copy(), st.n
+        if self.XF is not None:
+            self.XF = np.zeros_like(self.X)
+            self.XF[0, :self.ekf._first.shape[0]] = self.ekf._first
         self.slots = dict(st.slots)
         self._x_lin, self._p = np.empty(st.x.shape[0]), np.empty(st.x.shape[0])
         self.stats.nis, self.stats.dof = out.nis.tolist(), out.nis_dof.astype(int).tolist()

@@ -129,6 +129,9 @@ class RbpfOptions(StrictModel):
     # the EKF's robust ranging (Gaussian particles only: each particle is that EKF)
     gate_sigma: float | None = Field(None, gt=0.0)
     huber_k: float | None = Field(None, gt=0.0)
+    # the EKF's first-estimate Jacobians (Gaussian particles only); unset: on with a
+    # terrain map, as mhekf's
+    first_estimate_jacobians: bool | None = None
 
     @model_validator(mode="before")
     @classmethod
@@ -668,6 +671,9 @@ class RaoBlackwellizedParticleFilter(Estimator):
             raise ConfigError("estimator 'rbpf' with pose = 'sampled' has no 3-D range model; "
                               "on terrain or a 3-D recording use the default pose = 'gaussian'")
         robust = [k for k in ("gate_sigma", "huber_k") if getattr(self.options, k) is not None]
+        if self.options.first_estimate_jacobians:
+            raise ConfigError("estimator 'rbpf' option first_estimate_jacobians: the EKF's, "
+                              "for pose = 'gaussian' only")
         if robust:
             raise ConfigError(f"estimator 'rbpf' options {', '.join(robust)}: the EKF's robust "
                               "ranging, for pose = 'gaussian' only (the sampled paths cap "
@@ -1122,7 +1128,8 @@ class GaussianPoseRbpf(MultiHypothesisEkf):
 
     @staticmethod
     def ekf_options(options: Any, given: dict[str, Any]) -> dict[str, Any]:
-        """The EKF behind every particle: calibration and gyro bias as the options say."""
+        """The EKF behind every particle: calibration, gyro bias and robust ranging as the
+        options say (first-estimate Jacobians: :class:`MultiHypothesisEkf`)."""
         names = ("calibrate_range", "sigma_range_bias_m", "sigma_range_scale",
                  "gyro_bias_state", "gate_sigma", "huber_k")
         return {name: getattr(options, name) for name in names}
@@ -1174,8 +1181,7 @@ class GaussianPoseRbpf(MultiHypothesisEkf):
             return
         counts = _systematic_counts(np.exp(self.logw), self.n_particles, self.rng.random())
         keep = np.flatnonzero(counts)
-        self.X = np.ascontiguousarray(self.X[keep])
-        self.P = np.ascontiguousarray(self.P[keep])
+        self._take(keep)
         self.counts = counts[keep]
         self.logw = np.log(self.counts / self.n_particles)
         self.resamples += 1
