@@ -24,6 +24,12 @@ evaluations) for 5, 15 and 50 nodes, against the time of one Monte Carlo run of 
     python benchmarks/bench_plan.py timing [--sizes 5,15,50]
     python benchmarks/bench_plan.py report [--runs N]   # summaries + plot from the CSVs
     python benchmarks/bench_plan.py seed-spread [--scenarios default,baseline --seeds 8]
+    python benchmarks/bench_plan.py heights [--runs 200]
+
+``heights``: node heights as states (EKF ``node_height = "state"``) on the built-in baseline
+over rough ground (two seeded maps, links the ground blocks dropped, and one NLOS plan):
+predicted against Monte Carlo (seeds 0.. and 1000..) horizontal and 3-D node RMSE and
+rover RMSE, median and 75th percentile, with the map-height analysis' 3-D median beside.
 """
 
 from __future__ import annotations
@@ -375,6 +381,32 @@ def run_seed_spread(names: list[str], seeds: int) -> None:
     print(f"load {os.getloadavg()[0]:.1f} at the end")
 
 
+def run_heights(runs: int) -> None:
+    """Node heights as states: prediction against Monte Carlo (module docstring)."""
+    from phalanx.scenario import load_scenario
+    from phalanx.scenario.model import TerrainConfig
+
+    base = load_scenario("baseline")
+    states = base.estimator.model_copy(update={"options": {"node_height": "state"}})
+    for seed, blocked in ((3, "drop"), (7, "drop"), (3, "nlos")):
+        plan = base.model_copy(update={"estimator": states, "terrain": TerrainConfig(
+            kind="rough", seed=seed, blocked=blocked)})
+        pred = predict(plan)
+        as_map = predict(plan.model_copy(update={"estimator": base.estimator}))
+        for mc_seed in (0, 1000):
+            mc = monte_carlo(plan, runs, seed=mc_seed)
+            cells = [f"{getattr(p, q) / getattr(m, q) - 1:+.1%}"
+                     for p, m in ((pred.node_rmse, mc.node), (pred.node_rmse_3d, mc.node_3d),
+                                  (pred.rover_rmse, mc.rover)) for q in ("median_m", "p75_m")]
+            print(f"rough seed {seed} {blocked:4s} MC seeds {mc_seed}-{mc_seed + runs - 1}: "
+                  f"node {cells[0]} / {cells[1]}  3-D {cells[2]} / {cells[3]}  rover "
+                  f"{cells[4]} / {cells[5]}  (MC 3-D median {mc.node_3d.median_m:.3f} m; "
+                  f"map-height analysis 3-D median "
+                  f"{as_map.node_rmse_3d.median_m / mc.node_3d.median_m - 1:+.1%}; map "
+                  f"NEES/dof median {np.nanmedian(mc.map_nees_per_dof):.2f})  "
+                  f"load {os.getloadavg()[0]:.1f}", flush=True)
+
+
 def plan_steps(plan: Scenario) -> int:
     from phalanx.scenario.plan import plan_drive
 
@@ -401,7 +433,7 @@ def _write(path: Path, rows: list[dict]) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("what", choices=["accuracy", "suggest", "timing", "report",
-                                         "seed-spread"])
+                                         "seed-spread", "heights"])
     parser.add_argument("--runs", type=int, default=200, help="Monte Carlo runs per plan")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/out"))
     parser.add_argument("--plans", type=int, default=None, help="only the first N plans (smoke)")
@@ -432,6 +464,8 @@ def main() -> None:
         run_report(args.runs, args.out)
     elif args.what == "seed-spread":
         run_seed_spread(args.scenarios.split(","), args.seeds)
+    elif args.what == "heights":
+        run_heights(args.runs)
     else:
         run_timing(tuple(args.sizes.split(",")), not args.predict_only)
 

@@ -162,11 +162,10 @@ def test_cli_predict_prints_and_writes(tmp_path, capsys):
     assert (tmp_path / "prediction.json").is_file()
 
 
-@pytest.mark.parametrize(("name", "option"), [("crater", {"node_height": "state"}),
-                                              ("baseline", {"calibrate_range": True})])
+@pytest.mark.parametrize(("name", "option"), [("baseline", {"calibrate_range": True})])
 def test_predict_refuses_filter_options_it_does_not_model(name, option):
-    """Rather than report the 2-D map's error for a filter with height states or range
-    calibration states (the analysis carries neither), the planner says so."""
+    """Rather than report the error of a filter without them for one with range calibration
+    states (the analysis does not carry them), the planner says so."""
     scenario = load_scenario(name)
     config = scenario.estimator.model_copy(update={"options": option})
     with pytest.raises(ConfigError, match=next(iter(option))):
@@ -272,7 +271,8 @@ def test_range_rows_are_the_range_model_at_the_truth():
         setup = _filter_for(plan, truth, "ekf").setup
         col_of = {dep.node: POSE_SCALE_BIAS + 2 * i for i, dep in enumerate(stream.deployments)}
         _, _, _, _, sample, ends = _merged_ranges(stream, col_of)
-        h, d, nlos = _range_geometry(plan, truth, stream, setup, sample, ends)
+        h, d, nlos, hz = _range_geometry(plan, truth, stream, setup, sample, ends)
+        assert not hz.any()  # the map's heights: no height columns
 
         steps = stream.range_step[sample]
         a, b = (np.array([truth.rover_poses[k, :2] if m < 0 else truth.node_xy[m]

@@ -38,6 +38,19 @@ def test_api_predict_equals_the_library(client):
     assert res.json()["node_rmse"]["median_m"] == expected.node_rmse.median_m
 
 
+def test_api_predicts_height_states_on_terrain(client):
+    """A plan whose EKF has node heights as states: the page gets the horizontal and the
+    3-D node RMSE, as the library gives them."""
+    plan = {**PLAN, "terrain": {"kind": "rough", "seed": 3},
+            "estimator": {"options": {"node_height": "state"}}}
+    res = client.post("/api/predict", json={"scenario": plan, "draws": 1})
+    assert res.status_code == 200, res.text
+    expected = predict(Scenario.model_validate(plan), draws=1)
+    got = res.json()
+    assert got["node_rmse_3d"]["median_m"] == expected.node_rmse_3d.median_m
+    assert got["node_rmse_3d"]["median_m"] > got["node_rmse"]["median_m"]
+
+
 @pytest.mark.parametrize(("body", "status"), [
     ("{not json", 422),
     (json.dumps({"scenario": {"rover": {}}}), 422),

@@ -102,6 +102,8 @@ def print_prediction(pred) -> None:  # noqa: ANN001
           f"({pred.draws} geometry draws, {pred.elapsed_s:.2f} s)")
     print(row("rover RMSE", pred.rover_rmse))
     print(row("node RMSE", pred.node_rmse))
+    if pred.node_rmse_3d is not None:  # on terrain the row above is horizontal
+        print(row("node 3-D", pred.node_rmse_3d))
     print("node  x [m]    y [m]   95 % ellipse a x b [m]  angle  share  role")
     for i in range(pred.node_xy.shape[0]):
         a, b, ang = pred.ellipse_95(i)

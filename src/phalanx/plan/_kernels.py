@@ -63,6 +63,8 @@ from phalanx.estimators._ekf_kernels import (
     ekf_add_launched,
     ekf_add_launched_ground,
     ekf_anchorize,
+    ekf_anchorize_height,
+    ekf_append_height,
     ekf_predict,
     joseph_scalar_update,
 )
@@ -72,14 +74,37 @@ _MIN_VARIANCE = 1e-12
 
 
 @njit(cache=True)
-def _foreign_gain_update(C, X, n, n_cl, ca, cb, h, k, var):  # noqa: N803
+def _row_times(M, i, ca, cb, h, za, zb, hz):  # noqa: N803
+    """``(h M)[i]`` for a range row ``h`` (``h[0:2]`` at columns ``ca``, ``h[2:4]`` at
+    ``cb``) and, for the ends with a height state, ``hz[0]`` at column ``za`` and ``hz[1]``
+    at ``zb`` (-1: none)."""
+    v = h[0] * M[ca, i] + h[1] * M[ca + 1, i] + h[2] * M[cb, i] + h[3] * M[cb + 1, i]
+    if za >= 0:
+        v += hz[0] * M[za, i]
+    if zb >= 0:
+        v += hz[1] * M[zb, i]
+    return v
+
+
+@njit(cache=True)
+def _row_dot(c, ca, cb, h, za, zb, hz):
+    """``h c`` for the range row of :func:`_row_times` and a vector ``c``."""
+    v = h[0] * c[ca] + h[1] * c[ca + 1] + h[2] * c[cb] + h[3] * c[cb + 1]
+    if za >= 0:
+        v += hz[0] * c[za]
+    if zb >= 0:
+        v += hz[1] * c[zb]
+    return v
+
+
+@njit(cache=True)
+def _foreign_gain_update(C, X, n, n_cl, ca, cb, h, za, zb, hz, k, var):  # noqa: N803
     """``C <- (I - k h) C (I - k h)^T + k var k^T`` and ``X <- (I - k h) X`` for a range row
-    ``h`` (``h[0:2]`` at columns ``ca``, ``h[2:4]`` at ``cb``) and a gain ``k`` from another
-    matrix."""
+    ``h`` (:func:`_row_times`) and a gain ``k`` from another matrix."""
     c = np.empty(n)
     for i in range(n):
-        c[i] = h[0] * C[ca, i] + h[1] * C[ca + 1, i] + h[2] * C[cb, i] + h[3] * C[cb + 1, i]
-    hch = h[0] * c[ca] + h[1] * c[ca + 1] + h[2] * c[cb] + h[3] * c[cb + 1]
+        c[i] = _row_times(C, i, ca, cb, h, za, zb, hz)
+    hch = _row_dot(c, ca, cb, h, za, zb, hz)
     s = hch + var
     for i in range(n):
         ki = k[i]
@@ -89,8 +114,7 @@ def _foreign_gain_update(C, X, n, n_cl, ca, cb, h, k, var):  # noqa: N803
     if n_cl:
         hx = np.empty(n_cl)
         for q in range(n_cl):
-            hx[q] = (h[0] * X[ca, q] + h[1] * X[ca + 1, q] + h[2] * X[cb, q]
-                     + h[3] * X[cb + 1, q])
+            hx[q] = _row_times(X, q, ca, cb, h, za, zb, hz)
         for i in range(n):
             if k[i] != 0.0:
                 for q in range(n_cl):
@@ -152,9 +176,27 @@ def _range_second_order(C, ca, cb, ux, uy, d0):  # noqa: N803
 
 
 @njit(cache=True)
-def _source(col):
-    """Error source of a range end: 0 the rover (columns 0, 1), 1 + i node slot i."""
-    return 0 if col < POSE_SCALE_BIAS else 1 + (col - POSE_SCALE_BIAS) // 2
+def _source(col, node_width):
+    """Error source of a range end: 0 the rover (columns 0, 1), 1 + i node slot i (of
+    ``node_width`` columns)."""
+    return 0 if col < POSE_SCALE_BIAS else 1 + (col - POSE_SCALE_BIAS) // node_width
+
+
+@njit(cache=True)
+def _map_height_error(C, X, n, n_x, z, gx, gy):  # noqa: N803
+    """The true error of a height state the filter took from the map at its estimated
+    ``x, y`` (columns ``z - 2``, ``z - 1``): the truth's node sits on the same map, so the
+    error is ``g`` (the map's gradient at the truth) times the horizontal error, with no
+    error of its own (the filter's ``sigma_node_height_m`` is its assumption, not the
+    simulator's); its rows of ``C`` (size ``n``) and of ``X``."""
+    for j in range(n):
+        if j != z:
+            v = gx * C[z - 2, j] + gy * C[z - 1, j]
+            C[z, j] = v
+            C[j, z] = v
+    C[z, z] = gx * C[z, z - 2] + gy * C[z, z - 1]
+    for q in range(n_x):
+        X[z, q] = gx * X[z - 2, q] + gy * X[z - 1, q]
 
 
 @njit(cache=True)
@@ -183,7 +225,8 @@ def error_analysis(  # noqa: PLR0913, PLR0912, PLR0915
     dep_step, dep_par, dep_ground, node_xy_slot,
     rng_step, rng_ca, rng_cb, rng_h, rng_d, rng_var, rng_var_true, rng_excess,
     anc_step, anc_col, anc_var,
-    clone_steps, second_order, tgrid=None, tgeo=None,
+    clone_steps, second_order, node_width=2, var_height=0.0, node_grad=None, rng_za=None,
+    rng_zb=None, rng_hz=None, tgrid=None, tgeo=None,
 ):
     """Run both covariances over the drive.
 
@@ -202,7 +245,12 @@ def error_analysis(  # noqa: PLR0913, PLR0912, PLR0915
     excess ``rng_excess`` (an NLOS range's positive bias, :mod:`phalanx.simulation.truth`);
     anchors as state columns; ``second_order``: add the second-order terms (module
     docstring); ``tgrid``, ``tgeo``: the terrain of the motion step
-    (:func:`~phalanx.estimators._ekf_kernels.ekf_predict`).
+    (:func:`~phalanx.estimators._ekf_kernels.ekf_predict`). Node heights as states
+    (``node_width`` 3, on terrain): each node slot is ``x, y, z``; the filter appends and
+    fixes heights as the EKF does (``ekf_append_height``, ``ekf_anchorize_height`` with
+    ``var_height``), the truth's error by :func:`_map_height_error` with ``node_grad`` (D, 2)
+    the map's gradient at each slot's true landing; a range row's height entries ``rng_hz``
+    (R, 2) sit at columns ``rng_za``, ``rng_zb`` (R,) (-1: that end's height is the map's).
     Returns the true rover position covariance per step (K+1, 2, 2), the filter's (K+1, 2, 2),
     the clone covariance (2S, 2S), the clones' error mean by source (2S, 2 + D) and the final
     error mean by source (cap, 2 + D): source 0 the rover, 1 + i node slot i, the last the
@@ -272,6 +320,7 @@ def error_analysis(  # noqa: PLR0913, PLR0912, PLR0915
                 g10 = bs * gr[1]
                 g11 += bs * gr[2]
                 g12 += bs * gr[3]
+            xy_col = n
             for i in range(n_x):
                 X[n, i] = g00 * X[0, i] + g01 * X[1, i] + g02 * X[2, i]
                 X[n + 1, i] = g10 * X[0, i] + g11 * X[1, i] + g12 * X[2, i]
@@ -292,8 +341,13 @@ def error_analysis(  # noqa: PLR0913, PLR0912, PLR0915
                 ekf_add_launched(xf, P, n, 0, q[0], q[1], q[2], q[3], full)
                 n = ekf_add_launched(xc, C, n, 0, q[0], q[1], q[2], q[3], True)
             for xx in (xf, xc):
-                xx[n - 2] = node_xy_slot[di, 0]
-                xx[n - 1] = node_xy_slot[di, 1]
+                xx[xy_col] = node_xy_slot[di, 0]
+                xx[xy_col + 1] = node_xy_slot[di, 1]
+            if tgrid is not None:  # (a flat compile prunes the branch on the type)
+                if node_width == 3:
+                    ekf_append_height(xf, P, n, tgrid, tgeo, var_height)
+                    _map_height_error(C, X, n + 1, n_x, n, node_grad[di, 0], node_grad[di, 1])
+                    n += 1
             di += 1
         while ri < rng_step.shape[0] and rng_step[ri] == step:
             ca = rng_ca[ri]
@@ -303,13 +357,15 @@ def error_analysis(  # noqa: PLR0913, PLR0912, PLR0915
             var = rng_var[ri]
             var_true = rng_var_true[ri]
             excess = rng_excess[ri]
+            za = -1 if rng_za is None else rng_za[ri]
+            zb = -1 if rng_zb is None else rng_zb[ri]
+            hz = h[:2] if rng_hz is None else rng_hz[ri]  # (unread where za, zb are -1)
             ri += 1
             if ca >= n or cb >= n or d0 < 1e-9:
                 continue
             for i in range(n):
-                p[i] = h[0] * P[ca, i] + h[1] * P[ca + 1, i] + h[2] * P[cb, i] + \
-                    h[3] * P[cb + 1, i]
-            s = h[0] * p[ca] + h[1] * p[ca + 1] + h[2] * p[cb] + h[3] * p[cb + 1] + var
+                p[i] = _row_times(P, i, ca, cb, h, za, zb, hz)
+            s = _row_dot(p, ca, cb, h, za, zb, hz) + var
             if s <= _MIN_VARIANCE:
                 continue
             for i in range(n):
@@ -320,9 +376,9 @@ def error_analysis(  # noqa: PLR0913, PLR0912, PLR0915
                 if norm > 0.0:
                     q_mean, share_a = _range_second_order(C, ca, cb, h[0] / norm,
                                                           h[1] / norm, d0)
-            _foreign_gain_update(C, X, n, n_x, ca, cb, h, k, var_true)
-            src_a = mc + _source(ca)
-            src_b = mc + _source(cb)
+            _foreign_gain_update(C, X, n, n_x, ca, cb, h, za, zb, hz, k, var_true)
+            src_a = mc + _source(ca, node_width)
+            src_b = mc + _source(cb, node_width)
             for i in range(n):
                 X[i, src_a] -= k[i] * q_mean * share_a
                 X[i, src_b] -= k[i] * q_mean * (1.0 - share_a)
@@ -332,13 +388,18 @@ def error_analysis(  # noqa: PLR0913, PLR0912, PLR0915
             col = anc_col[ai]
             ekf_anchorize(xf, P, n, col, 0.0, 0.0, anc_var[ai])
             ekf_anchorize(xc, C, n, col, 0.0, 0.0, anc_var[ai])
-            slot = (col - POSE_SCALE_BIAS) // 2  # the fix moved x; linearize at the truth
-            for xx in (xf, xc):
+            slot = (col - POSE_SCALE_BIAS) // node_width  # the fix moved x; linearize at
+            for xx in (xf, xc):  # the truth
                 xx[col] = node_xy_slot[slot, 0]
                 xx[col + 1] = node_xy_slot[slot, 1]
             for i in range(n_x):
                 X[col, i] = 0.0
                 X[col + 1, i] = 0.0
+            if tgrid is not None:
+                if node_width == 3:  # the fix's height: the map's at the fixed x, y
+                    ekf_anchorize_height(xf, P, n, col, tgrid, tgeo, anc_var[ai], var_height)
+                    _map_height_error(C, X, n, n_x, col + 2, node_grad[slot, 0],
+                                      node_grad[slot, 1])
             ai += 1
         for i in range(2):
             for j in range(2):

@@ -29,7 +29,7 @@ from phalanx.metrics.errors import sample_steps
 from phalanx.models.deployment import LAUNCH_SAMPLES_PER_CELL, landing_point, launch_sigmas
 from phalanx.models.motion import ground_motion_jacobians
 from phalanx.models.noise import gyro_drift_radps, gyro_state_sigmas
-from phalanx.models.ranging import lifted_range_jacobian
+from phalanx.models.ranging import lifted_range_jacobian, member_range_jacobian
 from phalanx.models.terrain import Terrain
 from phalanx.plan._kernels import POSE_SCALE_BIAS, error_analysis
 from phalanx.scenario.model import NoiseConfig, Scenario
@@ -122,6 +122,9 @@ class Prediction:
     stretch_share: float
     elapsed_s: float
     anchors: BoolArray = field(default_factory=lambda: np.zeros(0, bool))
+    node_rmse_3d: Percentiles | None = None
+    """On terrain: the node RMSE with the height errors (the metrics' ``node_rmse_3d_m``);
+    ``node_rmse`` is horizontal there, as the metrics' ``node_rmse_m``."""
 
     def ellipse_95(self, node: int) -> tuple[float, float, float]:
         """Node's predicted 95 % ellipse: semi-major and semi-minor axes (m), orientation of
@@ -143,6 +146,8 @@ class Prediction:
             "estimator": self.estimator,
             "draws": self.draws,
             "node_rmse": None if self.node_rmse is None else self.node_rmse.as_dict(),
+            **({} if self.node_rmse_3d is None else {
+                "node_rmse_3d": self.node_rmse_3d.as_dict()}),
             "rover_rmse": self.rover_rmse.as_dict(),
             "nodes": [
                 {
@@ -191,9 +196,6 @@ def _filter_for(scenario: Scenario, truth: GroundTruth, estimator: str) -> Exten
     )
     if ekf.options.calibrate_range:
         raise ConfigError("estimator.options.calibrate_range: the planner does not model it")
-    if ekf.options.node_height == "state":  # the analysis carries 2 states per node
-        raise ConfigError("estimator.options.node_height = 'state': the planner models the "
-                          "nodes' heights from the map only ('map'); predict without it")
     return ekf
 
 
@@ -248,15 +250,18 @@ def _merged_ranges(
 
 def _range_geometry(
     scenario: Scenario, truth: GroundTruth, stream: EventStream, setup: EstimatorSetup,
-    ranges: np.ndarray, ends: np.ndarray,
-) -> tuple[FloatArray, FloatArray, BoolArray]:
+    ranges: np.ndarray, ends: np.ndarray, height_states: bool = False,
+) -> tuple[FloatArray, FloatArray, BoolArray, FloatArray]:
     """The true geometry of range rows (``ranges`` indexes the stream's ranges, ``ends``
     (R, 2) the members at each row's ends ``a`` and ``b``): the Jacobian (R, 4) of the range
     model at the truth w.r.t. end ``a``'s and end ``b``'s horizontal position, the true
-    distance (R,),
-    and which rows are NLOS (R,) (the ground blocks them and ``terrain.blocked = "nlos"``).
+    distance (R,), which rows are NLOS (R,) (the ground blocks them and ``terrain.blocked =
+    "nlos"``) and the Jacobian (R, 2) w.r.t. end ``a``'s and end ``b``'s height state (zero
+    where the height is the map's).
     Flat: the 2-D ``[u, -u]``; on terrain the 3-D range between antennas
-    (:func:`phalanx.models.ranging.lifted_range_jacobian`, the model the EKF ranges with)."""
+    (:func:`phalanx.models.ranging.lifted_range_jacobian`, the model the EKF ranges with);
+    with ``height_states`` (EKF ``node_height = "state"``) a node's height is its own state
+    (:func:`phalanx.models.ranging.member_range_jacobian`, the rover's still the map's)."""
     steps = stream.range_step[ranges]
     end_a, end_b = ends[:, 0], ends[:, 1]
 
@@ -269,15 +274,39 @@ def _range_geometry(
         return xy, z + setup.antenna_height_m
 
     (xy_a, z_a), (xy_b, z_b) = place(end_a), place(end_b)
-    offsets = setup.range_offsets(steps, end_a, end_b) if setup.lifted else 0.0
-    d, jac_a, jac_b = lifted_range_jacobian(xy_a, xy_b, offsets, setup.terrain)
+    jac_z = np.zeros((steps.shape[0], 2))
+    if height_states:
+        d, jac_a, jac_b = _member_rows(setup, xy_a, z_a, xy_b, z_b, end_a, end_b, jac_z)
+    else:
+        offsets = setup.range_offsets(steps, end_a, end_b) if setup.lifted else 0.0
+        d, jac_a, jac_b = lifted_range_jacobian(xy_a, xy_b, offsets, setup.terrain)
     nlos = np.zeros(d.shape, dtype=bool)
     config = scenario.terrain
     if setup.terrain is not None and config is not None and config.blocked == "nlos" \
             and z_a is not None and z_b is not None:
         nlos = ~setup.terrain.line_of_sight(np.column_stack([xy_a, z_a]),
                                             np.column_stack([xy_b, z_b]), config.clearance_m)
-    return np.ascontiguousarray(np.hstack([jac_a, jac_b])), d, nlos
+    return np.ascontiguousarray(np.hstack([jac_a, jac_b])), d, nlos, jac_z
+
+
+def _member_rows(
+    setup: EstimatorSetup, xy_a: FloatArray, z_a: FloatArray, xy_b: FloatArray,
+    z_b: FloatArray, end_a: np.ndarray, end_b: np.ndarray, jac_z: FloatArray,
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Distance and horizontal Jacobians of :func:`_range_geometry`'s rows with node heights
+    as states (``z_*`` the antennas' true heights), the height Jacobians into ``jac_z``:
+    :func:`~phalanx.models.ranging.member_range_jacobian` with the map's gradient for the
+    rover's end, a height state for a node's. A row's rover, if any, is its end ``a`` (the
+    rover's columns come first)."""
+    assert setup.terrain is not None and (end_b >= 0).all()
+    d = np.zeros(end_a.shape[0])
+    jac_a, jac_b = np.zeros((d.size, 2)), np.zeros((d.size, 2))
+    for rover in (True, False):
+        rows = (end_a < 0) == rover
+        grad_a = setup.terrain.gradient(xy_a[rows]) if rover else None
+        d[rows], jac_a[rows], jac_z[rows, 0], jac_b[rows], jac_z[rows, 1] = \
+            member_range_jacobian(xy_a[rows], z_a[rows], xy_b[rows], z_b[rows], 0.0, grad_a)
+    return d, jac_a, jac_b
 
 
 def _motion_rows(truth: GroundTruth, stream: EventStream, terrain: Terrain | None
@@ -307,6 +336,8 @@ class _DrawResult:
     clone_cov: FloatArray  # (2S, 2S), empty without clones
     clone_bias: FloatArray  # (2S, B)
     sample_steps: np.ndarray  # (S,) the rover metric's sample steps
+    node_err_cov_3d: FloatArray | None = None  # (3N, 3N) with heights, None when flat
+    node_err_bias_3d: FloatArray | None = None  # (3N, B)
 
     def rover_rmse_samples(self, rng: np.random.Generator, n: int) -> FloatArray:
         """Rover RMSE samples from the clones' joint covariance, scaled so that their mean
@@ -348,8 +379,9 @@ def analyse_draw(
     setup = ekf.setup
     noise = scenario.noise
     deps = stream.deployments
-    cap = POSE_SCALE_BIAS + 2 * len(deps)
-    col_of = {dep.node: POSE_SCALE_BIAS + 2 * i for i, dep in enumerate(deps)}
+    width = ekf.layout.node_width  # 3: node heights as states (x, y, z per node)
+    cap = POSE_SCALE_BIAS + width * len(deps)
+    col_of = {dep.node: POSE_SCALE_BIAS + width * i for i, dep in enumerate(deps)}
     dep_par = np.zeros((len(deps), 4))
     dep_ground = np.full((len(deps), 5), np.nan)
     for i, dep in enumerate(deps):
@@ -383,7 +415,8 @@ def analyse_draw(
     f_var = np.array(ekf.rover_variances(0))  # the filter's own per-step process variances
     t_var = np.array([noise.sigma_speed_mps**2, white**2, walk**2])
     r_step, r_a, r_b, r_count, r_sample, r_ends = _merged_ranges(stream, col_of)
-    r_h, r_d, r_nlos = _range_geometry(scenario, truth, stream, setup, r_sample, r_ends)
+    r_h, r_d, r_nlos, r_hz = _range_geometry(scenario, truth, stream, setup, r_sample, r_ends,
+                                             width == 3)
     r_var = noise.sigma_range_m**2 / r_count
     r_var_true, r_excess = r_var, np.zeros_like(r_var)
     if r_nlos.any():  # the NLOS excess bias + Exp(tail): its mean, and its variance as noise
@@ -402,21 +435,61 @@ def analyse_draw(
         r_step, r_a, r_b, r_h, r_d, r_var, r_var_true, r_excess,
         np.asarray(stream.anchorization_steps, dtype=np.int64), anc_col,
         np.full(len(stream.anchorizations), noise.sigma_anchor_m**2),
-        clone_steps, second_order, *kernel_terrain(setup.terrain),
+        clone_steps, second_order,
+        *_height_args(width, setup, ekf.options.sigma_node_height_m, node_slot_xy, r_a, r_b,
+                      r_ends, r_hz),
+        *kernel_terrain(setup.terrain),
     )
     n = scenario.n_nodes
-    node_err = np.zeros((2 * n, 2 * n))
-    filt = np.zeros((n, 2, 2))
-    cols = np.array([[col_of[j], col_of[j] + 1] for j in range(n)], dtype=np.int64).ravel() \
-        if n else np.zeros(0, np.int64)
-    node_err[:] = C[np.ix_(cols, cols)]
-    node_bias = mean[cols]
-    for j in range(n):
-        c = col_of[j]
-        filt[j] = P[c:c + 2, c:c + 2]
+    cols = np.array([[col_of[j] + i for i in range(width)] for j in range(n)],
+                    dtype=np.int64).reshape(n, width)
+    flat = cols[:, :2].ravel()
+    filt = np.array([P[np.ix_(c[:2], c[:2])] for c in cols]).reshape(n, 2, 2)
     rover_var = true_cov[:, 0, 0] + true_cov[:, 1, 1]
-    return _DrawResult(node_err, node_bias, filt, ~truth.anchorized, rover_var, clone_cov,
-                       clone_mean, rover_sample_steps)
+    cov_3d, bias_3d = _node_error_3d(truth, setup, C, mean, cols)
+    return _DrawResult(C[np.ix_(flat, flat)], mean[flat], filt, ~truth.anchorized, rover_var,
+                       clone_cov, clone_mean, rover_sample_steps, cov_3d, bias_3d)
+
+
+def _height_args(
+    width: int, setup: EstimatorSetup, sigma_node_height_m: float, node_slot_xy: FloatArray,
+    r_a: np.ndarray, r_b: np.ndarray, r_ends: np.ndarray, r_hz: FloatArray,
+) -> tuple[Any, ...]:
+    """The kernel's node-height arguments (``node_width`` ... ``rng_hz`` of
+    :func:`~phalanx.plan._kernels.error_analysis`): with height states the map's gradient at
+    each slot's true landing and each row's height columns (a node end's ``z`` two columns
+    after its ``x``); without them the 2-D layout (``None`` rows: compiled as before)."""
+    if width != 3:
+        return 2, 0.0, np.zeros_like(node_slot_xy), None, None, None
+    assert setup.terrain is not None
+    grad = np.ascontiguousarray(setup.terrain.gradient(node_slot_xy).reshape(-1, 2))
+    z_a = np.where(r_ends[:, 0] >= 0, r_a + 2, -1).astype(np.int64)
+    z_b = np.where(r_ends[:, 1] >= 0, r_b + 2, -1).astype(np.int64)
+    return 3, sigma_node_height_m**2, grad, z_a, z_b, np.ascontiguousarray(r_hz)
+
+
+def _node_error_3d(
+    truth: GroundTruth, setup: EstimatorSetup, C: FloatArray, mean: FloatArray,  # noqa: N803
+    cols: np.ndarray,
+) -> tuple[FloatArray | None, FloatArray | None]:
+    """(3N, 3N) covariance and (3N, B) mean of the nodes' ``x, y, z`` errors (the metric's
+    3-D node error), scenario order; ``None`` when flat. With height states (``cols`` (N,
+    3)) the analysis' own; with the map's heights ``z = h(x, y)`` the horizontal error
+    lifted by the map's gradient at the truth (the estimate's height error to first
+    order)."""
+    if setup.terrain is None or truth.node_z_m is None:
+        return None, None
+    n = cols.shape[0]
+    if cols.shape[1] == 3:
+        full = cols.ravel()
+        return C[np.ix_(full, full)], mean[full]
+    lift = np.zeros((3 * n, 2 * n))
+    grad = setup.terrain.gradient(truth.node_xy).reshape(n, 2)
+    for j in range(n):
+        lift[3 * j:3 * j + 2, 2 * j:2 * j + 2] = np.eye(2)
+        lift[3 * j + 2, 2 * j:2 * j + 2] = grad[j]
+    flat = cols.ravel()
+    return lift @ C[np.ix_(flat, flat)] @ lift.T, lift @ mean[flat]
 
 
 def _bias_moment(bias: FloatArray) -> FloatArray:
@@ -485,22 +558,23 @@ def predict(
     name = estimator or scenario.estimator.name
     if draws < 0:
         raise ConfigError(f"draws: need 0 or more, got {draws}")
-    seeds = np.random.SeedSequence(seed).spawn(draws + 1)
-    sampler = np.random.default_rng(seeds[-1])
+    seeds = np.random.SeedSequence(seed).spawn(draws + 2)  # draws, sampler, 3-D sampler
+    sampler, sampler_3d = (np.random.default_rng(ss) for ss in seeds[draws:])
     results = [
         analyse_draw(scenario, *simulate_truth(geometry, np.random.default_rng(ss)), name,
                      second_order=second_order)
-        for geometry, ss in _geometries(scenario, seeds[:-1])
+        for geometry, ss in _geometries(scenario, seeds[:draws])
     ]
-    node_samples, rover_samples = [], []
+    node_samples, rover_samples, node_samples_3d = [], [], []
     n = scenario.n_nodes
     for res in results:
         keep = np.flatnonzero(res.scored)
         if keep.size:
-            cols = np.stack([2 * keep, 2 * keep + 1], axis=1).ravel()
-            node_samples.append(_rmse_samples(res.node_err_cov[np.ix_(cols, cols)],
-                                              res.node_err_bias[cols], keep.size, sampler,
-                                              samples))
+            node_samples.append(_node_rmse_samples(res.node_err_cov, res.node_err_bias, keep,
+                                                   2, sampler, samples))
+            if res.node_err_cov_3d is not None:
+                node_samples_3d.append(_node_rmse_samples(
+                    res.node_err_cov_3d, res.node_err_bias_3d, keep, 3, sampler_3d, samples))
         rover_samples.append(res.rover_rmse_samples(sampler, samples))
     node_cov = np.mean([_blocks(r.node_err_cov, r.node_err_bias) for r in results], axis=0) \
         if n else np.zeros((0, 2, 2))
@@ -529,7 +603,19 @@ def predict(
         stretch_share=stretch_share,
         elapsed_s=time.perf_counter() - start,
         anchors=np.array([node.anchor for node in scenario.nodes], dtype=bool),
+        node_rmse_3d=Percentiles.of(np.concatenate(node_samples_3d)) if node_samples_3d
+        else None,
     )
+
+
+def _node_rmse_samples(
+    cov: FloatArray, bias: FloatArray, keep: np.ndarray, width: int,
+    rng: np.random.Generator, n: int,
+) -> FloatArray:
+    """Node RMSE samples (:func:`_rmse_samples`) over the nodes ``keep`` of an error whose
+    covariance and bias have ``width`` rows per node (2 horizontal, 3 with the height)."""
+    cols = (width * keep[:, None] + np.arange(width)).ravel()
+    return _rmse_samples(cov[np.ix_(cols, cols)], bias[cols], keep.size, rng, n)
 
 
 def nominal_analysis(

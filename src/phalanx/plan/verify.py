@@ -32,11 +32,19 @@ class MonteCarlo:
     node_rmse_m: np.ndarray
     rover_rmse_m: np.ndarray
     map_nees_per_dof: np.ndarray  # (runs,) the filter's map NEES / dof (1: consistent)
+    node_rmse_3d_m: np.ndarray | None = None  # (runs,) on terrain: with the height errors
 
     @property
     def node(self) -> Percentiles | None:
         values = self.node_rmse_m[np.isfinite(self.node_rmse_m)]
         return Percentiles.of(values)
+
+    @property
+    def node_3d(self) -> Percentiles | None:
+        """Percentiles of the 3-D node RMSE (on terrain; ``None`` when flat)."""
+        if self.node_rmse_3d_m is None:
+            return None
+        return Percentiles.of(self.node_rmse_3d_m[np.isfinite(self.node_rmse_3d_m)])
 
     @property
     def rover(self) -> Percentiles:
@@ -55,14 +63,17 @@ def monte_carlo(
     node = np.empty(runs)
     rover = np.empty(runs)
     nees = np.empty(runs)
+    node_3d = np.full(runs, np.nan) if scenario.terrain is not None else None
     for i in range(runs):
         m = simulate(scenario, seed=seed + i, estimator=estimator).metrics
         node[i] = m.node_rmse_m
         rover[i] = m.rover_rmse_m
         nees[i] = m.map_nees / m.map_nees_dof if m.map_nees_dof else np.nan
+        if node_3d is not None and m.node_rmse_3d_m is not None:
+            node_3d[i] = m.node_rmse_3d_m
         if progress is not None:
             progress(i + 1, runs)
-    return MonteCarlo(runs, seed, node, rover, nees)
+    return MonteCarlo(runs, seed, node, rover, nees, node_3d)
 
 
 @dataclass(frozen=True)

@@ -151,6 +151,7 @@ function showPrediction() {
   const dom = p.dominant_nodes.map((i) => `${i} (${(100 * p.nodes[i].share).toFixed(0)} %)`).join(", ");
   $("prediction").textContent =
     `rover RMSE ${fmt(p.rover_rmse)}\nnode RMSE  ${fmt(p.node_rmse)}\n` +
+    (p.node_rmse_3d ? `node 3-D   ${fmt(p.node_rmse_3d)}\n` : "") +
     `dominant nodes ${dom || "n/a"}\nrover error largest on ${p.stretch_m[0].toFixed(0)}-${p.stretch_m[1].toFixed(0)} m ` +
     `of the drive (${(100 * p.stretch_share).toFixed(0)} % of its mean-square error)\n` +
     `drive ${pathLength().toFixed(1)} m, ${state.scenario.nodes.length} nodes, ${p.draws} geometry draws`;
