@@ -188,6 +188,29 @@ def test_gaussian_particles_count_and_weights_through_a_run():
     assert out.extras["ess"].shape == out.times_s.shape
 
 
+@pytest.mark.parametrize("on_terrain", [False, True])
+def test_wide_launches_split_the_gaussian_particles(on_terrain):
+    """Launches with a 45 deg azimuth std (each an arc of modes; on rough ground each mode
+    landing on the map): the Gaussian particles split at all three (this raised a
+    TypeError before), keep their count, and end near mhekf (within 1 cm) and below 5 cm
+    node RMSE on 2 seeds (measured 0.012-0.036 m; the EKF from the launch mean: 0.01-6.8 m
+    on the same runs)."""
+    from phalanx.scenario.model import TerrainConfig
+    from phalanx.simulation.run import simulate
+
+    sc = near_linear_scenario()
+    sc = sc.model_copy(update={
+        "noise": sc.noise.model_copy(update={"sigma_launch_azimuth_deg": 45.0}),
+        "terrain": TerrainConfig(kind="rough", seed=2, antenna_height_m=0.5)
+        if on_terrain else None})
+    for seed in (0, 1):
+        res = simulate(sc, seed=seed, estimator="rbpf")
+        bank = simulate(sc, seed=seed, estimator="mhekf").metrics
+        assert res.output.extras["splits"] == 3
+        assert np.all(res.output.extras["particles"] == 100)
+        assert res.metrics.node_rmse_m < min(bank.node_rmse_m + 0.01, 0.05), seed
+
+
 def test_weights_normalized_and_count_fixed_through_a_run():
     sc = load_scenario("flip")
     _, stream, setup = seeded(sc, 1)

@@ -93,7 +93,7 @@ from phalanx.models.deployment import (
 from phalanx.models.terrain import Terrain
 from phalanx.types import FloatArray
 
-NODE_HEIGHT_STATES = "batch, ekf, ekf_batch, ekf_fej, ekf_thesis, isam2 and ukf"
+NODE_HEIGHT_STATES = "batch, ekf, ekf_batch, ekf_fej, ekf_thesis, isam2, mhekf, rbpf and ukf"
 """The estimators that implement ``node_height = "state"`` (held to the registry by
 tests/test_node_height_smoothers.py)."""
 

@@ -5,7 +5,11 @@ Each hypothesis ``h`` is a whole EKF state (mean ``x_h``, covariance ``P_h``: ro
 scale, gyro bias and calibration states as configured, every node) with a log weight. All
 hypotheses share one state layout, so one compiled call updates the whole bank with the
 EKF's own kernels (:mod:`phalanx.estimators._ekf_kernels`: unicycle prediction, launch
-augmentation, Joseph range updates); nothing of the model is re-implemented here.
+augmentation, Joseph range updates); launches, priors and anchor fixes that do not split
+are the EKF's own handlers run on each hypothesis' arrays (:meth:`MultiHypothesisEkf.
+_on_each`); nothing of the model is re-implemented here. The EKF's options carry over:
+first-estimate Jacobians per hypothesis (unset: on with a terrain map), node heights as
+states (``x, y, z`` per node), robust ranging, range calibration.
 
 Splits (:mod:`phalanx.estimators._gaussian_sum`)
     * a node with no position prior (blind drop, unknown beacon): a ring of modes around the
@@ -59,6 +63,7 @@ from phalanx.estimators.ekf import (
     EkfOptions,
     ExtendedKalmanFilter,
     add_ground_launch,
+    ground_height,
     kernel_terrain,
 )
 from phalanx.events import ROVER, EventStream, NodeAnchorized, NodeLaunched, NodePrior, Odometry
@@ -76,8 +81,6 @@ class MhekfOptions(EkfOptions):
     """The EKF's options (``iterations`` must stay 1) plus the bank's.
     ``first_estimate_jacobians`` unset: on with a terrain map, off flat (docs/estimators.md
     "First-estimate Jacobians")."""
-
-    node_height_states: ClassVar[bool] = False
 
     iterations: int = Field(1, ge=1, le=1)
     first_estimate_jacobians: bool | None = None
@@ -106,38 +109,32 @@ def _bank_predict(  # noqa: PLR0913
 @njit(cache=True)
 def _bank_update(  # noqa: PLR0913
     X, P, h, n, col_a, col_b, z, var, gate, huber, tukey, cal, nu2_cap, x_lin, p,  # noqa: N803
-    out, XF, first_col, dz_off=None, tgrid=None, tgeo=None,  # noqa: N803
+    out, XF, first_col, z_col, dz_off=None, tgrid=None, tgeo=None,  # noqa: N803
 ):
     """Update every hypothesis, each linearized at its own mean; ``out[i]`` = (nis, dof,
     used, rejected, loglik). ``XF`` (H, cap): each hypothesis' first estimates, for the
     EKF's first-estimate Jacobians of node-node ranges (nodes from column ``first_col``;
     ``None``: off). In 3-D ``dz_off`` (the ranges' known antenna height differences) and
-    the terrain's ``tgrid``, ``tgeo`` (None: flat)."""
+    the terrain's ``tgrid``, ``tgeo`` (None: flat); ``z_col``: the first node column when
+    node heights are states (``x, y, z`` per node), else -1."""
     for i in range(h):
         for c in range(n):
             x_lin[c] = X[i, c]
         if XF is None:
             nis, dof, used, rej, ll = kern.ekf_update_group_loglik_at(
                 X[i], P[i], n, col_a, col_b, z, var, gate, huber, tukey, cal, nu2_cap, x_lin,
-                p, dz_off, tgrid, tgeo,
+                p, dz_off, tgrid, tgeo, None, 0, z_col,
             )
         else:
             nis, dof, used, rej, ll = kern.ekf_update_group_loglik_at(
                 X[i], P[i], n, col_a, col_b, z, var, gate, huber, tukey, cal, nu2_cap, x_lin,
-                p, dz_off, tgrid, tgeo, XF[i], first_col,
+                p, dz_off, tgrid, tgeo, XF[i], first_col, z_col,
             )
         out[i, 0] = nis
         out[i, 1] = dof
         out[i, 2] = used
         out[i, 3] = rej
         out[i, 4] = ll
-
-
-@njit(cache=True)
-def _bank_add_launched(X, P, h, n, rng_m, azimuth, var_r, var_az, full):  # noqa: N803
-    for i in range(h):
-        kern.ekf_add_launched(X[i], P[i], n, 0, rng_m, azimuth, var_r, var_az, full)
-    return n + 2
 
 
 @njit(cache=True)
@@ -244,6 +241,8 @@ class MultiHypothesisEkf(Estimator):
         """Each hypothesis' first estimates (H, cap) of its nodes (first-estimate
         Jacobians, the EKF's ``x_first``); ``None``: off."""
         self.n = self.ekf.layout.rover_size
+        self.width = self.ekf.layout.node_width
+        """Columns per node: ``x, y`` (2) or ``x, y, z`` (3, ``node_height = "state"``)."""
         self.slots: dict[int, int] = {}
         self.pending: dict[int, None] = {}
         self._x_lin = np.empty(cap)
@@ -272,7 +271,7 @@ class MultiHypothesisEkf(Estimator):
 
     def _ensure_room(self) -> None:
         cap = self.X.shape[1]
-        if self.n + 2 <= cap:
+        if self.n + self.width <= cap:
             return
         h = self.size
         X = np.zeros((h, 2 * cap))
@@ -296,7 +295,7 @@ class MultiHypothesisEkf(Estimator):
         if member == ROVER:
             return 0
         slot = self.slots.get(member)
-        return -1 if slot is None else self.ekf.layout.rover_size + 2 * slot
+        return -1 if slot is None else self.ekf.layout.rover_size + self.width * slot
 
     def _take(self, idx: np.ndarray) -> None:
         """The bank becomes its hypotheses ``idx`` (means, covariances, first estimates;
@@ -310,12 +309,21 @@ class MultiHypothesisEkf(Estimator):
         self._take(idx)
         self.logw = normalize_log_weights(self.logw[idx])
 
-    def _remember_first(self, node: int) -> None:
-        """Every hypothesis keeps ``node``'s current mean as its first estimate (the EKF's
-        ``_remember_first``, per hypothesis: a ring's modes each their own)."""
-        if self.XF is not None:
-            col = self.column(node)
-            self.XF[:, col:col + 2] = self.X[:, col:col + 2]
+    def _on_each(self, handler: str, event: Any) -> None:
+        """The EKF's handler ``handler`` on every hypothesis in turn, the EKF's state (and
+        first estimates) pointed at that hypothesis' arrays: launches, priors and anchor
+        fixes are the EKF's own code, flat, on terrain or with node heights as states, so
+        that each hypothesis is exactly the EKF. A new node takes the same slot in all."""
+        self._ensure_room()
+        st, ekf = self.ekf.state, self.ekf
+        ekf.steps_seen = self.steps_seen
+        n, slots = self.n, self.slots
+        for i in range(self.size):
+            st.x, st.P, st.n, st.slots = self.X[i], self.P[i], n, dict(slots)
+            if self.XF is not None:
+                ekf._first = self.XF[i]
+            getattr(ekf, handler)(event)
+        self.n, self.slots = st.n, st.slots
 
     def _prune(self) -> None:
         if self.size == 1:
@@ -328,7 +336,7 @@ class MultiHypothesisEkf(Estimator):
 
     def _position_blocks(self) -> np.ndarray:
         """Columns of the 2-D blocks compared when merging: rover xy, then every node."""
-        return np.array([0, *(self.ekf.layout.rover_size + 2 * s for s in range(len(self.slots)))])
+        return np.array([0, *(self.column(node) for node in self.slots)])
 
     def _merge(self) -> None:
         """Absorb hypotheses close to a heavier one (moment matching)."""
@@ -402,12 +410,32 @@ class MultiHypothesisEkf(Estimator):
         else:
             _bank_split(self.X, self.P, self.n, src, mode, range_m, modes.azimuth_rad,
                         var_range, modes.var_azimuth_rad2, self._full, X, P)
+        if self.width == 3:
+            self._append_heights(X, P)
         self.X, self.P = X, P
+        w = self.width
         if self.XF is not None:  # each mode's placement is its hypothesis' first estimate
             self.XF = np.ascontiguousarray(self.XF[src])
-            self.XF[:, self.n:self.n + 2] = X[:, self.n:self.n + 2]
-        self.n += 2
+            self.XF[:, self.n:self.n + w] = X[:, self.n:self.n + w]
+        self.n += w
         self.n_splits += 1
+
+    def _append_heights(self, X: FloatArray, P: FloatArray) -> None:  # noqa: N803
+        """Node heights as states: each row's new node (``x, y`` just appended at
+        ``self.n``) gets its height as the EKF gives a landing's: on terrain the map's at
+        the node, chained through its ``x, y`` (``ekf_append_height``, the compiled loop's);
+        without a map (a 3-D recording) the rover's known ground height now, uncorrelated
+        (:func:`~phalanx.estimators.ekf.ground_height`, gradient zero). Variance
+        ``sigma_node_height_m^2`` more."""
+        var_height = self.ekf.options.sigma_node_height_m**2
+        n = self.n + 2
+        for r in range(X.shape[0]):
+            if self._terrain:
+                kern.ekf_append_height(X[r], P[r], n, *self._terrain, var_height)
+                continue
+            X[r, n] = ground_height(self.setup, X[r, self.n:n], self.steps_seen)[0]
+            P[r, n, :] = P[r, :, n] = 0.0
+            P[r, n, n] = var_height
 
     def _add_ring(self, node: int, radius_m: float, var_radius: float) -> None:
         self.pending.pop(node, None)
@@ -452,23 +480,13 @@ class MultiHypothesisEkf(Estimator):
             o.split_azimuth_deg is not None and event.range_m > 0.0
             and event.sigma_azimuth_rad > math.radians(o.split_azimuth_deg)
         )
-        self._new_slot(event.node)
-        if split:
-            modes = arc_modes(event.azimuth_rad, event.sigma_azimuth_rad, event.range_m,
-                              o.ring_spacing_m, self._mode_cap)
-            self._split(modes, event.range_m, event.sigma_range_m**2, event)
+        if not split:
+            self._on_each("add_launched_node", event)
             return
-        if self._terrain and event.range_m > 0.0:  # landing on the map, as the EKF's
-            n = self.n
-            for i in range(self.size):
-                self.n = add_ground_launch(self.X[i], self.P[i], n, 0, event, self.setup,
-                                           self._terrain, self._full)
-        else:
-            self.n = _bank_add_launched(
-                self.X, self.P, self.size, self.n, event.range_m, event.azimuth_rad,
-                event.sigma_range_m**2, event.sigma_azimuth_rad**2, self._full,
-            )
-        self._remember_first(event.node)
+        self._new_slot(event.node)
+        modes = arc_modes(event.azimuth_rad, event.sigma_azimuth_rad, event.range_m,
+                          o.ring_spacing_m, self._mode_cap)
+        self._split(modes, event.range_m, event.sigma_range_m**2, event)
 
     def add_node_prior(self, event: NodePrior) -> None:
         if event.position_m is None or event.covariance_m2 is None:
@@ -477,13 +495,7 @@ class MultiHypothesisEkf(Estimator):
             else:
                 self.pending[event.node] = None
             return
-        self._new_slot(event.node)
-        c = event.covariance_m2
-        for i in range(self.size):
-            kern.ekf_add_prior(self.X[i], self.P[i], self.n, event.position_m[0],
-                               event.position_m[1], c[0, 0], c[0, 1], c[1, 1])
-        self.n += 2
-        self._remember_first(event.node)
+        self._on_each("add_node_prior", event)
 
     def _initialize_pending(self, event: RangesEvent) -> np.ndarray:
         """Rings for pending nodes from this group's rover ranges; returns the mask of the
@@ -525,7 +537,8 @@ class MultiHypothesisEkf(Estimator):
         _bank_update(self.X, self.P, self.size, self.n, col_a, col_b, z, event.sigma_m**2,
                      o.gate, o.huber, o.tukey, self.ekf.layout.calibration_col,
                      self.options.lik_nu2_cap, self._x_lin, self._p, out, self.XF,
-                     self.ekf.layout.rover_size, *lifted)
+                     self.ekf.layout.rover_size,
+                     self.ekf.layout.rover_size if self.width == 3 else -1, *lifted)
         best = int(np.argmax(self.logw))
         self._record_group(out[best, 0], int(out[best, 1]), int(out[best, 2]),
                            int(out[best, 3]))
@@ -538,13 +551,9 @@ class MultiHypothesisEkf(Estimator):
             cov = event.sigma_m**2 * np.eye(2)
             self.pending.pop(event.node)
             self.add_node_prior(NodePrior(event.t_s, event.node, event.position_m, cov))
-        col = self.column(event.node)
-        if col < 0:
+        if self.column(event.node) < 0:
             raise ValueError(f"node {event.node} anchorized before it was deployed")
-        for i in range(self.size):
-            kern.ekf_anchorize(self.X[i], self.P[i], self.n, col, event.position_m[0],
-                               event.position_m[1], event.sigma_m**2)
-        self._remember_first(event.node)  # a fix resets it, as the EKF's
+        self._on_each("anchorize", event)  # a fix resets the first estimate, as the EKF's
 
     # --- the compiled stretch without ambiguity --------------------------------------
     def _splits(self, event: Any) -> bool:
@@ -611,23 +620,22 @@ class MultiHypothesisEkf(Estimator):
         return mean, cov
 
     def estimate(self) -> Estimate:
-        r, n = self.ekf.layout.rover_size, self.n
-        mean, cov = self._moments(n)
-        ids = tuple(sorted(self.slots, key=self.slots.__getitem__))
-        return Estimate(
-            rover_pose=mean[:3].copy(),
-            rover_cov=cov[:3, :3].copy(),
-            node_ids=ids,
-            node_xy=mean[r:n].reshape(-1, 2).copy(),
-            map_cov=cov[r:n, r:n].copy(),
-        )
+        """The reported moments (:meth:`_moments`) as the EKF's state reports them (with
+        node heights as states: ``node_z_m`` and the 3-D covariance too)."""
+        self._point_ekf(*self._moments(self.n))
+        return self.ekf.state.estimate()
+
+    def _point_ekf(self, x: FloatArray, P: FloatArray) -> None:  # noqa: N803
+        """The EKF's state becomes a view of ``x``, ``P`` with the bank's nodes."""
+        st = self.ekf.state
+        st.x, st.P, st.n, st.slots = x, P, self.n, dict(self.slots)
 
     def _record_step(self) -> None:
         self._history.append(self._step_now())
 
     def extras(self) -> dict[str, Any]:
         best = int(np.argmax(self.logw))
-        self.ekf.state.x, self.ekf.state.P, self.ekf.n = self.X[best], self.P[best], self.n
+        self._point_ekf(self.X[best], self.P[best])
         out = self.ekf.extras()
         steps = [*self._history, self._step_now()]
         out |= {

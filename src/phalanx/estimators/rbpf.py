@@ -132,6 +132,9 @@ class RbpfOptions(StrictModel):
     # the EKF's first-estimate Jacobians (Gaussian particles only); unset: on with a
     # terrain map, as mhekf's
     first_estimate_jacobians: bool | None = None
+    # the EKF's node heights as states (Gaussian particles only)
+    node_height: Literal["map", "state"] = "map"
+    sigma_node_height_m: float = Field(0.2, gt=0.0)
 
     @model_validator(mode="before")
     @classmethod
@@ -674,6 +677,9 @@ class RaoBlackwellizedParticleFilter(Estimator):
         if self.options.first_estimate_jacobians:
             raise ConfigError("estimator 'rbpf' option first_estimate_jacobians: the EKF's, "
                               "for pose = 'gaussian' only")
+        if self.options.node_height == "state":
+            raise ConfigError("estimator 'rbpf' option node_height = 'state': the EKF's, "
+                              "for pose = 'gaussian' only")
         if robust:
             raise ConfigError(f"estimator 'rbpf' options {', '.join(robust)}: the EKF's robust "
                               "ranging, for pose = 'gaussian' only (the sampled paths cap "
@@ -1128,10 +1134,11 @@ class GaussianPoseRbpf(MultiHypothesisEkf):
 
     @staticmethod
     def ekf_options(options: Any, given: dict[str, Any]) -> dict[str, Any]:
-        """The EKF behind every particle: calibration, gyro bias and robust ranging as the
-        options say (first-estimate Jacobians: :class:`MultiHypothesisEkf`)."""
+        """The EKF behind every particle: calibration, gyro bias, robust ranging and node
+        heights as the options say (first-estimate Jacobians: :class:`MultiHypothesisEkf`)."""
         names = ("calibrate_range", "sigma_range_bias_m", "sigma_range_scale",
-                 "gyro_bias_state", "gate_sigma", "huber_k")
+                 "gyro_bias_state", "gate_sigma", "huber_k", "node_height",
+                 "sigma_node_height_m")
         return {name: getattr(options, name) for name in names}
 
     @property
@@ -1151,8 +1158,10 @@ class GaussianPoseRbpf(MultiHypothesisEkf):
         super()._absorb(groups)
         self.counts = counts
 
-    def _split(self, modes: ModeSet, range_m: float, var_range: float) -> None:
-        """Each hypothesis' particles draw their modes from the prior weights."""
+    def _split(self, modes: ModeSet, range_m: float, var_range: float,
+               launch: NodeLaunched | None = None) -> None:
+        """Each hypothesis' particles draw their modes from the prior weights (a wide
+        ``launch``'s arc lands on the map on terrain, as mhekf's)."""
         prior = np.exp(modes.log_weight - modes.log_weight.max())
         prior /= prior.sum()
         src, mode, counts, logw = [], [], [], []
@@ -1164,7 +1173,7 @@ class GaussianPoseRbpf(MultiHypothesisEkf):
                 counts.append(drawn[k])
                 logw.append(self.logw[h] + math.log(drawn[k] / self.counts[h]))
         self._append_modes(np.array(src, dtype=np.int64), np.array(mode, dtype=np.int64),
-                           modes, range_m, var_range)
+                           modes, range_m, var_range, launch)
         self.counts = np.array(counts, dtype=np.int64)
         self.logw = normalize_log_weights(np.array(logw))
         self.max_seen = max(self.max_seen, self.size)
