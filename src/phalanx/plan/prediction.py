@@ -234,11 +234,14 @@ def _merged_ranges(
     group = np.where(lo > 0, stream.n_steps + 1 + window, steps)  # rover rows: per step
     width = int(max(lut.max(), 1)) + 2
     key = (group * width + lo) * width + hi
-    uniq, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
-    last = np.zeros(uniq.size, dtype=np.int64)
-    np.maximum.at(last, inverse, steps)
-    sample = np.zeros(uniq.size, dtype=np.int64)
-    sample[inverse] = np.flatnonzero(keep)  # any range of the row (all share its geometry)
+    by_key = np.argsort(key, kind="stable")  # one sort; within a row, stream order
+    sorted_key = key[by_key]
+    ends = np.flatnonzero(np.diff(sorted_key, append=sorted_key[-1:] + 1)) + 1
+    counts = np.diff(ends, prepend=0)
+    uniq = sorted_key[ends - 1]
+    final = by_key[ends - 1]  # a row's last range: the stream is in step order
+    last = steps[final]
+    sample = np.flatnonzero(keep)[final]  # any range of the row (all share its geometry)
     swapped = ca[sample] > cb[sample]
     ends = np.column_stack([stream.range_member[sample], stream.range_other[sample]])
     ends[swapped] = ends[swapped][:, ::-1]

@@ -158,29 +158,32 @@ def _antennas(
     return np.concatenate([truth_xy, (ground_z + lift_m)[..., None]], axis=-1)
 
 
-def _visible(
-    terrain: Terrain, rover: FloatArray, nodes: FloatArray, mask: BoolArray,
-    clearance_m: float,
+def _node_pairs_seen(
+    terrain: Terrain, nodes: FloatArray, wanted: BoolArray, clearance_m: float
 ) -> BoolArray:
-    """(S, m, m) line of sight of the member pairs of each ranging step where ``mask``
-    (S, m, m) asks (member 0 the rover, ``j >= 1`` node row ``j - 1``): each rover-node
-    pair once per step, each node-node pair once (nodes are static)."""
+    """(n, n) symmetric line of sight between the nodes (static), tested once for each
+    unordered pair that ``wanted`` (n, n) asks in either order; True elsewhere."""
     n = nodes.shape[0]
-    seen = np.ones(mask.shape, dtype=bool)
     ia, ib = np.triu_indices(n, 1)
-    pair = mask[:, 1:, 1:].any(axis=0)
-    wanted = pair[ia, ib] | pair[ib, ia]
-    static = np.ones((n, n), dtype=bool)
-    static[ia[wanted], ib[wanted]] = terrain.line_of_sight(nodes[ia[wanted]], nodes[ib[wanted]],
-                                                           clearance_m)
-    static &= static.T
-    seen[:, 1:, 1:] = static[None, :, :]
-    step, node = np.nonzero(mask[:, 0, 1:] | mask[:, 1:, 0])
-    rover_node = np.ones((mask.shape[0], n), dtype=bool)
-    rover_node[step, node] = terrain.line_of_sight(rover[step], nodes[node], clearance_m)
-    seen[:, 0, 1:] = rover_node
-    seen[:, 1:, 0] = rover_node
-    return seen
+    ask = wanted[ia, ib] | wanted[ib, ia]
+    seen = np.ones((n, n), dtype=bool)
+    seen[ia[ask], ib[ask]] = terrain.line_of_sight(nodes[ia[ask]], nodes[ib[ask]], clearance_m)
+    return seen & seen.T
+
+
+def _node_pair_rows(
+    ok: BoolArray, first: IntArray, n_steps: int
+) -> tuple[IntArray, IntArray, IntArray]:
+    """Every (ranging step index, node row a, node row b) of the node pairs ``ok`` (n, n):
+    a pair ranges at every ranging step from the later of its nodes' first ones (``first``
+    (n,), index into the ranging steps) on."""
+    pa, pb = np.nonzero(ok)
+    start = np.maximum(first[pa], first[pb])
+    count = np.maximum(n_steps - start, 0)
+    total = int(count.sum())
+    offsets = np.repeat(np.cumsum(count) - count, count)
+    s_idx = np.arange(total, dtype=np.int64) - offsets + np.repeat(start, count)
+    return s_idx, np.repeat(pa, count), np.repeat(pb, count)
 
 
 def _ranges(
@@ -194,16 +197,24 @@ def _ranges(
 ) -> tuple[IntArray, IntArray, IntArray, FloatArray]:
     """All ranges of the run as columns (step, member, other, value), in stream order.
 
-    On ``terrain`` (with the ground ``heights`` under the rover per step and under each
+    On ``terrain`` (with the ground heights under the rover per step and under each
     node) the ranges are 3-D between antennas ``antenna_height_m`` above the ground, and a
     link whose line of sight the ground blocks is dropped or NLOS (``terrain.blocked``):
     the NLOS excess ``nlos_bias_m + Exp(nlos_tail_mean_m)`` is drawn after every other draw.
+
+    Built sparse: the rover-node distances per ranging step (S, n) and the node-node ones
+    once (nodes are static), then only the pairs within the communication range, sorted into
+    stream order (step, then member, then other; member 0 the rover, ``j >= 1`` node row
+    ``j - 1`` in launch order). The dense (S, m, m) tensor this replaces cost 2-3x as much
+    on a 50-node plan (docs/benchmarks.md, "Time per predict"); the ranges, their order and
+    every draw are the same.
     """
     noise, ranging = scenario.noise, scenario.ranging
     members = _member_order(steps)
     m = members.shape[0]
     k_max = rover_poses.shape[0] - 1
     range_steps = np.arange(ranging.every_n_steps, k_max + 1, ranging.every_n_steps)
+    n_steps = range_steps.shape[0]
     node_of = members[1:]
     config = scenario.terrain
     lift = config.antenna_height_m if config is not None else 0.0
@@ -211,29 +222,40 @@ def _ranges(
     nodes = _antennas(node_xy[node_of], None if node_z is None else node_z[node_of], lift)
     rover = _antennas(rover_poses[range_steps, :2],
                       None if rover_z is None else rover_z[range_steps], lift)
-    present = np.ones((range_steps.shape[0], m), dtype=bool)
-    present[:, 1:] = range_steps[:, None] >= steps[node_of][None, :]
-    # Nodes are static: node-node distances once, rover-node distances per step.
-    dist = np.zeros((range_steps.shape[0], m, m))
-    dist[:, 1:, 1:] = range_between(nodes[:, None, :], nodes[None, :, :])
-    rover_node = range_between(rover[:, None, :], nodes[None, :, :])
-    dist[:, 0, 1:] = rover_node
-    dist[:, 1:, 0] = rover_node
-    mask = present[:, :, None] & present[:, None, :] & (dist <= ranging.comm_range_m)
-    mask &= ranging_pairs(ranging.pairs, m, n_rovers=1)
+    first = np.searchsorted(range_steps, steps[node_of])  # first ranging step with the node
+    allowed = ranging_pairs(ranging.pairs, m, n_rovers=1)
+    rover_node = range_between(rover[:, None, :], nodes[None, :, :])  # (S, n)
+    near = (np.arange(n_steps)[:, None] >= first[None, :]) & \
+        (rover_node <= ranging.comm_range_m)
+    out_ok, in_ok = near & allowed[0, 1:], near & allowed[1:, 0]  # rover->node, node->rover
+    node_node = range_between(nodes[:, None, :], nodes[None, :, :])  # (n, n)
+    pair_ok = (node_node <= ranging.comm_range_m) & allowed[1:, 1:]
     radio_bias = rng.normal(0.0, noise.sigma_radio_bias_m, m)
     radio_scale = rng.normal(0.0, noise.sigma_radio_scale, m)
-    blocked = None
-    if terrain is not None:
-        seen = _visible(terrain, rover, nodes, mask, config.clearance_m)
+    rover_seen = pair_seen = None
+    if terrain is not None:  # each link tested once: node pairs static, rover-node per step
+        wanted = pair_ok & (np.maximum(first[:, None], first[None, :]) < n_steps)
+        pair_seen = _node_pairs_seen(terrain, nodes, wanted, config.clearance_m)
+        step, node = np.nonzero(out_ok | in_ok)
+        rover_seen = np.ones(out_ok.shape, dtype=bool)
+        rover_seen[step, node] = terrain.line_of_sight(rover[step], nodes[node],
+                                                       config.clearance_m)
         if config.blocked == "drop":
-            mask &= seen
-        else:
-            blocked = ~seen
-    s_idx, a_idx, b_idx = np.nonzero(mask)
-    if blocked is not None:
-        blocked = blocked[s_idx, a_idx, b_idx]
-    true_d = dist[s_idx, a_idx, b_idx]
+            out_ok, in_ok, pair_ok = out_ok & rover_seen, in_ok & rover_seen, pair_ok & pair_seen
+    s_out, j_out = np.nonzero(out_ok)
+    s_in, j_in = np.nonzero(in_ok)
+    s_nn, i_nn, j_nn = _node_pair_rows(pair_ok, first, n_steps)
+    s_idx = np.concatenate([s_out, s_in, s_nn])
+    a_idx = np.concatenate([np.zeros_like(s_out), j_in + 1, i_nn + 1])
+    b_idx = np.concatenate([j_out + 1, np.zeros_like(s_in), j_nn + 1])
+    order = np.argsort((s_idx * m + a_idx) * m + b_idx, kind="stable")
+    s_idx, a_idx, b_idx = s_idx[order], a_idx[order], b_idx[order]
+    true_d = np.concatenate([rover_node[s_out, j_out], rover_node[s_in, j_in],
+                             node_node[i_nn, j_nn]])[order]
+    blocked = None
+    if terrain is not None and config.blocked != "drop":
+        blocked = np.concatenate([~rover_seen[s_out, j_out], ~rover_seen[s_in, j_in],
+                                  ~pair_seen[i_nn, j_nn]])[order]
     value = (
         true_d * (1.0 + radio_scale[a_idx] + radio_scale[b_idx])
         + radio_bias[a_idx]
