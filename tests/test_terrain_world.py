@@ -21,6 +21,7 @@ from phalanx.models.terrain import Terrain, flat_terrain
 from phalanx.scenario import builtin_scenario_names, load_scenario
 from phalanx.scenario.model import NoiseConfig, Scenario, TerrainConfig
 from phalanx.simulation.run import simulate
+from phalanx.simulation.team import simulate_team_truth
 from phalanx.simulation.truth import simulate_truth
 
 rasterio = pytest.importorskip("rasterio", reason="rasterio (the 'terrain' extra) not installed")
@@ -297,8 +298,8 @@ def test_scenario_on_the_gale_dem(tmp_path):
 
 
 def test_terrain_section_errors(tmp_path, capsys):
-    """A missing dem file, both sources, a team on terrain, a drive off the map: one clear
-    error each, exit code 2 from the CLI."""
+    """A missing dem file, both sources, a drive off the map (one rover's, a team rover's):
+    one clear error each, exit code 2 from the CLI."""
     bad = tmp_path / "s.toml"
     bad.write_text('[rover]\nwaypoints_m = [[10.0, 0.0]]\n[terrain]\ndem = "none.tif"\n')
     with pytest.raises(ConfigError, match=r"terrain\.dem: no such elevation model file"):
@@ -308,9 +309,10 @@ def test_terrain_section_errors(tmp_path, capsys):
     assert rc == 2 and "terrain.dem" in err and "Traceback" not in err
     with pytest.raises(ConfigError, match="exactly one of 'dem'"):
         validate_mapping(TerrainConfig, {"dem": "a.tif", "kind": "crater"}, "s.toml")
-    with pytest.raises(ConfigError, match="not supported yet"):
-        validate_mapping(Scenario, {**load_scenario("team").model_dump(),
-                                    "terrain": {"kind": "rough"}}, "team")
+    team_off = validate_mapping(Scenario, {**load_scenario("team").model_dump(), "terrain": {
+        "kind": "rough", "extent_m": (-10.0, 70.0, -10.0, 30.0)}}, "team")
+    with pytest.raises(ConfigError, match=r"planned drive of rovers\[0\] leaves the map"):
+        simulate_team_truth(team_off, np.random.default_rng(0))
     off = small_scenario(terrain=TerrainConfig(kind="rough", extent_m=(-10.0, 10.0, -10, 10)))
     with pytest.raises(ConfigError, match="planned drive leaves the map"):
         simulate_truth(off, np.random.default_rng(0))

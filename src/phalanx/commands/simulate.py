@@ -10,7 +10,9 @@ from phalanx.commands import argtypes
 from phalanx.commands.text import num
 
 if TYPE_CHECKING:
+    from phalanx.plots.team import TerrainView
     from phalanx.scenario.model import Scenario
+    from phalanx.simulation.team import TeamSimulationResult
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -107,7 +109,8 @@ def _simulate_team(args: argparse.Namespace, scenario: Scenario) -> int:
             f"{scenario.name}: joint {result.estimator}", names, result.stream,
             result.output.team_pose, truth.rover_steps, [truth.rover_poses(r) for r in rovers],
             [truth.planned[truth.rover_steps[r], r] for r in rovers], truth.node_xy,
-            result.output.final.node_xy, result.output.final.node_covs()))
+            result.output.final.node_xy, result.output.final.node_covs(),
+            _team_ground(result)))
     print(f"scenario        {scenario.name}  (team of {truth.n_rovers}; {scenario.description})")
     print(f"estimator       joint {result.estimator}   seed {args.seed}   start "
           f"{scenario.team.start}   rover-to-rover ranges {m.n_rover_ranges}")
@@ -120,10 +123,31 @@ def _simulate_team(args: argparse.Namespace, scenario: Scenario) -> int:
     print(f"rover RMSE      {metres(m.pooled_rover_rmse_m)}   (pooled)")
     print(f"node RMSE       {metres(m.node_rmse_m)}   (non-anchor nodes, final)   map NEES "
           f"{n(m.map_nees, '.1f')} ({m.map_nees_dof} dof)")
+    if m.rover_rmse_3d_m is not None:
+        per_rover = " / ".join(n(e) for e in m.rover_rmse_3d_m)
+        print(f"3-D RMSE        rovers {per_rover} m (pooled {n(m.pooled_rover_rmse_3d_m)} m)"
+              f"   nodes {n(m.node_rmse_3d_m)} m   (terrain {truth.terrain.name})")
     print(f"ranges used     {m.n_ranges_used}  (rejected {m.n_ranges_rejected})")
     print(f"wall time       {result.wall_time_s:.3f} s")
     print(f"written         {', '.join(str(p) for p in written)}")
     return 0
+
+
+def _team_ground(result: TeamSimulationResult) -> TerrainView | None:
+    """The terrain under a team run's map (``None`` when flat): the node-node links within
+    communication range and their line of sight."""
+    import numpy as np
+
+    from phalanx.plots.team import TerrainView
+    from phalanx.simulation.terrain import node_links
+
+    truth, config = result.truth, result.scenario.terrain
+    if truth.terrain is None or config is None:
+        return None
+    comm = result.scenario.ranging.comm_range_m
+    nodes = np.column_stack([truth.node_xy, truth.node_z_m + config.antenna_height_m])
+    pairs, seen = node_links(truth.terrain, nodes, comm, config.clearance_m)
+    return TerrainView(truth.terrain, truth.node_xy, pairs, seen, 10.0 + comm)
 
 
 def run_scenarios(args: argparse.Namespace) -> int:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 from matplotlib.axes import Axes
@@ -10,12 +11,36 @@ from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
 
 from phalanx.events import EventStream
+from phalanx.models.terrain import Terrain
 from phalanx.plots.maps import finish_map, plot_nodes
-from phalanx.types import FloatArray
+from phalanx.plots.terrain import plot_links, plot_terrain
+from phalanx.types import BoolArray, FloatArray, IntArray
 
 MAX_LINKS = 300
 """At most this many rover-to-rover ranges are drawn (evenly spaced), so the map stays
 readable on recordings with thousands."""
+
+
+@dataclass(frozen=True)
+class TerrainView:
+    """What the team map shows of the ground: the map, the nodes' true positions (N, 2),
+    the node pairs within range (L, 2) with their line of sight (L,), and the margin
+    (m) kept around the drives and nodes."""
+
+    terrain: Terrain
+    node_xy: FloatArray
+    node_pairs: IntArray
+    node_seen: BoolArray
+    pad_m: float
+
+
+def _zoom(ax: Axes, extent_m: tuple[float, float, float, float], xy: FloatArray,
+          pad_m: float) -> None:
+    """Limit the axes to ``xy`` (M, 2) grown by ``pad_m``, inside the map's extent."""
+    x_min, x_max, y_min, y_max = extent_m
+    ax.set_xlim(max(x_min, xy[:, 0].min() - pad_m), min(x_max, xy[:, 0].max() + pad_m))
+    ax.set_ylim(max(y_min, xy[:, 1].min() - pad_m), min(y_max, xy[:, 1].max() + pad_m))
+    ax.set_aspect("equal", adjustable="box")
 
 
 def rover_colour(rover: int) -> str:
@@ -80,21 +105,31 @@ def team_figures(
     title: str, names: Sequence[str], stream: EventStream, team_pose: FloatArray,
     rover_steps: Sequence[FloatArray], true_paths: Sequence[FloatArray | None],
     dr_paths: Sequence[FloatArray | None], true_nodes: FloatArray | None,
-    est_nodes: FloatArray, node_covs: FloatArray,
+    est_nodes: FloatArray, node_covs: FloatArray, ground: TerrainView | None = None,
 ) -> dict[str, Figure]:
     """``{"map": ..., "error": ...}``: the team map (one colour per rover, rover-to-rover
     links, nodes with 95 % ellipses) and each rover's error over time.
 
     ``team_pose`` (K+1, R, 3) every rover after each step; ``rover_steps[r]`` the steps of
     rover ``r``'s own poses; ``true_paths[r]``, ``dr_paths[r]`` (K_r+1, 3) at those steps.
+    On terrain (``ground``) the map lies on its hillshade with the node-node links
+    (blocked ones dashed red), as the single rover's map.
     """
     est_paths = [team_pose[np.asarray(s, dtype=np.int64), r] for r, s in enumerate(rover_steps)]
     fig_map = Figure(figsize=(7.5, 6.5))
     ax = fig_map.add_subplot()
+    if ground is not None:
+        plot_terrain(ax, ground.terrain)
+        pairs = ground.node_pairs
+        plot_links(ax, ground.node_xy[pairs[:, 0]], ground.node_xy[pairs[:, 1]],
+                   ground.node_seen)
     plot_team_paths(ax, names, est_paths, true_paths, dr_paths,
                     rover_links(stream, team_pose[:, :, :2]))
     plot_nodes(ax, true_nodes, est_nodes, node_covs)
     finish_map(ax, title)
+    if ground is not None:
+        _zoom(ax, ground.terrain.extent_m,
+              np.vstack([*(p[:, :2] for p in est_paths), ground.node_xy]), ground.pad_m)
     fig_err = Figure(figsize=(8.0, 3.8))
     ax2 = fig_err.add_subplot()
     times = stream.times_s - stream.times_s[0]

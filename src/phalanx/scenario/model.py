@@ -468,9 +468,6 @@ class Scenario(StrictModel):
         if self.rovers and self.nodes:
             raise ValueError("a team launches its nodes per rover: '[[rovers.nodes]]', not "
                              "'[[nodes]]'")
-        if self.terrain is not None and self.rovers:
-            raise ValueError("[terrain] is simulated for one rover; a team ([[rovers]]) on "
-                             "terrain is not supported yet")
         if len({r.dt_s for r in self.team_rovers}) > 1:
             raise ValueError("the rovers of a team share one dt_s")
         if self.rovers and sum(len(r.nodes) for r in self.rovers) > MAX_NODES:

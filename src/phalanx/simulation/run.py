@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -20,6 +21,7 @@ from phalanx.estimators import (
 from phalanx.events import EventStream
 from phalanx.metrics.run import RunMetrics, compute_metrics
 from phalanx.models.noise import filter_sigmas, gyro_state_sigmas
+from phalanx.models.terrain import Terrain
 from phalanx.scenario.model import Scenario
 from phalanx.simulation.truth import simulate_truth
 
@@ -70,12 +72,18 @@ def estimator_setup(
         sigma_gyro_bias_radps=gyro_bias,
         sigma_gyro_bias_walk_radps=gyro_walk,
         rng=None if seed is None else np.random.default_rng(seed),
-        terrain=truth.terrain,
-        antenna_height_m=0.0 if scenario.terrain is None else scenario.terrain.antenna_height_m,
-        **({} if scenario.terrain is None else {
-            "launch_mode": scenario.terrain.launch,
-            "launch_elevation_rad": math.radians(scenario.terrain.launch_elevation_deg)}),
+        **map_setup(scenario, truth.terrain),
     )
+
+
+def map_setup(scenario: Scenario, terrain: Terrain | None) -> dict[str, Any]:
+    """The :class:`EstimatorSetup` fields of a run on ``terrain`` (the map the run happened
+    on, the antenna height, the launch mode); the flat defaults without one."""
+    if scenario.terrain is None:
+        return {"terrain": terrain}
+    return {"terrain": terrain, "antenna_height_m": scenario.terrain.antenna_height_m,
+            "launch_mode": scenario.terrain.launch,
+            "launch_elevation_rad": math.radians(scenario.terrain.launch_elevation_deg)}
 
 
 @dataclass(frozen=True)

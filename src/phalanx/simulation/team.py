@@ -35,8 +35,10 @@ from phalanx.errors import solver_errors
 from phalanx.estimators import EstimatorOutput, EstimatorSetup, make_estimator_for
 from phalanx.events import ROVER, EventStream, NodeAnchorized, rover_member
 from phalanx.metrics.consistency import nees, pose_error
-from phalanx.models.deployment import landing_point, launch_sigmas
+from phalanx.models.deployment import launch_sigmas
 from phalanx.models.noise import filter_sigmas, gyro_state_sigmas
+from phalanx.models.ranging import range_between
+from phalanx.models.terrain import Terrain
 from phalanx.scenario.model import Scenario
 from phalanx.scenario.plan import DrivePlan, launch_steps, launch_targets, plan_drive
 from phalanx.simulation.run import (
@@ -44,9 +46,11 @@ from phalanx.simulation.run import (
     SeedLike,
     config_hash,
     make_rng,
+    map_setup,
     package_version,
 )
-from phalanx.simulation.truth import _deployment, _true_poses, ranging_pairs
+from phalanx.simulation.terrain import check_on_map, land, scenario_terrain
+from phalanx.simulation.truth import _deployment, _true_poses, ground_speed, ranging_pairs
 from phalanx.types import BoolArray, FloatArray, IntArray
 
 
@@ -59,7 +63,8 @@ class TeamTruth:
     reckoning); ``rover_steps[r]`` the team steps of rover ``r``'s own poses; ``node_xy``
     (N, 2) landing points; ``node_rover`` (N,) the rover that launched each;
     ``anchor_steps`` (N,) team step of anchorization (-1: never); ``start_poses`` (R, 3)
-    true starts.
+    true starts. On terrain: the map, every rover's ground height ``rover_z_m`` (S+1, R)
+    under ``team_poses`` and each node's ``node_z_m`` (N,) (``None``: flat).
     """
 
     times_s: FloatArray
@@ -70,6 +75,9 @@ class TeamTruth:
     node_rover: IntArray
     anchor_steps: IntArray
     start_poses: FloatArray
+    terrain: Terrain | None = None
+    rover_z_m: FloatArray | None = None
+    node_z_m: FloatArray | None = None
 
     @property
     def n_rovers(self) -> int:
@@ -87,7 +95,11 @@ class TeamTruth:
 @dataclass(frozen=True)
 class TeamMetrics:
     """Per rover and pooled errors of a team run (metres); NEES of each rover's pose
-    (3 dof, mean over its poses) and of the final map of non-anchor nodes."""
+    (3 dof, mean over its poses) and of the final map of non-anchor nodes. The position
+    errors are horizontal; on terrain ``rover_rmse_3d_m``, ``pooled_rover_rmse_3d_m`` and
+    ``node_rmse_3d_m`` add the error of the estimated heights (the map's under the
+    estimated positions, or a node's height state), as for one rover
+    (:class:`~phalanx.metrics.run.RunMetrics`); ``None`` when flat."""
 
     rover_rmse_m: tuple[float, ...]
     dead_reckoning_rmse_m: tuple[float, ...]
@@ -99,6 +111,9 @@ class TeamMetrics:
     n_ranges_used: int
     n_ranges_rejected: int
     n_rover_ranges: int
+    rover_rmse_3d_m: tuple[float, ...] | None = None
+    pooled_rover_rmse_3d_m: float | None = None
+    node_rmse_3d_m: float | None = None
 
     def as_dict(self) -> dict[str, float | int]:
         out: dict[str, float | int] = {
@@ -110,6 +125,10 @@ class TeamMetrics:
                                           self.rover_nees_mean, strict=True)):
             out |= {f"rover{r}_rmse_m": e, f"rover{r}_dead_reckoning_rmse_m": d,
                     f"rover{r}_nees_mean": n}
+        if self.rover_rmse_3d_m is not None:
+            out |= {f"rover{r}_rmse_3d_m": e for r, e in enumerate(self.rover_rmse_3d_m)}
+            out |= {"pooled_rover_rmse_3d_m": self.pooled_rover_rmse_3d_m,  # type: ignore[dict-item]
+                    "node_rmse_3d_m": self.node_rmse_3d_m}  # type: ignore[dict-item]
         return out
 
 
@@ -178,21 +197,32 @@ def _held(per_rover: list[FloatArray], own_steps: list[IntArray], n_steps: int) 
 
 def _team_ranges(
     scenario: Scenario, held: FloatArray, tick_end: IntArray, node_xy: FloatArray,
-    node_step: IntArray, rng: np.random.Generator,
+    node_step: IntArray, rng: np.random.Generator, terrain: Terrain | None = None,
+    heights: tuple[FloatArray, FloatArray] | None = None,
 ) -> tuple[IntArray, IntArray, IntArray, FloatArray, FloatArray]:
-    """Every range of the run (step, member, other, value, sigma), in stream order."""
+    """Every range of the run (step, member, other, value, sigma), in stream order.
+
+    On ``terrain`` (with the ground ``heights`` under every rover per team step (S+1, R)
+    and under each node (N,)) the ranges are 3-D between antennas ``antenna_height_m``
+    above the ground, and a link whose line of sight the ground blocks (rover-node,
+    node-node and rover-rover alike) is dropped or NLOS (``terrain.blocked``), as for one
+    rover (:func:`phalanx.simulation.truth._ranges`): the NLOS excess is drawn last."""
     noise, ranging, team = scenario.noise, scenario.ranging, scenario.team
     n_rov = held.shape[1]
     node_order = np.argsort(node_step, kind="stable")
     members = np.concatenate([[rover_member(r) for r in range(n_rov)], node_order])
     m = members.shape[0]
     steps = tick_end[ranging.every_n_steps - 1 :: ranging.every_n_steps]
-    pos = np.zeros((steps.shape[0], m, 2))
-    pos[:, :n_rov] = held[steps, :, :2]
-    pos[:, n_rov:] = node_xy[node_order][None]
+    pos = np.zeros((steps.shape[0], m, 2 if heights is None else 3))
+    pos[:, :n_rov, :2] = held[steps, :, :2]
+    pos[:, n_rov:, :2] = node_xy[node_order][None]
+    if heights is not None:
+        lift = scenario.terrain.antenna_height_m  # type: ignore[union-attr]
+        pos[:, :n_rov, 2] = heights[0][steps] + lift
+        pos[:, n_rov:, 2] = heights[1][node_order][None] + lift
     present = np.ones((steps.shape[0], m), dtype=bool)
     present[:, n_rov:] = steps[:, None] >= node_step[node_order][None, :]
-    dist = np.linalg.norm(pos[:, :, None, :] - pos[:, None, :, :], axis=-1)
+    dist = range_between(pos[:, :, None, :], pos[:, None, :, :])
     is_rover = np.arange(m) < n_rov
     both = is_rover[:, None] & is_rover[None, :]
     reach = np.where(both, team.rover_comm_range_m, ranging.comm_range_m)
@@ -200,6 +230,14 @@ def _team_ranges(
     mask &= ranging_pairs(ranging.pairs, m, n_rov)
     if not team.rover_to_rover:
         mask &= ~both
+    blocked = None
+    if terrain is not None:
+        config = scenario.terrain
+        seen = _line_of_sight(terrain, pos, mask, n_rov, config.clearance_m)  # type: ignore[union-attr]
+        if config.blocked == "drop":  # type: ignore[union-attr]
+            mask &= seen
+        else:
+            blocked = ~seen
     s_idx, a_idx, b_idx = np.nonzero(mask)
     rover_pair = both[a_idx, b_idx]
     sigma = np.where(rover_pair, team.sigma_rover_range_m, noise.sigma_range_m)
@@ -210,11 +248,38 @@ def _team_ranges(
     if noise.range_outlier_probability > 0.0:
         hit = rng.random(s_idx.shape[0]) < noise.range_outlier_probability
         value = value + hit * rng.exponential(noise.range_outlier_mean_m, s_idx.shape[0])
+    if blocked is not None:
+        excess = config.nlos_bias_m + rng.exponential(config.nlos_tail_mean_m,  # type: ignore[union-attr]
+                                                      s_idx.shape[0])
+        value = value + blocked[s_idx, a_idx, b_idx] * excess
     # a member's group never mixes sigmas: rover-to-rover ranges after its node ranges
     order = np.lexsort((b_idx, rover_pair, a_idx, s_idx))
     order = order[keep[order]]
     return (steps[s_idx[order]], members[a_idx[order]], members[b_idx[order]], value[order],
             sigma[order])
+
+
+def _line_of_sight(terrain: Terrain, pos: FloatArray, mask: BoolArray, n_rovers: int,
+                   clearance_m: float) -> BoolArray:
+    """(S, m, m) line of sight of the member pairs that ``mask`` asks at each ranging step,
+    members at ``pos`` (S, m, 3) (rovers first, then nodes): each node-node pair once (nodes
+    are static), each pair with a rover once per step; the segment runs from the member
+    listed first (the order of the single rover's :func:`phalanx.simulation.truth._visible`).
+    """
+    m = mask.shape[1]
+    seen = np.ones(mask.shape, dtype=bool)
+    s_idx, a_idx, b_idx = np.nonzero(mask)
+    lo, hi = np.minimum(a_idx, b_idx), np.maximum(a_idx, b_idx)
+    static = lo >= n_rovers
+    for pick, key in ((static, lo * m + hi), (~static, (s_idx * m + lo) * m + hi)):
+        if not pick.any():
+            continue
+        keys, inverse = np.unique(key[pick], return_inverse=True)
+        step, pair = (np.zeros_like(keys), keys) if pick is static else np.divmod(keys, m * m)
+        a, b = np.divmod(pair, m)
+        seen[s_idx[pick], a_idx[pick], b_idx[pick]] = terrain.line_of_sight(
+            pos[step, a], pos[step, b], clearance_m)[inverse]
+    return seen
 
 
 def simulate_team_truth(
@@ -227,18 +292,24 @@ def simulate_team_truth(
     plans = [plan_drive(s.rover) for s in singles]  # type: ignore[arg-type]
     dt = plans[0].dt_s
     planned_start = np.array([p.poses[0] for p in plans])
+    terrain = scenario_terrain(scenario, rng)  # a spawned child: no draw of the run's own
     start = planned_start.copy()
     if scenario.team.start == "prior":
         sig = np.array([scenario.team.sigma_start_xy_m] * 2
                        + [math.radians(scenario.team.sigma_start_heading_deg)])
         start[1:] += rng.normal(0.0, 1.0, (len(team) - 1, 3)) * sig
-    true_poses, planned = [], []
-    for s, p, x0 in zip(singles, plans, start, strict=True):
+    true_poses, planned, speeds = [], [], []
+    for r, (s, p, x0) in enumerate(zip(singles, plans, start, strict=True)):
         shifted = replace(p, poses=p.poses - p.poses[0] + x0) if scenario.team.start == \
             "prior" else p
-        poses, _, _ = _true_poses(s, shifted, rng)
+        speed = p.speed_mps
+        if terrain is not None:  # along-ground odometry that drives the planned path
+            check_on_map(terrain, p.poses[:, :2], f"planned drive of rovers[{r}]", scenario)
+            speed = ground_speed(p, terrain)
+        poses, _, _ = _true_poses(s, shifted, rng, terrain, speed)
         true_poses.append(poses)
         planned.append(p.poses)
+        speeds.append(speed)
     rover_of, tick_of, own_steps = _tick_schedule(plans)
     n_steps = rover_of.shape[0]
     held = _held(true_poses, own_steps, n_steps)
@@ -255,7 +326,8 @@ def simulate_team_truth(
             s_rho, s_beta = launch_sigmas(rho_t, noise.sigma_launch_range_fraction,
                                           math.radians(noise.sigma_launch_azimuth_deg))
             rho = max(0.0, rho_t + s_rho * std[i, 0])
-            node_xy.append(landing_point(true_poses[r][own[i]], rho, beta_t + s_beta * std[i, 1]))
+            node_xy.append(land(true_poses[r][own[i]], rho, beta_t + s_beta * std[i, 1],
+                                terrain, scenario.terrain))
             step = int(own_steps[r][own[i]])
             node_step.append(step)
             node_rover.append(r)
@@ -290,9 +362,12 @@ def simulate_team_truth(
     anchors = tuple(NodeAnchorized(float(times[anchor_steps[i]]), int(i),
                                    xy[i] + anchor_noise[i], scenario.noise.sigma_anchor_m,
                                    int(anchor_rover[i])) for i in order)
+    heights = None
+    if terrain is not None:
+        heights = (terrain.height(held[:, :, :2]), terrain.height(xy))
     r_step, r_member, r_other, r_value, r_sigma = _team_ranges(
-        scenario, held, tick_end, xy, n_step, rng)
-    cmd = [np.column_stack([p.speed_mps, p.turn_rate_radps]) for p in plans]
+        scenario, held, tick_end, xy, n_step, rng, terrain, heights)
+    cmd = [np.column_stack([v, p.turn_rate_radps]) for v, p in zip(speeds, plans, strict=True)]
     own_index = np.zeros(n_steps, dtype=np.int64)
     for r in range(len(team)):
         own_index[own_steps[r][1:] - 1] = np.arange(own_steps[r].shape[0] - 1)
@@ -312,14 +387,17 @@ def simulate_team_truth(
     truth = TeamTruth(
         times_s=times, team_poses=held, planned=_held(planned, own_steps, n_steps),
         rover_steps=tuple(own_steps), node_xy=xy, node_rover=np.array(node_rover, np.int64),
-        anchor_steps=anchor_steps, start_poses=start,
+        anchor_steps=anchor_steps, start_poses=start, terrain=terrain,
+        rover_z_m=None if heights is None else heights[0],
+        node_z_m=None if heights is None else heights[1],
     )
     return truth, stream, planned_start
 
 
 def team_setup(scenario: Scenario, truth: TeamTruth, told_start: FloatArray) -> EstimatorSetup:
     """What a team estimator is told: the start poses (true or planned with the prior
-    covariance), and each rover's matched noise sigmas (:func:`filter_sigmas`)."""
+    covariance), each rover's matched noise sigmas (:func:`filter_sigmas`) and, on
+    terrain, the map the run happened on (:func:`~phalanx.simulation.run.map_setup`)."""
     est = scenario.estimator
     sigmas = []
     for r, rover in enumerate(scenario.team_rovers):
@@ -343,6 +421,7 @@ def team_setup(scenario: Scenario, truth: TeamTruth, told_start: FloatArray) -> 
         sigma_odometry_scale, odometry_scale=est.odometry_scale, augmentation=est.augmentation,
         options=dict(est.options), sigma_gyro_white_radps=white, sigma_gyro_bias_radps=bias,
         sigma_gyro_bias_walk_radps=walk, rover_sigmas=tuple(sigmas),
+        **map_setup(scenario, truth.terrain),
     )
 
 
@@ -411,12 +490,15 @@ def _rmse(err: FloatArray) -> float:
 
 def team_metrics(truth: TeamTruth, output: EstimatorOutput) -> TeamMetrics:
     """Per rover and pooled errors and NEES of a team run."""
-    errs, drs, nees_r = [], [], []
+    errs, drs, nees_r, errs_3d = [], [], [], []
     for r in range(truth.n_rovers):
         steps = truth.rover_steps[r]
         pose, cov = output.rover_track(r)
         true = truth.team_poses[steps, r]
         errs.append(np.linalg.norm(pose[steps, :2] - true[:, :2], axis=1))
+        if truth.terrain is not None and truth.rover_z_m is not None:
+            dz = truth.terrain.height(pose[steps, :2]) - truth.rover_z_m[steps, r]
+            errs_3d.append(np.hypot(errs[-1], dz))
         drs.append(np.linalg.norm(truth.planned[steps, r, :2] - true[:, :2], axis=1))
         n = nees(pose_error(true[1:], pose[steps[1:]]), cov[steps[1:]])
         nees_r.append(float(np.mean(n)) if np.size(n) else math.nan)
@@ -433,7 +515,17 @@ def team_metrics(truth: TeamTruth, output: EstimatorOutput) -> TeamMetrics:
         err = (output.final.node_xy[pick] - truth.node_xy[order[pick]]).ravel()
         map_nees = float(nees(err, output.final.map_cov[np.ix_(cols, cols)]))
         dof = int(cols.size)
+    node_3d = None
+    if errs_3d and truth.node_z_m is not None and output.final.node_z_m is not None:
+        est_z = np.full(truth.node_z_m.shape, np.nan)
+        if order.size:
+            est_z[order] = output.final.node_z_m
+        node_3d = _rmse(np.hypot(np.linalg.norm(est - truth.node_xy, axis=1),
+                                 est_z - truth.node_z_m)[scored])
     return TeamMetrics(
+        rover_rmse_3d_m=tuple(_rmse(e) for e in errs_3d) if errs_3d else None,
+        pooled_rover_rmse_3d_m=_rmse(np.concatenate(errs_3d)) if errs_3d else None,
+        node_rmse_3d_m=node_3d,
         rover_rmse_m=tuple(_rmse(e) for e in errs),
         dead_reckoning_rmse_m=tuple(_rmse(d) for d in drs),
         rover_nees_mean=tuple(nees_r), pooled_rover_rmse_m=_rmse(np.concatenate(errs)),

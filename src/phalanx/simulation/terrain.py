@@ -3,6 +3,7 @@ synthetic kind (docs/terrain.md)."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -11,10 +12,11 @@ import numpy as np
 from phalanx.core.truth import GroundTruth
 from phalanx.errors import ConfigError
 from phalanx.io.dem import MAX_DEM_CELLS, read_dem
+from phalanx.models.deployment import landing_point, terrain_landing_point
 from phalanx.models.terrain import SYNTHETIC, Terrain
 from phalanx.scenario.model import Scenario, TerrainConfig
 from phalanx.scenario.plan import plan_drive
-from phalanx.types import BoolArray, IntArray
+from phalanx.types import BoolArray, FloatArray, IntArray
 
 DEFAULT_SYNTHETIC_RESOLUTION_M = 1.0
 """Cell size of a synthetic terrain: the Gale DEM's 1 m, finer than the rover (~1-2 m)."""
@@ -76,6 +78,17 @@ def check_on_map(terrain: Terrain, xy: np.ndarray, what: str, scenario: Scenario
             "shorten the drive)")
 
 
+def land(pose: FloatArray, range_m: float, azimuth_rad: float, terrain: Terrain | None,
+         config: TerrainConfig | None) -> FloatArray:
+    """Horizontal landing point (2,) of a node launched from ``pose`` (3,) at ``range_m``
+    and ``azimuth_rad`` (body frame): :func:`landing_point` on flat ground, else
+    :func:`terrain_landing_point` in the scenario's launch mode."""
+    if terrain is None or config is None:
+        return landing_point(pose, range_m, azimuth_rad)
+    return terrain_landing_point(pose[:2], pose[2] + azimuth_rad, range_m, terrain,
+                                 config.launch, math.radians(config.launch_elevation_deg))
+
+
 @dataclass(frozen=True)
 class LinkVisibility:
     """Which links of a terrain run the ground blocks (for figures and reports).
@@ -103,13 +116,21 @@ def link_visibility(truth: GroundTruth, config: TerrainConfig) -> LinkVisibility
     lift, comm = config.antenna_height_m, truth.comm_range_m
     nodes = np.column_stack([truth.node_xy, truth.node_z_m + lift])
     rover = np.column_stack([truth.rover_poses[:, :2], truth.rover_z_m + lift])
-    ia, ib = np.triu_indices(nodes.shape[0], 1)
-    near = np.linalg.norm(nodes[ia] - nodes[ib], axis=1) <= comm
-    pairs = np.column_stack([ia[near], ib[near]]).astype(np.int64)
-    node_seen = terrain.line_of_sight(nodes[pairs[:, 0]], nodes[pairs[:, 1]], config.clearance_m)
+    pairs, node_seen = node_links(terrain, nodes, comm, config.clearance_m)
     in_range = (np.linalg.norm(rover[:, None, :] - nodes[None, :, :], axis=2) <= comm) & (
         truth.node_present())
     step, node = np.nonzero(in_range)
     seen = terrain.line_of_sight(rover[step], nodes[node], config.clearance_m)
     blocked = np.bincount(step[~seen], minlength=rover.shape[0])
     return LinkVisibility(pairs, node_seen, in_range.sum(axis=1), blocked)
+
+
+def node_links(terrain: Terrain, nodes_xyz: FloatArray, comm_range_m: float,
+               clearance_m: float) -> tuple[IntArray, BoolArray]:
+    """The node pairs ``i < j`` (L, 2) whose antennas ``nodes_xyz`` (N, 3) lie within
+    ``comm_range_m`` (3-D), and their line of sight (L,)."""
+    ia, ib = np.triu_indices(nodes_xyz.shape[0], 1)
+    near = np.linalg.norm(nodes_xyz[ia] - nodes_xyz[ib], axis=1) <= comm_range_m
+    pairs = np.column_stack([ia[near], ib[near]]).astype(np.int64)
+    return pairs, terrain.line_of_sight(nodes_xyz[pairs[:, 0]], nodes_xyz[pairs[:, 1]],
+                                        clearance_m)

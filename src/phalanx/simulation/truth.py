@@ -19,14 +19,14 @@ import numpy as np
 
 from phalanx.core.truth import GroundTruth
 from phalanx.events import ROVER, Deployment, EventStream, NodeAnchorized, NodeLaunched, NodePrior
-from phalanx.models.deployment import landing_point, launch_sigmas, terrain_landing_point
+from phalanx.models.deployment import launch_sigmas
 from phalanx.models.motion import ground_cos_pitch, integrate_ground_poses, integrate_poses
 from phalanx.models.noise import SECONDS_PER_HOUR, gyro_drift_radps, gyro_white_rad_per_sqrt_s
 from phalanx.models.ranging import range_between
 from phalanx.models.terrain import Terrain
 from phalanx.scenario.model import Scenario
 from phalanx.scenario.plan import DrivePlan, launch_steps, launch_targets, plan_drive
-from phalanx.simulation.terrain import check_on_map, scenario_terrain
+from phalanx.simulation.terrain import check_on_map, land, scenario_terrain
 from phalanx.types import BoolArray, FloatArray, IntArray
 
 __all__ = ["GroundTruth", "simulate_truth"]
@@ -80,14 +80,7 @@ def _landings(
         )
         rho = max(0.0, rho_t + sigma_rho * std_normal[i, 0])
         beta = beta_t + sigma_beta * std_normal[i, 1]
-        pose = rover_poses[steps[i]]
-        if terrain is None:
-            node_xy[i] = landing_point(pose, rho, beta)
-        else:
-            config = scenario.terrain
-            node_xy[i] = terrain_landing_point(pose[:2], pose[2] + beta, rho, terrain,
-                                               config.launch,
-                                               math.radians(config.launch_elevation_deg))
+        node_xy[i] = land(rover_poses[steps[i]], rho, beta, terrain, scenario.terrain)
         t = float(steps[i] * plan.dt_s)
         events.append(_deployment(scenario.nodes[i].blind, t, i, rho_t, beta_t, sigma_rho,
                                   sigma_beta))
