@@ -25,6 +25,7 @@ evaluations) for 5, 15 and 50 nodes, against the time of one Monte Carlo run of 
     python benchmarks/bench_plan.py report [--runs N]   # summaries + plot from the CSVs
     python benchmarks/bench_plan.py seed-spread [--scenarios default,baseline --seeds 8]
     python benchmarks/bench_plan.py heights [--runs 200]
+    python benchmarks/bench_plan.py accuracy --reuse-mc CSV --max-clones 100   # no thinning
 
 ``heights``: node heights as states (EKF ``node_height = "state"``) on the built-in baseline
 over rough ground (two seeded maps, links the ground blocks dropped, and one NLOS plan):
@@ -325,6 +326,31 @@ def run_report(runs: int, out: Path) -> None:
         _scatter(rows, out / "plan_accuracy.png", runs)
     if (out / "plan_suggest.csv").is_file():
         _summary_suggest(_read(out / "plan_suggest.csv"), runs)
+    if (out / "plan_accuracy.csv").is_file():
+        _summary_spread(_read(out / "plan_accuracy.csv"))
+
+
+def _summary_spread(rows: list[dict]) -> None:
+    """Where the 75th percentiles miss: the spread ratio p75 / median of the prediction
+    against the Monte Carlo's, for the plans whose EKF is consistent (map NEES/dof median
+    <= 1.2) and the others, and how the p75 error follows the filter's inconsistency."""
+    nees = np.array([r["mc_map_nees_per_dof_median"] for r in rows], dtype=float)
+    for metric in ("node", "rover"):
+        have = [r for r in rows if f"{metric}_p75_pred_m" in r]
+        keep = np.array([f"{metric}_p75_pred_m" in r for r in rows])
+
+        def col(key: str, subset: list[dict] = have) -> np.ndarray:
+            return np.array([r[key] for r in subset], dtype=float)
+
+        gap = (col(f"{metric}_p75_pred_m") / col(f"{metric}_median_pred_m")) / (
+            col(f"{metric}_p75_mc_m") / col(f"{metric}_median_mc_m")) - 1.0
+        consistent = nees[keep] <= 1.2
+        ok = np.isfinite(nees[keep]) & (nees[keep] > 0)
+        corr = np.corrcoef(col(f"{metric}_p75_rel")[ok], np.log(nees[keep][ok]))[0, 1]
+        print(f"{metric:5s} spread p75/median predicted over MC - 1, median: consistent "
+              f"{np.median(gap[consistent]):+.3f} ({consistent.sum()} plans), the others "
+              f"{np.median(gap[~consistent]):+.3f} ({(~consistent).sum()}); correlation of "
+              f"the p75 error with log map NEES/dof {corr:+.2f}")
 
 
 def ladder(n_nodes: int) -> Scenario:
@@ -450,11 +476,18 @@ def main() -> None:
                         help="timing: predict and the MC reference only, no suggest")
     parser.add_argument("--resume", action="store_true",
                         help="go on after the plans already in the output CSV")
+    parser.add_argument("--max-clones", type=int, default=None,
+                        help="accuracy: the analysis' rover clones (plan.prediction."
+                             "MAX_CLONES; default its own), to measure what the thinning does")
     parser.add_argument("--reuse-mc", type=Path, default=None, metavar="CSV",
                         help="accuracy: re-score the current predictions against the Monte "
                              "Carlo columns of this earlier plan_accuracy.csv (no new runs)")
     args = parser.parse_args()
     print(f"machine: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f} at start")
+    if args.max_clones is not None:
+        from phalanx.plan import prediction
+
+        prediction.MAX_CLONES = args.max_clones
     if args.what == "accuracy":
         run_accuracy(args.runs, args.out, args.plans, args.plan_set, args.resume, args.first,
                      args.reuse_mc)
