@@ -5,16 +5,21 @@ first-estimate row (docs/terrain.md "EKF divergence", the map's consistency).
 
     python benchmarks/bench_crater_fej_rows.py [--seeds 3]
     python benchmarks/bench_crater_fej_rows.py --summary 300 [--option KEY=VALUE ...]
+    python benchmarks/bench_crater_fej_rows.py --summary 30 --estimator ekf_batch \
+        [--option first_estimate_jacobians=true]
 
-``--summary N``: over crater seeds ``0..N-1`` instead, ``ekf_fej`` with the given options:
+``--summary N``: over crater seeds ``0..N-1`` instead, ``ekf_fej`` (or ``--estimator``)
+with the given options (values read as TOML: ``true``, ``0.2``, ``"auto"``):
 the joint map NEES (median, quartiles, mean), the node RMSE, the rover's final and
-time-averaged NEES and the runs that diverged (time-averaged rover NEES above 20), as
-tests/test_terrain_ekf.py's heavy test counts them.
+time-averaged NEES, the runs that diverged (time-averaged rover NEES above 20, as
+tests/test_terrain_ekf.py's heavy test counts them), the rover RMSE and the wall time per
+run.
 """
 
 from __future__ import annotations
 
 import argparse
+import time
 
 import numpy as np
 
@@ -23,7 +28,7 @@ def _angle_deg(p: np.ndarray, q: np.ndarray) -> float:
     return float(np.degrees(np.arctan2(p[0] * q[1] - p[1] * q[0], p @ q)))
 
 
-def summary(runs: int, options: dict[str, object]) -> None:
+def summary(runs: int, options: dict[str, object], name: str | None = None) -> None:
     from phalanx.metrics.consistency import nees, pose_error
     from phalanx.metrics.errors import sample_steps
     from phalanx.scenario import load_scenario
@@ -31,10 +36,13 @@ def summary(runs: int, options: dict[str, object]) -> None:
 
     base = load_scenario("crater")
     sc = base.model_copy(update={"estimator": base.estimator.model_copy(
-        update={"options": options})})
-    joint, node, final, averaged = [], [], [], []
+        update={"options": options, "name": name or base.estimator.name})})
+    joint, node, final, averaged, rover, wall = [], [], [], [], [], []
     for seed in range(runs):
+        start = time.perf_counter()
         res = simulate(sc, seed=seed)
+        wall.append(time.perf_counter() - start)
+        rover.append(res.metrics.rover_rmse_m)
         f, truth, out = res.output.final, res.truth, res.output
         err = (truth.node_xy[np.array(f.node_ids)] - f.node_xy).ravel()
         joint.append(float(err @ np.linalg.solve(f.map_cov, err)))
@@ -48,10 +56,11 @@ def summary(runs: int, options: dict[str, object]) -> None:
     def quartiles(v: list[float]) -> str:
         return "{1:.3g} [{0:.3g}, {2:.3g}]".format(*np.percentile(v, [25, 50, 75]))
 
-    print(f"crater, ekf_fej {options or ''}, {runs} seeds: joint map NEES ({err.size} dof) "
+    print(f"crater, {sc.estimator.name} {options or ''}, {runs} seeds: joint map NEES ({err.size} dof) "
           f"{quartiles(joint)}, mean {np.mean(joint):.1f}; node RMSE {quartiles(node)} m; "
           f"rover NEES final mean {np.mean(final):.2f}, time-averaged {np.mean(averaged):.2f};"
-          f" diverged {int(np.sum(np.array(averaged) > 20.0))}/{runs}")
+          f" diverged {int(np.sum(np.array(averaged) > 20.0))}/{runs}; rover RMSE "
+          f"{quartiles(rover)} m; wall {quartiles(wall)} s per run")
 
 
 def main() -> None:
@@ -59,9 +68,13 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--summary", type=int, default=0, metavar="N")
     parser.add_argument("--option", action="append", default=[], metavar="KEY=VALUE")
+    parser.add_argument("--estimator", default=None, help="--summary: instead of ekf_fej")
     args = parser.parse_args()
     if args.summary:
-        summary(args.summary, {k: float(v) for k, v in (o.split("=", 1) for o in args.option)})
+        import tomllib
+
+        options = tomllib.loads("\n".join(args.option))
+        summary(args.summary, options, args.estimator)
         return
 
     from phalanx.estimators import resolve_filter_model

@@ -7,6 +7,7 @@ heights (``"map"``): node and rover errors on terrain, and beacons placed in 3-D
     python benchmarks/bench_node_height.py --pyfg-only --pyfg-estimator isam2 [--pyfg-seeds 6]
     python benchmarks/bench_node_height.py --smoother-cost [--seeds 5]
     python benchmarks/bench_node_height.py --isam2-converge [--seeds 8] [--crater-seeds 6]
+    python benchmarks/bench_node_height.py --isam2-converge --fixed-lag 30 [--seeds 12]
 
 Tables: (1) the small rough-terrain scenario of the tests (60 m drive with one bend, five
 nodes, a new map per run) with ``ekf``, and the built-in ``crater`` with its ``ekf_fej``:
@@ -93,10 +94,15 @@ def accuracy_table(seeds: int, crater_seeds: int, smoothers: bool = False) -> No
                 print(line, flush=True)
 
 
-def isam2_converge_table(seeds: int, crater_seeds: int) -> None:
-    """``isam2``'s mean (median) final map NEES per degree of freedom with its own final
-    estimate (``converge_final = false``) and the converged one (the default), on the
-    small rough scenario, the same on flat ground, and the built-in ``crater``."""
+def isam2_converge_table(seeds: int, crater_seeds: int, lag: str | None = None) -> None:
+    """``isam2``'s mean (median) [quartiles] final map NEES per degree of freedom with its
+    own final estimate (``converge_final = false``) and the converged one (the default),
+    and the median wall time per run (the two interleaved seed by seed), on the small rough
+    scenario, the same on flat ground, and the built-in ``crater``; with ``lag``
+    (``fixed_lag_s``, a number of seconds or ``auto``) on the small flat and rough
+    scenarios and the built-in ``baseline``."""
+    import time
+
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
     from conftest import small_scenario
 
@@ -105,8 +111,8 @@ def isam2_converge_table(seeds: int, crater_seeds: int) -> None:
     from phalanx.simulation.run import simulate
 
     def scenario(which: str, options: dict):
-        if which == "crater":
-            sc = load_scenario("crater")
+        if which in ("crater", "baseline"):
+            sc = load_scenario(which)
             est = sc.estimator.model_copy(update={
                 "name": "isam2", "options": {**sc.estimator.options, **options}})
             return sc.model_copy(update={"estimator": est})
@@ -114,24 +120,36 @@ def isam2_converge_table(seeds: int, crater_seeds: int) -> None:
         return small_scenario(terrain=terrain,
                               estimator=EstimatorConfig(name="isam2", options=options))
 
-    print("| case | seeds | map NEES per dof, iSAM2's own | converged |")
-    print("|---|---|---|---|")
-    cases = [("small flat", "map", seeds), ("small rough", "map", seeds),
-             ("small rough", "state", seeds), ("crater", "map", crater_seeds),
-             ("crater", "state", crater_seeds)]
+    lag_option = {} if lag is None else {"fixed_lag_s": lag if lag == "auto" else float(lag)}
+    print(f"fixed_lag_s: {lag}")
+    print("| case | seeds | map NEES per dof, iSAM2's own | converged | wall s per run, own | "
+          "converged |")
+    print("|---|---|---|---|---|---|")
+    if lag is None:
+        cases = [("small flat", "map", seeds), ("small rough", "map", seeds),
+                 ("small rough", "state", seeds), ("crater", "map", crater_seeds),
+                 ("crater", "state", crater_seeds)]
+    else:
+        cases = [("small flat", "map", seeds), ("baseline", "map", seeds),
+                 ("small rough", "map", seeds)]
     for which, node_height, runs in cases:
-        cells = []
-        for converge in (False, True):
-            sc = scenario(which.split()[-1], {"node_height": node_height,
-                                              "converge_final": converge})
-            nees = []
-            for seed in range(runs):
+        nees: dict[bool, list[float]] = {False: [], True: []}
+        wall: dict[bool, list[float]] = {False: [], True: []}
+        for seed in range(runs):
+            for converge in (False, True):
+                sc = scenario(which.split()[-1], {"node_height": node_height,
+                                                  "converge_final": converge, **lag_option})
+                start = time.perf_counter()
                 res = simulate(sc, seed=seed)
+                wall[converge].append(time.perf_counter() - start)
                 final = res.output.final
                 err = (res.truth.node_xy[np.array(final.node_ids)] - final.node_xy).ravel()
-                nees.append(float(err @ np.linalg.solve(final.map_cov, err)) / err.size)
-            cells.append(f"{np.mean(nees):.2f} ({np.median(nees):.2f})")
-        print(f"| {which}, {node_height} | {runs} | {cells[0]} | {cells[1]} |", flush=True)
+                nees[converge].append(float(err @ np.linalg.solve(final.map_cov, err))
+                                      / err.size)
+        cells = [f"{np.mean(nees[c]):.2f} ({_quartiles(nees[c])})" for c in (False, True)]
+        times = [f"{np.median(wall[c]):.2f}" for c in (False, True)]
+        print(f"| {which}, {node_height} | {runs} | {cells[0]} | {cells[1]} | {times[0]} | "
+              f"{times[1]} |", flush=True)
 
 
 def smoother_cost(seeds: int) -> None:
@@ -218,9 +236,11 @@ def main() -> None:
                         help="table (1) for isam2 and batch with the map NEES (no pyfg table)")
     parser.add_argument("--isam2-converge", action="store_true",
                         help="isam2's map NEES with its own final estimate and converged")
+    parser.add_argument("--fixed-lag", default=None,
+                        help="--isam2-converge with fixed_lag_s (seconds or auto)")
     args = parser.parse_args()
     if args.isam2_converge:
-        isam2_converge_table(args.seeds, args.crater_seeds)
+        isam2_converge_table(args.seeds, args.crater_seeds, args.fixed_lag)
         return
     if args.smoother_cost:
         smoother_cost(args.seeds)

@@ -165,8 +165,9 @@ def _lane_run(lag_s: float | None, stop_rover_1: bool = False):
             node["launch_at_distance_m"] /= 2
         sc = Scenario.model_validate(doc)
     truth, stream, told = simulate_team_truth(sc, np.random.default_rng(1))
-    # the plain run keeps iSAM2's own final estimate, as a fixed lag does (converge_final)
-    options = {"converge_final": False} if lag_s is None else {"fixed_lag_s": lag_s}
+    # iSAM2's own final estimates (converge_final = false): the online paths and the
+    # window's final, not the final Levenberg-Marquardt over the whole graph
+    options = {"converge_final": False} | ({} if lag_s is None else {"fixed_lag_s": lag_s})
     est = make_estimator("isam2", replace(team_setup(sc, truth, told), options=options))
     return est, est.run(stream)
 

@@ -57,8 +57,9 @@ iSAM2 cadence (as GTSAM's range-SLAM example): the new factors go to the solver 
 ``update_ranges`` (10) range factors have come in; relinearization as GTSAM's defaults
 (``relinearize_threshold`` 0.1, ``relinearize_skip`` 10) except positions of poses and nodes,
 relinearized beyond ``relinearize_position_m`` (1 m). The final estimate is converged
-(``converge_final``, on; not with a fixed lag: Levenberg-Marquardt over iSAM2's graph from
-its estimate, marginals there); iSAM2's own left the map overconfident. A standstill adds
+(``converge_final``, on: Levenberg-Marquardt over iSAM2's graph from its estimate,
+marginals there; with a fixed lag over every factor of the run, kept aside); iSAM2's own
+left the map overconfident. A standstill adds
 no heading noise, so each odometry factor's heading sigma is floored at
 ``min_step_heading_sigma_rad`` (1e-4 rad per step) to stay well conditioned. An
 indeterminate system still left ends in a :class:`~phalanx.errors.SolverError` naming the
@@ -74,7 +75,7 @@ over all its ranges so far, so that no factor piles up on the nodes. The cost of
 then stays bounded instead of growing with the run (iSAM2 gathers every factor of each
 re-eliminated node). The online estimate is the plain iSAM2's wherever the window's start
 is not relinearized; the smoothed paths are each keyframe's estimate when it left the
-window. ``fixed_lag_s = "auto"``: the lag from the model, :data:`AUTO_LAG_NODE_TIMES` times
+window, or with ``converge_final`` those of the final convergence. ``fixed_lag_s = "auto"``: the lag from the model, :data:`AUTO_LAG_NODE_TIMES` times
 the time the rovers take to drive one node distance (the largest launch range so far over
 the mean odometry speed so far): a keyframe is informed by later ranges through the nodes
 it ranged, until those have been ranged from a baseline about as long as their distance
@@ -1457,6 +1458,11 @@ class Isam2Smoother(FactorGraphEstimator):
         self._pair_pending: dict[tuple[int, int], int] = {}
         """Fixed lag, node pairs: the sum and count of all their ranges so far, the solver's
         slot of the one factor that stands for them, and its place in ``new_factors``."""
+        self._history = gtsam.NonlinearFactorGraph()
+        self._pair_latest: dict[tuple[int, int], Any] = {}
+        """Fixed lag with ``converge_final``: every factor handed to iSAM2 but the node
+        pairs' replaced ones, and the latest of those per pair: the whole problem, for
+        :meth:`finalize`."""
         self._flush()
 
     def _thresholds(self) -> Any:
@@ -1533,6 +1539,8 @@ class Isam2Smoother(FactorGraphEstimator):
             retire = {k for k, t in self._stamps.items() if t < horizon}
         remove = [self._pair_slots.pop(pair) for pair in self._pair_pending
                   if pair in self._pair_slots]
+        if self.options.converge_final:
+            self._keep_history()
         if not retire:
             result = self.isam.update(self.new_factors, self.new_values, remove)
         else:
@@ -1557,6 +1565,16 @@ class Isam2Smoother(FactorGraphEstimator):
         for pair, place in self._pair_pending.items():
             self._pair_slots[pair] = int(slots[place])
         self._pair_pending = {}
+
+    def _keep_history(self) -> None:
+        """Fixed lag: keep the new factors for :meth:`finalize` (a node pair's factor
+        replaces its predecessor, as in the solver)."""
+        pairs = {place: pair for pair, place in self._pair_pending.items()}
+        for i in range(self.new_factors.size()):
+            if i in pairs:
+                self._pair_latest[pairs[i]] = self.new_factors.at(i)
+            else:
+                self._history.add(self.new_factors.at(i))
 
     def lag_s(self) -> float:
         """The fixed lag in seconds: the option, or with ``"auto"`` (module doc)
@@ -1598,7 +1616,7 @@ class Isam2Smoother(FactorGraphEstimator):
         left the window."""
         values = gtsam.Values(self._converged if self._converged is not None
                               else self.isam.calculateEstimate())
-        if self._lag is not None:
+        if self._lag is not None and self._converged is None:
             values.insert(self._retired)
         return values
 
@@ -1745,18 +1763,28 @@ class Isam2Smoother(FactorGraphEstimator):
         own optimum by more than its covariance (map NEES 2.2 per degree of freedom, 0.95
         after this step; docs/terrain.md "iSAM2's final map"). ``converge_final = false``
         keeps iSAM2's own estimate and marginals (the refinement costs about a batch
-        smoother's last iterations), as a fixed lag does: its marginalized keyframes are
-        linear priors and frozen estimates, which the refinement could not move."""
+        smoother's last iterations).
+
+        With a fixed lag the graph is every factor of the run (kept aside), from the
+        window's estimate and each retired variable's when it left: the window's marginal
+        priors hold the linearization at which their keyframes left it, which no
+        refinement of the window can turn (map NEES 3.0-3.6 per dof, 3.3 with the window
+        converged, 0.92 over the whole graph; docs/terrain.md "The fixed-lag final")."""
         self._finish_building()
-        if not self.options.converge_final or self._lag is not None:
+        if not self.options.converge_final:
             return self.estimate()
         self._flush()
         graph = gtsam.NonlinearFactorGraph()
-        factors = self.isam.getFactorsUnsafe()
-        for i in range(factors.size()):
-            if factors.exists(i):
-                graph.add(factors.at(i))
-        self._converged = levenberg_marquardt(graph, self.isam.calculateEstimate(),
+        if self._lag is None:
+            factors = self.isam.getFactorsUnsafe()
+            for i in range(factors.size()):
+                if factors.exists(i):
+                    graph.add(factors.at(i))
+        else:
+            graph.push_back(self._history)
+            for factor in self._pair_latest.values():
+                graph.add(factor)
+        self._converged = levenberg_marquardt(graph, self.solution(),
                                               self.options.max_iterations)
         return self._estimate_from(self._converged, marginals_of(graph, self._converged))
 
