@@ -63,9 +63,11 @@ def test_pair_row_kernel_is_the_lifted_range_jacobian(on_terrain):
 def test_landing_jacobians_are_the_central_differences(terrain_kind, mode):
     """``terrain_landing_jacobians`` (along the ground, and ballistic at random elevations)
     = central differences of ``terrain_landing_point`` w.r.t. the launch position, the
-    bearing and the range on a rough terrain (ranges 26-45 m, where the profile's sample
-    count stays fixed under the difference step; the bilinear surface's gradient jumps at
-    cell edges), and ``landing_jacobians`` on level ground."""
+    bearing and the range on a rough terrain (along the ground ranges 26-45 m, where the
+    profile's sample count stays fixed under the difference step; ballistic 1-45 m, whose
+    landing does not depend on the samples: step 1e-5, measured worst 3.8e-7 over 200
+    launches; the bilinear surface's gradient jumps at cell edges), and
+    ``landing_jacobians`` on level ground."""
     from phalanx.models.deployment import (
         landing_jacobians,
         terrain_landing_jacobians,
@@ -76,10 +78,13 @@ def test_landing_jacobians_are_the_central_differences(terrain_kind, mode):
     terrain = _rough(extent_m=120.0) if terrain_kind == "rough" else Terrain(
         np.full((241, 241), 3.0), (-120.0, -120.0), (1.0, 1.0))
     rng = np.random.default_rng(12)
-    eps = 1e-7  # small: a larger step moves some of the 100-450 samples across a cell edge
+    # along the ground small: a larger step moves some of the 100-450 samples across a cell
+    # edge; ballistic, whose root is solved to rounding (1e-13 m), larger
+    eps = 1e-7 if mode == "along_ground" else 1e-5
     for _ in range(25):
         p, bearing = rng.uniform(-10.0, 10.0, 2), rng.uniform(-np.pi, np.pi)
-        rho = rng.uniform(26.0, 45.0) if terrain_kind == "rough" else rng.uniform(1.0, 30.0)
+        shortest = 26.0 if terrain_kind == "rough" and mode == "along_ground" else 1.0
+        rho = rng.uniform(shortest, 45.0 if terrain_kind == "rough" else 30.0)
         elevation = np.radians(rng.uniform(20.0, 60.0))
         land, j_pos, j_bearing, j_range = terrain_landing_jacobians(
             p, bearing, rho, terrain, mode, elevation)
@@ -94,7 +99,8 @@ def test_landing_jacobians_are_the_central_differences(terrain_kind, mode):
         np.testing.assert_allclose(j_pos, num_pos, rtol=0, atol=1e-6)
         np.testing.assert_allclose(j_bearing, (at(db=eps) - at(db=-eps)) / (2 * eps),
                                    rtol=0, atol=1e-5)
-        if terrain_kind == "rough":  # level: the sample count jitters with rho below 25 m
+        if terrain_kind == "rough" or mode == "ballistic":
+            # level, along the ground: the sample count jitters with rho below 25 m
             np.testing.assert_allclose(j_range, (at(dr=eps) - at(dr=-eps)) / (2 * eps),
                                        rtol=0, atol=1e-6)
         else:
@@ -102,6 +108,36 @@ def test_landing_jacobians_are_the_central_differences(terrain_kind, mode):
             np.testing.assert_allclose(j_pos, jac_pose[:, :2], atol=1e-9)
             np.testing.assert_allclose(j_bearing, jac_pose[:, 2], atol=1e-9)
             np.testing.assert_allclose(j_range, jac_launch[:, 0], atol=1e-9)
+
+
+def test_ballistic_landing_does_not_step_with_the_sample_count(monkeypatch):
+    """The ballistic landing is the crossing on the bilinear surface, not between samples:
+    across a step of the profile's sample count (every 0.1 m of launch range here) it moves
+    as its range derivative says, and twice the samples per cell give the same point
+    (measured 7e-14 m at most over 100 launches; the linear crossing between samples it
+    replaced jumped by 57 micrometres median, 3.8 mm at most, at the steps, and moved as
+    much with the sampling)."""
+    from phalanx.models import deployment
+    from phalanx.models.deployment import terrain_landing_jacobians, terrain_landing_point
+
+    terrain = _rough(extent_m=120.0)
+    rng = np.random.default_rng(1)
+    for _ in range(40):
+        p, bearing = rng.uniform(-10.0, 10.0, 2), rng.uniform(-np.pi, np.pi)
+        rho, elevation = rng.integers(260, 450) / 10.0, np.radians(rng.uniform(20.0, 60.0))
+        step = 1e-9
+
+        def at(r, p=p, bearing=bearing, elevation=elevation):
+            return terrain_landing_point(p, bearing, r, terrain, "ballistic", elevation)
+
+        j_range = terrain_landing_jacobians(p, bearing, rho, terrain, "ballistic",
+                                            elevation)[3]
+        np.testing.assert_allclose(at(rho + step) - at(rho - step), 2 * step * j_range,
+                                   rtol=0, atol=1e-12)
+        coarse = at(rho + 0.05)
+        monkeypatch.setattr(deployment, "LAUNCH_SAMPLES_PER_CELL", 8)
+        np.testing.assert_allclose(at(rho + 0.05), coarse, rtol=0, atol=1e-12)
+        monkeypatch.setattr(deployment, "LAUNCH_SAMPLES_PER_CELL", 4)
 
 
 def _static_pair_tangential_variance(first: bool) -> tuple[float, float]:

@@ -104,29 +104,26 @@ def terrain_landing_point(
       the first horizontal distance ``s`` where it meets the terrain: short uphill, long
       downhill; on level ground at ``range_m``.
 
-    The profile is sampled at :data:`LAUNCH_SAMPLES_PER_CELL` points per grid spacing and
-    the crossing interpolated linearly between samples.
+    The profile is sampled at :data:`LAUNCH_SAMPLES_PER_CELL` points per grid spacing.
+    Along the ground the arc length is interpolated linearly between samples. Ballistic:
+    the samples only bracket the first crossing, which is then solved on the bilinear
+    surface itself (:func:`_ballistic_reach`), so the landing is a smooth function of the
+    launch range and bearing although the sample count steps with the range (a crossing
+    that the samples step over, the arc grazing a bump between two of them, is missed).
     """
     start = np.asarray(position_xy, dtype=float)[:2]
     if range_m <= 0.0:
         return start.copy()
     u = np.array([math.cos(bearing_rad), math.sin(bearing_rad)])
-    reach = range_m if mode == "along_ground" else BALLISTIC_REACH * range_m
-    s = np.linspace(0.0, reach, _profile_samples(range_m, reach, terrain))
-    ground = terrain.height(start[None, :] + s[:, None] * u[None, :])
-    if mode == "along_ground":
-        arc = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(s), np.diff(ground)))])
-        return start + float(np.interp(range_m, arc, s)) * u
-    if mode != "ballistic":
+    if mode == "ballistic":
+        return start + _ballistic_reach(start, u, range_m, terrain,
+                                        math.tan(elevation_rad)) * u
+    if mode != "along_ground":
         raise ValueError(f"launch mode '{mode}': expected 'along_ground' or 'ballistic'")
-    tan_a = math.tan(elevation_rad)
-    above = ground[0] + tan_a * s * (1.0 - s / range_m) - ground
-    hit = np.flatnonzero(above[1:] <= 0.0)
-    if hit.size == 0:
-        return start + reach * u
-    j = int(hit[0]) + 1
-    return start + _arc_crossing(s[j - 1], s[j], above[j - 1], ground[j] - ground[j - 1],
-                                 tan_a, range_m) * u
+    s = np.linspace(0.0, range_m, _profile_samples(range_m, range_m, terrain))
+    ground = terrain.height(start[None, :] + s[:, None] * u[None, :])
+    arc = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(s), np.diff(ground)))])
+    return start + float(np.interp(range_m, arc, s)) * u
 
 
 def terrain_landing_jacobians(
@@ -142,27 +139,29 @@ def terrain_landing_jacobians(
     = s_i g_i . u_perp``, ``dh_i/d rho = (s_i / rho) g_i . u``, and ``L = p + s* u``.
     ``along_ground``: the arc length is the sum of ``hypot(ds, h_i - h_(i-1))`` and the
     reach ``s*`` interpolates it linearly in the segment where it passes ``rho``.
-    ``ballistic``: ``s*`` is the root of the arc's height above the ground (linear between
-    the crossing samples, the arc quadratic: :func:`_arc_crossing`), differentiated
-    implicitly; a shot that meets no ground within the traced reach lands at its end. On
-    level ground ``along_ground`` gives :func:`landing_jacobians`. Where the bilinear surface
-    has a kink (a cell edge under a sample) it is the one-sided derivative.
+    ``ballistic``: ``s*`` is the root of the arc's height above the bilinear ground,
+    ``F(s) = h(p) + T s (1 - s/rho) - h(p + s u)`` (``T = tan a``), differentiated
+    implicitly: ``ds*/dq = -(dF/dq) / (dF/ds)`` (:func:`_ballistic_reach_derivatives`); a
+    shot that meets no ground within the traced reach lands at its end. On level ground
+    ``along_ground`` gives :func:`landing_jacobians`. Where the bilinear surface has a kink
+    (a cell edge under a sample or under the landing) it is the one-sided derivative.
     """
     start = np.asarray(position_xy, dtype=float)[:2]
     u = np.array([math.cos(bearing_rad), math.sin(bearing_rad)])
     u_perp = np.array([-u[1], u[0]])
     if range_m <= 0.0:
         return start.copy(), np.eye(2), np.zeros(2), u
-    reach = range_m if mode == "along_ground" else BALLISTIC_REACH * range_m
-    s = np.linspace(0.0, reach, _profile_samples(range_m, reach, terrain))
-    pts = start[None, :] + s[:, None] * u[None, :]
-    ground, grad = terrain.height(pts), terrain.gradient(pts)
-    # derivatives of every sample's height w.r.t. (px, py, bearing, rho): (n, 4)
-    d_ground = np.column_stack([grad, s * (grad @ u_perp), (grad @ u) * s / range_m])
-    if mode == "along_ground":
+    if mode == "ballistic":
+        tan_a = math.tan(elevation_rad)
+        land_s = _ballistic_reach(start, u, range_m, terrain, tan_a)
+        d_s = _ballistic_reach_derivatives(start, u, land_s, range_m, terrain, tan_a)
+    elif mode == "along_ground":
+        s = np.linspace(0.0, range_m, _profile_samples(range_m, range_m, terrain))
+        pts = start[None, :] + s[:, None] * u[None, :]
+        ground, grad = terrain.height(pts), terrain.gradient(pts)
+        # derivatives of every sample's height w.r.t. (px, py, bearing, rho): (n, 4)
+        d_ground = np.column_stack([grad, s * (grad @ u_perp), (grad @ u) * s / range_m])
         land_s, d_s = _along_ground_reach(s, ground, d_ground, range_m)
-    elif mode == "ballistic":
-        land_s, d_s = _ballistic_reach(s, ground, d_ground, range_m, math.tan(elevation_rad))
     else:
         raise ValueError(f"launch mode '{mode}': expected 'along_ground' or 'ballistic'")
     return (start + land_s * u, np.eye(2) + np.outer(u, d_s[:2]),
@@ -188,31 +187,67 @@ def _along_ground_reach(s: FloatArray, ground: FloatArray, d_ground: FloatArray,
             np.array([0.0, 0.0, 0.0, s[j - 1] / range_m]) + ds * d_t + t * d_ds)
 
 
-def _ballistic_reach(s: FloatArray, ground: FloatArray, d_ground: FloatArray, range_m: float,
-                     tan_a: float) -> tuple[float, FloatArray]:
-    """The ballistic reach ``s*`` of :func:`terrain_landing_point` and its derivatives (4,)
-    w.r.t. (px, py, bearing, rho): the crossing ``t`` of ``F(t) = above0 + b t + a t^2``
-    (:func:`_arc_crossing`) moves by ``-(d above0 + t db + t^2 da) / (b + 2 a t)``."""
-    d_rho = np.array([0.0, 0.0, 0.0, 1.0])
+def _ballistic_reach(start: FloatArray, u: FloatArray, range_m: float, terrain: Terrain,
+                     tan_a: float) -> float:
+    """The ballistic reach ``s*`` (m) of :func:`terrain_landing_point`: the first sample
+    ``s_j`` of the profile where the arc is at or below the ground brackets the crossing in
+    ``(s_(j-1), s_j]``, where Newton's method on ``F(s)`` (the arc's height above the
+    bilinear ground), safeguarded by bisection, solves it to rounding. A shot steeper
+    ground than the arc meets at once lands at the launch point; one that meets no ground
+    lands at the end of the traced reach (:data:`BALLISTIC_REACH`)."""
+    reach = BALLISTIC_REACH * range_m
+    s = np.linspace(0.0, reach, _profile_samples(range_m, reach, terrain))
+    ground = terrain.height(start[None, :] + s[:, None] * u[None, :])
     above = ground[0] + tan_a * s * (1.0 - s / range_m) - ground
     hit = np.flatnonzero(above[1:] <= 0.0)
     if hit.size == 0:
-        return float(s[-1]), (s[-1] / range_m) * d_rho
+        return float(reach)
     j = int(hit[0]) + 1
-    s0, s1 = float(s[j - 1]), float(s[j])
-    rise = ground[j] - ground[j - 1]
-    land = _arc_crossing(s0, s1, above[j - 1], rise, tan_a, range_m)
-    if land <= s0 or land >= s1:  # clipped to a sample: it moves with the samples
-        return land, (land / range_m) * d_rho
-    frac = s0 / range_m  # the samples scale with rho: s0 / rho is fixed
-    k = rise / (s1 - s0)
-    a, b, t = -tan_a / range_m, tan_a * (1.0 - 2.0 * frac) - k, land - s0
-    d_above0 = (d_ground[0] - d_ground[j - 1]
-                + tan_a * frac * (1.0 - frac) * d_rho)
-    d_k = (d_ground[j] - d_ground[j - 1]) / (s1 - s0) - (k / range_m) * d_rho
-    d_a = (tan_a / range_m**2) * d_rho
-    d_t = -(d_above0 - t * d_k + t * t * d_a) / (b + 2.0 * a * t)
-    return land, frac * d_rho + d_t
+    if j == 1 and tan_a <= float(terrain.gradient(start) @ u):
+        return 0.0
+    lo, hi = float(s[j - 1]), float(s[j])
+    at = lo + above[j - 1] / (above[j - 1] - above[j]) * (hi - lo)  # the linear crossing
+    for _ in range(_ROOT_ITERATIONS):
+        if not lo < at <= hi:
+            at = 0.5 * (lo + hi)
+        point = start + at * u
+        f = ground[0] + tan_a * at * (1.0 - at / range_m) - float(terrain.height(point))
+        if f > 0.0:
+            lo = at
+        else:
+            hi = at
+        slope = tan_a * (1.0 - 2.0 * at / range_m) - float(terrain.gradient(point) @ u)
+        step = f / slope if slope < 0.0 else math.inf
+        at -= step
+        if abs(step) <= _ROOT_TOLERANCE_M and lo < at <= hi:
+            return at
+    return hi
+
+
+_ROOT_ITERATIONS = 60
+"""Newton/bisection steps of the ballistic crossing at most (bisection alone halves a
+quarter-cell bracket to rounding in about 50)."""
+_ROOT_TOLERANCE_M = 1e-9
+"""The last Newton step of the ballistic crossing (m): the next one would be below 1e-15."""
+
+
+def _ballistic_reach_derivatives(start: FloatArray, u: FloatArray, land_s: float,
+                                 range_m: float, terrain: Terrain, tan_a: float) -> FloatArray:
+    """Derivatives (4,) of :func:`_ballistic_reach` w.r.t. (px, py, bearing, rho): with
+    ``g0``, ``gL`` the ground's gradient at the launch and the landing point, ``dF/dp =
+    g0 - gL``, ``dF/d bearing = -s* gL . u_perp``, ``dF/d rho = T s*^2 / rho^2`` and
+    ``dF/ds = T (1 - 2 s*/rho) - gL . u`` (negative where the arc comes down through the
+    ground; floored at -1e-12 at a tangency, where the landing jumps)."""
+    if land_s == 0.0:
+        return np.zeros(4)
+    reach = BALLISTIC_REACH * range_m
+    if land_s >= reach:
+        return np.array([0.0, 0.0, 0.0, BALLISTIC_REACH])
+    g0, g_land = terrain.gradient(np.array([start, start + land_s * u]))
+    d_f = np.array([*(g0 - g_land), -land_s * float(g_land @ np.array([-u[1], u[0]])),
+                    tan_a * land_s**2 / range_m**2])
+    d_f_ds = min(tan_a * (1.0 - 2.0 * land_s / range_m) - float(g_land @ u), -1e-12)
+    return -d_f / d_f_ds
 
 
 def _profile_samples(range_m: float, reach_m: float, terrain: Terrain) -> int:
@@ -220,15 +255,3 @@ def _profile_samples(range_m: float, reach_m: float, terrain: Terrain) -> int:
     grid spacing, at least 100 over ``range_m``."""
     step = min(min(terrain.spacing_m) / LAUNCH_SAMPLES_PER_CELL, range_m / 100.0)
     return max(2, math.ceil(reach_m / step) + 1)
-
-
-def _arc_crossing(s0: float, s1: float, above0: float, rise_m: float, tan_a: float,
-                  range_m: float) -> float:
-    """Where the arc meets the ground in ``[s0, s1]``, the ground linear between the samples
-    (rising ``rise_m``) and the arc exactly quadratic: ``above(s0 + t) = above0 + (T (1 - 2
-    s0/rho) - k) t - (T/rho) t^2 = 0``, ``k`` the ground slope; the root in the interval."""
-    k = rise_m / (s1 - s0)
-    a, b = -tan_a / range_m, tan_a * (1.0 - 2.0 * s0 / range_m) - k
-    disc = math.sqrt(max(b * b - 4.0 * a * above0, 0.0))
-    t = (-b - disc) / (2.0 * a)  # a < 0: the larger root, where the arc comes down
-    return float(min(max(s0 + t, s0), s1))
