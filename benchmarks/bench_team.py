@@ -9,6 +9,8 @@ on the same machine, and compare ``default_ekf_us_per_range``).
          --smoother-rovers 1,2,4 --smoother-seed 5]
         [--tiers PATH --tiers-estimators ekf,isam2 --tiers-seeds 0-4]
         [--lane-crb 1x2500:40,2x2500:30]
+        [--terrain docs/examples/team_crater.toml --terrain-estimators ekf,ukf,isam2
+         --terrain-seeds 10]
 
 Every figure is the median of ``--repeat`` timed runs after one warm-up run (numba
 compilation excluded), with the min-max spread.
@@ -201,6 +203,35 @@ def tiers_variants(path: str, estimators: str, seeds: range) -> None:
                       f"RMSE max {max(run.beacon_rmse_m for run in runs):.3f} m", flush=True)
 
 
+def terrain_team(path: str, estimators: str, seeds: int) -> None:
+    """A team scenario on its terrain, the same flat (``terrain`` removed) and with antennas
+    8 m tall (the same map and ground motion, the rim no longer blocking): per estimator the
+    mean, median and range over ``seeds`` of the pooled rover RMSE, the node RMSE (horizontal
+    and 3-D), the map NEES and the ranges used, with wall and CPU time per run."""
+    from phalanx.scenario import load_scenario
+    from phalanx.simulation.team import simulate_team
+
+    base = load_scenario(path)
+    tall = base.terrain.model_copy(update={"antenna_height_m": 8.0}) if base.terrain else None
+    cases = {"terrain": base, "flat": base.model_copy(update={"terrain": None}),
+             "tall antennas": base.model_copy(update={"terrain": tall})}
+    print(f"{base.name}: {seeds} seeds; mean / median (min-max)")
+    for name in estimators.split(","):
+        for label, sc in cases.items():
+            start, cpu = time.perf_counter(), time.process_time()
+            m = [simulate_team(sc, seed=s, estimator=name).metrics for s in range(seeds)]
+            wall, cpu = time.perf_counter() - start, time.process_time() - cpu
+            cols = {"rover RMSE": [r.pooled_rover_rmse_m for r in m],
+                    "node RMSE": [r.node_rmse_m for r in m],
+                    "node 3-D": [r.node_rmse_3d_m or np.nan for r in m],
+                    "map NEES": [r.map_nees for r in m],
+                    "ranges": [r.n_ranges_used for r in m]}
+            text = "  ".join(f"{k} {np.mean(v):.3f} / {np.median(v):.3f} "
+                             f"({min(v):.3f}-{max(v):.3f})" for k, v in cols.items())
+            print(f"{name:<6} {label:<13} {text}  ({m[0].map_nees_dof} dof)  "
+                  f"{wall / seeds:.2f} s wall, {cpu / seeds:.2f} s CPU per run", flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=5)
@@ -221,6 +252,11 @@ def main() -> None:
                          "../shared/data/tiers/tiers.pyfg) and its held-out-style variants")
     ap.add_argument("--tiers-estimators", default="ekf")
     ap.add_argument("--tiers-seeds", default="0-4", help="seeds FIRST-LAST")
+    ap.add_argument("--terrain", default="",
+                    help="also this team scenario on its terrain, flat and with tall antennas "
+                         "(e.g. docs/examples/team_crater.toml)")
+    ap.add_argument("--terrain-estimators", default="ekf,ukf,isam2")
+    ap.add_argument("--terrain-seeds", type=int, default=10)
     args = ap.parse_args()
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"load average {os.getloadavg()[0]:.1f}")
@@ -237,6 +273,8 @@ def main() -> None:
     if args.tiers:
         first, last = (int(v) for v in args.tiers_seeds.split("-"))
         tiers_variants(args.tiers, args.tiers_estimators, range(first, last + 1))
+    if args.terrain:
+        terrain_team(args.terrain, args.terrain_estimators, args.terrain_seeds)
 
 
 if __name__ == "__main__":

@@ -130,7 +130,7 @@ def test_evaluate_3d_recording_beats_the_2d_model(tmp_path, estimator):
          "variances"),
         ("EDGE_SE3:QUAT 1 A3 A9 1 0 0 0 0 0 1 " + " ".join(["1"] + ["0"] * 20),
          "not between consecutive poses"),
-        ("VERTEX_SE3:QUAT 0 B0 0 0 0 0 0 0 1", "3-D recording of 2 robots"),
+        ("VERTEX_SE3:QUAT 0 B0 0 0 0 0 0 0 1", "one pose record of robot B"),
         ("EDGE_SE3:QUAT 1 A40 A41 x 0 0 0 0 0 1 " + " ".join(["1"] + ["0"] * 20),
          "expected numbers"),
     ],

@@ -318,25 +318,9 @@ def test_team_nees_within_chi_square_bounds():
     """Over 200 seeded runs of a small two-rover team ranging each other, the mean NEES of
     each rover's final pose (3 dof) and of the map (non-anchor nodes) lie
     inside their two-sided 99 % chi-square intervals."""
-    from scipy.stats import chi2
+    from team_checks import assert_team_nees_in_bounds
 
-    from phalanx.metrics.consistency import nees, pose_error
-    from phalanx.simulation.team import simulate_team
-
-    sc = _team_scenario(2, legs_m=20.0)
-    runs = 200
-    rover_nees = np.zeros((runs, 2))
-    map_nees, map_dof = np.zeros(runs), 0
-    for seed in range(runs):
-        res = simulate_team(sc, seed=seed)
-        for r in range(2):
-            pose, cov = res.output.rover_track(r)
-            true = res.truth.rover_poses(r)[-1]
-            rover_nees[seed, r] = nees(pose_error(true, pose[-1]), cov[-1])
-        map_nees[seed], map_dof = res.metrics.map_nees, res.metrics.map_nees_dof
-    for dof, values in ((3, rover_nees[:, 0]), (3, rover_nees[:, 1]), (map_dof, map_nees)):
-        lo, hi = chi2.ppf([0.005, 0.995], dof * runs) / runs
-        assert lo <= values.mean() <= hi, (dof, values.mean(), lo, hi)
+    assert_team_nees_in_bounds(_team_scenario(2, legs_m=20.0), runs=200)
 
 
 def test_team_pyfg_export_round_trips(tmp_path, capsys):
@@ -366,18 +350,10 @@ def test_team_pyfg_export_round_trips(tmp_path, capsys):
         np.testing.assert_allclose(rec.odometry[rec.rovers_of_steps == r],
                                    s.odometry[s.odometry_rover == r], rtol=1e-12, atol=1e-12)
     back = to_stream(rec, "unknown")
+    from team_checks import range_key
 
-    def key(stream, rover_steps):
-        # (robot and pose index, or -1 and landmark, of each end; value): the step a range
-        # attaches to may differ (the reader uses the later pose's step), the poses may not
-        def end(m, k):
-            return (-1, int(m)) if m >= 0 else (
-                int(-1 - m), int(np.searchsorted(rover_steps[-1 - m], k, side="right")) - 1)
-        return sorted((*sorted([end(a, k), end(b, k)]), round(float(z), 12)) for k, a, b, z in
-                      zip(stream.range_step, stream.range_member, stream.range_other,
-                          stream.range_m, strict=True))
-
-    assert key(back, [rec.rover_steps(r) for r in range(3)]) == key(s, res.truth.rover_steps)
+    assert range_key(back, [rec.rover_steps(r) for r in range(3)]) == range_key(
+        s, res.truth.rover_steps)
     assert int(np.sum(back.range_other < 0)) == res.metrics.n_rover_ranges
 
 

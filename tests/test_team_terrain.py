@@ -4,10 +4,13 @@ rover-rover links), the team estimators with the map's heights, 3-D metrics per 
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from phalanx.estimators import make_estimator
+from phalanx.models.ranging import MemberHeights
 from phalanx.scenario.model import Scenario
 from phalanx.simulation.run import estimator_setup
 from phalanx.simulation.team import simulate_team, simulate_team_truth, team_setup
@@ -90,12 +93,16 @@ def test_one_rover_team_on_terrain_is_the_single_rover_run(blocked):
         np.testing.assert_allclose(out.final.node_z_m, ref_out.final.node_z_m, atol=1e-9)
 
 
-def test_noise_free_team_on_terrain_recovers_the_truth():
+@pytest.mark.parametrize("node_height", ["map", "state"])
+def test_noise_free_team_on_terrain_recovers_the_truth(node_height):
     """Every noise off: each rover's joint EKF estimate, every node and every height equal
-    the truth, while the crater's rim blocks some links of each kind (rover "north" drives
-    outside the rim, rover "south" across the floor)."""
+    the truth (node heights from the map, or estimated as states), while the crater's rim
+    blocks some links of each kind (the second rover drives outside the rim, the first
+    across the floor)."""
     sc = _team([_rover(0.0), _rover(24.0, anchor=False)], noise=NOISE_FREE,
                team={"sigma_rover_range_m": 0.0})
+    sc = sc.model_copy(update={"estimator": sc.estimator.model_copy(
+        update={"options": {"node_height": node_height}})})
     res = simulate_team(sc, seed=2)
     for r in range(2):
         steps = res.truth.rover_steps[r]
@@ -191,28 +198,13 @@ def test_team_on_terrain_nees_within_chi_square_bounds():
     """Over 100 seeded runs of a small two-rover team on a gentle crater, ranging each
     other, the mean NEES of each rover's final pose (3 dof) and of the map (non-anchor
     nodes) lie inside their two-sided 99 % chi-square intervals."""
-    from scipy.stats import chi2
-
-    from phalanx.metrics.consistency import nees, pose_error
+    from team_checks import assert_team_nees_in_bounds
 
     gentle = {"kind": "crater", "seed": 3, "crater": {"centre_xy_m": [10.0, 6.0],
                                                      "radius_m": 15.0, "depth_m": 2.0,
                                                      "rim_height_m": 0.7}}
     rovers = [_rover(12.0 * r, legs_m=20.0, nodes=2, anchor=r == 0, dt_s=2.0) for r in (0, 1)]
-    sc = _team(rovers, gentle)
-    runs = 100
-    rover_nees = np.zeros((runs, 2))
-    map_nees, map_dof = np.zeros(runs), 0
-    for seed in range(runs):
-        res = simulate_team(sc, seed=seed)
-        for r in range(2):
-            pose, cov = res.output.rover_track(r)
-            rover_nees[seed, r] = nees(pose_error(res.truth.rover_poses(r)[-1], pose[-1]),
-                                       cov[-1])
-        map_nees[seed], map_dof = res.metrics.map_nees, res.metrics.map_nees_dof
-    for dof, values in ((3, rover_nees[:, 0]), (3, rover_nees[:, 1]), (map_dof, map_nees)):
-        lo, hi = chi2.ppf([0.005, 0.995], dof * runs) / runs
-        assert lo <= values.mean() <= hi, (dof, values.mean(), lo, hi)
+    assert_team_nees_in_bounds(_team(rovers, gentle), runs=100)
 
 
 def test_team_setup_on_terrain_carries_the_map():
@@ -222,3 +214,126 @@ def test_team_setup_on_terrain_carries_the_map():
     setup = team_setup(sc, truth, told)
     assert setup.terrain is truth.terrain and setup.antenna_height_m == 1.5
     assert setup.launch_mode == "ballistic" and setup.lifted
+
+
+def test_node_height_states_for_a_team_need_the_map():
+    """``node_height = "state"`` for a team: on terrain the rovers' heights are the map's;
+    without a map (a 3-D recording's known heights are one rover's) it is refused."""
+    from phalanx.errors import ConfigError
+
+    sc = _team([_rover(0.0), _rover(24.0, anchor=False)])
+    truth, _, told = simulate_team_truth(sc, np.random.default_rng(0))
+    setup = replace(team_setup(sc, truth, told), options={"node_height": "state"})
+    assert make_estimator("ekf", setup).layout.node_width == 3
+    with pytest.raises(ConfigError, match="for a team needs the map"):
+        make_estimator("ekf", replace(setup, terrain=None, heights=MemberHeights()))
+
+
+def _export(tmp_path, sc: Scenario, seed: int):
+    """``phalanx export`` of a team scenario on terrain: the file and the simulation."""
+    import tomli_w
+
+    from phalanx.cli import main
+
+    src = tmp_path / "team.toml"
+    src.write_bytes(tomli_w.dumps(sc.model_dump(exclude_defaults=True)).encode())
+    out = tmp_path / "team.pyfg"
+    assert main(["export", str(src), "--seed", str(seed), "--out", str(out)]) == 0
+    return out, simulate_team(sc, seed=seed)
+
+
+def test_team_on_terrain_exports_as_3d_pyfg_and_reads_back(tmp_path, capsys):
+    """A team on terrain exports as a 3-D multi-robot pyfg (``VERTEX_SE3:QUAT`` per robot,
+    ``EDGE_SE3:QUAT`` odometry, 3-D ranges): read back, every robot's poses and antenna
+    heights, the landmarks' and every range (robot-robot and robot-landmark, at the same
+    poses) are the simulation's; the ranges are the distances between their vertices; the
+    joint EKF on the file beats each robot's dead reckoning."""
+    from phalanx.datasets import to_stream
+    from phalanx.datasets.team import evaluate_team
+    from phalanx.io.pyfg import read_pyfg
+
+    sc = _team([_rover(0.0), _rover(24.0, anchor=False)])
+    out, res = _export(tmp_path, sc, seed=3)
+    text = out.read_text()
+    assert "EDGE_SE3:QUAT" in text and " B1 " in text and "VERTEX_SE2" not in text
+    rec = read_pyfg(out)
+    truth, lift = res.truth, sc.terrain.antenna_height_m
+    assert rec.robots == ("A", "B") and rec.is_3d and rec.true_z_m.shape == (rec.n_steps + 1, 2)
+    for r in range(2):
+        steps = rec.rover_steps(r)
+        np.testing.assert_allclose(rec.rover_true_poses(r), truth.rover_poses(r), atol=1e-12)
+        np.testing.assert_allclose(rec.true_z_m[steps, r],
+                                   truth.rover_z_m[truth.rover_steps[r], r] + lift, atol=1e-12)
+    np.testing.assert_allclose(rec.beacon_z_m, truth.node_z_m[rec.beacon_ids] + lift,
+                               atol=1e-12)
+    from team_checks import range_key
+
+    back, s = to_stream(rec, "unknown"), res.stream
+    assert range_key(back, [rec.rover_steps(r) for r in range(2)]) == range_key(
+        s, truth.rover_steps)
+    both = (back.range_member < 0) & (back.range_other < 0)
+    assert both.sum() == res.metrics.n_rover_ranges > 0
+    step = back.range_step[both]
+    ends = [np.column_stack([rec.team_true_poses[step, -1 - m, :2],
+                             rec.true_z_m[step, -1 - m]])
+            for m in (back.range_member[both], back.range_other[both])]
+    resid = back.range_m[both] - np.linalg.norm(ends[0] - ends[1], axis=1)
+    assert np.std(resid) < 1.2 * sc.team.sigma_rover_range_m
+    ev = evaluate_team(rec, "ekf", alone=False)
+    for r in ev.rovers:
+        assert r.path_rmse_m < r.dead_reckoning_rmse_m and r.path_rmse_3d_m >= r.path_rmse_m
+    assert ev.beacon_rmse_3d_m >= ev.beacon_rmse_m
+    from phalanx.cli import main
+
+    capsys.readouterr()
+    assert main(["evaluate", str(out), "--no-alone", "--no-plots", "--out",
+                 str(tmp_path / "ev")]) == 0
+    printed = capsys.readouterr().out
+    assert "team of 2: A, B" in printed and "3-D RMSE        robots" in printed
+
+
+def test_noise_free_team_3d_pyfg_recovers_the_paths(tmp_path):
+    """A noise-free team on terrain written as 3-D pyfg (range std 0.1 mm: a pyfg variance
+    must be positive): the integrated 3-D odometry gives every robot's true height, and the
+    joint EKF (stated noise, odometry scale fixed, landmark priors of 1 mm) finds every path
+    within 6 mm (4.4 / 2.5 mm measured); the same file read as 2-D (heights dropped: the
+    flat range model on 3-D ranges) is off by about 1 m."""
+    from phalanx.datasets.team import evaluate_team
+    from phalanx.io.pyfg import read_pyfg
+
+    sc = _team([_rover(0.0), _rover(24.0, anchor=False)],
+               noise=NOISE_FREE | {"sigma_range_m": 1e-4}, team={"sigma_rover_range_m": 1e-4})
+    out, _ = _export(tmp_path, sc, seed=2)
+    rec = read_pyfg(out)
+    np.testing.assert_allclose(rec.rover_z_m, rec.true_z_m, atol=1e-9)
+    opts = {"sigma_prior_m": 1e-3, "alone": False, "odometry_noise": "stated", "robust": False,
+            "odometry_scale": "fixed"}
+    ev = evaluate_team(rec, "ekf", **opts)
+    assert max(r.path_rmse_m for r in ev.rovers) < 0.006
+    assert ev.beacon_rmse_3d_m < 1e-3
+    flat = evaluate_team(replace(rec, rover_z_m=None, true_z_m=None, beacon_z_m=None), "ekf",
+                         **opts)
+    assert min(r.path_rmse_m for r in flat.rovers) > 0.5
+
+
+def test_team_variants_of_a_3d_recording_keep_each_robots_heights(tmp_path):
+    """The held-out-style variants of a 3-D team recording (a later start, each robot
+    dropped in turn, thinned ranges) keep every remaining robot's heights with its poses."""
+    from phalanx.datasets.team import team_variants
+    from phalanx.io.pyfg import read_pyfg
+
+    sc = _team([_rover(0.0, legs_m=70.0), _rover(24.0, legs_m=70.0, anchor=False),
+                _rover(-12.0, legs_m=70.0, anchor=False)])
+    out, _ = _export(tmp_path, sc, seed=1)
+    rec = read_pyfg(out)
+    variants = team_variants(rec)
+    assert len(variants) == 2 + 3 + 2  # 30 and 60 s late, each robot dropped, 2 thinned
+    for v in variants:
+        assert v.rover_z_m.shape == v.true_z_m.shape == (v.n_steps + 1, v.n_rovers)
+        for r, name in enumerate(v.robots):
+            src = rec.robots.index(name)
+            truth = v.rover_true_poses(r)
+            k = [int(np.flatnonzero((rec.team_true_poses[:, src] == p).all(axis=1))[-1])
+                 for p in truth[-3:]]
+            np.testing.assert_array_equal(v.true_z_m[v.rover_steps(r)[-3:], r],
+                                          rec.true_z_m[k, src])

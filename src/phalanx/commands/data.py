@@ -205,6 +205,10 @@ def _evaluate_team(args: argparse.Namespace, recording: Recording) -> int:
     per = "  ".join(f"L{b}: {num(e, '.3f')}" for b, e in zip(result.beacon_ids,
                                                           result.beacon_error_m, strict=True))
     print(f"landmark RMSE   {num(result.beacon_rmse_m, '.3f', unit='m')}   ({per})")
+    if recording.is_3d:
+        per_robot = " / ".join(num(r.path_rmse_3d_m, ".3f") for r in result.rovers)
+        print(f"3-D RMSE        robots {per_robot} m (the integrated heights)   landmarks "
+              f"{num(result.beacon_rmse_3d_m, '.3f', unit='m')}")
     print(f"ranges used     {result.n_ranges_used}  (rejected {result.n_ranges_rejected} of "
           f"{result.n_ranges})")
     print(f"wall time       {result.wall_time_s:.3f} s   ({result.time_per_range_us:.1f} us per "

@@ -72,7 +72,9 @@ class Recording:
     range_steps_given : (R,) the step of each range when the loader knows it exactly (a team
         recording: the later of the two poses' steps); ``None``: from the range times.
     beacon_z_m : (N,) the beacons' surveyed heights in a 3-D recording (``None``: 2-D).
-    true_z_m : (K+1,) the vehicle's true height at the steps (3-D; ``None``: 2-D).
+    true_z_m : (K+1,) the vehicle's true height at the steps (3-D; ``None``: 2-D); a
+        team's (K+1, R), every robot's at every team step (held between its own steps),
+        as ``rover_z_m``.
     rover_z_m : (K+1,) the vehicle's height as it knows it at the steps (3-D: its 3-D
         odometry integrated from the start pose, as :mod:`phalanx.io.pyfg` reads it); the
         estimators take it and the beacon heights as known
@@ -483,6 +485,9 @@ def rover_alone(recording: Recording, rover: int) -> Recording:
         team_true_poses=None,
         range_steps_given=own_step.astype(np.int64),
         notes=recording.notes + (f"robot {name} alone: its odometry and its beacon ranges",),
+        **({} if recording.rover_z_m is None or recording.true_z_m is None else {
+            "true_z_m": recording.true_z_m[steps, rover],
+            "rover_z_m": recording.rover_z_m[steps, rover]}),
     )
 
 

@@ -107,7 +107,9 @@ class RoverScore:
 
     ``path_rmse_m``: its joint-estimate position RMSE over its own poses;
     ``dead_reckoning_rmse_m``: its raw odometry's; ``alone_path_rmse_m``: the same
-    estimator on this rover alone (NaN when not run); ``n_poses``: its poses.
+    estimator on this rover alone (NaN when not run); ``n_poses``: its poses;
+    ``path_rmse_3d_m``: in a 3-D recording the joint-estimate RMSE with the height the
+    rover knows (its integrated 3-D odometry) against its true one (NaN: 2-D).
     """
 
     name: str
@@ -116,6 +118,7 @@ class RoverScore:
     dead_reckoning_rmse_m: float
     alone_path_rmse_m: float = math.nan
     alone_noise_factor: float = math.nan
+    path_rmse_3d_m: float = math.nan
 
 
 @dataclass(frozen=True)
@@ -126,7 +129,9 @@ class TeamEvaluation:
     ``beacon_error_m`` (N,) and ``beacon_rmse_m``: the final map against the survey;
     ``noise_factor``: the odometry-noise factor used (1 = stated); ``noise_nis_per_dof``:
     the matching EKF's NIS/dof at each of :data:`NOISE_FACTORS` (empty with the stated
-    noise; NaN where that run failed); ``stream`` what the joint estimator was fed.
+    noise; NaN where that run failed); ``stream`` what the joint estimator was fed;
+    ``beacon_rmse_3d_m``: in a 3-D recording the map's 3-D error (the beacons' surveyed
+    heights, or their height states with ``node_height = "state"``; NaN: 2-D).
     """
 
     recording: Recording
@@ -148,6 +153,7 @@ class TeamEvaluation:
     wall_time_s: float
     time_per_range_us: float
     options: dict[str, Any]
+    beacon_rmse_3d_m: float = math.nan
 
     def summary(self) -> dict[str, Any]:
         """Flat values for printing and JSON (NaN as None)."""
@@ -165,8 +171,10 @@ class TeamEvaluation:
             "rovers": {r.name: {"n_poses": r.n_poses, "path_rmse_m": clean(r.path_rmse_m),
                                 "dead_reckoning_rmse_m": clean(r.dead_reckoning_rmse_m),
                                 "alone_path_rmse_m": clean(r.alone_path_rmse_m),
-                                "alone_noise_factor": clean(r.alone_noise_factor)}
+                                "alone_noise_factor": clean(r.alone_noise_factor),
+                                "path_rmse_3d_m": clean(r.path_rmse_3d_m)}
                        for r in self.rovers},
+            "beacon_rmse_3d_m": clean(self.beacon_rmse_3d_m),
             "noise_factor": self.noise_factor,
             "noise_nis_per_dof": {f"{f:g}": clean(v) for f, v in zip(
                 NOISE_FACTORS, self.noise_nis_per_dof, strict=False)},
@@ -391,8 +399,12 @@ def evaluate_team(
                                               user, noise, robust, odometry_scale, factors,
                                               mode, init_options)
         name = recording.robots[r] if recording.robots else str(r)
+        err_3d = math.nan
+        if recording.true_z_m is not None and recording.rover_z_m is not None:
+            err_3d = _rmse(np.hypot(err, recording.rover_z_m[steps, r]
+                                    - recording.true_z_m[steps, r]))
         scores.append(RoverScore(name, int(steps.size), _rmse(err), _rmse(dr), alone_rmse,
-                                 alone_factor))
+                                 alone_factor, err_3d))
         est_all.append(est[:, :2])
         true_all.append(truth[:, :2])
     ids = tuple(int(b) for b in recording.beacon_ids)
@@ -400,6 +412,10 @@ def evaluate_team(
     xy = np.array([output.final.node_xy[slot[b]] if b in slot else [np.nan, np.nan]
                    for b in ids]).reshape(-1, 2)
     beacon_err = np.linalg.norm(xy - recording.beacon_xy, axis=1)
+    beacon_3d = math.nan
+    if recording.beacon_z_m is not None and output.final.node_z_m is not None:
+        z = np.array([output.final.node_z_m[slot[b]] if b in slot else np.nan for b in ids])
+        beacon_3d = _rmse(np.hypot(beacon_err, z - recording.beacon_z_m))
     pooled = np.linalg.norm(np.concatenate(est_all) - np.concatenate(true_all), axis=1)
     return TeamEvaluation(
         recording=recording, estimator=estimator, mode=mode, stream=stream,
@@ -410,6 +426,7 @@ def evaluate_team(
         n_ranges_used=output.n_ranges_used,
         n_ranges_rejected=output.n_ranges_rejected, wall_time_s=wall,
         time_per_range_us=1e6 * wall / max(n_ranges, 1), options=opts,
+        beacon_rmse_3d_m=beacon_3d,
     )
 
 
@@ -450,7 +467,17 @@ def drop_robot(recording: Recording, rover: int) -> Recording:
         start_poses=recording.start_poses[others].copy(),
         team_true_poses=recording.team_true_poses[rows][:, others],
         range_steps_given=np.where(steps >= 0, new_step[np.maximum(steps, 0)], -1),
-        notes=(*recording.notes, f"robot {recording.robots[rover]} dropped"))
+        notes=(*recording.notes, f"robot {recording.robots[rover]} dropped"),
+        **_heights_at(recording, rows, others))
+
+
+def _heights_at(recording: Recording, rows: Any, rovers: Any = slice(None)) -> dict[str, Any]:
+    """A 3-D team recording's heights (K+1, R) at team steps ``rows`` of ``rovers`` (none
+    for a 2-D one): what a variant keeps of them."""
+    if recording.rover_z_m is None or recording.true_z_m is None:
+        return {}
+    return {"rover_z_m": recording.rover_z_m[rows][:, rovers],
+            "true_z_m": recording.true_z_m[rows][:, rovers]}
 
 
 def team_later_start(recording: Recording, start_s: float) -> Recording:
@@ -474,7 +501,8 @@ def team_later_start(recording: Recording, start_s: float) -> Recording:
         range_to=recording.range_to[keep], range_m=recording.range_m[keep],
         odometry_rover=recording.rovers_of_steps[k:].copy(), start_poses=truth[k].copy(),
         team_true_poses=truth[k:], range_steps_given=steps[keep] - k,
-        notes=(*recording.notes, f"started {start_s:g} s late (team step {k})"))
+        notes=(*recording.notes, f"started {start_s:g} s late (team step {k})"),
+        **_heights_at(recording, slice(k, None)))
 
 
 def thin_ranges(recording: Recording, every: int) -> Recording:

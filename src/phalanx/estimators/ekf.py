@@ -463,16 +463,18 @@ def _reach_terms(setup: EstimatorSetup, xy: FloatArray, bearing: float, range_m:
 
 def check_node_height(estimator: str, node_height: str, setup: EstimatorSetup) -> None:
     """Refuse ``node_height = "state"`` where there is no height to estimate (flat ground
-    without known heights: the 2-D model) or for a team (one rover only so far)."""
+    without known heights: the 2-D model) or for a team without a map (a team's rovers
+    take their heights from the map; a 3-D recording's known heights are one rover's)."""
     if node_height != "state":
         return
     if not setup.lifted:
         raise ConfigError(f"estimator '{estimator}': node_height = 'state' needs 3-D ranges "
                           "(a [terrain] section or a 3-D recording); on flat ground nodes "
                           "have no height")
-    if setup.n_rovers > 1:
-        raise ConfigError(f"estimator '{estimator}': node_height = 'state' is built for one "
-                          f"rover; this setup has {setup.n_rovers}")
+    if setup.n_rovers > 1 and setup.terrain is None:
+        raise ConfigError(f"estimator '{estimator}': node_height = 'state' for a team needs "
+                          f"the map ([terrain]); this setup has {setup.n_rovers} rovers and "
+                          "none")
 
 
 def ground_height(setup: EstimatorSetup, xy: FloatArray, step: int = 0

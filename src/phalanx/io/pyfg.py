@@ -13,7 +13,7 @@ Names are one letter and an index: ``A12`` is pose 12 of robot ``A``, ``L3`` lan
 (``L`` is reserved for landmarks). In recorded files the vertex values are the ground
 truth.
 
-Supported here: any number of robots (any letter but ``L``) in 2-D, each robot's odometry
+Supported here: any number of robots (any letter but ``L``) in 2-D or 3-D, each robot's odometry
 between its consecutive poses, ranges pose-landmark, pose-pose of two robots and
 landmark-landmark; a range between two poses of the same robot is rejected (it says nothing
 about the map). Several robots form a team (:attr:`~phalanx.datasets.Recording.n_rovers`):
@@ -21,9 +21,12 @@ robots in letter order are rovers ``0, 1, ...``, their steps interleave by time,
 between two robots' poses attaches to the later of the two poses' steps (the first robot
 named measures). ``VERTEX_SE2:PRIOR`` on the first pose is
 accepted and ignored (the first vertex is the start pose); ``VERTEX_XY:PRIOR`` is accepted
-and ignored (deployed mode draws its priors from the landmark truth). Everything else
-(``VERTEX_SE3:QUAT``, ``VERTEX_XYZ``, ``EDGE_SE3:QUAT``, ``EDGE_SE2_XY``, loop closures,
-unknown records) raises :class:`~phalanx.errors.DataError` naming the line.
+and ignored (deployed mode draws its priors from the landmark truth). A 3-D file
+(``VERTEX_SE3:QUAT``, ``VERTEX_XYZ``, ``EDGE_SE3:QUAT``) gives every robot its planar
+odometry and the heights it knows from its integrated 3-D odometry (:func:`_planar_edges`;
+a team's per robot at every team step), the landmarks their surveyed heights. Everything
+else (``EDGE_SE2_XY``, ``EDGE_SE3_XYZ``, loop closures, unknown records) raises
+:class:`~phalanx.errors.DataError` naming the line.
 
 Odometry conversion. ``EDGE_SE2`` between poses ``k-1`` and ``k`` gives the motion in the
 frame of pose ``k-1``. phalanx's unicycle step moves ``v dt`` along the heading it starts
@@ -284,7 +287,8 @@ def _robot_track(path: Path, robot: _Robot, label: str, notes: list[str]) -> dic
 
 
 def read_pyfg(path: str | Path, sigma_range_m: float | None = None) -> Recording:
-    """Read a 2-D pyfg file, one robot or several, as a :class:`~phalanx.datasets.Recording`.
+    """Read a pyfg file, 2-D or 3-D, one robot or several, as a
+    :class:`~phalanx.datasets.Recording`.
 
     Several robots become a team (:attr:`Recording.n_rovers` > 1): robots in letter order
     are rovers ``0, 1, ...``; their steps interleave by time; a range between two robots'
@@ -412,10 +416,7 @@ def read_pyfg(path: str | Path, sigma_range_m: float | None = None) -> Recording
                         "recording needs the robot's poses)")
     letters = sorted(robots)
     team = len(letters) > 1
-    if dimension == 3 and team:
-        raise DataError(f"{path}: a 3-D recording of {len(letters)} robots "
-                        f"({', '.join(letters)}): 3-D is supported for one robot")
-    known_z = _planar_edges(robots[letters[0]]) if dimension == 3 else {}
+    known_z = [_planar_edges(robots[a]) for a in letters] if dimension == 3 else []
     tracks = [_robot_track(path, robots[a], f"robot {a}: " if team else "", notes)
               for a in letters]
     # the team's steps: every robot's own steps merged by time (stable: robot order on ties)
@@ -502,18 +503,27 @@ def read_pyfg(path: str | Path, sigma_range_m: float | None = None) -> Recording
         start_poses=start_poses,
         team_true_poses=held,
         range_steps_given=r_steps[by_step],
-        **(_heights_3d(robots[letters[0]], tracks[0], known_z, beacon_ids, landmark_z)
-           if dimension == 3 else {}),
+        **(_heights_3d([robots[a] for a in letters], tracks, step_of, known_z, beacon_ids,
+                       landmark_z) if dimension == 3 else {}),
     )
 
 
-def _heights_3d(robot: _Robot, track: dict[str, Any], known_z: dict[int, float],
-                beacon_ids: IntArray, landmark_z: dict[int, float]) -> dict[str, FloatArray]:
-    """The :class:`Recording` height fields of a one-robot 3-D file: true and known
-    (integrated) heights at the steps, the beacons' surveyed heights."""
-    poses = [int(k) for k in track["pose_index"]]
-    return {"true_z_m": np.array([robot.z[k] for k in poses]),
-            "rover_z_m": np.array([known_z[k] for k in poses]),
+def _heights_3d(robots: list[_Robot], tracks: list[dict[str, Any]], step_of: list[IntArray],
+                known_z: list[dict[int, float]], beacon_ids: IntArray,
+                landmark_z: dict[int, float]) -> dict[str, FloatArray]:
+    """The :class:`Recording` height fields of a 3-D file: true and known (integrated)
+    heights at the steps (K+1,), or for a team at every team step per robot (K+1, R), held
+    between its own steps; the beacons' surveyed heights."""
+    n_steps = int(max(s[-1] for s in step_of)) + 1
+    true_z, own_z = [], []
+    for robot, track, steps, known in zip(robots, tracks, step_of, known_z, strict=True):
+        poses = [int(k) for k in track["pose_index"]]
+        held = np.searchsorted(steps, np.arange(n_steps), side="right") - 1
+        true_z.append(np.array([robot.z[k] for k in poses])[held])
+        own_z.append(np.array([known[k] for k in poses])[held])
+    team = len(robots) > 1
+    return {"true_z_m": np.stack(true_z, axis=1) if team else true_z[0],
+            "rover_z_m": np.stack(own_z, axis=1) if team else own_z[0],
             "beacon_z_m": np.array([landmark_z[int(b)] for b in beacon_ids], dtype=float)}
 
 
@@ -529,45 +539,60 @@ def _team_letters(n: int, first: str = "A") -> list[str]:
     return letters[:n]
 
 
-def _tracks(result: Any, robot: str) -> list[tuple[str, IntArray, FloatArray, float, float]]:
-    """Per rover: its letter, its own steps (team steps), true poses at them and the
+@dataclass(frozen=True)
+class _Track:
+    """One rover of a simulation as written: its letter, its own steps (team steps), its
+    true poses (K_r+1, 3) and ground heights (K_r+1,; ``None`` flat) at them, and the
     odometry sigmas the estimator is told (speed m/s, turn rate rad/s)."""
-    if hasattr(result.truth, "rover_steps"):  # a team (phalanx.simulation.team)
+
+    letter: str
+    steps: IntArray
+    poses: FloatArray
+    ground_z_m: FloatArray | None
+    sigma_speed_mps: float
+    sigma_turn_rate_radps: float
+
+
+def _tracks(result: Any, robot: str) -> tuple[list[_Track], Any]:
+    """Every rover's :class:`_Track` and the estimator setup of the run (its map)."""
+    truth = result.truth
+    if hasattr(truth, "rover_steps"):  # a team (phalanx.simulation.team)
         from phalanx.simulation.team import team_setup
 
-        truth = result.truth
         setup = team_setup(result.scenario, truth, truth.start_poses)
-        return [(letter, truth.rover_steps[r], truth.rover_poses(r), *setup.odometry_sigmas(r))
-                for r, letter in enumerate(_team_letters(truth.n_rovers, robot))]
+        z = truth.rover_z_m
+        return [_Track(letter, truth.rover_steps[r], truth.rover_poses(r),
+                       None if z is None else z[truth.rover_steps[r], r],
+                       *setup.odometry_sigmas(r))
+                for r, letter in enumerate(_team_letters(truth.n_rovers, robot))], setup
     from phalanx.simulation.run import estimator_setup
 
-    setup = estimator_setup(result.scenario, result.truth)
-    poses = result.truth.rover_poses
-    return [(robot, np.arange(poses.shape[0]), poses, setup.sigma_speed_mps,
-             setup.sigma_turn_rate_radps)]
+    setup = estimator_setup(result.scenario, truth)
+    poses = truth.rover_poses
+    return [_Track(robot, np.arange(poses.shape[0]), poses, truth.rover_z_m,
+                   setup.sigma_speed_mps, setup.sigma_turn_rate_radps)], setup
 
 
-def _lines_2d(result: Any, tracks: list[tuple[str, IntArray, FloatArray, float, float]]
-              ) -> list[str]:
+def _lines_2d(result: Any, tracks: list[_Track]) -> list[str]:
     """The vertex and odometry records of a flat simulation (``VERTEX_SE2``, ``EDGE_SE2``)."""
     stream, times = result.stream, result.stream.times_s
     lines: list[str] = []
-    for letter, steps, poses, _, _ in tracks:
-        for k in range(poses.shape[0]):
-            x, y, th = poses[k]
-            lines.append(f"VERTEX_SE2 {_fmt(times[steps[k]])} {letter}{k} {_fmt(x)} {_fmt(y)} "
-                         f"{_fmt(th)}")
+    for tr in tracks:
+        for k in range(tr.poses.shape[0]):
+            x, y, th = tr.poses[k]
+            lines.append(f"VERTEX_SE2 {_fmt(times[tr.steps[k]])} {tr.letter}{k} {_fmt(x)} "
+                         f"{_fmt(y)} {_fmt(th)}")
     for node in sorted(stream.node_ids):
         x, y = result.truth.node_xy[node]
         lines.append(f"VERTEX_XY L{node} {_fmt(x)} {_fmt(y)}")
-    for letter, steps, poses, sigma_v, sigma_w in tracks:
-        for k in range(1, poses.shape[0]):
-            t, dt, v, w = stream.odometry[steps[k] - 1]
-            var_xy = (sigma_v * dt) ** 2
-            var_th = (sigma_w * dt) ** 2
+    for tr in tracks:
+        for k in range(1, tr.poses.shape[0]):
+            t, dt, v, w = stream.odometry[tr.steps[k] - 1]
+            var_xy = (tr.sigma_speed_mps * dt) ** 2
+            var_th = (tr.sigma_turn_rate_radps * dt) ** 2
             cov = [var_xy, 0.0, 0.0, var_xy, 0.0, var_th]
             lines.append(
-                f"EDGE_SE2 {_fmt(t)} {letter}{k - 1} {letter}{k} {_fmt(v * dt)} 0.0 "
+                f"EDGE_SE2 {_fmt(t)} {tr.letter}{k - 1} {tr.letter}{k} {_fmt(v * dt)} 0.0 "
                 f"{_fmt(w * dt)} " + " ".join(_fmt(c) for c in cov)
             )
     return lines
@@ -579,41 +604,42 @@ def _upper_triangle(diagonal: list[float]) -> list[float]:
     return [diagonal[i] if i == j else 0.0 for i in range(n) for j in range(i, n)]
 
 
-def _lines_3d(result: Any, track: tuple[str, IntArray, FloatArray, float, float]
-              ) -> list[str]:
-    """The vertex and odometry records of one rover on terrain (``VERTEX_SE3:QUAT``,
-    ``VERTEX_XYZ``, ``EDGE_SE3:QUAT``): the antennas' true positions (the ground height plus
-    the antenna height, so that every range is the distance between its two vertices), the
-    rover's attitude from its heading and the slope along it (no roll), and per step the
-    odometry's distance along the body's x axis (along the ground) with the relative
-    rotation of the turn and the change of pitch, as an IMU-aided odometry reports it."""
-    from phalanx.simulation.run import estimator_setup
-
-    setup = estimator_setup(result.scenario, result.truth)
+def _lines_3d(result: Any, tracks: list[_Track], setup: Any) -> list[str]:
+    """The vertex and odometry records of a run on terrain, one rover or a team
+    (``VERTEX_SE3:QUAT``, ``VERTEX_XYZ``, ``EDGE_SE3:QUAT``): the antennas' true positions
+    (the ground height plus the antenna height, so that every range is the distance between
+    its two vertices), each rover's attitude from its heading and the slope along it (no
+    roll), and per step the odometry's distance along the body's x axis (along the ground)
+    with the relative rotation of the turn and the change of pitch, as an IMU-aided
+    odometry reports it."""
     truth, stream, times = result.truth, result.stream, result.stream.times_s
     if setup.terrain is None:
         raise DataError("3-D pyfg export needs the run's terrain (the scenario's [terrain])")
-    letter, steps, poses, sigma_v, sigma_w = track
     antenna = setup.antenna_height_m
-    u = np.column_stack([np.cos(poses[:, 2]), np.sin(poses[:, 2])])
-    pitch = np.arctan(np.sum(setup.terrain.gradient(poses[:, :2]) * u, axis=1))
+    pitches = []
     lines: list[str] = []
-    for k in range(poses.shape[0]):
-        x, y, th = poses[k]
-        quat = " ".join(_fmt(q) for q in _quaternion(_attitude(th, pitch[k])))
-        lines.append(f"VERTEX_SE3:QUAT {_fmt(times[steps[k]])} {letter}{k} {_fmt(x)} {_fmt(y)} "
-                     f"{_fmt(truth.rover_z_m[k] + antenna)} {quat}")
+    for tr in tracks:
+        u = np.column_stack([np.cos(tr.poses[:, 2]), np.sin(tr.poses[:, 2])])
+        pitch = np.arctan(np.sum(setup.terrain.gradient(tr.poses[:, :2]) * u, axis=1))
+        pitches.append(pitch)
+        for k in range(tr.poses.shape[0]):
+            x, y, th = tr.poses[k]
+            quat = " ".join(_fmt(q) for q in _quaternion(_attitude(th, pitch[k])))
+            lines.append(f"VERTEX_SE3:QUAT {_fmt(times[tr.steps[k]])} {tr.letter}{k} {_fmt(x)} "
+                         f"{_fmt(y)} {_fmt(tr.ground_z_m[k] + antenna)} {quat}")
     for node in sorted(stream.node_ids):
         x, y = truth.node_xy[node]
         lines.append(f"VERTEX_XYZ L{node} {_fmt(x)} {_fmt(y)} "
                      f"{_fmt(truth.node_z_m[node] + antenna)}")
-    for k in range(1, poses.shape[0]):
-        t, dt, v, w = stream.odometry[steps[k] - 1]
-        rel = _attitude(0.0, pitch[k - 1]).T @ _attitude(w * dt, pitch[k])
-        quat = " ".join(_fmt(q) for q in _quaternion(rel))
-        cov = _upper_triangle([(sigma_v * dt) ** 2] * 3 + [(sigma_w * dt) ** 2] * 3)
-        lines.append(f"EDGE_SE3:QUAT {_fmt(t)} {letter}{k - 1} {letter}{k} {_fmt(v * dt)} 0.0 "
-                     f"0.0 {quat} " + " ".join(_fmt(c) for c in cov))
+    for tr, pitch in zip(tracks, pitches, strict=True):
+        for k in range(1, tr.poses.shape[0]):
+            t, dt, v, w = stream.odometry[tr.steps[k] - 1]
+            rel = _attitude(0.0, pitch[k - 1]).T @ _attitude(w * dt, pitch[k])
+            quat = " ".join(_fmt(q) for q in _quaternion(rel))
+            cov = _upper_triangle([(tr.sigma_speed_mps * dt) ** 2] * 3
+                                  + [(tr.sigma_turn_rate_radps * dt) ** 2] * 3)
+            lines.append(f"EDGE_SE3:QUAT {_fmt(t)} {tr.letter}{k - 1} {tr.letter}{k} "
+                         f"{_fmt(v * dt)} 0.0 0.0 {quat} " + " ".join(_fmt(c) for c in cov))
     return lines
 
 
@@ -626,7 +652,7 @@ def write_pyfg(result: SimulationResult | TeamSimulationResult, path: str | Path
     result : from :func:`phalanx.simulate`, or a team's from
         :func:`phalanx.simulation.team.simulate_team` (robots ``A, B, ...``, ranges between
         rovers as pose-pose ``EDGE_RANGE``). A run on terrain is written in 3-D
-        (``VERTEX_SE3:QUAT``, ``VERTEX_XYZ``, ``EDGE_SE3:QUAT``; one rover).
+        (``VERTEX_SE3:QUAT``, ``VERTEX_XYZ``, ``EDGE_SE3:QUAT``; one rover or a team).
     path : output file (written atomically).
     robot : the (first) robot's letter (not ``L``).
 
@@ -637,17 +663,17 @@ def write_pyfg(result: SimulationResult | TeamSimulationResult, path: str | Path
     if not (len(robot) == 1 and robot.isupper() and robot != "L"):
         raise DataError(f"robot letter must be one capital letter other than L, got '{robot}'")
     stream = result.stream
-    tracks = _tracks(result, robot)
-    if getattr(result.truth, "rover_z_m", None) is not None:  # a team has no heights yet
-        lines = _lines_3d(result, tracks[0])
+    tracks, setup = _tracks(result, robot)
+    if result.truth.rover_z_m is not None:
+        lines = _lines_3d(result, tracks, setup)
     else:
         lines = _lines_2d(result, tracks)
 
     def name(member: int, step: int) -> str:
         if member >= 0:
             return f"L{member}"
-        letter, steps = tracks[-1 - member][:2]
-        return f"{letter}{int(np.searchsorted(steps, step, side='right')) - 1}"
+        tr = tracks[-1 - member]
+        return f"{tr.letter}{int(np.searchsorted(tr.steps, step, side='right')) - 1}"
 
     for step, member, other, t, r, sigma in zip(
         stream.range_step, stream.range_member, stream.range_other, stream.range_t_s,

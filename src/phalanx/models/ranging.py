@@ -175,7 +175,7 @@ class MemberHeights:
     Attributes
     ----------
     rover_m : the rover's height, one value or (K+1,) per step (step ``k`` after ``k``
-        odometry steps).
+        odometry steps); a team's (K+1, R), rover ``r`` (member ``-1 - r``) in column ``r``.
     node_m : every node's height, one value or ``{node id: height}`` (a node not in the
         mapping: ``default_node_m``).
     default_node_m : height of a node missing from ``node_m``.
@@ -190,7 +190,10 @@ class MemberHeights:
         members = np.asarray(members, dtype=np.int64)
         steps = np.asarray(steps, dtype=np.int64)
         rover = np.asarray(self.rover_m, dtype=float)
-        rover_z = rover[steps] if rover.ndim else np.full(steps.shape, float(rover))
+        if rover.ndim == 2:  # a team: each rover member's own column
+            rover_z = rover[steps, np.clip(-1 - members, 0, rover.shape[1] - 1)]
+        else:
+            rover_z = rover[steps] if rover.ndim else np.full(steps.shape, float(rover))
         if isinstance(self.node_m, Mapping):
             table = self.node_m
             node_z = np.array([table.get(int(m), self.default_node_m) for m in members],
