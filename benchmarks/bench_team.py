@@ -207,7 +207,8 @@ def terrain_team(path: str, estimators: str, seeds: int) -> None:
     """A team scenario on its terrain, the same flat (``terrain`` removed) and with antennas
     8 m tall (the same map and ground motion, the rim no longer blocking): per estimator the
     mean, median and range over ``seeds`` of the pooled rover RMSE, the node RMSE (horizontal
-    and 3-D), the map NEES and the ranges used, with wall and CPU time per run."""
+    and 3-D), the map NEES, the rovers' mean pose NEES (3 dof) and the ranges used, with wall
+    and CPU time per run."""
     from phalanx.scenario import load_scenario
     from phalanx.simulation.team import simulate_team
 
@@ -225,6 +226,7 @@ def terrain_team(path: str, estimators: str, seeds: int) -> None:
                     "node RMSE": [r.node_rmse_m for r in m],
                     "node 3-D": [r.node_rmse_3d_m or np.nan for r in m],
                     "map NEES": [r.map_nees for r in m],
+                    "rover NEES": [float(np.mean(r.rover_nees_mean)) for r in m],
                     "ranges": [r.n_ranges_used for r in m]}
             text = "  ".join(f"{k} {np.mean(v):.3f} / {np.median(v):.3f} "
                              f"({min(v):.3f}-{max(v):.3f})" for k, v in cols.items())

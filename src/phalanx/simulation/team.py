@@ -264,7 +264,7 @@ def _line_of_sight(terrain: Terrain, pos: FloatArray, mask: BoolArray, n_rovers:
     """(S, m, m) line of sight of the member pairs that ``mask`` asks at each ranging step,
     members at ``pos`` (S, m, 3) (rovers first, then nodes): each node-node pair once (nodes
     are static), each pair with a rover once per step; the segment runs from the member
-    listed first (the order of the single rover's :func:`phalanx.simulation.truth._visible`).
+    listed first (the single rover's order: :func:`phalanx.simulation.truth._ranges`).
     """
     m = mask.shape[1]
     seen = np.ones(mask.shape, dtype=bool)
