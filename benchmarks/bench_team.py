@@ -8,6 +8,7 @@ on the same machine, and compare ``default_ekf_us_per_range``).
         [--smoother-poses 2500 --smoother-estimators "ekf,isam2,isam2(fixed_lag_s=30),batch"
          --smoother-rovers 1,2,4 --smoother-seed 5]
         [--tiers PATH --tiers-estimators ekf,isam2 --tiers-seeds 0-4]
+        [--tiers-start-prior PATH]
         [--lane-crb 1x2500:40,2x2500:30]
         [--terrain docs/examples/team_crater.toml --terrain-estimators ekf,ukf,isam2
          --terrain-seeds 10]
@@ -234,6 +235,54 @@ def terrain_team(path: str, estimators: str, seeds: int) -> None:
                   f"{wall / seeds:.2f} s wall, {cpu / seeds:.2f} s CPU per run", flush=True)
 
 
+def tiers_start_prior(path: str) -> None:
+    """What keeps the matching's NIS below 1 on the later starts of a team recording: the
+    joint EKF's NIS/dof at odometry-noise factors 1 .. 1/256 with the defaults and with one
+    prior at a time narrowed to what the variant knows (every rover starts at its true pose:
+    start std 0.1 mm / 0.01 mrad, or the heading's alone; the landmark prior 5 cm; the
+    odometry scale fixed), then the default evaluation with each start prior: picked factor,
+    per robot joint / dead reckoning (seed 0)."""
+    from dataclasses import replace
+
+    from phalanx.datasets import load_recording
+    from phalanx.datasets.evaluate import RealDataNoise
+    from phalanx.datasets.recording import remove_standstill_biases
+    from phalanx.datasets.team import (
+        _joint_run,
+        _scale_reference,
+        evaluate_team,
+        team_later_start,
+    )
+
+    rec = load_recording(path)
+    base = RealDataNoise()
+    pinned = replace(base, sigma_start_xy_m=1e-4, sigma_start_heading_rad=1e-5)
+    heading = replace(base, sigma_start_heading_rad=1e-5)
+    priors = {"defaults": (base, 1.0, "state"), "start pinned": (pinned, 1.0, "state"),
+              "heading pinned": (heading, 1.0, "state"),
+              "landmark prior 0.05 m": (base, 0.05, "state"), "scale fixed": (base, 1.0, "fixed")}
+    factors = (1.0, 0.25, 0.0625, 0.015625, 0.00390625)
+    cases = {"full": rec, "30 s late": team_later_start(rec, 30.0),
+             "60 s late": team_later_start(rec, 60.0)}
+    print("recording   prior                  NIS/dof at factors " + " ".join(
+        f"{f:g}" for f in factors))
+    for label, r in cases.items():
+        used, opts = remove_standstill_biases(r), _scale_reference(r, "ekf", {}, True)
+        for name, (noise, prior_m, scale) in priors.items():
+            nis = []
+            for f in factors:
+                out = _joint_run(used, "ekf", prior_m, 0, opts, noise, True, scale, f)[0]
+                nis.append(float(out.nis.sum() / out.nis_dof.sum()))
+            print(f"{label:<11} {name:<22} " + " ".join(f"{v:.3f}" for v in nis), flush=True)
+    for label, r in cases.items():
+        for name in ("defaults", "start pinned", "heading pinned"):
+            ev = evaluate_team(r, "ekf", noise=priors[name][0], alone=False)
+            met = all(x.path_rmse_m < x.dead_reckoning_rmse_m for x in ev.rovers)
+            print(f"{label:<11} {name:<15} factor {ev.noise_factor:.4g}  " + "  ".join(
+                f"{x.name} {x.path_rmse_m:.3f}/{x.dead_reckoning_rmse_m:.3f}"
+                for x in ev.rovers) + f"  goal {met}", flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=5)
@@ -254,6 +303,9 @@ def main() -> None:
                          "../shared/data/tiers/tiers.pyfg) and its held-out-style variants")
     ap.add_argument("--tiers-estimators", default="ekf")
     ap.add_argument("--tiers-seeds", default="0-4", help="seeds FIRST-LAST")
+    ap.add_argument("--tiers-start-prior", default="",
+                    help="also what keeps the matching's NIS low on the later starts of this "
+                         "team recording (the start, landmark and scale priors)")
     ap.add_argument("--terrain", default="",
                     help="also this team scenario on its terrain, flat and with tall antennas "
                          "(e.g. docs/examples/team_crater.toml)")
@@ -275,6 +327,8 @@ def main() -> None:
     if args.tiers:
         first, last = (int(v) for v in args.tiers_seeds.split("-"))
         tiers_variants(args.tiers, args.tiers_estimators, range(first, last + 1))
+    if args.tiers_start_prior:
+        tiers_start_prior(args.tiers_start_prior)
     if args.terrain:
         terrain_team(args.terrain, args.terrain_estimators, args.terrain_seeds)
 

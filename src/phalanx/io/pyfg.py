@@ -619,6 +619,7 @@ def _lines_3d(result: Any, tracks: list[_Track], setup: Any) -> list[str]:
     pitches = []
     lines: list[str] = []
     for tr in tracks:
+        assert tr.ground_z_m is not None  # a run on terrain has its heights
         u = np.column_stack([np.cos(tr.poses[:, 2]), np.sin(tr.poses[:, 2])])
         pitch = np.arctan(np.sum(setup.terrain.gradient(tr.poses[:, :2]) * u, axis=1))
         pitches.append(pitch)

@@ -127,8 +127,8 @@ class TeamMetrics:
                     f"rover{r}_nees_mean": n}
         if self.rover_rmse_3d_m is not None:
             out |= {f"rover{r}_rmse_3d_m": e for r, e in enumerate(self.rover_rmse_3d_m)}
-            out |= {"pooled_rover_rmse_3d_m": self.pooled_rover_rmse_3d_m,  # type: ignore[dict-item]
-                    "node_rmse_3d_m": self.node_rmse_3d_m}  # type: ignore[dict-item]
+            out["pooled_rover_rmse_3d_m"] = _or_nan(self.pooled_rover_rmse_3d_m)
+            out["node_rmse_3d_m"] = _or_nan(self.node_rmse_3d_m)
         return out
 
 
@@ -207,7 +207,8 @@ def _team_ranges(
     above the ground, and a link whose line of sight the ground blocks (rover-node,
     node-node and rover-rover alike) is dropped or NLOS (``terrain.blocked``), as for one
     rover (:func:`phalanx.simulation.truth._ranges`): the NLOS excess is drawn last."""
-    noise, ranging, team = scenario.noise, scenario.ranging, scenario.team
+    noise, ranging, team, config = scenario.noise, scenario.ranging, scenario.team, \
+        scenario.terrain
     n_rov = held.shape[1]
     node_order = np.argsort(node_step, kind="stable")
     members = np.concatenate([[rover_member(r) for r in range(n_rov)], node_order])
@@ -216,8 +217,8 @@ def _team_ranges(
     pos = np.zeros((steps.shape[0], m, 2 if heights is None else 3))
     pos[:, :n_rov, :2] = held[steps, :, :2]
     pos[:, n_rov:, :2] = node_xy[node_order][None]
-    if heights is not None:
-        lift = scenario.terrain.antenna_height_m  # type: ignore[union-attr]
+    if heights is not None and config is not None:
+        lift = config.antenna_height_m
         pos[:, :n_rov, 2] = heights[0][steps] + lift
         pos[:, n_rov:, 2] = heights[1][node_order][None] + lift
     present = np.ones((steps.shape[0], m), dtype=bool)
@@ -231,10 +232,9 @@ def _team_ranges(
     if not team.rover_to_rover:
         mask &= ~both
     blocked = None
-    if terrain is not None:
-        config = scenario.terrain
-        seen = _line_of_sight(terrain, pos, mask, n_rov, config.clearance_m)  # type: ignore[union-attr]
-        if config.blocked == "drop":  # type: ignore[union-attr]
+    if terrain is not None and config is not None:
+        seen = _line_of_sight(terrain, pos, mask, n_rov, config.clearance_m)
+        if config.blocked == "drop":
             mask &= seen
         else:
             blocked = ~seen
@@ -248,9 +248,8 @@ def _team_ranges(
     if noise.range_outlier_probability > 0.0:
         hit = rng.random(s_idx.shape[0]) < noise.range_outlier_probability
         value = value + hit * rng.exponential(noise.range_outlier_mean_m, s_idx.shape[0])
-    if blocked is not None:
-        excess = config.nlos_bias_m + rng.exponential(config.nlos_tail_mean_m,  # type: ignore[union-attr]
-                                                      s_idx.shape[0])
+    if blocked is not None and config is not None:
+        excess = config.nlos_bias_m + rng.exponential(config.nlos_tail_mean_m, s_idx.shape[0])
         value = value + blocked[s_idx, a_idx, b_idx] * excess
     # a member's group never mixes sigmas: rover-to-rover ranges after its node ranges
     order = np.lexsort((b_idx, rover_pair, a_idx, s_idx))
@@ -482,6 +481,10 @@ def alone_rover_rmse(truth: TeamTruth, stream: EventStream, setup: EstimatorSetu
         true = truth.team_poses[truth.rover_steps[r], r]
         out.append(_rmse(np.linalg.norm(pose[:, :2] - true[:, :2], axis=1)))
     return tuple(out)
+
+
+def _or_nan(value: float | None) -> float:
+    return math.nan if value is None else value
 
 
 def _rmse(err: FloatArray) -> float:
