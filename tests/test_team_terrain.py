@@ -337,3 +337,36 @@ def test_team_variants_of_a_3d_recording_keep_each_robots_heights(tmp_path):
                  for p in truth[-3:]]
             np.testing.assert_array_equal(v.true_z_m[v.rover_steps(r)[-3:], r],
                                           rec.true_z_m[k, src])
+
+
+def test_team_crater_example_simulates_on_its_hillshade(tmp_path, capsys):
+    """``phalanx simulate docs/examples/team_crater.toml``: the joint EKF per rover with its
+    3-D errors, the map on the crater's hillshade with the node links (some blocked)."""
+    from pathlib import Path
+
+    from phalanx.cli import main
+
+    example = Path(__file__).resolve().parents[1] / "docs" / "examples" / "team_crater.toml"
+    assert main(["simulate", str(example), "--seed", "1", "--out", str(tmp_path)]) == 0
+    printed = capsys.readouterr().out
+    assert "team of 2" in printed and "(terrain crater)" in printed
+    summary = __import__("json").loads((tmp_path / "summary.json").read_text())
+    assert summary["node_rmse_3d_m"] >= summary["node_rmse_m"] > 0
+    assert summary["rover0_rmse_3d_m"] >= summary["rover0_rmse_m"] > 0
+    assert (tmp_path / "map.png").exists()
+    from phalanx.commands.simulate import _team_ground
+    from phalanx.plots.team import team_figures
+    from phalanx.scenario import load_scenario
+
+    res = simulate_team(load_scenario(example), seed=1)
+    truth, out = res.truth, res.output
+    ground = _team_ground(res)
+    assert ground is not None and (~ground.node_seen).any() and ground.node_seen.any()
+    fig = team_figures("t", ["south", "north"], res.stream, out.team_pose, truth.rover_steps,
+                       [truth.rover_poses(r) for r in range(2)], [None, None], truth.node_xy,
+                       out.final.node_xy, out.final.node_covs(), ground)["map"]
+    ax = fig.axes[0]
+    labels = [c.get_label() for c in ax.collections]
+    assert ax.images and "node-node link blocked" in labels and "node-node link in sight" in labels
+    flat = simulate_team(load_scenario("team"), seed=1)
+    assert _team_ground(flat) is None
