@@ -485,7 +485,8 @@ def rover_alone(recording: Recording, rover: int) -> Recording:
         team_true_poses=None,
         range_steps_given=own_step.astype(np.int64),
         notes=recording.notes + (f"robot {name} alone: its odometry and its beacon ranges",),
-        **({} if recording.rover_z_m is None or recording.true_z_m is None else {
+        **({} if recording.rover_z_m is None or recording.true_z_m is None
+           or recording.rover_z_m.ndim == 1 else {
             "true_z_m": recording.true_z_m[steps, rover],
             "rover_z_m": recording.rover_z_m[steps, rover]}),
     )
