@@ -68,21 +68,22 @@ def test_gaussian_particles_without_ambiguity_are_the_ekf():
 ROBUST = {"huber_k": 2.0, "gate_sigma": 3.0}
 
 
+@pytest.mark.parametrize("robust", [ROBUST, {"tukey_c": 3.0}])
 @pytest.mark.parametrize("name", ["rbpf", "mhekf"])
-def test_robust_ranging_without_ambiguity_is_the_ekfs(name):
-    """The EKF's gate and Huber weights reach the Gaussian particles and the bank (the
-    options ``evaluate`` sets on real data): on a stream with gross ranges (5 % NLOS,
-    mean excess 5 m) one hypothesis is the robust EKF to 1e-9, through the compiled run
-    and the bank's own event loop, and the options change the result."""
+def test_robust_ranging_without_ambiguity_is_the_ekfs(name, robust):
+    """The EKF's gate and Huber weights (the options ``evaluate`` sets on real data), or
+    its Tukey biweight, reach the Gaussian particles and the bank: on a stream with gross
+    ranges (5 % NLOS, mean excess 5 m) one hypothesis is the robust EKF to 1e-9, through
+    the compiled run and the bank's own event loop, and the options change the result."""
     from phalanx.estimators.base import Estimator
     from phalanx.scenario import NoiseConfig
 
     sc = near_linear_scenario().model_copy(update={"noise": NoiseConfig(
         range_outlier_probability=0.05, range_outlier_mean_m=5.0)})
     _, stream, setup = seeded(sc, 1)
-    setup = replace(setup, options=ROBUST)
+    setup = replace(setup, options=robust)
     ekf = make_estimator("ekf", setup).run(stream)
-    assert ekf.n_ranges_rejected > 0  # the gate refused some of the gross ranges
+    assert ekf.n_ranges_rejected > 0  # the gate or the biweight refused gross ranges
     plain = make_estimator(name, replace(setup, options={})).run(stream)
     assert np.abs(plain.rover_pose - ekf.rover_pose).max() > 1e-3
     for out in (make_estimator(name, setup).run(stream),
@@ -103,6 +104,8 @@ def test_robust_ranging_on_sampled_paths_is_refused():
     _, _, setup = seeded(near_linear_scenario(), 0)
     with pytest.raises(ConfigError, match="gate_sigma, huber_k.*pose = 'gaussian'"):
         make_estimator("rbpf", replace(setup, options=SAMPLED | ROBUST))
+    with pytest.raises(ConfigError, match="tukey_c.*pose = 'gaussian'"):
+        make_estimator("rbpf", replace(setup, options=SAMPLED | {"tukey_c": 3.0}))
 
 
 def test_many_particles_agree_with_the_ekf():

@@ -107,7 +107,8 @@ class RbpfOptions(StrictModel):
     ``huber_k``: the EKF's robust ranging in every particle); ``"sampled"``: FastSLAM's
     sampled path (:class:`RaoBlackwellizedParticleFilter`; refuses those two). ``gyro_bias_state``
     unset: a state in the Gaussian particles (as the EKF's), off in the sampled ones;
-    ``max_ring_modes`` unset: 24 and 48."""
+    ``max_ring_modes`` unset: 24 and 48. ``tukey_c``: the EKF's Tukey biweight, Gaussian
+    particles only, as ``gate_sigma`` and ``huber_k``."""
 
     pose: Literal["gaussian", "sampled"] = "gaussian"
     particles: int = Field(100, ge=1, le=100_000)
@@ -129,6 +130,7 @@ class RbpfOptions(StrictModel):
     # the EKF's robust ranging (Gaussian particles only: each particle is that EKF)
     gate_sigma: float | None = Field(None, gt=0.0)
     huber_k: float | None = Field(None, gt=0.0)
+    tukey_c: float | None = Field(None, gt=0.0)
     # the EKF's first-estimate Jacobians (Gaussian particles only); unset: on with a
     # terrain map, as mhekf's
     first_estimate_jacobians: bool | None = None
@@ -673,7 +675,8 @@ class RaoBlackwellizedParticleFilter(Estimator):
         if setup.lifted:
             raise ConfigError("estimator 'rbpf' with pose = 'sampled' has no 3-D range model; "
                               "on terrain or a 3-D recording use the default pose = 'gaussian'")
-        robust = [k for k in ("gate_sigma", "huber_k") if getattr(self.options, k) is not None]
+        robust = [k for k in ("gate_sigma", "huber_k", "tukey_c")
+                  if getattr(self.options, k) is not None]
         if self.options.first_estimate_jacobians:
             raise ConfigError("estimator 'rbpf' option first_estimate_jacobians: the EKF's, "
                               "for pose = 'gaussian' only")
@@ -1137,7 +1140,7 @@ class GaussianPoseRbpf(MultiHypothesisEkf):
         """The EKF behind every particle: calibration, gyro bias, robust ranging and node
         heights as the options say (first-estimate Jacobians: :class:`MultiHypothesisEkf`)."""
         names = ("calibrate_range", "sigma_range_bias_m", "sigma_range_scale",
-                 "gyro_bias_state", "gate_sigma", "huber_k", "node_height",
+                 "gyro_bias_state", "gate_sigma", "huber_k", "tukey_c", "node_height",
                  "sigma_node_height_m")
         return {name: getattr(options, name) for name in names}
 
