@@ -370,3 +370,54 @@ def test_team_crater_example_simulates_on_its_hillshade(tmp_path, capsys):
     assert ax.images and "node-node link blocked" in labels and "node-node link in sight" in labels
     flat = simulate_team(load_scenario("team"), seed=1)
     assert _team_ground(flat) is None
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_smoothers_rover_rover_range_factor_on_terrain_matches_central_differences(seed):
+    """The smoothers' 3-D range factor between two rovers' keyframes on terrain (each antenna
+    at its body offset since the keyframe, both heights from the map): its residual is the
+    calibrated ``lifted_range`` minus the range, and its Jacobians (each Pose2 tangent, the
+    calibration), as GTSAM's CustomFactor reports them, are the central differences."""
+    gtsam = pytest.importorskip("gtsam", reason="the smoothers need phalanx[gtsam]")
+    from phalanx.estimators.factor_graph import _lifted_range_factor
+    from phalanx.models.numerical import numerical_jacobian
+    from phalanx.models.ranging import lifted_range
+    from phalanx.simulation.terrain import scenario_terrain
+
+    terrain = scenario_terrain(_team([_rover(0.0)]), np.random.default_rng(0))
+    rng = np.random.default_rng(seed)
+    pose_a = np.array([*rng.uniform([8.0, 0.0], [30.0, 12.0]), rng.uniform(-np.pi, np.pi)])
+    pose_b = np.array([*rng.uniform([8.0, 0.0], [30.0, 12.0]), rng.uniform(-np.pi, np.pi)])
+    off_a, off_b = rng.normal(0.0, 1.0, 2), rng.normal(0.0, 1.0, 2)
+    cal, z = np.array([rng.normal(0.0, 0.3), rng.normal(0.0, 0.02)]), 9.0
+    factor = _lifted_range_factor(gtsam.noiseModel.Isotropic.Sigma(1, 0.1), [1, 2, 3], z,
+                                  (off_a, off_b), 0.0, terrain)
+
+    def world(pose, off):
+        c, s = np.cos(pose[2]), np.sin(pose[2])
+        return pose[:2] + np.array([[c, -s], [s, c]]) @ off
+
+    def values(pa, pb, c):
+        v = gtsam.Values()
+        v.insert(1, gtsam.Pose2(*pa))
+        v.insert(2, gtsam.Pose2(*pb))
+        v.insert(3, np.asarray(c, dtype=float))
+        return v
+
+    def res(pa, pb, c):
+        return factor.unwhitenedError(values(pa, pb, c))
+
+    expected = (1 + cal[1]) * lifted_range(world(pose_a, off_a), world(pose_b, off_b), 0.0,
+                                           terrain) + cal[0] - z
+    assert res(pose_a, pose_b, cal)[0] == pytest.approx(float(expected), abs=1e-12)
+    jac = factor.linearize(values(pose_a, pose_b, cal)).jacobian()[0] * 0.1  # unwhitened
+
+    def retract(pose, delta):
+        p = gtsam.Pose2(*pose).compose(gtsam.Pose2.Expmap(delta))
+        return np.array([p.x(), p.y(), p.theta()])
+
+    num = np.hstack([
+        numerical_jacobian(lambda d: res(retract(pose_a, d), pose_b, cal), np.zeros(3)),
+        numerical_jacobian(lambda d: res(pose_a, retract(pose_b, d), cal), np.zeros(3)),
+        numerical_jacobian(lambda c: res(pose_a, pose_b, c), cal)])
+    np.testing.assert_allclose(jac, num, atol=2e-6)
