@@ -57,8 +57,9 @@ iSAM2 cadence (as GTSAM's range-SLAM example): the new factors go to the solver 
 ``update_ranges`` (10) range factors have come in; relinearization as GTSAM's defaults
 (``relinearize_threshold`` 0.1, ``relinearize_skip`` 10) except positions of poses and nodes,
 relinearized beyond ``relinearize_position_m`` (1 m). The final estimate is converged
-(``converge_final``, on: Levenberg-Marquardt over iSAM2's graph from its estimate,
-marginals there; with a fixed lag over every factor of the run, kept aside); iSAM2's own
+(``converge_final``, on: two Gauss-Newton steps over iSAM2's graph from its estimate, every
+factor relinearized, marginals of the last linearization; with a fixed lag
+Levenberg-Marquardt over every factor of the run, kept aside); iSAM2's own
 left the map overconfident. A standstill adds
 no heading noise, so each odometry factor's heading sigma is floored at
 ``min_step_heading_sigma_rad`` (1e-4 rad per step) to stay well conditioned. An
@@ -1442,6 +1443,9 @@ class Isam2Smoother(FactorGraphEstimator):
         self._value_cache: dict[int, Any] = {}
         """Poses and points of the last solution asked for (each a partial
         back-substitution in iSAM2): a team asks for every rover's keyframe each step."""
+        self._now_cache: dict[int, tuple[tuple[int, int], gtsam.Pose2]] = {}
+        """Each rover's current pose with the (step, keyframe step) it was composed at: asked
+        for about three times a step (the output, the covariance propagation, the gate)."""
         self._pending_ranges = 0
         self._rover_cov: list[FloatArray | None] = [None] * len(self.chains)
         """Per rover: the joint covariance of its pose now and its odometry parameters,
@@ -1511,6 +1515,7 @@ class Isam2Smoother(FactorGraphEstimator):
         self._marginal_cache = {}
         self._vector_cache = {}
         self._value_cache = {}
+        self._now_cache = {}
         self._pending_ranges = 0
         self._rover_cov = [None] * len(self.chains)
 
@@ -1667,6 +1672,15 @@ class Isam2Smoother(FactorGraphEstimator):
     def _in_solver(self, key: int) -> bool:
         return self.isam.valueExists(key)
 
+    def _current_pose(self, rover: int = 0) -> gtsam.Pose2:
+        """:meth:`FactorGraphEstimator._current_pose`, composed once per step, keyframe and
+        solution (a flush clears it)."""
+        stamp = (self.step, self.chains[rover].kf_step)
+        cached = self._now_cache.get(rover)
+        if cached is None or cached[0] != stamp:
+            cached = self._now_cache[rover] = (stamp, super()._current_pose(rover))
+        return cached[1]
+
     def pose_value(self, key: int) -> gtsam.Pose2:
         if self.new_values.exists(key):
             return self.new_values.atPose2(key)
@@ -1754,39 +1768,50 @@ class Isam2Smoother(FactorGraphEstimator):
         return self._estimate_from(values, self.isam)
 
     def finalize(self) -> Estimate:
-        """The final estimate at convergence: Levenberg-Marquardt over iSAM2's own graph
-        from its estimate, and the marginals linearized there (as the batch's).
+        """The final estimate at convergence: :data:`FINAL_GAUSS_NEWTON_STEPS` Gauss-Newton
+        steps over iSAM2's own graph from its estimate, every factor relinearized at each
+        step, and the marginals of the last linearization (Levenberg-Marquardt from
+        iSAM2's estimate, with the marginals there as the batch's, where the steps do not
+        contract).
 
         iSAM2's estimate is one Gauss-Newton step from linearization points that may lag it
         by the relinearization thresholds (1 m for positions) and are revisited every
         ``relinearize_skip`` updates only: on rough terrain the map it left was off its
         own optimum by more than its covariance (map NEES 2.2 per degree of freedom, 0.95
         after this step; docs/terrain.md "iSAM2's final map"). ``converge_final = false``
-        keeps iSAM2's own estimate and marginals (the refinement costs about a batch
-        smoother's last iterations).
+        keeps iSAM2's own estimate and marginals (the refinement costs two linearizations
+        of the whole graph).
 
         With a fixed lag the graph is every factor of the run (kept aside), from the
         window's estimate and each retired variable's when it left: the window's marginal
         priors hold the linearization at which their keyframes left it, which no
         refinement of the window can turn (map NEES 3.0-3.6 per dof, 3.3 with the window
-        converged, 0.92 over the whole graph; docs/terrain.md "The fixed-lag final")."""
+        converged, 0.92 over the whole graph; docs/terrain.md "The fixed-lag final").
+        The retired variables start where they left, farther from the optimum than the
+        plain iSAM2's estimate: Levenberg-Marquardt there."""
         self._finish_building()
         if not self.options.converge_final:
             return self.estimate()
         self._flush()
         graph = gtsam.NonlinearFactorGraph()
+        stepped = None
         if self._lag is None:
             factors = self.isam.getFactorsUnsafe()
             for i in range(factors.size()):
                 if factors.exists(i):
                     graph.add(factors.at(i))
+            stepped = gauss_newton_steps(graph, self.solution(), FINAL_GAUSS_NEWTON_STEPS)
         else:
             graph.push_back(self._history)
             for factor in self._pair_latest.values():
                 graph.add(factor)
-        self._converged = levenberg_marquardt(graph, self.solution(),
-                                              self.options.max_iterations)
-        return self._estimate_from(self._converged, marginals_of(graph, self._converged))
+        if stepped is None:  # a fixed lag, or not contracting: damped, to convergence
+            self._converged = levenberg_marquardt(graph, self.solution(),
+                                                  self.options.max_iterations)
+            return self._estimate_from(self._converged,
+                                       marginals_of(graph, self._converged))
+        self._converged, linear = stepped
+        return self._estimate_from(self._converged, gtsam.Marginals(linear, self._converged))
 
     def extras(self) -> dict[str, Any]:
         self._flush()
@@ -1915,6 +1940,40 @@ class BatchSmoother(FactorGraphEstimator):
             team_pose=np.stack(paths, axis=1) if team else None,
             team_cov=np.stack(covs, axis=1) if team else None,
         ), self.setup)
+
+
+FINAL_GAUSS_NEWTON_STEPS: Final[int] = 2
+"""iSAM2's final convergence: Gauss-Newton steps relinearized at the estimate. Measured on
+Plaza 2 (docs/benchmarks.md, Plaza section): the first step moves the map by up to 0.3 m,
+the second by 2 cm, a third by under 1 mm; two leave the map within 1 mm and the marginal
+stds within 0.1 % of Levenberg-Marquardt's convergence at a third of its cost (three
+linearizations and four error evaluations of every Python factor, and the marginals
+linearized again)."""
+
+
+def gauss_newton_steps(graph: gtsam.NonlinearFactorGraph, init: gtsam.Values, steps: int
+                       ) -> tuple[gtsam.Values, gtsam.GaussianFactorGraph] | None:
+    """``steps`` undamped Gauss-Newton steps on ``graph`` from ``init`` (each linearized at
+    the last step's result, as iSAM2 would with every variable relinearized), and the last
+    linearization (for the marginals: at the result of the step before, a step within the
+    last one's size). ``None`` where a step is not smaller than the one before (largest
+    entry of the tangent step) or the elimination refuses the system: the caller takes the
+    damped iterations instead. No error evaluations: each costs a call of every Python
+    factor, as a linearization does."""
+    values, last = init, math.inf
+    for _ in range(steps):
+        linear = graph.linearize(values)
+        try:
+            delta = linear.optimize()
+        except RuntimeError as exc:  # left to the damped iterations, as a failed trial
+            if "Indeterminate" not in str(exc):
+                raise
+            return None
+        size = float(np.max(np.abs(delta.vector()), initial=0.0))
+        if not size < last:
+            return None
+        values, last = values.retract(delta), size
+    return values, linear
 
 
 _LM_LAMBDA_INITIAL, _LM_LAMBDA_FACTOR, _LM_LAMBDA_MAX = 1e-5, 10.0, 1e5
