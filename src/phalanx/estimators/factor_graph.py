@@ -1970,7 +1970,7 @@ def gauss_newton_steps(graph: gtsam.NonlinearFactorGraph, init: gtsam.Values, st
                 raise
             return None
         size = float(np.max(np.abs(delta.vector()), initial=0.0))
-        if not size < last:
+        if size >= last and size > 0.0:
             return None
         values, last = values.retract(delta), size
     return values, linear
