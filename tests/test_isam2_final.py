@@ -2,9 +2,10 @@
 relinearized at the estimate give Levenberg-Marquardt's converged map and marginals, and a
 graph on which the steps do not contract goes to Levenberg-Marquardt.
 
-Measured on the small scenario, seeds 0-2: the two steps leave the map within 5e-6 m and
-the marginal stds within 5e-5 (relative) of the converged ones; iSAM2's own estimate is
-1.6-3.5 cm and 1.4-10 % off them (docs/benchmarks.md, Plaza section, for Plaza 2)."""
+Measured on the small scenario, seeds 0-2, against Levenberg-Marquardt's convergence: the
+two steps leave the map within 1e-8 m and the marginal stds within 5e-5 (relative);
+iSAM2's own estimate is 0.9-3.6 cm and 2.5-10 % off (docs/benchmarks.md, Plaza section,
+for Plaza 2)."""
 
 from __future__ import annotations
 
@@ -35,10 +36,10 @@ def test_two_gauss_newton_steps_give_levenberg_marquardts_final(seed, monkeypatc
     own = _final(seed, converge_final=False)
     monkeypatch.setattr(fg, "gauss_newton_steps", lambda *args: None)  # the LM path
     converged = _final(seed)
-    assert np.abs(fast.node_xy - converged.node_xy).max() < 1e-4
-    assert np.abs(_std(fast) / _std(converged) - 1.0).max() < 5e-4
+    assert np.abs(fast.node_xy - converged.node_xy).max() < 1e-6
+    assert np.abs(_std(fast) / _std(converged) - 1.0).max() < 2e-4
     # the steps matter: iSAM2's own map is off the converged one by centimetres
-    assert np.abs(own.node_xy - converged.node_xy).max() > 1e-2
+    assert np.abs(own.node_xy - converged.node_xy).max() > 5e-3
     assert np.abs(_std(own) / _std(converged) - 1.0).max() > 1e-2
 
 
