@@ -19,12 +19,15 @@ FIT_XY = np.array([17.0, 4.0])  # where the fit put it
 SIGMA_R = 0.5
 
 
-def _ekf() -> ExtendedKalmanFilter:
-    setup = EstimatorSetup(initial_pose=np.array([*ROVER_XY, 0.3]),
-                           initial_cov=np.diag([0.04, 0.04, 0.01]),
-                           sigma_speed_mps=0.01, sigma_turn_rate_radps=0.001,
-                           odometry_scale="inflate")
-    ekf = ExtendedKalmanFilter(setup, options={"gyro_bias_state": False})
+def _setup() -> EstimatorSetup:
+    return EstimatorSetup(initial_pose=np.array([*ROVER_XY, 0.3]),
+                          initial_cov=np.diag([0.04, 0.04, 0.01]),
+                          sigma_speed_mps=0.01, sigma_turn_rate_radps=0.001,
+                          odometry_scale="inflate")
+
+
+def _ekf(**options) -> ExtendedKalmanFilter:
+    ekf = ExtendedKalmanFilter(_setup(), options={"gyro_bias_state": False, **options})
     ekf.add_node_prior(NodePrior(0.0, NODE, PRIOR_XY, 25.0 * np.eye(2)))
     return ekf
 
@@ -33,10 +36,10 @@ def _range(ekf: ExtendedKalmanFilter, z: float) -> None:
     ekf.update_ranges(RangesEvent(0.0, ROVER, np.array([NODE]), np.array([z]), SIGMA_R))
 
 
-def _linear_update(x, P, col, at_xy, z):  # noqa: N803
+def _linear_update(x, P, col, at_xy, z, at=None):  # noqa: N803
     """The Kalman update of one rover-node range linearized with the node at ``at_xy`` and
-    the rover at its estimate (numpy, independent of the kernels)."""
-    x_lin = x.copy()
+    the rest at ``at`` (default: the estimate ``x``) (numpy, independent of the kernels)."""
+    x_lin = (x if at is None else at).copy()
     x_lin[col:col + 2] = at_xy
     diff = x_lin[:2] - x_lin[col:col + 2]
     d = np.linalg.norm(diff)
@@ -80,3 +83,54 @@ def test_held_node_is_linearized_at_the_fit_and_released_when_determined():
 def test_hold_refuses_a_node_not_in_the_state():
     with pytest.raises(ValueError, match="not in the state"):
         _ekf().hold_linearization(99, FIT_XY, 1.0)
+
+
+def test_iterated_update_keeps_a_held_node_at_the_fit_in_every_pass():
+    """``iterations = 3``: each pass restarts from the prior, linearized at the previous
+    iterate with the held node at the fit (an independent iterated update in numpy, the
+    group's two ranges applied in turn at the pass's linearization point). A second node,
+    not held, at another bearing makes the rover move across the held node's line of sight,
+    so that the passes differ."""
+    other, other_xy = 8, np.array([-6.0, 12.0])
+    held, free = _ekf(iterations=3), _ekf(iterations=3)
+    for est in (held, free):
+        est.add_node_prior(NodePrior(0.0, other, other_xy, 9.0 * np.eye(2)))
+    held.hold_linearization(NODE, FIT_XY, release_std_m=1.0)
+    cols = [held.state.column(NODE), held.state.column(other)]
+    n = held.state.n
+    z = np.array([np.linalg.norm(FIT_XY - ROVER_XY) + 0.3, np.linalg.norm(other_xy) - 1.5])
+    x0, p0 = held.state.x[:n].copy(), held.state.P[:n, :n].copy()
+    at = x0.copy()
+    passes = []
+    for _ in range(3):
+        x, p = x0, p0
+        for col, zk in zip(cols, z, strict=True):
+            x, p = _linear_update(x, p, col, FIT_XY if col == cols[0] else at[col:col + 2],
+                                  zk, at=at)
+        passes.append(x)
+        at = x.copy()
+    for est in (held, free):
+        est.update_ranges(RangesEvent(0.0, ROVER, np.array([NODE, other]), z, SIGMA_R))
+    np.testing.assert_allclose(held.state.x[:n], x, atol=1e-9)
+    np.testing.assert_allclose(held.state.P[:n, :n], p, atol=1e-9)
+    assert np.linalg.norm(passes[2] - passes[0]) > 1e-3  # the passes count
+    assert np.linalg.norm(free.state.x[:n] - x) > 0.5  # and so does the hold
+
+
+def test_ekf_batch_holds_its_filters_linearization():
+    """``ekf_batch`` passes the hold to its EKF: the same update as the EKF's own."""
+    from dataclasses import replace
+
+    from phalanx.estimators.hybrid import HybridEkfBatch
+
+    hybrid = HybridEkfBatch(replace(_setup(), options={"gyro_bias_state": False}))
+    ekf = _ekf()
+    hybrid.add_node_prior(NodePrior(0.0, NODE, PRIOR_XY, 25.0 * np.eye(2)))
+    for est in (hybrid, ekf):
+        est.hold_linearization(NODE, FIT_XY, release_std_m=1.0)
+    z = float(np.linalg.norm(FIT_XY - ROVER_XY)) + 0.3
+    _range(hybrid, z)
+    _range(ekf, z)
+    n = ekf.state.n
+    assert hybrid.ekf._held
+    np.testing.assert_allclose(hybrid.state.x[:n], ekf.state.x[:n], atol=1e-12)

@@ -243,7 +243,8 @@ class ExtendedKalmanFilter(Estimator):
         at its current estimate, until the node's position std (largest axis) falls below
         ``release_std_m``; the predicted range stays the model's at the current state, the
         rover (and any other member) is linearized at its estimate. An anchor fix of the
-        node releases it. The plain update only (``iterations = 1``).
+        node releases it. The iterated update (``iterations > 1``) relinearizes everything
+        else at each iterate and keeps the held nodes where held.
 
         Why: a node placed from a fit enters with a weak prior (the delayed
         initialization's replay, :mod:`phalanx.estimators.initialization`); ranges from a
@@ -263,6 +264,24 @@ class ExtendedKalmanFilter(Estimator):
         x_lin[:n] = self.state.x[:n]
         for col, (pos, _) in self._held.items():
             x_lin[col:col + pos.shape[0]] = pos
+
+    def _held_update(self, update: Any, x_lin: FloatArray) -> tuple[float, int, int, int]:
+        """``update(x_lin)`` (one group's update linearized at ``x_lin``) with every held
+        node at its held position; with ``iterations > 1`` the iterated update of
+        :func:`~phalanx.estimators._ekf_kernels.ekf_iterated_update_group` (each further
+        pass restarts from the state on entry, linearized at the previous iterate), the held
+        nodes at their held positions in every pass. Returns the first pass's NIS and dof
+        and the last pass's used / rejected counts, as the kernel."""
+        st, n = self.state, self.state.n
+        passes = self.options.iterations
+        x0, p0 = (st.x[:n].copy(), st.P[:n, :n].copy()) if passes > 1 else (None, None)
+        self._linearization_point(x_lin)
+        nis, dof, used, rejected = update(x_lin)
+        for _ in range(1, passes):
+            self._linearization_point(x_lin)  # the iterate, held nodes where held
+            st.x[:n], st.P[:n, :n] = x0, p0
+            _, _, used, rejected = update(x_lin)
+        return nis, dof, used, rejected
 
     def _release_determined(self) -> None:
         """Stop holding the nodes whose position std (largest axis) fell below their
@@ -288,19 +307,18 @@ class ExtendedKalmanFilter(Estimator):
         z_col = self.layout.rover_size if self.layout.node_width == 3 else -1
         lifted = (*(lifted + (None, None, None))[:3], self._first, self.layout.rover_size,
                   z_col)
-        if o.iterations > 1:
+        if self._held:
+            nis, dof, used, rejected = self._held_update(lambda at: kern.ekf_update_group_at(
+                st.x, st.P, st.n, col_a, col_b, z, var, o.gate, o.huber, o.tukey,
+                self.layout.calibration_col, at, p, *lifted,
+            ), x_lin)
+            self._release_determined()
+        elif o.iterations > 1:
             nis, dof, used, rejected = kern.ekf_iterated_update_group(
                 st.x, st.P, st.n, col_a, col_b, z, var, o.gate, o.huber, o.tukey,
                 self.layout.calibration_col, o.iterations, x_lin, p, np.empty(cap),
                 np.empty((cap, cap)), *lifted,
             )
-        elif self._held:
-            self._linearization_point(x_lin)
-            nis, dof, used, rejected = kern.ekf_update_group_at(
-                st.x, st.P, st.n, col_a, col_b, z, var, o.gate, o.huber, o.tukey,
-                self.layout.calibration_col, x_lin, p, *lifted,
-            )
-            self._release_determined()
         else:
             nis, dof, used, rejected = kern.ekf_update_group(
                 st.x, st.P, st.n, col_a, col_b, z, var, o.gate, o.huber, o.tukey,

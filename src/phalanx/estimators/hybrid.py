@@ -64,6 +64,7 @@ from phalanx.estimators.factor_graph import (
 )
 from phalanx.events import NodeAnchorized, NodeLaunched, NodePrior, Odometry
 from phalanx.events import Ranges as RangesEvent
+from phalanx.types import FloatArray
 
 
 class HybridOptions(EkfOptions):
@@ -130,6 +131,13 @@ class HybridEkfBatch(Estimator):
     def update_ranges(self, event: RangesEvent) -> None:
         self.ekf.update_ranges(event)
         self.batch.update_ranges(event)
+
+    def hold_linearization(self, node: int, position_m: FloatArray, release_std_m: float
+                           ) -> None:
+        """The EKF's (:meth:`ExtendedKalmanFilter.hold_linearization`); the batch
+        relinearizes at every iteration, and a re-optimization fed back gives the EKF the
+        batch's node covariance, against which the hold's release is then checked."""
+        self.ekf.hold_linearization(node, position_m, release_std_m)
 
     def anchorize(self, event: NodeAnchorized) -> None:
         self.ekf.anchorize(event)
