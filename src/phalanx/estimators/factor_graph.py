@@ -1444,8 +1444,9 @@ class Isam2Smoother(FactorGraphEstimator):
         """Poses and points of the last solution asked for (each a partial
         back-substitution in iSAM2): a team asks for every rover's keyframe each step."""
         self._now_cache: dict[int, tuple[tuple[int, int], gtsam.Pose2]] = {}
-        """Each rover's current pose with the (step, keyframe step) it was composed at: asked
-        for about three times a step (the output, the covariance propagation, the gate)."""
+        """Each rover's current pose with its (keyframe step, segment steps) when composed:
+        asked for about three times a step (the output, the covariance propagation, the
+        gate)."""
         self._pending_ranges = 0
         self._rover_cov: list[FloatArray | None] = [None] * len(self.chains)
         """Per rover: the joint covariance of its pose now and its odometry parameters,
@@ -1673,9 +1674,11 @@ class Isam2Smoother(FactorGraphEstimator):
         return self.isam.valueExists(key)
 
     def _current_pose(self, rover: int = 0) -> gtsam.Pose2:
-        """:meth:`FactorGraphEstimator._current_pose`, composed once per step, keyframe and
-        solution (a flush clears it)."""
-        stamp = (self.step, self.chains[rover].kf_step)
+        """:meth:`FactorGraphEstimator._current_pose`, composed once per segment step and
+        solution (a flush clears it; on terrain the pose is asked before the segment
+        advances too)."""
+        chain = self.chains[rover]
+        stamp = (chain.kf_step, chain.segment.steps)
         cached = self._now_cache.get(rover)
         if cached is None or cached[0] != stamp:
             cached = self._now_cache[rover] = (stamp, super()._current_pose(rover))
