@@ -259,6 +259,34 @@ def _team_scenario(rovers: int = 2, noise=None, team=None, nodes_per_rover: int 
     return Scenario.model_validate(doc)
 
 
+def test_team_ranges_carry_each_radios_bias():
+    """``sigma_radio_bias_m`` reaches a team's ranges (it was ignored): with every other
+    noise off, a pair's ranges are off the true distance by one constant, the sum of its
+    two radios' biases, which differs between pairs; off, every range is exact."""
+    from phalanx._meta import make_rng
+    from phalanx.simulation.team import simulate_team_truth
+
+    def errors(noise):
+        sc = _team_scenario(2, noise=noise, team={"sigma_rover_range_m": 0.0})
+        truth, stream, _ = simulate_team_truth(sc, make_rng(4))
+        pos = {rover_member(r): truth.team_poses[:, r, :2] for r in range(2)}
+        pos |= {int(j): np.broadcast_to(truth.node_xy[j], truth.team_poses[:, 0, :2].shape)
+                for j in range(truth.node_xy.shape[0])}
+        err: dict[tuple[int, int], list[float]] = {}
+        for k, a, b, z in zip(stream.range_step, stream.range_member, stream.range_other,
+                              stream.range_m, strict=True):
+            d = float(np.linalg.norm(pos[int(a)][k] - pos[int(b)][k]))
+            err.setdefault((int(a), int(b)), []).append(float(z) - d)
+        return err
+
+    exact = errors(NOISE_FREE)
+    assert max(abs(e) for v in exact.values() for e in v) < 1e-9
+    biased = errors(NOISE_FREE | {"sigma_radio_bias_m": 0.5})
+    offsets = np.array([np.mean(v) for v in biased.values()])
+    assert max(np.ptp(v) for v in biased.values()) < 1e-9  # one constant per pair
+    assert np.ptp(offsets) > 0.1 and np.abs(offsets).max() > 0.1
+
+
 def test_rover_to_rover_range_update_matches_central_differences():
     """The compiled range update between two rovers' blocks is the EKF update with the
     Jacobian of ``||p_a - p_b||`` by central differences (state of two rovers, a node)."""

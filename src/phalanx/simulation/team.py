@@ -241,7 +241,15 @@ def _team_ranges(
     s_idx, a_idx, b_idx = np.nonzero(mask)
     rover_pair = both[a_idx, b_idx]
     sigma = np.where(rover_pair, team.sigma_rover_range_m, noise.sigma_range_m)
-    value = dist[s_idx, a_idx, b_idx] + sigma * rng.standard_normal(s_idx.shape[0])
+    value = dist[s_idx, a_idx, b_idx]
+    if noise.sigma_radio_bias_m > 0.0 or noise.sigma_radio_scale > 0.0:
+        # Per radio (every rover's and node's), as for one rover; drawn only when asked, so
+        # that the default (off) keeps the team's random stream as it was.
+        radio_bias = rng.normal(0.0, noise.sigma_radio_bias_m, m)
+        radio_scale = rng.normal(0.0, noise.sigma_radio_scale, m)
+        value = (value * (1.0 + radio_scale[a_idx] + radio_scale[b_idx])
+                 + radio_bias[a_idx] + radio_bias[b_idx])
+    value = value + sigma * rng.standard_normal(s_idx.shape[0])
     keep = np.ones(s_idx.shape[0], dtype=bool)
     if ranging.dropout_probability > 0.0:
         keep = rng.random(s_idx.shape[0]) >= ranging.dropout_probability
