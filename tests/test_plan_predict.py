@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -176,6 +177,23 @@ def test_cli_predict_rejects_an_unmodelled_estimator(tmp_path, capsys):
     assert main(["plan", "predict", "baseline", "--estimator", "batch",
                  "--out", str(tmp_path)]) == 2
     assert "planner predicts" in capsys.readouterr().err
+
+
+def test_cli_predict_takes_estimator_options_and_refuses_unknown_ones(tmp_path, capsys):
+    """``--option`` reaches the analysis as in ``phalanx simulate`` (a 1-sigma gate changes
+    the prediction), and a misspelt key is one line with exit 2, nothing written (before,
+    the planner dropped keys the EKF does not know)."""
+    args = ["plan", "predict", "baseline", "--draws", "1"]
+    assert main([*args, "--out", str(tmp_path / "a")]) == 0
+    plain = json.loads((tmp_path / "a" / "prediction.json").read_text())
+    assert main([*args, "--out", str(tmp_path / "b"), "--option", "gate_sigma=1.0"]) == 0
+    gated = json.loads((tmp_path / "b" / "prediction.json").read_text())
+    assert gated != plain
+    capsys.readouterr()
+    assert main([*args, "--out", str(tmp_path / "c"), "--option", "gate_sigmaa=3"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "gate_sigmaa: unknown key" in err[0]
+    assert not (tmp_path / "c").exists()
 
 
 @pytest.mark.parametrize("sigma_m", [0.3, 2.0, 8.0])

@@ -84,6 +84,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--estimator", default=None, type=argtypes.name,
                    help="ekf or ukf (default: the scenario's)")
+    p.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
+                   type=argtypes.key_value,
+                   help="estimator option (JSON value) added to the scenario's [estimator] "
+                   "options, repeatable, e.g. --option node_height=state")
     p.add_argument("--draws", type=argtypes.at_least(1, 1000), default=4,
                    help="geometry draws the prediction averages over (default 4)")
     p.add_argument("--seed", type=argtypes.seed, default=0, help="seed of the draws (default 0)")
@@ -117,12 +121,13 @@ def print_prediction(pred) -> None:  # noqa: ANN001
 
 
 def run_predict(args: argparse.Namespace) -> int:
+    from phalanx.commands.simulate import with_options
     from phalanx.io.atomic import write_figures, write_json
     from phalanx.plan import predict
     from phalanx.plan.figures import prediction_figure
     from phalanx.scenario import load_scenario
 
-    scenario = load_scenario(args.scenario)
+    scenario = with_options(load_scenario(args.scenario), dict(args.option))
     pred = predict(scenario, estimator=args.estimator, draws=args.draws, seed=args.seed)
     print_prediction(pred)
     write_json(args.out / "prediction.json", pred.as_dict())
@@ -146,6 +151,7 @@ def _progress_bar():  # noqa: ANN202
 
 
 def run_suggest(args: argparse.Namespace) -> int:
+    from phalanx.commands.simulate import with_options
     from phalanx.io.atomic import atomic_write_bytes, write_figures, write_json
     from phalanx.plan.figures import before_after_figure
     from phalanx.plan.suggest import suggest
@@ -153,7 +159,7 @@ def run_suggest(args: argparse.Namespace) -> int:
     from phalanx.plan.verify import verify_table
     from phalanx.scenario import load_scenario
 
-    scenario = load_scenario(args.scenario)
+    scenario = with_options(load_scenario(args.scenario), dict(args.option))
     bar, update = _progress_bar()
     with bar:
         result = suggest(

@@ -185,9 +185,12 @@ def _filter_for(scenario: Scenario, truth: GroundTruth, estimator: str) -> Exten
             f"estimator '{estimator}': the planner predicts "
             f"{', '.join(PREDICTABLE_ESTIMATORS)} (filters with the EKF's model)"
         )
-    from phalanx.estimators import resolve_filter_model
+    from phalanx.estimators import estimator_class, resolve_filter_model
 
-    _, config = resolve_filter_model(estimator, scenario.estimator)
+    base, config = resolve_filter_model(estimator, scenario.estimator)
+    # The named estimator's own options are checked (a misspelt key is an error, as in a
+    # run), then the EKF's subset of them drives the analysis.
+    estimator_class(base).parse_options(config.options)
     setup = estimator_setup(scenario.model_copy(update={"estimator": config}), truth)
     known = set(EkfOptions.model_fields)
     options = {k: v for k, v in setup.options.items() if k in known}
