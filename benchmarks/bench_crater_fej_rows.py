@@ -56,7 +56,8 @@ def summary(runs: int, options: dict[str, object], name: str | None = None) -> N
     def quartiles(v: list[float]) -> str:
         return "{1:.3g} [{0:.3g}, {2:.3g}]".format(*np.percentile(v, [25, 50, 75]))
 
-    print(f"crater, {sc.estimator.name} {options or ''}, {runs} seeds: joint map NEES ({err.size} dof) "
+    print(f"crater, {sc.estimator.name} {options or ''}, {runs} seeds: joint map NEES "
+          f"({err.size} dof) "
           f"{quartiles(joint)}, mean {np.mean(joint):.1f}; node RMSE {quartiles(node)} m; "
           f"rover NEES final mean {np.mean(final):.2f}, time-averaged {np.mean(averaged):.2f};"
           f" diverged {int(np.sum(np.array(averaged) > 20.0))}/{runs}; rover RMSE "

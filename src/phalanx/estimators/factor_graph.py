@@ -76,8 +76,9 @@ over all its ranges so far, so that no factor piles up on the nodes. The cost of
 then stays bounded instead of growing with the run (iSAM2 gathers every factor of each
 re-eliminated node). The online estimate is the plain iSAM2's wherever the window's start
 is not relinearized; the smoothed paths are each keyframe's estimate when it left the
-window, or with ``converge_final`` those of the final convergence. ``fixed_lag_s = "auto"``: the lag from the model, :data:`AUTO_LAG_NODE_TIMES` times
-the time the rovers take to drive one node distance (the largest launch range so far over
+window, or with ``converge_final`` those of the final convergence. ``fixed_lag_s =
+"auto"``: the lag from the model, :data:`AUTO_LAG_NODE_TIMES` times the time the rovers
+take to drive one node distance (the largest launch range so far over
 the mean odometry speed so far): a keyframe is informed by later ranges through the nodes
 it ranged, until those have been ranged from a baseline about as long as their distance
 (docs/team.md "Fixed lag"). Nothing leaves the window before the first launch, so with
