@@ -42,6 +42,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from phalanx.core.truth import GroundTruth
+from phalanx.errors import ConfigError
 from phalanx.events import EventStream, NodeLaunched
 from phalanx.models.deployment import range_bearing_jacobians
 from phalanx.models.motion import track_residual_jacobians
@@ -247,6 +248,11 @@ def posterior_crb(
     sigma_speed_mps, sigma_turn_rate_radps : the filter's white sigmas (``"filter"`` only).
     lateral_sigma_m : std standing in for the exact zero lateral motion.
     """
+    if getattr(truth, "rover_z_m", None) is not None:
+        # Its residuals are the flat model's (planar motion and launches, 2-D ranges); on a
+        # map they would bound a different problem, so it says so instead.
+        raise ConfigError("the posterior Cramer-Rao bound is built for flat runs only; this "
+                          "run is on terrain (see docs/terrain.md)")
     n_nodes = truth.node_xy.shape[0]
     drift = gyro_drift_radps(noise)
     with_bias = gyro_model == "true" and drift > 0.0
