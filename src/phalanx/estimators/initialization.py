@@ -461,6 +461,12 @@ def anchor_spread_m(anchors: FloatArray) -> float:
     return float(math.sqrt(max(vals[0], 0.0)))
 
 
+def largest_std_m(cov: FloatArray) -> float:
+    """Std (m) along the largest axis of a position covariance's horizontal block
+    (``cov`` (2, 2) or (3, 3)): how well a fit places a node."""
+    return math.sqrt(max(np.linalg.eigvalsh(cov[:2, :2])[-1], 0.0))
+
+
 class DelayedInitialization(Estimator):
     """Wrap ``inner`` so that nodes with no prior are initialised from their ranges.
 
@@ -579,7 +585,7 @@ class DelayedInitialization(Estimator):
             return False
         if position is None or fit_cov is None:
             position, fit_cov = fit.position_m.copy(), fit.covariance_m2
-        std = math.sqrt(max(np.linalg.eigvalsh(fit_cov[:2, :2])[-1], 0.0))
+        std = largest_std_m(fit_cov)
         if std > opt.max_std_m:
             return False
         dim = position.shape[0]
@@ -593,7 +599,7 @@ class DelayedInitialization(Estimator):
         if opt.replay:
             weak = cov + opt.replay_prior_std_m**2 * np.eye(dim)
             self._replay_priors[node] = NodePrior(self._t, node, position, weak)
-            self._holds[node] = math.sqrt(np.linalg.eigvalsh(fit_cov[:2, :2])[-1])
+            self._holds[node] = std  # the hold's release: the fit's own std
         else:
             self.inner.add_node_prior(NodePrior(self._t, node, position, cov))
             self._init_used += int(fit.inliers.sum())
@@ -676,7 +682,7 @@ class DelayedInitialization(Estimator):
         weak = opt.replay_prior_std_m**2 * np.eye(2)
         cov = fit.covariance_m2 * opt.covariance_inflation + weak
         self._replay_priors[node] = NodePrior(old.t_s, node, fit.position_m.copy(), cov)
-        self._holds[node] = math.sqrt(np.linalg.eigvalsh(fit.covariance_m2)[-1])
+        self._holds[node] = largest_std_m(fit.covariance_m2)
         self.init_fits[node] = fit
         return float(np.linalg.norm(fit.position_m - old.position_m))
 
