@@ -111,10 +111,10 @@ def refine_rings(window: int, spread_m: float, gn_iterations: int) -> None:
             self.stats.rejected += 1
         return keep
 
-    def append_modes(self, src, mode, modes, range_m, var_range, launch=None):
+    def append_modes(self, src, mode, modes, range_m, var_range, launch=None, rover=0):
         window_fit = getattr(self, "_refine", None)
         if window_fit is None or launch is not None or self.width != 2:
-            return append(self, src, mode, modes, range_m, var_range, launch)
+            return append(self, src, mode, modes, range_m, var_range, launch, rover)
         pts, z = window_fit
         X = self.X[src].copy()  # noqa: N806
         P = self.P[src].copy()  # noqa: N806

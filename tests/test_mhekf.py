@@ -212,9 +212,9 @@ def test_rings_from_rover_ranges_wait_instead_of_cutting_the_bank():
     splits = []
     split = est._split
 
-    def spy(modes, range_m, var_range):
+    def spy(modes, range_m, var_range, *args, **kwargs):
         splits.append((est.size, modes.size))
-        split(modes, range_m, var_range)
+        split(modes, range_m, var_range, *args, **kwargs)
 
     est._split = spy
     out = est.run(stream)

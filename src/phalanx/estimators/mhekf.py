@@ -31,6 +31,14 @@ dropped; once per step, hypotheses whose rover position and every node lie withi
 Mahalanobis distance ``merge_chi2`` of a heavier one (in its marginals) are merged into it by
 moment matching. With one hypothesis everything is exactly the EKF.
 
+A team of rovers: the bank holds the EKF's team layout (one motion block per rover,
+:class:`~phalanx.estimators.state.StateLayout`), so every hypothesis is the team EKF; each
+rover's odometry predicts its own block in every hypothesis, a launch, a blind drop's ring
+or an unknown node's ring (from the first range of whichever rover ranges it) is placed
+from that rover's pose, rover-rover ranges update the bank like any other range, merging
+compares every rover's position, and :meth:`MultiHypothesisEkf.team_estimate` reports
+each rover's block as the single rover's pose is reported.
+
 Output: the best hypothesis' mean with the mixture's second moment about it as covariance
 (``report = "mode"``, default), the moment-matched mixture (``"mixture"``; heading averaged
 around the best hypothesis' heading) or the best hypothesis (``"best"``). The NIS recorded
@@ -66,7 +74,14 @@ from phalanx.estimators.ekf import (
     ground_height,
     kernel_terrain,
 )
-from phalanx.events import ROVER, EventStream, NodeAnchorized, NodeLaunched, NodePrior, Odometry
+from phalanx.events import (
+    EventStream,
+    NodeAnchorized,
+    NodeLaunched,
+    NodePrior,
+    Odometry,
+    member_rover,
+)
 from phalanx.events import Ranges as RangesEvent
 from phalanx.models.angles import wrap_angle
 from phalanx.types import FloatArray
@@ -97,13 +112,14 @@ class MhekfOptions(EkfOptions):
 # --- compiled bank operations (each loops the EKF kernel over the hypotheses) --------------
 @njit(cache=True)
 def _bank_predict(  # noqa: PLR0913
-    X, P, h, n, scale_col, bias_col, v, w, dt, var_v, var_w, var_b, turn_col,  # noqa: N803
-    tgrid=None, tgeo=None,
+    X, P, h, n, base, scale_col, bias_col, v, w, dt, var_v, var_w, var_b,  # noqa: N803
+    turn_col, tgrid=None, tgeo=None,
 ):
-    """The EKF's prediction of every hypothesis (on terrain: the ground motion step)."""
+    """The EKF's prediction of every hypothesis: the rover whose motion block starts at
+    column ``base`` moves (on terrain: the ground motion step)."""
     for i in range(h):
-        kern.ekf_predict(X[i], P[i], n, 0, scale_col, bias_col, v, w, dt, var_v, var_w, var_b,
-                         turn_col, tgrid, tgeo)
+        kern.ekf_predict(X[i], P[i], n, base, scale_col, bias_col, v, w, dt, var_v, var_w,
+                         var_b, turn_col, tgrid, tgeo)
 
 
 @njit(cache=True)
@@ -138,13 +154,14 @@ def _bank_update(  # noqa: PLR0913
 
 
 @njit(cache=True)
-def _bank_split(X, P, n, src, mode, rng_m, azimuths, var_r, var_az, full, X_out, P_out):  # noqa: N803
+def _bank_split(X, P, n, base, src, mode, rng_m, azimuths, var_r, var_az, full, X_out,  # noqa: N803
+                P_out):  # noqa: N803
     """Row ``r`` of ``X_out``, ``P_out``: hypothesis ``src[r]`` with the new node appended by
-    the launch model at the azimuth of mode ``mode[r]``."""
+    the launch model from the rover at column ``base``, at the azimuth of mode ``mode[r]``."""
     for r in range(src.shape[0]):
         X_out[r, :] = X[src[r]]
         P_out[r, :, :] = P[src[r]]
-        kern.ekf_add_launched(X_out[r], P_out[r], n, 0, rng_m, azimuths[mode[r]], var_r,
+        kern.ekf_add_launched(X_out[r], P_out[r], n, base, rng_m, azimuths[mode[r]], var_r,
                               var_az, full)
 
 
@@ -222,6 +239,7 @@ class MultiHypothesisEkf(Estimator):
     options_model: ClassVar[type[StrictModel]] = MhekfOptions
     initializes_nodes: ClassVar[bool] = True
     supports_3d: ClassVar[bool] = True
+    supports_team: ClassVar[bool] = True
 
     def __init__(self, setup: EstimatorSetup, capacity_nodes: int = 16) -> None:
         super().__init__(setup)
@@ -291,9 +309,10 @@ class MultiHypothesisEkf(Estimator):
         self.slots[node] = len(self.slots)
 
     def column(self, member: int) -> int:
-        """State column of a member's x coordinate; -1 when not (yet) in the state."""
-        if member == ROVER:
-            return 0
+        """State column of a member's x coordinate (a rover of the team: its motion block's
+        start); -1 when not (yet) in the state."""
+        if member < 0:
+            return self.ekf.layout.rover_columns(member_rover(member))[0]
         slot = self.slots.get(member)
         return -1 if slot is None else self.ekf.layout.rover_size + self.width * slot
 
@@ -335,8 +354,11 @@ class MultiHypothesisEkf(Estimator):
             self._keep(keep)
 
     def _position_blocks(self) -> np.ndarray:
-        """Columns of the 2-D blocks compared when merging: rover xy, then every node."""
-        return np.array([0, *(self.column(node) for node in self.slots)])
+        """Columns of the 2-D blocks compared when merging: every rover's xy, then every
+        node."""
+        lay = self.ekf.layout
+        return np.array([*(lay.rover_columns(r)[0] for r in range(lay.n_rovers)),
+                         *(self.column(node) for node in self.slots)])
 
     def _merge(self) -> None:
         """Absorb hypotheses close to a heavier one (moment matching)."""
@@ -356,16 +378,17 @@ class MultiHypothesisEkf(Estimator):
         P = np.zeros((h_new, cap, cap))
         logw = np.zeros(h_new)
         n = self.n
+        heads = list(self.ekf.layout.headings)
         for g, members in enumerate(groups):
             w = np.exp(self.logw[members])
             total = w.sum()
             w = w / total
             lead = members[0]
             dx = self.X[members, :n] - self.X[lead, :n]
-            dx[:, 2] = wrap_angle(dx[:, 2])
+            dx[:, heads] = wrap_angle(dx[:, heads])
             mean_dx = w @ dx
             X[g, :n] = self.X[lead, :n] + mean_dx
-            X[g, 2] = wrap_angle(X[g, 2])
+            X[g, heads] = wrap_angle(X[g, heads])
             spread = dx - mean_dx
             P[g, :n, :n] = np.einsum("h,hij->ij", w, self.P[members, :n, :n]) + (
                 spread.T * w) @ spread
@@ -376,14 +399,15 @@ class MultiHypothesisEkf(Estimator):
         self.X, self.P, self.logw = X, P, normalize_log_weights(logw)
 
     def _split(self, modes: ModeSet, range_m: float, var_range: float,
-               launch: NodeLaunched | None = None) -> None:
-        """Every hypothesis x every mode: the new node placed by the launch model."""
+               launch: NodeLaunched | None = None, rover: int = 0) -> None:
+        """Every hypothesis x every mode: the new node placed by the launch model from
+        rover ``rover`` (the launch's when given)."""
         m = modes.size
         budget = max(1, self.options.max_hypotheses // m)
         src = np.argsort(-self.logw)[:budget] if self.size > budget else np.arange(self.size)
         src = np.sort(src)
         self._append_modes(np.repeat(src, m), np.tile(np.arange(m), src.size), modes,
-                           range_m, var_range, launch)
+                           range_m, var_range, launch, rover)
         self.logw = normalize_log_weights(
             (self.logw[src][:, None] + modes.log_weight[None, :]).ravel())
         self._prune()
@@ -391,24 +415,26 @@ class MultiHypothesisEkf(Estimator):
 
     def _append_modes(self, src: np.ndarray, mode: np.ndarray, modes: ModeSet,
                       range_m: float, var_range: float,
-                      launch: NodeLaunched | None = None) -> None:
+                      launch: NodeLaunched | None = None, rover: int = 0) -> None:
         """The bank becomes hypotheses ``src`` (R,), each with the new node at its mode
-        ``mode`` (R,) of ``modes`` (the weights are the caller's). The modes of a ``launch``
+        ``mode`` (R,) of ``modes`` around rover ``rover`` (the ``launch``'s rover when
+        given; the weights are the caller's). The modes of a ``launch``
         over terrain land on the map (:func:`~phalanx.estimators.ekf.add_ground_launch`,
         each with its mode's azimuth); a ring of a range is placed at that horizontal
         radius (on terrain: the antennas taken level, the ranges correct the rest)."""
         cap = self.X.shape[1]
         X = np.zeros((src.size, cap))
         P = np.zeros((src.size, cap, cap))
+        base = self.ekf.layout.rover_columns(rover if launch is None else launch.rover)[0]
         if launch is not None and self._terrain:
             X[:], P[:] = self.X[src], self.P[src]
             for r in range(src.size):
                 mode_launch = replace(launch, azimuth_rad=float(modes.azimuth_rad[mode[r]]),
                                       sigma_azimuth_rad=math.sqrt(modes.var_azimuth_rad2))
-                add_ground_launch(X[r], P[r], self.n, 0, mode_launch, self.setup,
+                add_ground_launch(X[r], P[r], self.n, base, mode_launch, self.setup,
                                   self._terrain, self._full)
         else:
-            _bank_split(self.X, self.P, self.n, src, mode, range_m, modes.azimuth_rad,
+            _bank_split(self.X, self.P, self.n, base, src, mode, range_m, modes.azimuth_rad,
                         var_range, modes.var_azimuth_rad2, self._full, X, P)
         if self.width == 3:
             self._append_heights(X, P)
@@ -437,7 +463,9 @@ class MultiHypothesisEkf(Estimator):
             P[r, n, :] = P[r, :, n] = 0.0
             P[r, n, n] = var_height
 
-    def _add_ring(self, node: int, radius_m: float, var_radius: float) -> None:
+    def _add_ring(self, node: int, radius_m: float, var_radius: float, rover: int = 0
+                  ) -> None:
+        """Node ``node`` as a ring of modes of ``radius_m`` around rover ``rover``."""
         self.pending.pop(node, None)
         self._new_slot(node)
         o = self.options
@@ -446,7 +474,7 @@ class MultiHypothesisEkf(Estimator):
             # uncertain too (their priors), or the true mode starts many sigmas off
             var_radius += (radius_m * o.sigma_range_scale) ** 2 + o.sigma_range_bias_m**2
         self._split(ring_modes(radius_m, o.ring_spacing_m, self._mode_cap), radius_m,
-                    var_radius)
+                    var_radius, rover=rover)
 
     def _ring_fits(self, radius_m: float) -> bool:
         """Whether a ring of ``radius_m`` can open now without cutting the bank: a node
@@ -466,13 +494,14 @@ class MultiHypothesisEkf(Estimator):
     def predict(self, event: Odometry) -> None:
         self._record_step()
         self._merge()
+        rover = event.rover
         var_v, var_w, var_b = self.ekf.step_variances(
-            0, event.speed_mps, event.turn_rate_radps, event.dt_s).tolist()
+            rover, event.speed_mps, event.turn_rate_radps, event.dt_s).tolist()
         lay = self.ekf.layout
-        _, scale_col, bias_col = lay.rover_columns(0)
-        _bank_predict(self.X, self.P, self.size, self.n, scale_col, bias_col,
+        base, scale_col, bias_col = lay.rover_columns(rover)
+        _bank_predict(self.X, self.P, self.size, self.n, base, scale_col, bias_col,
                       event.speed_mps, event.turn_rate_radps, event.dt_s, var_v, var_w, var_b,
-                      lay.turn_column(0), *self._terrain)
+                      lay.turn_column(rover), *self._terrain)
 
     def add_launched_node(self, event: NodeLaunched) -> None:
         o = self.options
@@ -491,26 +520,29 @@ class MultiHypothesisEkf(Estimator):
     def add_node_prior(self, event: NodePrior) -> None:
         if event.position_m is None or event.covariance_m2 is None:
             if event.launch_range_m is not None and event.launch_range_m > 0.0:
-                self._add_ring(event.node, event.launch_range_m, event.sigma_launch_range_m**2)
+                self._add_ring(event.node, event.launch_range_m, event.sigma_launch_range_m**2,
+                               event.rover)
             else:
                 self.pending[event.node] = None
             return
         self._on_each("add_node_prior", event)
 
     def _initialize_pending(self, event: RangesEvent) -> np.ndarray:
-        """Rings for pending nodes from this group's rover ranges; returns the mask of the
-        ranges left for the update."""
+        """Rings for pending nodes from this group's rover ranges (any rover of a team: the
+        ring is around the rover that ranged); returns the mask of the ranges left for the
+        update."""
         others = np.asarray(event.others)
         keep = np.ones(others.shape[0], dtype=bool)
         for i, other in enumerate(others.tolist()):
-            node = other if event.member == ROVER else event.member
-            partner = event.member if event.member != ROVER else other
-            if node not in self.pending and partner not in self.pending:
+            if event.member not in self.pending and other not in self.pending:
                 continue
             keep[i] = False
-            if ROVER in (event.member, other) and node in self.pending:
+            rover, node = ((event.member, other) if event.member < 0 else
+                           (other, event.member))
+            if rover < 0 and node in self.pending:
                 if self._ring_fits(float(event.range_m[i])):
-                    self._add_ring(node, float(event.range_m[i]), event.sigma_m**2)
+                    self._add_ring(node, float(event.range_m[i]), event.sigma_m**2,
+                                   member_rover(rover))
                     self.stats.used += 1
                 else:
                     self.ranges_before_init += 1
@@ -592,32 +624,55 @@ class MultiHypothesisEkf(Estimator):
         if tail is None:
             return replace(out, extras=self.extras())
         rest = super().run(tail)
+        team = {} if rest.team_pose is None else {
+            "team_pose": np.concatenate([out.team_pose[:-1], rest.team_pose]),
+            "team_cov": np.concatenate([out.team_cov[:-1], rest.team_cov])}
         return with_heights(replace(
             rest, times_s=stream.times_s,
             rover_pose=np.concatenate([out.rover_pose[:-1], rest.rover_pose]),
-            rover_cov=np.concatenate([out.rover_cov[:-1], rest.rover_cov])), self.setup)
+            rover_cov=np.concatenate([out.rover_cov[:-1], rest.rover_cov]), **team),
+            self.setup)
 
     # --- output ---------------------------------------------------------------------------
-    def _moments(self, stop: int) -> tuple[FloatArray, FloatArray]:
-        """Mean and covariance of the first ``stop`` state entries: the mixture's; the best
+    def _moments(self, stop: int, start: int = 0) -> tuple[FloatArray, FloatArray]:
+        """Mean and covariance of the state entries ``start:stop``: the mixture's; the best
         hypothesis' mean with the mixture's second moment about it (``"mode"``); or the best
-        hypothesis alone (``"best"``)."""
+        hypothesis alone (``"best"``). Every rover heading among them is averaged as an
+        angle (differences wrapped)."""
         best = int(np.argmax(self.logw))
         if self.size == 1 or self.options.report == "best":
-            return self.X[best, :stop].copy(), self.P[best, :stop, :stop].copy()
+            return (self.X[best, start:stop].copy(),
+                    self.P[best, start:stop, start:stop].copy())
+        heads = [c - start for c in self.ekf.layout.headings if start <= c < stop]
         w = self.weights()
-        dx = self.X[:, :stop] - self.X[best, :stop]
-        dx[:, 2] = wrap_angle(dx[:, 2])
-        mean_dx = w @ dx if self.options.report == "mixture" else np.zeros(stop)
-        mean = self.X[best, :stop] + mean_dx
-        mean[2] = wrap_angle(mean[2])
+        dx = self.X[:, start:stop] - self.X[best, start:stop]
+        dx[:, heads] = wrap_angle(dx[:, heads])
+        mean_dx = w @ dx if self.options.report == "mixture" else np.zeros(stop - start)
+        mean = self.X[best, start:stop] + mean_dx
+        mean[heads] = wrap_angle(mean[heads])
         spread = dx - mean_dx
-        cov = np.einsum("h,hij->ij", w, self.P[:, :stop, :stop]) + (spread.T * w) @ spread
+        cov = (np.einsum("h,hij->ij", w, self.P[:, start:stop, start:stop])
+               + (spread.T * w) @ spread)
         return mean, 0.5 * (cov + cov.T)
 
     def rover_estimate(self) -> tuple[FloatArray, FloatArray]:
         mean, cov = self._moments(3)
         return mean, cov
+
+    def team_estimate(self) -> tuple[FloatArray, FloatArray]:
+        """Every rover's pose (R, 3) and covariance (R, 3, 3): each rover's block reported
+        as :meth:`rover_estimate` (the weighted mixture, or about the best hypothesis);
+        with one hypothesis the EKF's :meth:`~phalanx.estimators.state.GaussianState.
+        team_estimate`."""
+        lay = self.ekf.layout
+        if lay.n_rovers == 1:
+            return super().team_estimate()
+        if self.size == 1:
+            self._point_ekf(self.X[0], self.P[0])
+            return self.ekf.state.team_estimate()
+        blocks = [self._moments(b + 3, b) for b in
+                  (lay.rover_columns(r)[0] for r in range(lay.n_rovers))]
+        return np.array([m for m, _ in blocks]), np.array([c for _, c in blocks])
 
     def estimate(self) -> Estimate:
         """The reported moments (:meth:`_moments`) as the EKF's state reports them (with

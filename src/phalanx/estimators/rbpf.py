@@ -663,6 +663,7 @@ class RaoBlackwellizedParticleFilter(Estimator):
     options_model: ClassVar[type[StrictModel]] = RbpfOptions
     initializes_nodes: ClassVar[bool] = True
     supports_3d: ClassVar[bool] = True  # the Gaussian particles' (the sampled refuse it)
+    supports_team: ClassVar[bool] = True  # likewise
 
     def __new__(cls, setup: EstimatorSetup, *args: Any, **kwargs: Any) -> Any:
         # one registered name, two representations of the pose (RbpfOptions.pose)
@@ -675,6 +676,10 @@ class RaoBlackwellizedParticleFilter(Estimator):
         if setup.lifted:
             raise ConfigError("estimator 'rbpf' with pose = 'sampled' has no 3-D range model; "
                               "on terrain or a 3-D recording use the default pose = 'gaussian'")
+        if setup.n_rovers > 1:
+            raise ConfigError(f"estimator 'rbpf' with pose = 'sampled' handles one rover; for "
+                              f"a team of {setup.n_rovers} use the default pose = 'gaussian' "
+                              "(a Kalman filter over every rover per particle)")
         robust = [k for k in ("gate_sigma", "huber_k", "tukey_c")
                   if getattr(self.options, k) is not None]
         if self.options.first_estimate_jacobians:
@@ -1162,9 +1167,10 @@ class GaussianPoseRbpf(MultiHypothesisEkf):
         self.counts = counts
 
     def _split(self, modes: ModeSet, range_m: float, var_range: float,
-               launch: NodeLaunched | None = None) -> None:
+               launch: NodeLaunched | None = None, rover: int = 0) -> None:
         """Each hypothesis' particles draw their modes from the prior weights (a wide
-        ``launch``'s arc lands on the map on terrain, as mhekf's)."""
+        ``launch``'s arc lands on the map on terrain, as mhekf's; around rover ``rover``,
+        the launch's when given)."""
         prior = np.exp(modes.log_weight - modes.log_weight.max())
         prior /= prior.sum()
         src, mode, counts, logw = [], [], [], []
@@ -1176,7 +1182,7 @@ class GaussianPoseRbpf(MultiHypothesisEkf):
                 counts.append(drawn[k])
                 logw.append(self.logw[h] + math.log(drawn[k] / self.counts[h]))
         self._append_modes(np.array(src, dtype=np.int64), np.array(mode, dtype=np.int64),
-                           modes, range_m, var_range, launch)
+                           modes, range_m, var_range, launch, rover)
         self.counts = np.array(counts, dtype=np.int64)
         self.logw = normalize_log_weights(np.array(logw))
         self.max_seen = max(self.max_seen, self.size)
