@@ -110,12 +110,16 @@ def test_passive_second_rover_changes_nothing(options):
 def test_single_rover_estimator_refuses_a_team():
     """An estimator without team support says so instead of mixing rovers up."""
     from phalanx.errors import ConfigError
+    from phalanx.estimators.ekf import ExtendedKalmanFilter
     from phalanx.simulation.run import estimator_setup
 
     run = _single_run()
     setup = estimator_setup(run.scenario, run.truth)
-    with pytest.raises(ConfigError, match="handles one rover"):
-        make_estimator("ekf_batch", setup).run(_with_passive_rover(run.stream))
+    # a stand-in, so that the check does not depend on which registered estimators handle teams
+    one_rover = type("OneRover", (ExtendedKalmanFilter,), {"name": "one_rover",
+                                                           "supports_team": False})
+    with pytest.raises(ConfigError, match="'one_rover' handles one rover"):
+        one_rover(setup).run(_with_passive_rover(run.stream))
     with pytest.raises(ConfigError, match="2 rovers but the estimator setup 1"):
         make_estimator("ekf", setup).run(_with_passive_rover(run.stream))
 

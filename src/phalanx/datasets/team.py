@@ -365,7 +365,7 @@ def evaluate_team(
         raise ConfigError(f"odometry_noise: expected stated or matched, got '{odometry_noise}'")
     if not estimator_class(estimator).supports_team:
         raise ConfigError(f"estimator '{estimator}' handles one rover; a team recording needs "
-                          "a team estimator (ekf, ukf, isam2, batch)")
+                          "a team estimator (ekf, ukf, isam2, batch, ekf_batch, mhekf, rbpf)")
     if mode not in ("deployed", "unknown"):
         raise ConfigError(f"mode: expected deployed or unknown, got '{mode}'")
     if mode == "deployed" and np.isnan(recording.beacon_xy).any():

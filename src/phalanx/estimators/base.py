@@ -423,7 +423,7 @@ class Estimator(ABC):
         if stream.n_rovers > 1 and not self.supports_team:
             raise ConfigError(f"estimator '{self.name}' handles one rover; this stream has a "
                               f"team of {stream.n_rovers} (team estimators: ekf, ukf, isam2, "
-                              "batch, mhekf, rbpf)")
+                              "batch, ekf_batch, mhekf, rbpf)")
         if stream.n_rovers != self.setup.n_rovers:
             raise ConfigError(f"the stream has {stream.n_rovers} rovers but the estimator "
                               f"setup {self.setup.n_rovers} start poses")

@@ -31,6 +31,17 @@ covariance, cross-covariances included. The past trajectory is not part of the E
 the filtered trajectory already reported is left as it was; the smoothed one is in
 ``extras["smoothed_rover_pose"]``.
 
+A team (``EstimatorSetup.initial_pose`` (R, 3)) runs jointly: the EKF on the team layout
+(a motion block per rover), the batch over every rover's keyframe chain (one keyframe per
+step of the rover that moves; a rover that stands keeps its last keyframe, seeded with its
+EKF pose until a re-optimization solves it), and the hand-back replaces every rover's
+block (pose and odometry parameters), the calibration and the nodes with the batch optimum
+and their joint marginal, in the EKF's column order. One rover is the team of one (the
+same keys and columns as before teams). With one batch at the end only, the final map and
+every rover's final pose are the team batch's with one pose per step and the same states
+(to LM's stopping rule; ``tests/test_team_hybrid.py``). A team's smoothed paths are in
+``extras["smoothed_team_pose"]`` (K+1, R, 3).
+
 Node heights as states (``node_height = "state"``): the EKF's ``x, y, z`` node columns and
 the batch's ``Point3`` nodes, fed back as every node's three coordinates with their joint
 covariance.
@@ -51,7 +62,7 @@ import numpy as np
 from pydantic import Field
 
 from phalanx.core.config import StrictModel
-from phalanx.estimators.base import Estimate, Estimator, EstimatorSetup
+from phalanx.estimators.base import Estimate, Estimator, EstimatorOutput, EstimatorSetup
 from phalanx.estimators.ekf import EkfOptions, ExtendedKalmanFilter
 from phalanx.estimators.factor_graph import (
     CALIBRATION_KEY,
@@ -62,7 +73,7 @@ from phalanx.estimators.factor_graph import (
     node_key,
     pose_key,
 )
-from phalanx.events import NodeAnchorized, NodeLaunched, NodePrior, Odometry
+from phalanx.events import EventStream, NodeAnchorized, NodeLaunched, NodePrior, Odometry
 from phalanx.events import Ranges as RangesEvent
 from phalanx.types import FloatArray
 
@@ -87,7 +98,7 @@ class HybridEkfBatch(Estimator):
         "thesis proposal: EKF online + periodic / outlier-triggered batch re-optimization"
     )
     options_model: ClassVar[type[StrictModel]] = HybridOptions
-    supports_team: ClassVar[bool] = False
+    supports_team: ClassVar[bool] = True
     supports_3d: ClassVar[bool] = True  # the EKF and the batch both have the 3-D model
 
     def __init__(self, setup: EstimatorSetup, capacity_nodes: int = 16) -> None:
@@ -146,6 +157,10 @@ class HybridEkfBatch(Estimator):
     def estimate(self) -> Estimate:
         return self.state.estimate()
 
+    def team_estimate(self) -> tuple[FloatArray, FloatArray]:
+        """Every rover's pose (R, 3) and covariance (R, 3, 3): the EKF's."""
+        return self.state.team_estimate()
+
     # --- re-optimization ------------------------------------------------------------
     def _end_of_step(self) -> None:
         """Seed the batch with this step's EKF pose, then maybe re-optimize."""
@@ -154,12 +169,17 @@ class HybridEkfBatch(Estimator):
             self.reoptimize()
 
     def _seed_pose(self) -> None:
-        key = pose_key(self.step)
-        pose = gtsam.Pose2(*self.state.x[:3])
-        if self.step > self._optimized_upto:
+        """Each rover's last keyframe (one rover: this step's pose) takes the rover's EKF
+        pose now, unless a re-optimization already solved it."""
+        x = self.state.x
+        for r, chain in enumerate(self.batch.chains):
+            if chain.kf_step <= self._optimized_upto:
+                continue
+            base = self.layout.rover_columns(r)[0]
+            pose = gtsam.Pose2(*x[base:base + 3])
             for vals in (self.batch.new_values, self.batch.values):
-                if vals.exists(key):
-                    vals.update(key, pose)
+                if vals.exists(chain.kf_key):
+                    vals.update(chain.kf_key, pose)
 
     def _triggered(self) -> bool:
         o = self.options
@@ -177,27 +197,29 @@ class HybridEkfBatch(Estimator):
 
     def reoptimize(self) -> None:
         """Batch LM over the history from the EKF's estimates; feed the optimum back."""
-        b, st = self.batch, self.state
+        b, st, lay = self.batch, self.state, self.layout
         x = st.x
         b._end_of_step()
         ids = st.node_ids
-        w = self.layout.node_width  # x, y (Point2) or x, y, z (Point3: height states)
+        w = lay.node_width  # x, y (Point2) or x, y, z (Point3: height states)
         point = gtsam.Point3 if w == 3 else gtsam.Point2
         for node in ids:
             c = st.column(node)
             b.values.update(node_key(node), point(*x[c:c + w]))
-        motion_cols = self.layout.motion_params()
-        for key, col in zip(b.param_keys(), motion_cols, strict=True):
-            b.values.update(key, np.array([x[col]]))
+        rovers = range(lay.n_rovers)
+        for r in rovers:
+            for key, col in zip(b.param_keys(r), lay.motion_params(r), strict=True):
+                b.values.update(key, np.array([x[col]]))
         cal = self.options.calibrate_range
-        m = self.layout.calibration_col
+        m = lay.calibration_col
         if cal:
             b.values.update(CALIBRATION_KEY, x[m : m + 2].copy())
         result = b.optimize()
         b.values = gtsam.Values(result)
-        # the EKF's column order: pose, scale, gyro bias, turn scale, calibration, nodes
-        keys = ([b.kf_key] + b.param_keys() + ([CALIBRATION_KEY] if cal else [])
-                + [node_key(n) for n in ids])
+        # the EKF's column order: per rover its pose, scale, gyro bias, turn scale; then the
+        # calibration and the nodes (every rover's segment is empty: a keyframe per step)
+        keys = ([k for r in rovers for k in (b.chains[r].kf_key, *b.param_keys(r))]
+                + ([CALIBRATION_KEY] if cal else []) + [node_key(n) for n in ids])
         try:
             joint = marginals_of(b.graph, result).jointMarginalCovariance(keys).fullMatrix()
         except RuntimeError as exc:  # GTSAM refuses a nearly indeterminate system
@@ -208,14 +230,16 @@ class HybridEkfBatch(Estimator):
             self.n_failed_reoptimizations += 1
             self.last_opt_s = self.t_s
             return
-        pose = result.atPose2(b.kf_key)
         t = np.eye(joint.shape[0])
-        t[:3, :3] = _body_to_world(pose.theta())
-        cov = t @ joint @ t.T
         mean = st.mean.copy()
-        mean[:3] = (pose.x(), pose.y(), pose.theta())
-        for key, col in zip(b.param_keys(), motion_cols, strict=True):
-            mean[col] = result.atVector(key)[0]
+        for r in rovers:
+            base = lay.rover_columns(r)[0]
+            pose = result.atPose2(b.chains[r].kf_key)
+            t[base:base + 3, base:base + 3] = _body_to_world(pose.theta())
+            mean[base:base + 3] = (pose.x(), pose.y(), pose.theta())
+            for key, col in zip(b.param_keys(r), lay.motion_params(r), strict=True):
+                mean[col] = result.atVector(key)[0]
+        cov = t @ joint @ t.T
         if cal:
             mean[m : m + 2] = result.atVector(CALIBRATION_KEY)
         for node in ids:
@@ -232,6 +256,15 @@ class HybridEkfBatch(Estimator):
             self._seed_pose()
             self.reoptimize()
         return self.estimate()
+
+    def run(self, stream: EventStream) -> EstimatorOutput:
+        """The base driver; a team's paths smoothed by the last re-optimization go to
+        ``extras["smoothed_team_pose"]`` (K+1, R, 3)."""
+        out = super().run(stream)
+        if out.team_pose is not None and self.batch.result is not None:
+            out.extras["smoothed_team_pose"] = self.batch._smoothed_team(
+                self.batch.result, stream, out.team_pose)
+        return out
 
     def extras(self) -> dict[str, Any]:
         out = self.state.extras()
