@@ -134,8 +134,9 @@ def test_final_is_the_team_batch_optimum_fed_back_per_rover():
         np.testing.assert_allclose(pose[r], [kf.x(), kf.y(), kf.theta()], atol=1e-12)
     nodes = np.array([res.atPoint2(node_key(j)) for j in out.final.node_ids])
     np.testing.assert_allclose(out.final.node_xy, nodes, atol=1e-12)
-    # the smoothed paths are the batch's (its rover_pose / team_pose is the smoothed one)
-    np.testing.assert_allclose(out.extras["smoothed_team_pose"], ref.team_pose, rtol=0,
+    # rover 0's smoothed keyframes are the batch's smoothed path (one keyframe per step)
+    kf = np.array(est.batch.chains[0].keyframes)
+    np.testing.assert_allclose(out.extras["smoothed_rover_pose"], ref.rover_pose[kf], rtol=0,
                                atol=1e-4)
     # the hand-back moved the filter: the joint EKF alone ends elsewhere
     ekf = make_estimator("ekf", replace(setup, options={})).run(stream)

@@ -39,8 +39,8 @@ block (pose and odometry parameters), the calibration and the nodes with the bat
 and their joint marginal, in the EKF's column order. One rover is the team of one (the
 same keys and columns as before teams). With one batch at the end only, the final map and
 every rover's final pose are the team batch's with one pose per step and the same states
-(to LM's stopping rule; ``tests/test_team_hybrid.py``). A team's smoothed paths are in
-``extras["smoothed_team_pose"]`` (K+1, R, 3).
+(to LM's stopping rule; ``tests/test_team_hybrid.py``). ``extras["smoothed_rover_pose"]``
+holds rover 0's smoothed keyframes, as for one rover.
 
 Node heights as states (``node_height = "state"``): the EKF's ``x, y, z`` node columns and
 the batch's ``Point3`` nodes, fed back as every node's three coordinates with their joint
@@ -62,7 +62,7 @@ import numpy as np
 from pydantic import Field
 
 from phalanx.core.config import StrictModel
-from phalanx.estimators.base import Estimate, Estimator, EstimatorOutput, EstimatorSetup
+from phalanx.estimators.base import Estimate, Estimator, EstimatorSetup
 from phalanx.estimators.ekf import EkfOptions, ExtendedKalmanFilter
 from phalanx.estimators.factor_graph import (
     CALIBRATION_KEY,
@@ -73,7 +73,7 @@ from phalanx.estimators.factor_graph import (
     node_key,
     pose_key,
 )
-from phalanx.events import EventStream, NodeAnchorized, NodeLaunched, NodePrior, Odometry
+from phalanx.events import NodeAnchorized, NodeLaunched, NodePrior, Odometry
 from phalanx.events import Ranges as RangesEvent
 from phalanx.types import FloatArray
 
@@ -256,15 +256,6 @@ class HybridEkfBatch(Estimator):
             self._seed_pose()
             self.reoptimize()
         return self.estimate()
-
-    def run(self, stream: EventStream) -> EstimatorOutput:
-        """The base driver; a team's paths smoothed by the last re-optimization go to
-        ``extras["smoothed_team_pose"]`` (K+1, R, 3)."""
-        out = super().run(stream)
-        if out.team_pose is not None and self.batch.result is not None:
-            out.extras["smoothed_team_pose"] = self.batch._smoothed_team(
-                self.batch.result, stream, out.team_pose)
-        return out
 
     def extras(self) -> dict[str, Any]:
         out = self.state.extras()
