@@ -12,6 +12,7 @@ on the same machine, and compare ``default_ekf_us_per_range``).
         [--lane-crb 1x2500:40,2x2500:30]
         [--terrain docs/examples/team_crater.toml --terrain-estimators ekf,ukf,isam2
          --terrain-seeds 10]
+        [--simulate 4x2500:12,4x2500:40 --simulate-terrain docs/examples/team_crater.toml]
 
 Every figure is the median of ``--repeat`` timed runs after one warm-up run (numba
 compilation excluded), with the min-max spread.
@@ -235,13 +236,18 @@ def terrain_team(path: str, estimators: str, seeds: int) -> None:
                   f"{wall / seeds:.2f} s wall, {cpu / seeds:.2f} s CPU per run", flush=True)
 
 
+def _rmse(est, truth) -> float:
+    """Horizontal path RMSE (m) of ``est`` against ``truth`` (each (K, >=2))."""
+    return float(np.sqrt(np.mean(np.sum((est[:, :2] - truth[:, :2]) ** 2, axis=1))))
+
+
 def tiers_start_prior(path: str) -> None:
     """What keeps the matching's NIS below 1 on the later starts of a team recording: the
-    joint EKF's NIS/dof at odometry-noise factors 1 .. 1/256 with the defaults and with one
-    prior at a time narrowed to what the variant knows (every rover starts at its true pose:
-    start std 0.1 mm / 0.01 mrad, or the heading's alone; the landmark prior 5 cm; the
-    odometry scale fixed), then the default evaluation with each start prior: picked factor,
-    per robot joint / dead reckoning (seed 0)."""
+    joint EKF's NIS/dof and path RMSE per robot at odometry-noise factors 1 .. 1/256 with
+    the defaults and with one prior at a time narrowed to what the variant knows (every
+    rover starts at its true pose: start std 0.1 mm / 0.01 mrad, or the heading's alone; the
+    landmark prior 5 cm; the odometry scale fixed), then the default evaluation with each
+    start prior: picked factor, per robot joint / dead reckoning (seed 0)."""
     from dataclasses import replace
 
     from phalanx.datasets import load_recording
@@ -261,19 +267,27 @@ def tiers_start_prior(path: str) -> None:
     priors = {"defaults": (base, 1.0, "state"), "start pinned": (pinned, 1.0, "state"),
               "heading pinned": (heading, 1.0, "state"),
               "landmark prior 0.05 m": (base, 0.05, "state"), "scale fixed": (base, 1.0, "fixed")}
-    factors = (1.0, 0.25, 0.0625, 0.015625, 0.00390625)
+    factors = (1.0, 0.25, 0.0625, 0.03125, 0.015625, 0.0078125, 0.00390625)
     cases = {"full": rec, "30 s late": team_later_start(rec, 30.0),
              "60 s late": team_later_start(rec, 60.0)}
-    print("recording   prior                  NIS/dof at factors " + " ".join(
-        f"{f:g}" for f in factors))
+    print("recording   prior                  factor  NIS/dof  path RMSE per robot "
+          "(* below its dead reckoning)")
     for label, r in cases.items():
         used, opts = remove_standstill_biases(r), _scale_reference(r, "ekf", {}, True)
+        dr = [_rmse(r.rover_dead_reckoning(i), r.rover_true_poses(i))
+              for i in range(r.n_rovers)]
+        print(f"{label:<11} dead reckoning " + " ".join(f"{v:.3f}" for v in dr))
         for name, (noise, prior_m, scale) in priors.items():
-            nis = []
             for f in factors:
                 out = _joint_run(used, "ekf", prior_m, 0, opts, noise, True, scale, f)[0]
-                nis.append(float(out.nis.sum() / out.nis_dof.sum()))
-            print(f"{label:<11} {name:<22} " + " ".join(f"{v:.3f}" for v in nis), flush=True)
+                path = [_rmse(out.rover_track(i)[0][r.rover_steps(i)], r.rover_true_poses(i))
+                        for i in range(r.n_rovers)]
+                goal = "  goal" if all(p < d for p, d in zip(path, dr, strict=True)) else ""
+                print(f"{label:<11} {name:<22} 1/{1 / f:<5g} "
+                      f"{float(out.nis.sum() / out.nis_dof.sum()):.3f}    " + " ".join(
+                          f"{p:.3f}{'*' if p < d else ' '}" for p, d in zip(path, dr,
+                                                                            strict=True))
+                      + goal, flush=True)
     for label, r in cases.items():
         for name in ("defaults", "start pinned", "heading pinned"):
             ev = evaluate_team(r, "ekf", noise=priors[name][0], alone=False)
@@ -281,6 +295,41 @@ def tiers_start_prior(path: str) -> None:
             print(f"{label:<11} {name:<15} factor {ev.noise_factor:.4g}  " + "  ".join(
                 f"{x.name} {x.path_rmse_m:.3f}/{x.dead_reckoning_rmse_m:.3f}"
                 for x in ev.rovers) + f"  goal {met}", flush=True)
+
+
+def _cpu(fn, repeat: int) -> tuple[float, float, float]:
+    """CPU seconds of ``fn``: median, min, max of ``repeat`` runs after one warm-up."""
+    fn()
+    times = []
+    for _ in range(repeat):
+        start = time.process_time()
+        fn()
+        times.append(time.process_time() - start)
+    return statistics.median(times), min(times), max(times)
+
+
+def simulate(cases: str, terrain_path: str, repeat: int) -> None:
+    """CPU per team simulation (truth and event stream, no estimator): lane teams
+    ``RxPOSES:NODES`` and a team scenario file on its terrain. Run once with ``PYTHONPATH``
+    at the code before a change and once after, on the same machine."""
+    from phalanx.scenario.loader import load_scenario
+    from phalanx.simulation.team import lane_team, simulate_team_truth
+
+    scenarios = []
+    for case in filter(None, cases.split(",")):
+        size, nodes = case.split(":")
+        rovers, poses = (int(v) for v in size.split("x"))
+        scenarios.append((f"lane {rovers}x{poses}, {nodes} nodes",
+                          lane_team(rovers, poses, int(nodes))))
+    if terrain_path:
+        scenarios.append((terrain_path, load_scenario(terrain_path)))
+    print("simulation                         steps   ranges  cpu_s median (min-max)")
+    for name, sc in scenarios:
+        _, stream, _ = simulate_team_truth(sc, np.random.default_rng(1))
+        med, lo, hi = _cpu(lambda s=sc: simulate_team_truth(s, np.random.default_rng(1)),
+                           repeat)
+        print(f"{name:<34} {stream.n_steps:>5}  {stream.range_m.shape[0]:>7}  "
+              f"{med:.3f} ({lo:.3f}-{hi:.3f})")
 
 
 def main() -> None:
@@ -311,6 +360,11 @@ def main() -> None:
                          "(e.g. docs/examples/team_crater.toml)")
     ap.add_argument("--terrain-estimators", default="ekf,ukf,isam2")
     ap.add_argument("--terrain-seeds", type=int, default=10)
+    ap.add_argument("--simulate", default="",
+                    help="also the CPU per team simulation of lane teams ROVERSxPOSES:NODES, "
+                         "e.g. 4x2500:12,4x2500:40")
+    ap.add_argument("--simulate-terrain", default="",
+                    help="with --simulate: also this team scenario on its terrain")
     args = ap.parse_args()
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"load average {os.getloadavg()[0]:.1f}")
@@ -331,6 +385,8 @@ def main() -> None:
         tiers_start_prior(args.tiers_start_prior)
     if args.terrain:
         terrain_team(args.terrain, args.terrain_estimators, args.terrain_seeds)
+    if args.simulate or args.simulate_terrain:
+        simulate(args.simulate, args.simulate_terrain, args.repeat)
 
 
 if __name__ == "__main__":

@@ -37,7 +37,6 @@ from phalanx.events import ROVER, EventStream, NodeAnchorized, rover_member
 from phalanx.metrics.consistency import nees, pose_error
 from phalanx.models.deployment import launch_sigmas
 from phalanx.models.noise import filter_sigmas, gyro_state_sigmas
-from phalanx.models.ranging import range_between
 from phalanx.models.terrain import Terrain
 from phalanx.scenario.model import Scenario
 from phalanx.scenario.plan import DrivePlan, launch_steps, launch_targets, plan_drive
@@ -50,7 +49,13 @@ from phalanx.simulation.run import (
     package_version,
 )
 from phalanx.simulation.terrain import check_on_map, land, scenario_terrain
-from phalanx.simulation.truth import _deployment, _true_poses, ground_speed, ranging_pairs
+from phalanx.simulation.truth import (
+    _antennas,
+    _deployment,
+    _true_poses,
+    ground_speed,
+    sparse_ranges,
+)
 from phalanx.types import BoolArray, FloatArray, IntArray
 
 
@@ -200,93 +205,36 @@ def _team_ranges(
     node_step: IntArray, rng: np.random.Generator, terrain: Terrain | None = None,
     heights: tuple[FloatArray, FloatArray] | None = None,
 ) -> tuple[IntArray, IntArray, IntArray, FloatArray, FloatArray]:
-    """Every range of the run (step, member, other, value, sigma), in stream order.
+    """Every range of the run (step, member, other, value, sigma), in stream order: the
+    single rover's sparse builder (:func:`phalanx.simulation.truth.sparse_ranges`) with
+    every rover at each tick's end, the nodes in launch order, and the rover-to-rover
+    links (``team.rover_comm_range_m``, ``team.sigma_rover_range_m``) when
+    ``team.rover_to_rover``.
 
     On ``terrain`` (with the ground ``heights`` under every rover per team step (S+1, R)
     and under each node (N,)) the ranges are 3-D between antennas ``antenna_height_m``
     above the ground, and a link whose line of sight the ground blocks (rover-node,
     node-node and rover-rover alike) is dropped or NLOS (``terrain.blocked``), as for one
-    rover (:func:`phalanx.simulation.truth._ranges`): the NLOS excess is drawn last."""
+    rover: the NLOS excess is drawn last. The per-radio bias and scale errors are drawn
+    only when set (the team's draws before they existed stay as they were)."""
     noise, ranging, team, config = scenario.noise, scenario.ranging, scenario.team, \
         scenario.terrain
     n_rov = held.shape[1]
     node_order = np.argsort(node_step, kind="stable")
     members = np.concatenate([[rover_member(r) for r in range(n_rov)], node_order])
-    m = members.shape[0]
     steps = tick_end[ranging.every_n_steps - 1 :: ranging.every_n_steps]
-    pos = np.zeros((steps.shape[0], m, 2 if heights is None else 3))
-    pos[:, :n_rov, :2] = held[steps, :, :2]
-    pos[:, n_rov:, :2] = node_xy[node_order][None]
-    if heights is not None and config is not None:
-        lift = config.antenna_height_m
-        pos[:, :n_rov, 2] = heights[0][steps] + lift
-        pos[:, n_rov:, 2] = heights[1][node_order][None] + lift
-    present = np.ones((steps.shape[0], m), dtype=bool)
-    present[:, n_rov:] = steps[:, None] >= node_step[node_order][None, :]
-    dist = range_between(pos[:, :, None, :], pos[:, None, :, :])
-    is_rover = np.arange(m) < n_rov
-    both = is_rover[:, None] & is_rover[None, :]
-    reach = np.where(both, team.rover_comm_range_m, ranging.comm_range_m)
-    mask = present[:, :, None] & present[:, None, :] & (dist <= reach)
-    mask &= ranging_pairs(ranging.pairs, m, n_rov)
-    if not team.rover_to_rover:
-        mask &= ~both
-    blocked = None
-    if terrain is not None and config is not None:
-        seen = _line_of_sight(terrain, pos, mask, n_rov, config.clearance_m)
-        if config.blocked == "drop":
-            mask &= seen
-        else:
-            blocked = ~seen
-    s_idx, a_idx, b_idx = np.nonzero(mask)
-    rover_pair = both[a_idx, b_idx]
-    sigma = np.where(rover_pair, team.sigma_rover_range_m, noise.sigma_range_m)
-    value = dist[s_idx, a_idx, b_idx]
-    if noise.sigma_radio_bias_m > 0.0 or noise.sigma_radio_scale > 0.0:
-        # Per radio (every rover's and node's), as for one rover; drawn only when asked, so
-        # that the default (off) keeps the team's random stream as it was.
-        radio_bias = rng.normal(0.0, noise.sigma_radio_bias_m, m)
-        radio_scale = rng.normal(0.0, noise.sigma_radio_scale, m)
-        value = (value * (1.0 + radio_scale[a_idx] + radio_scale[b_idx])
-                 + radio_bias[a_idx] + radio_bias[b_idx])
-    value = value + sigma * rng.standard_normal(s_idx.shape[0])
-    keep = np.ones(s_idx.shape[0], dtype=bool)
-    if ranging.dropout_probability > 0.0:
-        keep = rng.random(s_idx.shape[0]) >= ranging.dropout_probability
-    if noise.range_outlier_probability > 0.0:
-        hit = rng.random(s_idx.shape[0]) < noise.range_outlier_probability
-        value = value + hit * rng.exponential(noise.range_outlier_mean_m, s_idx.shape[0])
-    if blocked is not None and config is not None:
-        excess = config.nlos_bias_m + rng.exponential(config.nlos_tail_mean_m, s_idx.shape[0])
-        value = value + blocked[s_idx, a_idx, b_idx] * excess
-    # a member's group never mixes sigmas: rover-to-rover ranges after its node ranges
-    order = np.lexsort((b_idx, rover_pair, a_idx, s_idx))
-    order = order[keep[order]]
-    return (steps[s_idx[order]], members[a_idx[order]], members[b_idx[order]], value[order],
-            sigma[order])
-
-
-def _line_of_sight(terrain: Terrain, pos: FloatArray, mask: BoolArray, n_rovers: int,
-                   clearance_m: float) -> BoolArray:
-    """(S, m, m) line of sight of the member pairs that ``mask`` asks at each ranging step,
-    members at ``pos`` (S, m, 3) (rovers first, then nodes): each node-node pair once (nodes
-    are static), each pair with a rover once per step; the segment runs from the member
-    listed first (the single rover's order: :func:`phalanx.simulation.truth._ranges`).
-    """
-    m = mask.shape[1]
-    seen = np.ones(mask.shape, dtype=bool)
-    s_idx, a_idx, b_idx = np.nonzero(mask)
-    lo, hi = np.minimum(a_idx, b_idx), np.maximum(a_idx, b_idx)
-    static = lo >= n_rovers
-    for pick, key in ((static, lo * m + hi), (~static, (s_idx * m + lo) * m + hi)):
-        if not pick.any():
-            continue
-        keys, inverse = np.unique(key[pick], return_inverse=True)
-        step, pair = (np.zeros_like(keys), keys) if pick is static else np.divmod(keys, m * m)
-        a, b = np.divmod(pair, m)
-        seen[s_idx[pick], a_idx[pick], b_idx[pick]] = terrain.line_of_sight(
-            pos[step, a], pos[step, b], clearance_m)[inverse]
-    return seen
+    lift = config.antenna_height_m if config is not None else 0.0
+    rover_z, node_z = heights if heights is not None else (None, None)
+    rovers = _antennas(held[steps, :, :2], None if rover_z is None else rover_z[steps], lift)
+    nodes = _antennas(node_xy[node_order], None if node_z is None else node_z[node_order],
+                      lift)
+    first = np.searchsorted(steps, node_step[node_order])  # first ranging step with the node
+    rover_link = (team.rover_comm_range_m, team.sigma_rover_range_m) if team.rover_to_rover \
+        else None
+    radios = noise.sigma_radio_bias_m > 0.0 or noise.sigma_radio_scale > 0.0
+    s_idx, a_idx, b_idx, value, sigma = sparse_ranges(
+        scenario, rovers, nodes, first, rng, terrain, rover_link, radios)
+    return steps[s_idx], members[a_idx], members[b_idx], value, sigma
 
 
 def simulate_team_truth(

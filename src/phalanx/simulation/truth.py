@@ -29,7 +29,7 @@ from phalanx.scenario.plan import DrivePlan, launch_steps, launch_targets, plan_
 from phalanx.simulation.terrain import check_on_map, land, scenario_terrain
 from phalanx.types import BoolArray, FloatArray, IntArray
 
-__all__ = ["GroundTruth", "simulate_truth"]
+__all__ = ["GroundTruth", "simulate_truth", "sparse_ranges"]
 
 
 def _true_poses(
@@ -164,6 +164,20 @@ def _node_pairs_seen(
     return seen & seen.T
 
 
+def _rover_pairs_seen(
+    terrain: Terrain, rovers: FloatArray, wanted: BoolArray, clearance_m: float
+) -> BoolArray:
+    """(S, R, R) symmetric line of sight between the rovers at each ranging step, tested
+    once for each unordered pair that ``wanted`` (S, R, R) asks in either order, from the
+    rover listed first; True elsewhere."""
+    ia, ib = np.triu_indices(rovers.shape[1], 1)
+    step, pair = np.nonzero(wanted[:, ia, ib] | wanted[:, ib, ia])
+    seen = np.ones(wanted.shape, dtype=bool)
+    seen[step, ia[pair], ib[pair]] = terrain.line_of_sight(
+        rovers[step, ia[pair]], rovers[step, ib[pair]], clearance_m)
+    return seen & seen.transpose(0, 2, 1)
+
+
 def _node_pair_rows(
     ok: BoolArray, first: IntArray, n_steps: int
 ) -> tuple[IntArray, IntArray, IntArray]:
@@ -179,82 +193,94 @@ def _node_pair_rows(
     return s_idx, np.repeat(pa, count), np.repeat(pb, count)
 
 
-def _ranges(
+def sparse_ranges(
     scenario: Scenario,
-    rover_poses: FloatArray,
-    node_xy: FloatArray,
-    steps: IntArray,
+    rovers: FloatArray,
+    nodes: FloatArray,
+    first: IntArray,
     rng: np.random.Generator,
     terrain: Terrain | None = None,
-    heights: tuple[FloatArray, FloatArray] | None = None,
-) -> tuple[IntArray, IntArray, IntArray, FloatArray]:
-    """All ranges of the run as columns (step, member, other, value), in stream order.
+    rover_link: tuple[float, float] | None = None,
+    radios: bool = True,
+) -> tuple[IntArray, IntArray, IntArray, FloatArray, FloatArray]:
+    """Every range of a run of ``R`` rovers (one rover: a team of one) as rows (ranging
+    step index, member index a, member index b, value, sigma), in stream order.
 
-    On ``terrain`` (with the ground heights under the rover per step and under each
-    node) the ranges are 3-D between antennas ``antenna_height_m`` above the ground, and a
-    link whose line of sight the ground blocks is dropped or NLOS (``terrain.blocked``):
-    the NLOS excess ``nlos_bias_m + Exp(nlos_tail_mean_m)`` is drawn after every other draw.
+    Members are indexed rovers first (``0 .. R-1``), then nodes (``R ..``, the rows of
+    ``nodes``). ``rovers`` (S, R, d): every rover's antenna at each ranging step;
+    ``nodes`` (n, d): the nodes' antennas (``d = 2`` flat, 3 on terrain: with the ground
+    height and ``antenna_height_m``); ``first`` (n,): each node's first ranging step index.
+    Rover-node and node-node links range within ``ranging.comm_range_m`` (std
+    ``noise.sigma_range_m``), rover-rover links only with ``rover_link = (comm range m,
+    sigma m)``; every link obeys ``ranging.pairs``. ``radios``: draw a bias and a scale
+    error per radio (the single rover always draws them, a team only when they are set).
 
-    Built sparse: the rover-node distances per ranging step (S, n) and the node-node ones
-    once (nodes are static), then only the pairs within the communication range, sorted into
-    stream order (step, then member, then other; member 0 the rover, ``j >= 1`` node row
-    ``j - 1`` in launch order). The dense (S, m, m) tensor this replaces cost 2-3x as much
-    on a 50-node plan (docs/benchmarks.md, "Time per predict"); the ranges, their order and
-    every draw are the same.
+    Built sparse: the rover-node distances per ranging step (S, R, n), the node-node ones
+    once (nodes are static), the rover-rover ones per step (S, R, R), then only the links
+    within range. On ``terrain`` each link's line of sight is tested once (node pairs
+    once, links with a rover per step; the segment from the member listed first) and a
+    blocked one is dropped or NLOS (``terrain.blocked``). Every draw is made in the order
+    (step, a, b); the rows come out in stream order (step, a, then a member's node ranges
+    before its rover ranges: a range group never mixes sigmas, then b), which for one rover
+    is the same order. The dense (S, m, m) tensor this replaces cost 2-3x as much on a
+    50-node plan (docs/benchmarks.md, "Time per predict").
     """
-    noise, ranging = scenario.noise, scenario.ranging
-    members = _member_order(steps)
-    m = members.shape[0]
-    k_max = rover_poses.shape[0] - 1
-    range_steps = np.arange(ranging.every_n_steps, k_max + 1, ranging.every_n_steps)
-    n_steps = range_steps.shape[0]
-    node_of = members[1:]
-    config = scenario.terrain
-    lift = config.antenna_height_m if config is not None else 0.0
-    rover_z, node_z = heights if heights is not None else (None, None)
-    nodes = _antennas(node_xy[node_of], None if node_z is None else node_z[node_of], lift)
-    rover = _antennas(rover_poses[range_steps, :2],
-                      None if rover_z is None else rover_z[range_steps], lift)
-    first = np.searchsorted(range_steps, steps[node_of])  # first ranging step with the node
-    allowed = ranging_pairs(ranging.pairs, m, n_rovers=1)
-    rover_node = range_between(rover[:, None, :], nodes[None, :, :])  # (S, n)
-    near = (np.arange(n_steps)[:, None] >= first[None, :]) & \
+    noise, ranging, config = scenario.noise, scenario.ranging, scenario.terrain
+    n_steps, n_rov = rovers.shape[:2]
+    m = n_rov + nodes.shape[0]
+    allowed = ranging_pairs(ranging.pairs, m, n_rovers=n_rov)
+    rover_node = range_between(rovers[:, :, None, :], nodes[None, None, :, :])  # (S, R, n)
+    near = (np.arange(n_steps)[:, None, None] >= first[None, None, :]) & \
         (rover_node <= ranging.comm_range_m)
-    out_ok, in_ok = near & allowed[0, 1:], near & allowed[1:, 0]  # rover->node, node->rover
+    out_ok = near & allowed[:n_rov, n_rov:]  # rover -> node
+    in_ok = near & allowed[n_rov:, :n_rov].T  # node -> rover
     node_node = range_between(nodes[:, None, :], nodes[None, :, :])  # (n, n)
-    pair_ok = (node_node <= ranging.comm_range_m) & allowed[1:, 1:]
-    radio_bias = rng.normal(0.0, noise.sigma_radio_bias_m, m)
-    radio_scale = rng.normal(0.0, noise.sigma_radio_scale, m)
-    rover_seen = pair_seen = None
-    if terrain is not None:  # each link tested once: node pairs static, rover-node per step
+    pair_ok = (node_node <= ranging.comm_range_m) & allowed[n_rov:, n_rov:]
+    rover_rover = range_between(rovers[:, :, None, :], rovers[:, None, :, :])  # (S, R, R)
+    rr_ok = np.zeros(rover_rover.shape, dtype=bool)
+    if rover_link is not None:
+        rr_ok = (rover_rover <= rover_link[0]) & allowed[:n_rov, :n_rov]
+    radio_bias = radio_scale = None
+    if radios:
+        radio_bias = rng.normal(0.0, noise.sigma_radio_bias_m, m)
+        radio_scale = rng.normal(0.0, noise.sigma_radio_scale, m)
+    rover_seen = pair_seen = rr_seen = None
+    if terrain is not None:  # each link tested once: node pairs static, rover links per step
         wanted = pair_ok & (np.maximum(first[:, None], first[None, :]) < n_steps)
         pair_seen = _node_pairs_seen(terrain, nodes, wanted, config.clearance_m)
-        step, node = np.nonzero(out_ok | in_ok)
+        step, rover, node = np.nonzero(out_ok | in_ok)
         rover_seen = np.ones(out_ok.shape, dtype=bool)
-        rover_seen[step, node] = terrain.line_of_sight(rover[step], nodes[node],
-                                                       config.clearance_m)
+        rover_seen[step, rover, node] = terrain.line_of_sight(rovers[step, rover], nodes[node],
+                                                              config.clearance_m)
+        rr_seen = _rover_pairs_seen(terrain, rovers, rr_ok, config.clearance_m)
         if config.blocked == "drop":
-            out_ok, in_ok, pair_ok = out_ok & rover_seen, in_ok & rover_seen, pair_ok & pair_seen
-    s_out, j_out = np.nonzero(out_ok)
-    s_in, j_in = np.nonzero(in_ok)
+            out_ok, in_ok = out_ok & rover_seen, in_ok & rover_seen
+            pair_ok, rr_ok = pair_ok & pair_seen, rr_ok & rr_seen
+    s_out, r_out, j_out = np.nonzero(out_ok)
+    s_in, r_in, j_in = np.nonzero(in_ok)
     s_nn, i_nn, j_nn = _node_pair_rows(pair_ok, first, n_steps)
-    s_idx = np.concatenate([s_out, s_in, s_nn])
-    a_idx = np.concatenate([np.zeros_like(s_out), j_in + 1, i_nn + 1])
-    b_idx = np.concatenate([j_out + 1, np.zeros_like(s_in), j_nn + 1])
-    order = np.argsort((s_idx * m + a_idx) * m + b_idx, kind="stable")
+    s_rr, a_rr, b_rr = np.nonzero(rr_ok)
+    s_idx = np.concatenate([s_out, s_in, s_nn, s_rr])
+    a_idx = np.concatenate([r_out, j_in + n_rov, i_nn + n_rov, a_rr])
+    b_idx = np.concatenate([j_out + n_rov, r_in, j_nn + n_rov, b_rr])
+    order = np.argsort((s_idx * m + a_idx) * m + b_idx, kind="stable")  # the draw order
     s_idx, a_idx, b_idx = s_idx[order], a_idx[order], b_idx[order]
-    true_d = np.concatenate([rover_node[s_out, j_out], rover_node[s_in, j_in],
-                             node_node[i_nn, j_nn]])[order]
+    true_d = np.concatenate([rover_node[s_out, r_out, j_out], rover_node[s_in, r_in, j_in],
+                             node_node[i_nn, j_nn], rover_rover[s_rr, a_rr, b_rr]])[order]
+    rover_pair = (a_idx < n_rov) & (b_idx < n_rov)
+    sigma = np.full(true_d.shape[0], noise.sigma_range_m)
+    if rover_link is not None:
+        sigma[rover_pair] = rover_link[1]
     blocked = None
     if terrain is not None and config.blocked != "drop":
-        blocked = np.concatenate([~rover_seen[s_out, j_out], ~rover_seen[s_in, j_in],
-                                  ~pair_seen[i_nn, j_nn]])[order]
-    value = (
-        true_d * (1.0 + radio_scale[a_idx] + radio_scale[b_idx])
-        + radio_bias[a_idx]
-        + radio_bias[b_idx]
-        + rng.normal(0.0, noise.sigma_range_m, true_d.shape[0])
-    )
+        blocked = np.concatenate([~rover_seen[s_out, r_out, j_out],
+                                  ~rover_seen[s_in, r_in, j_in], ~pair_seen[i_nn, j_nn],
+                                  ~rr_seen[s_rr, a_rr, b_rr]])[order]
+    value = true_d
+    if radio_bias is not None and radio_scale is not None:
+        value = (true_d * (1.0 + radio_scale[a_idx] + radio_scale[b_idx])
+                 + radio_bias[a_idx] + radio_bias[b_idx])
+    value = value + sigma * rng.standard_normal(true_d.shape[0])
     keep = np.ones(true_d.shape[0], dtype=bool)
     if ranging.dropout_probability > 0.0:
         keep = rng.random(true_d.shape[0]) >= ranging.dropout_probability
@@ -264,12 +290,44 @@ def _ranges(
     if blocked is not None:
         excess = config.nlos_bias_m + rng.exponential(config.nlos_tail_mean_m, true_d.shape[0])
         value = value + blocked * excess
-    return (
-        range_steps[s_idx][keep].astype(np.int64),
-        members[a_idx][keep],
-        members[b_idx][keep],
-        value[keep],
-    )
+    stream = np.lexsort((b_idx, rover_pair, a_idx, s_idx))
+    stream = stream[keep[stream]]
+    return s_idx[stream], a_idx[stream], b_idx[stream], value[stream], sigma[stream]
+
+
+def _ranges(
+    scenario: Scenario,
+    rover_poses: FloatArray,
+    node_xy: FloatArray,
+    steps: IntArray,
+    rng: np.random.Generator,
+    terrain: Terrain | None = None,
+    heights: tuple[FloatArray, FloatArray] | None = None,
+) -> tuple[IntArray, IntArray, IntArray, FloatArray]:
+    """All ranges of the single rover's run as columns (step, member, other, value), in
+    stream order (:func:`sparse_ranges` for a team of one; member 0 the rover, ``j >= 1``
+    node row ``j - 1`` in launch order).
+
+    On ``terrain`` (with the ground heights under the rover per step and under each
+    node) the ranges are 3-D between antennas ``antenna_height_m`` above the ground, and a
+    link whose line of sight the ground blocks is dropped or NLOS (``terrain.blocked``):
+    the NLOS excess ``nlos_bias_m + Exp(nlos_tail_mean_m)`` is drawn after every other draw.
+    """
+    ranging = scenario.ranging
+    members = _member_order(steps)
+    k_max = rover_poses.shape[0] - 1
+    range_steps = np.arange(ranging.every_n_steps, k_max + 1, ranging.every_n_steps)
+    node_of = members[1:]
+    config = scenario.terrain
+    lift = config.antenna_height_m if config is not None else 0.0
+    rover_z, node_z = heights if heights is not None else (None, None)
+    nodes = _antennas(node_xy[node_of], None if node_z is None else node_z[node_of], lift)
+    rover = _antennas(rover_poses[range_steps, :2],
+                      None if rover_z is None else rover_z[range_steps], lift)
+    first = np.searchsorted(range_steps, steps[node_of])  # first ranging step with the node
+    s_idx, a_idx, b_idx, value, _ = sparse_ranges(scenario, rover[:, None, :], nodes, first,
+                                                  rng, terrain)
+    return range_steps[s_idx].astype(np.int64), members[a_idx], members[b_idx], value
 
 
 def simulate_truth(
