@@ -285,6 +285,23 @@ def test_nodes_ready_together_are_placed_together():
     assert result.path_rmse_m < 0.3  # measured 0.21 m
 
 
+def test_replay_keeps_options_given_to_the_constructor():
+    """A wrapped EKF built with options passed to its constructor (not through
+    ``setup.options``) keeps them through the replays that rebuild it."""
+    from phalanx.datasets.evaluate import real_data_setup
+    from phalanx.estimators.ekf import ExtendedKalmanFilter
+    from phalanx.estimators.initialization import DelayedInitialization
+
+    rec = _two_beacon_drive()
+    inner = ExtendedKalmanFilter(real_data_setup(rec, pin_start=True),
+                                 options={"gate_sigma": 3.0, "huber_k": 1.5})
+    assert inner.setup.options == {}
+    wrapper = DelayedInitialization(inner)
+    wrapper.run(to_stream(rec, "unknown"))
+    assert wrapper.n_replays >= 1 and wrapper.inner is not inner
+    assert (wrapper.inner.options.gate_sigma, wrapper.inner.options.huber_k) == (3.0, 1.5)
+
+
 # --- accuracy on Plaza 2 ---------------------------------------------------------------------
 # Measured 2026-12-15 (seed 0, defaults of phalanx.datasets.evaluate: motion-scaled odometry
 # noise, a turn-scale state, the range sigma from Plaza 2's own drive (0.56 m, the spread of

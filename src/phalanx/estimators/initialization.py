@@ -622,8 +622,18 @@ class DelayedInitialization(Estimator):
                     placed.append(other)
             self._replay(placed)
 
+    def _fresh_inner(self) -> Estimator:
+        """A new wrapped estimator built as the first was: its setup with the options it
+        runs with, so that options given to its constructor directly (not through
+        ``setup.options``) survive the replay."""
+        inner = self.inner
+        given = inner.options.model_dump(exclude_unset=True)
+        if given == dict(inner.setup.options):
+            return type(inner)(inner.setup)
+        return type(inner)(replace(inner.setup, options=given))
+
     def _replay_once(self) -> None:
-        self.inner = type(self.inner)(self.inner.setup)
+        self.inner = self._fresh_inner()
         for node in self.pending:
             self.pending[node] = _Buffer()
         self._dropped = 0
