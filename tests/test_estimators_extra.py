@@ -464,19 +464,6 @@ def test_crb_of_a_lone_launch_is_the_launch_covariance():
     assert bound.node_rmse_bound_m == pytest.approx(math.sqrt(np.trace(expected)))
 
 
-def test_crb_refuses_a_run_on_terrain():
-    """The bound's residuals are the flat model's: on a map it would bound another problem
-    (on the built-in crater it came out above ``ekf_fej``'s own error), so it refuses."""
-    from phalanx.metrics.crb import posterior_crb
-
-    sc = Scenario(rover=RoverConfig(waypoints_m=[(10.0, 0.0)]),
-                  nodes=[NodePlan(launch_at_s=0.0, range_m=6.0, azimuth_deg=60.0)],
-                  terrain={"kind": "rough"})
-    truth, stream = simulate_truth(sc, np.random.default_rng(4))
-    with pytest.raises(ConfigError, match="flat runs only"):
-        posterior_crb(sc.noise, truth, stream)
-
-
 def test_crb_shrinks_with_ranges_and_is_below_the_smoother_error_on_average():
     """Ranges add information (the bound with them is smaller than without), and over 6 runs
     the batch smoother's mean squared node error is not below 0.8 x the bound (a bound well

@@ -165,10 +165,13 @@ def simulate_row(
 
 
 def _crb(result: SimulationResult) -> float:
-    """The posterior CRB on the node RMSE of the run's truth (the start pose is exact)."""
-    from phalanx.metrics.crb import posterior_crb
+    """The posterior CRB on the node RMSE of the run's truth (the start pose is exact; on
+    terrain with the scenario's launch mode)."""
+    from phalanx.metrics.crb import launch_options, posterior_crb
 
-    return posterior_crb(result.scenario.noise, result.truth, result.stream).node_rmse_bound_m
+    sc = result.scenario
+    return posterior_crb(sc.noise, result.truth, result.stream,
+                         **launch_options(sc.terrain)).node_rmse_bound_m
 
 
 @functools.cache

@@ -255,3 +255,44 @@ def _profile_samples(range_m: float, reach_m: float, terrain: Terrain) -> int:
     grid spacing, at least 100 over ``range_m``."""
     step = min(min(terrain.spacing_m) / LAUNCH_SAMPLES_PER_CELL, range_m / 100.0)
     return max(2, math.ceil(reach_m / step) + 1)
+
+
+def terrain_launch_range(
+    position_xy: FloatArray, landing_xy: FloatArray, terrain: Terrain,
+    mode: str = "along_ground", elevation_rad: float = math.pi / 4,
+) -> tuple[float, float]:
+    """The launch read backwards on terrain: the world bearing (rad) and the launch range
+    ``rho`` (m) whose :func:`terrain_landing_point` from ``position_xy`` (2,) is
+    ``landing_xy`` (2,) (on level ground :func:`range_bearing`'s range).
+
+    The landing lies on the ray of its bearing, so the bearing is exact; ``rho`` solves
+    ``s*(rho) = |landing - position|`` by Newton's method on the reach's analytic derivative
+    (:func:`terrain_landing_jacobians`), from the horizontal distance, to 1e-9 m or, where
+    the reach steps with the profile's sample count (along the ground, sub-millimetre), to
+    the closest of :data:`_INVERSE_ITERATIONS` iterates. A landing at the launch point
+    gives ``rho = 0``.
+    """
+    start = np.asarray(position_xy, dtype=float)[:2]
+    diff = np.asarray(landing_xy, dtype=float)[:2] - start
+    reach = float(np.hypot(diff[0], diff[1]))
+    bearing = float(np.arctan2(diff[1], diff[0]))
+    if reach == 0.0:
+        return bearing, 0.0
+    u = diff / reach
+    rho, best, best_miss = reach, reach, math.inf
+    for _ in range(_INVERSE_ITERATIONS):
+        land, _, _, d_rho = terrain_landing_jacobians(start, bearing, rho, terrain, mode,
+                                                      elevation_rad)
+        miss = float((land - start) @ u) - reach
+        if abs(miss) < best_miss:
+            best, best_miss = rho, abs(miss)
+        slope = float(d_rho @ u)
+        if best_miss <= _ROOT_TOLERANCE_M or slope <= 0.0:
+            break
+        rho = max(rho - miss / slope, 0.5 * rho)
+    return bearing, best
+
+
+_INVERSE_ITERATIONS = 20
+"""Newton steps of :func:`terrain_launch_range` at most (it converges in 2-4 where the
+reach is smooth in ``rho``)."""

@@ -264,3 +264,31 @@ def integrate_ground_poses(
         terrain.heights_m, *terrain.origin_xy_m, *terrain.spacing_m, float(start_pose[0]),
         float(start_pose[1]), np.cos(headings[:-1]), np.sin(headings[:-1]), dist)
     return np.column_stack([xy, headings])
+
+
+def ground_track_residual_jacobians(
+    pose_from: FloatArray, pose_to: FloatArray, distance_m: FloatArray, terrain: Terrain
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """:func:`ground_motion_step` as two constraints between consecutive poses (..., 3), as
+    :func:`track_residual_jacobians` is :func:`motion_step`'s: the horizontal motion along
+    the starting heading ``u`` is the along-ground distance ``distance_m`` (...,) times
+    ``cos(pitch)`` there (:func:`ground_cos_pitch`), across it zero,
+    ``e = [u . dp - dist cos(pitch), u_perp . dp]``.
+
+    Returns the (..., 2) residuals, their Jacobians (..., 2, 3) w.r.t. ``pose_from`` (the
+    pitch's dependence on the position and heading included) and (..., 2, 2) w.r.t. the
+    position of ``pose_to``, and (..., 2) w.r.t. ``distance_m`` (``[-cos(pitch), 0]``). On
+    level ground this is :func:`track_residual_jacobians` with the distance subtracted.
+    """
+    pose_from = np.asarray(pose_from, dtype=float)
+    dist = np.asarray(distance_m, dtype=float)
+    res, jac_from, jac_to = track_residual_jacobians(pose_from, pose_to)
+    cos_pitch, dcos_dxy, dcos_dheading = ground_cos_pitch(terrain, pose_from[..., :2],
+                                                          pose_from[..., 2])
+    res = res.copy()
+    res[..., 0] -= dist * cos_pitch
+    jac_from = jac_from.copy()
+    jac_from[..., 0, :2] -= dist[..., None] * dcos_dxy
+    jac_from[..., 0, 2] -= dist * dcos_dheading
+    jac_dist = np.stack([-cos_pitch, np.zeros_like(cos_pitch)], axis=-1)
+    return res, jac_from, jac_to, jac_dist
