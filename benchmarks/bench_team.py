@@ -29,13 +29,15 @@ import time
 import numpy as np
 
 
-def _timed(fn, repeat: int) -> tuple[float, float, float]:
-    fn()  # warm-up (compilation)
+def _timed(fn, repeat: int, clock=time.perf_counter) -> tuple[float, float, float]:
+    """Seconds of ``fn`` on ``clock`` (wall by default): median, min, max of ``repeat``
+    runs after one warm-up (compilation)."""
+    fn()
     times = []
     for _ in range(repeat):
-        start = time.perf_counter()
+        start = clock()
         fn()
-        times.append(time.perf_counter() - start)
+        times.append(clock() - start)
     return statistics.median(times), min(times), max(times)
 
 
@@ -297,17 +299,6 @@ def tiers_start_prior(path: str) -> None:
                 for x in ev.rovers) + f"  goal {met}", flush=True)
 
 
-def _cpu(fn, repeat: int) -> tuple[float, float, float]:
-    """CPU seconds of ``fn``: median, min, max of ``repeat`` runs after one warm-up."""
-    fn()
-    times = []
-    for _ in range(repeat):
-        start = time.process_time()
-        fn()
-        times.append(time.process_time() - start)
-    return statistics.median(times), min(times), max(times)
-
-
 def simulate(cases: str, terrain_path: str, repeat: int) -> None:
     """CPU per team simulation (truth and event stream, no estimator): lane teams
     ``RxPOSES:NODES`` and a team scenario file on its terrain. Run once with ``PYTHONPATH``
@@ -326,8 +317,8 @@ def simulate(cases: str, terrain_path: str, repeat: int) -> None:
     print("simulation                         steps   ranges  cpu_s median (min-max)")
     for name, sc in scenarios:
         _, stream, _ = simulate_team_truth(sc, np.random.default_rng(1))
-        med, lo, hi = _cpu(lambda s=sc: simulate_team_truth(s, np.random.default_rng(1)),
-                           repeat)
+        med, lo, hi = _timed(lambda s=sc: simulate_team_truth(s, np.random.default_rng(1)),
+                             repeat, time.process_time)
         print(f"{name:<34} {stream.n_steps:>5}  {stream.range_m.shape[0]:>7}  "
               f"{med:.3f} ({lo:.3f}-{hi:.3f})")
 
