@@ -143,16 +143,28 @@ def test_final_is_the_team_batch_optimum_fed_back_per_rover():
     assert np.abs(ekf.final.node_xy - out.final.node_xy).max() > 1e-3
 
 
+def _reoptimized_team():
+    """A small two-rover team ranging each other, ``ekf_batch`` re-optimizing every 20 s."""
+    sc = _team_scenario(2, legs_m=20.0)
+    return sc.model_copy(update={"estimator": EstimatorConfig(name="ekf_batch",
+                                                              options={"period_s": 20.0})})
+
+
 def test_team_nees_within_chi_square_bounds():
     """Over 60 seeded runs of a two-rover team ranging each other, re-optimized every 20 s,
     the mean NEES of each rover's final pose (3 dof) and of the map lie inside their
     two-sided 99 % chi-square intervals."""
     from team_checks import assert_team_nees_in_bounds
 
-    sc = _team_scenario(2, legs_m=20.0)
-    sc = sc.model_copy(update={"estimator": EstimatorConfig(name="ekf_batch",
-                                                            options={"period_s": 20.0})})
-    assert_team_nees_in_bounds(sc, runs=60)
+    assert_team_nees_in_bounds(_reoptimized_team(), runs=60)
+
+
+@pytest.mark.heavy
+def test_team_nees_over_300_runs():
+    """The same over 300 seeded runs (narrower intervals; about 20 s)."""
+    from team_checks import assert_team_nees_in_bounds
+
+    assert_team_nees_in_bounds(_reoptimized_team(), runs=300)
 
 
 def test_simulate_team_with_ekf_batch_reports_every_rover(tmp_path, capsys):
