@@ -48,6 +48,11 @@ def test_passive_second_rover_changes_nothing():
         stream.n_steps + 1, 1)), atol=1e-6)
     np.testing.assert_allclose(team.extras["smoothed_rover_pose"],
                                ref.extras["smoothed_rover_pose"], atol=1e-7)
+    smoothed = team.extras["smoothed_team_pose"]
+    np.testing.assert_allclose(smoothed[:, 0][est.batch.keyframes],
+                               ref.extras["smoothed_rover_pose"], atol=1e-7)
+    np.testing.assert_allclose(smoothed[:, 1], np.tile([5.0, 5.0, 1.0], (
+        stream.n_steps + 1, 1)), atol=1e-6)
 
 
 def test_team_setup_of_one_is_the_single_rover_run():
@@ -134,9 +139,8 @@ def test_final_is_the_team_batch_optimum_fed_back_per_rover():
         np.testing.assert_allclose(pose[r], [kf.x(), kf.y(), kf.theta()], atol=1e-12)
     nodes = np.array([res.atPoint2(node_key(j)) for j in out.final.node_ids])
     np.testing.assert_allclose(out.final.node_xy, nodes, atol=1e-12)
-    # rover 0's smoothed keyframes are the batch's smoothed path (one keyframe per step)
-    kf = np.array(est.batch.chains[0].keyframes)
-    np.testing.assert_allclose(out.extras["smoothed_rover_pose"], ref.rover_pose[kf], rtol=0,
+    # the smoothed paths are the batch's (its team_pose is the smoothed one)
+    np.testing.assert_allclose(out.extras["smoothed_team_pose"], ref.team_pose, rtol=0,
                                atol=1e-4)
     # the hand-back moved the filter: the joint EKF alone ends elsewhere
     ekf = make_estimator("ekf", replace(setup, options={})).run(stream)

@@ -39,8 +39,8 @@ block (pose and odometry parameters), the calibration and the nodes with the bat
 and their joint marginal, in the EKF's column order. One rover is the team of one (the
 same keys and columns as before teams). With one batch at the end only, the final map and
 every rover's final pose are the team batch's with one pose per step and the same states
-(to LM's stopping rule; ``tests/test_team_hybrid.py``). ``extras["smoothed_rover_pose"]``
-holds rover 0's smoothed keyframes, as for one rover.
+(to LM's stopping rule; ``tests/test_team_hybrid.py``). A team's paths as the last
+re-optimization smoothed them are ``extras["smoothed_team_pose"]`` (K+1, R, 3).
 
 Node heights as states (``node_height = "state"``): the EKF's ``x, y, z`` node columns and
 the batch's ``Point3`` nodes, fed back as every node's three coordinates with their joint
@@ -267,4 +267,18 @@ class HybridEkfBatch(Estimator):
             out["smoothed_rover_pose"] = np.array([
                 _vec(res.atPose2(pose_key(k))) for k in self.batch.keyframes
                 if res.exists(pose_key(k))])
+            if self.layout.n_rovers > 1:
+                out["smoothed_team_pose"] = self._smoothed_team(res)
         return out
+
+    def _smoothed_team(self, res: gtsam.Values) -> FloatArray:
+        """(K+1, R, 3) every rover's pose after each step in the last re-optimization:
+        its keyframe at or before the step (a keyframe per step it moves); NaN after the
+        last step that re-optimization solved."""
+        path = np.full((self.step + 1, self.layout.n_rovers, 3), np.nan)
+        for r, chain in enumerate(self.batch.chains):
+            steps = np.array([k for k in chain.keyframes if res.exists(pose_key(k, r))])
+            poses = np.array([_vec(res.atPose2(pose_key(k, r))) for k in steps])
+            upto = np.arange(min(self._optimized_upto, self.step) + 1)
+            path[upto, r] = poses[np.searchsorted(steps, upto, side="right") - 1]
+        return path
