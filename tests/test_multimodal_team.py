@@ -245,3 +245,20 @@ def test_team_mixture_with_blind_drops_ends_on_the_truth():
             assert res.output.extras["splits"] == 2
             assert res.metrics.node_rmse_m < 0.2
 
+
+
+def test_compare_on_a_team_scenario():
+    """`phalanx compare` on a team: every estimator jointly on the same team runs, scored
+    with the pooled team metrics; without ambiguity the bank's numbers are the EKF's, and
+    with a blind drop per rover the EKF (delayed initialization) and the bank both place
+    every node."""
+    from phalanx.experiments.compare import compare
+
+    result = compare(load_scenario("team"), ["ekf", "mhekf"], runs=2, seed=5)
+    for field in ("rover_rmse_m", "node_rmse_m", "map_nees", "rover_nees_mean"):
+        np.testing.assert_allclose(result.values("mhekf", field), result.values("ekf", field),
+                                   rtol=0, atol=1e-9)
+    assert len(set(result.values("ekf", "node_rmse_m"))) == 2  # two different runs
+    blind = compare(with_blind(load_scenario("team"), {1, 3}), ["ekf", "mhekf"], runs=1)
+    for label in ("ekf", "mhekf"):
+        assert blind.values(label, "node_rmse_m")[0] < 0.3

@@ -4,7 +4,8 @@
 ``i`` of ``numpy.random.SeedSequence(seed)``), hands the same stream to every estimator,
 and returns a :class:`CompareResult` with one :class:`~phalanx.simulation.run.RunMetrics`
 per (estimator, run) and the estimator's wall time per run (the estimator alone: truth
-simulation and metrics excluded).
+simulation and metrics excluded). A team scenario (``[[rovers]]``) is estimated jointly
+and scored as the studies score a team (rover RMSE pooled over every rover's poses).
 
 Estimator specs (:func:`parse_estimator_specs`): ``name`` or ``name(key=value, ...)``;
 a bare name uses the scenario's estimator options when the scenario names that estimator,
@@ -19,7 +20,7 @@ import time
 import tomllib
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -146,20 +147,64 @@ def _one_run(
     scenario: Scenario, specs: Sequence[EstimatorSpec], seq: np.random.SeedSequence
 ) -> list[tuple[RunMetrics, float]]:
     rng = np.random.default_rng(seq)
+    if scenario.rover is None:
+        return _one_team_run(scenario, specs, rng)
     truth, stream = simulate_truth(scenario, rng)
     seed = estimator_seed(rng)
     out = []
     for spec in specs:
-        est_cfg = scenario.estimator.model_copy(update={"name": spec.name,
-                                                        "options": spec.options})
-        base, est_cfg = resolve_filter_model(spec.name, est_cfg)
-        sc = scenario.model_copy(update={"estimator": est_cfg})
+        sc, base = _with_estimator(scenario, spec)
         estimator = make_estimator_for(base, estimator_setup(sc, truth, seed), stream)
-        start = time.perf_counter()
-        with solver_errors(f"estimator '{spec.label}' on scenario '{scenario.name}'"):
-            output = estimator.run(stream)
-        wall = time.perf_counter() - start
+        output, wall = _timed_run(estimator, stream, spec, scenario)
         out.append((compute_metrics(sc, truth, output), wall))
+    return out
+
+
+def _with_estimator(scenario: Scenario, spec: EstimatorSpec) -> tuple[Scenario, str]:
+    """``scenario`` with ``spec``'s estimator (a named filter model resolved) and the
+    registered name to build."""
+    est_cfg = scenario.estimator.model_copy(update={"name": spec.name, "options": spec.options})
+    base, est_cfg = resolve_filter_model(spec.name, est_cfg)
+    return scenario.model_copy(update={"estimator": est_cfg}), base
+
+
+def _timed_run(estimator: Any, stream: Any, spec: EstimatorSpec, scenario: Scenario
+               ) -> tuple[Any, float]:
+    """The estimator's output on ``stream`` and its wall time alone (s)."""
+    start = time.perf_counter()
+    with solver_errors(f"estimator '{spec.label}' on scenario '{scenario.name}'"):
+        output = estimator.run(stream)
+    return output, time.perf_counter() - start
+
+
+def _one_team_run(
+    scenario: Scenario, specs: Sequence[EstimatorSpec], rng: np.random.Generator
+) -> list[tuple[RunMetrics, float]]:
+    """:func:`_one_run` of a team scenario (``[[rovers]]``): one team truth and stream
+    (:func:`~phalanx.simulation.team.simulate_team_truth`), every estimator jointly on it,
+    each scored by the studies' pooled team metrics (:meth:`~phalanx.simulation.team.
+    TeamSimulationResult.run_metrics`); each estimator's generator seeded from the run's
+    generator after the truth, as for one rover."""
+    from phalanx.simulation.team import (
+        TeamSimulationResult,
+        simulate_team_truth,
+        team_metrics,
+        team_setup,
+    )
+
+    truth, stream, told = simulate_team_truth(scenario, rng)
+    seed = estimator_seed(rng)
+    out = []
+    for spec in specs:
+        sc, base = _with_estimator(scenario, spec)
+        setup = replace(team_setup(sc, truth, told), rng=np.random.default_rng(seed))
+        output, wall = _timed_run(make_estimator_for(base, setup, stream), stream, spec,
+                                  scenario)
+        result = TeamSimulationResult(
+            scenario=sc, seed=None, truth=truth, stream=stream, output=output,
+            metrics=team_metrics(truth, output), estimator=spec.label, wall_time_s=wall,
+            config_hash="", version="")
+        out.append((result.run_metrics(), wall))
     return out
 
 
