@@ -262,3 +262,25 @@ def test_compare_on_a_team_scenario():
     blind = compare(with_blind(load_scenario("team"), {1, 3}), ["ekf", "mhekf"], runs=1)
     for label in ("ekf", "mhekf"):
         assert blind.values(label, "node_rmse_m")[0] < 0.3
+
+
+def test_stretches_back_to_one_hypothesis_run_compiled():
+    """Two blind drops (one per rover): the bank splits twice, each ring resolves, and the
+    stretches with one hypothesis between and after run through the team EKF's compiled
+    loop (three hand-overs); the numbers, hypothesis counts and range statistics are the
+    bank's own event loop's to 1e-9."""
+    sc = with_blind(load_scenario("team"), {1, 3})
+    _, stream, setup = team_run(sc, 0)
+    for name in ("mhekf", "rbpf"):
+        fast = make_estimator_for(name, replace(setup, rng=np.random.default_rng(1)), stream)
+        calls = []
+        compiled = fast.ekf.run_compiled
+        fast.ekf.run_compiled = lambda head: calls.append(head.n_steps) or compiled(head)
+        out = fast.run(stream)
+        slow = Estimator.run(make_estimator_for(
+            name, replace(setup, rng=np.random.default_rng(1)), stream), stream)
+        assert len(calls) == 3 and sum(calls) > 0.9 * stream.n_steps, calls
+        assert out.extras["splits"] == slow.extras["splits"] == 2
+        assert_same_run(out, slow)
+        for key in ("hypotheses", "best_weight"):
+            np.testing.assert_allclose(out.extras[key], slow.extras[key], rtol=0, atol=1e-9)

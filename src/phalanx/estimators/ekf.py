@@ -354,24 +354,43 @@ class ExtendedKalmanFilter(Estimator):
         return self.state.extras()
 
     # --- the compiled whole-stream path ---------------------------------------------
-    def run(self, stream: EventStream) -> EstimatorOutput:
-        """Same result as the event-by-event loop, in one compiled call."""
-        st, lay = self.state, self.layout
+    def compiles(self, stream: EventStream) -> bool:
+        """Whether the whole-stream compiled loop implements ``stream`` with these options
+        (not an iterated update, a ballistic launch on terrain, or node heights from
+        elsewhere than the map)."""
+        lay = self.layout
         ballistic = self.setup.terrain is not None and self.setup.launch_mode != "along_ground"
         # node heights as states compiled on terrain, where the map gives every new node's
         # height (not a 3-D recording's, nor a 3-D prior or fix)
         heights_elsewhere = lay.node_width == 3 and (self.setup.terrain is None or any(
             np.size(getattr(e, "position_m", None)) == 3
             for e in (*stream.deployments, *stream.anchorizations)))
-        if st.slots or st.n != lay.rover_size or not self.options.compiled_run or ballistic \
-                or heights_elsewhere:
+        return self.options.compiled_run and not ballistic and not heights_elsewhere
+
+    def run(self, stream: EventStream) -> EstimatorOutput:
+        """Same result as the event-by-event loop, in one compiled call."""
+        st, lay = self.state, self.layout
+        if st.slots or st.n != lay.rover_size or not self.compiles(stream):
             return super().run(stream)
         self.check_team(stream)
-        packed = _pack(stream, lay.rover_size, lay.motion_size,
-                       self.setup.augmentation == "full", lay.node_width)
         st.reset(len(stream.deployments))
         if self._first is not None:
             self._first = np.zeros(st.capacity)
+        return self.run_compiled(stream)
+
+    def run_compiled(self, stream: EventStream) -> EstimatorOutput:
+        """The compiled loop over ``stream`` from the current state: the nodes already in it
+        keep their columns, the stream's deployments follow them (``mhekf`` runs its
+        stretches without ambiguity through it). The caller checked :meth:`compiles`; a
+        setup with known member heights (a 3-D recording) takes the stream's steps as the
+        run's."""
+        st, lay = self.state, self.layout
+        packed = _pack(stream, lay.rover_size, lay.motion_size,
+                       self.setup.augmentation == "full", lay.node_width, st.slots)
+        st.ensure_room(lay.node_width * len(stream.deployments))
+        if self._first is not None and self._first.shape[0] < st.capacity:
+            self._first = np.concatenate([self._first,
+                                          np.zeros(st.capacity - self._first.shape[0])])
         od = stream.odometry
         odo_var = np.zeros((od.shape[0], 3))
         for r in range(lay.n_rovers):
@@ -395,7 +414,7 @@ class ExtendedKalmanFilter(Estimator):
                 "z_col": lay.rover_size}),
         )
         st.n = int(n)
-        st.slots = {node: i for i, node in enumerate(stream.node_ids)}
+        st.slots = packed["slots"]
         keep = dof > 0
         team = lay.n_rovers > 1
         return with_heights(EstimatorOutput(
@@ -660,9 +679,12 @@ def _column_lookup(
 
 
 def _pack(stream: EventStream, rover_size: int, motion_size: int, full: bool,
-          node_width: int = 2) -> dict[str, Any]:
-    """Arrays the compiled loop needs; members become state columns."""
-    slot_of = {node: i for i, node in enumerate(stream.node_ids)}
+          node_width: int = 2, slots: dict[int, int] | None = None) -> dict[str, Any]:
+    """Arrays the compiled loop needs; members become state columns (the nodes of
+    ``slots``, already in the state, first; the stream's deployments after them)."""
+    slot_of = dict(slots or {})
+    for node in stream.node_ids:
+        slot_of[node] = len(slot_of)
     dep_par = np.zeros((len(stream.deployments), 5))
     dep_kind = np.zeros(len(stream.deployments), dtype=np.int64)
     dep_rover = np.zeros(len(stream.deployments), dtype=np.int64)
@@ -703,6 +725,7 @@ def _pack(stream: EventStream, rover_size: int, motion_size: int, full: bool,
         "anc_col": to_col([a.node for a in stream.anchorizations]),
         "anc_var": np.array([a.sigma_m**2 for a in stream.anchorizations], dtype=float),
         "anc_xy": anc_xy,
+        "slots": slot_of,
     }
 
 

@@ -86,6 +86,11 @@ from phalanx.events import Ranges as RangesEvent
 from phalanx.models.angles import wrap_angle
 from phalanx.types import FloatArray
 
+_MIN_COMPILED_STEPS = 10
+"""Fewest steps the bank hands to the EKF's compiled loop once it is back to one hypothesis
+(each hand-over splits the stream and packs it once: about the cost of ten steps of the
+event loop)."""
+
 _OWN_OPTIONS = (
     "max_hypotheses", "ring_spacing_m", "max_ring_modes", "split_azimuth_deg", "prune_ratio",
     "merge_chi2", "lik_nu2_cap", "report",
@@ -598,40 +603,94 @@ class MultiHypothesisEkf(Estimator):
                 and event.sigma_azimuth_rad > math.radians(o.split_azimuth_deg))
 
     def run(self, stream: EventStream) -> EstimatorOutput:
-        """The steps before the first deployment that can split the bank run through the
-        EKF's compiled whole-stream loop (one hypothesis there: the bank is exactly the
-        EKF), the rest event by event."""
+        """Every stretch of steps where the bank holds one hypothesis and nothing waits for a
+        ring runs through the EKF's compiled loop (the bank is exactly the EKF there), up to
+        the step before the next deployment that can split it; the rest, from a split until
+        the bank is back to one hypothesis, event by event. A stretch shorter than
+        ``_MIN_COMPILED_STEPS`` stays in the event loop. With node heights known per step
+        (a 3-D recording) only the stretch from the start is compiled (the compiled loop
+        takes its stream's steps as the run's)."""
         self.check_team(stream)
-        first = next((k for dep, k in zip(stream.deployments, stream.deployment_steps,
-                                          strict=True) if self._splits(dep)),
-                     stream.n_steps + 1)
-        if first < 2 or self.steps_seen or self.slots or self.pending or self.size > 1 \
-                or not self.ekf.options.compiled_run:
+        if self.steps_seen or self.slots or self.pending or self.size > 1 \
+                or not self.ekf.compiles(stream):
             return super().run(stream)
-        head, tail = split_stream(stream, first - 1)
-        out = self.ekf.run(head)
-        st = self.ekf.state
+        splits = np.array([k for dep, k in zip(stream.deployments, stream.deployment_steps,
+                                               strict=True) if self._splits(dep)]
+                          + [stream.n_steps + 1], dtype=np.int64)
+
+        def next_split(step: int) -> int:  # the first split-capable step after ``step``
+            return int(splits[np.searchsorted(splits, step, side="right")])
+
+        pieces: list[tuple[FloatArray, FloatArray]] = []  # (K_i+1, R, 3) poses, covariances
+        rest: EventStream | None = stream
+        while rest is not None:
+            now = self.steps_seen
+            # the stretch's last step, in ``rest``'s steps (step 0's own events are still to
+            # come at the start; a later ``rest`` starts after its step 0's events)
+            stop = next_split(now if now else -1) - 1 - now
+            if self.size == 1 and not self.pending and stop >= _MIN_COMPILED_STEPS \
+                    and (now == 0 or self.setup.heights is None):
+                head, rest = split_stream(rest, min(stop, rest.n_steps))
+                pieces.append(self._compiled(head))
+            else:
+                piece, last = self._event_loop(rest, lambda k: next_split(now + k) - now - k)
+                pieces.append(piece)
+                rest = None if last == rest.n_steps else split_stream(rest, last)[1]
+        poses = np.concatenate([pieces[0][0], *(p[1:] for p, _ in pieces[1:])])
+        covs = np.concatenate([pieces[0][1], *(c[1:] for _, c in pieces[1:])])
+        team = stream.n_rovers > 1
+        return with_heights(EstimatorOutput(
+            times_s=stream.times_s, rover_pose=np.ascontiguousarray(poses[:, 0]),
+            rover_cov=np.ascontiguousarray(covs[:, 0]), final=self.finalize(),
+            nis=np.asarray(self.stats.nis, dtype=float),
+            nis_dof=np.asarray(self.stats.dof, dtype=float),
+            n_ranges_used=self.stats.used, n_ranges_rejected=self.stats.rejected,
+            extras=self.extras(), team_pose=poses if team else None,
+            team_cov=covs if team else None), self.setup)
+
+    def _compiled(self, head: EventStream) -> tuple[FloatArray, FloatArray]:
+        """``head`` through the EKF's compiled loop from the bank's one hypothesis; returns
+        every rover's pose and covariance after each step, (K+1, R, 3) and (K+1, R, 3, 3)."""
+        st, ekf = self.ekf.state, self.ekf
+        self._point_ekf(self.X[0].copy(), self.P[0].copy())
+        if self.XF is not None:
+            ekf._first = self.XF[0].copy()
+        out = ekf.run_compiled(head)
         self.X, self.P, self.n = st.x[None, :].copy(), st.P[None, :, :].copy(), st.n
         if self.XF is not None:
-            self.XF = np.zeros_like(self.X)
-            self.XF[0, :self.ekf._first.shape[0]] = self.ekf._first
+            self.XF = ekf._first[None, :].copy()
         self.slots = dict(st.slots)
-        self._x_lin, self._p = np.empty(st.x.shape[0]), np.empty(st.x.shape[0])
-        self.stats.nis, self.stats.dof = out.nis.tolist(), out.nis_dof.astype(int).tolist()
-        self.stats.used, self.stats.rejected = out.n_ranges_used, out.n_ranges_rejected
-        self.steps_seen = head.n_steps
-        self._history = [self._step_now()] * head.n_steps
-        if tail is None:
-            return replace(out, extras=self.extras())
-        rest = super().run(tail)
-        team = {} if rest.team_pose is None else {
-            "team_pose": np.concatenate([out.team_pose[:-1], rest.team_pose]),
-            "team_cov": np.concatenate([out.team_cov[:-1], rest.team_cov])}
-        return with_heights(replace(
-            rest, times_s=stream.times_s,
-            rover_pose=np.concatenate([out.rover_pose[:-1], rest.rover_pose]),
-            rover_cov=np.concatenate([out.rover_cov[:-1], rest.rover_cov]), **team),
-            self.setup)
+        self._x_lin, self._p = np.empty(st.capacity), np.empty(st.capacity)
+        self.stats.nis += out.nis.tolist()
+        self.stats.dof += out.nis_dof.astype(int).tolist()
+        self.stats.used += out.n_ranges_used
+        self.stats.rejected += out.n_ranges_rejected
+        self.steps_seen += head.n_steps
+        self._history += [self._step_now()] * head.n_steps
+        if out.team_pose is None:
+            return out.rover_pose[:, None], out.rover_cov[:, None]
+        return out.team_pose, out.team_cov
+
+    def _event_loop(self, stream: EventStream, steps_to_split: Any
+                    ) -> tuple[tuple[FloatArray, FloatArray], int]:
+        """``stream`` event by event (:meth:`Estimator.run`'s loop) until the end of the
+        first step after which the bank holds one hypothesis, nothing waits for a ring and
+        ``steps_to_split(step)`` (steps to the next split-capable deployment) leaves a
+        compiled stretch of ``_MIN_COMPILED_STEPS``; returns every rover's pose and
+        covariance after each step up to it and that step."""
+        k, team = stream.n_steps, stream.n_rovers
+        poses, covs = np.zeros((k + 1, team, 3)), np.zeros((k + 1, team, 3, 3))
+        step = 0
+        for event in stream:
+            if isinstance(event, Odometry):
+                poses[step], covs[step] = self.team_estimate()
+                if step and self.size == 1 and not self.pending and self.setup.heights is None \
+                        and steps_to_split(step) > _MIN_COMPILED_STEPS:
+                    return (poses[:step + 1], covs[:step + 1]), step
+                step += 1
+            self.process(event)
+        poses[step], covs[step] = self.team_estimate()
+        return (poses, covs), step
 
     # --- output ---------------------------------------------------------------------------
     def _moments(self, stop: int, start: int = 0) -> tuple[FloatArray, FloatArray]:
