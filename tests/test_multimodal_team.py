@@ -275,7 +275,8 @@ def test_stretches_back_to_one_hypothesis_run_compiled():
         fast = make_estimator_for(name, replace(setup, rng=np.random.default_rng(1)), stream)
         calls = []
         compiled = fast.ekf.run_compiled
-        fast.ekf.run_compiled = lambda head: calls.append(head.n_steps) or compiled(head)
+        fast.ekf.run_compiled = (lambda head, calls=calls, compiled=compiled:
+                                 calls.append(head.n_steps) or compiled(head))
         out = fast.run(stream)
         slow = Estimator.run(make_estimator_for(
             name, replace(setup, rng=np.random.default_rng(1)), stream), stream)

@@ -633,7 +633,7 @@ class MultiHypothesisEkf(Estimator):
                 head, rest = split_stream(rest, min(stop, rest.n_steps))
                 pieces.append(self._compiled(head))
             else:
-                piece, last = self._event_loop(rest, lambda k: next_split(now + k) - now - k)
+                piece, last = self._event_loop(rest, next_split)
                 pieces.append(piece)
                 rest = None if last == rest.n_steps else split_stream(rest, last)[1]
         poses = np.concatenate([pieces[0][0], *(p[1:] for p, _ in pieces[1:])])
@@ -671,21 +671,22 @@ class MultiHypothesisEkf(Estimator):
             return out.rover_pose[:, None], out.rover_cov[:, None]
         return out.team_pose, out.team_cov
 
-    def _event_loop(self, stream: EventStream, steps_to_split: Any
+    def _event_loop(self, stream: EventStream, next_split: Any
                     ) -> tuple[tuple[FloatArray, FloatArray], int]:
         """``stream`` event by event (:meth:`Estimator.run`'s loop) until the end of the
         first step after which the bank holds one hypothesis, nothing waits for a ring and
-        ``steps_to_split(step)`` (steps to the next split-capable deployment) leaves a
-        compiled stretch of ``_MIN_COMPILED_STEPS``; returns every rover's pose and
-        covariance after each step up to it and that step."""
-        k, team = stream.n_steps, stream.n_rovers
+        the next split-capable deployment (``next_split(step)``, the first after run step
+        ``step``) leaves a compiled stretch of ``_MIN_COMPILED_STEPS``; returns every
+        rover's pose and covariance after each of ``stream``'s steps up to it, and that
+        step."""
+        k, team, now = stream.n_steps, stream.n_rovers, self.steps_seen
         poses, covs = np.zeros((k + 1, team, 3)), np.zeros((k + 1, team, 3, 3))
         step = 0
         for event in stream:
             if isinstance(event, Odometry):
                 poses[step], covs[step] = self.team_estimate()
                 if step and self.size == 1 and not self.pending and self.setup.heights is None \
-                        and steps_to_split(step) > _MIN_COMPILED_STEPS:
+                        and next_split(now + step) - now - step > _MIN_COMPILED_STEPS:
                     return (poses[:step + 1], covs[:step + 1]), step
                 step += 1
             self.process(event)
