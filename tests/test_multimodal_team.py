@@ -210,7 +210,7 @@ def test_team_refusal_lists_the_bank():
 def test_team_mhekf_mixture_nees_with_blind_drops():
     """Two of the team's five nodes blind range-only drops (one per rover): over 100 seeded
     runs each rover's final NEES and the map NEES of the mixture inside their 99 %
-    chi-square intervals of the mean (about 25 s; measured: rovers 2.61 / 2.57 in
+    chi-square intervals of the mean (about 7 s CPU; measured: rovers 2.61 / 2.57 in
     [2.41, 3.67], map 7.95 in [7.01, 9.07])."""
     sc = with_blind(load_scenario("team"), {1, 3}).model_copy(
         update={"estimator": EstimatorConfig(name="mhekf")})
