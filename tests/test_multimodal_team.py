@@ -25,44 +25,12 @@ from phalanx.simulation.run import make_rng
 from phalanx.simulation.team import simulate_team, simulate_team_truth, team_setup
 
 ROOT = Path(__file__).resolve().parents[1]
-TEAM_FLIP = """
-name = "team_flip"
-description = "a blind node seen from rover south's straight drive, ranged later by north"
-
-[team]
-rover_to_rover = true
-sigma_rover_range_m = 0.2
-rover_comm_range_m = 30.0
-start = "known"
-
-[[rovers]]
-name = "south"
-waypoints_m = [[60.0, 0.0]]
-
-[[rovers.nodes]]
-launch_at_s = 0
-drop = true
-
-[[rovers.nodes]]
-launch_at_distance_m = 20
-range_m = 10
-azimuth_deg = 90
-blind = "unknown"
-
-[[rovers]]
-name = "north"
-start_xy_m = [90.0, 30.0]
-start_heading_deg = 180.0
-waypoints_m = [[0.0, 30.0]]
-"""
 TRUE_XY, MIRROR_XY = np.array([20.0, 10.0]), np.array([20.0, -10.0])
 
 
 @pytest.fixture(scope="module")
-def team_flip(tmp_path_factory):
-    path = tmp_path_factory.mktemp("team_flip") / "team_flip.toml"
-    path.write_text(TEAM_FLIP)
-    return load_scenario(path)
+def team_flip():
+    return load_scenario(ROOT / "docs/examples/team_flip.toml")
 
 
 def team_run(scenario, seed, options=None):
