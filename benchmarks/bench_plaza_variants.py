@@ -16,12 +16,16 @@ Usage::
     python benchmarks/bench_plaza_variants.py --standstill-sigma   # range sigma as before
     python benchmarks/bench_plaza_variants.py --sweep 2.5 --estimators ekf ukf  # 90 starts
     python benchmarks/bench_plaza_variants.py --sweep 2.5 --estimators ekf --no-hold
+    python benchmarks/bench_plaza_variants.py --sweep 2.5 --estimators ekf --fit-path
 
 ``--sweep STEP``: unknown mode on Plaza 2 started every ``STEP`` s from 20 to 242.5 s into the
 drive (``SWEEP_S``), a denser sample of starts while driving than the seven fixed ones; per
 estimator the share within the goals (EKF: 1.5 m beacon and path RMSE; best online: 1 m and
-1.5 m) and the median, 90th percentile and largest beacon / path RMSE. ``--no-hold``: the
-delayed initialization without the held linearization of placed beacons (as before it).
+1.5 m), the starts whose path RMSE is no worse than dead reckoning's, and the median, 90th
+percentile and largest beacon / path RMSE. ``--no-hold``: the delayed initialization
+without the held linearization of placed beacons (as before it). ``--fit-path``: with the
+path fit (``fit_path = true``: placed beacons refitted jointly with the dead-reckoned
+path's odometry errors).
 """
 
 from __future__ import annotations
@@ -82,27 +86,30 @@ def sweep(recording, estimators: list[str], step_s: float, init_options) -> str:
     starts = np.arange(*SWEEP_S, step_s)
     print("| start [s] | " + " | ".join(f"{e} beacon / path [m]" for e in estimators) + " |")
     print("|---|" + "---|" * len(estimators))
-    got: dict[str, list[tuple[float, float]]] = {e: [] for e in estimators}
+    got: dict[str, list[tuple[float, float, float]]] = {e: [] for e in estimators}
     for start in starts:
         rec = later_start(recording, float(start))
         cells = []
         for e in estimators:
             res = evaluate_recording(rec, e, "unknown", init_options=init_options)
-            got[e].append((res.beacon_rmse_m, res.path_rmse_m))
+            got[e].append((res.beacon_rmse_m, res.path_rmse_m, res.dead_reckoning_rmse_m))
             cells.append(f"{res.beacon_rmse_m:.2f} / {res.path_rmse_m:.2f}")
         print(f"| {start:g} | " + " | ".join(cells) + " |", flush=True)
-    lines = ["", "| estimator | starts | within 1.5 / 1.5 m | within 1 / 1.5 m | median | "
-             "90th percentile | largest |", "|---|---|---|---|---|---|---|"]
-    runs = np.array([got[e] for e in estimators])  # (estimators, starts, 2)
+    lines = ["", "| estimator | starts | within 1.5 / 1.5 m | within 1 / 1.5 m | path <= dead "
+             "reckoning | median | 90th percentile | largest |",
+             "|---|---|---|---|---|---|---|---|"]
+    runs = np.array([got[e] for e in estimators])  # (estimators, starts, 3)
     best_online = int(np.sum(np.any((runs[..., 0] <= 1.0) & (runs[..., 1] <= 1.5), axis=0)))
     for e, vals in got.items():
         a = np.array(vals)
         ekf_goal = int(np.sum((a[:, 0] <= 1.5) & (a[:, 1] <= 1.5)))
         best_goal = int(np.sum((a[:, 0] <= 1.0) & (a[:, 1] <= 1.5)))
+        below_dr = int(np.sum(a[:, 1] <= a[:, 2]))
         med, p90, top = (np.median(a, axis=0), np.percentile(a, 90, axis=0), a.max(axis=0))
-        lines.append(f"| {e} | {len(a)} | {ekf_goal} | {best_goal} | {med[0]:.2f} / {med[1]:.2f}"
-                     f" | {p90[0]:.2f} / {p90[1]:.2f} | {top[0]:.2f} / {top[1]:.2f} |")
-    lines.append(f"| best of {', '.join(estimators)} | {len(starts)} | | {best_online} | | | |")
+        lines.append(f"| {e} | {len(a)} | {ekf_goal} | {best_goal} | {below_dr} | "
+                     f"{med[0]:.2f} / {med[1]:.2f} | {p90[0]:.2f} / {p90[1]:.2f} | "
+                     f"{top[0]:.2f} / {top[1]:.2f} |")
+    lines.append(f"| best of {', '.join(estimators)} | {len(starts)} | | {best_online} | | | | |")
     return "\n".join(lines)
 
 
@@ -120,13 +127,16 @@ def main() -> None:
                         help="unknown mode started every STEP s of the drive (see above)")
     parser.add_argument("--no-hold", action="store_true",
                         help="without the held linearization of placed beacons")
+    parser.add_argument("--fit-path", action="store_true",
+                        help="with the path fit of placed beacons (fit_path = true)")
     args = parser.parse_args()
     noise = RealDataNoise.time_based() if args.time_based else None
     recording = load_cmu(PLAZA)
     print(f"load average {os.getloadavg()[0]:.1f} at the start")
     if args.sweep:
-        init = {"hold_linearization": False} if args.no_hold else None
-        print(sweep(recording, args.estimators, args.sweep, init))
+        init = ({"hold_linearization": False} if args.no_hold else {}) | (
+            {"fit_path": True} if args.fit_path else {})
+        print(sweep(recording, args.estimators, args.sweep, init or None))
         print(f"load average {os.getloadavg()[0]:.1f} at the end")
         return
     print("| variant | estimator | mode | beacon RMSE [m] | path RMSE [m] | dead reckoning "

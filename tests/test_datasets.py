@@ -302,6 +302,49 @@ def test_replay_keeps_options_given_to_the_constructor():
     assert (wrapper.inner.options.gate_sigma, wrapper.inner.options.huber_k) == (3.0, 1.5)
 
 
+def _biased_drive(seed: int = 0, bias_radps: float = 0.006) -> Recording:
+    """A rover weaving at 1.5 m/s for 120 s, ranging three beacons (sigma 0.2 m), whose
+    odometry reads its turn rate ``bias_radps`` low: its dead reckoning ends 16 m off."""
+    rng = np.random.default_rng(seed)
+    k, dt = 1200, 0.1
+    speed = np.full(k, 1.5)
+    turn = 0.35 * np.sin(np.arange(k) * dt / 4.0) + 0.05 * rng.standard_normal(k)
+    t = np.arange(k + 1) * dt
+    poses = integrate_poses(np.zeros(3), speed, turn, np.full(k, dt))
+    beacons = np.array([[15.0, 25.0], [40.0, -5.0], [-10.0, 10.0]])
+    steps = np.repeat(np.arange(1, k + 1, 2), 3)
+    to = np.tile([0, 1, 2], steps.shape[0] // 3)
+    z = (np.linalg.norm(poses[steps, :2] - beacons[to], axis=1)
+         + rng.normal(0, 0.2, steps.shape[0]))
+    return Recording(
+        name="biased", source="synthetic", times_s=t,
+        odometry=np.column_stack([t[1:], np.full(k, dt), speed, turn - bias_radps]),
+        start_pose=np.zeros(3), true_poses=poses, beacon_ids=np.array([0, 1, 2]),
+        beacon_xy=beacons, range_t_s=t[steps] - 0.01, range_from=np.full(steps.shape[0], ROVER),
+        range_to=to, range_m=z, sigma_range_m=0.2, sigma_range_stated=True)
+
+
+def test_path_fit_places_beacons_from_a_bent_dead_reckoning():
+    """With ``fit_path`` the beacons' replay priors come from the joint fit with the
+    dead-reckoned path's odometry errors: within 0.5 m of the truth (measured 0.06-0.42 m),
+    where the beacons' own fits against the bent dead reckoning lie 0.7-1.9 m off."""
+    from phalanx.datasets.evaluate import real_data_setup
+    from phalanx.estimators.ekf import ExtendedKalmanFilter
+    from phalanx.estimators.initialization import DelayedInitialization
+
+    rec = _biased_drive()
+    errors = {}
+    for fit_path in (False, True):
+        setup = real_data_setup(rec, pin_start=True, bias_state=True,
+                                options={"calibrate_range": True, "huber_k": 2.0})
+        wrapper = DelayedInitialization(ExtendedKalmanFilter(setup), {"fit_path": fit_path})
+        wrapper.run(to_stream(rec, "unknown"))
+        errors[fit_path] = np.array([np.linalg.norm(wrapper._replay_priors[b].position_m
+                                                    - rec.beacon_xy[b]) for b in range(3)])
+    assert errors[True].max() < 0.5
+    assert errors[False].max() > 1.4  # measured 1.9 m
+
+
 # --- accuracy on Plaza 2 ---------------------------------------------------------------------
 # Measured 2026-12-15 (seed 0, defaults of phalanx.datasets.evaluate: motion-scaled odometry
 # noise, a turn-scale state, the range sigma from Plaza 2's own drive (0.56 m, the spread of

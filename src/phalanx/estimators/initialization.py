@@ -42,6 +42,21 @@ the inflation and the replay's weakening): from then on its estimate is at least
 linearization point as the fit. No threshold is tuned: the release std is each fit's own.
 Estimators that do not linearize at their estimate (UKF, particles, smoothers) ignore it.
 
+The path fit (``fit_path = true``, opt-in)
+-------------------------------------------
+:func:`multilaterate` takes the rover's estimates as exact anchors; before the first node
+is placed they are dead reckoning, bent by the odometry's turn-rate bias and turn-scale
+error (Plaza 2 started while driving: 2.2 m and 6 degrees off when its first beacon is
+placed). With ``fit_path`` the wrapper keeps the dead-reckoned path from the start (the
+motion model, no range) and every range to a node without a prior measured from it, and
+:func:`fit_with_path` fits every placed node jointly with a correction of that path (start
+pose, turn-rate bias, turn scale, odometry scale where it is a state; priors from the
+setup; each range's std the range noise plus the dead reckoning's own position variance
+from the odometry noise the correction does not model). The fit's positions become the
+replay priors' means (and the held linearization points) when nodes are placed and again,
+with a replay, whenever the ranges to placed nodes have grown by ``refit_growth`` and a
+node moved by more than its fit's std. Flat, one rover (a team has no one path).
+
 The fit (:func:`multilaterate`)
 -------------------------------
 Range model ``z = (1 + e) d + b`` with the common scale error ``e`` and bias ``b`` of
@@ -92,6 +107,7 @@ from phalanx.core.config import StrictModel
 from phalanx.errors import ConfigError
 from phalanx.estimators.base import Estimate, Estimator, EstimatorOutput
 from phalanx.events import (
+    ROVER,
     EventStream,
     NodeAnchorized,
     NodeLaunched,
@@ -100,13 +116,14 @@ from phalanx.events import (
     member_rover,
 )
 from phalanx.events import Ranges as RangesEvent
+from phalanx.models.motion import motion_jacobians, motion_step
 from phalanx.models.ranging import (
     HeightField,
     lifted_range,
     lifted_range_jacobian,
     member_range_jacobian,
 )
-from phalanx.types import BoolArray, FloatArray
+from phalanx.types import BoolArray, FloatArray, IntArray
 
 
 class InitOptions(StrictModel):
@@ -127,6 +144,16 @@ class InitOptions(StrictModel):
     replay: bool = True
     replay_prior_std_m: float = Field(5.0, gt=0.0)
     replay_passes: int = Field(1, ge=1, le=10)
+    fit_path: bool = False
+    """Refit every placed node jointly with the odometry errors of the dead-reckoned path
+    (:func:`fit_with_path`) when nodes are placed and as their ranges grow (module doc,
+    "The path fit"); one flat rover only. Off by default: on the Plaza 2 sweep of starts
+    it did not place more starts within the EKF goal (docs/datasets.md)."""
+    refit_growth: float = Field(1.25, gt=1.0)
+    """With ``fit_path``: the path fit is repeated each time the ranges to placed nodes
+    have grown by this factor since the last one (a geometric schedule: the replays it
+    triggers cost at most ``1 / (1 - 1 / refit_growth)`` passes over the history, 5 at
+    1.25), and replays the history when a node moved by more than its own std."""
     hold_linearization: bool = True
     """In the replay, the wrapped estimator linearizes a placed node's ranges at the fit
     until its own std of the node falls below the fit's (module doc, "Held
@@ -428,6 +455,159 @@ def multilaterate_3d(
     return fit, theta[:3].copy(), 0.5 * (cov + cov.T)
 
 
+@dataclass(frozen=True)
+class PathFit:
+    """Result of :func:`fit_with_path`.
+
+    Attributes
+    ----------
+    node_xy : (N, 2) node positions; ``node_cov`` (N, 2, 2) their marginal covariances
+        (Gauss-Newton, scaled by the reduced chi-square when above 1).
+    calibration : (2,) range scale error and bias ``(e, b)``.
+    path : (6,) the path correction ``(dx, dy, dtheta, d_rate, d_turn, d_scale)`` (m, m,
+        rad, rad/s, turn-scale and odometry-scale fractions) of :func:`corrected_path`.
+    reduced_chi2 : weighted inlier residual sum over degrees of freedom.
+    """
+
+    node_xy: FloatArray
+    node_cov: FloatArray
+    calibration: FloatArray
+    path: FloatArray
+    reduced_chi2: float
+
+
+def corrected_path(path_xy: FloatArray, tau_s: FloatArray, turned_rad: FloatArray,
+                   correction: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """A dead-reckoned path ``path_xy`` (P, 2) bent by odometry parameter errors, and its
+    Jacobian.
+
+    Point ``i`` becomes ``c_i = p_0 + (dx, dy) + (1 + d_scale) sum_{j<i} R(phi_j) (p_{j+1} -
+    p_j)`` with ``phi_j = dtheta + d_rate tau_j + d_turn turned_j`` (``tau_s`` (P,) seconds
+    and ``turned_rad`` (P,) odometry turn since the first point): each stretch turned by
+    the heading error at its start, as the motion model moves along the heading a step
+    starts with (:func:`phalanx.models.motion.integrate_poses`). A start pose error
+    ``(dx, dy, dtheta)``, a turn-rate bias error ``d_rate``, a turn-scale error ``d_turn``
+    and an odometry-scale error ``d_scale`` move a dead-reckoned path this way (to first
+    order in the scale errors).
+
+    Returns ``c`` (P, 2) and ``dc / d correction`` (P, 2, 6).
+    """
+    dx, dy, dtheta, d_rate, d_turn, d_scale = correction
+    phi = dtheta + d_rate * tau_s[:-1] + d_turn * turned_rad[:-1]
+    delta = np.diff(path_xy, axis=0)
+    c, s = np.cos(phi), np.sin(phi)
+    rotated = np.column_stack([c * delta[:, 0] - s * delta[:, 1],
+                               s * delta[:, 0] + c * delta[:, 1]])
+    normal = (1.0 + d_scale) * np.column_stack([-rotated[:, 1], rotated[:, 0]])
+    zero = np.zeros((1, 2))
+
+    def running(steps: FloatArray) -> FloatArray:
+        """(P, 2) sums of ``steps`` (P-1, 2) before each point."""
+        return np.vstack([zero, np.cumsum(steps, axis=0)])
+
+    out = path_xy[0] + np.array([dx, dy]) + running((1.0 + d_scale) * rotated)
+    jac = np.zeros((path_xy.shape[0], 2, 6))
+    jac[:, 0, 0] = jac[:, 1, 1] = 1.0
+    jac[:, :, 2] = running(normal)
+    jac[:, :, 3] = running(normal * tau_s[:-1, None])
+    jac[:, :, 4] = running(normal * turned_rad[:-1, None])
+    jac[:, :, 5] = running(rotated)
+    return out, jac
+
+
+def _path_fit_residuals(theta: FloatArray, n_nodes: int, path_xy: FloatArray,
+                        tau_s: FloatArray, turned_rad: FloatArray, node: IntArray,
+                        on_path: IntArray) -> tuple[FloatArray, FloatArray]:
+    """Predicted ranges (M,) of :func:`fit_with_path` at ``theta`` = ``(nodes (2N), e, b,
+    correction (6))`` and their Jacobian (M, 2N + 8)."""
+    cal = theta[2 * n_nodes: 2 * n_nodes + 2]
+    path, path_jac = corrected_path(path_xy, tau_s, turned_rad, theta[2 * n_nodes + 2:])
+    diff = theta[: 2 * n_nodes].reshape(n_nodes, 2)[node] - path[on_path]
+    d = np.maximum(np.linalg.norm(diff, axis=1), 1e-6)
+    unit = (1.0 + cal[0]) * diff / d[:, None]
+    jac = np.zeros((node.shape[0], theta.shape[0]))
+    rows = np.arange(node.shape[0])
+    jac[rows, 2 * node] = unit[:, 0]
+    jac[rows, 2 * node + 1] = unit[:, 1]
+    jac[:, 2 * n_nodes] = d
+    jac[:, 2 * n_nodes + 1] = 1.0
+    jac[:, 2 * n_nodes + 2:] = -np.einsum("mi,mij->mj", unit, path_jac[on_path])
+    return (1.0 + cal[0]) * d + cal[1], jac
+
+
+def fit_with_path(
+    node_xy0: FloatArray, node: IntArray, on_path: IntArray, ranges_m: FloatArray,
+    sigma_m: FloatArray, path_xy: FloatArray, tau_s: FloatArray, turned_rad: FloatArray,
+    prior_std: FloatArray, calibration_mean: FloatArray, huber_k: float,
+    iterations: int = 30,
+) -> PathFit | None:
+    """Nodes fitted jointly with the odometry errors of the dead-reckoned path their
+    ranges were measured from (:func:`corrected_path`).
+
+    :func:`multilaterate` takes the rover's estimates as exact anchors; before the first
+    node is placed they are dead reckoning, whose heading drifts with the turn-rate bias
+    and turn-scale error of the odometry, and a fit against a bent path lands metres off.
+    Here the bend is estimated with the nodes: iteratively reweighted Gauss-Newton (Huber
+    weights on the ranges) over every node's position, the range scale error and bias
+    ``(e, b)`` and the path correction, with zero-mean Gaussian priors on the correction
+    and around ``calibration_mean`` on ``(e, b)``.
+
+    Parameters
+    ----------
+    node_xy0 : (N, 2) starting positions (the nodes' own fits).
+    node : (M,) which node each range goes to; ``on_path`` (M,) the index into
+        ``path_xy`` of the rover position it was measured from.
+    ranges_m, sigma_m : (M,) ranges and their stds.
+    path_xy, tau_s, turned_rad : (P, 2), (P,), (P,) the dead-reckoned path in time order,
+        seconds and odometry turn (rad) since its first point.
+    prior_std : (8,) prior stds of ``(e, b, dx, dy, dtheta, d_rate, d_turn, d_scale)``; a
+        zero std fixes that term at its prior mean.
+    calibration_mean : (2,) prior mean of ``(e, b)``.
+
+    Returns
+    -------
+    PathFit, or ``None`` when the system is singular or the fit not finite.
+    """
+    n = node_xy0.shape[0]
+    free = np.r_[np.ones(2 * n, dtype=bool), prior_std > 0.0]
+    prior_mean = np.r_[calibration_mean, np.zeros(6)]
+    prior_info = 1.0 / np.where(prior_std > 0.0, prior_std, 1.0) ** 2
+    theta = np.r_[node_xy0.ravel(), prior_mean]
+    args = (n, path_xy, tau_s, turned_rad, node, on_path)
+    sub = np.ix_(free, free)
+
+    def normal_equations(theta: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        pred, jac = _path_fit_residuals(theta, *args)
+        info, grad = _huber_normal_equations(jac, ranges_m - pred, sigma_m, huber_k)
+        info[2 * n:, 2 * n:] += np.diag(prior_info)
+        grad[2 * n:] += prior_info * (prior_mean - theta[2 * n:])
+        return info, grad, pred
+
+    for _ in range(iterations):
+        info, grad, _ = normal_equations(theta)
+        try:
+            step = np.linalg.solve(info[sub] + 1e-9 * np.eye(int(free.sum())), grad[free])
+        except np.linalg.LinAlgError:
+            return None
+        theta[free] += step
+        if np.linalg.norm(step[: 2 * n]) < 1e-4:
+            break
+    if not np.isfinite(theta).all():
+        return None
+    info, _, pred = normal_equations(theta)
+    r = (ranges_m - pred) / sigma_m
+    chi2 = float(np.sum(r**2) / max(r.shape[0] - int(free.sum()), 1))
+    try:
+        cov = np.zeros_like(info)
+        cov[sub] = np.linalg.inv(info[sub]) * max(chi2, 1.0)
+    except np.linalg.LinAlgError:
+        return None
+    node_cov = np.array([cov[2 * i: 2 * i + 2, 2 * i: 2 * i + 2] for i in range(n)])
+    return PathFit(node_xy=theta[: 2 * n].reshape(n, 2).copy(),
+                   node_cov=0.5 * (node_cov + np.swapaxes(node_cov, 1, 2)),
+                   calibration=theta[2 * n: 2 * n + 2].copy(),
+                   path=theta[2 * n + 2:].copy(), reduced_chi2=chi2)
+
 @dataclass
 class _Buffer:
     """Ranges to one pending node: anchor positions, anchor covariances, ranges, times."""
@@ -467,6 +647,41 @@ def largest_std_m(cov: FloatArray) -> float:
     return math.sqrt(max(np.linalg.eigvalsh(cov[:2, :2])[-1], 0.0))
 
 
+@dataclass
+class _DeadReckoning:
+    """The rover's dead-reckoned path since the start (the motion model from the start
+    pose, no range), kept for :func:`fit_with_path`: at each time a range to a node
+    without a prior arrived, the position, the odometry turn since the start and the
+    position variance of the odometry noise that the path correction does not explain
+    (its random walks and white noise, without a turn-rate bias or a scale error), and
+    every such range."""
+
+    pose: FloatArray
+    cov: FloatArray
+    turned_rad: float = 0.0
+    points: list[tuple[float, float, float, float, float]] = field(default_factory=list)
+    """``(t_s, x_m, y_m, turned_rad, variance_m2)`` per time."""
+    ranges: list[tuple[int, int, float]] = field(default_factory=list)
+    """``(point, node, range_m)``."""
+
+    def step(self, event: Odometry, setup: Any) -> None:
+        """Move by one odometry record (its variances from the setup's noise model)."""
+        var_v, var_w = setup.input_variances(event.speed_mps, event.turn_rate_radps,
+                                             event.dt_s, setup.sigma_gyro_bias_radps > 0.0)
+        jac_f, jac_g = motion_jacobians(self.pose, event.speed_mps, event.dt_s)
+        self.cov = (jac_f @ self.cov @ jac_f.T
+                    + jac_g @ np.diag([float(var_v), float(var_w)]) @ jac_g.T)
+        self.pose = motion_step(self.pose, event.speed_mps, event.turn_rate_radps,
+                                event.dt_s)
+        self.turned_rad += event.dt_s * event.turn_rate_radps
+
+    def record(self, t_s: float, node: int, range_m: float) -> None:
+        if not self.points or self.points[-1][0] != t_s:
+            self.points.append((t_s, float(self.pose[0]), float(self.pose[1]),
+                                self.turned_rad, 0.5 * float(np.trace(self.cov[:2, :2]))))
+        self.ranges.append((len(self.points) - 1, node, range_m))
+
+
 class DelayedInitialization(Estimator):
     """Wrap ``inner`` so that nodes with no prior are initialised from their ranges.
 
@@ -499,6 +714,17 @@ class DelayedInitialization(Estimator):
         self._replaying = False
         self._replay_priors: dict[int, NodePrior] = {}
         self._holds: dict[int, float] = {}
+        setup = inner.setup
+        self._dead_reckoning = (
+            _DeadReckoning(np.array(setup.initial_pose, dtype=float),
+                           np.array(setup.initial_cov, dtype=float))
+            if (self.options.fit_path and self.options.replay
+                and np.shape(setup.initial_pose) == (3,)
+                and setup.terrain is None and setup.heights is None) else None)
+        """Flat, one rover: the path the placed nodes are refitted with (``fit_path``)."""
+        self._refit_ranges = 0
+        """Ranges to placed nodes at the last :meth:`_refit_placed`; now:"""
+        self._ranges_to_placed = 0
         self._track: dict[int, _Buffer] = {}
         self.n_replays = 0
         self.pending: dict[int, _Buffer] = {}
@@ -620,7 +846,53 @@ class DelayedInitialization(Estimator):
                 self.pending[other].since_try = self.options.retry_every
                 if self._fit_pending(other):
                     placed.append(other)
+            self._refit_placed(force=True)
             self._replay(placed)
+
+    def _refit_placed(self, force: bool) -> bool:
+        """Refit every node placed from a fit jointly with the dead-reckoned path
+        (:func:`fit_with_path`) from all their ranges so far; the fit becomes their replay
+        priors' means and their holds' release stds. Without ``force`` (a refit as ranges
+        grow), only when some node moved by more than its std (largest axis). The holds
+        keep their release stds (the nodes' own fits: the joint fit's std leaves out the
+        heading random walk, which the wrapped estimator's std of the node includes, and a
+        hold released only below it would never end). Returns whether the priors
+        changed."""
+        dr = self._dead_reckoning
+        placed = [n for n in self._replay_priors if n not in self.pending]
+        if dr is None or not placed:
+            return False
+        rows = [r for r in dr.ranges if r[1] in self._replay_priors and r[1] not in self.pending]
+        self._refit_ranges = self._ranges_to_placed = len(rows)
+        if not rows:
+            return False
+        on_path = np.array([r[0] for r in rows])
+        node = np.array([placed.index(r[1]) for r in rows])
+        z = np.array([r[2] for r in rows])
+        points = np.array(dr.points)
+        setup, opt = self.setup, self.options
+        cov0 = np.asarray(setup.initial_cov, dtype=float)
+        prior_std = np.sqrt(np.maximum(np.r_[
+            opt.sigma_range_scale**2, opt.sigma_range_bias_m**2, cov0[0, 0], cov0[1, 1],
+            cov0[2, 2], setup.sigma_gyro_bias_radps**2, setup.sigma_turn_scale**2,
+            setup.sigma_odometry_scale**2 if setup.odometry_scale == "state" else 0.0],
+            0.0))
+        start = np.array([self._replay_priors[n].position_m for n in placed])
+        fit = fit_with_path(
+            start, node, on_path, z, np.sqrt(self._sigma_range**2 + points[on_path, 4]),
+            points[:, 1:3], points[:, 0] - points[0, 0], points[:, 3] - points[0, 3],
+            prior_std, np.zeros(2), opt.huber_k)
+        if fit is None:
+            return False
+        stds = [largest_std_m(c) for c in fit.node_cov]
+        moved = [float(np.linalg.norm(fit.node_xy[i] - start[i])) for i in range(len(placed))]
+        if not force and all(m <= s for m, s in zip(moved, stds, strict=True)):
+            return False
+        for i, n in enumerate(placed):
+            old = self._replay_priors[n]
+            self._replay_priors[n] = NodePrior(old.t_s, n, fit.node_xy[i].copy(),
+                                               old.covariance_m2)
+        return True
 
     def _fresh_inner(self) -> Estimator:
         """A new wrapped estimator built as the first was: its setup with the options it
@@ -653,7 +925,7 @@ class DelayedInitialization(Estimator):
         becomes the weak prior of the next pass.
         """
         opt = self.options
-        for p in range(opt.replay_passes):
+        for p in range(opt.replay_passes if nodes else 1):
             last = p == opt.replay_passes - 1
             self._track = {} if last else {node: _Buffer() for node in nodes}
             self._replay_once()
@@ -699,6 +971,11 @@ class DelayedInitialization(Estimator):
     # --- handlers ---------------------------------------------------------------------
     def predict(self, event: Odometry) -> None:
         self._t = event.t_s
+        if self._dead_reckoning is not None and not self._replaying:
+            if event.rover != 0:
+                self._dead_reckoning = None  # a team: no one path to correct
+            else:
+                self._dead_reckoning.step(event, self.setup)
         self.inner.process(event)  # predicts and counts the step (3-D: the rover's height)
 
     def add_launched_node(self, event: NodeLaunched) -> None:
@@ -756,6 +1033,16 @@ class DelayedInitialization(Estimator):
         self._sigma_range = event.sigma_m
         if self._track:
             self._record_tracked(event)
+        recorded = self._record_dead_reckoned(event)
+        self._apply_ranges(event)
+        if (recorded and self._refit_ranges
+                and self._ranges_to_placed >= self.options.refit_growth * self._refit_ranges
+                and self._refit_placed(force=False)):
+            self._replay([])
+
+    def _apply_ranges(self, event: RangesEvent) -> None:
+        """Buffer the ranges to pending nodes, hand the others to the wrapped estimator,
+        and try to place the nodes whose buffers grew."""
         if not self.pending:
             self.inner.update_ranges(event)
             return
@@ -790,6 +1077,20 @@ class DelayedInitialization(Estimator):
         for node in dict.fromkeys(touched):
             if node in self.pending:
                 self._try_initialize(node)
+
+    def _record_dead_reckoned(self, event: RangesEvent) -> bool:
+        """Keep the rover's ranges to nodes without a prior with its dead-reckoned
+        position (not during a replay: the history is recorded once); whether any was."""
+        dr = self._dead_reckoning
+        if dr is None or self._replaying or event.member != ROVER:
+            return False
+        recorded = False
+        for i, node in enumerate(np.asarray(event.others).tolist()):
+            if node in self.pending or node in self._replay_priors:
+                dr.record(event.t_s, node, float(event.range_m[i]))
+                self._ranges_to_placed += int(node not in self.pending)
+                recorded = True
+        return recorded
 
     def anchorize(self, event: NodeAnchorized) -> None:
         if event.node in self.pending:
