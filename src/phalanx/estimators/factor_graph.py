@@ -137,6 +137,7 @@ from typing import Annotated, Any, ClassVar, Final, Literal, NamedTuple
 
 import gtsam
 import numpy as np
+from numba import njit
 from pydantic import Field, model_validator
 
 from phalanx.errors import ConfigError, SolverError
@@ -817,6 +818,9 @@ class FactorGraphEstimator(Estimator):
         self.pair_buffer: dict[tuple[int, int], list[float]] = {}
         self.new_factors = gtsam.NonlinearFactorGraph()
         self.new_values = gtsam.Values()
+        self._variances: tuple[Odometry | None, tuple[float, float]] = (None, (0.0, 0.0))
+        """The last odometry step and its input variances (:meth:`_step_variances`)."""
+        self._variance_table: FloatArray | None = None
         self._sigma_range = 0.2
         self._kernel, self._range_k = o.kernel
         self.range_log: list[tuple[Any, float, int]] = []
@@ -977,9 +981,8 @@ class FactorGraphEstimator(Estimator):
 
     def predict(self, event: Odometry) -> None:
         self._end_of_step()
+        var_v, var_w = self._step_variances(event)
         self.step += 1
-        var_v, var_w = self.setup.input_variances(
-            event.speed_mps, event.turn_rate_radps, event.dt_s, self.with_bias, event.rover)
         # a floor keeps the factor full rank at a standstill (no heading noise there)
         floor = (self.options.min_step_heading_sigma_rad / event.dt_s) ** 2
         seg = self.chains[event.rover].segment
@@ -993,6 +996,37 @@ class FactorGraphEstimator(Estimator):
             self._new_keyframe(event.rover)
         if self.step % self.options.node_range_window == 0:
             self._flush_pairs()
+
+    def _step_variances(self, event: Odometry) -> tuple[float, float]:
+        """The speed and turn-rate noise variances of an odometry step
+        (:meth:`EstimatorSetup.input_variances`), computed once per step (iSAM2's covariance
+        propagation asks for them too)."""
+        if self._variances[0] is not event:
+            table, row = self._variance_table, self.step
+            if table is not None and row < table.shape[0] and (
+                    table[row, :4].tolist() == [event.t_s, event.dt_s, event.speed_mps,
+                                                event.turn_rate_radps]):
+                var_v, var_w = table[row, 4:].tolist()
+            else:  # not the stream :meth:`run` was given (a replay): this step alone
+                var_v, var_w = self.setup.input_variances(
+                    event.speed_mps, event.turn_rate_radps, event.dt_s, self.with_bias,
+                    event.rover)
+            self._variances = (event, (float(var_v), float(var_w)))
+        return self._variances[1]
+
+    def run(self, stream: EventStream) -> EstimatorOutput:
+        """The base driver, with every step's input variances computed at once (the same
+        numbers: the formula is elementwise)."""
+        od = stream.odometry
+        variances = np.zeros((od.shape[0], 2))
+        for rover in np.unique(stream.odometry_rover):
+            rows = stream.odometry_rover == rover
+            var_v, var_w = self.setup.input_variances(od[rows, 2], od[rows, 3], od[rows, 1],
+                                                      self.with_bias, int(rover))
+            variances[rows] = np.column_stack([var_v, var_w])
+        self._variance_table = np.column_stack([od, variances])
+        """Per odometry row of the stream: ``t_s, dt_s, speed, turn rate, var_v, var_w``."""
+        return super().run(stream)
 
     def _end_of_step(self) -> None:
         """Hook: called before each odometry step and at the end (flush to the solver)."""
@@ -1408,6 +1442,74 @@ def _segment_cov_world(seg: _Segment, kf_theta: float) -> FloatArray:
     return t @ seg.cov @ t.T
 
 
+@dataclass(frozen=True)
+class _RootMarginal:
+    """A joint marginal of some of iSAM2's variables at its current linearization: the
+    mean offset (tangent space) and covariance, blocks in the order of ``at``."""
+
+    at: dict[int, slice]
+    mean: FloatArray
+    covariance: FloatArray
+
+    @classmethod
+    def of(cls, isam: gtsam.ISAM2, keys: list[int], dims: list[int]) -> _RootMarginal:
+        """The marginal of ``keys`` (all in the solver, of dimensions ``dims``): the joint
+        factor graph iSAM2 gives for them, its information matrix inverted."""
+        if not keys:
+            return cls({}, np.zeros(0), np.zeros((0, 0)))
+        info, eta = isam.joint(keys).hessian(gtsam.Ordering(keys))
+        cov = np.linalg.inv(info)
+        cov = 0.5 * (cov + cov.T)
+        ends = np.cumsum(dims)
+        at = {k: slice(int(e - d), int(e)) for k, d, e in zip(keys, dims, ends, strict=True)}
+        return cls(at, cov @ eta.ravel(), cov)
+
+    def delta(self, key: int) -> FloatArray:
+        return self.mean[self.at[key]]
+
+    def cov(self, keys: list[int]) -> FloatArray:
+        idx = np.concatenate([np.arange(self.at[k].start, self.at[k].stop) for k in keys])
+        return self.covariance[np.ix_(idx, idx)]
+
+
+_PARAM_KINDS: Final[dict[str, int]] = {"scale": 0, "bias": 1, "turn": 2}
+"""The odometry parameters' codes in :func:`_propagate_cov`."""
+
+
+@njit(cache=True)
+def _propagate_cov(cov: FloatArray, pose_f: FloatArray, pose_g: FloatArray, kinds: IntArray,
+                   dt_s: float, turn_rate_radps: float, var_v: float, var_w: float,
+                   var_lateral: float, heading: float, var_bias_walk: float) -> FloatArray:
+    """One motion step of the joint covariance (n, n) of a rover pose (world frame) and its
+    odometry parameters (codes ``kinds`` (n - 3,), :data:`_PARAM_KINDS`), as the EKF
+    predicts it: ``F P F^T + G V G^T + Q`` with the pose rows of ``F`` and ``G`` the motion
+    model's (``pose_f`` (>= 3, >= 4): column 3 the scale's; ``pose_g`` (>= 3, 2)), the
+    parameters' heading terms (bias: ``dt``, turn scale: ``dt w``), the lateral stand-in
+    across the heading and the bias's random walk. Compiled: it runs once per step."""
+    n = cov.shape[0]
+    jac_f = np.eye(n)
+    jac_f[:3, :3] = pose_f[:3, :3]
+    for i in range(kinds.size):
+        if kinds[i] == 0:
+            jac_f[:3, 3 + i] = pose_f[:3, 3]
+        elif kinds[i] == 1:
+            jac_f[2, 3 + i] = dt_s
+        else:
+            jac_f[2, 3 + i] = dt_s * turn_rate_radps
+    out = jac_f @ cov @ jac_f.T
+    for r in range(3):
+        for c in range(3):
+            out[r, c] += pose_g[r, 0] * var_v * pose_g[c, 0] + pose_g[r, 1] * var_w * pose_g[c, 1]
+    across = np.array([-math.sin(heading), math.cos(heading)])
+    for r in range(2):
+        for c in range(2):
+            out[r, c] += var_lateral * across[r] * across[c]
+    for i in range(kinds.size):
+        if kinds[i] == 1:
+            out[3 + i, 3 + i] += var_bias_walk
+    return out
+
+
 class Isam2Smoother(FactorGraphEstimator):
     """Online incremental smoothing (iSAM2), updated in batches of ranges.
 
@@ -1442,13 +1544,20 @@ class Isam2Smoother(FactorGraphEstimator):
         self._marginal_cache: dict[int, FloatArray] = {}
         self._vector_cache: dict[int, FloatArray] = {}
         self._value_cache: dict[int, Any] = {}
-        """Poses and points of the last solution asked for (each a partial
-        back-substitution in iSAM2): a team asks for every rover's keyframe each step."""
+        """Poses and points of the last solution asked for: a team asks for every rover's
+        keyframe each step."""
+        self._root_keys: list[int] = []
+        self._root: _RootMarginal | None = None
+        """The variables an online step asks for (each rover's last keyframe and odometry
+        parameters, the calibration, the nodes: the top of the Bayes tree) when the solver
+        last took factors, and their joint marginal since (:meth:`_root_marginal`)."""
         self._now_cache: dict[int, tuple[tuple[int, int], gtsam.Pose2]] = {}
         """Each rover's current pose with its (keyframe step, segment steps) when composed:
         asked for about three times a step (the output, the covariance propagation, the
         gate)."""
         self._pending_ranges = 0
+        self._param_kinds = np.array([_PARAM_KINDS[name] for name, _, _, _ in self.params],
+                                     dtype=np.int64)
         self._rover_cov: list[FloatArray | None] = [None] * len(self.chains)
         """Per rover: the joint covariance of its pose now and its odometry parameters,
         propagated since the last solve (``None``: take it from the solver)."""
@@ -1517,6 +1626,8 @@ class Isam2Smoother(FactorGraphEstimator):
         self._marginal_cache = {}
         self._vector_cache = {}
         self._value_cache = {}
+        self._root = None
+        self._root_keys = [key for key in self._online_keys() if self._in_solver(key)]
         self._now_cache = {}
         self._pending_ranges = 0
         self._rover_cov = [None] * len(self.chains)
@@ -1643,8 +1754,7 @@ class Isam2Smoother(FactorGraphEstimator):
         cov = self._rover_cov[rover]
         assert cov is not None
         pose = _vec(self._current_pose(rover))
-        var_v, var_w = self.setup.input_variances(
-            event.speed_mps, event.turn_rate_radps, event.dt_s, self.with_bias, rover)
+        var_v, var_w = self._step_variances(event)
         scale = self.scale_value(rover)
         if self.terrain is None:
             pose_f, pose_g = motion_jacobians(np.append(pose, scale), event.speed_mps,
@@ -1652,24 +1762,10 @@ class Isam2Smoother(FactorGraphEstimator):
         else:
             pose_f, pose_g = ground_motion_jacobians(np.append(pose, scale), event.speed_mps,
                                                      event.dt_s, self.terrain)
-        n = cov.shape[0]
-        jac_f = np.eye(n)
-        jac_f[:3, :3] = pose_f[:3, :3]
-        jac_g = np.zeros((n, 2))
-        jac_g[:3] = pose_g[:3]
-        q = np.zeros((n, n))
-        across = np.array([-math.sin(pose[2]), math.cos(pose[2])])  # the lateral stand-in
-        q[:2, :2] = self.options.lateral_sigma_m**2 * np.outer(across, across)
-        for i, (name, _, _, _) in enumerate(self.params):
-            if name == "scale":
-                jac_f[:3, 3 + i] = pose_f[:3, 3]
-            elif name == "bias":
-                jac_f[2, 3 + i] = event.dt_s
-                q[3 + i, 3 + i] = self.setup.sigma_gyro_bias_walk_radps**2
-            else:
-                jac_f[2, 3 + i] = event.dt_s * event.turn_rate_radps
-        self._rover_cov[rover] = (jac_f @ cov @ jac_f.T
-                           + jac_g @ np.diag([float(var_v), float(var_w)]) @ jac_g.T + q)
+        self._rover_cov[rover] = _propagate_cov(
+            cov, pose_f, pose_g, self._param_kinds, event.dt_s, event.turn_rate_radps, var_v,
+            var_w, self.options.lateral_sigma_m**2, pose[2],
+            self.setup.sigma_gyro_bias_walk_radps**2)
 
     def _in_solver(self, key: int) -> bool:
         return self.isam.valueExists(key)
@@ -1689,23 +1785,33 @@ class Isam2Smoother(FactorGraphEstimator):
         if self.new_values.exists(key):
             return self.new_values.atPose2(key)
         if key not in self._value_cache:
-            self._value_cache[key] = self.isam.calculateEstimatePose2(key)
+            root = self._root_marginal()
+            self._value_cache[key] = (
+                self._theta.atPose2(key).retract(root.delta(key)) if key in root.at
+                else self.isam.calculateEstimatePose2(key))
         return self._value_cache[key]
 
     def point_value(self, key: int) -> FloatArray:
         if self.new_values.exists(key):
             return self._point(self.new_values, key)
         if key not in self._value_cache:
-            self._value_cache[key] = np.asarray(
-                self.isam.calculateEstimatePoint3(key) if self.node_width == 3
-                else self.isam.calculateEstimatePoint2(key))
+            root = self._root_marginal()
+            if key in root.at:  # a point retracts by adding
+                self._value_cache[key] = self._point(self._theta, key) + root.delta(key)
+            else:
+                self._value_cache[key] = np.asarray(
+                    self.isam.calculateEstimatePoint3(key) if self.node_width == 3
+                    else self.isam.calculateEstimatePoint2(key))
         return self._value_cache[key]
 
     def vector_value(self, key: int, index: int = 0) -> float:
         if self.new_values.exists(key):
             return float(self.new_values.atVector(key)[index])
         if key not in self._vector_cache:
-            self._vector_cache[key] = np.asarray(self.isam.calculateEstimateVector(key))
+            root = self._root_marginal()
+            self._vector_cache[key] = (
+                np.asarray(self._theta.atVector(key)) + root.delta(key) if key in root.at
+                else np.asarray(self.isam.calculateEstimateVector(key)))
         return float(self._vector_cache[key][index])
 
     def marginal_xy(self, key: int) -> FloatArray | None:
@@ -1716,11 +1822,37 @@ class Isam2Smoother(FactorGraphEstimator):
         if not self._in_solver(key):
             return None
         if key not in self._marginal_cache:
-            cov = self.isam.marginalCovariance(key)
+            root = self._root_marginal()
+            cov = (root.cov([key]) if key in root.at
+                   else self.isam.marginalCovariance(key))
             if gtsam.Symbol(key).chr() == ord("x"):
-                cov = _pose_cov_world(cov, self.isam.calculateEstimatePose2(key))
+                cov = _pose_cov_world(cov, self.pose_value(key))
             self._marginal_cache[key] = cov[:2, :2]
         return self._marginal_cache[key]
+
+    def _online_keys(self) -> list[int]:
+        """The variables an online step asks for: each rover's last keyframe and odometry
+        parameters, the range calibration, the nodes."""
+        keys = [k for chain in self.chains
+                for k in (chain.kf_key, *self.param_keys(chain.rover))]
+        if self.options.calibrate_range:
+            keys.append(CALIBRATION_KEY)
+        return keys + [node_key(n) for n in self.nodes]
+
+    def _root_marginal(self) -> _RootMarginal:
+        """The joint marginal of :attr:`_root_keys` at the last update (mean offsets from
+        the linearization point and covariance), from the top of the Bayes tree: it costs
+        the same at any run length, while iSAM2's own estimate of any variable first
+        back-substitutes the whole tree below what the update changed (on Plaza 2 0.2 ms
+        per update at the start, 1.5 ms at the end of the drive). The marginal's mean is
+        the update's exact Gauss-Newton step (the back-substitution's within its wildfire
+        threshold: 1e-11 m apart on Plaza 2)."""
+        if self._root is None:
+            dims = {ord("x"): 3, ord("l"): self.node_width, ord("c"): 2}
+            self._root = _RootMarginal.of(self.isam, self._root_keys,
+                                          [dims.get(gtsam.Symbol(k).chr(), 1)
+                                           for k in self._root_keys])
+        return self._root
 
     def rover_estimate(self, rover: int = 0) -> tuple[FloatArray, FloatArray]:
         self._end_of_step()
@@ -1740,7 +1872,10 @@ class Isam2Smoother(FactorGraphEstimator):
             self._flush()
             rovers = list(range(len(self.chains)))
         keys = [[self.chains[r].kf_key, *self.param_keys(r)] for r in rovers]
-        joint = self.isam.jointMarginalCovariance([k for ks in keys for k in ks]).fullMatrix()
+        flat = [k for ks in keys for k in ks]
+        root = self._root_marginal()
+        joint = (root.cov(flat) if all(k in root.at for k in flat)
+                 else self.isam.jointMarginalCovariance(flat).fullMatrix())
         at = 0
         for rover, ks in zip(rovers, keys, strict=True):
             n = 3 + len(ks) - 1
@@ -1752,7 +1887,7 @@ class Isam2Smoother(FactorGraphEstimator):
         from the solver's ``joint`` marginal of its last keyframe (body frame) and
         parameters: the keyframe's marginal composed with the segment since."""
         chain = self.chains[rover]
-        kf = self.isam.calculateEstimatePose2(chain.kf_key)
+        kf = self.pose_value(chain.kf_key)
         t = np.eye(joint.shape[0])
         t[:3, :3] = _body_to_world(kf.theta())
         cov = t @ joint @ t.T

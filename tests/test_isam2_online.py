@@ -1,0 +1,143 @@
+"""iSAM2's online step without its per-update back-substitution: the joint marginal of the
+variables an online step asks for (:class:`phalanx.estimators.factor_graph._RootMarginal`)
+gives iSAM2's own estimate and marginals of them; the compiled covariance propagation
+(:func:`phalanx.estimators.factor_graph._propagate_cov`) is the EKF's motion step written
+with NumPy; the input variances computed for the whole stream at once are the per-step
+ones, bit for bit.
+
+Measured on the small scenario (seed 0, range calibration and the gyro bias as states, 222
+updates): the marginal's mean within 8.6e-12 of iSAM2's estimate, its covariance within
+1.6e-12 (relative) of ``jointMarginalCovariance``; the tests hold both to 1e-10."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from conftest import small_scenario
+
+import phalanx.estimators.factor_graph as fg
+from phalanx.scenario import EstimatorConfig
+from phalanx.simulation.run import simulate
+
+
+def _run(monkeypatch, check, **options):
+    """The small scenario through isam2 with ``check(estimator)`` after every update."""
+    flush = fg.Isam2Smoother._flush
+
+    def checked(self):
+        flush(self)
+        if self._root_keys:
+            check(self)
+
+    monkeypatch.setattr(fg.Isam2Smoother, "_flush", checked)
+    sc = small_scenario(estimator=EstimatorConfig(name="isam2", options=options))
+    return simulate(sc, seed=0)
+
+
+def test_root_marginal_is_isam2s_estimate_and_marginal(monkeypatch):
+    gaps: list[tuple[float, float]] = []
+
+    def check(est: fg.Isam2Smoother) -> None:
+        keys = est._root_keys
+        root = est._root_marginal()
+        own = est.isam.calculateEstimate()
+        mean_gap = 0.0
+        for key in keys:
+            letter = chr(fg.gtsam.Symbol(key).chr())
+            if letter == "x":
+                got, want = fg._vec(est.pose_value(key)), fg._vec(own.atPose2(key))
+            elif letter == "l":
+                got, want = est.point_value(key), est._point(own, key)
+            else:
+                got = np.array([est.vector_value(key, i) for i in range(root.delta(key).size)])
+                want = np.asarray(own.atVector(key))
+            mean_gap = max(mean_gap, float(np.abs(got - want).max()))
+        joint = est.isam.jointMarginalCovariance(keys).fullMatrix()
+        gaps.append((mean_gap, float(np.abs(root.cov(keys) - joint).max() / np.abs(joint).max())))
+
+    _run(monkeypatch, check, calibrate_range=True, gyro_bias_state=True)
+    gaps_arr = np.array(gaps)
+    assert len(gaps) > 10
+    assert gaps_arr[:, 0].max() < 1e-10
+    assert gaps_arr[:, 1].max() < 1e-10
+
+
+def test_root_marginal_covers_the_online_variables(monkeypatch):
+    """Every variable an online step asks for is read from the marginal: each rover's
+    keyframe and odometry parameters, the calibration and every node in the solver."""
+    seen: list[set[str]] = []
+
+    def check(est: fg.Isam2Smoother) -> None:
+        seen.append({chr(fg.gtsam.Symbol(k).chr()) for k in est._root_marginal().at})
+
+    _run(monkeypatch, check, calibrate_range=True, gyro_bias_state=True)
+    assert {"x", "l", "c", "b"} <= set.union(*seen)
+
+
+def _numpy_step(cov, pose_f, pose_g, kinds, dt_s, w, var_v, var_w, var_lat, heading, var_walk):
+    """The covariance step written with NumPy, as before it was compiled."""
+    n = cov.shape[0]
+    jac_f = np.eye(n)
+    jac_f[:3, :3] = pose_f[:3, :3]
+    jac_g = np.zeros((n, 2))
+    jac_g[:3] = pose_g[:3]
+    q = np.zeros((n, n))
+    across = np.array([-math.sin(heading), math.cos(heading)])
+    q[:2, :2] = var_lat * np.outer(across, across)
+    for i, kind in enumerate(kinds):
+        if kind == 0:
+            jac_f[:3, 3 + i] = pose_f[:3, 3]
+        elif kind == 1:
+            jac_f[2, 3 + i] = dt_s
+            q[3 + i, 3 + i] = var_walk
+        else:
+            jac_f[2, 3 + i] = dt_s * w
+    return jac_f @ cov @ jac_f.T + jac_g @ np.diag([var_v, var_w]) @ jac_g.T + q
+
+
+@pytest.mark.parametrize("kinds", [[], [0], [0, 2], [0, 1, 2], [1]])
+def test_compiled_propagation_is_the_numpy_step(kinds):
+    rng = np.random.default_rng(len(kinds))
+    n = 3 + len(kinds)
+    a = rng.normal(size=(n, n))
+    cov = a @ a.T + n * np.eye(n)
+    pose = np.array([1.0, -2.0, 0.7, 1.03])
+    pose_f, pose_g = fg.motion_jacobians(pose, 0.8, 0.25)
+    args = (0.25, 0.3, 1e-3, 2e-4, 1e-6, pose[2], 3e-7)
+    got = fg._propagate_cov(cov, pose_f, pose_g, np.array(kinds, dtype=np.int64), *args)
+    want = _numpy_step(cov, pose_f, pose_g, kinds, *args)
+    assert np.abs(got - want).max() < 1e-14 * np.abs(want).max()
+    assert np.array_equal(got, got.T) or np.abs(got - got.T).max() < 1e-15 * np.abs(got).max()
+
+
+def test_stream_variances_are_the_per_step_ones(monkeypatch):
+    """The variances :meth:`FactorGraphEstimator.run` computes for the whole stream are
+    those of :meth:`EstimatorSetup.input_variances` step by step, bit for bit, and the steps
+    take them from there (no call per step)."""
+    seen = {}
+    run = fg.FactorGraphEstimator.run
+    calls = []
+
+    def kept(self, stream):
+        seen["est"], seen["stream"] = self, stream
+        variances = type(self.setup).input_variances
+
+        def counted(setup, *args, **kwargs):
+            calls.append(np.ndim(args[0]))
+            return variances(setup, *args, **kwargs)
+
+        monkeypatch.setattr(type(self.setup), "input_variances", counted)
+        out = run(self, stream)
+        monkeypatch.setattr(type(self.setup), "input_variances", variances)
+        return out
+
+    monkeypatch.setattr(fg.FactorGraphEstimator, "run", kept)
+    simulate(small_scenario(estimator=EstimatorConfig(name="isam2")), seed=0)
+    est, od = seen["est"], seen["stream"].odometry
+    want = [tuple(float(x) for x in est.setup.input_variances(v, w, dt, est.with_bias, 0))
+            for _, dt, v, w in od]
+    assert od.shape[0] > 100
+    assert [tuple(row) for row in est._variance_table[:, 4:].tolist()] == want
+    assert calls == [1]  # the whole stream once, no step alone
