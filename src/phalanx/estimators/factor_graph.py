@@ -374,10 +374,14 @@ def calibrated_pose_range_error(
     """``(1 + e) ||t + R o - l|| + b - z`` (1,) from a keyframe pose through the body offset
     ``o`` (2,), and its Jacobians (1, 3) w.r.t. the Pose2 tangent, (1, 2) w.r.t. the point,
     (1, 2) w.r.t. ``cal = [b, e]``."""
-    r = _rot_t(pose[2]).T
-    predicted, jac = calibrated_range_jacobian(pose[:2] + r @ offset, point, cal[0], cal[1])
-    jac_q = jac[:2] @ r  # through the antenna position q = t + R o
-    h_pose = np.concatenate([jac_q, [jac_q @ np.array([-offset[1], offset[0]])]])[None, :]
+    # in scalars where it is not the model: every linearization calls this per range
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    o_x, o_y = float(offset[0]), float(offset[1])
+    q = np.array([pose[0] + c * o_x - s * o_y, pose[1] + s * o_x + c * o_y])  # t + R o
+    predicted, jac = calibrated_range_jacobian(q, point, cal[0], cal[1])
+    j_x, j_y = float(jac[0]), float(jac[1])
+    a, b = j_x * c + j_y * s, j_y * c - j_x * s  # the gradient through q: j R
+    h_pose = np.array([[a, b, b * o_x - a * o_y]])
     return np.array([predicted - z]), h_pose, jac[None, 2:4], jac[None, 4:]
 
 
@@ -776,10 +780,14 @@ class _Chain:
     kf_step: int = 0
     keyframes: list[int] = field(default_factory=lambda: [0])
     segment: _Segment = field(default_factory=_Segment)
+    _key: tuple[int, int] = (-1, 0)
+    """The keyframe step and key last asked for (asked for many times per step)."""
 
     @property
     def kf_key(self) -> int:
-        return pose_key(self.kf_step, self.rover)
+        if self._key[0] != self.kf_step:
+            self._key = (self.kf_step, pose_key(self.kf_step, self.rover))
+        return self._key[1]
 
 
 class FactorGraphEstimator(Estimator):
@@ -823,6 +831,7 @@ class FactorGraphEstimator(Estimator):
         self._variance_table: FloatArray | None = None
         self._sigma_range = 0.2
         self._kernel, self._range_k = o.kernel
+        self._noise_of: dict[float, Any] = {}
         self.range_log: list[tuple[Any, float, int]] = []
         """Every range factor added, with its sigma and the ranges it stands for."""
         # the odometry parameters, one variable per keyframe each (a chain, so that the cost
@@ -845,6 +854,7 @@ class FactorGraphEstimator(Estimator):
                 self._add(gtsam.PriorFactorVector(
                     key(0, rover), np.array([mean]), gtsam.noiseModel.Isotropic.Sigma(1, sigma)))
                 self.new_values.insert(key(0, rover), np.array([mean]))
+        self._param_key_of = {name: key for name, key, _, _ in self.params}
         chain = o.odometry_parameters
         self.chain_parameters = (self.chain_by_default if chain == "auto"
                                  else chain == "chain")
@@ -895,13 +905,13 @@ class FactorGraphEstimator(Estimator):
         """Current estimate of an odometry parameter of rover ``rover`` at its last keyframe
         (``"scale"``, ``"bias"``, ``"turn"``; 1, 0, 1 where it is not a variable), from
         ``values`` or the solver."""
-        for pname, key, _, _ in self.params:
-            if pname == name:
-                k = key(self._param_step(pname, rover), rover)
-                if values is not None:
-                    return float(values.atVector(k)[0])
-                return self.vector_value(k)
-        return 0.0 if name == "bias" else 1.0
+        key = self._param_key_of.get(name)
+        if key is None:
+            return 0.0 if name == "bias" else 1.0
+        k = key(self._param_step(name, rover), rover)
+        if values is not None:
+            return float(values.atVector(k)[0])
+        return self.vector_value(k)
 
     def _param_step(self, name: str, rover: int = 0) -> int:
         """Keyframe index of rover ``rover``'s current variable of parameter ``name``."""
@@ -925,24 +935,33 @@ class FactorGraphEstimator(Estimator):
         self.new_factors.add(factor)
 
     def _range_noise(self, sigma_m: float) -> Any:
-        base = gtsam.noiseModel.Isotropic.Sigma(1, max(sigma_m, _MIN_SIGMA))
-        if self._kernel == "huber":
-            return gtsam.noiseModel.Robust.Create(
-                gtsam.noiseModel.mEstimator.Huber.Create(self._range_k), base)
-        if self._kernel == "tukey":
-            return gtsam.noiseModel.Robust.Create(
-                gtsam.noiseModel.mEstimator.Tukey.Create(self._range_k), base)
-        return base
+        """The range noise model of ``sigma_m`` (one per sigma: a recording's ranges share
+        theirs, and GTSAM's noise models are immutable)."""
+        if sigma_m not in self._noise_of:
+            base = gtsam.noiseModel.Isotropic.Sigma(1, max(sigma_m, _MIN_SIGMA))
+            if self._kernel == "huber":
+                base = gtsam.noiseModel.Robust.Create(
+                    gtsam.noiseModel.mEstimator.Huber.Create(self._range_k), base)
+            elif self._kernel == "tukey":
+                base = gtsam.noiseModel.Robust.Create(
+                    gtsam.noiseModel.mEstimator.Tukey.Create(self._range_k), base)
+            self._noise_of[sigma_m] = base
+        return self._noise_of[sigma_m]
 
     def _segment_offset(self, values: gtsam.Values | None = None, rover: int = 0
                         ) -> gtsam.Pose2:
         """Rover ``rover``'s segment since its last keyframe under the current odometry
         parameters."""
         seg = self.chains[rover].segment
-        s = self.param_value("scale", values, rover)
-        turn = self.param_value("turn", values, rover) * seg.phi + seg.dt_s * self.param_value(
-            "bias", values, rover)
-        return gtsam.Pose2(s * seg.t[0], s * seg.t[1], turn)
+        s, k, bias = self._params_now(rover, values)
+        return gtsam.Pose2(s * seg.t[0], s * seg.t[1], k * seg.phi + seg.dt_s * bias)
+
+    def _params_now(self, rover: int, values: gtsam.Values | None = None
+                    ) -> tuple[float, float, float]:
+        """Rover ``rover``'s odometry scale, turn scale and gyro bias at its last keyframe
+        (:meth:`param_value`)."""
+        return (self.param_value("scale", values, rover), self.param_value("turn", values, rover),
+                self.param_value("bias", values, rover))
 
     def _current_pose(self, rover: int = 0) -> gtsam.Pose2:
         """Estimate of rover ``rover`` now: its last keyframe composed with the scaled
@@ -1386,6 +1405,9 @@ class FactorGraphEstimator(Estimator):
 
     def team_estimate(self) -> tuple[FloatArray, FloatArray]:
         """Every rover's current pose (R, 3) and covariance (R, 3, 3)."""
+        if len(self.chains) == 1:  # once per step
+            pose, cov = self.rover_estimate(0)
+            return pose[None], cov[None]
         now = [self.rover_estimate(r) for r in range(len(self.chains))]
         return np.array([p for p, _ in now]), np.array([c for _, c in now])
 
@@ -1551,6 +1573,8 @@ class Isam2Smoother(FactorGraphEstimator):
         """The variables an online step asks for (each rover's last keyframe and odometry
         parameters, the calibration, the nodes: the top of the Bayes tree) when the solver
         last took factors, and their joint marginal since (:meth:`_root_marginal`)."""
+        self._params_cache: dict[int, tuple[int, tuple[float, float, float]]] = {}
+        """Each rover's keyframe step and odometry parameters there (:meth:`_params_now`)."""
         self._now_cache: dict[int, tuple[tuple[int, int], gtsam.Pose2]] = {}
         """Each rover's current pose with its (keyframe step, segment steps) when composed:
         asked for about three times a step (the output, the covariance propagation, the
@@ -1628,6 +1652,7 @@ class Isam2Smoother(FactorGraphEstimator):
         self._value_cache = {}
         self._root = None
         self._root_keys = [key for key in self._online_keys() if self._in_solver(key)]
+        self._params_cache = {}
         self._now_cache = {}
         self._pending_ranges = 0
         self._rover_cov = [None] * len(self.chains)
@@ -1753,22 +1778,33 @@ class Isam2Smoother(FactorGraphEstimator):
         rover = event.rover
         cov = self._rover_cov[rover]
         assert cov is not None
-        pose = _vec(self._current_pose(rover))
+        now = self._current_pose(rover)
         var_v, var_w = self._step_variances(event)
-        scale = self.scale_value(rover)
+        state = np.array([now.x(), now.y(), now.theta(), self._params_now(rover)[0]])
         if self.terrain is None:
-            pose_f, pose_g = motion_jacobians(np.append(pose, scale), event.speed_mps,
-                                              event.dt_s)
+            pose_f, pose_g = motion_jacobians(state, event.speed_mps, event.dt_s)
         else:
-            pose_f, pose_g = ground_motion_jacobians(np.append(pose, scale), event.speed_mps,
-                                                     event.dt_s, self.terrain)
+            pose_f, pose_g = ground_motion_jacobians(state, event.speed_mps, event.dt_s,
+                                                     self.terrain)
         self._rover_cov[rover] = _propagate_cov(
             cov, pose_f, pose_g, self._param_kinds, event.dt_s, event.turn_rate_radps, var_v,
-            var_w, self.options.lateral_sigma_m**2, pose[2],
+            var_w, self.options.lateral_sigma_m**2, state[2],
             self.setup.sigma_gyro_bias_walk_radps**2)
 
     def _in_solver(self, key: int) -> bool:
         return self.isam.valueExists(key)
+
+    def _params_now(self, rover: int, values: gtsam.Values | None = None
+                    ) -> tuple[float, float, float]:
+        """:meth:`FactorGraphEstimator._params_now`, looked up once per keyframe and
+        solution (each step composes the current pose with them)."""
+        if values is not None:
+            return super()._params_now(rover, values)
+        step = self.chains[rover].kf_step
+        cached = self._params_cache.get(rover)
+        if cached is None or cached[0] != step:
+            cached = self._params_cache[rover] = (step, super()._params_now(rover))
+        return cached[1]
 
     def _current_pose(self, rover: int = 0) -> gtsam.Pose2:
         """:meth:`FactorGraphEstimator._current_pose`, composed once per segment step and
@@ -1949,8 +1985,8 @@ class Isam2Smoother(FactorGraphEstimator):
                                                   self.options.max_iterations)
             return self._estimate_from(self._converged,
                                        marginals_of(graph, self._converged))
-        self._converged, linear = stepped
-        return self._estimate_from(self._converged, gtsam.Marginals(linear, self._converged))
+        self._converged, tree = stepped
+        return self._estimate_from(self._converged, tree)
 
     def extras(self) -> dict[str, Any]:
         self._flush()
@@ -2091,28 +2127,30 @@ linearized again)."""
 
 
 def gauss_newton_steps(graph: gtsam.NonlinearFactorGraph, init: gtsam.Values, steps: int
-                       ) -> tuple[gtsam.Values, gtsam.GaussianFactorGraph] | None:
+                       ) -> tuple[gtsam.Values, gtsam.GaussianBayesTree] | None:
     """``steps`` undamped Gauss-Newton steps on ``graph`` from ``init`` (each linearized at
-    the last step's result, as iSAM2 would with every variable relinearized), and the last
-    linearization (for the marginals: at the result of the step before, a step within the
-    last one's size). ``None`` where a step is not smaller than the one before (largest
-    entry of the tangent step) or the elimination refuses the system: the caller takes the
-    damped iterations instead. No error evaluations: each costs a call of every Python
-    factor, as a linearization does."""
+    the last step's result, as iSAM2 would with every variable relinearized), and the
+    elimination of the last linearization (its marginals, as ``gtsam.Marginals`` of that
+    linearization would give them without eliminating it again: at the result of the step
+    before, a step within the last one's size). ``None`` where a step is not smaller than
+    the one before (largest entry of the tangent step) or the elimination refuses the
+    system: the caller takes the damped iterations instead. No error evaluations: each
+    costs a call of every Python factor, as a linearization does."""
     values, last = init, math.inf
     for _ in range(steps):
         linear = graph.linearize(values)
         try:
-            delta = linear.optimize()
+            tree = linear.eliminateMultifrontal()
         except RuntimeError as exc:  # left to the damped iterations, as a failed trial
             if "Indeterminate" not in str(exc):
                 raise
             return None
+        delta = tree.optimize()
         size = float(np.max(np.abs(delta.vector()), initial=0.0))
         if size >= last and size > 0.0:
             return None
         values, last = values.retract(delta), size
-    return values, linear
+    return values, tree
 
 
 _LM_LAMBDA_INITIAL, _LM_LAMBDA_FACTOR, _LM_LAMBDA_MAX = 1e-5, 10.0, 1e5

@@ -55,8 +55,11 @@ def calibrated_range_jacobian(
 ) -> tuple[float, FloatArray]:
     """Predicted calibrated range between ``p_a``, ``p_b`` (d,) and its Jacobian (2d + 2,)
     w.r.t. ``[p_a, p_b, b, e]``."""
-    d = float(range_between(p_a, p_b))
-    u, _ = range_jacobian(p_a, p_b)
+    # range_between and range_jacobian for one pair, the difference taken once (the same
+    # operations: every range factor's linearization calls this)
+    diff = np.subtract(p_a, p_b, dtype=float)
+    d = float(np.hypot(diff[0], diff[1]) if diff.shape[-1] == 2 else np.sqrt(np.sum(diff * diff)))
+    u = diff / d if d > 0.0 else np.zeros_like(diff)
     g = 1.0 + scale_error
     return float(calibrated_range(d, bias_m, scale_error)), np.concatenate(
         [g * u, -g * u, [1.0, d]])
