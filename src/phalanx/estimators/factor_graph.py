@@ -54,7 +54,11 @@ the batch smoother optimizes, drops the range factors whose whitened residual ex
 gate, and optimizes again.
 
 iSAM2 cadence (as GTSAM's range-SLAM example): the new factors go to the solver once
-``update_ranges`` (10) range factors have come in; relinearization as GTSAM's defaults
+``update_ranges`` (10) range factors have come in; after each update the online step reads
+each rover's last keyframe and odometry parameters, the calibration and the nodes from their
+joint marginal at the top of the Bayes tree (:class:`_RootMarginal`: the exact Gauss-Newton
+step, at a cost that does not grow with the run), not from iSAM2's back-substitution, which
+runs only where it checks relinearization; relinearization as GTSAM's defaults
 (``relinearize_threshold`` 0.1, ``relinearize_skip`` 10) except positions of poses and nodes,
 relinearized beyond ``relinearize_position_m`` (1 m). The final estimate is converged
 (``converge_final``, on: two Gauss-Newton steps over iSAM2's graph from its estimate, every
