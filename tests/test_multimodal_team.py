@@ -253,3 +253,19 @@ def test_stretches_back_to_one_hypothesis_run_compiled():
         assert_same_run(out, slow)
         for key in ("hypotheses", "best_weight"):
             np.testing.assert_allclose(out.extras[key], slow.extras[key], rtol=0, atol=1e-9)
+
+
+def test_team_generator_blind_drops_keep_the_placements():
+    """The team generator's ``n_blind``: the last nodes of each rover's share become blind
+    range-only drops (never the anchor); every placement and draw is the one without."""
+    from phalanx.experiments.generators import team
+
+    plain = team({"n_rovers": 2, "n_nodes": 6}, np.random.default_rng(3))
+    blind = team({"n_rovers": 2, "n_nodes": 6, "n_blind": 2}, np.random.default_rng(3))
+    kinds = [[n.blind for n in r.nodes] for r in blind.rovers]
+    assert kinds == [["none", "range_only", "range_only"]] * 2
+    for a, b in zip(plain.rovers, blind.rovers, strict=True):
+        assert [n.model_copy(update={"blind": "none"}) for n in b.nodes] == a.nodes
+    assert blind.rovers[0].nodes[0].anchor
+    with pytest.raises(ConfigError, match="n_blind"):
+        team({"n_blind": -1}, np.random.default_rng(0))

@@ -1017,12 +1017,16 @@ def team(params: Mapping[str, Any], rng: np.random.Generator) -> Scenario:
     rover's leg, 8-12 m to a random side. Node 0 is an anchor. ``rover_to_rover`` (default
     true) lets the rovers range each other (``sigma_rover_range_m``, default 0.2 m, within
     30 m); ``start`` (``known`` or ``prior``) as :class:`~phalanx.scenario.model.TeamConfig`.
-    A one-rover team is written in the single-rover form (``rover`` and ``nodes``)."""
+    ``n_blind`` (default 0): the last ``n_blind`` nodes of each rover's share (never the
+    anchor) are blind drops told only their launch range (``blind = "range_only"``: the
+    same placements and draws, their direction ambiguous). A one-rover team is written in
+    the single-rover form (``rover`` and ``nodes``)."""
     n_rovers = int(params.get("n_rovers", 2))
     n_nodes = int(params.get("n_nodes", 12))
-    if not 1 <= n_rovers <= 4 or n_nodes < 1:
-        raise ConfigError(f"team: n_rovers must be 1..4 and n_nodes >= 1, got {n_rovers}, "
-                          f"{n_nodes}")
+    n_blind = int(params.get("n_blind", 0))
+    if not 1 <= n_rovers <= 4 or n_nodes < 1 or n_blind < 0:
+        raise ConfigError(f"team: n_rovers must be 1..4, n_nodes >= 1 and n_blind >= 0, got "
+                          f"{n_rovers}, {n_nodes}, {n_blind}")
     length, width = TEAM_AREA_M
     share = [n_nodes // n_rovers + (r < n_nodes % n_rovers) for r in range(n_rovers)]
     rovers = []
@@ -1030,11 +1034,13 @@ def team(params: Mapping[str, Any], rng: np.random.Generator) -> Scenario:
     for r in range(n_rovers):
         y = width * (r + 0.5) / n_rovers
         nodes = []
-        for _ in range(share[r]):
+        for i in range(share[r]):
+            blind = i >= share[r] - n_blind and node != 0
             nodes.append(NodePlan(
                 launch_at_distance_m=float(rng.uniform(0.0, length)),
                 range_m=float(rng.uniform(8.0, 12.0)),
-                azimuth_deg=float(rng.choice([-90.0, 90.0])), anchor=node == 0))
+                azimuth_deg=float(rng.choice([-90.0, 90.0])), anchor=node == 0,
+                blind="range_only" if blind else "none"))
             node += 1
         rovers.append({"start_xy_m": (0.0, y), "waypoints_m": [(length, y)],
                        "speed_mps": 0.2, "dt_s": 1.0, "nodes": nodes})
