@@ -124,7 +124,9 @@ def test_unknown_mode_error_inside_its_own_three_sigma(plaza, name):
 def test_isam2_cost_per_step_does_not_grow_with_the_drive(plaza):
     """CPU time per step over the last quarter of Plaza 2 vs the first. A cost per step
     that grows with the run (the old shared scale variable: quadratic total) gives a ratio
-    near 7; measured now: 2.2 (figures in benchmarks/bench_plaza.py). Bound 3.5."""
+    near 7; measured now: 1.2 (d7b1eab; 2.2 before the online step read the root marginal;
+    figures in benchmarks/bench_plaza.py). Bound 2.5: a linear cost passes with room for a
+    loaded machine, the quadratic one fails."""
     used = remove_turn_rate_bias(plaza, standstill_turn_rate_bias(plaza.odometry))
     stream = to_stream(used, "deployed", 1.0, np.random.default_rng(0))
     est, _ = _construct(estimator_class("isam2"), "isam2", used, None, {}, True)
@@ -138,7 +140,7 @@ def test_isam2_cost_per_step_does_not_grow_with_the_drive(plaza):
         est.process(event)
     quarters = np.array_split(per_step[1:], 4)
     ratio = quarters[3].mean() / quarters[0].mean()
-    assert ratio < 3.5, f"last/first quarter time per step {ratio:.2f}"
+    assert ratio < 2.5, f"last/first quarter time per step {ratio:.2f}"
 
 
 def test_isam2_runs_on_a_pyfg_file_with_repeated_timestamps(tmp_path):
