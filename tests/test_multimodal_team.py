@@ -21,7 +21,7 @@ from phalanx.estimators.base import Estimator
 from phalanx.events import NodePrior
 from phalanx.scenario import load_scenario
 from phalanx.scenario.model import EstimatorConfig
-from phalanx.simulation.run import make_rng
+from phalanx.simulation.run import estimator_seed, make_rng
 from phalanx.simulation.team import simulate_team, simulate_team_truth, team_setup
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -157,6 +157,24 @@ def test_team_rbpf_seeded_resampling_keeps_the_count(team_flip):
     assert int(other.counts.sum()) == 60
 
 
+def test_simulate_team_seeds_the_estimator_from_the_run(team_flip):
+    """``simulate_team`` gives the estimator a generator drawn from the run's own after the
+    truth (as a single rover's run does): rbpf's draws follow the run's seed (before, every
+    team run drew from ``default_rng(0)``), and the run repeats bit for bit."""
+    sc = team_flip.model_copy(update={"estimator": EstimatorConfig(
+        name="rbpf", options={"particles": 60})})
+    got = simulate_team(sc, seed=3)
+    rng = make_rng(3)
+    truth, stream, told = simulate_team_truth(sc, rng)
+    drawn = replace(team_setup(sc, truth, told), rng=np.random.default_rng(estimator_seed(rng)))
+    want = make_estimator_for("rbpf", drawn, stream).run(stream)
+    np.testing.assert_array_equal(got.output.team_pose, want.team_pose)
+    fixed = make_estimator_for("rbpf", team_setup(sc, truth, told), stream).run(stream)
+    assert not np.array_equal(got.output.team_pose, fixed.team_pose)
+    np.testing.assert_array_equal(simulate_team(sc, seed=3).output.team_pose,
+                                  got.output.team_pose)
+
+
 def test_sampled_rbpf_refuses_a_team_in_one_line():
     _, stream, setup = team_run(load_scenario("team"), 0, {"pose": "sampled"})
     with pytest.raises(ConfigError, match="pose = 'sampled' handles one rover.*'gaussian'"):
@@ -188,9 +206,11 @@ def test_team_mhekf_mixture_nees_with_blind_drops():
 @pytest.mark.heavy
 def test_team_rbpf_loses_a_ring_mode_rarely():
     """rbpf (100 particles) on the same 100 runs: at most 2 end with a node on a wrong mode
-    (node RMSE above 1 m; measured 1, seed 93: the resampling after the first ring's modes
-    thinned to three dropped the true one, which mhekf kept; with 300 particles it is
-    right), and the others' map NEES inside the 99 % chi-square interval of the mean."""
+    (node RMSE above 1 m; measured 0 of 100 with each run's own estimator generator, map
+    NEES 7.98 in [7.01, 9.07]; 1 when every team run drew from ``default_rng(0)``: seed 93,
+    where the resampling after the first ring's modes thinned to three dropped the true
+    one, which mhekf kept), and the others' map NEES inside the 99 % chi-square interval of
+    the mean."""
     from scipy.stats import chi2
 
     sc = with_blind(load_scenario("team"), {1, 3}).model_copy(

@@ -44,6 +44,7 @@ from phalanx.simulation.run import (
     RunMetrics,
     SeedLike,
     config_hash,
+    estimator_seed,
     make_rng,
     map_setup,
     package_version,
@@ -530,8 +531,11 @@ def simulate_team(
     """Simulate one run of a team scenario and estimate it jointly (see the module doc)."""
     name = estimator or scenario.estimator.name
     start = time.perf_counter()
-    truth, stream, told = simulate_team_truth(scenario, make_rng(seed))
-    setup = team_setup(scenario, truth, told)
+    rng = make_rng(seed)
+    truth, stream, told = simulate_team_truth(scenario, rng)
+    # the estimator's own generator (a particle filter's) from the run's, drawn last
+    setup = replace(team_setup(scenario, truth, told),
+                    rng=np.random.default_rng(estimator_seed(rng)))
     with solver_errors(f"estimator '{name}' on scenario '{scenario.name}'"):
         output = make_estimator_for(name, setup, stream).run(stream)
     metrics = replace(team_metrics(truth, output), n_rover_ranges=int(np.sum(
