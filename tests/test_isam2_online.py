@@ -141,3 +141,27 @@ def test_stream_variances_are_the_per_step_ones(monkeypatch):
     assert od.shape[0] > 100
     assert [tuple(row) for row in est._variance_table[:, 4:].tolist()] == want
     assert calls == [1]  # the whole stream once, no step alone
+
+
+def test_segment_covariance_step_is_the_matrix_form():
+    """The keyframe segment's covariance step written in scalars equals ``F P F^T + G Q G^T
+    + var_lat l l^T`` on random symmetric covariances and steps (to 1e-14) and stays
+    symmetric."""
+    from phalanx.estimators.factor_graph import _segment_cov_step
+
+    rng = np.random.default_rng(4)
+    for _ in range(50):
+        a = rng.normal(size=(3, 3))
+        cov = a @ a.T
+        phi, dist, dt = rng.uniform(-np.pi, np.pi), rng.uniform(0.0, 2.0), rng.uniform(0.1, 1.0)
+        var_v, var_w, var_lat = rng.uniform(0.0, 1.0, 3)
+        c, s = np.cos(phi), np.sin(phi)
+        f = np.eye(3)
+        f[0, 2], f[1, 2] = -dist * s, dist * c
+        g = np.array([[dt * c, 0.0], [dt * s, 0.0], [0.0, dt]])
+        lat = np.array([-s, c, 0.0])
+        want = f @ cov @ f.T + g @ np.diag([var_v, var_w]) @ g.T + var_lat * np.outer(lat, lat)
+        got = _segment_cov_step(cov, -dist * s, dist * c, c, s, var_v * dt**2, var_w * dt**2,
+                                var_lat)
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-14 * max(1.0, abs(want).max()))
+        np.testing.assert_array_equal(got, got.T)

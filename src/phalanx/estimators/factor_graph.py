@@ -721,6 +721,20 @@ def _offset_factor(noise: Any, pose: int, point: int, offset: FloatArray) -> gts
     return gtsam.CustomFactor(noise, [pose, point], error)
 
 
+def _segment_cov_step(cov: FloatArray, a: float, b: float, c: float, s: float,
+                      var_along: float, var_heading: float, var_lat: float) -> FloatArray:
+    """``F cov F^T + G Q G^T + var_lat l l^T`` of one dead-reckoning step, written out in
+    scalars (the 3 x 3 matrix products cost more than the rest of the step): ``F`` the
+    identity with ``F[0, 2] = a``, ``F[1, 2] = b``; ``var_along`` along the heading ``(c, s)``,
+    ``var_heading`` on the heading, ``var_lat`` across it (``l = (-s, c, 0)``)."""
+    (p00, p01, p02), (_, p11, p12), (_, _, p22) = cov.tolist()
+    q02, q12 = p02 + a * p22, p12 + b * p22
+    m00 = p00 + a * p02 + a * q02 + var_along * c * c + var_lat * s * s
+    m01 = p01 + a * p12 + b * q02 + (var_along - var_lat) * c * s
+    m11 = p11 + b * p12 + b * q12 + var_along * s * s + var_lat * c * c
+    return np.array([[m00, m01, q02], [m01, m11, q12], [q02, q12, p22 + var_heading]])
+
+
 @dataclass
 class _Segment:
     """Dead reckoning since the last keyframe, in its frame (nominal scale)."""
@@ -744,12 +758,8 @@ class _Segment:
             var_v *= cos_pitch**2
             self.odometry.append(o)
         c, s = math.cos(self.phi), math.sin(self.phi)
-        f = np.eye(3)
-        f[0, 2], f[1, 2] = -dist * s, dist * c
-        g = np.array([[o.dt_s * c, 0.0], [o.dt_s * s, 0.0], [0.0, o.dt_s]])
-        lat = np.array([-s, c, 0.0])
-        self.cov = f @ self.cov @ f.T + g @ np.diag([var_v, var_w]) @ g.T + var_lat * np.outer(
-            lat, lat)
+        self.cov = _segment_cov_step(self.cov, -dist * s, dist * c, c, s,
+                                     var_v * o.dt_s**2, var_w * o.dt_s**2, var_lat)
         self.t = self.t + dist * np.array([c, s])
         self.phi += o.dt_s * o.turn_rate_radps
         self.steps += 1
