@@ -37,8 +37,8 @@ def _time(name: str, options: dict, scenario, seeds: range
     for seed in seeds:
         rng = make_rng(seed)
         truth, stream, told = simulate_team_truth(scenario, rng)
-        setup = replace(team_setup(scenario, truth, told), options=options,
-                        rng=np.random.default_rng(estimator_seed(rng)))
+        setup = replace(team_setup(scenario, truth, told, estimator_seed(rng)),
+                        options=options)
         est = make_estimator_for(name, setup, stream)
         start, start_cpu = time.perf_counter(), time.process_time()
         out = est.run(stream)

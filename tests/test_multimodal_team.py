@@ -166,7 +166,7 @@ def test_simulate_team_seeds_the_estimator_from_the_run(team_flip):
     got = simulate_team(sc, seed=3)
     rng = make_rng(3)
     truth, stream, told = simulate_team_truth(sc, rng)
-    drawn = replace(team_setup(sc, truth, told), rng=np.random.default_rng(estimator_seed(rng)))
+    drawn = team_setup(sc, truth, told, estimator_seed(rng))
     want = make_estimator_for("rbpf", drawn, stream).run(stream)
     np.testing.assert_array_equal(got.output.team_pose, want.team_pose)
     fixed = make_estimator_for("rbpf", team_setup(sc, truth, told), stream).run(stream)

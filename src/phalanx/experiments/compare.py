@@ -20,7 +20,7 @@ import time
 import tomllib
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -197,7 +197,7 @@ def _one_team_run(
     out = []
     for spec in specs:
         sc, base = _with_estimator(scenario, spec)
-        setup = replace(team_setup(sc, truth, told), rng=np.random.default_rng(seed))
+        setup = team_setup(sc, truth, told, seed)
         output, wall = _timed_run(make_estimator_for(base, setup, stream), stream, spec,
                                   scenario)
         result = TeamSimulationResult(

@@ -350,10 +350,14 @@ def simulate_team_truth(
     return truth, stream, planned_start
 
 
-def team_setup(scenario: Scenario, truth: TeamTruth, told_start: FloatArray) -> EstimatorSetup:
+def team_setup(scenario: Scenario, truth: TeamTruth, told_start: FloatArray,
+               seed: int | None = None) -> EstimatorSetup:
     """What a team estimator is told: the start poses (true or planned with the prior
     covariance), each rover's matched noise sigmas (:func:`filter_sigmas`) and, on
-    terrain, the map the run happened on (:func:`~phalanx.simulation.run.map_setup`)."""
+    terrain, the map the run happened on (:func:`~phalanx.simulation.run.map_setup`);
+    ``seed`` (:func:`~phalanx.simulation.run.estimator_seed`) seeds its generator, as
+    :func:`~phalanx.simulation.run.estimator_setup` does for one rover (``None``: a fixed
+    one)."""
     est = scenario.estimator
     sigmas = []
     for r, rover in enumerate(scenario.team_rovers):
@@ -377,6 +381,7 @@ def team_setup(scenario: Scenario, truth: TeamTruth, told_start: FloatArray) -> 
         sigma_odometry_scale, odometry_scale=est.odometry_scale, augmentation=est.augmentation,
         options=dict(est.options), sigma_gyro_white_radps=white, sigma_gyro_bias_radps=bias,
         sigma_gyro_bias_walk_radps=walk, rover_sigmas=tuple(sigmas),
+        rng=None if seed is None else np.random.default_rng(seed),
         **map_setup(scenario, truth.terrain),
     )
 
@@ -533,9 +538,7 @@ def simulate_team(
     start = time.perf_counter()
     rng = make_rng(seed)
     truth, stream, told = simulate_team_truth(scenario, rng)
-    # the estimator's own generator (a particle filter's) from the run's, drawn last
-    setup = replace(team_setup(scenario, truth, told),
-                    rng=np.random.default_rng(estimator_seed(rng)))
+    setup = team_setup(scenario, truth, told, estimator_seed(rng))
     with solver_errors(f"estimator '{name}' on scenario '{scenario.name}'"):
         output = make_estimator_for(name, setup, stream).run(stream)
     metrics = replace(team_metrics(truth, output), n_rover_ranges=int(np.sum(
