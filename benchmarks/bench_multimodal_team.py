@@ -18,10 +18,8 @@ from __future__ import annotations
 import argparse
 import os
 import platform
-import sys
 import time
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 
@@ -50,9 +48,6 @@ def _time(name: str, options: dict, scenario, seeds: range
 
 
 def main() -> None:
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-    from test_multimodal_team import with_blind
-
     from phalanx.scenario import load_scenario
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -66,7 +61,7 @@ def main() -> None:
     specs = [("ekf", {}), ("mhekf", {}), ("rbpf", {"particles": args.particles})]
     team = load_scenario("team")
     for label, sc in (("team", team), (f"team, nodes {args.blind} blind",
-                                       with_blind(team, set(args.blind)))):
+                                       team.with_blind(set(args.blind)))):
         for name, opts in specs:  # warm up numba (compiled kernels are cached on disk)
             _time(name, opts, sc, range(1))
         print(f"\n## {label}\n")

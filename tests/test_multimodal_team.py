@@ -49,18 +49,6 @@ def assert_same_run(a, b, atol=1e-9):
     assert (a.n_ranges_used, a.n_ranges_rejected) == (b.n_ranges_used, b.n_ranges_rejected)
 
 
-def with_blind(scenario, blind: set[int], kind: str = "range_only"):
-    """``scenario`` with its team nodes ``blind`` (numbered across rovers) blind drops."""
-    rovers, k = [], 0
-    for rover in scenario.rovers:
-        nodes = []
-        for node in rover.nodes:
-            nodes.append(node.model_copy(update={"blind": kind}) if k in blind else node)
-            k += 1
-        rovers.append(rover.model_copy(update={"nodes": nodes}))
-    return scenario.model_copy(update={"rovers": rovers})
-
-
 @pytest.mark.parametrize("source, fej", [
     ("team", False), (str(ROOT / "docs/examples/team_crater.toml"), True)])
 def test_team_bank_with_one_hypothesis_is_the_team_ekf(source, fej):
@@ -198,7 +186,7 @@ def test_team_mhekf_mixture_nees_with_blind_drops():
     runs each rover's final NEES and the map NEES of the mixture inside their 99 %
     chi-square intervals of the mean (about 7 s CPU; measured: rovers 2.61 / 2.57 in
     [2.41, 3.67], map 7.95 in [7.01, 9.07])."""
-    sc = with_blind(load_scenario("team"), {1, 3}).model_copy(
+    sc = load_scenario("team").with_blind({1, 3}).model_copy(
         update={"estimator": EstimatorConfig(name="mhekf")})
     assert_team_nees_in_bounds(sc, 100)
 
@@ -213,7 +201,7 @@ def test_team_rbpf_loses_a_ring_mode_rarely():
     the mean."""
     from scipy.stats import chi2
 
-    sc = with_blind(load_scenario("team"), {1, 3}).model_copy(
+    sc = load_scenario("team").with_blind({1, 3}).model_copy(
         update={"estimator": EstimatorConfig(name="rbpf")})
     runs = [simulate_team(sc, seed=seed).metrics for seed in range(100)]
     good = [m.map_nees for m in runs if m.node_rmse_m < 1.0]
@@ -226,7 +214,7 @@ def test_team_rbpf_loses_a_ring_mode_rarely():
 def test_team_mixture_with_blind_drops_ends_on_the_truth():
     """The same blind drops over a few seeds: both banks split twice (one ring per rover)
     and every node ends within 0.2 m of the truth (measured: at most 0.08 m, 100 seeds)."""
-    sc = with_blind(load_scenario("team"), {1, 3})
+    sc = load_scenario("team").with_blind({1, 3})
     for seed in range(3):
         for name in ("mhekf", "rbpf"):
             res = simulate_team(sc, seed=seed, estimator=name)
@@ -247,7 +235,7 @@ def test_compare_on_a_team_scenario():
         np.testing.assert_allclose(result.values("mhekf", field), result.values("ekf", field),
                                    rtol=0, atol=1e-9)
     assert len(set(result.values("ekf", "node_rmse_m"))) == 2  # two different runs
-    blind = compare(with_blind(load_scenario("team"), {1, 3}), ["ekf", "mhekf"], runs=1)
+    blind = compare(load_scenario("team").with_blind({1, 3}), ["ekf", "mhekf"], runs=1)
     for label in ("ekf", "mhekf"):
         assert blind.values(label, "node_rmse_m")[0] < 0.3
 
@@ -257,7 +245,7 @@ def test_stretches_back_to_one_hypothesis_run_compiled():
     stretches with one hypothesis between and after run through the team EKF's compiled
     loop (three hand-overs); the numbers, hypothesis counts and range statistics are the
     bank's own event loop's to 1e-9."""
-    sc = with_blind(load_scenario("team"), {1, 3})
+    sc = load_scenario("team").with_blind({1, 3})
     _, stream, setup = team_run(sc, 0)
     for name in ("mhekf", "rbpf"):
         fast = make_estimator_for(name, replace(setup, rng=np.random.default_rng(1)), stream)

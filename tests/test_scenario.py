@@ -101,3 +101,15 @@ def test_cli_simulate_writes_summary_and_figures(tmp_path):
     summary = json.loads((tmp_path / "o" / "summary.json").read_text())
     assert summary["seed"] == 7 and summary["n_nodes"] == 1
     assert summary["scenario_config"]["rover"]["waypoints_m"] == [[20.0, 0.0]]
+
+
+@pytest.mark.parametrize("name, blind", [("baseline", {0, 4}), ("team", {1, 3})])
+def test_with_blind_marks_exactly_the_named_nodes(name, blind):
+    """Node ids count across rovers; only the named nodes change, and only their
+    ``blind`` field."""
+    sc = load_scenario(name)
+    out = sc.with_blind(blind, "unknown")
+    assert [i for i, n in enumerate(out.all_nodes) if n.blind == "unknown"] == sorted(blind)
+    for i, (a, b) in enumerate(zip(sc.all_nodes, out.all_nodes, strict=True)):
+        assert a.model_copy(update={"blind": b.blind}) == b, i
+    assert out.n_rovers == sc.n_rovers

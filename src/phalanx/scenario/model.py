@@ -545,6 +545,21 @@ class Scenario(StrictModel):
     def n_nodes(self) -> int:
         return len(self.all_nodes)
 
+    def with_blind(self, nodes: set[int],
+                   kind: Literal["range_only", "unknown"] = "range_only") -> Scenario:
+        """This scenario with the nodes ``nodes`` (node ids, numbered across rovers as in
+        ``all_nodes``) made blind drops of ``kind``; every other field unchanged."""
+        def blinded(plans: list[NodePlan], first: int) -> list[NodePlan]:
+            return [p.model_copy(update={"blind": kind}) if first + i in nodes else p
+                    for i, p in enumerate(plans)]
+        if self.rover is not None:
+            return self.model_copy(update={"nodes": blinded(list(self.nodes), 0)})
+        rovers, first = [], 0
+        for rover in self.rovers:
+            rovers.append(rover.model_copy(update={"nodes": blinded(list(rover.nodes), first)}))
+            first += len(rover.nodes)
+        return self.model_copy(update={"rovers": rovers})
+
     @property
     def anchor_nodes(self) -> tuple[int, ...]:
         return tuple(i for i, n in enumerate(self.all_nodes) if n.anchor)
