@@ -20,7 +20,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="predicted rover and node RMSE percentiles, ellipses, what dominates the error",
         description=(
             "Covariance analysis of the estimator along the planned drive (no Monte Carlo): "
-            "rover and node RMSE median, 75th and 95th percentile, each node's predicted 95 %% "
+            "rover and node RMSE median, 75th and 95th percentile, each node's predicted 95 % "
             "ellipse, the nodes and the stretch of the drive that dominate the error. Writes "
             "prediction.png and prediction.json to --out."
         ),

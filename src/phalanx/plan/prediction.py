@@ -655,11 +655,20 @@ def with_anchor_subset(
                     anchorization_steps=tuple(stream.anchorization_steps[i] for i in keep)))
 
 
+def check_one_rover(scenario: Scenario) -> None:
+    """The planner plans one rover's drive and nodes: a team is a :class:`ConfigError`."""
+    if scenario.n_rovers != 1:
+        raise ConfigError(
+            f"rovers: the planner plans one rover; this scenario has {scenario.n_rovers} "
+            "(plan each rover on its own: Scenario.solo(r), or a file with one [rover])")
+
+
 def _geometries(
     scenario: Scenario, seeds: list[np.random.SeedSequence]
 ) -> list[tuple[Scenario, np.random.SeedSequence]]:
     """The scenarios whose simulated truth gives each draw's geometry: the scenario itself
     (one seed per draw), or with no seeds a noise-free copy (the planned geometry)."""
+    check_one_rover(scenario)
     if seeds:
         return [(scenario, ss) for ss in seeds]
     exact = scenario.model_copy(update={

@@ -39,6 +39,7 @@ from phalanx.plan.prediction import (
     ONE_BLAS_THREAD,
     Prediction,
     analyse_draw,
+    check_one_rover,
     nominal_geometry,
     planned_landings,
     predict,
@@ -125,6 +126,7 @@ def with_world_targets(scenario: Scenario) -> Scenario:
     """The same plan with every node as ``target_xy_m`` + ``launch_at_distance_m`` (the
     planned landing and the path length at its launch), so that it survives a drive change.
     """
+    check_one_rover(scenario)
     if scenario.rover.waypoints_m is None:
         raise ConfigError("rover.waypoints_m: the planner edits waypoint drives only "
                           "(this scenario gives commands)")

@@ -132,8 +132,10 @@ def terrain_payload(scenario: Scenario, seed: int = 0) -> dict[str, Any]:
 def _checked(scenario: Scenario, source: str) -> Scenario:
     """The checks a scenario file gets on loading that need the planned drive (launch
     targets within the launcher's reach): :class:`ConfigError` naming ``source``."""
+    from phalanx.plan.prediction import check_one_rover
     from phalanx.scenario.plan import launch_steps, launch_targets, plan_drive
 
+    check_one_rover(scenario)
     plan = plan_drive(scenario.rover)
     launch_targets(scenario, plan, launch_steps(scenario, plan), source)
     return scenario
