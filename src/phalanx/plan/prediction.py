@@ -392,7 +392,10 @@ def analyse_draw(
     dep_ground = np.full((len(deps), 5), np.nan)
     for i, dep in enumerate(deps):
         if not isinstance(dep, NodeLaunched):
-            raise ConfigError(f"node {dep.node}: the planner models launched nodes only")
+            raise ConfigError(
+                f"nodes[{dep.node}].blind: the planner models nodes whose launch the filter is "
+                "told (blind = 'none'); blind drops make the map multi-modal (simulate them "
+                "with mhekf or rbpf)")
         pose = truth.rover_poses[stream.deployment_steps[i]]
         if setup.terrain is not None and setup.launch_mode == "along_ground" \
                 and dep.range_m > 0.0:  # the EKF's launch along the map, at the truth

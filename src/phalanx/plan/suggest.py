@@ -509,6 +509,11 @@ def suggest(
     start = time.perf_counter()
     objective = Objective(rover_weight, None)
     plan = with_world_targets(scenario)
+    free = sum(not n.anchor for n in plan.nodes)
+    if add_nodes < 0 or not 0 <= anchors <= free + add_nodes:  # before any work is done
+        raise ConfigError(f"--anchors {anchors} --add-nodes {add_nodes}: need 0 <= anchors <= "
+                          f"{free} (the plan's nodes that are not anchors) + added nodes, and "
+                          "added nodes >= 0")
     budget = drive_polyline(plan).length_m if budget_m is None else float(budget_m)
     if coverage is None:
         coverage = not plan_problems(plan, None, True)
@@ -524,7 +529,7 @@ def suggest(
         is searched for the plan it will serve), then nodes, then anchors chosen afresh."""
         out, notes, start_name = base, [], None
         if use_drive:
-            pre = greedy_anchors(out, anchors, objective)[0] if anchors else []
+            pre = greedy_anchors(out, min(anchors, free), objective)[0] if anchors else []
             moved, start_name = optimize_drive(with_anchors(out, set(pre)), objective, budget,
                                                coverage, seed, max_evals, move_targets,
                                                progress)

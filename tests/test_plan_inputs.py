@@ -1,5 +1,6 @@
-"""The planner plans one rover: a team scenario is a one-line error everywhere it can enter
-(the library, ``phalanx plan predict|suggest`` and the web page), never a traceback."""
+"""Plans the planner cannot take are one-line errors naming the field, wherever they enter
+(the library, ``phalanx plan predict|suggest`` and the web page), never a traceback, and
+are refused before any work is done; what it can take, it takes."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ import pytest
 from phalanx.cli import main
 from phalanx.errors import ConfigError
 from phalanx.plan import predict, suggest
-from phalanx.scenario import load_scenario
+from phalanx.scenario import NodePlan, RoverConfig, Scenario, load_scenario
 
 TEAM_FLIP = Path(__file__).resolve().parents[1] / "docs/examples/team_flip.toml"
 
@@ -43,3 +44,22 @@ def test_web_page_refuses_a_team_file_with_400(tmp_path):
     res = client.post("/api/open", json={"toml": TEAM_FLIP.read_text()})
     assert res.status_code == 400
     assert res.json()["error"].startswith("rovers: the planner plans one rover")
+
+
+def test_blind_drops_are_refused_with_the_node_and_field():
+    sc = load_scenario("baseline").with_blind({2})
+    with pytest.raises(ConfigError, match=r"^nodes\[2\]\.blind: the planner models nodes"):
+        predict(sc, draws=0)
+
+
+def test_anchors_may_come_from_the_added_nodes():
+    """A plan without nodes may ask for an anchor among the nodes it adds; more anchors
+    than free and added nodes together is refused up front (no objective evaluated)."""
+    bare = Scenario(rover=RoverConfig(waypoints_m=[(40.0, 0.0)]), nodes=[])
+    out = suggest(bare, anchors=1, add_nodes=1, max_evals=4)
+    assert len(out.scenario.nodes) == 1 and out.scenario.nodes[0].anchor
+    one = bare.model_copy(update={"nodes": [NodePlan(launch_at_distance_m=5.0, range_m=10.0,
+                                                     azimuth_deg=90.0)]})
+    with pytest.raises(ConfigError, match=r"^--anchors 3 --add-nodes 1: need 0 <= anchors "
+                                          r"<= 1 "):
+        suggest(one, anchors=3, add_nodes=1)
