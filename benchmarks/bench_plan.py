@@ -112,6 +112,7 @@ def run_accuracy(runs: int, out: Path, limit: int | None = None, plan_set: str =
         mc = monte_carlo(plan, runs, seed=0)
         boot = np.random.default_rng(i)
         row = {"plan": plan.name, "n_nodes": plan.n_nodes, "predict_s": pred.elapsed_s,
+               "pred_map_nees_per_dof": pred.map_nees_per_dof,
                "mc_map_nees_per_dof_median": float(np.nanmedian(mc.map_nees_per_dof))
                if np.isfinite(mc.map_nees_per_dof).any() else math.nan}
         for metric, p, m, values in (
@@ -150,7 +151,8 @@ def _rescore(plans: list[Scenario], stored: list[dict], source: Path, path: Path
     for old, plan in zip(stored, plans, strict=True):
         pred = predict(plan)
         row = {k: v for k, v in old.items() if "_mc_" in k or k.startswith("mc_")}
-        row.update(plan=plan.name, n_nodes=plan.n_nodes, predict_s=pred.elapsed_s)
+        row.update(plan=plan.name, n_nodes=plan.n_nodes, predict_s=pred.elapsed_s,
+                   pred_map_nees_per_dof=pred.map_nees_per_dof)
         for metric, p in (("node", pred.node_rmse), ("rover", pred.rover_rmse)):
             for q, value in (("median", None if p is None else p.median_m),
                              ("p75", None if p is None else p.p75_m)):

@@ -7,7 +7,11 @@ analysis of :mod:`phalanx.plan._kernels`: the filter's gains from its own model,
 noise. The RMSE of a Gaussian error vector has a generalized chi distribution; its
 percentiles are taken from cheap samples of the predicted covariances, pooled over the
 geometry draws (that pooling is what widens the spread the way different landings and drives
-widen the Monte Carlo spread).
+widen the Monte Carlo spread). Where the EKF's linearization error makes it overconfident
+(the analysis' second-order NEES ratio above 1), each sample gets a log-normal scale whose
+spread grows with that ratio (:func:`_heavy_tail`; one coefficient calibrated on the
+development plans): the real filter's error in such a run is a nonlinear response to the
+run's noise, with a heavier tail than any one Gaussian.
 """
 
 from __future__ import annotations
@@ -55,6 +59,19 @@ NOISE_SIGMAS = (
 )
 """Every random effect of the truth model: zeroed, the simulator gives the planned geometry."""
 DEFAULT_SAMPLES = 4000
+TAIL_SPREAD_PER_LOG_NEES = 0.24
+"""Log-spread of the per-run error scale per unit of ``log`` of the analysis' second-order
+NEES ratio (:func:`_nees_indices`, :func:`_heavy_tail`). Where the EKF's linearization
+error makes it overconfident, its error in a run is a nonlinear response to that run's
+noise (on one development plan the real run's node RMSE over its first-order response
+has a median of 1.3-1.5 and a 90th percentile of 4-9), which the Gaussian analysis does
+not sample: the Monte Carlo's 75th percentiles sit 8-10 % above the analysis' on the
+plans whose filter is inconsistent and not on the others. The one coefficient is
+*calibrated* on the 52 development plans (``bench_plan.py accuracy --set dev``, their
+stored 150-run Monte Carlo; grid 0-0.4 in steps of 0.02): the value whose median signed
+errors of the node and rover 75th percentiles are closest to zero together; the held-out
+plans were scored once with it (docs/planner.md)."""
+_TINY_M2 = 1e-18
 NODE_PAIR_WINDOW_STEPS = 10
 """Node-to-node ranges are merged over windows of this many steps (:func:`_merged_ranges`):
 against no merging it moved the default, baseline and collinear predictions by less than
@@ -125,6 +142,11 @@ class Prediction:
     node_rmse_3d: Percentiles | None = None
     """On terrain: the node RMSE with the height errors (the metrics' ``node_rmse_3d_m``);
     ``node_rmse`` is horizontal there, as the metrics' ``node_rmse_m``."""
+    map_nees_per_dof: float = math.nan
+    """The analysis' own measure of the filter's inconsistency: the mean over the scored
+    nodes of ``tr(P_i^-1 M_i) / 2``, ``P_i`` the filter's covariance of node ``i``, ``M_i``
+    the predicted second moment of its true error (:attr:`node_cov`), averaged over the
+    draws (1: the filter is consistent; NaN: no scored node)."""
 
     def ellipse_95(self, node: int) -> tuple[float, float, float]:
         """Node's predicted 95 % ellipse: semi-major and semi-minor axes (m), orientation of
@@ -355,6 +377,28 @@ class _DrawResult:
         exact_ms = self.mean_squares()[1]
         return samples * math.sqrt(exact_ms / clone_ms) if clone_ms > 0 else samples
 
+    def nees_sums(self) -> tuple[float, float, float, int]:
+        """Sums over the scored nodes of ``tr(P_i^-1 M_i)``, ``P_i`` the filter's covariance
+        of node ``i``, for ``M_i`` the linear analysis' error covariance, the second moment
+        of the second-order bias alone, and the whole predicted second moment (with the NLOS
+        excess); and the count of nodes summed. Nodes whose filter covariance vanishes
+        (launched from an exactly known pose with no launch noise: no error either) are
+        left out."""
+        second = self.node_err_bias.copy()
+        second[:, -1] = 0.0  # the NLOS excess: a modelled bias, not the linearization's
+        sums, count = np.zeros(3), 0
+        for i in np.flatnonzero(self.scored):
+            p = self.filter_node_cov[i]
+            if np.trace(p) <= _TINY_M2:
+                continue
+            rows = slice(2 * i, 2 * i + 2)
+            cov = self.node_err_cov[rows, rows]
+            for j, m in enumerate((cov, _bias_moment(second[rows]),
+                                   cov + _bias_moment(self.node_err_bias[rows]))):
+                sums[j] += float(np.trace(np.linalg.solve(p, m)))
+            count += 1
+        return float(sums[0]), float(sums[1]), float(sums[2]), count
+
     def mean_squares(self) -> tuple[float, float]:
         """Predicted mean over scored nodes of the squared final error and mean over the
         rover metric's sample times of the squared position error (m^2); NaN node value when
@@ -567,8 +611,9 @@ def predict(
     name = estimator or scenario.estimator.name
     if draws < 0:
         raise ConfigError(f"draws: need 0 or more, got {draws}")
-    seeds = np.random.SeedSequence(seed).spawn(draws + 2)  # draws, sampler, 3-D sampler
-    sampler, sampler_3d = (np.random.default_rng(ss) for ss in seeds[draws:])
+    # draws, sampler, 3-D sampler, the tail's scale factors
+    seeds = np.random.SeedSequence(seed).spawn(draws + 3)
+    sampler, sampler_3d, tail_rng = (np.random.default_rng(ss) for ss in seeds[draws:])
     results = [
         analyse_draw(scenario, *simulate_truth(geometry, np.random.default_rng(ss)), name,
                      second_order=second_order)
@@ -585,6 +630,10 @@ def predict(
                 node_samples_3d.append(_node_rmse_samples(
                     res.node_err_cov_3d, res.node_err_bias_3d, keep, 3, sampler_3d, samples))
         rover_samples.append(res.rover_rmse_samples(sampler, samples))
+    nees, ratio = _nees_indices(results)
+    node_samples, rover_samples, node_samples_3d = (
+        _heavy_tail(np.concatenate(parts), ratio, tail_rng) if parts else None
+        for parts in (node_samples, rover_samples, node_samples_3d))
     node_cov = np.mean([_blocks(r.node_err_cov, r.node_err_bias) for r in results], axis=0) \
         if n else np.zeros((0, 2, 2))
     scored = np.mean([r.scored for r in results], axis=0) >= 0.5
@@ -598,8 +647,8 @@ def predict(
         scenario=scenario.name,
         estimator=name,
         draws=draws,
-        node_rmse=Percentiles.of(np.concatenate(node_samples)) if node_samples else None,
-        rover_rmse=Percentiles.of(np.concatenate(rover_samples)),  # type: ignore[arg-type]
+        node_rmse=None if node_samples is None else Percentiles.of(node_samples),
+        rover_rmse=Percentiles.of(rover_samples),  # type: ignore[arg-type]
         node_xy=planned_landings(scenario),
         node_cov=node_cov,
         filter_node_cov=np.mean([r.filter_node_cov for r in results], axis=0),
@@ -612,9 +661,35 @@ def predict(
         stretch_share=stretch_share,
         elapsed_s=time.perf_counter() - start,
         anchors=np.array([node.anchor for node in scenario.nodes], dtype=bool),
-        node_rmse_3d=Percentiles.of(np.concatenate(node_samples_3d)) if node_samples_3d
-        else None,
+        node_rmse_3d=None if node_samples_3d is None else Percentiles.of(node_samples_3d),
+        map_nees_per_dof=nees,
     )
+
+
+def _nees_indices(results: list[_DrawResult]) -> tuple[float, float]:
+    """The analysis' map NEES/dof (:attr:`Prediction.map_nees_per_dof`) and how much the
+    second-order bias raises the linear analysis' NEES (``tr(P^-1 (C + M_2)) / tr(P^-1
+    C)`` summed over the scored nodes, ``M_2`` the second moment of the second-order bias):
+    the overconfidence the EKF's linearization error causes, with what the linear analysis
+    already carries (a mismatched filter model, the NLOS excess) left out. Each averaged
+    over the draws; NaN, 1 when no node is scored."""
+    sums = np.array([r.nees_sums() for r in results]).reshape(-1, 4)
+    sums = sums[(sums[:, 3] > 0) & (sums[:, 0] > 0)]
+    if not sums.size:
+        return math.nan, 1.0
+    return (float(np.mean(sums[:, 2] / (2.0 * sums[:, 3]))),
+            float(np.mean(1.0 + sums[:, 1] / sums[:, 0])))
+
+
+def _heavy_tail(samples: FloatArray, ratio: float, rng: np.random.Generator) -> FloatArray:
+    """RMSE samples times a per-sample scale ``exp(sigma z)``, ``z ~ N(0, 1)``, with
+    ``sigma = TAIL_SPREAD_PER_LOG_NEES * log(ratio)``, ``ratio`` the second-order NEES
+    ratio of :func:`_nees_indices` (1: the linearization adds no overconfidence, and the
+    samples are returned as they are)."""
+    if not ratio > 1.0 or TAIL_SPREAD_PER_LOG_NEES == 0.0:
+        return samples
+    sigma = TAIL_SPREAD_PER_LOG_NEES * math.log(ratio)
+    return samples * np.exp(sigma * rng.standard_normal(samples.size))
 
 
 def _node_rmse_samples(
