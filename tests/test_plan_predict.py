@@ -159,8 +159,10 @@ def test_cli_predict_prints_and_writes(tmp_path, capsys):
     assert main(["plan", "predict", "baseline", "--out", str(tmp_path), "--draws", "2"]) == 0
     out = capsys.readouterr().out
     assert "node RMSE" in out and "95 % ellipse" in out and "dominant" in out
+    assert "predicted map NEES/dof" in out
     assert (tmp_path / "prediction.png").stat().st_size > 10_000
-    assert (tmp_path / "prediction.json").is_file()
+    saved = json.loads((tmp_path / "prediction.json").read_text())
+    assert saved["map_nees_per_dof"] == pytest.approx(1.0, abs=0.2)  # baseline: consistent
 
 
 @pytest.mark.parametrize(("name", "option"), [("baseline", {"calibrate_range": True})])

@@ -118,6 +118,9 @@ def print_prediction(pred) -> None:  # noqa: ANN001
     print(f"dominant     nodes {dom or 'n/a'}; rover error largest on "
           f"{pred.stretch_m[0]:.0f}-{pred.stretch_m[1]:.0f} m of the drive "
           f"({100 * pred.stretch_share:.0f} % of its mean-square error)")
+    if pred.map_nees_per_dof == pred.map_nees_per_dof:  # NaN: no scored node
+        print(f"consistency  predicted map NEES/dof {pred.map_nees_per_dof:.2f} (1: the filter's "
+              "covariance is its error; above: it claims less error than it has)")
 
 
 def run_predict(args: argparse.Namespace) -> int:

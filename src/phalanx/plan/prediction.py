@@ -185,6 +185,8 @@ class Prediction:
             "dominant_nodes": self.dominant_nodes(),
             "stretch_m": [float(v) for v in self.stretch_m],
             "stretch_share": float(self.stretch_share),
+            "map_nees_per_dof": None if math.isnan(self.map_nees_per_dof)
+            else self.map_nees_per_dof,
             "elapsed_s": self.elapsed_s,
         }
 
