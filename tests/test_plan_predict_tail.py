@@ -1,6 +1,6 @@
 """The predicted tail where the EKF's linearization error makes it overconfident.
 
-The plan is development plan 4 of ``benchmarks/bench_plan.py accuracy --set dev`` (the
+The plan is the fourth development plan of ``benchmarks/bench_plan.py accuracy --set dev`` (the
 baseline generator, 10 nodes), the set the tail's one coefficient was calibrated on; its
 Monte Carlo below is a fresh one (seeds 1000-1399, the stored dev set has seeds 0-149).
 """
