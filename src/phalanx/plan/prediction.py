@@ -63,7 +63,7 @@ TAIL_SPREAD_PER_LOG_NEES = 0.24
 """Log-spread of the per-run error scale per unit of ``log`` of the analysis' second-order
 NEES ratio (:func:`_nees_indices`, :func:`_heavy_tail`). Where the EKF's linearization
 error makes it overconfident, its error in a run is a nonlinear response to that run's
-noise (on one development plan the real run's node RMSE over its first-order response
+noise (on two development plans the real run's node RMSE over its first-order response
 has a median of 1.3-1.5 and a 90th percentile of 4-9), which the Gaussian analysis does
 not sample: the Monte Carlo's 75th percentiles sit 8-10 % above the analysis' on the
 plans whose filter is inconsistent and not on the others. The one coefficient is
