@@ -13,7 +13,16 @@ sqrt(s) between keyframes: nearly constant), with ``sigma_turn_scale > 0`` the t
 ``k<k>`` (the same), and with ``gyro_bias_state = true`` a gyro bias ``b<k>`` (prior
 ``sigma_gyro_bias_radps``, random walk ``sigma_gyro_bias_walk_radps`` per step, white rate
 noise ``sigma_gyro_white_radps``: the simulator's gyro model, as the EKF's option of that
-name) instead of the white turn-rate noise ``sigma_turn_rate_radps`` that covers it.
+name) instead of the white turn-rate noise ``sigma_turn_rate_radps`` that covers it. The
+default ``"auto"`` carries the bias where it is an unknown constant (:func:`constant_bias`:
+a prior and no walk, as a recording without an initial standstill to measure it on gets),
+whose heading error grows with time and which no white noise covers; without it isam2's
+solution on Plaza 2 started while driving came out rotated by 2.5-3 deg (docs/datasets.md
+"isam2 on starts while driving"). A constant bias's chain walks by
+``constant_bias_walk_radps_per_sqrt_s`` (3e-5 rad/s per sqrt(s): 0.6 mrad/s over 400 s, 6 %
+of real data's 0.01 rad/s prior, so nearly constant; 1e-5 to 1e-4 gave the same RMSE within
+0.05 m on 15 later starts of Plaza 2, 3e-6 and below left GTSAM's elimination
+indeterminate on one of them, as an exactly constant chain does).
 
 Factors (all noise from the :class:`~phalanx.estimators.base.EstimatorSetup`):
 
@@ -202,7 +211,7 @@ class FactorGraphOptions(StrictModel):
     node_range_fusion: Literal["auto", "mean", "median", "none"] = "auto"
     lateral_sigma_m: float = Field(1e-3, gt=0.0)
     drop_sigma_m: float = Field(1e-3, gt=0.0)
-    gyro_bias_state: bool = False
+    gyro_bias_state: bool | Literal["auto"] = "auto"
     relinearize_threshold: float = Field(0.1, gt=0.0)
     relinearize_skip: int = Field(10, ge=1)
     relinearize_position_m: float = Field(1.0, gt=0.0)
@@ -210,6 +219,7 @@ class FactorGraphOptions(StrictModel):
     converge_final: bool = True
     fixed_lag_s: Annotated[float, Field(gt=0.0)] | Literal["auto"] | None = None
     parameter_walk_per_sqrt_s: float = Field(3e-4, gt=0.0)
+    constant_bias_walk_radps_per_sqrt_s: float = Field(3e-5, gt=0.0)
     odometry_parameters: Literal["auto", "chain", "shared"] = "auto"
     min_step_heading_sigma_rad: float = Field(1e-4, gt=0.0)
     max_iterations: int = Field(100, ge=1)
@@ -766,6 +776,15 @@ class _Segment:
         self.dt_s += o.dt_s
 
 
+def constant_bias(setup: EstimatorSetup) -> bool:
+    """Whether ``setup``'s gyro bias is an unknown constant (a prior, no random walk: a
+    recording with no initial standstill to measure it on), the smoothers' default for a bias
+    state (``gyro_bias_state = "auto"``). A bias that walks (the simulator's gyro) is left to
+    the white turn-rate noise matched to cover it; nothing covers a constant one, whose
+    heading error grows with time (0.0065 rad/s on Plaza 2 is 0.4 rad a minute)."""
+    return setup.sigma_gyro_bias_radps > 0.0 and setup.sigma_gyro_bias_walk_radps == 0.0
+
+
 def _start_priors(setup: EstimatorSetup) -> list[tuple[FloatArray, FloatArray]]:
     """Each rover's start pose (3,) and its world-frame covariance (3, 3).
 
@@ -828,7 +847,8 @@ class FactorGraphEstimator(Estimator):
         super().__init__(setup)
         o = self.options
         self.with_scale = setup.odometry_scale == "state"
-        self.with_bias = o.gyro_bias_state and setup.has_gyro_bias
+        self.with_bias = (o.gyro_bias_state and setup.has_gyro_bias
+                          if isinstance(o.gyro_bias_state, bool) else constant_bias(setup))
         self.terrain = setup.terrain
         """The map on terrain (ground odometry, 3-D ranges, launches along the ground)."""
         check_node_height(self.name, o.node_height, setup)
@@ -998,7 +1018,7 @@ class FactorGraphEstimator(Estimator):
             self.new_values.insert(pkey(self.step, rover),
                                    np.array([self.param_value(name, rover=rover)]))
             if name == "bias":
-                walk = max(self.setup.sigma_gyro_bias_walk_radps * math.sqrt(seg.steps), 1e-12)
+                walk = self._bias_walk_sigma(seg.steps, seg.dt_s)
             else:
                 walk = self.options.parameter_walk_per_sqrt_s * math.sqrt(max(seg.dt_s, 1e-9))
             self._add(gtsam.BetweenFactorVector(
@@ -1011,6 +1031,16 @@ class FactorGraphEstimator(Estimator):
         chain.kf_step = self.step
         chain.keyframes.append(self.step)
         chain.segment = _Segment()
+
+    def _bias_walk_sigma(self, steps: int, dt_s: float) -> float:
+        """Std of the gyro bias's random walk over ``steps`` steps of ``dt_s`` seconds in
+        all: the setup's walk, or for a constant bias (a prior and no walk) the chain's
+        ``constant_bias_walk_radps_per_sqrt_s`` (a chain of variables held exactly equal
+        leaves GTSAM's elimination indeterminate)."""
+        walk = self.setup.sigma_gyro_bias_walk_radps
+        if walk > 0.0:
+            return max(walk * math.sqrt(steps), 1e-12)
+        return self.options.constant_bias_walk_radps_per_sqrt_s * math.sqrt(max(dt_s, 1e-9))
 
     def predict(self, event: Odometry) -> None:
         self._end_of_step()
@@ -1803,7 +1833,7 @@ class Isam2Smoother(FactorGraphEstimator):
         self._rover_cov[rover] = _propagate_cov(
             cov, pose_f, pose_g, self._param_kinds, event.dt_s, event.turn_rate_radps, var_v,
             var_w, self.options.lateral_sigma_m**2, state[2],
-            self.setup.sigma_gyro_bias_walk_radps**2)
+            self._bias_walk_sigma(1, event.dt_s)**2)
 
     def _in_solver(self, key: int) -> bool:
         return self.isam.valueExists(key)
