@@ -64,3 +64,18 @@ def test_isam2_recovers_the_rotation_on_a_start_while_driving(start_200):
     assert abs(math.degrees(start_200.alignment_rotation_rad)) < 0.8
     assert start_200.inside_3sigma > 0.97
     assert start_200.path_rmse_m < start_200.dead_reckoning_rmse_m
+
+
+@pytest.mark.heavy
+def test_isam2_on_every_later_start_variant(plaza):
+    """The seven later starts of benchmarks/bench_plaza_variants.py (about 20 s CPU): measured
+    6 of 7 within 1 m beacon / 1.5 m path RMSE (the start 90 s in: 1.13 / 1.04 m), every
+    rotation within 1.1 deg, 99-100 % inside the own 3 sigma. Before the bias state: 2 of
+    7, rotations up to 3.1 deg, 93 % the lowest share."""
+    starts_s = (30.0, 45.0, 60.0, 90.0, 120.0, 150.0, 200.0)  # the benchmark's STARTS_S
+    runs = [evaluate_recording(later_start(plaza, s), "isam2", "unknown") for s in starts_s]
+    within = sum(r.beacon_rmse_m <= 1.0 and r.path_rmse_m <= 1.5 for r in runs)
+    assert within >= 6
+    assert max(abs(math.degrees(r.alignment_rotation_rad)) for r in runs) < 1.5
+    assert min(r.inside_3sigma for r in runs) > 0.97
+    assert all(r.path_rmse_m < r.dead_reckoning_rmse_m for r in runs)
