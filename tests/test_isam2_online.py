@@ -165,3 +165,32 @@ def test_segment_covariance_step_is_the_matrix_form():
                                 var_lat)
         np.testing.assert_allclose(got, want, rtol=0, atol=1e-14 * max(1.0, abs(want).max()))
         np.testing.assert_array_equal(got, got.T)
+
+
+def test_calibrated_range_error_in_scalars_is_the_model():
+    """The calibrated pose-to-node range factor's error, written in scalars, is the model's
+    :func:`~phalanx.models.ranging.calibrated_range_jacobian` at the antenna ``t + R o`` with
+    its gradient carried through the pose, bit for bit, on random poses, offsets and
+    calibrations (the antenna on the node included: no direction, a zero gradient)."""
+    from phalanx.models.ranging import calibrated_range_jacobian
+
+    rng = np.random.default_rng(7)
+    for i in range(200):
+        pose = rng.normal(0.0, 20.0, 3)
+        offset = rng.normal(0.0, 2.0, 2)
+        cal = rng.normal(0.0, [0.5, 0.05])
+        c, s = math.cos(pose[2]), math.sin(pose[2])
+        antenna = np.array([pose[0] + c * offset[0] - s * offset[1],
+                            pose[1] + s * offset[0] + c * offset[1]])
+        node = antenna.copy() if i == 0 else rng.normal(0.0, 20.0, 2)
+        z = float(rng.uniform(0.0, 40.0))
+        predicted, jac = calibrated_range_jacobian(antenna, node, cal[0], cal[1])
+        rot = np.array([[c, -s], [s, c]])
+        along = jac[:2] @ rot  # d range / d body-frame translation
+        lever = rot @ np.array([-offset[1], offset[0]])  # d antenna / d heading
+        e, h_pose, h_node, h_cal = fg.calibrated_pose_range_error(pose, node, cal, offset, z)
+        assert e.tolist() == [predicted - z]
+        np.testing.assert_allclose(h_pose[0], [*along, jac[:2] @ lever], rtol=0, atol=1e-13)
+        assert h_node[0].tolist() == jac[2:4].tolist()
+        assert h_cal[0].tolist() == jac[4:].tolist()
+        assert h_pose.shape == (1, 3) and h_node.shape == (1, 2) and h_cal.shape == (1, 2)

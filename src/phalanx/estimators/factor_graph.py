@@ -388,15 +388,19 @@ def calibrated_pose_range_error(
     """``(1 + e) ||t + R o - l|| + b - z`` (1,) from a keyframe pose through the body offset
     ``o`` (2,), and its Jacobians (1, 3) w.r.t. the Pose2 tangent, (1, 2) w.r.t. the point,
     (1, 2) w.r.t. ``cal = [b, e]``."""
-    # in scalars where it is not the model: every linearization calls this per range
-    c, s = math.cos(pose[2]), math.sin(pose[2])
+    # in scalars, the model's calibrated_range_jacobian written out (a test holds it there
+    # to the last bit): every linearization of iSAM2 and the final calls this per range
+    x, y, theta = (float(v) for v in pose)
+    c, s = math.cos(theta), math.sin(theta)
     o_x, o_y = float(offset[0]), float(offset[1])
-    q = np.array([pose[0] + c * o_x - s * o_y, pose[1] + s * o_x + c * o_y])  # t + R o
-    predicted, jac = calibrated_range_jacobian(q, point, cal[0], cal[1])
-    j_x, j_y = float(jac[0]), float(jac[1])
-    a, b = j_x * c + j_y * s, j_y * c - j_x * s  # the gradient through q: j R
-    h_pose = np.array([[a, b, b * o_x - a * o_y]])
-    return np.array([predicted - z]), h_pose, jac[None, 2:4], jac[None, 4:]
+    d_x = x + c * o_x - s * o_y - float(point[0])  # t + R o - l
+    d_y = y + s * o_x + c * o_y - float(point[1])
+    d = float(np.hypot(d_x, d_y))  # libm's hypot, as the model's (math.hypot rounds apart)
+    gain = 1.0 + float(cal[1])
+    j_x, j_y = (gain * (d_x / d), gain * (d_y / d)) if d > 0.0 else (0.0, 0.0)
+    a, b = j_x * c + j_y * s, j_y * c - j_x * s  # the gradient through t + R o: j R
+    return (np.array([gain * d + float(cal[0]) - z]), np.array([[a, b, b * o_x - a * o_y]]),
+            np.array([[-j_x, -j_y]]), np.array([[1.0, d]]))
 
 
 def calibrated_point_range_error(
@@ -601,8 +605,9 @@ def _calibrated_range_factor(
         ks = this.keys()
         cal = values.atVector(ks[2])
         if offset is not None:
+            pose = values.atPose2(ks[0])
             e, h1, h2, hc = calibrated_pose_range_error(
-                _vec(values.atPose2(ks[0])), values.atPoint2(ks[1]), cal, offset, z)
+                (pose.x(), pose.y(), pose.theta()), values.atPoint2(ks[1]), cal, offset, z)
         else:
             e, h1, h2, hc = calibrated_point_range_error(
                 values.atPoint2(ks[0]), values.atPoint2(ks[1]), cal, z)
