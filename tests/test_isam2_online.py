@@ -18,6 +18,7 @@ import pytest
 from conftest import small_scenario
 
 import phalanx.estimators.factor_graph as fg
+from phalanx.models.motion import motion_jacobians
 from phalanx.scenario import EstimatorConfig
 from phalanx.simulation.run import simulate
 
@@ -104,12 +105,16 @@ def test_compiled_propagation_is_the_numpy_step(kinds):
     a = rng.normal(size=(n, n))
     cov = a @ a.T + n * np.eye(n)
     pose = np.array([1.0, -2.0, 0.7, 1.03])
-    pose_f, pose_g = fg.motion_jacobians(pose, 0.8, 0.25)
+    pose_f, pose_g = motion_jacobians(pose, 0.8, 0.25)
     args = (0.25, 0.3, 1e-3, 2e-4, 1e-6, pose[2], 3e-7)
     got = fg._propagate_cov(cov, pose_f, pose_g, np.array(kinds, dtype=np.int64), *args)
     want = _numpy_step(cov, pose_f, pose_g, kinds, *args)
     assert np.abs(got - want).max() < 1e-14 * np.abs(want).max()
     assert np.array_equal(got, got.T) or np.abs(got - got.T).max() < 1e-15 * np.abs(got).max()
+    # the flat step with the model's Jacobians written out in the kernel: the same numbers
+    flat = fg._propagate_flat(cov, pose[2], pose[3], 0.8, np.array(kinds, dtype=np.int64),
+                              *args[:-2], args[-1])
+    assert np.abs(flat - got).max() <= 1e-15 * np.abs(got).max()
 
 
 def test_stream_variances_are_the_per_step_ones(monkeypatch):
@@ -194,3 +199,7 @@ def test_calibrated_range_error_in_scalars_is_the_model():
         assert h_node[0].tolist() == jac[2:4].tolist()
         assert h_cal[0].tolist() == jac[4:].tolist()
         assert h_pose.shape == (1, 3) and h_node.shape == (1, 2) and h_cal.shape == (1, 2)
+        # the gate's predicted range between two positions: the same function
+        diff = antenna - node
+        got = fg._calibrated_range_scalars(float(diff[0]), float(diff[1]), cal[0], cal[1])
+        assert list(got) == [predicted, *jac[:2].tolist(), jac[5]]

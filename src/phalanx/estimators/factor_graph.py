@@ -177,7 +177,6 @@ from phalanx.models.motion import (
     ground_cos_pitch,
     ground_motion_jacobians,
     ground_motion_step,
-    motion_jacobians,
 )
 from phalanx.models.ranging import (
     HeightField,
@@ -388,19 +387,28 @@ def calibrated_pose_range_error(
     """``(1 + e) ||t + R o - l|| + b - z`` (1,) from a keyframe pose through the body offset
     ``o`` (2,), and its Jacobians (1, 3) w.r.t. the Pose2 tangent, (1, 2) w.r.t. the point,
     (1, 2) w.r.t. ``cal = [b, e]``."""
-    # in scalars, the model's calibrated_range_jacobian written out (a test holds it there
-    # to the last bit): every linearization of iSAM2 and the final calls this per range
+    # in scalars: every linearization of iSAM2 and the final calls this per range
     x, y, theta = (float(v) for v in pose)
     c, s = math.cos(theta), math.sin(theta)
     o_x, o_y = float(offset[0]), float(offset[1])
-    d_x = x + c * o_x - s * o_y - float(point[0])  # t + R o - l
-    d_y = y + s * o_x + c * o_y - float(point[1])
-    d = float(np.hypot(d_x, d_y))  # libm's hypot, as the model's (math.hypot rounds apart)
-    gain = 1.0 + float(cal[1])
-    j_x, j_y = (gain * (d_x / d), gain * (d_y / d)) if d > 0.0 else (0.0, 0.0)
+    predicted, j_x, j_y, d = _calibrated_range_scalars(
+        x + c * o_x - s * o_y - float(point[0]), y + s * o_x + c * o_y - float(point[1]),
+        float(cal[0]), float(cal[1]))  # from t + R o - l
     a, b = j_x * c + j_y * s, j_y * c - j_x * s  # the gradient through t + R o: j R
-    return (np.array([gain * d + float(cal[0]) - z]), np.array([[a, b, b * o_x - a * o_y]]),
+    return (np.array([predicted - z]), np.array([[a, b, b * o_x - a * o_y]]),
             np.array([[-j_x, -j_y]]), np.array([[1.0, d]]))
+
+
+def _calibrated_range_scalars(d_x: float, d_y: float, bias_m: float, scale_error: float
+                              ) -> tuple[float, float, float, float]:
+    """The model's :func:`~phalanx.models.ranging.calibrated_range_jacobian` of one flat pair
+    in scalars, bit for bit (a test holds it there), from ``p_a - p_b = (d_x, d_y)``: the
+    predicted range ``(1 + e) d + b``, its gradient ``(j_x, j_y)`` w.r.t. ``p_a`` (minus
+    that w.r.t. ``p_b``) and ``d`` (m). The NumPy form costs 8 us a call, this 1.5."""
+    d = float(np.hypot(d_x, d_y))  # libm's hypot, as the model's (math.hypot rounds apart)
+    gain = 1.0 + scale_error
+    j_x, j_y = (gain * (d_x / d), gain * (d_y / d)) if d > 0.0 else (0.0, 0.0)
+    return gain * d + bias_m, j_x, j_y, d
 
 
 def calibrated_point_range_error(
@@ -1192,7 +1200,7 @@ class FactorGraphEstimator(Estimator):
             node_key(event.node), gtsam.Point2(*event.position_m),
             gtsam.noiseModel.Isotropic.Sigma(2, max(event.sigma_m, _MIN_SIGMA))))
 
-    def _gate(self, z: float, predicted: float, us: list[FloatArray], keys: list[int],
+    def _gate(self, z: float, predicted: float, us: list[Any], keys: list[int],
               var: float) -> tuple[bool, float]:
         """(accept, squared normalized residual) under ``gate_sigma`` (always accept if off);
         ``us``: the range's gradient (2,) w.r.t. each member's position."""
@@ -1202,8 +1210,10 @@ class FactorGraphEstimator(Estimator):
         s = var
         for key, u in zip(keys, us, strict=True):
             cov = self.marginal_xy(key)
-            if cov is not None:
-                s += float(u @ cov @ u)
+            if cov is not None:  # u^T P u in scalars (the NumPy form costs 3 us)
+                (p00, p01), (p10, p11) = cov.tolist()
+                u_x, u_y = float(u[0]), float(u[1])
+                s += (u_x * p00 + u_y * p10) * u_x + (u_x * p01 + u_y * p11) * u_y
         nu2 = (z - predicted) ** 2 / s
         return nu2 <= gate**2, nu2
 
@@ -1260,14 +1270,16 @@ class FactorGraphEstimator(Estimator):
             self.node_width == 3)[0])
 
     def _predicted_range(self, p_a: FloatArray, p_b: FloatArray, dz_off: float
-                         ) -> tuple[float, list[FloatArray]]:
+                         ) -> tuple[float, list[Any]]:
         """Predicted (calibrated) range between members at ``p_a``, ``p_b`` (2,) and its
         gradients (2,) w.r.t. each position: the flat model, or on terrain / in 3-D the
         lifted one (:func:`lifted_range_error`)."""
         cal = self._calibration()
         if not self.setup.lifted:
-            predicted, jac = calibrated_range_jacobian(p_a, p_b, cal[0], cal[1])
-            return predicted, [jac[:2], jac[:2]]
+            predicted, j_x, j_y, _ = _calibrated_range_scalars(
+                float(p_a[0]) - float(p_b[0]), float(p_a[1]) - float(p_b[1]), float(cal[0]),
+                float(cal[1]))
+            return predicted, [(j_x, j_y), (j_x, j_y)]
         if self.node_width == 3:  # a node's position is (3,) then, the rover's (2,)
             e, h_a, h_b, _ = member_range_error(self._range_member(p_a),
                                                 self._range_member(p_b), cal, dz_off, 0.0)
@@ -1581,6 +1593,28 @@ def _propagate_cov(cov: FloatArray, pose_f: FloatArray, pose_g: FloatArray, kind
     return out
 
 
+@njit(cache=True)
+def _propagate_flat(cov: FloatArray, heading: float, scale: float, speed_mps: float,
+                    kinds: IntArray, dt_s: float, turn_rate_radps: float, var_v: float,
+                    var_w: float, var_lateral: float, var_bias_walk: float) -> FloatArray:
+    """:func:`_propagate_cov` with the flat motion model's Jacobians
+    (:func:`~phalanx.models.motion.motion_jacobians` of ``x, y, heading, scale``) written
+    out here, in the same operations (a test holds them to the model's): one compiled call
+    per step instead of three NumPy arrays and two calls."""
+    c, s = math.cos(heading), math.sin(heading)
+    pose_f = np.eye(4)
+    pose_f[0, 2] = -dt_s * speed_mps * scale * s
+    pose_f[1, 2] = dt_s * speed_mps * scale * c
+    pose_f[0, 3] = dt_s * speed_mps * c
+    pose_f[1, 3] = dt_s * speed_mps * s
+    pose_g = np.zeros((4, 2))
+    pose_g[0, 0] = dt_s * c
+    pose_g[1, 0] = dt_s * s
+    pose_g[2, 1] = dt_s
+    return _propagate_cov(cov, pose_f, pose_g, kinds, dt_s, turn_rate_radps, var_v, var_w,
+                          var_lateral, heading, var_bias_walk)
+
+
 class Isam2Smoother(FactorGraphEstimator):
     """Online incremental smoothing (iSAM2), updated in batches of ranges.
 
@@ -1829,16 +1863,20 @@ class Isam2Smoother(FactorGraphEstimator):
         assert cov is not None
         now = self._current_pose(rover)
         var_v, var_w = self._step_variances(event)
-        state = np.array([now.x(), now.y(), now.theta(), self._params_now(rover)[0]])
+        var_lat = self.options.lateral_sigma_m**2
+        var_walk = self._bias_walk_sigma(1, event.dt_s)**2
         if self.terrain is None:
-            pose_f, pose_g = motion_jacobians(state, event.speed_mps, event.dt_s)
-        else:
-            pose_f, pose_g = ground_motion_jacobians(state, event.speed_mps, event.dt_s,
-                                                     self.terrain)
+            self._rover_cov[rover] = _propagate_flat(
+                cov, now.theta(), self._params_now(rover)[0], event.speed_mps,
+                self._param_kinds, event.dt_s, event.turn_rate_radps, var_v, var_w, var_lat,
+                var_walk)
+            return
+        state = np.array([now.x(), now.y(), now.theta(), self._params_now(rover)[0]])
+        pose_f, pose_g = ground_motion_jacobians(state, event.speed_mps, event.dt_s,
+                                                 self.terrain)
         self._rover_cov[rover] = _propagate_cov(
             cov, pose_f, pose_g, self._param_kinds, event.dt_s, event.turn_rate_radps, var_v,
-            var_w, self.options.lateral_sigma_m**2, state[2],
-            self._bias_walk_sigma(1, event.dt_s)**2)
+            var_w, var_lat, state[2], var_walk)
 
     def _in_solver(self, key: int) -> bool:
         return self.isam.valueExists(key)
