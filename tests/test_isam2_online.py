@@ -203,3 +203,98 @@ def test_calibrated_range_error_in_scalars_is_the_model():
         diff = antenna - node
         got = fg._calibrated_range_scalars(float(diff[0]), float(diff[1]), cal[0], cal[1])
         assert list(got) == [predicted, *jac[:2].tolist(), jac[5]]
+
+
+def _block_problem(rng):
+    """A keyframe pose, two nodes, a calibration and five ranges from the pose (each through
+    its own antenna offset), the third an outlier far beyond the Huber threshold."""
+    pose = fg.pose_key(3)
+    nodes = [fg.node_key(1), fg.node_key(4)]
+    values = fg.gtsam.Values()
+    values.insert(pose, fg.gtsam.Pose2(1.0, -2.0, 0.6))
+    for key in nodes:
+        values.insert(key, fg.gtsam.Point2(*rng.normal(0.0, 15.0, 2)))
+    values.insert(fg.CALIBRATION_KEY, np.array([0.3, 0.05]))
+    rows = []
+    for i in range(5):
+        offset = rng.normal(0.0, 1.0, 2)
+        node = nodes[i % 2]
+        e, *_ = fg.calibrated_pose_range_error(np.array([1.0, -2.0, 0.6]),
+                                               values.atPoint2(node), values.atVector(
+                                                   fg.CALIBRATION_KEY), offset, 0.0)
+        z = float(e[0]) + float(rng.normal(0.0, 0.2)) + (30.0 if i == 2 else 0.0)
+        rows.append(fg._RangeRow(node, z, *offset.tolist()))
+    return pose, nodes, values, rows
+
+
+def test_range_block_linearizes_as_the_per_range_factors():
+    """One factor for a keyframe's calibrated ranges (:func:`_calibrated_range_block`) gives
+    the same whitened, robustly weighted linear system and error as one factor per range
+    (an outlier row weighted alone), and its Jacobian is the central differences of its
+    error."""
+    pose, nodes, values, rows = _block_problem(np.random.default_rng(11))
+    est = fg.Isam2Smoother.__new__(fg.Isam2Smoother)  # only the noise models are needed
+    est._noise_of, est._kernel, est._range_k = {}, "huber", 2.0
+    block = fg._calibrated_range_block(est._range_noise(0.4, len(rows)), pose, rows)
+    keys = [pose, *nodes, fg.CALIBRATION_KEY]
+    assert list(block.keys()) == keys
+    stacked = np.zeros((len(rows), 3 + 2 * len(nodes) + 2 + 1))
+    cols = {pose: slice(0, 3), nodes[0]: slice(3, 5), nodes[1]: slice(5, 7),
+            fg.CALIBRATION_KEY: slice(7, 9)}
+    for i, row in enumerate(rows):
+        single = fg._calibrated_range_factor(est._range_noise(0.4), [pose, row.node,
+                                             fg.CALIBRATION_KEY], row.z,
+                                             np.array([row.o_x, row.o_y]))
+        a, b = single.linearize(values).jacobian()
+        at = 0
+        for key in single.keys():
+            width = cols[key].stop - cols[key].start
+            stacked[i, cols[key]] = a[0, at:at + width]
+            at += width
+        stacked[i, -1] = b[0]
+    a, b = block.linearize(values).jacobian()
+    np.testing.assert_allclose(np.column_stack([a, b]), stacked, rtol=0, atol=1e-12)
+    whitened = np.abs(block.unwhitenedError(values) / 0.4)
+    assert whitened[2] > 10.0 and np.all(np.delete(whitened, 2) < 2.0)
+    np.testing.assert_allclose(np.abs(b) / whitened,  # Huber's sqrt weight, each row alone
+                               np.where(whitened > 2.0, np.sqrt(2.0 / whitened), 1.0),
+                               rtol=1e-12)
+    # the error the damped final iterations compare: each range's robust loss, summed
+    singles = [est._calibrated_range(pose, row, 0.4) for row in rows]
+    assert block.error(values) == pytest.approx(sum(f.error(values) for f in singles),
+                                                rel=1e-12)
+
+    h = 1e-6
+    unit = fg.gtsam.noiseModel.Unit.Create(len(rows))
+    plain = fg._calibrated_range_block(unit, pose, rows)
+    jac, _ = plain.linearize(values).jacobian()
+    at = 0
+    for key in keys:
+        width = 3 if key == pose else 2
+        for k in range(width):
+            step = np.zeros(width)
+            step[k] = h
+            moved = []
+            for sign in (1.0, -1.0):
+                delta = fg.gtsam.VectorValues()
+                delta.insert(key, sign * step)
+                moved.append(plain.unwhitenedError(values.retract(delta)))
+            np.testing.assert_allclose(jac[:, at + k], (moved[0] - moved[1]) / (2 * h),
+                                       rtol=0, atol=1e-7)
+        at += width
+
+
+def test_range_blocks_give_the_per_range_factors_numbers(monkeypatch):
+    """isam2 with each keyframe's calibrated ranges in one factor per update gives what one
+    factor per range gave (small scenario, range calibration and Huber weights: online path,
+    final map and its covariance within 1e-8; measured 7e-11, 580 blocks of 4.4 ranges)."""
+    options = {"calibrate_range": True, "huber_k": 1.5}
+    sc = small_scenario(estimator=EstimatorConfig(name="isam2", options=options))
+    blocks = simulate(sc, seed=0)
+    monkeypatch.setattr(fg.Isam2Smoother, "_add_calibrated_range",
+                        fg.FactorGraphEstimator._add_calibrated_range)
+    singles = simulate(sc, seed=0)
+    for got, want in [(blocks.output.rover_pose, singles.output.rover_pose),
+                      (blocks.output.final.node_xy, singles.output.final.node_xy),
+                      (blocks.output.final.map_cov, singles.output.final.map_cov)]:
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-8)

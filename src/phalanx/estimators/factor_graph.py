@@ -387,16 +387,25 @@ def calibrated_pose_range_error(
     """``(1 + e) ||t + R o - l|| + b - z`` (1,) from a keyframe pose through the body offset
     ``o`` (2,), and its Jacobians (1, 3) w.r.t. the Pose2 tangent, (1, 2) w.r.t. the point,
     (1, 2) w.r.t. ``cal = [b, e]``."""
-    # in scalars: every linearization of iSAM2 and the final calls this per range
-    x, y, theta = (float(v) for v in pose)
-    c, s = math.cos(theta), math.sin(theta)
-    o_x, o_y = float(offset[0]), float(offset[1])
+    theta = float(pose[2])
+    e, h_x, h_y, h_theta, n_x, n_y, d = _pose_range_row(
+        float(pose[0]), float(pose[1]), math.cos(theta), math.sin(theta), float(offset[0]),
+        float(offset[1]), float(point[0]), float(point[1]), float(cal[0]), float(cal[1]), z)
+    return (np.array([e]), np.array([[h_x, h_y, h_theta]]), np.array([[n_x, n_y]]),
+            np.array([[1.0, d]]))
+
+
+def _pose_range_row(x: float, y: float, c: float, s: float, o_x: float, o_y: float,
+                    l_x: float, l_y: float, bias_m: float, scale_error: float, z: float
+                    ) -> tuple[float, float, float, float, float, float, float]:
+    """:func:`calibrated_pose_range_error` in scalars (every linearization of iSAM2 and the
+    final calls it per range), from the pose ``x, y`` and ``cos, sin`` of its heading: the
+    residual, its gradient w.r.t. the Pose2 tangent (3) and the point (2), and ``d``."""
     predicted, j_x, j_y, d = _calibrated_range_scalars(
-        x + c * o_x - s * o_y - float(point[0]), y + s * o_x + c * o_y - float(point[1]),
-        float(cal[0]), float(cal[1]))  # from t + R o - l
+        x + c * o_x - s * o_y - l_x, y + s * o_x + c * o_y - l_y, bias_m,
+        scale_error)  # from t + R o - l
     a, b = j_x * c + j_y * s, j_y * c - j_x * s  # the gradient through t + R o: j R
-    return (np.array([predicted - z]), np.array([[a, b, b * o_x - a * o_y]]),
-            np.array([[-j_x, -j_y]]), np.array([[1.0, d]]))
+    return predicted - z, a, b, b * o_x - a * o_y, -j_x, -j_y, d
 
 
 def _calibrated_range_scalars(d_x: float, d_y: float, bias_m: float, scale_error: float
@@ -624,6 +633,49 @@ def _calibrated_range_factor(
         return e
 
     return gtsam.CustomFactor(noise, keys, error)
+
+
+class _RangeRow(NamedTuple):
+    """One calibrated range from a keyframe pose to a node: the node's key, the range (m)
+    and the antenna's body offset from the keyframe (m)."""
+
+    node: int
+    z: float
+    o_x: float
+    o_y: float
+
+
+def _calibrated_range_block(noise: Any, pose: int, rows: list[_RangeRow]) -> gtsam.CustomFactor:
+    """The calibrated ranges from one keyframe pose (:func:`calibrated_pose_range_error`,
+    each through its own body offset) as one factor of one row each, on keys ``[pose,
+    nodes in order of first range, c0]``: one Python call per linearization for them all.
+    ``noise`` (``len(rows)`` rows) weights each row alone (a robust kernel's ``Scalar``
+    reweighting), so the linearization is the per-range factors' stacked and the error
+    their sum (GTSAM takes a ``Scalar`` kernel's loss row by row)."""
+    nodes = list(dict.fromkeys(row.node for row in rows))
+    slot = [nodes.index(row.node) for row in rows]
+    m = len(rows)
+
+    def error(this: gtsam.CustomFactor, values: gtsam.Values, jac: list | None) -> FloatArray:
+        p = values.atPose2(pose)
+        x, y, theta = p.x(), p.y(), p.theta()
+        c, s = math.cos(theta), math.sin(theta)
+        bias_m, scale_error = values.atVector(CALIBRATION_KEY).tolist()
+        at = [values.atPoint2(key).tolist() for key in nodes]
+        out = [_pose_range_row(x, y, c, s, r.o_x, r.o_y, *at[j], bias_m, scale_error, r.z)
+               for r, j in zip(rows, slot, strict=True)]
+        if jac is not None:
+            jac[0] = np.array([r[1:4] for r in out])
+            for j in range(len(nodes)):
+                h = np.zeros((m, 2))
+                for i, k in enumerate(slot):
+                    if k == j:
+                        h[i] = out[i][4:6]
+                jac[1 + j] = h
+            jac[1 + len(nodes)] = np.array([[1.0, r[6]] for r in out])
+        return np.array([r[0] for r in out])
+
+    return gtsam.CustomFactor(noise, [pose, *nodes, CALIBRATION_KEY], error)
 
 
 def _vec(p: gtsam.Pose2) -> FloatArray:
@@ -878,7 +930,7 @@ class FactorGraphEstimator(Estimator):
         self._variance_table: FloatArray | None = None
         self._sigma_range = 0.2
         self._kernel, self._range_k = o.kernel
-        self._noise_of: dict[float, Any] = {}
+        self._noise_of: dict[tuple[float, int], Any] = {}
         self.range_log: list[tuple[Any, float, int]] = []
         """Every range factor added, with its sigma and the ranges it stands for."""
         # the odometry parameters, one variable per keyframe each (a chain, so that the cost
@@ -981,19 +1033,23 @@ class FactorGraphEstimator(Estimator):
     def _add(self, factor: Any) -> None:
         self.new_factors.add(factor)
 
-    def _range_noise(self, sigma_m: float) -> Any:
-        """The range noise model of ``sigma_m`` (one per sigma: a recording's ranges share
+    def _range_noise(self, sigma_m: float, rows: int = 1) -> Any:
+        """The range noise model of ``sigma_m`` for a factor of ``rows`` ranges, the robust
+        kernel weighting each alone (one per sigma and size: a recording's ranges share
         theirs, and GTSAM's noise models are immutable)."""
-        if sigma_m not in self._noise_of:
-            base = gtsam.noiseModel.Isotropic.Sigma(1, max(sigma_m, _MIN_SIGMA))
+        if (sigma_m, rows) not in self._noise_of:
+            base = gtsam.noiseModel.Isotropic.Sigma(rows, max(sigma_m, _MIN_SIGMA))
+            m_est = gtsam.noiseModel.mEstimator
+            scheme = m_est.Base.ReweightScheme.Block if rows == 1 else (
+                m_est.Base.ReweightScheme.Scalar)
             if self._kernel == "huber":
-                base = gtsam.noiseModel.Robust.Create(
-                    gtsam.noiseModel.mEstimator.Huber.Create(self._range_k), base)
+                base = gtsam.noiseModel.Robust.Create(m_est.Huber.Create(self._range_k, scheme),
+                                                      base)
             elif self._kernel == "tukey":
-                base = gtsam.noiseModel.Robust.Create(
-                    gtsam.noiseModel.mEstimator.Tukey.Create(self._range_k), base)
-            self._noise_of[sigma_m] = base
-        return self._noise_of[sigma_m]
+                base = gtsam.noiseModel.Robust.Create(m_est.Tukey.Create(self._range_k, scheme),
+                                                      base)
+            self._noise_of[sigma_m, rows] = base
+        return self._noise_of[sigma_m, rows]
 
     def _segment_offset(self, values: gtsam.Values | None = None, rover: int = 0
                         ) -> gtsam.Pose2:
@@ -1339,15 +1395,27 @@ class FactorGraphEstimator(Estimator):
                 noise, keys, z, (self._segment_translation(rover), None), dz_off), sigma_m, 1)
             return
         if self.options.calibrate_range:
-            factor = _calibrated_range_factor(noise, keys + [CALIBRATION_KEY], z,
-                                              self._segment_translation(rover))
-        elif chain.segment.steps == 0:
+            offset = self._segment_translation(rover)
+            self._add_calibrated_range(keys[0], _RangeRow(keys[1], z, *offset.tolist()),
+                                       sigma_m)
+            return
+        if chain.segment.steps == 0:
             factor = gtsam.RangeFactor2D(*keys, z, noise)
         else:  # through the segment under the current odometry scale, as every other range
             t = self._segment_translation(rover)
             factor = gtsam.RangeFactorWithTransform2D(
                 *keys, z, noise, gtsam.Pose2(t[0], t[1], chain.segment.phi))
         self._add_range(factor, sigma_m, 1)
+
+    def _add_calibrated_range(self, pose: int, row: _RangeRow, sigma_m: float) -> None:
+        """A calibrated range from keyframe ``pose`` to a node (flat)."""
+        self._add_range(self._calibrated_range(pose, row, sigma_m), sigma_m, 1)
+
+    def _calibrated_range(self, pose: int, row: _RangeRow, sigma_m: float
+                          ) -> gtsam.CustomFactor:
+        return _calibrated_range_factor(self._range_noise(sigma_m),
+                                        [pose, row.node, CALIBRATION_KEY], row.z,
+                                        np.array([row.o_x, row.o_y]))
 
     def _lifted_factor(self, noise: Any, keys: list[int], z: float,
                        offsets: tuple[FloatArray | None, FloatArray | None], dz_off: float
@@ -1663,6 +1731,9 @@ class Isam2Smoother(FactorGraphEstimator):
         asked for about three times a step (the output, the covariance propagation, the
         gate)."""
         self._pending_ranges = 0
+        self._range_rows: dict[tuple[int, float], list[_RangeRow]] = {}
+        """Calibrated ranges not yet in a factor, per keyframe and sigma: each flush hands
+        them to iSAM2 as one factor per keyframe (:func:`_calibrated_range_block`)."""
         self._param_kinds = np.array([_PARAM_KINDS[name] for name, _, _, _ in self.params],
                                      dtype=np.int64)
         self._rover_cov: list[FloatArray | None] = [None] * len(self.chains)
@@ -1712,8 +1783,34 @@ class Isam2Smoother(FactorGraphEstimator):
         if self._pending_ranges >= self.options.update_ranges:
             self._flush()
 
+    def _add_calibrated_range(self, pose: int, row: _RangeRow, sigma_m: float) -> None:
+        """Without a fixed lag, held until the flush, which adds each keyframe's ranges as
+        one factor: a Python call of every factor costs 5-10 us beyond its arithmetic at
+        every linearization, and one factor per range doubles iSAM2's work on the factors
+        of the nodes at each update. With a fixed lag one factor each (the window removes
+        and marginalizes them one by one)."""
+        if self._lag is not None:
+            super()._add_calibrated_range(pose, row, sigma_m)
+            return
+        self._range_rows.setdefault((pose, sigma_m), []).append(row)
+        self._pending_ranges += 1
+
+    def _add_range_blocks(self) -> None:
+        """The held calibrated ranges as one factor per keyframe and sigma (one range: the
+        single factor)."""
+        for (pose, sigma_m), rows in self._range_rows.items():
+            if len(rows) == 1:
+                FactorGraphEstimator._add_range(self, self._calibrated_range(pose, rows[0],
+                                                                             sigma_m),
+                                                sigma_m, 1)
+                continue
+            factor = _calibrated_range_block(self._range_noise(sigma_m, len(rows)), pose, rows)
+            FactorGraphEstimator._add_range(self, factor, sigma_m, len(rows))
+        self._range_rows = {}
+
     def _flush(self) -> None:
         """Hand the new factors and values to iSAM2."""
+        self._add_range_blocks()
         if self.new_factors.size() == 0 and self.new_values.size() == 0:
             return
         try:
