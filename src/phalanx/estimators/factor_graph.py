@@ -2002,13 +2002,15 @@ class Isam2Smoother(FactorGraphEstimator):
         return cached[1]
 
     def pose_value(self, key: int) -> gtsam.Pose2:
+        cached = self._value_cache.get(key)  # first: asked for at every step
+        if cached is not None:  # (a key in the cache is in the solver, not new_values)
+            return cached
         if self.new_values.exists(key):
             return self.new_values.atPose2(key)
-        if key not in self._value_cache:
-            root = self._root_marginal()
-            self._value_cache[key] = (
-                self._theta.atPose2(key).retract(root.delta(key)) if key in root.at
-                else self.isam.calculateEstimatePose2(key))
+        root = self._root_marginal()
+        self._value_cache[key] = (
+            self._theta.atPose2(key).retract(root.delta(key)) if key in root.at
+            else self.isam.calculateEstimatePose2(key))
         return self._value_cache[key]
 
     def point_value(self, key: int) -> FloatArray:
