@@ -249,7 +249,9 @@ def test_rover_node_range_between_keyframes_uses_the_scaled_segment(calibrate):
             break
     est.scale_value = lambda rover=0: 1.1
     node, z = est.nodes[0], 7.0
+    est._add_range_blocks()  # isam2 holds calibrated ranges until its next update
     est._add_rover_range(node, z, 0.2)
+    est._add_range_blocks()  # this one alone: its own factor
     factor = est.new_factors.at(est.new_factors.size() - 1)
     values = gtsam.Values()
     kf = est.pose_value(est.kf_key)
