@@ -34,6 +34,7 @@ import argparse
 import math
 import os
 import time
+from dataclasses import replace
 
 from bench_plaza import PLAZA
 
@@ -77,39 +78,50 @@ def row(name: str, rec, estimator: str, mode: str, noise: RealDataNoise | None,
             f"{cpu:.1f} |")
 
 
-def sweep(recording, estimators: list[str], step_s: float, init_options) -> str:
+def sweep(recording, estimators: list[str], step_s: float, init_options,
+          noise: RealDataNoise | None = None) -> str:
     """Unknown mode from every ``step_s`` s of :data:`SWEEP_S`: prints per start and
-    estimator the beacon / path RMSE; returns a summary table, a line per estimator and one
-    for the best of them."""
+    estimator the beacon / path RMSE and the rotation of the best rigid alignment; returns
+    a summary table, a line per estimator and one for the best of them. The last two
+    columns say how much of what is missed is a rigid motion of the whole solution (the
+    frame, which in unknown mode only the start pose fixes): the starts within the EKF goal
+    after the best rigid alignment of beacons and path, and the median size of its
+    rotation."""
     import numpy as np
 
     starts = np.arange(*SWEEP_S, step_s)
-    print("| start [s] | " + " | ".join(f"{e} beacon / path [m]" for e in estimators) + " |")
+    print("| start [s] | " + " | ".join(f"{e} beacon / path [m], rotation [deg]"
+                                        for e in estimators) + " |")
     print("|---|" + "---|" * len(estimators))
-    got: dict[str, list[tuple[float, float, float]]] = {e: [] for e in estimators}
+    got: dict[str, list[tuple[float, ...]]] = {e: [] for e in estimators}
     for start in starts:
         rec = later_start(recording, float(start))
         cells = []
         for e in estimators:
-            res = evaluate_recording(rec, e, "unknown", init_options=init_options)
-            got[e].append((res.beacon_rmse_m, res.path_rmse_m, res.dead_reckoning_rmse_m))
-            cells.append(f"{res.beacon_rmse_m:.2f} / {res.path_rmse_m:.2f}")
+            res = evaluate_recording(rec, e, "unknown", noise=noise, init_options=init_options)
+            rotation_deg = math.degrees(res.alignment_rotation_rad)
+            got[e].append((res.beacon_rmse_m, res.path_rmse_m, res.dead_reckoning_rmse_m,
+                           res.aligned_beacon_rmse_m, res.aligned_path_rmse_m, rotation_deg))
+            cells.append(f"{res.beacon_rmse_m:.2f} / {res.path_rmse_m:.2f}, {rotation_deg:+.1f}")
         print(f"| {start:g} | " + " | ".join(cells) + " |", flush=True)
     lines = ["", "| estimator | starts | within 1.5 / 1.5 m | within 1 / 1.5 m | path <= dead "
-             "reckoning | median | 90th percentile | largest |",
-             "|---|---|---|---|---|---|---|---|"]
-    runs = np.array([got[e] for e in estimators])  # (estimators, starts, 3)
+             "reckoning | median | 90th percentile | largest | within 1.5 / 1.5 m aligned | "
+             "median rotation [deg] |", "|---|---|---|---|---|---|---|---|---|---|"]
+    runs = np.array([got[e] for e in estimators])  # (estimators, starts, 6)
     best_online = int(np.sum(np.any((runs[..., 0] <= 1.0) & (runs[..., 1] <= 1.5), axis=0)))
     for e, vals in got.items():
         a = np.array(vals)
         ekf_goal = int(np.sum((a[:, 0] <= 1.5) & (a[:, 1] <= 1.5)))
         best_goal = int(np.sum((a[:, 0] <= 1.0) & (a[:, 1] <= 1.5)))
         below_dr = int(np.sum(a[:, 1] <= a[:, 2]))
+        aligned_goal = int(np.sum((a[:, 3] <= 1.5) & (a[:, 4] <= 1.5)))
         med, p90, top = (np.median(a, axis=0), np.percentile(a, 90, axis=0), a.max(axis=0))
         lines.append(f"| {e} | {len(a)} | {ekf_goal} | {best_goal} | {below_dr} | "
                      f"{med[0]:.2f} / {med[1]:.2f} | {p90[0]:.2f} / {p90[1]:.2f} | "
-                     f"{top[0]:.2f} / {top[1]:.2f} |")
-    lines.append(f"| best of {', '.join(estimators)} | {len(starts)} | | {best_online} | | | | |")
+                     f"{top[0]:.2f} / {top[1]:.2f} | {aligned_goal} | "
+                     f"{np.median(np.abs(a[:, 5])):.2f} |")
+    lines.append(f"| best of {', '.join(estimators)} | {len(starts)} | | {best_online} | | | | "
+                 "| | |")
     return "\n".join(lines)
 
 
@@ -129,14 +141,21 @@ def main() -> None:
                         help="without the held linearization of placed beacons")
     parser.add_argument("--fit-path", action="store_true",
                         help="with the path fit of placed beacons (fit_path = true)")
+    parser.add_argument("--heading-walk-scale", type=float, metavar="F",
+                        help="a diagnosis, not a setting: the heading random walks of the "
+                        "odometry model (per metre and per radian turned) times F")
     args = parser.parse_args()
     noise = RealDataNoise.time_based() if args.time_based else None
+    if args.heading_walk_scale is not None:
+        base, f = noise or RealDataNoise(), args.heading_walk_scale
+        noise = replace(base, q_heading_rad_per_sqrt_m=f * base.q_heading_rad_per_sqrt_m,
+                        q_turn_rad_per_sqrt_rad=f * base.q_turn_rad_per_sqrt_rad)
     recording = load_cmu(PLAZA)
     print(f"load average {os.getloadavg()[0]:.1f} at the start")
     if args.sweep:
         init = ({"hold_linearization": False} if args.no_hold else {}) | (
             {"fit_path": True} if args.fit_path else {})
-        print(sweep(recording, args.estimators, args.sweep, init or None))
+        print(sweep(recording, args.estimators, args.sweep, init or None, noise))
         print(f"load average {os.getloadavg()[0]:.1f} at the end")
         return
     print("| variant | estimator | mode | beacon RMSE [m] | path RMSE [m] | dead reckoning "

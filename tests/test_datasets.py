@@ -524,3 +524,43 @@ def test_plaza_pyfg_unknown_bounds(name):
     assert result.sigma_range_source == "stated by the file"
     assert result.beacon_rmse_m < beacon_max
     assert result.path_rmse_m < path_max
+
+
+def _weaving_truth(seed: int, turn_scale: float, bias_radps: float, walk_rad_per_sqrt_s: float
+                   ) -> Recording:
+    """A rover weaving at 2 m/s for 300 s whose odometry reads the true turn as
+    ``(true - bias) / turn_scale`` plus a heading random walk of ``walk_rad_per_sqrt_s``;
+    ground truth positions only (the heading column NaN)."""
+    rng = np.random.default_rng(seed)
+    k, dt = 3000, 0.1
+    speed = np.full(k, 2.0)
+    turn = 0.3 * np.sin(np.arange(k) * dt / 6.0) + 0.03 * rng.standard_normal(k)
+    poses = integrate_poses(np.zeros(3), speed, turn, np.full(k, dt))
+    poses[:, :2] += rng.normal(0.0, 0.01, (k + 1, 2))  # RTK-grade position noise
+    poses[:, 2] = np.nan
+    read = (turn - bias_radps) / turn_scale + walk_rad_per_sqrt_s / math.sqrt(dt) * (
+        rng.standard_normal(k))
+    t = np.arange(k + 1) * dt
+    return Recording(
+        name="weaving", source="synthetic", times_s=t,
+        odometry=np.column_stack([t[1:], np.full(k, dt), speed, read]), start_pose=np.zeros(3),
+        true_poses=poses, beacon_ids=np.zeros(0, np.int64), beacon_xy=np.zeros((0, 2)),
+        range_t_s=np.zeros(0), range_from=np.zeros(0, np.int64), range_to=np.zeros(0, np.int64),
+        range_m=np.zeros(0), sigma_range_m=0.2, sigma_range_stated=True)
+
+
+def test_odometry_heading_errors_split_systematic_from_random():
+    """A known turn scale and bias are recovered from the positions alone (measured within
+    8e-5 and 1.4e-6 rad/s over seeds 0-3), and the residual tells a random walk from none:
+    with none it is the chords' noise and stays flat from 20 s to 200 s windows (ratio
+    0.99-1.01, 0.39 deg), with a walk of 0.005 rad/sqrt(s) it grows (ratio 1.9-2.8)."""
+    from phalanx.datasets.recording import odometry_heading_errors
+
+    flat = [odometry_heading_errors(_weaving_truth(0, 1.02, 0.007, 0.0), w) for w in (20, 200)]
+    walk = [odometry_heading_errors(_weaving_truth(0, 1.02, 0.007, 0.005), w)
+            for w in (20, 200)]
+    assert abs(flat[0].turn_scale - 1.02) < 3e-4 and abs(flat[0].bias_radps - 0.007) < 1e-5
+    assert flat[1].residual_median_rad < 1.15 * flat[0].residual_median_rad
+    assert walk[1].residual_median_rad > 1.8 * walk[0].residual_median_rad
+    with pytest.raises(ValueError, match="shorter than a window"):
+        odometry_heading_errors(_weaving_truth(0, 1.0, 0.0, 0.0), 400.0)

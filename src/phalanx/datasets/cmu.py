@@ -48,7 +48,7 @@ from pathlib import Path
 
 import numpy as np
 
-from phalanx.datasets.recording import Recording
+from phalanx.datasets.recording import Recording, travel_chords
 from phalanx.errors import DataError
 from phalanx.events import ROVER
 from phalanx.io.text import read_text_file
@@ -203,24 +203,13 @@ def travel_headings(
 ) -> tuple[IntArray, FloatArray]:
     """Direction of travel (rad) at rows where the path moves ``window_m`` within a few rows.
 
-    For each row ``i`` the first later row ``j`` at least ``window_m`` away gives
-    ``atan2`` of ``xy[j] - xy[i]``. Returns the rows (M,) and headings (M,).
+    For each row ``i`` the first later row ``j`` at least ``window_m`` away
+    (:func:`~phalanx.datasets.recording.travel_chords`) gives ``atan2`` of ``xy[j] -
+    xy[i]``. Returns the rows (M,) and headings (M,).
     """
-    n = xy.shape[0]
-    if n < 2:
-        return np.zeros(0, np.int64), np.zeros(0)
-    # cumulative path length is monotone, so a searchsorted finds j for every i at once
-    seg = np.linalg.norm(np.diff(xy, axis=0), axis=1)
-    s = np.concatenate([[0.0], np.cumsum(seg)])
-    j = np.searchsorted(s, s + window_m, side="left")
-    ok = j < n
-    i = np.flatnonzero(ok)
-    j = j[ok]
+    i, j = travel_chords(xy, window_m)
     d = xy[j] - xy[i]
-    # only where the displacement itself is large (no jitter around a standing robot)
-    moving = np.linalg.norm(d, axis=1) >= 0.8 * window_m
-    i, d = i[moving], d[moving]
-    return i.astype(np.int64), np.arctan2(d[:, 1], d[:, 0])
+    return i, np.arctan2(d[:, 1], d[:, 0])
 
 
 def heading_convention(gt: FloatArray) -> tuple[str, float, float, float]:

@@ -30,6 +30,7 @@ from typing import Final, Literal
 import numpy as np
 
 from phalanx.events import ROVER, EventStream, NodePrior, rover_member
+from phalanx.models.angles import wrap_angle
 from phalanx.models.motion import integrate_poses
 from phalanx.models.ranging import MemberHeights
 from phalanx.types import FloatArray, IntArray
@@ -424,6 +425,116 @@ def driving_range_spread(
 def _mad_sigma(e: FloatArray) -> float:
     """1.4826 x the median absolute deviation: a Gaussian std robust to outliers."""
     return 1.4826 * float(np.median(np.abs(e - np.median(e))))
+
+
+def travel_chords(xy: FloatArray, window_m: float) -> tuple[IntArray, IntArray]:
+    """Rows ``i`` (M,) of a path ``xy`` (n, 2) and for each the first later row ``j`` (M,)
+    at least ``window_m`` along the path, where the chord itself is at least 0.8
+    ``window_m`` long (no jitter around a standing robot): the chords whose direction is
+    the direction of travel."""
+    n = xy.shape[0]
+    if n < 2:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    # cumulative path length is monotone, so a searchsorted finds j for every i at once
+    seg = np.linalg.norm(np.diff(xy, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    j = np.searchsorted(s, s + window_m, side="left")
+    ok = j < n
+    i, j = np.flatnonzero(ok), j[ok]
+    moving = np.linalg.norm(xy[j] - xy[i], axis=1) >= 0.8 * window_m
+    return i[moving].astype(np.int64), j[moving].astype(np.int64)
+
+
+@dataclass(frozen=True)
+class HeadingErrors:
+    """How a recording's odometry heading departs from the direction of travel of its
+    ground truth (:func:`odometry_heading_errors`); angles in rad.
+
+    Attributes
+    ----------
+    turn_scale, bias_radps : ``k`` and ``b`` of ``true heading = c + k * odometry turn since
+        the start + b t`` over the whole drive (``c``: the start heading and the offset
+        between heading and travel).
+    window_s : the length of the windows below (one every ``window_s / 10`` s).
+    residual_median_rad, residual_max_rad : per window, the RMS of what is left once that
+        window's own ``c``, ``k`` and ``b`` are taken out (a heading random walk, slip and
+        the chords' own noise); median and largest over the windows.
+    model_walk_median_rad : per window, the std at its end of a heading random walk of the
+        given densities over the window's distance and turned angle; median over windows.
+    """
+
+    turn_scale: float
+    bias_radps: float
+    window_s: float
+    residual_median_rad: float
+    residual_max_rad: float
+    model_walk_median_rad: float
+
+
+def _heading_fit(turned: FloatArray, t: FloatArray, travel: FloatArray
+                 ) -> tuple[FloatArray, FloatArray]:
+    """Least-squares ``(c, k, b)`` of ``travel ~ c + k turned + b t`` (angles unwrapped
+    about a first fit with ``k = 1, b = 0``) and the wrapped residuals."""
+    a = np.column_stack([np.ones_like(t), turned, t])
+    first = wrap_angle(travel - turned)
+    c0 = math.atan2(np.mean(np.sin(first)), np.mean(np.cos(first)))
+    unwrapped = turned + c0 + wrap_angle(travel - turned - c0)
+    sol = np.linalg.lstsq(a, unwrapped, rcond=None)[0]
+    return sol, wrap_angle(unwrapped - a @ sol)
+
+
+def odometry_heading_errors(recording: Recording, window_s: float = 100.0,
+                            q_heading_rad_per_sqrt_m: float = 0.003,
+                            q_turn_rad_per_sqrt_rad: float = 0.02,
+                            chord_m: float = 2.0) -> HeadingErrors:
+    """A diagnosis for recordings with ground-truth positions: how much of the odometry's
+    heading error is systematic (a turn scale and a turn-rate bias, which estimator states
+    carry) and how much is left for a heading random walk, beside what a random walk of
+    the given densities (the defaults of
+    :class:`phalanx.datasets.evaluate.RealDataNoise`) allows over the same stretch.
+
+    The true heading is the direction of the ground truth's chords of ``chord_m`` (the
+    positions only, not a heading column of unknown origin), compared with the odometry's
+    heading along the chord (the mean over its steps: a step moves along the heading it
+    starts with, :func:`phalanx.models.motion.integrate_poses`). Raises ``ValueError``
+    without ground truth or with a drive shorter than ``window_s``."""
+    tp = recording.true_poses
+    if tp is None:
+        raise ValueError(f"{recording.name}: no ground truth")
+    od = recording.odometry
+    t_end = recording.times_s[-1] - recording.times_s[0]
+    if t_end < window_s:
+        raise ValueError(f"{recording.name}: a drive of {t_end:.0f} s is shorter than a "
+                         f"window of {window_s:g} s")
+    ok = np.isfinite(tp[:, :2]).all(axis=1)
+    i, j = travel_chords(tp[ok, :2], chord_m)
+    rows = np.flatnonzero(ok)
+    i, j = rows[i], rows[j]
+    turned = np.concatenate([[0.0], np.cumsum(od[:, 1] * od[:, 3])])
+    # a step moves along the heading it starts with: the chord's heading is the mean of
+    # the headings at rows i .. j - 1
+    running = np.concatenate([[0.0], np.cumsum(turned)])
+    mid_turned = (running[j] - running[i]) / (j - i)
+    t = 0.5 * (recording.times_s[i] + recording.times_s[j]) - recording.times_s[0]
+    d = tp[j, :2] - tp[i, :2]
+    travel = np.arctan2(d[:, 1], d[:, 0])
+    (_, k, bias), _ = _heading_fit(mid_turned, t, travel)
+    distance = np.concatenate([[0.0], np.cumsum(np.abs(od[:, 2]) * od[:, 1])])
+    turned_abs = np.concatenate([[0.0], np.cumsum(np.abs(od[:, 3]) * od[:, 1])])
+    step_t = recording.times_s - recording.times_s[0]
+    residual, walk = [], []
+    for start in np.arange(0.0, t_end - window_s + 1e-9, window_s / 10.0):
+        sl = (t >= start) & (t < start + window_s)
+        if sl.sum() < 10:
+            continue
+        residual.append(float(np.sqrt(np.mean(_heading_fit(mid_turned[sl], t[sl],
+                                                           travel[sl])[1] ** 2))))
+        a, b = np.searchsorted(step_t, [start, start + window_s])
+        b = min(b, step_t.shape[0] - 1)
+        walk.append(math.sqrt(q_heading_rad_per_sqrt_m**2 * (distance[b] - distance[a])
+                              + q_turn_rad_per_sqrt_rad**2 * (turned_abs[b] - turned_abs[a])))
+    return HeadingErrors(float(k), float(bias), window_s, float(np.median(residual)),
+                         float(np.max(residual)), float(np.median(walk)))
 
 
 def remove_turn_rate_bias(recording: Recording, bias_radps: float) -> Recording:
