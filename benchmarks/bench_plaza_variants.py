@@ -17,6 +17,7 @@ Usage::
     python benchmarks/bench_plaza_variants.py --sweep 2.5 --estimators ekf ukf  # 90 starts
     python benchmarks/bench_plaza_variants.py --sweep 2.5 --estimators ekf --no-hold
     python benchmarks/bench_plaza_variants.py --sweep 2.5 --estimators ekf --fit-path
+    python benchmarks/bench_plaza_variants.py --sweep 2.5 --estimators ekf --heading-walk-scale 0.25
 
 ``--sweep STEP``: unknown mode on Plaza 2 started every ``STEP`` s from 20 to 242.5 s into the
 drive (``SWEEP_S``), a denser sample of starts while driving than the seven fixed ones; per
@@ -25,7 +26,11 @@ estimator the share within the goals (EKF: 1.5 m beacon and path RMSE; best onli
 percentile and largest beacon / path RMSE. ``--no-hold``: the delayed initialization
 without the held linearization of placed beacons (as before it). ``--fit-path``: with the
 path fit (``fit_path = true``: placed beacons refitted jointly with the dead-reckoned
-path's odometry errors).
+path's odometry errors). The sweep also prints the rotation of the best rigid alignment
+per start and counts the starts within the EKF goal once beacons and path are aligned (what
+is missed that is only the frame's rotation). ``--heading-walk-scale F``: a diagnosis, not
+a setting: the odometry model's heading random walks times ``F`` (docs/datasets.md, "What
+the remaining misses are").
 """
 
 from __future__ import annotations
