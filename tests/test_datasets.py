@@ -66,6 +66,22 @@ def test_plaza_heading_convention_and_replay(plaza):
 
 
 @needs_plaza
+def test_plaza_odometry_heading_is_systematic(plaza):
+    """Plaza 2's odometry heading against the direction its RTK positions move: a turn scale
+    (measured 1.0138) and a turn-rate bias (0.00692 rad/s), and what is left stays flat as
+    the window grows (0.93 deg RMS over 20 s windows, 1.28 deg over 300 s), far below the
+    model's heading random walks over 300 s (9.6 deg): docs/datasets.md, "What the
+    remaining misses are"."""
+    from phalanx.datasets.recording import odometry_heading_errors
+
+    short, long = (odometry_heading_errors(plaza, w) for w in (20.0, 300.0))
+    assert abs(short.turn_scale - 1.0138) < 5e-4 and abs(short.bias_radps - 0.00692) < 1e-4
+    assert math.degrees(long.residual_median_rad) < 1.45
+    assert long.residual_median_rad < 1.6 * short.residual_median_rad
+    assert long.model_walk_median_rad > 6.0 * long.residual_median_rad
+
+
+@needs_plaza
 def test_text_pair_matches_mat(plaza):
     """NAME_DR.txt + NAME_TD.txt carry the same odometry and ranges, but no ground truth."""
     pair = load_cmu(DATA / "plaza2" / "Plaza2_DR.txt")
