@@ -175,10 +175,12 @@ def test_isam2_runs_on_a_pyfg_file_with_repeated_timestamps(tmp_path):
 @needs_plaza
 def test_batch_in_unknown_mode_refuses_at_once(plaza):
     """An offline smoother cannot place unknown beacons: a ConfigError with the reason
-    before any work, not minutes of running."""
+    before any work, not minutes of running. CPU time, so that a loaded machine does not
+    fail it (measured 0.28-0.58 s, the first call with its imports; the smoother's work would
+    take minutes)."""
     from phalanx.errors import ConfigError
 
-    start = time.perf_counter()
+    start = time.process_time()
     with pytest.raises(ConfigError, match="offline smoother has no rover estimate"):
         evaluate_recording(plaza, "batch", "unknown")
-    assert time.perf_counter() - start < 5.0
+    assert time.process_time() - start < 1.5
