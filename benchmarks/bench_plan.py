@@ -11,7 +11,9 @@ drive, 10 baseline placements of 10 nodes); Monte Carlo median and 95th percenti
 RMSE (same seeds everywhere) for the anchor heuristics (every k-th = the generators' own
 choice, random, farthest point), the best thesis §5.5 trajectory strategy (trajectory plans),
 the exhaustive optimum of the predicted objective, and ``phalanx.plan.suggest`` (2 anchors +
-drive with 60 evaluations, budget = the plan's own drive length). Writes ``plan_suggest.csv``.
+drive with 60 evaluations, and with the launch targets too: ``SUGGEST_VARIANTS``; budget =
+the plan's own drive length), with the rover's median and 95th percentile beside. Writes
+``plan_suggest.csv``.
 
 ``timing``: seconds (wall and CPU) per predict and per suggest (2 anchors, drive with 40
 evaluations) for 5, 15 and 50 nodes, against the time of one Monte Carlo run of the same plan
@@ -218,6 +220,15 @@ def suggest_plans(plan_set: str = "dev") -> list[Scenario]:
     return plans
 
 
+SUGGEST_VARIANTS = {
+    "suggest": {"max_evals": 60},
+    "suggest_targets": {"max_evals": 300, "move_targets": True, "restarts": 2, "rounds": 2},
+}
+"""The two suggestions each plan gets (``suggest`` options besides 2 anchors + drive with
+the plan's own drive length as budget): the drive only, and the drive with the launch
+targets, a longer search (2 CMA-ES starts x 300 evaluations, 2 drive-anchor rounds)."""
+
+
 def run_suggest(runs: int, out: Path, limit: int | None = None, plan_set: str = "dev",
                 resume: bool = False) -> None:
     path = out / "plan_suggest.csv"
@@ -247,38 +258,53 @@ def run_suggest(runs: int, out: Path, limit: int | None = None, plan_set: str = 
                 if best is None or mc.node.median_m < best[0].node.median_m:
                     best = (mc, s)
             best_strategy = best
-        start = time.perf_counter()
-        sug = suggest(bare, anchors=k, drive=True, max_evals=60, seed=i,
-                      budget_m=drive_polyline(plan).length_m)
-        suggest_s = time.perf_counter() - start
-        variants["suggest"] = sug.scenario
-        row = {"plan": plan.name, "anchors": k, "suggest_s": suggest_s}
+        row = {"plan": plan.name, "anchors": k}
+        for name, options in SUGGEST_VARIANTS.items():
+            start = time.perf_counter()
+            sug = suggest(bare, anchors=k, drive=True, seed=i,
+                          budget_m=drive_polyline(plan).length_m, **options)
+            row[f"{name}_s"] = time.perf_counter() - start
+            row[f"{name}_objective_m"] = sug.objective_after
+            variants[name] = sug.scenario
         per_run = {}
         for name, sc in variants.items():
             mc = monte_carlo(sc, runs, seed=0)
             per_run[name] = mc.node_rmse_m
             row[f"{name}_median_m"] = mc.node.median_m
             row[f"{name}_p95_m"] = mc.node.p95_m
+            row[f"{name}_rover_median_m"] = mc.rover.median_m
+            row[f"{name}_rover_p95_m"] = mc.rover.p95_m
         if plan.name.startswith("trajectory"):
             per_run["strategy"] = best_strategy[0].node_rmse_m
             row["strategy_median_m"] = best_strategy[0].node.median_m
             row["strategy_p95_m"] = best_strategy[0].node.p95_m
+            row["strategy_rover_median_m"] = best_strategy[0].rover.median_m
+            row["strategy_rover_p95_m"] = best_strategy[0].rover.p95_m
             row["strategy"] = best_strategy[1]
         heur = {h: row[f"{h}_median_m"] for h in ("every_kth", "random", "farthest", "strategy")
                 if f"{h}_median_m" in row}
         best_name = min(heur, key=heur.get)
         row["best_heuristic"] = best_name
         row["best_heuristic_median_m"] = heur[best_name]
-        row["cut_vs_best_heuristic"] = 1 - row["suggest_median_m"] / heur[best_name]
-        row["cut_lo"], row["cut_hi"] = _paired_cut_interval(per_run["suggest"],
-                                                            per_run[best_name], i)
-        row["suggest_better_runs"] = float(np.nanmean(per_run["suggest"] < per_run[best_name]))
+        thesis = min(("every_kth", "strategy"), key=lambda h: heur.get(h, math.inf))
+        row["best_thesis_heuristic"] = thesis
+        for name, suffix in (("suggest", ""), ("suggest_targets", "_targets")):
+            row[f"cut{suffix}_vs_best_heuristic"] = 1 - row[f"{name}_median_m"] / heur[best_name]
+            row[f"cut{suffix}_vs_thesis"] = 1 - row[f"{name}_median_m"] / heur[thesis]
+            row[f"cut{suffix}_lo"], row[f"cut{suffix}_hi"] = _paired_cut_interval(
+                per_run[name], per_run[best_name], i)
+            row[f"{name}_better_runs"] = float(np.nanmean(per_run[name] < per_run[best_name]))
         rows.append(row)
         print(f"{i + 1:3d} {plan.name:36s} best heuristic {heur[best_name]:.3f} m ({best_name}) "
-              f"exhaustive "
-              f"{row['exhaustive_median_m']:.3f} m  suggest {row['suggest_median_m']:.3f} m  "
-              f"cut {row['cut_vs_best_heuristic']:+.0%} [{row['cut_lo']:+.0%}, "
-              f"{row['cut_hi']:+.0%}]  ({suggest_s:.1f} s)", flush=True)
+              f"exhaustive {row['exhaustive_median_m']:.3f} m  suggest "
+              f"{row['suggest_median_m']:.3f} m, cut {row['cut_vs_best_heuristic']:+.0%} "
+              f"[{row['cut_lo']:+.0%}, {row['cut_hi']:+.0%}] ({row['suggest_s']:.1f} s)  with "
+              f"targets {row['suggest_targets_median_m']:.3f} m, cut "
+              f"{row['cut_targets_vs_best_heuristic']:+.0%} [{row['cut_targets_lo']:+.0%}, "
+              f"{row['cut_targets_hi']:+.0%}] ({row['suggest_targets_s']:.1f} s)  rover median "
+              f"{row[best_name + '_rover_median_m']:.3f} / {row['suggest_rover_median_m']:.3f} "
+              f"/ {row['suggest_targets_rover_median_m']:.3f} m  load "
+              f"{os.getloadavg()[0]:.1f}", flush=True)
         _write(path, rows)
     _summary_suggest(rows, runs)
 
@@ -294,19 +320,38 @@ def _paired_cut_interval(after: np.ndarray, before: np.ndarray, seed: int) -> tu
 
 
 def _summary_suggest(rows: list[dict], runs: int) -> None:
-    cuts = np.array([r["cut_vs_best_heuristic"] for r in rows])
-    q25, q75 = np.percentile(cuts, [25, 75])
-    print(f"\n{len(rows)} plans, {runs} runs: median cut vs best heuristic {np.median(cuts):+.0%}"
-          f" (quartiles {q25:+.0%} .. {q75:+.0%}), >= 30 % on {np.mean(cuts >= 0.30):.0%}, "
-          f"better on {np.mean(cuts > 0):.0%}, worse on {np.mean(cuts < 0):.0%}")
-    if all("cut_lo" in r for r in rows):
-        print(f"paired 95 % interval above 0 on {np.mean([r['cut_lo'] > 0 for r in rows]):.0%}"
-              f" of plans, below 0 on {np.mean([r['cut_hi'] < 0 for r in rows]):.0%}")
-    for h in ("every_kth", "random", "farthest", "strategy", "exhaustive", "suggest"):
+    print(f"\n{len(rows)} plans, {runs} runs")
+    for suffix, label in (("", "suggest (anchors + drive)"),
+                          ("_targets", "suggest (anchors + drive + launch targets)")):
+        for against in ("best_heuristic", "thesis"):
+            key = f"cut{suffix}_vs_{against}"
+            if not all(key in r for r in rows):
+                continue
+            cuts = np.array([r[key] for r in rows])
+            q25, q75 = np.percentile(cuts, [25, 75])
+            print(f"{label} vs {against.replace('_', ' ')}: median cut {np.median(cuts):+.0%} "
+                  f"(quartiles {q25:+.0%} .. {q75:+.0%}, range {cuts.min():+.0%} .. "
+                  f"{cuts.max():+.0%}), >= 30 % on {np.sum(cuts >= 0.30)} of {cuts.size}, "
+                  f"better on {np.sum(cuts > 0)}, worse on {np.sum(cuts < 0)}")
+        if all(f"cut{suffix}_lo" in r for r in rows):
+            print(f"  paired 95 % interval (vs best heuristic) above 0 on "
+                  f"{sum(r[f'cut{suffix}_lo'] > 0 for r in rows)} plans, above 30 % on "
+                  f"{sum(r[f'cut{suffix}_lo'] > 0.3 for r in rows)}, below 0 on "
+                  f"{sum(r[f'cut{suffix}_hi'] < 0 for r in rows)}")
+    for h in ("every_kth", "random", "farthest", "strategy", "exhaustive", "suggest",
+              "suggest_targets"):
         vals = [r[f"{h}_median_m"] for r in rows if f"{h}_median_m" in r]
+        if not vals:
+            continue
         p95 = [r[f"{h}_p95_m"] for r in rows if f"{h}_p95_m" in r]
-        print(f"{h:11s} median of MC median {np.median(vals):.3f} m, of MC p95 "
-              f"{np.median(p95):.3f} m ({len(vals)} plans)")
+        rover = [r[f"{h}_rover_median_m"] for r in rows if f"{h}_rover_median_m" in r]
+        rover95 = [r[f"{h}_rover_p95_m"] for r in rows if f"{h}_rover_p95_m" in r]
+        extra = (f", rover median {np.median(rover):.3f} m, rover p95 {np.median(rover95):.3f} m"
+                 if rover else "")
+        secs = [r[f"{h}_s"] for r in rows if f"{h}_s" in r]
+        extra += f", {np.median(secs):.1f} s per plan" if secs else ""
+        print(f"{h:15s} median over plans of the MC node median {np.median(vals):.3f} m, "
+              f"node p95 {np.median(p95):.3f} m{extra} ({len(vals)} plans)")
 
 
 def _read(path: Path) -> list[dict]:

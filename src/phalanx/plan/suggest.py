@@ -401,30 +401,69 @@ def strategy_drives(scenario: Scenario) -> dict[str, FloatArray]:
 def optimize_drive(
     scenario: Scenario, objective: Objective, budget_m: float, coverage: bool, seed: int,
     max_evals: int = 120, move_targets: bool = False, progress: Progress | None = None,
+    restarts: int = 1,
 ) -> tuple[Scenario, str]:
-    """CMA-ES over the waypoints (and targets) from the best feasible start; returns the
-    plan and the name of the start it came from."""
+    """CMA-ES over the waypoints (and targets) from each of the ``restarts`` best feasible
+    starts (the current drive and the §5.5 strategies), ``max_evals`` evaluations each;
+    returns the best plan and the name of the start it came from."""
+    scored = []
+    starts = {"current": np.asarray(scenario.rover.waypoints_m, dtype=float),
+              **strategy_drives(scenario)}
+    for name, wps in starts.items():
+        trial = with_drive(scenario, wps)
+        if trial is None or plan_problems(trial, budget_m, coverage):
+            continue
+        scored.append((objective(trial), name, trial))
+    if not scored:
+        scored = [(math.inf, "current", scenario)]
+    scored.sort(key=lambda t: t[0])  # stable: ties keep the order of ``starts``
+    best: tuple[float, str, Scenario] = scored[0]
+    chosen = scored[:max(1, restarts)]
+    for r, (value0, name, base) in enumerate(chosen):
+        def part(stage: str, done: float, r: int = r) -> None:
+            progress(stage, (r + done) / len(chosen))
+
+        found = _cma_search(base, value0, objective, budget_m, coverage, seed + r, max_evals,
+                            move_targets, part if progress else None)
+        if found is not None and objective(found) < best[0]:
+            best = (objective(found), f"{name} + CMA-ES", found)
+    return best[2], best[1]
+
+
+def within_budget(start_xy: tuple[float, float], waypoints: FloatArray,
+                  budget_m: float) -> FloatArray:
+    """The waypoints shrunk about the start until the drive fits the budget (a drive scaled
+    by ``f`` is ``f`` times as long; 1 cm to spare for the rounding of the plan). Near a
+    drive that uses its whole budget most of CMA-ES's candidates are a little too long,
+    and a flat penalty for all of them leaves the search blind: on a held-out trajectory
+    plan 80 % of the candidates were, and the search stopped after 59 evaluations."""
+    start = np.asarray(start_xy, dtype=float)
+    length = Polyline(np.vstack([start, waypoints])).length_m
+    if length <= budget_m:
+        return waypoints
+    return start + (waypoints - start) * (max(budget_m - 0.01, 0.0) / length)
+
+
+def _cma_search(
+    base: Scenario, value0: float, objective: Objective, budget_m: float, coverage: bool,
+    seed: int, max_evals: int, move_targets: bool, progress: Progress | None,
+) -> Scenario | None:
+    """One CMA-ES run (population 8, initial step 3 m) from ``base``: its best feasible plan
+    if that is better than ``value0``, else None. Candidate drives longer than the budget
+    are shrunk to it (:func:`within_budget`); other infeasible candidates cost twice
+    ``value0``."""
     try:
         import cma
     except ImportError:
         raise ConfigError("the drive search needs 'cma': pip install 'phalanx[plan]'") from None
 
-    starts = {"current": np.asarray(scenario.rover.waypoints_m, dtype=float),
-              **strategy_drives(scenario)}
-    best: tuple[float, str, Scenario] = (math.inf, "current", scenario)
-    for name, wps in starts.items():
-        trial = with_drive(scenario, wps)
-        if trial is None or plan_problems(trial, budget_m, coverage):
-            continue
-        best = min(best, (objective(trial), name, trial), key=lambda t: t[0])
-    value0, start_name, base = best
     w0 = np.asarray(base.rover.waypoints_m, dtype=float)
     xy0, _ = node_targets(base)
     x0 = np.concatenate([w0.ravel(), xy0.ravel() if move_targets else []])
     penalty = 2.0 * value0 if math.isfinite(value0) else 1e3
 
     def decode(x: np.ndarray) -> Scenario | None:
-        wps = x[: w0.size].reshape(-1, 2)
+        wps = within_budget(base.rover.start_xy_m, x[: w0.size].reshape(-1, 2), budget_m)
         targets = x[w0.size:].reshape(-1, 2) if move_targets else None
         trial = with_drive(base, wps, targets)
         if trial is None or plan_problems(trial, budget_m, coverage):
@@ -446,9 +485,7 @@ def optimize_drive(
             progress("drive", min(1.0, done / max_evals))
     x_best = es.result.xbest
     trial = decode(np.asarray(x_best)) if x_best is not None else None
-    if trial is not None and objective(trial) < value0:
-        return trial, f"{start_name} + CMA-ES"
-    return base, start_name
+    return trial if trial is not None and objective(trial) < value0 else None
 
 
 # --- all together ------------------------------------------------------------------------
@@ -491,6 +528,8 @@ def suggest(
     seed: int = 0,
     max_evals: int = 120,
     progress: Progress | None = None,
+    restarts: int = 1,
+    rounds: int = 1,
 ) -> Suggestion:
     """Improve a plan for one budget: drive (CMA-ES), then extra nodes, then anchors.
 
@@ -504,7 +543,11 @@ def suggest(
     coverage : keep the rover always within comm range of a launched node (default: when
         the current plan does).
     seed : seeds CMA-ES (everything else is deterministic).
-    max_evals : objective evaluations of the drive search.
+    max_evals : objective evaluations of each CMA-ES run of the drive search.
+    restarts : CMA-ES runs per drive search, one from each of the best feasible starts
+        (the current drive, the §5.5 strategies).
+    rounds : drive-then-anchors rounds (each after the first searches the drive again with
+        the anchors just chosen, and is kept only if the plan improves).
     """
     start = time.perf_counter()
     objective = Objective(rover_weight, None)
@@ -524,18 +567,25 @@ def suggest(
     value_before = objective(plan)
     base = plan
 
+    def searched_drive(plan_in: Scenario, with_these: list[int], r: int) -> tuple[Scenario, str]:
+        """The drive searched with these anchors in place (so that it is searched for the
+        plan it will serve), returned with the anchors of ``base`` only (chosen afresh
+        after)."""
+        moved, name = optimize_drive(with_anchors(plan_in, set(with_these)), objective, budget,
+                                     coverage, seed + 1000 * r, max_evals, move_targets,
+                                     progress, restarts)
+        return moved.model_copy(update={"nodes": [
+            n.model_copy(update={"anchor": i < len(base.nodes) and base.nodes[i].anchor})
+            for i, n in enumerate(moved.nodes)]}), name
+
     def stages(use_drive: bool) -> tuple[Scenario, list[int], list[int], str | None, list[str]]:
-        """Drive (with the anchors the current drive would get in place, so that the drive
-        is searched for the plan it will serve), then nodes, then anchors chosen afresh."""
+        """Drive, then nodes, then anchors chosen afresh; with ``rounds`` > 1 the drive is
+        searched again with those anchors in place and the anchors chosen afresh again,
+        while that improves the plan."""
         out, notes, start_name = base, [], None
         if use_drive:
             pre = greedy_anchors(out, min(anchors, free), objective)[0] if anchors else []
-            moved, start_name = optimize_drive(with_anchors(out, set(pre)), objective, budget,
-                                               coverage, seed, max_evals, move_targets,
-                                               progress)
-            out = moved.model_copy(update={"nodes": [  # the anchors are chosen afresh below
-                n.model_copy(update={"anchor": base.nodes[i].anchor})
-                for i, n in enumerate(moved.nodes)]})
+            out, start_name = searched_drive(out, pre, 0)
             notes.append(f"drive: from '{start_name}', objective {objective(out):.4f} m "
                          f"without anchors, length {drive_polyline(out).length_m:.1f} m")
         new_nodes: list[int] = []
@@ -545,9 +595,17 @@ def suggest(
         picked: list[int] = []
         if anchors:
             picked, val = greedy_anchors(out, anchors, objective, progress=progress)
-            out = with_anchors(out, set(picked))
             notes.append(f"anchors: {sorted(picked)}, objective {val:.4f} m")
-        return out, picked, new_nodes, start_name, notes
+        for r in range(1, rounds if use_drive else 1):
+            again, name = searched_drive(out, picked, r)
+            again_picked = greedy_anchors(again, anchors, objective)[0] if anchors else []
+            val = objective(with_anchors(again, set(again_picked)))
+            if val >= objective(with_anchors(out, set(picked))):
+                break
+            out, picked, start_name = again, again_picked, f"{start_name}; round {r + 1}: {name}"
+            notes.append(f"round {r + 1}: drive from '{name}', anchors {sorted(picked)}, "
+                         f"objective {val:.4f} m, length {drive_polyline(out).length_m:.1f} m")
+        return with_anchors(out, set(picked)), picked, new_nodes, start_name, notes
 
     plan, chosen, added, drive_start, notes = stages(False)
     if drive:  # keep the drive change only if the whole plan is better for it
