@@ -230,12 +230,12 @@ targets, a longer search (2 CMA-ES starts x 300 evaluations, 2 drive-anchor roun
 
 
 def run_suggest(runs: int, out: Path, limit: int | None = None, plan_set: str = "dev",
-                resume: bool = False) -> None:
+                resume: bool = False, first: int = 0) -> None:
     path = out / "plan_suggest.csv"
     rows = _read(path) if resume and path.is_file() else []
     for i, plan in enumerate(suggest_plans(plan_set)[:limit]):
-        if i < len(rows):
-            continue  # done in an earlier (resumed) invocation
+        if i < first + len(rows):
+            continue  # another process's share, or done in an earlier (resumed) invocation
         plan = with_world_targets(plan)
         k = sum(n.anchor for n in plan.nodes)
         bare = with_anchors(plan.model_copy(update={"nodes": [
@@ -511,7 +511,8 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("benchmarks/out"))
     parser.add_argument("--plans", type=int, default=None, help="only the first N plans (smoke)")
     parser.add_argument("--first", type=int, default=0,
-                        help="accuracy: start at this plan (split a run over processes)")
+                        help="accuracy, suggest: start at this plan (split a run over processes; "
+                             "the seeds stay those of the plan's place in the whole set)")
     parser.add_argument("--set", choices=sorted(PLAN_SETS), default="dev", dest="plan_set",
                         help="plan set: dev (developed on) or heldout (other seeds)")
     parser.add_argument("--sizes", default=",".join(TIMING_PLANS),
@@ -539,7 +540,7 @@ def main() -> None:
         run_accuracy(args.runs, args.out, args.plans, args.plan_set, args.resume, args.first,
                      args.reuse_mc)
     elif args.what == "suggest":
-        run_suggest(args.runs, args.out, args.plans, args.plan_set, args.resume)
+        run_suggest(args.runs, args.out, args.plans, args.plan_set, args.resume, args.first)
     elif args.what == "report":
         run_report(args.runs, args.out)
     elif args.what == "seed-spread":

@@ -69,3 +69,18 @@ def test_moving_the_launch_targets_cuts_the_node_error(baseline):
     for s in (moved, more):
         assert not plan_problems(s.scenario, s.budget_m, "coverage kept" in s.log[0])
         assert sum(n.anchor for n in s.scenario.nodes) == 2
+
+
+def test_restarts_and_rounds_below_one_are_refused(baseline, tmp_path, capsys):
+    from phalanx.cli import main
+    from phalanx.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="restarts = 0, rounds = 1: each needs to be >= 1"):
+        suggest(baseline, anchors=1, drive=True, restarts=0)
+    with pytest.raises(SystemExit) as exit_code:
+        main(["plan", "suggest", "baseline", "--drive", "--rounds", "0",
+              "--out", str(tmp_path / "o")])
+    assert exit_code.value.code == 2
+    err = capsys.readouterr().err
+    assert "--rounds" in err and "Traceback" not in err
+    assert not (tmp_path / "o").exists()

@@ -55,7 +55,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     sg.add_argument("--no-coverage", action="store_true",
                     help="do not require the rover to stay in range of a launched node")
     sg.add_argument("--max-evals", type=argtypes.at_least(1), default=120,
-                    help="objective evaluations of the drive search (default 120)")
+                    help="objective evaluations of each CMA-ES run of the drive search "
+                    "(default 120)")
+    sg.add_argument("--restarts", type=argtypes.at_least(1, 10), default=1,
+                    help="with --drive, CMA-ES runs from the best R starts (current drive, "
+                    "§5.5 strategies; default 1)")
+    sg.add_argument("--rounds", type=argtypes.at_least(1, 10), default=1,
+                    help="with --drive, drive-then-anchors rounds (default 1)")
     sg.add_argument("--verify-runs", type=argtypes.at_least(0, 1_000_000), default=0,
                     help="Monte Carlo runs before and after (same seeds) to check the "
                     "prediction (default 0: none)")
@@ -170,6 +176,7 @@ def run_suggest(args: argparse.Namespace) -> int:
             budget_m=args.budget_m, rover_weight=args.rover_weight,
             coverage=False if args.no_coverage else None, move_targets=args.move_targets,
             seed=args.seed, max_evals=args.max_evals, progress=update,
+            restarts=args.restarts, rounds=args.rounds,
         )
     for line in result.log:
         print(line)

@@ -557,6 +557,8 @@ def suggest(
         raise ConfigError(f"--anchors {anchors} --add-nodes {add_nodes}: need 0 <= anchors <= "
                           f"{free} (the plan's nodes that are not anchors) + added nodes, and "
                           "added nodes >= 0")
+    if restarts < 1 or rounds < 1:
+        raise ConfigError(f"restarts = {restarts}, rounds = {rounds}: each needs to be >= 1")
     budget = drive_polyline(plan).length_m if budget_m is None else float(budget_m)
     if coverage is None:
         coverage = not plan_problems(plan, None, True)
