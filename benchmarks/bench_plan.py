@@ -27,6 +27,7 @@ evaluations) for 5, 15 and 50 nodes, against the time of one Monte Carlo run of 
     python benchmarks/bench_plan.py report [--runs N]   # summaries + plot from the CSVs
     python benchmarks/bench_plan.py seed-spread [--scenarios default,baseline --seeds 8]
     python benchmarks/bench_plan.py heights [--runs 200]
+    python benchmarks/bench_plan.py ceiling --set heldout [--ceiling-plans 0,2,10,13]
     python benchmarks/bench_plan.py accuracy --reuse-mc CSV --max-clones 100   # no thinning
 
 ``heights``: node heights as states (EKF ``node_height = "state"``) on the built-in baseline
@@ -309,6 +310,55 @@ def run_suggest(runs: int, out: Path, limit: int | None = None, plan_set: str = 
     _summary_suggest(rows, runs)
 
 
+CEILING_SEARCHES = {
+    "drive": {"max_evals": 60},
+    "drive, long": {"max_evals": 300, "restarts": 4, "rounds": 2},
+    "drive + targets": SUGGEST_VARIANTS["suggest_targets"],
+    "drive + targets, long": {"max_evals": 300, "move_targets": True, "restarts": 4,
+                              "rounds": 3},
+}
+"""The searches of ``ceiling``: the two of ``suggest`` and each with a longer search."""
+
+
+def run_ceiling(indices: list[int], plan_set: str) -> None:
+    """How far the model's own objective lets a suggestion go below the heuristics at the
+    same budget: per plan, the predicted objective (no Monte Carlo) of the heuristics, the
+    exhaustive anchor pair on the current drive, and ``suggest`` with and without moved
+    launch targets, each also with a longer search (``CEILING_SEARCHES``)."""
+    plans = suggest_plans(plan_set)
+    for i in indices:
+        plan = with_world_targets(plans[i])
+        k = sum(n.anchor for n in plan.nodes)
+        bare = with_anchors(plan.model_copy(update={"nodes": [
+            n.model_copy(update={"anchor": False}) for n in plan.nodes]}), set())
+        budget = drive_polyline(plan).length_m
+        objective = Objective()
+        heur = {"every_kth": objective(with_anchors(bare, set(every_kth_anchors(bare, k)))),
+                "farthest": objective(with_anchors(bare, set(farthest_point_anchors(bare, k))))}
+        longer = {}
+        if plan.name.startswith("trajectory"):
+            for s in gen.STRATEGIES:
+                drv = with_world_targets(gen.trajectory(
+                    {"placement": int(plan.name.split("-p")[1].split("-")[0]), "strategy": s,
+                     "placement_seed": PLAN_SETS[plan_set][1]}, np.random.default_rng(0)))
+                heur[s] = objective(drv)
+                longer[s] = drive_polyline(drv).length_m / budget - 1
+        best = min(heur, key=heur.get)
+        exhaustive = exhaustive_anchors(bare, k, objective)[1]
+        cells = [f"{h} {v:.4f}" + (f" (+{longer[h]:.0%} longer)" if longer.get(h, 0) > 1e-3
+                                   else "") for h, v in heur.items()]
+        print(f"{i:2d} {plan.name} budget {budget:.1f} m; {', '.join(cells)}; exhaustive "
+              f"anchors {exhaustive:.4f} ({1 - exhaustive / heur[best]:+.0%})", flush=True)
+        for name, options in CEILING_SEARCHES.items():
+            start = time.process_time()
+            sug = suggest(bare, anchors=k, drive=True, seed=i, budget_m=budget, **options)
+            cut = 1 - sug.objective_after / heur[best]
+            print(f"   {name:22s} {sug.objective_after:.4f} m ({cut:+.0%} vs {best}), "
+                  f"{sug.evaluations} analyses, "
+                  f"{time.process_time() - start:.0f} s CPU, load {os.getloadavg()[0]:.1f}",
+                  flush=True)
+
+
 def _paired_cut_interval(after: np.ndarray, before: np.ndarray, seed: int) -> tuple[float, float]:
     """95 % bootstrap interval of ``1 - median(after) / median(before)``, resampling the seeds
     (the two arrays are runs with the same seeds, so they are resampled together)."""
@@ -506,7 +556,7 @@ def _write(path: Path, rows: list[dict]) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("what", choices=["accuracy", "suggest", "timing", "report",
-                                         "seed-spread", "heights"])
+                                         "seed-spread", "heights", "ceiling"])
     parser.add_argument("--runs", type=int, default=200, help="Monte Carlo runs per plan")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/out"))
     parser.add_argument("--plans", type=int, default=None, help="only the first N plans (smoke)")
@@ -519,6 +569,8 @@ def main() -> None:
                         help="timing: plan sizes, comma separated (of 5,15,50)")
     parser.add_argument("--scenarios", default="default,baseline,collinear",
                         help="seed-spread: built-in scenarios, comma separated")
+    parser.add_argument("--ceiling-plans", default="0,2,10,13",
+                        help="ceiling: indices of the suggestion plans, comma separated")
     parser.add_argument("--seeds", type=int, default=8, help="seed-spread: predict seeds")
     parser.add_argument("--predict-only", action="store_true",
                         help="timing: predict and the MC reference only, no suggest")
@@ -541,6 +593,8 @@ def main() -> None:
                      args.reuse_mc)
     elif args.what == "suggest":
         run_suggest(args.runs, args.out, args.plans, args.plan_set, args.resume, args.first)
+    elif args.what == "ceiling":
+        run_ceiling([int(i) for i in args.ceiling_plans.split(",")], args.plan_set)
     elif args.what == "report":
         run_report(args.runs, args.out)
     elif args.what == "seed-spread":
