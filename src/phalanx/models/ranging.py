@@ -29,18 +29,30 @@ from phalanx.types import FloatArray, IntArray
 
 def range_between(p_a: FloatArray, p_b: FloatArray) -> FloatArray:
     """Euclidean distance ``||p_a - p_b||`` (...,) of positions (..., d)."""
-    diff = np.asarray(p_a, dtype=float) - np.asarray(p_b, dtype=float)
+    return _norm(np.asarray(p_a, dtype=float) - np.asarray(p_b, dtype=float))
+
+
+def _norm(diff: FloatArray) -> FloatArray:
+    """``||diff||`` over the last axis (libm's hypot in 2-D)."""
     if diff.shape[-1] == 2:
         return np.hypot(diff[..., 0], diff[..., 1])
     return np.sqrt(np.sum(diff * diff, axis=-1))
+
+
+def _unit(diff: FloatArray, dist: FloatArray) -> FloatArray:
+    """``diff / dist``, zero where ``dist`` is 0 (one pair: plain division, the hot case of
+    every range factor's linearization)."""
+    if diff.ndim == 1:
+        return diff / dist if dist > 0.0 else np.zeros_like(diff)
+    dist = np.asarray(dist)[..., None]
+    return np.divide(diff, dist, out=np.zeros_like(diff), where=dist > 0.0)
 
 
 def range_jacobian(p_a: FloatArray, p_b: FloatArray) -> tuple[FloatArray, FloatArray]:
     """``d||p_a - p_b||/dp_a`` and ``/dp_b`` (each (..., d)): the unit vector and its
     negative; zero where the points coincide (no direction: the subgradient 0)."""
     diff = np.asarray(p_a, dtype=float) - np.asarray(p_b, dtype=float)
-    dist = np.asarray(range_between(p_a, p_b))[..., None]
-    u = np.divide(diff, dist, out=np.zeros_like(diff), where=dist > 0.0)
+    u = _unit(diff, _norm(diff))
     return u, -u
 
 
@@ -55,11 +67,9 @@ def calibrated_range_jacobian(
 ) -> tuple[float, FloatArray]:
     """Predicted calibrated range between ``p_a``, ``p_b`` (d,) and its Jacobian (2d + 2,)
     w.r.t. ``[p_a, p_b, b, e]``."""
-    # range_between and range_jacobian for one pair, the difference taken once (the same
-    # operations: every range factor's linearization calls this)
-    diff = np.subtract(p_a, p_b, dtype=float)
-    d = float(np.hypot(diff[0], diff[1]) if diff.shape[-1] == 2 else np.sqrt(np.sum(diff * diff)))
-    u = diff / d if d > 0.0 else np.zeros_like(diff)
+    diff = np.subtract(p_a, p_b, dtype=float)  # once, for the range and its Jacobian
+    d = float(_norm(diff))
+    u = _unit(diff, d)
     g = 1.0 + scale_error
     return float(calibrated_range(d, bias_m, scale_error)), np.concatenate(
         [g * u, -g * u, [1.0, d]])
